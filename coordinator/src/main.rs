@@ -1,0 +1,69 @@
+//! `visync`: the coordinator. Each subcommand lives in its own module and
+//! only wires the pure core (`visync-core`) to files, terminals and processes.
+
+use clap::{Parser, Subcommand};
+
+mod bench;
+mod campaign;
+mod fmu;
+mod gains;
+mod plots;
+mod record;
+mod run;
+mod spawn;
+
+#[derive(Parser)]
+#[command(
+    name = "visync",
+    version,
+    about = "Visual feedback pose synchronisation of rigid bodies (Ibuki 2013), runnable"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Simulate a scenario in-process (the embedded default front end).
+    Run(run::RunArgs),
+    /// Print the JSON Schema of the scenario format.
+    Schema,
+    /// Measure the cost of an edge-step and the scaling with network size.
+    Bench(bench::BenchArgs),
+    /// Run a scenario as distributed agents (one Zenoh peer per body).
+    Spawn(spawn::SpawnArgs),
+    /// Build FMI 2.0 Co-Simulation FMUs of the control core.
+    Fmu(fmu::FmuArgs),
+    /// Run a test campaign: sweeps, timed events, expectations, reports.
+    Campaign(campaign::CampaignArgs),
+    /// Gain analysis: gain conditions, margins and the certified L2 gain κ.
+    Gains(gains::GainsArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Run(a) => run::main(a),
+        Command::Schema => {
+            println!(
+                "{}",
+                serde_json::to_string_pretty(&visync_core::scenario::json_schema())
+                    .expect("schema serialises")
+            );
+            Ok(std::process::ExitCode::SUCCESS)
+        }
+        Command::Bench(a) => bench::main(a),
+        Command::Spawn(a) => spawn::main(a),
+        Command::Fmu(a) => fmu::main(a),
+        Command::Campaign(a) => campaign::main(a),
+        Command::Gains(a) => gains::main(a),
+    };
+    match result {
+        Ok(code) => code,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! PNG figures like the thesis' (plotters).

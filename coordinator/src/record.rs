@@ -1,0 +1,1 @@
+//! MCAP recording of runs (Foxglove well-known schemas, JSON encoding).

@@ -1,0 +1,120 @@
+//! Feature points of a body and the images (feature vectors) a camera takes of them.
+
+use crate::camera::Camera;
+use crate::se3::{Pose, Vec3};
+
+/// Upper bound on the feature points of one body (fixed-size storage keeps
+/// the per-step path free of allocation).
+pub const MAX_FEATURES: usize = 16;
+
+/// The `s ≥ 4` feature points `p_jk` of a body, in its own frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FeaturePoints {
+    pts: [Vec3; MAX_FEATURES],
+    len: usize,
+}
+
+impl FeaturePoints {
+    /// `None` when there are more than [`MAX_FEATURES`] points.
+    pub fn new(points: &[Vec3]) -> Option<Self> {
+        if points.len() > MAX_FEATURES {
+            return None;
+        }
+        let mut pts = [Vec3::zeros(); MAX_FEATURES];
+        pts[..points.len()].copy_from_slice(points);
+        Some(FeaturePoints {
+            pts,
+            len: points.len(),
+        })
+    }
+
+    pub fn as_slice(&self) -> &[Vec3] {
+        &self.pts[..self.len]
+    }
+
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+}
+
+/// A feature vector `f ∈ R^{2s}` (image coordinates stacked point by point).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Image {
+    f: [f64; 2 * MAX_FEATURES],
+    len: usize,
+}
+
+impl Image {
+    pub fn from_slice(values: &[f64]) -> Option<Self> {
+        if values.len() > 2 * MAX_FEATURES || values.len() % 2 != 0 {
+            return None;
+        }
+        let mut f = [0.0; 2 * MAX_FEATURES];
+        f[..values.len()].copy_from_slice(values);
+        Some(Image {
+            f,
+            len: values.len(),
+        })
+    }
+
+    pub fn as_slice(&self) -> &[f64] {
+        &self.f[..self.len]
+    }
+
+    pub fn as_mut_slice(&mut self) -> &mut [f64] {
+        &mut self.f[..self.len]
+    }
+
+    /// Number of feature points imaged.
+    pub fn points(&self) -> usize {
+        self.len / 2
+    }
+}
+
+/// What body i's camera delivers about one visible body j at one step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Frame {
+    /// Feature points in the image (the thesis' measurement `f_ij`).
+    Image(Image),
+    /// An ideal relative-pose sensor `g_sj` (the `oracle` reconstruction mode;
+    /// for analysis only).
+    RelativePose(Pose),
+    /// Target outside the field of view, or a dropped frame: the observer coasts.
+    Invalid,
+}
+
+impl Frame {
+    pub fn is_valid(&self) -> bool {
+        !matches!(self, Frame::Invalid)
+    }
+}
+
+/// The simulated light path: image of body j's feature points in body i's
+/// camera, from the true poses (SPEC §5 step 1). `Invalid` if any point is
+/// outside what the camera sees.
+pub fn render(camera: &Camera, g_wi: &Pose, g_wj: &Pose, points: &FeaturePoints) -> Frame {
+    let g_sj = relative_sensor_pose(camera, g_wi, g_wj);
+    let mut f = [0.0; 2 * MAX_FEATURES];
+    for (k, p) in points.as_slice().iter().enumerate() {
+        let q = g_sj.act(p);
+        if !camera.sees(&q) {
+            return Frame::Invalid;
+        }
+        let uv = camera.model.project(&q);
+        f[2 * k] = uv[0];
+        f[2 * k + 1] = uv[1];
+    }
+    Frame::Image(Image {
+        f,
+        len: 2 * points.len(),
+    })
+}
+
+/// `g_sj = g_is⁻¹ g_wi⁻¹ g_wj`: body j seen from i's sensor frame.
+pub fn relative_sensor_pose(camera: &Camera, g_wi: &Pose, g_wj: &Pose) -> Pose {
+    camera.sensor_pose().inv_compose(&g_wi.inv_compose(g_wj))
+}

@@ -1,0 +1,24 @@
+//! visync-core: the pure control core of visync.
+//!
+//! Passivity-based visual feedback pose synchronisation (Ibuki, 2013): SE(3)
+//! toolkit, camera models, error reconstruction, visual motion observers,
+//! synchronisation laws, and the sampled-data simulator whose single step
+//! function every front end (in-process, distributed agents, FMU) runs.
+//! No I/O, no async, no global state.
+
+pub mod camera;
+pub mod features;
+pub mod law;
+pub mod metrics;
+pub mod motion;
+pub mod noise;
+pub mod plant;
+pub mod reconstruction;
+pub mod scenario;
+pub mod se3;
+pub mod sim;
+pub mod summary;
+
+pub use scenario::{Model, ScenarioError};
+pub use sim::{SimError, Simulation};
+pub use summary::Summary;

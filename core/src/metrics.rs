@@ -1,0 +1,145 @@
+//! Metrics of SPEC §6: ‖x‖_L2, per-edge true errors, settle times.
+
+use crate::law::Controller;
+use crate::scenario::Model;
+use crate::se3::{rotation_angle, Pose, Vec3};
+
+/// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EdgeError {
+    pub rotation: f64,
+    pub position: f64,
+    /// Distance between the two bodies' origins.
+    pub distance: f64,
+}
+
+impl EdgeError {
+    pub fn of(g_wi: &Pose, g_wj: &Pose, bias: &Vec3) -> Self {
+        let g_ij = g_wi.inv_compose(g_wj);
+        EdgeError {
+            rotation: rotation_angle(&g_ij.r),
+            position: (g_ij.p - bias).norm(),
+            distance: g_ij.p.norm(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Default, PartialEq)]
+struct EdgeTrack {
+    last_rot_above: Option<u64>,
+    last_pos_above: Option<u64>,
+    last: Option<EdgeError>,
+    unmeasured: u64,
+}
+
+/// Accumulates the metrics along a run, step by step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Metrics {
+    h: f64,
+    steps: u64,
+    rot_thr: f64,
+    pos_thr: f64,
+    l2_sq: f64,
+    final_x: f64,
+    min_distance: f64,
+    edges: Vec<EdgeTrack>,
+}
+
+/// ‖x(k)‖²: `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`
+/// (both are `[e_c; e_e]` in the controller's signals).
+pub fn x_norm_squared(controllers: &[Controller]) -> f64 {
+    controllers
+        .iter()
+        .flat_map(|c| c.signals())
+        .map(|s| s.e_c.norm_squared() + s.e_e.norm_squared())
+        .sum()
+}
+
+impl Metrics {
+    pub fn new(model: &Model) -> Self {
+        Metrics {
+            h: model.h,
+            steps: model.steps,
+            rot_thr: model.metrics.rotation_threshold,
+            pos_thr: model.metrics.position_threshold,
+            l2_sq: 0.0,
+            final_x: 0.0,
+            min_distance: f64::INFINITY,
+            edges: vec![EdgeTrack::default(); model.edges.len()],
+        }
+    }
+
+    /// Record step k (0..=K); returns ‖x(k)‖. Step K (the final state)
+    /// enters the final values but not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
+    pub fn record<'a>(
+        &mut self,
+        k: u64,
+        controllers: &[Controller],
+        errors: &[EdgeError],
+        _poses: impl Iterator<Item = &'a Pose>,
+    ) -> f64 {
+        let x2 = x_norm_squared(controllers);
+        if k < self.steps {
+            self.l2_sq += x2 * self.h;
+        }
+        self.final_x = x2.sqrt();
+        let measured = controllers
+            .iter()
+            .flat_map(|c| c.signals())
+            .map(|s| s.measured);
+        for ((t, e), m) in self.edges.iter_mut().zip(errors).zip(measured) {
+            if !m && k < self.steps {
+                t.unmeasured += 1;
+            }
+            if !(e.rotation < self.rot_thr) {
+                t.last_rot_above = Some(k);
+            }
+            if !(e.position < self.pos_thr) {
+                t.last_pos_above = Some(k);
+            }
+            self.min_distance = self.min_distance.min(e.distance);
+            t.last = Some(*e);
+        }
+        self.final_x
+    }
+
+    pub fn l2_error_norm(&self) -> f64 {
+        self.l2_sq.sqrt()
+    }
+
+    pub fn final_error_norm(&self) -> f64 {
+        self.final_x
+    }
+
+    /// Smallest distance between an observer and its target seen so far.
+    pub fn min_edge_distance(&self) -> f64 {
+        self.min_distance
+    }
+
+    pub fn edge_count(&self) -> usize {
+        self.edges.len()
+    }
+
+    /// Latest true error of edge `e`.
+    pub fn edge_final(&self, e: usize) -> Option<EdgeError> {
+        self.edges[e].last
+    }
+
+    /// Last time (s) the rotation error of edge `e` was at or above its threshold; 0 if never.
+    pub fn rotation_settle(&self, e: usize) -> f64 {
+        self.edges[e]
+            .last_rot_above
+            .map_or(0.0, |k| k as f64 * self.h)
+    }
+
+    /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
+    pub fn unmeasured_steps(&self, e: usize) -> u64 {
+        self.edges[e].unmeasured
+    }
+
+    pub fn position_settle(&self, e: usize) -> f64 {
+        self.edges[e]
+            .last_pos_above
+            .map_or(0.0, |k| k as f64 * self.h)
+    }
+}

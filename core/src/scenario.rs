@@ -1,0 +1,870 @@
+//! Scenario files (TOML): the serde format, its JSON Schema, and validation
+//! into a [`Model`]. Every error names the file, the field and the value.
+
+use crate::camera::{Camera, CameraModel};
+use crate::features::{FeaturePoints, MAX_FEATURES};
+use crate::law::{Gains, LawKind};
+use crate::motion::{Harmonic, MotionProfile, Segment, Signal};
+use crate::se3::{Pose, Vec3, Vec6};
+use schemars::JsonSchema;
+use serde::{Deserialize, Serialize};
+use std::fmt;
+
+/// A validation or parse error: `file: field = value: reason`.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field} = {value}: {reason}")]
+pub struct ScenarioError {
+    pub file: String,
+    pub field: String,
+    pub value: String,
+    pub reason: String,
+}
+
+// ---------------------------------------------------------------- file format
+
+/// A visync scenario: bodies, visibility graph, law, leader motion.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ScenarioFile {
+    /// Scenario name (default output directory `out/<name>/`).
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Simulated time (s).
+    pub duration: f64,
+    /// Sampling period h (s).
+    #[serde(default = "default_h")]
+    pub h: f64,
+    pub law: LawSpec,
+    #[serde(default)]
+    pub simulation: SimulationSpec,
+    #[serde(default)]
+    pub noise: NoiseSpec,
+    #[serde(default)]
+    pub metrics: MetricsSpec,
+    /// Camera, features, gains shared by every body unless it overrides them.
+    #[serde(default)]
+    pub defaults: BodyDefaults,
+    pub bodies: Vec<BodySpec>,
+    /// Visibility edges: `observer` sees `target` ((target, observer) ∈ E).
+    #[serde(default)]
+    pub edges: Vec<EdgeSpec>,
+    /// Leader velocity segments; default: `[v; 0]` (attitude) or `V_d` (pose).
+    #[serde(default)]
+    pub leader: Vec<SegmentSpec>,
+}
+
+fn default_h() -> f64 {
+    1e-3
+}
+fn default_true() -> bool {
+    true
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum LawName {
+    Attitude,
+    Pose,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct LawSpec {
+    pub kind: LawName,
+    /// Common linear body velocity v (attitude law).
+    pub v: Option<[f64; 3]>,
+    /// Target body velocity V_d = [v; ω] (pose law).
+    pub v_d: Option<[f64; 6]>,
+    /// Add V_d to the observer input (pose law); false = the law as printed.
+    #[serde(default = "default_true")]
+    pub feedforward: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum Reconstruction {
+    /// `e_e = J† (f − f̄)` from the image (Appendix A).
+    #[default]
+    Image,
+    /// Exact `e_e` from the true relative pose (analysis only).
+    Oracle,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum ObserverStart {
+    /// The true relative pose.
+    #[default]
+    Truth,
+    /// The desired relative pose `g_is⁻¹ (I, d_ij)`.
+    Desired,
+    /// Gauss–Newton fit on the first image, from the desired pose.
+    PoseFit,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SimulationSpec {
+    #[serde(default)]
+    pub reconstruction: Reconstruction,
+    #[serde(default)]
+    pub observer_start: ObserverStart,
+    /// Project inputs on the plane: keep (v_x, v_y, ω_z).
+    #[serde(default)]
+    pub planar: bool,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct NoiseSpec {
+    /// Standard deviation of additive image noise (image units).
+    #[serde(default)]
+    pub pixel_std: f64,
+    #[serde(default)]
+    pub seed: u64,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MetricsSpec {
+    #[serde(default = "default_pos_thr")]
+    pub position_threshold: f64,
+    #[serde(default = "default_rot_thr")]
+    pub rotation_threshold_deg: f64,
+    /// A run whose ‖x‖ or any position exceeds this is declared diverged.
+    #[serde(default = "default_bound")]
+    pub divergence_bound: f64,
+}
+
+fn default_pos_thr() -> f64 {
+    0.05
+}
+fn default_rot_thr() -> f64 {
+    1.0
+}
+fn default_bound() -> f64 {
+    1e6
+}
+
+impl Default for MetricsSpec {
+    fn default() -> Self {
+        MetricsSpec {
+            position_threshold: default_pos_thr(),
+            rotation_threshold_deg: default_rot_thr(),
+            divergence_bound: default_bound(),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum CameraKind {
+    Pinhole,
+    Panoramic,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CameraSpec {
+    pub model: CameraKind,
+    /// Focal length λ (default 1 pinhole, 400 panoramic).
+    pub lambda: Option<f64>,
+    /// Mirror parameter a (panoramic, default 0.0281).
+    pub a: Option<f64>,
+    /// Mirror parameter b (panoramic, default 0.0234).
+    pub b: Option<f64>,
+    /// Full view angle (deg) around the sensor z axis; absent = unlimited.
+    pub fov_deg: Option<f64>,
+    /// Panoramic: points inside the mirror cone a²(x²+y²) ≤ b²z² are not
+    /// imaged (physical limit). Default false, as in the thesis' simulation.
+    #[serde(default)]
+    pub mirror_cone: bool,
+    /// Camera mounting pose in the body.
+    #[serde(default)]
+    pub mount: MountSpec,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct MountSpec {
+    #[serde(default)]
+    pub position: [f64; 3],
+    /// Rotation vector ξθ (rad).
+    #[serde(default)]
+    pub rotation: [f64; 3],
+}
+
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct GainsSpec {
+    pub k_c: f64,
+    pub k_e: f64,
+}
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BodyDefaults {
+    pub camera: Option<CameraSpec>,
+    pub features: Option<Vec<[f64; 3]>>,
+    pub gains: Option<GainsSpec>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct BodySpec {
+    /// Body id: bodies are numbered 1..n in file order; 1 is the leader.
+    pub id: u32,
+    /// Initial position in the world (m).
+    pub position: [f64; 3],
+    /// Initial attitude as a rotation vector ξθ (rad).
+    #[serde(default)]
+    pub rotation: [f64; 3],
+    pub camera: Option<CameraSpec>,
+    /// Feature points in the body frame (m), at least 4.
+    pub features: Option<Vec<[f64; 3]>>,
+    pub gains: Option<GainsSpec>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EdgeSpec {
+    /// Body i that sees.
+    pub observer: u32,
+    /// Body j that is seen.
+    pub target: u32,
+    /// Desired bias d_ij (position of j in i's frame at synchronisation).
+    #[serde(default)]
+    pub d: [f64; 3],
+}
+
+/// One velocity component: a number, or `{ c, sin = [[a, w]...], cos = [[b, w]...] }`.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(untagged)]
+pub enum ComponentSpec {
+    Constant(f64),
+    Expr(ExprSpec),
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct ExprSpec {
+    #[serde(default)]
+    pub c: f64,
+    /// Terms `a sin(w t)` as `[a, w]`.
+    #[serde(default)]
+    pub sin: Vec<[f64; 2]>,
+    /// Terms `b cos(w t)` as `[b, w]`.
+    #[serde(default)]
+    pub cos: Vec<[f64; 2]>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SegmentSpec {
+    /// Start time (s); the segment lasts until the next one starts.
+    pub start: f64,
+    /// Body velocity [v_x, v_y, v_z, ω_x, ω_y, ω_z].
+    pub velocity: [ComponentSpec; 6],
+}
+
+/// The JSON Schema of the scenario format (`visync schema`).
+pub fn json_schema() -> schemars::schema::RootSchema {
+    schemars::schema_for!(ScenarioFile)
+}
+
+// ------------------------------------------------------------ validated model
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct BodyModel {
+    pub id: u32,
+    pub initial: Pose,
+    pub camera: Camera,
+    pub points: FeaturePoints,
+    /// `None` for the leader.
+    pub gains: Option<Gains>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct EdgeModel {
+    /// 0-based index of the body that sees.
+    pub observer: usize,
+    /// 0-based index of the body seen.
+    pub target: usize,
+    pub bias: Vec3,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Noise {
+    pub pixel_std: f64,
+    pub seed: u64,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MetricsConfig {
+    pub position_threshold: f64,
+    pub rotation_threshold: f64,
+    pub divergence_bound: f64,
+}
+
+/// A validated scenario: everything the fronts need, nothing unchecked.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Model {
+    pub name: String,
+    pub description: String,
+    pub h: f64,
+    pub steps: u64,
+    pub law: LawKind,
+    pub bodies: Vec<BodyModel>,
+    /// Edges sorted by observer, then file order.
+    pub edges: Vec<EdgeModel>,
+    pub leader: MotionProfile,
+    pub reconstruction: Reconstruction,
+    pub observer_start: ObserverStart,
+    pub noise: Noise,
+    pub planar: bool,
+    pub metrics: MetricsConfig,
+}
+
+impl Model {
+    /// Parse and validate TOML text; `file` is used in error messages.
+    pub fn from_toml(text: &str, file: &str) -> Result<Model, ScenarioError> {
+        let spec = parse_toml(text, file)?;
+        spec.validate(file)
+    }
+
+    /// Edges whose observer is body `i` (0-based), in order.
+    pub fn edges_of(&self, i: usize) -> impl Iterator<Item = (usize, &EdgeModel)> {
+        self.edges
+            .iter()
+            .enumerate()
+            .filter(move |(_, e)| e.observer == i)
+    }
+
+    /// Edges whose target is body `j`: the cameras body j is rendered into.
+    pub fn observers_of(&self, j: usize) -> impl Iterator<Item = (usize, &EdgeModel)> {
+        self.edges
+            .iter()
+            .enumerate()
+            .filter(move |(_, e)| e.target == j)
+    }
+
+    /// Time of step k: `k h`, computed the same way everywhere.
+    pub fn time(&self, k: u64) -> f64 {
+        k as f64 * self.h
+    }
+}
+
+/// Parse TOML into the file format; errors carry the key path.
+pub fn parse_toml(text: &str, file: &str) -> Result<ScenarioFile, ScenarioError> {
+    let de = toml::Deserializer::new(text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let msg = inner.message().to_string();
+        let value = msg
+            .split('`')
+            .nth(1)
+            .map(|s| s.to_string())
+            .unwrap_or_else(|| "?".into());
+        let line = inner
+            .span()
+            .map(|s| {
+                format!(
+                    " (line {})",
+                    text[..s.start.min(text.len())].lines().count().max(1)
+                )
+            })
+            .unwrap_or_default();
+        ScenarioError {
+            file: file.into(),
+            field: if path == "." { "(root)".into() } else { path },
+            value,
+            reason: format!("{}{line}", msg.trim()),
+        }
+    })
+}
+
+struct Ctx<'a> {
+    file: &'a str,
+}
+
+impl Ctx<'_> {
+    fn err(
+        &self,
+        field: impl Into<String>,
+        value: impl fmt::Display,
+        reason: impl Into<String>,
+    ) -> ScenarioError {
+        ScenarioError {
+            file: self.file.into(),
+            field: field.into(),
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+
+    fn finite(&self, field: &str, x: f64) -> Result<f64, ScenarioError> {
+        if x.is_finite() {
+            Ok(x)
+        } else {
+            Err(self.err(field, x, "must be a finite number"))
+        }
+    }
+
+    fn positive(&self, field: &str, x: f64) -> Result<f64, ScenarioError> {
+        self.finite(field, x)?;
+        if x > 0.0 {
+            Ok(x)
+        } else {
+            Err(self.err(field, x, "must be positive"))
+        }
+    }
+
+    fn vec3(&self, field: &str, a: &[f64; 3]) -> Result<Vec3, ScenarioError> {
+        for (k, x) in a.iter().enumerate() {
+            self.finite(&format!("{field}[{k}]"), *x)?;
+        }
+        Ok(Vec3::new(a[0], a[1], a[2]))
+    }
+}
+
+fn fmt_vec(a: &[f64]) -> String {
+    let parts: Vec<String> = a.iter().map(|x| format!("{x}")).collect();
+    format!("[{}]", parts.join(", "))
+}
+
+impl ScenarioFile {
+    pub fn validate(&self, file: &str) -> Result<Model, ScenarioError> {
+        let cx = Ctx { file };
+        if self.name.trim().is_empty() {
+            return Err(cx.err("name", "\"\"", "must not be empty"));
+        }
+        let h = cx.positive("h", self.h)?;
+        let duration = cx.positive("duration", self.duration)?;
+        let steps_f = (duration / h).round();
+        if steps_f < 1.0 || steps_f > 1e10 {
+            return Err(cx.err(
+                "duration",
+                duration,
+                format!("gives {steps_f} steps of h = {h}; need 1..1e10"),
+            ));
+        }
+        let law = self.law_kind(&cx)?;
+        let metrics = MetricsConfig {
+            position_threshold: cx.positive(
+                "metrics.position_threshold",
+                self.metrics.position_threshold,
+            )?,
+            rotation_threshold: cx
+                .positive(
+                    "metrics.rotation_threshold_deg",
+                    self.metrics.rotation_threshold_deg,
+                )?
+                .to_radians(),
+            divergence_bound: cx
+                .positive("metrics.divergence_bound", self.metrics.divergence_bound)?,
+        };
+        let pixel_std = cx.finite("noise.pixel_std", self.noise.pixel_std)?;
+        if pixel_std < 0.0 {
+            return Err(cx.err("noise.pixel_std", pixel_std, "must not be negative"));
+        }
+
+        if self.bodies.is_empty() {
+            return Err(cx.err("bodies", "[]", "at least one body is required"));
+        }
+        let mut bodies = Vec::with_capacity(self.bodies.len());
+        for (idx, b) in self.bodies.iter().enumerate() {
+            bodies.push(self.body(&cx, idx, b)?);
+        }
+        let edges = self.edges_checked(&cx)?;
+        check_assumption_1(&cx, &bodies, &edges)?;
+        for (idx, b) in bodies.iter().enumerate() {
+            if idx > 0 && b.gains.is_none() {
+                return Err(cx.err(
+                    format!("bodies[{idx}].gains"),
+                    "(missing)",
+                    format!(
+                        "follower {} needs gains {{ k_c, k_e }} (or defaults.gains)",
+                        b.id
+                    ),
+                ));
+            }
+        }
+        let leader = self.leader_profile(&cx, &law)?;
+        Ok(Model {
+            name: self.name.clone(),
+            description: self.description.clone(),
+            h,
+            steps: steps_f as u64,
+            law,
+            bodies,
+            edges,
+            leader,
+            reconstruction: self.simulation.reconstruction,
+            observer_start: self.simulation.observer_start,
+            noise: Noise {
+                pixel_std,
+                seed: self.noise.seed,
+            },
+            planar: self.simulation.planar,
+            metrics,
+        })
+    }
+
+    fn law_kind(&self, cx: &Ctx) -> Result<LawKind, ScenarioError> {
+        match self.law.kind {
+            LawName::Attitude => {
+                if self.law.v_d.is_some() {
+                    return Err(cx.err(
+                        "law.v_d",
+                        fmt_vec(&self.law.v_d.unwrap()),
+                        "the attitude law takes `v`, not `v_d`",
+                    ));
+                }
+                let v = self.law.v.ok_or_else(|| {
+                    cx.err(
+                        "law.v",
+                        "(missing)",
+                        "the attitude law needs the common linear velocity v",
+                    )
+                })?;
+                Ok(LawKind::Attitude {
+                    v: cx.vec3("law.v", &v)?,
+                })
+            }
+            LawName::Pose => {
+                if self.law.v.is_some() {
+                    return Err(cx.err(
+                        "law.v",
+                        fmt_vec(&self.law.v.unwrap()),
+                        "the pose law takes `v_d`, not `v`",
+                    ));
+                }
+                let v = self.law.v_d.unwrap_or([0.0; 6]);
+                for (k, x) in v.iter().enumerate() {
+                    cx.finite(&format!("law.v_d[{k}]"), *x)?;
+                }
+                Ok(LawKind::Pose {
+                    v_d: Vec6::from_column_slice(&v),
+                    feedforward: self.law.feedforward,
+                })
+            }
+        }
+    }
+
+    fn body(&self, cx: &Ctx, idx: usize, b: &BodySpec) -> Result<BodyModel, ScenarioError> {
+        let f = format!("bodies[{idx}]");
+        if b.id as usize != idx + 1 {
+            return Err(cx.err(
+                format!("{f}.id"),
+                b.id,
+                format!(
+                    "bodies are numbered 1..n in file order; expected {}",
+                    idx + 1
+                ),
+            ));
+        }
+        let p = cx.vec3(&format!("{f}.position"), &b.position)?;
+        let r = cx.vec3(&format!("{f}.rotation"), &b.rotation)?;
+        let (cam_spec, cam_field) = match (&b.camera, &self.defaults.camera) {
+            (Some(c), _) => (c, format!("{f}.camera")),
+            (None, Some(c)) => (c, "defaults.camera".to_string()),
+            (None, None) => {
+                return Err(cx.err(
+                    format!("{f}.camera"),
+                    "(missing)",
+                    "no camera and no defaults.camera",
+                ))
+            }
+        };
+        let camera = camera(cx, &cam_field, cam_spec)?;
+        let (pts, pts_field) = match (&b.features, &self.defaults.features) {
+            (Some(p), _) => (p, format!("{f}.features")),
+            (None, Some(p)) => (p, "defaults.features".to_string()),
+            (None, None) => {
+                return Err(cx.err(
+                    format!("{f}.features"),
+                    "(missing)",
+                    "no feature points and no defaults.features",
+                ))
+            }
+        };
+        let points = feature_points(cx, &pts_field, pts)?;
+        let gains = match (&b.gains, &self.defaults.gains) {
+            (Some(g), _) => Some(gains(cx, &format!("{f}.gains"), g)?),
+            (None, Some(g)) if idx > 0 => Some(gains(cx, "defaults.gains", g)?),
+            _ => None,
+        };
+        Ok(BodyModel {
+            id: b.id,
+            initial: Pose::from_position_rotvec(p, r),
+            camera,
+            points,
+            gains,
+        })
+    }
+
+    fn edges_checked(&self, cx: &Ctx) -> Result<Vec<EdgeModel>, ScenarioError> {
+        let n = self.bodies.len() as u32;
+        let mut out: Vec<(usize, EdgeModel)> = vec![];
+        for (k, e) in self.edges.iter().enumerate() {
+            let f = format!("edges[{k}]");
+            for (name, id) in [("observer", e.observer), ("target", e.target)] {
+                if id == 0 || id > n {
+                    return Err(cx.err(
+                        format!("{f}.{name}"),
+                        id,
+                        format!("unknown body id (bodies are 1..{n})"),
+                    ));
+                }
+            }
+            if e.observer == e.target {
+                return Err(cx.err(
+                    format!("{f}.target"),
+                    e.target,
+                    "self-loop: a body cannot observe itself",
+                ));
+            }
+            if let Some((j, _)) = out.iter().find(|(_, m)| {
+                m.observer + 1 == e.observer as usize && m.target + 1 == e.target as usize
+            }) {
+                return Err(cx.err(
+                    format!("{f}"),
+                    format!("{} sees {}", e.observer, e.target),
+                    format!("duplicate of edges[{j}]"),
+                ));
+            }
+            let bias = cx.vec3(&format!("{f}.d"), &e.d)?;
+            out.push((
+                k,
+                EdgeModel {
+                    observer: e.observer as usize - 1,
+                    target: e.target as usize - 1,
+                    bias,
+                },
+            ));
+        }
+        out.sort_by_key(|(k, e)| (e.observer, *k));
+        Ok(out.into_iter().map(|(_, e)| e).collect())
+    }
+
+    fn leader_profile(&self, cx: &Ctx, law: &LawKind) -> Result<MotionProfile, ScenarioError> {
+        if self.leader.is_empty() {
+            return Ok(match law {
+                LawKind::Attitude { v } => {
+                    MotionProfile::constant(Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0))
+                }
+                LawKind::Pose { v_d, .. } => MotionProfile::constant(*v_d),
+            });
+        }
+        let mut segments = vec![];
+        let mut last = f64::NEG_INFINITY;
+        for (s, seg) in self.leader.iter().enumerate() {
+            let f = format!("leader[{s}]");
+            let start = cx.finite(&format!("{f}.start"), seg.start)?;
+            if start <= last {
+                return Err(cx.err(format!("{f}.start"), start, "segment starts must increase"));
+            }
+            last = start;
+            let mut comps: Vec<Signal> = vec![];
+            for (k, c) in seg.velocity.iter().enumerate() {
+                let cf = format!("{f}.velocity[{k}]");
+                comps.push(match c {
+                    ComponentSpec::Constant(x) => Signal::constant(cx.finite(&cf, *x)?),
+                    ComponentSpec::Expr(e) => {
+                        let mut terms = vec![];
+                        for (t, [a, w]) in e.sin.iter().enumerate() {
+                            cx.finite(&format!("{cf}.sin[{t}][0]"), *a)?;
+                            cx.finite(&format!("{cf}.sin[{t}][1]"), *w)?;
+                            terms.push(Harmonic {
+                                a: *a,
+                                b: 0.0,
+                                w: *w,
+                            });
+                        }
+                        for (t, [b, w]) in e.cos.iter().enumerate() {
+                            cx.finite(&format!("{cf}.cos[{t}][0]"), *b)?;
+                            cx.finite(&format!("{cf}.cos[{t}][1]"), *w)?;
+                            terms.push(Harmonic {
+                                a: 0.0,
+                                b: *b,
+                                w: *w,
+                            });
+                        }
+                        Signal {
+                            c: cx.finite(&format!("{cf}.c"), e.c)?,
+                            terms,
+                        }
+                    }
+                });
+            }
+            let velocity: [Signal; 6] = comps.try_into().expect("six components by type");
+            segments.push(Segment { start, velocity });
+        }
+        Ok(MotionProfile { segments })
+    }
+}
+
+fn camera(cx: &Ctx, f: &str, c: &CameraSpec) -> Result<Camera, ScenarioError> {
+    let model = match c.model {
+        CameraKind::Pinhole => {
+            for (name, v) in [("a", c.a), ("b", c.b)] {
+                if let Some(v) = v {
+                    return Err(cx.err(
+                        format!("{f}.{name}"),
+                        v,
+                        "only the panoramic model has mirror parameters",
+                    ));
+                }
+            }
+            CameraModel::Pinhole {
+                lambda: cx.positive(&format!("{f}.lambda"), c.lambda.unwrap_or(1.0))?,
+            }
+        }
+        CameraKind::Panoramic => CameraModel::Panoramic {
+            lambda: cx.positive(&format!("{f}.lambda"), c.lambda.unwrap_or(400.0))?,
+            a: cx.positive(&format!("{f}.a"), c.a.unwrap_or(0.0281))?,
+            b: cx.positive(&format!("{f}.b"), c.b.unwrap_or(0.0234))?,
+        },
+    };
+    let mount = Pose::from_position_rotvec(
+        cx.vec3(&format!("{f}.mount.position"), &c.mount.position)?,
+        cx.vec3(&format!("{f}.mount.rotation"), &c.mount.rotation)?,
+    );
+    let fov_half_angle = match c.fov_deg {
+        None => None,
+        Some(v) => {
+            let v = cx.positive(&format!("{f}.fov_deg"), v)?;
+            if v > 360.0 {
+                return Err(cx.err(format!("{f}.fov_deg"), v, "a view angle is at most 360°"));
+            }
+            Some(v.to_radians() / 2.0)
+        }
+    };
+    if c.mirror_cone && c.model == CameraKind::Pinhole {
+        return Err(cx.err(
+            format!("{f}.mirror_cone"),
+            true,
+            "only the panoramic model has a mirror cone",
+        ));
+    }
+    Ok(Camera {
+        model,
+        mount,
+        fov_half_angle,
+        mirror_cone: c.mirror_cone,
+    })
+}
+
+fn feature_points(cx: &Ctx, f: &str, pts: &[[f64; 3]]) -> Result<FeaturePoints, ScenarioError> {
+    if pts.len() < 4 {
+        return Err(cx.err(
+            f,
+            format!("{} points", pts.len()),
+            "at least 4 feature points are needed (s ≥ 4)",
+        ));
+    }
+    if pts.len() > MAX_FEATURES {
+        return Err(cx.err(
+            f,
+            format!("{} points", pts.len()),
+            format!("at most {MAX_FEATURES} feature points"),
+        ));
+    }
+    let mut v = vec![];
+    for (k, p) in pts.iter().enumerate() {
+        v.push(cx.vec3(&format!("{f}[{k}]"), p)?);
+    }
+    for a in 0..v.len() {
+        for b in 0..a {
+            if (v[a] - v[b]).norm() < 1e-9 {
+                return Err(cx.err(
+                    format!("{f}[{a}]"),
+                    fmt_vec(&pts[a]),
+                    format!("duplicates {f}[{b}]"),
+                ));
+            }
+        }
+    }
+    // Collinear points leave the rotation about their line unobservable.
+    let c = v.iter().fold(Vec3::zeros(), |s, p| s + p) / v.len() as f64;
+    let m = v.iter().fold(nalgebra::Matrix3::zeros(), |s, p| {
+        s + (p - c) * (p - c).transpose()
+    });
+    let sv = m.symmetric_eigenvalues();
+    let mut ev: Vec<f64> = sv.iter().copied().collect();
+    ev.sort_by(|a, b| b.partial_cmp(a).unwrap_or(std::cmp::Ordering::Equal));
+    if ev[1] <= 1e-12 * ev[0].max(1e-300) {
+        return Err(cx.err(
+            f,
+            format!("{} points", pts.len()),
+            "degenerate: the feature points are collinear",
+        ));
+    }
+    Ok(FeaturePoints::new(&v).expect("count checked"))
+}
+
+fn gains(cx: &Ctx, f: &str, g: &GainsSpec) -> Result<Gains, ScenarioError> {
+    Ok(Gains {
+        k_c: cx.positive(&format!("{f}.k_c"), g.k_c)?,
+        k_e: cx.positive(&format!("{f}.k_e"), g.k_e)?,
+    })
+}
+
+/// Assumption 1 (leader-following): `N_1 = ∅`, `|N_i| = 1`, every body has a
+/// path to body 1.
+fn check_assumption_1(
+    cx: &Ctx,
+    bodies: &[BodyModel],
+    edges: &[EdgeModel],
+) -> Result<(), ScenarioError> {
+    let n = bodies.len();
+    let mut target = vec![None; n];
+    for (k, e) in edges.iter().enumerate() {
+        if e.observer == 0 {
+            return Err(cx.err(
+                "edges",
+                format!("1 sees {}", e.target + 1),
+                "Assumption 1: the leader (body 1) must not observe any body",
+            ));
+        }
+        if target[e.observer].is_some() {
+            return Err(cx.err(
+                "edges",
+                format!("{} sees {}", e.observer + 1, e.target + 1),
+                format!("Assumption 1: body {} must see exactly one body (|N_i| = 1); edge {k} is its second", e.observer + 1),
+            ));
+        }
+        target[e.observer] = Some(e.target);
+    }
+    for i in 1..n {
+        let mut cur = i;
+        for _ in 0..n {
+            match target[cur] {
+                Some(0) => break,
+                Some(t) => cur = t,
+                None => return Err(cx.err(
+                    "edges",
+                    format!("body {}", cur + 1),
+                    format!(
+                        "Assumption 1: body {} sees no body, so body {} has no path to the leader",
+                        cur + 1,
+                        i + 1
+                    ),
+                )),
+            }
+        }
+        if target[cur] != Some(0) {
+            return Err(cx.err(
+                "edges",
+                format!("body {}", i + 1),
+                format!(
+                    "Assumption 1: body {} is on a visibility cycle without the leader",
+                    i + 1
+                ),
+            ));
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,374 @@
+//! The sampled-data closed loop (SPEC §5) and the pieces every front end
+//! shares: building controllers, capturing frames, one step, the fingerprint.
+
+use crate::features::{relative_sensor_pose, render, Frame};
+use crate::law::{Controller, ObserverEdge, Role};
+use crate::metrics::{EdgeError, Metrics};
+use crate::noise::gaussian;
+use crate::plant::Plant;
+use crate::reconstruction::pose_fit;
+use crate::scenario::{Model, ObserverStart, Reconstruction};
+use crate::se3::Pose;
+use sha2::{Digest, Sha256};
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SimError {
+    #[error("observer start: body {observer} cannot fit the pose of body {target} from its first image ({reason})")]
+    PoseFit {
+        observer: u32,
+        target: u32,
+        reason: String,
+    },
+    #[error("diverged at step {step} (t = {time:.4} s): {reason}")]
+    Diverged {
+        step: u64,
+        time: f64,
+        reason: String,
+    },
+}
+
+/// SPEC §5 step 1 for one edge: body `target` rendered into body
+/// `observer`'s camera from the true poses at step k, with the configured
+/// pixel noise (keyed by seed, step and edge so every front adds the same).
+pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> Frame {
+    let e = &model.edges[edge];
+    let cam = &model.bodies[e.observer].camera;
+    let pts = &model.bodies[e.target].points;
+    match model.reconstruction {
+        Reconstruction::Oracle => {
+            // The ideal sensor still needs the target in view.
+            match render(cam, g_wi, g_wj, pts) {
+                Frame::Invalid => Frame::Invalid,
+                _ => Frame::RelativePose(relative_sensor_pose(cam, g_wi, g_wj)),
+            }
+        }
+        Reconstruction::Image => {
+            let mut frame = render(cam, g_wi, g_wj, pts);
+            if let Frame::Image(img) = &mut frame {
+                let std = model.noise.pixel_std;
+                if std > 0.0 {
+                    for (c, f) in img.as_mut_slice().iter_mut().enumerate() {
+                        *f += std
+                            * gaussian(
+                                model.noise.seed,
+                                k,
+                                e.observer as u32,
+                                e.target as u32,
+                                c as u32,
+                            );
+                    }
+                }
+            }
+            frame
+        }
+    }
+}
+
+/// The observer edges of body `i` as its controller knows them.
+pub fn observer_edges(model: &Model, i: usize) -> Vec<ObserverEdge> {
+    model
+        .edges_of(i)
+        .map(|(_, e)| ObserverEdge {
+            target: e.target,
+            points: model.bodies[e.target].points,
+            bias: e.bias,
+        })
+        .collect()
+}
+
+/// Initial estimates `ḡ_sj(0)` of body `i`'s observers. `first_frames` are
+/// the step-0 frames of its edges (used by the pose fit); `initial_poses`
+/// are the scenario's initial true poses (used by the `truth` start only).
+pub fn initial_estimates(
+    model: &Model,
+    i: usize,
+    initial_poses: &[Pose],
+    first_frames: &[Frame],
+) -> Result<Vec<Pose>, SimError> {
+    let body = &model.bodies[i];
+    let g_is = body.camera.sensor_pose();
+    let mut out = vec![];
+    for (n, (_, e)) in model.edges_of(i).enumerate() {
+        let desired = g_is.inv_compose(&Pose::translation(e.bias));
+        let est = match model.observer_start {
+            ObserverStart::Truth => {
+                relative_sensor_pose(&body.camera, &initial_poses[i], &initial_poses[e.target])
+            }
+            ObserverStart::Desired => desired,
+            ObserverStart::PoseFit => {
+                let fail = |reason: &str| SimError::PoseFit {
+                    observer: body.id,
+                    target: model.bodies[e.target].id,
+                    reason: reason.into(),
+                };
+                match first_frames.get(n) {
+                    Some(Frame::Image(img)) => pose_fit(
+                        &body.camera.model,
+                        &model.bodies[e.target].points,
+                        img,
+                        &desired,
+                    )
+                    .ok_or_else(|| fail("Gauss-Newton did not converge"))?,
+                    Some(Frame::RelativePose(g)) => *g,
+                    _ => return Err(fail("the target is not in view at t = 0")),
+                }
+            }
+        };
+        out.push(est);
+    }
+    Ok(out)
+}
+
+/// Build body `i`'s controller from the model (measurements only from here on).
+pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Controller {
+    let body = &model.bodies[i];
+    let role = match body.gains {
+        Some(gains) if i > 0 => Role::Follower {
+            law: model.law,
+            gains,
+        },
+        _ => Role::Leader(model.leader.clone()),
+    };
+    Controller::new(
+        role,
+        body.camera.model,
+        body.camera.sensor_pose(),
+        model.planar,
+        observer_edges(model, i),
+        estimates,
+    )
+}
+
+/// SHA-256 of the final true poses then the final estimates (body index
+/// order, edge order within a body), each pose as `p` then `R` row-major,
+/// little-endian f64: the fingerprint all fronts share.
+pub fn state_fingerprint<'a>(
+    poses: impl IntoIterator<Item = &'a Pose>,
+    estimates: impl IntoIterator<Item = &'a Pose>,
+) -> String {
+    let mut h = Sha256::new();
+    for g in poses.into_iter().chain(estimates) {
+        for x in g.to_array() {
+            h.update(x.to_le_bytes());
+        }
+    }
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// What one step produced, for recorders.
+#[derive(Debug, Clone)]
+pub struct StepReport {
+    pub step: u64,
+    pub time: f64,
+    /// ‖x(k)‖.
+    pub x_norm: f64,
+}
+
+/// The monolithic in-process simulator (`visync run`).
+#[derive(Debug, Clone)]
+pub struct Simulation {
+    model: Model,
+    plants: Vec<Plant>,
+    controllers: Vec<Controller>,
+    frames: Vec<Frame>,
+    k: u64,
+    metrics: Metrics,
+    diverged: Option<SimError>,
+}
+
+impl Simulation {
+    pub fn new(model: Model) -> Result<Self, SimError> {
+        let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
+        let plants = initial.iter().map(|g| Plant::new(*g)).collect();
+        let frames: Vec<Frame> = (0..model.edges.len())
+            .map(|e| {
+                let ed = &model.edges[e];
+                capture(&model, e, &initial[ed.observer], &initial[ed.target], 0)
+            })
+            .collect();
+        let mut controllers = vec![];
+        for i in 0..model.bodies.len() {
+            let first: Vec<Frame> = model.edges_of(i).map(|(e, _)| frames[e]).collect();
+            let est = initial_estimates(&model, i, &initial, &first)?;
+            controllers.push(build_controller(&model, i, est));
+        }
+        let metrics = Metrics::new(&model);
+        Ok(Simulation {
+            model,
+            plants,
+            controllers,
+            frames,
+            k: 0,
+            metrics,
+            diverged: None,
+        })
+    }
+
+    pub fn model(&self) -> &Model {
+        &self.model
+    }
+
+    /// Current step index k (the state is at time k h).
+    pub fn step_index(&self) -> u64 {
+        self.k
+    }
+
+    pub fn time(&self) -> f64 {
+        self.model.time(self.k)
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.k >= self.model.steps || self.diverged.is_some()
+    }
+
+    pub fn poses(&self) -> impl Iterator<Item = &Pose> {
+        self.plants.iter().map(|p| p.pose())
+    }
+
+    pub fn controllers(&self) -> &[Controller] {
+        &self.controllers
+    }
+
+    pub fn metrics(&self) -> &Metrics {
+        &self.metrics
+    }
+
+    pub fn divergence(&self) -> Option<&SimError> {
+        self.diverged.as_ref()
+    }
+
+    /// True per-edge errors at the current state.
+    pub fn edge_errors(&self) -> Vec<EdgeError> {
+        self.model
+            .edges
+            .iter()
+            .map(|e| {
+                EdgeError::of(
+                    self.plants[e.observer].pose(),
+                    self.plants[e.target].pose(),
+                    &e.bias,
+                )
+            })
+            .collect()
+    }
+
+    fn capture_all(&mut self) {
+        let k = self.k;
+        for e in 0..self.model.edges.len() {
+            let ed = self.model.edges[e];
+            self.frames[e] = capture(
+                &self.model,
+                e,
+                self.plants[ed.observer].pose(),
+                self.plants[ed.target].pose(),
+                k,
+            );
+        }
+    }
+
+    fn update_all(&mut self) {
+        let t = self.model.time(self.k);
+        let mut first = 0;
+        for (i, c) in self.controllers.iter_mut().enumerate() {
+            let n = c.edges().len();
+            c.update(t, &self.frames[first..first + n]);
+            debug_assert!(self.model.edges[first..first + n]
+                .iter()
+                .all(|e| e.observer == i));
+            first += n;
+        }
+    }
+
+    /// One sampled-data step k → k+1 (SPEC §5): capture every frame from
+    /// the true poses at k, compute every input from the estimates at k,
+    /// then advance observers and plants with the inputs held.
+    pub fn step(&mut self) -> Result<StepReport, SimError> {
+        if let Some(d) = &self.diverged {
+            return Err(d.clone());
+        }
+        self.capture_all();
+        self.update_all();
+        let x_norm = self.observe()?;
+        let report = StepReport {
+            step: self.k,
+            time: self.model.time(self.k),
+            x_norm,
+        };
+        let h = self.model.h;
+        for (c, p) in self.controllers.iter_mut().zip(self.plants.iter_mut()) {
+            c.advance_observers(h);
+            p.advance(&c.command(), h);
+        }
+        self.k += 1;
+        if self.k == self.model.steps {
+            // x(K): the final state's signals, without advancing.
+            self.capture_all();
+            self.update_all();
+            self.observe()?;
+        }
+        Ok(report)
+    }
+
+    /// Metrics of the current step; divergence check.
+    fn observe(&mut self) -> Result<f64, SimError> {
+        let errs = self.edge_errors();
+        let x = self.metrics.record(
+            self.k,
+            &self.controllers,
+            &errs,
+            self.plants.iter().map(|p| p.pose()),
+        );
+        let bound = self.model.metrics.divergence_bound;
+        let reason = if !x.is_finite()
+            || self
+                .controllers
+                .iter()
+                .any(|c| c.estimates().iter().any(|g| !g.is_finite()))
+        {
+            Some("a state or error became non-finite".to_string())
+        } else if x > bound {
+            Some(format!(
+                "‖x‖ = {x:.3e} exceeds the divergence bound {bound:.1e}"
+            ))
+        } else {
+            self.plants
+                .iter()
+                .enumerate()
+                .find(|(_, p)| !(p.pose().p.norm() <= bound) || !p.pose().is_finite())
+                .map(|(i, p)| {
+                    format!(
+                        "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",
+                        i + 1,
+                        p.pose().p.norm()
+                    )
+                })
+        };
+        match reason {
+            Some(reason) => {
+                let err = SimError::Diverged {
+                    step: self.k,
+                    time: self.model.time(self.k),
+                    reason,
+                };
+                self.diverged = Some(err.clone());
+                Err(err)
+            }
+            None => Ok(x),
+        }
+    }
+
+    /// Run every remaining step; stops at the first divergence.
+    pub fn run(&mut self) -> Result<(), SimError> {
+        while !self.is_done() {
+            self.step()?;
+        }
+        Ok(())
+    }
+
+    pub fn fingerprint(&self) -> String {
+        state_fingerprint(
+            self.poses(),
+            self.controllers.iter().flat_map(|c| c.estimates().iter()),
+        )
+    }
+}
