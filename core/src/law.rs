@@ -93,6 +93,9 @@ pub struct Controller {
     signals: Vec<EdgeSignals>,
     /// Last commanded body velocity `V_wi` (held over the step).
     command: Vec6,
+    /// Leader only: a velocity that replaces the profile (FMU input,
+    /// campaign event "set the leader's velocity").
+    velocity_override: Option<Vec6>,
 }
 
 /// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
@@ -119,6 +122,7 @@ impl Controller {
             estimates: initial_estimates,
             signals: vec![EdgeSignals::default(); n],
             command: Vec6::zeros(),
+            velocity_override: None,
         }
     }
 
@@ -146,6 +150,16 @@ impl Controller {
         self.command
     }
 
+    /// Replace the leader's profile by a fixed body velocity (`None` = back
+    /// to the profile). No effect on followers.
+    pub fn set_velocity_override(&mut self, v: Option<Vec6>) {
+        self.velocity_override = v;
+    }
+
+    pub fn velocity_override(&self) -> Option<Vec6> {
+        self.velocity_override
+    }
+
     pub fn sensor_pose(&self) -> &Pose {
         &self.sensor
     }
@@ -155,7 +169,7 @@ impl Controller {
     /// estimates at k. Returns the commanded body velocity.
     pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
         let v = match &self.role {
-            Role::Leader(profile) => profile.at(t),
+            Role::Leader(profile) => self.velocity_override.unwrap_or_else(|| profile.at(t)),
             Role::Follower { law, gains } => {
                 let (law, gains) = (*law, *gains);
                 self.follower_update(&law, &gains, frames)

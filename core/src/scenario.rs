@@ -844,15 +844,17 @@ fn check_assumption_1(
             match target[cur] {
                 Some(0) => break,
                 Some(t) => cur = t,
-                None => return Err(cx.err(
-                    "edges",
-                    format!("body {}", cur + 1),
-                    format!(
+                None => {
+                    return Err(cx.err(
+                        "edges",
+                        format!("body {}", cur + 1),
+                        format!(
                         "Assumption 1: body {} sees no body, so body {} has no path to the leader",
                         cur + 1,
                         i + 1
                     ),
-                )),
+                    ))
+                }
             }
         }
         if target[cur] != Some(0) {

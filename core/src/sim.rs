@@ -174,6 +174,8 @@ pub struct Simulation {
     k: u64,
     metrics: Metrics,
     diverged: Option<SimError>,
+    /// Edges whose frames are dropped (delivered invalid): fault injection.
+    dropped: Vec<bool>,
 }
 
 impl Simulation {
@@ -193,7 +195,9 @@ impl Simulation {
             controllers.push(build_controller(&model, i, est));
         }
         let metrics = Metrics::new(&model);
+        let dropped = vec![false; model.edges.len()];
         Ok(Simulation {
+            dropped,
             model,
             plants,
             controllers,
@@ -237,6 +241,25 @@ impl Simulation {
         self.diverged.as_ref()
     }
 
+    /// Events (campaigns, FMU inputs). They act from the next step on.
+    ///
+    /// Replace the leader's velocity profile (`None` restores it).
+    pub fn set_leader_velocity(&mut self, v: Option<crate::se3::Vec6>) {
+        self.controllers[0].set_velocity_override(v);
+    }
+
+    /// Drop (`true`) or restore the frames of edge `e` (index into `model.edges`).
+    pub fn set_edge_dropped(&mut self, e: usize, dropped: bool) {
+        if let Some(d) = self.dropped.get_mut(e) {
+            *d = dropped;
+        }
+    }
+
+    /// Change the pixel noise standard deviation.
+    pub fn set_pixel_std(&mut self, std: f64) {
+        self.model.noise.pixel_std = std.max(0.0);
+    }
+
     /// True per-edge errors at the current state.
     pub fn edge_errors(&self) -> Vec<EdgeError> {
         self.model
@@ -256,13 +279,17 @@ impl Simulation {
         let k = self.k;
         for e in 0..self.model.edges.len() {
             let ed = self.model.edges[e];
-            self.frames[e] = capture(
-                &self.model,
-                e,
-                self.plants[ed.observer].pose(),
-                self.plants[ed.target].pose(),
-                k,
-            );
+            self.frames[e] = if self.dropped[e] {
+                Frame::Invalid
+            } else {
+                capture(
+                    &self.model,
+                    e,
+                    self.plants[ed.observer].pose(),
+                    self.plants[ed.target].pose(),
+                    k,
+                )
+            };
         }
     }
 
