@@ -1,7 +1,15 @@
-//! `visync run`: the in-process simulator front end.
+//! `visync run`: the in-process simulator front end (the embedded default).
 
+use crate::plots::{self, Series};
+use crate::record::{Recorder, Snapshot};
 use anyhow::Context;
-use std::path::PathBuf;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use visync_core::se3::Pose;
 use visync_core::{Model, Simulation, Summary};
 
 #[derive(clap::Args)]
@@ -11,28 +19,192 @@ pub struct RunArgs {
     /// Output directory (default `out/<scenario name>/`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Skip the PNG figures.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Samples kept for the recording and figures (evenly spaced steps).
+    #[arg(long, default_value_t = 1000)]
+    pub samples: usize,
 }
 
 /// Read and validate a scenario file.
-pub fn load_model(path: &std::path::Path) -> anyhow::Result<Model> {
+pub fn load_model(path: &Path) -> anyhow::Result<Model> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read scenario {}", path.display()))?;
     Ok(Model::from_toml(&text, &path.display().to_string())?)
 }
 
-pub fn main(args: RunArgs) -> anyhow::Result<std::process::ExitCode> {
+pub struct RunOptions {
+    pub progress: bool,
+    pub plots: bool,
+    pub samples: usize,
+}
+
+/// Run a model to its end (or divergence, or `stop`), writing `run.mcap`,
+/// figures and `summary.json` into `out`. `before_step` runs before every
+/// step (campaign events). The recording is closed on every path.
+pub fn simulate(
+    model: Model,
+    out: &Path,
+    opts: &RunOptions,
+    stop: &AtomicBool,
+    before_step: &mut dyn FnMut(&mut Simulation) -> anyhow::Result<()>,
+) -> anyhow::Result<Summary> {
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let t0 = std::time::Instant::now();
+    let mut sim = Simulation::new(model)?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model())?;
+    let mut series = Series::new(sim.model());
+    let steps = sim.model().steps;
+    let stride = (steps / opts.samples.max(1) as u64).max(1);
+    let bar = progress_bar(steps, opts.progress);
+
+    let mut aborted = None;
+    let loop_result = (|| -> anyhow::Result<()> {
+        sample(&sim, &mut recorder, &mut series)?;
+        while !sim.is_done() {
+            if stop.load(Ordering::Relaxed) {
+                aborted = Some(format!(
+                    "interrupted at step {} (t = {:.3} s)",
+                    sim.step_index(),
+                    sim.time()
+                ));
+                break;
+            }
+            before_step(&mut sim)?;
+            if sim.step().is_err() {
+                break; // divergence: recorded in the simulation and the summary
+            }
+            let k = sim.step_index();
+            if k % stride == 0 || k == steps {
+                sample(&sim, &mut recorder, &mut series)?;
+            }
+            if k % 1024 == 0 {
+                bar.set_position(k);
+            }
+        }
+        Ok(())
+    })();
+    bar.finish_and_clear();
+    if sim.divergence().is_some() {
+        // Keep the state the run diverged in.
+        let _ = sample(&sim, &mut recorder, &mut series);
+    }
+    let finished = recorder.finish();
+    if let Err(e) = &loop_result {
+        aborted = Some(format!("{e:#}"));
+    }
+    let mut summary = Summary::of(&sim, "inproc", t0.elapsed().as_secs_f64());
+    summary.aborted = aborted;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )
+    .with_context(|| format!("cannot write {}", out.join("summary.json").display()))?;
+    loop_result?;
+    finished.context("closing run.mcap")?;
+    if opts.plots {
+        if let Err(e) = plots::write_all(out, sim.model(), &series) {
+            eprintln!("warning: figures not written: {e:#}");
+        }
+    }
+    Ok(summary)
+}
+
+fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> anyhow::Result<()> {
+    let poses: Vec<Pose> = sim.poses().copied().collect();
+    let edges = Snapshot::edge_samples(sim);
+    let snap = Snapshot {
+        time: sim.time(),
+        poses: &poses,
+        edges: &edges,
+        x_norm: visync_core::metrics::x_norm_squared(sim.controllers()).sqrt(),
+    };
+    series.push(&snap);
+    recorder.record(&snap)
+}
+
+fn progress_bar(steps: u64, enabled: bool) -> ProgressBar {
+    if !enabled || !std::io::stderr().is_terminal() {
+        return ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::hidden());
+    }
+    let bar = ProgressBar::new(steps);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta})",
+        )
+        .expect("valid template"),
+    );
+    bar
+}
+
+/// The table printed at the end of a run.
+pub fn summary_table(s: &Summary) -> String {
+    let mut t = format!(
+        "{} ({} law, {} steps of h = {} s, {:.3} s wall)\n",
+        s.scenario, s.law, s.steps, s.h, s.wall_time_s
+    );
+    t.push_str(
+        "  edge      final θ [deg]   final ‖p−d‖ [m]   θ settle [s]   p settle [s]   coasted\n",
+    );
+    for e in &s.edges {
+        let fmt_opt = |v: Option<f64>, f: &dyn Fn(f64) -> String| v.map_or("—".to_string(), f);
+        t.push_str(&format!(
+            "  {:>2} → {:<3}  {:>13.3e}   {:>15}   {:>12.3}   {:>12}   {:>7}\n",
+            e.observer,
+            e.target,
+            e.final_rotation_error_rad.to_degrees(),
+            fmt_opt(e.final_position_error_m, &|v| format!("{v:.3e}")),
+            e.rotation_settle_s,
+            fmt_opt(e.position_settle_s, &|v| format!("{v:.3}")),
+            e.unmeasured_steps
+        ));
+    }
+    t.push_str(&format!(
+        "  ‖x‖_L2 = {:.6}   final ‖x‖ = {:.3e}   diverged: {}\n  final_state_sha256 = {}\n",
+        s.l2_error_norm, s.final_error_norm, s.diverged, s.final_state_sha256
+    ));
+    if let Some(d) = &s.divergence {
+        t.push_str(&format!("  divergence: {d}\n"));
+    }
+    if let Some(a) = &s.aborted {
+        t.push_str(&format!("  aborted: {a}\n"));
+    }
+    t
+}
+
+pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
     let model = load_model(&args.scenario)?;
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("out").join(&model.name));
-    std::fs::create_dir_all(&out)?;
-    let t0 = std::time::Instant::now();
-    let mut sim = Simulation::new(model)?;
-    let _ = sim.run();
-    let summary = Summary::of(&sim, "inproc", t0.elapsed().as_secs_f64());
-    std::fs::write(
-        out.join("summary.json"),
-        serde_json::to_string_pretty(&summary)?,
-    )?;
-    Ok(std::process::ExitCode::SUCCESS)
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        // A second Ctrl-C still kills the process the default way.
+        let _ = ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::Relaxed) {
+                std::process::exit(130);
+            }
+        });
+    }
+    let opts = RunOptions {
+        progress: true,
+        plots: !args.no_plots,
+        samples: args.samples,
+    };
+    let summary = simulate(model, &out, &opts, &stop, &mut |_| Ok(()))?;
+    print!("{}", summary_table(&summary));
+    println!("  output: {}", out.display());
+    Ok(if summary.aborted.is_some() {
+        ExitCode::from(130)
+    } else if summary.diverged {
+        eprintln!(
+            "error: {}",
+            summary.divergence.as_deref().unwrap_or("diverged")
+        );
+        ExitCode::FAILURE
+    } else {
+        ExitCode::SUCCESS
+    })
 }

@@ -196,7 +196,7 @@ impl Simulation {
         }
         let metrics = Metrics::new(&model);
         let dropped = vec![false; model.edges.len()];
-        Ok(Simulation {
+        let mut sim = Simulation {
             dropped,
             model,
             plants,
@@ -205,7 +205,10 @@ impl Simulation {
             k: 0,
             metrics,
             diverged: None,
-        })
+        };
+        // Signals at k = 0 for recorders; step() recomputes them identically.
+        sim.update_all();
+        Ok(sim)
     }
 
     pub fn model(&self) -> &Model {
