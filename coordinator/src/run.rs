@@ -76,10 +76,10 @@ pub fn simulate(
                 break; // divergence: recorded in the simulation and the summary
             }
             let k = sim.step_index();
-            if k % stride == 0 || k == steps {
+            if k.is_multiple_of(stride) || k == steps {
                 sample(&sim, &mut recorder, &mut series)?;
             }
-            if k % 1024 == 0 {
+            if k.is_multiple_of(1024) {
                 bar.set_position(k);
             }
         }

@@ -247,10 +247,7 @@ mod tests {
         };
         let mut cam = Camera::new(m, Pose::identity());
         let steep = Vec3::new(0.1, 0.0, -5.0);
-        assert!(
-            !m.is_valid(&Vec3::new(0.0, 0.0, 5.0)),
-            "singular on the axis"
-        );
+        assert!(!m.is_valid(&Vec3::new(2.34, 0.0, 2.81)), "singular on the cone itself");
         assert!(cam.sees(&steep));
         cam.mirror_cone = true;
         assert!(!cam.sees(&steep));

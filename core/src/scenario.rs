@@ -443,7 +443,7 @@ impl ScenarioFile {
         let h = cx.positive("h", self.h)?;
         let duration = cx.positive("duration", self.duration)?;
         let steps_f = (duration / h).round();
-        if steps_f < 1.0 || steps_f > 1e10 {
+        if !(1.0..=1e10).contains(&steps_f) {
             return Err(cx.err(
                 "duration",
                 duration,
@@ -515,10 +515,10 @@ impl ScenarioFile {
     fn law_kind(&self, cx: &Ctx) -> Result<LawKind, ScenarioError> {
         match self.law.kind {
             LawName::Attitude => {
-                if self.law.v_d.is_some() {
+                if let Some(v_d) = self.law.v_d {
                     return Err(cx.err(
                         "law.v_d",
-                        fmt_vec(&self.law.v_d.unwrap()),
+                        fmt_vec(&v_d),
                         "the attitude law takes `v`, not `v_d`",
                     ));
                 }
@@ -534,10 +534,10 @@ impl ScenarioFile {
                 })
             }
             LawName::Pose => {
-                if self.law.v.is_some() {
+                if let Some(v) = self.law.v {
                     return Err(cx.err(
                         "law.v",
-                        fmt_vec(&self.law.v.unwrap()),
+                        fmt_vec(&v),
                         "the pose law takes `v_d`, not `v`",
                     ));
                 }
@@ -630,7 +630,7 @@ impl ScenarioFile {
                 m.observer + 1 == e.observer as usize && m.target + 1 == e.target as usize
             }) {
                 return Err(cx.err(
-                    format!("{f}"),
+                    f.clone(),
                     format!("{} sees {}", e.observer, e.target),
                     format!("duplicate of edges[{j}]"),
                 ));

@@ -364,7 +364,7 @@ impl Simulation {
             self.plants
                 .iter()
                 .enumerate()
-                .find(|(_, p)| !(p.pose().p.norm() <= bound) || !p.pose().is_finite())
+                .find(|(_, p)| !p.pose().is_finite() || p.pose().p.norm() > bound)
                 .map(|(i, p)| {
                     format!(
                         "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",
