@@ -1,8 +1,220 @@
-//! `visync bench`: cost per edge-step and scaling with the number of bodies.
+//! `visync bench`: nanoseconds per edge-step (image reconstruction, 4
+//! feature points, pinhole and panoramic) against an SVD-pseudo-inverse
+//! baseline measured in the same run, and the scaling of one step with the
+//! number of bodies on random leader-following trees.
+
+use std::fmt::Write as _;
+use std::hint::black_box;
+use std::time::Instant;
+use visync_core::camera::CameraModel;
+use visync_core::features::Frame;
+use visync_core::reconstruction::{reconstruct, reconstruct_svd};
+use visync_core::se3::{Pose, Vec3};
+use visync_core::{Model, Simulation};
 
 #[derive(clap::Args)]
-pub struct BenchArgs {}
+pub struct BenchArgs {
+    /// Largest tree in the scaling run (10^2 … this, by factors of 10).
+    #[arg(long, default_value_t = 100_000)]
+    pub max_bodies: usize,
+    /// Minimum measuring time per case (s).
+    #[arg(long, default_value_t = 1.0)]
+    pub seconds: f64,
+    /// Print the results as a Markdown table.
+    #[arg(long)]
+    pub markdown: bool,
+}
 
-pub fn main(_args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
-    anyhow::bail!("not yet")
+const TETRA: &str = "[[0.0, 0.0, 1.0], [0.9428, 0.0, -0.3333], [-0.4714, 0.8165, -0.3333], [-0.4714, -0.8165, -0.3333]]";
+
+/// A random leader-following tree: body i sees a random earlier body,
+/// placed 5 m behind it along the target's viewing direction, so the target
+/// is in view (pinhole looks along z; panoramic sees it sideways).
+pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
+    let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
+    let mut rnd = move || {
+        s ^= s << 13;
+        s ^= s >> 7;
+        s ^= s << 17;
+        (s >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (cam, offset) = match camera {
+        "panoramic" => ("{ model = \"panoramic\" }", [0.0, 5.0, 0.0]),
+        _ => ("{ model = \"pinhole\", lambda = 1.0 }", [0.0, 0.0, 5.0]),
+    };
+    let mut t = String::with_capacity(n * 160);
+    let _ = write!(
+        t,
+        "name = \"tree_{n}_{camera}\"\nduration = 1.0\nh = 0.001\n[law]\nkind = \"pose\"\nv_d = [0.1, 0.0, 0.2, 0.0, 0.0, 0.0]\n\
+         [defaults]\ncamera = {cam}\nfeatures = {TETRA}\ngains = {{ k_c = 2.0, k_e = 5.0 }}\n"
+    );
+    let mut pos = vec![[0.0f64; 3]; n];
+    let mut edges = String::with_capacity(n * 64);
+    for i in 0..n {
+        if i > 0 {
+            let j = (rnd() * i as f64) as usize;
+            for a in 0..3 {
+                pos[i][a] = pos[j][a] - offset[a] + (rnd() - 0.5) * 0.5;
+            }
+            let _ = write!(
+                edges,
+                "[[edges]]\nobserver = {}\ntarget = {}\nd = [{}, {}, {}]\n",
+                i + 1,
+                j + 1,
+                offset[0],
+                offset[1],
+                offset[2]
+            );
+        }
+        let r = [
+            (rnd() - 0.5) * 0.2,
+            (rnd() - 0.5) * 0.2,
+            (rnd() - 0.5) * 0.2,
+        ];
+        let _ = write!(
+            t,
+            "[[bodies]]\nid = {}\nposition = [{}, {}, {}]\nrotation = [{}, {}, {}]\n",
+            i + 1,
+            pos[i][0],
+            pos[i][1],
+            pos[i][2],
+            r[0],
+            r[1],
+            r[2]
+        );
+    }
+    t.push_str(&edges);
+    Model::from_toml(&t, "<bench tree>").expect("generated tree is valid")
+}
+
+/// Steps per measurement until `seconds` have passed; returns ns per step.
+fn time_steps(sim: &mut Simulation, seconds: f64) -> f64 {
+    let mut steps = 0u64;
+    let t0 = Instant::now();
+    while t0.elapsed().as_secs_f64() < seconds {
+        for _ in 0..10 {
+            if sim.is_done() {
+                break;
+            }
+            let _ = black_box(sim.step());
+            steps += 1;
+        }
+        if sim.is_done() {
+            break;
+        }
+    }
+    t0.elapsed().as_nanos() as f64 / steps.max(1) as f64
+}
+
+fn fresh(model: &Model, steps: u64) -> Simulation {
+    let mut m = model.clone();
+    m.steps = steps;
+    Simulation::new(m).expect("bench model starts")
+}
+
+/// ns per reconstruction (the image part of an edge-step): normal equations
+/// vs SVD pseudo-inverse, on the same estimate and image.
+fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64) {
+    let pts = visync_core::features::FeaturePoints::new(&[
+        Vec3::new(0.0, 0.0, 1.0),
+        Vec3::new(0.9428, 0.0, -0.3333),
+        Vec3::new(-0.4714, 0.8165, -0.3333),
+        Vec3::new(-0.4714, -0.8165, -0.3333),
+    ])
+    .expect("4 points");
+    let p = match model {
+        CameraModel::Pinhole { .. } => Vec3::new(0.2, -0.1, 5.0),
+        CameraModel::Panoramic { .. } => Vec3::new(0.2, 5.0, 0.3),
+    };
+    let truth = Pose::from_position_rotvec(p, Vec3::new(0.1, 0.2, -0.1));
+    let est = Pose::from_position_rotvec(
+        p + Vec3::new(0.05, 0.02, -0.03),
+        Vec3::new(0.12, 0.18, -0.1),
+    );
+    let img = visync_core::reconstruction::predict(model, &truth, &pts).expect("visible");
+    let measure = |f: &dyn Fn() -> Option<visync_core::se3::Vec6>| {
+        let mut n = 0u64;
+        let t0 = Instant::now();
+        while t0.elapsed().as_secs_f64() < seconds / 4.0 {
+            for _ in 0..1000 {
+                black_box(f());
+            }
+            n += 1000;
+        }
+        t0.elapsed().as_nanos() as f64 / n as f64
+    };
+    let fast = measure(&|| reconstruct(black_box(model), black_box(&est), &pts, black_box(&img)));
+    let svd =
+        measure(&|| reconstruct_svd(black_box(model), black_box(&est), &pts, black_box(&img)));
+    let _ = Frame::Invalid;
+    (fast, svd)
+}
+
+pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
+    let machine = machine_line();
+    let mut rows: Vec<(String, String)> = vec![];
+    println!("visync bench — {machine}");
+    for camera in ["pinhole", "panoramic"] {
+        let model = random_tree(101, camera, 1);
+        let edges = model.edges.len() as f64;
+        let mut sim = fresh(&model, u64::MAX / 2);
+        let per_step = time_steps(&mut sim, args.seconds);
+        let cm = model.bodies[1].camera.model;
+        let (fast, svd) = reconstruction_ns(&cm, args.seconds);
+        let line = format!(
+            "{:.0} ns per edge-step (full closed-loop step / edges, 100 edges); reconstruction alone {:.0} ns (normal equations) vs {:.0} ns (SVD pseudo-inverse baseline, {:.1}×)",
+            per_step / edges,
+            fast,
+            svd,
+            svd / fast
+        );
+        println!("  {camera:<9} {line}");
+        rows.push((
+            format!("edge-step, {camera}, 4 features, image reconstruction"),
+            line,
+        ));
+    }
+    println!("  scaling, random leader-following trees (pinhole):");
+    let mut n = 100;
+    let mut first: Option<f64> = None;
+    while n <= args.max_bodies {
+        let model = random_tree(n, "pinhole", 7);
+        let edges = (n - 1) as f64;
+        let mut sim = fresh(&model, u64::MAX / 2);
+        let per_step = time_steps(&mut sim, args.seconds);
+        let per_edge = per_step / edges;
+        let base = *first.get_or_insert(per_edge);
+        let line = format!(
+            "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree)",
+            n,
+            per_step / 1e6,
+            per_edge,
+            per_edge / base
+        );
+        println!("    {line}");
+        rows.push((format!("tree of {n} bodies"), line));
+        n *= 10;
+    }
+    if args.markdown {
+        println!("\n| case | result |\n|---|---|");
+        for (k, v) in rows {
+            println!("| {k} | {v} |");
+        }
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+fn machine_line() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    format!("{cpu}, {cores} cores, one core used")
 }

@@ -113,11 +113,22 @@ impl CameraModel {
 
     /// Analytic `∂f/∂q` at a point of the sensor frame.
     pub fn jacobian(&self, q: &Vec3) -> PointJacobian {
+        self.project_with_jacobian(q).1
+    }
+
+    /// `f(q)` and `∂f/∂q` together, sharing the intermediate terms (the hot
+    /// path of the reconstruction). `f` is bit-identical to [`Self::project`].
+    pub fn project_with_jacobian(&self, q: &Vec3) -> ([f64; 2], PointJacobian) {
         match *self {
             CameraModel::Pinhole { lambda } => {
                 let iz = 1.0 / q.z;
                 let s = lambda * iz;
-                PointJacobian::new(s, 0.0, -s * q.x * iz, 0.0, s, -s * q.y * iz)
+                let sp = lambda / q.z;
+                let f = [sp * q.x, sp * q.y];
+                (
+                    f,
+                    PointJacobian::new(s, 0.0, -s * q.x * iz, 0.0, s, -s * q.y * iz),
+                )
             }
             CameraModel::Panoramic { lambda, a, b } => {
                 let d = (a * a + b * b).sqrt();
@@ -134,14 +145,17 @@ impl CameraModel {
                 let s = c / w;
                 let dw = dc * q.z + Vec3::new(0.0, 0.0, c);
                 let ds = (dc * w - dw * c) / (w * w);
-                PointJacobian::new(
+                let sf = lambda * c / (2.0 * d + c * q.z);
+                let f = [sf * q.x, sf * q.y];
+                let j = PointJacobian::new(
                     lambda * (q.x * ds.x + s),
                     lambda * q.x * ds.y,
                     lambda * q.x * ds.z,
                     lambda * q.y * ds.x,
                     lambda * (q.y * ds.y + s),
                     lambda * q.y * ds.z,
-                )
+                );
+                (f, j)
             }
         }
     }
@@ -232,6 +246,21 @@ mod tests {
     }
 
     #[test]
+    fn fused_projection_equals_project_bit_for_bit() {
+        for m in [
+            CameraModel::Pinhole { lambda: 1.3 },
+            CameraModel::Panoramic {
+                lambda: 400.0,
+                a: 0.0281,
+                b: 0.0234,
+            },
+        ] {
+            let q = Vec3::new(1.7, -0.4, 3.1);
+            assert_eq!(m.project_with_jacobian(&q).0, m.project(&q));
+        }
+    }
+
+    #[test]
     fn pinhole_projects_on_the_image_plane() {
         let m = CameraModel::Pinhole { lambda: 2.0 };
         assert_eq!(m.project(&Vec3::new(1.0, -2.0, 4.0)), [0.5, -1.0]);
@@ -247,7 +276,10 @@ mod tests {
         };
         let mut cam = Camera::new(m, Pose::identity());
         let steep = Vec3::new(0.1, 0.0, -5.0);
-        assert!(!m.is_valid(&Vec3::new(2.34, 0.0, 2.81)), "singular on the cone itself");
+        assert!(
+            !m.is_valid(&Vec3::new(2.34, 0.0, 2.81)),
+            "singular on the cone itself"
+        );
         assert!(cam.sees(&steep));
         cam.mirror_cone = true;
         assert!(!cam.sees(&steep));

@@ -71,13 +71,7 @@ impl Metrics {
 
     /// Record step k (0..=K); returns ‖x(k)‖. Step K (the final state)
     /// enters the final values but not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
-    pub fn record<'a>(
-        &mut self,
-        k: u64,
-        controllers: &[Controller],
-        errors: &[EdgeError],
-        _poses: impl Iterator<Item = &'a Pose>,
-    ) -> f64 {
+    pub fn record(&mut self, k: u64, controllers: &[Controller], errors: &[EdgeError]) -> f64 {
         let x2 = x_norm_squared(controllers);
         if k < self.steps {
             self.l2_sq += x2 * self.h;

@@ -43,9 +43,9 @@ pub fn reconstruct(
         if !model.is_valid(&q) {
             return None;
         }
-        let uv = model.project(&q);
+        let (uv, jac) = model.project_with_jacobian(&q);
         // Block = ∂f/∂q · R̄ · [I, −p̂_k].
-        let a = model.jacobian(&q) * estimate.r;
+        let a = jac * estimate.r;
         let b = -(a * hat(p));
         let mut blk = nalgebra::Matrix2x6::<f64>::zeros();
         blk.fixed_view_mut::<2, 3>(0, 0).copy_from(&a);
@@ -61,10 +61,13 @@ pub fn reconstruct(
         }
     }
     // Rank-deficient J: the Moore–Penrose pseudo-inverse by SVD.
-    pseudo_inverse_solve(model, estimate, points, image)
+    reconstruct_svd(model, estimate, points, image)
 }
 
-fn pseudo_inverse_solve(
+/// The same `e_e` through an explicit SVD pseudo-inverse of the stacked
+/// `J` (heap-allocated): the fallback for rank-deficient `J`, and the
+/// baseline `visync bench` compares the normal-equation path against.
+pub fn reconstruct_svd(
     model: &CameraModel,
     estimate: &Pose,
     points: &FeaturePoints,

@@ -535,11 +535,7 @@ impl ScenarioFile {
             }
             LawName::Pose => {
                 if let Some(v) = self.law.v {
-                    return Err(cx.err(
-                        "law.v",
-                        fmt_vec(&v),
-                        "the pose law takes `v_d`, not `v`",
-                    ));
+                    return Err(cx.err("law.v", fmt_vec(&v), "the pose law takes `v_d`, not `v`"));
                 }
                 let v = self.law.v_d.unwrap_or([0.0; 6]);
                 for (k, x) in v.iter().enumerate() {

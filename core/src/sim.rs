@@ -176,6 +176,8 @@ pub struct Simulation {
     diverged: Option<SimError>,
     /// Edges whose frames are dropped (delivered invalid): fault injection.
     dropped: Vec<bool>,
+    /// Scratch for the per-step true edge errors (no allocation per step).
+    errors: Vec<EdgeError>,
 }
 
 impl Simulation {
@@ -198,6 +200,7 @@ impl Simulation {
         let dropped = vec![false; model.edges.len()];
         let mut sim = Simulation {
             dropped,
+            errors: Vec::new(),
             model,
             plants,
             controllers,
@@ -341,13 +344,12 @@ impl Simulation {
 
     /// Metrics of the current step; divergence check.
     fn observe(&mut self) -> Result<f64, SimError> {
-        let errs = self.edge_errors();
-        let x = self.metrics.record(
-            self.k,
-            &self.controllers,
-            &errs,
-            self.plants.iter().map(|p| p.pose()),
-        );
+        self.errors.clear();
+        for e in &self.model.edges {
+            let (gi, gj) = (self.plants[e.observer].pose(), self.plants[e.target].pose());
+            self.errors.push(EdgeError::of(gi, gj, &e.bias));
+        }
+        let x = self.metrics.record(self.k, &self.controllers, &self.errors);
         let bound = self.model.metrics.divergence_bound;
         let reason = if !x.is_finite()
             || self

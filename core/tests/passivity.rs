@@ -4,7 +4,14 @@
 use visync_core::se3::{error_vector, exp_se3, psi, sk_vee, Pose, Vec3, Vec6};
 
 fn velocity(t: f64) -> Vec6 {
-    Vec6::new(0.3 * t.cos(), -0.2, 0.5 * t.sin(), 0.4, -0.3 * t.cos(), 0.2 + 0.1 * t)
+    Vec6::new(
+        0.3 * t.cos(),
+        -0.2,
+        0.5 * t.sin(),
+        0.4,
+        -0.3 * t.cos(),
+        0.2 + 0.1 * t,
+    )
 }
 
 const H: f64 = 1e-5;
@@ -22,7 +29,11 @@ fn lemma_1_rigid_body_motion_is_passive_from_v_to_e_i() {
         };
         let next = g.compose(&exp_se3(&(v * H)));
         let rate = (psi(&next) - psi(&g)) / H;
-        assert!((rate - v.dot(&e_i)).abs() < 1e-4, "k {k}: {rate} vs {}", v.dot(&e_i));
+        assert!(
+            (rate - v.dot(&e_i)).abs() < 1e-4,
+            "k {k}: {rate} vs {}",
+            v.dot(&e_i)
+        );
         g = next;
     }
 }
@@ -73,9 +84,15 @@ fn closed_loop_storage_decreases_for_a_static_leader() {
     // Pose law with V_d = 0 and oracle reconstruction: the total storage
     // Σ ψ(g_dij⁻¹ g_ij) + ψ(g_ee) must not increase along the run (Theorem 5's
     // Lyapunov argument, checked step by step up to O(h²)).
-    let text = std::fs::read_to_string(std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/ch4_pose.toml")).unwrap();
+    let text = std::fs::read_to_string(
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/ch4_pose.toml"),
+    )
+    .unwrap();
     let mut m = visync_core::Model::from_toml(&text, "ch4_pose.toml").unwrap();
-    m.law = visync_core::law::LawKind::Pose { v_d: Vec6::zeros(), feedforward: true };
+    m.law = visync_core::law::LawKind::Pose {
+        v_d: Vec6::zeros(),
+        feedforward: true,
+    };
     m.leader = visync_core::motion::MotionProfile::constant(Vec6::zeros());
     m.reconstruction = visync_core::scenario::Reconstruction::Oracle;
     // Only the first edge: body 2 following the static leader.
@@ -94,7 +111,11 @@ fn closed_loop_storage_decreases_for_a_static_leader() {
     for _ in 0..3000 {
         sim.step().unwrap();
         let now = storage(&sim);
-        assert!(now <= prev + 1e-9, "storage rose from {prev} to {now} at step {}", sim.step_index());
+        assert!(
+            now <= prev + 1e-9,
+            "storage rose from {prev} to {now} at step {}",
+            sim.step_index()
+        );
         prev = now;
     }
     assert!(prev < 1e-3);

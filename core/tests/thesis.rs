@@ -13,8 +13,19 @@ fn ch4_pose_forms_by_1_5_s_and_aligns_by_2_s() {
     assert_eq!(s.edges.len(), 4);
     for e in &s.edges {
         let p_settle = e.position_settle_s.unwrap();
-        assert!(p_settle <= 1.5, "edge {}→{} position settles at {p_settle}", e.observer, e.target);
-        assert!(e.rotation_settle_s <= 2.0, "edge {}→{} rotation settles at {}", e.observer, e.target, e.rotation_settle_s);
+        assert!(
+            p_settle <= 1.5,
+            "edge {}→{} position settles at {p_settle}",
+            e.observer,
+            e.target
+        );
+        assert!(
+            e.rotation_settle_s <= 2.0,
+            "edge {}→{} rotation settles at {}",
+            e.observer,
+            e.target,
+            e.rotation_settle_s
+        );
         assert!(e.final_position_error_m.unwrap() < 1e-6);
         assert!(e.final_rotation_error_rad < 1e-6);
         assert_eq!(e.unmeasured_steps, 0, "every frame is valid");
@@ -41,13 +52,21 @@ fn ch4_pose_literal_has_the_printed_laws_velocity_bias() {
     let s = Summary::of(&sim, "inproc", 0.0);
     for e in &s.edges {
         let err = e.final_position_error_m.unwrap();
-        assert!((err - expected).abs() <= 0.02 * expected, "edge {}→{}: {err} vs ‖V_d‖/k_e = {expected}", e.observer, e.target);
+        assert!(
+            (err - expected).abs() <= 0.02 * expected,
+            "edge {}→{}: {err} vs ‖V_d‖/k_e = {expected}",
+            e.observer,
+            e.target
+        );
     }
     // And the corrected observer removes it.
     let mut ff = load("ch4_pose.toml");
     ff.reconstruction = Reconstruction::Oracle;
     let s = Summary::of(&run(ff), "inproc", 0.0);
-    assert!(s.edges.iter().all(|e| e.final_position_error_m.unwrap() < 1e-6));
+    assert!(s
+        .edges
+        .iter()
+        .all(|e| e.final_position_error_m.unwrap() < 1e-6));
 }
 
 #[test]
@@ -57,11 +76,23 @@ fn ch3_both_gains_synchronise_by_25_s_and_gain_b_tracks_better() {
     for s in [&a, &b] {
         assert!(!s.diverged);
         for e in &s.edges {
-            assert!(e.rotation_settle_s <= 25.0, "{}: edge {}→{} settles at {}", s.scenario, e.observer, e.target, e.rotation_settle_s);
+            assert!(
+                e.rotation_settle_s <= 25.0,
+                "{}: edge {}→{} settles at {}",
+                s.scenario,
+                e.observer,
+                e.target,
+                e.rotation_settle_s
+            );
             assert!(e.final_position_error_m.is_none());
         }
     }
-    assert!(b.l2_error_norm < a.l2_error_norm, "Gain B {} vs Gain A {}", b.l2_error_norm, a.l2_error_norm);
+    assert!(
+        b.l2_error_norm < a.l2_error_norm,
+        "Gain B {} vs Gain A {}",
+        b.l2_error_norm,
+        a.l2_error_norm
+    );
 }
 
 #[test]

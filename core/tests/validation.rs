@@ -24,8 +24,16 @@ fn assert_names(err: &ScenarioError, field: &str, value: &str) {
     let msg = err.to_string();
     assert_eq!(err.file, "bad.toml", "{msg}");
     assert!(msg.starts_with("bad.toml: "), "{msg}");
-    assert!(err.field.contains(field), "field {:?} should name {field:?}: {msg}", err.field);
-    assert!(err.value.contains(value), "value {:?} should contain {value:?}: {msg}", err.value);
+    assert!(
+        err.field.contains(field),
+        "field {:?} should name {field:?}: {msg}",
+        err.field
+    );
+    assert!(
+        err.value.contains(value),
+        "value {:?} should contain {value:?}: {msg}",
+        err.value
+    );
 }
 
 #[test]
@@ -36,7 +44,11 @@ fn the_fixtures_are_valid() {
 
 #[test]
 fn unknown_body_id_in_an_edge() {
-    let t = replaced(&base(), "observer = 5\ntarget = 3", "observer = 9\ntarget = 3");
+    let t = replaced(
+        &base(),
+        "observer = 5\ntarget = 3",
+        "observer = 9\ntarget = 3",
+    );
     let e = error_of(&t);
     assert_names(&e, "edges[3].observer", "9");
     assert!(e.reason.contains("unknown body id"));
@@ -44,7 +56,11 @@ fn unknown_body_id_in_an_edge() {
 
 #[test]
 fn self_loop() {
-    let t = replaced(&base(), "observer = 5\ntarget = 3", "observer = 5\ntarget = 5");
+    let t = replaced(
+        &base(),
+        "observer = 5\ntarget = 3",
+        "observer = 5\ntarget = 5",
+    );
     let e = error_of(&t);
     assert_names(&e, "edges[3].target", "5");
     assert!(e.reason.contains("self-loop"));
@@ -77,12 +93,23 @@ fn body_seeing_two_bodies_breaks_assumption_1() {
 #[test]
 fn body_without_path_to_the_leader_breaks_assumption_1() {
     // 3 sees 2 and 2 sees 3: a cycle that never reaches body 1.
-    let t = replaced(&base(), "observer = 2\ntarget = 1", "observer = 2\ntarget = 3");
+    let t = replaced(
+        &base(),
+        "observer = 2\ntarget = 1",
+        "observer = 2\ntarget = 3",
+    );
     let e = error_of(&t);
     assert_names(&e, "edges", "body");
-    assert!(e.reason.contains("Assumption 1") && e.reason.contains("cycle"), "{e}");
+    assert!(
+        e.reason.contains("Assumption 1") && e.reason.contains("cycle"),
+        "{e}"
+    );
     // A body that sees nobody.
-    let t = replaced(&base(), "[[edges]]\nobserver = 5\ntarget = 3\nd = [0.0, 5.0, 5.0]\n", "");
+    let t = replaced(
+        &base(),
+        "[[edges]]\nobserver = 5\ntarget = 3\nd = [0.0, 5.0, 5.0]\n",
+        "",
+    );
     let e = error_of(&t);
     assert!(e.reason.contains("sees no body"), "{e}");
     assert_names(&e, "edges", "body 5");
@@ -101,7 +128,11 @@ fn fewer_than_four_feature_points() {
 
 #[test]
 fn collinear_feature_points_are_degenerate() {
-    let t = replaced(&base(), "id = 3\n", "id = 3\nfeatures = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]\n");
+    let t = replaced(
+        &base(),
+        "id = 3\n",
+        "id = 3\nfeatures = [[0, 0, 0], [1, 0, 0], [2, 0, 0], [3, 0, 0]]\n",
+    );
     let e = error_of(&t);
     assert_names(&e, "bodies[2].features", "4 points");
     assert!(e.reason.contains("collinear"));
@@ -109,18 +140,30 @@ fn collinear_feature_points_are_degenerate() {
 
 #[test]
 fn duplicate_feature_points_are_degenerate() {
-    let t = replaced(&base(), "id = 3\n", "id = 3\nfeatures = [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]]\n");
+    let t = replaced(
+        &base(),
+        "id = 3\n",
+        "id = 3\nfeatures = [[0, 0, 1], [1, 0, 0], [0, 1, 0], [0, 0, 1]]\n",
+    );
     let e = error_of(&t);
     assert_names(&e, "bodies[2].features[3]", "[0, 0, 1]");
 }
 
 #[test]
 fn non_positive_gain() {
-    let t = replaced(&base(), "gains = { k_c = 36.0, k_e = 30.0 }", "gains = { k_c = -36.0, k_e = 30.0 }");
+    let t = replaced(
+        &base(),
+        "gains = { k_c = 36.0, k_e = 30.0 }",
+        "gains = { k_c = -36.0, k_e = 30.0 }",
+    );
     let e = error_of(&t);
     assert_names(&e, "bodies[2].gains.k_c", "-36");
     assert!(e.reason.contains("positive"));
-    let t = replaced(&base(), "gains = { k_c = 36.0, k_e = 30.0 }", "gains = { k_c = 36.0, k_e = 0.0 }");
+    let t = replaced(
+        &base(),
+        "gains = { k_c = 36.0, k_e = 30.0 }",
+        "gains = { k_c = 36.0, k_e = 0.0 }",
+    );
     assert_names(&error_of(&t), "bodies[2].gains.k_e", "0");
 }
 
@@ -134,7 +177,11 @@ fn non_positive_step() {
 
 #[test]
 fn non_finite_numbers() {
-    let t = replaced(&base(), "position = [0.0, -10.0, 0.0]", "position = [0.0, nan, 0.0]");
+    let t = replaced(
+        &base(),
+        "position = [0.0, -10.0, 0.0]",
+        "position = [0.0, nan, 0.0]",
+    );
     let e = error_of(&t);
     assert_names(&e, "bodies[1].position[1]", "NaN");
     assert!(e.reason.contains("finite"));
@@ -144,7 +191,11 @@ fn non_finite_numbers() {
 
 #[test]
 fn unknown_keys() {
-    let t = replaced(&base(), "gains = { k_c = 36.0, k_e = 30.0 }", "gains = { k_c = 36.0, k_e = 30.0, k_x = 1.0 }");
+    let t = replaced(
+        &base(),
+        "gains = { k_c = 36.0, k_e = 30.0 }",
+        "gains = { k_c = 36.0, k_e = 30.0, k_x = 1.0 }",
+    );
     let e = error_of(&t);
     assert_names(&e, "bodies[2].gains", "k_x");
     assert!(e.reason.contains("unknown field"), "{e}");
@@ -160,7 +211,11 @@ fn body_ids_must_be_numbered_in_order() {
 
 #[test]
 fn law_parameters_must_match_the_law() {
-    let t = replaced(&attitude_base(), "v = [0.0, 0.0, 1.0]", "v_d = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]");
+    let t = replaced(
+        &attitude_base(),
+        "v = [0.0, 0.0, 1.0]",
+        "v_d = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]",
+    );
     assert_names(&error_of(&t), "law.v_d", "[0, 0, 1, 0, 0, 0]");
     let t = replaced(&attitude_base(), "v = [0.0, 0.0, 1.0]\n", "");
     assert_names(&error_of(&t), "law.v", "(missing)");
@@ -177,8 +232,16 @@ fn camera_parameters_are_checked() {
 
 #[test]
 fn follower_without_gains() {
-    let t = replaced(&base(), "gains = { k_c = 15.0, k_e = 30.0 }\n\n[[bodies]]", "\n[[bodies]]");
-    let t = replaced(&t, "id = 2\nposition = [0.0, -10.0, 0.0]\ngains = { k_c = 15.0, k_e = 30.0 }", "id = 2\nposition = [0.0, -10.0, 0.0]");
+    let t = replaced(
+        &base(),
+        "gains = { k_c = 15.0, k_e = 30.0 }\n\n[[bodies]]",
+        "\n[[bodies]]",
+    );
+    let t = replaced(
+        &t,
+        "id = 2\nposition = [0.0, -10.0, 0.0]\ngains = { k_c = 15.0, k_e = 30.0 }",
+        "id = 2\nposition = [0.0, -10.0, 0.0]",
+    );
     assert_names(&error_of(&t), "bodies[1].gains", "(missing)");
 }
 

@@ -1,0 +1,236 @@
+//! `visync run` / `visync schema` end to end: the summary contract, the
+//! recording, error paths.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn visync() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_visync"))
+}
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("visync-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
+}
+
+/// Topics and message counts of an MCAP file (fails if it is not readable to the end).
+fn mcap_topics(path: &Path) -> std::collections::BTreeMap<String, usize> {
+    let bytes = std::fs::read(path).unwrap();
+    let mut out = std::collections::BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        serde_json::from_slice::<serde_json::Value>(&m.data).expect("JSON message");
+        *out.entry(m.channel.topic.clone()).or_insert(0) += 1;
+    }
+    // The summary section is there: the file was finished, not just flushed.
+    assert!(
+        mcap::Summary::read(&bytes).unwrap().is_some(),
+        "{} has no summary section",
+        path.display()
+    );
+    out
+}
+
+#[test]
+fn run_writes_the_summary_contract_recording_and_figures() {
+    let out = tmp("run");
+    let o = visync()
+        .args([
+            "run",
+            models().join("ch4_pose.toml").to_str().unwrap(),
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("final_state_sha256"),
+        "summary table printed: {stdout}"
+    );
+    let s = summary(&out);
+    for key in [
+        "scenario",
+        "law",
+        "steps",
+        "h",
+        "duration_s",
+        "edges",
+        "l2_error_norm",
+        "final_error_norm",
+        "bodies",
+        "final_state_sha256",
+        "diverged",
+        "wall_time_s",
+    ] {
+        assert!(s.get(key).is_some(), "summary.json lacks {key}");
+    }
+    assert_eq!(s["scenario"], "ch4_pose");
+    assert_eq!(s["law"], "pose");
+    assert_eq!(s["steps"], 5000);
+    assert_eq!(s["diverged"], false);
+    assert_eq!(s["edges"].as_array().unwrap().len(), 4);
+    let e0 = &s["edges"][0];
+    assert_eq!(
+        (e0["observer"].as_u64(), e0["target"].as_u64()),
+        (Some(2), Some(1))
+    );
+    assert!(e0["final_position_error_m"].as_f64().unwrap() < 1e-6);
+    assert_eq!(s["bodies"].as_array().unwrap().len(), 5);
+    assert_eq!(s["bodies"][0]["position"].as_array().unwrap().len(), 3);
+    assert_eq!(s["final_state_sha256"].as_str().unwrap().len(), 64);
+    let topics = mcap_topics(&out.join("run.mcap"));
+    for t in [
+        "/tf",
+        "/scene",
+        "/metrics",
+        "/edges/2_1",
+        "/edges/3_2",
+        "/edges/4_2",
+        "/edges/5_3",
+    ] {
+        assert!(
+            topics.get(t).copied().unwrap_or(0) > 0,
+            "{t} missing in {topics:?}"
+        );
+    }
+    for f in [
+        "trajectories.png",
+        "rotation_error.png",
+        "position_error.png",
+        "x_norm.png",
+    ] {
+        let bytes = std::fs::read(out.join(f)).unwrap();
+        assert_eq!(&bytes[1..4], b"PNG", "{f}");
+    }
+}
+
+#[test]
+fn attitude_summaries_have_null_position_errors() {
+    let out = tmp("att");
+    let o = visync()
+        .args([
+            "run",
+            models().join("ch3_experiment.toml").to_str().unwrap(),
+            "--no-plots",
+            "--out",
+        ])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success());
+    let s = summary(&out);
+    assert_eq!(s["law"], "attitude");
+    assert!(s["edges"][0]["final_position_error_m"].is_null());
+    assert!(s["edges"][0]["position_settle_s"].is_null());
+}
+
+#[test]
+fn two_runs_share_the_fingerprint() {
+    let (a, b) = (tmp("det-a"), tmp("det-b"));
+    for d in [&a, &b] {
+        let o = visync()
+            .args([
+                "run",
+                models().join("ch3_attitude_gain_a.toml").to_str().unwrap(),
+                "--no-plots",
+                "--out",
+            ])
+            .arg(d)
+            .output()
+            .unwrap();
+        assert!(o.status.success());
+    }
+    assert_eq!(
+        summary(&a)["final_state_sha256"],
+        summary(&b)["final_state_sha256"]
+    );
+}
+
+#[test]
+fn a_bad_scenario_names_file_field_and_value() {
+    let dir = tmp("bad");
+    let text = std::fs::read_to_string(models().join("ch4_pose.toml"))
+        .unwrap()
+        .replace("k_c = 36.0", "k_c = -2.5");
+    let path = dir.join("broken.toml");
+    std::fs::write(&path, text).unwrap();
+    let o = visync()
+        .args(["run", path.to_str().unwrap(), "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("broken.toml") && err.contains("bodies[2].gains.k_c") && err.contains("-2.5"),
+        "{err}"
+    );
+    let o = visync()
+        .args(["run", "/nonexistent/x.toml"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success());
+    assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/x.toml"));
+}
+
+#[test]
+fn a_diverging_run_fails_but_closes_its_recording() {
+    let dir = tmp("div");
+    let text = std::fs::read_to_string(models().join("ch4_pose.toml")).unwrap()
+        + "\n[metrics]\ndivergence_bound = 12.0\n";
+    let path = dir.join("div.toml");
+    std::fs::write(&path, text).unwrap();
+    let out = dir.join("o");
+    let o = visync()
+        .args(["run", path.to_str().unwrap(), "--no-plots", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("divergence bound"));
+    let s = summary(&out);
+    assert_eq!(s["diverged"], true);
+    assert!(s["divergence"]
+        .as_str()
+        .unwrap()
+        .contains("diverged at step"));
+    assert!(mcap_topics(&out.join("run.mcap"))["/tf"] >= 1);
+}
+
+#[test]
+fn schema_is_a_json_schema_of_the_format() {
+    let o = visync().arg("schema").output().unwrap();
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["title"], "ScenarioFile");
+    let props = v["properties"].as_object().unwrap();
+    for k in [
+        "name",
+        "duration",
+        "h",
+        "law",
+        "bodies",
+        "edges",
+        "leader",
+        "simulation",
+        "noise",
+    ] {
+        assert!(props.contains_key(k), "schema lacks {k}");
+    }
+    assert_eq!(
+        v["additionalProperties"], false,
+        "unknown keys are rejected"
+    );
+}
