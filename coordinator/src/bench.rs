@@ -20,6 +20,10 @@ pub struct BenchArgs {
     /// Minimum measuring time per case (s).
     #[arg(long, default_value_t = 1.0)]
     pub seconds: f64,
+    /// Run exactly this many steps per case instead of timing for `--seconds`
+    /// (for instruction counting under `valgrind --tool=callgrind`).
+    #[arg(long)]
+    pub steps: Option<u64>,
     /// Print the results as a Markdown table.
     #[arg(long)]
     pub markdown: bool,
@@ -87,8 +91,16 @@ pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
     Model::from_toml(&t, "<bench tree>").expect("generated tree is valid")
 }
 
-/// Steps per measurement until `seconds` have passed; returns ns per step.
-fn time_steps(sim: &mut Simulation, seconds: f64) -> f64 {
+/// Steps per measurement until `seconds` have passed (or exactly `fixed`
+/// steps); returns ns per step.
+fn time_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> f64 {
+    if let Some(n) = fixed {
+        let t0 = Instant::now();
+        for _ in 0..n {
+            let _ = black_box(sim.step());
+        }
+        return t0.elapsed().as_nanos() as f64 / n.max(1) as f64;
+    }
     let mut steps = 0u64;
     let t0 = Instant::now();
     while t0.elapsed().as_secs_f64() < seconds {
@@ -158,7 +170,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         let model = random_tree(101, camera, 1);
         let edges = model.edges.len() as f64;
         let mut sim = fresh(&model, u64::MAX / 2);
-        let per_step = time_steps(&mut sim, args.seconds);
+        let per_step = time_steps(&mut sim, args.seconds, args.steps);
         let cm = model.bodies[1].camera.model;
         let (fast, svd) = reconstruction_ns(&cm, args.seconds);
         let line = format!(
@@ -181,7 +193,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         let model = random_tree(n, "pinhole", 7);
         let edges = (n - 1) as f64;
         let mut sim = fresh(&model, u64::MAX / 2);
-        let per_step = time_steps(&mut sim, args.seconds);
+        let per_step = time_steps(&mut sim, args.seconds, args.steps);
         let per_edge = per_step / edges;
         let base = *first.get_or_insert(per_edge);
         let line = format!(
