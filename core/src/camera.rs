@@ -7,6 +7,7 @@ use nalgebra::Matrix2x3;
 /// Image-plane Jacobian of one feature point.
 pub type PointJacobian = Matrix2x3<f64>;
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum CameraModel {
     /// `f = (λ/z) [x, y]` (2.5).
@@ -17,6 +18,7 @@ pub enum CameraModel {
 
 /// A mounted camera: model, sensor-frame pose in the body (`g_is`) and an
 /// optional field-of-view half angle around the optical / mirror axis.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Camera {
     pub model: CameraModel,

@@ -8,6 +8,7 @@ use crate::se3::{Pose, Vec3};
 pub const MAX_FEATURES: usize = 16;
 
 /// The `s ≥ 4` feature points `p_jk` of a body, in its own frame.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct FeaturePoints {
     pts: [Vec3; MAX_FEATURES],
@@ -42,6 +43,7 @@ impl FeaturePoints {
 }
 
 /// A feature vector `f ∈ R^{2s}` (image coordinates stacked point by point).
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Image {
     f: [f64; 2 * MAX_FEATURES],
@@ -76,6 +78,7 @@ impl Image {
 }
 
 /// What body i's camera delivers about one visible body j at one step.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum Frame {
     /// Feature points in the image (the thesis' measurement `f_ij`).

@@ -15,6 +15,7 @@ use crate::se3::{
 };
 
 /// Controller gains of one body.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Gains {
     /// Control gain `k_c`.
@@ -24,6 +25,7 @@ pub struct Gains {
 }
 
 /// Which synchronisation law the followers run.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum LawKind {
     /// Attitude synchronisation (3.1) with common linear velocity `v`.
@@ -47,6 +49,7 @@ impl LawKind {
 }
 
 /// What drives a body.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
 pub enum Role {
     /// The leader follows its own velocity profile `V_w1(t)`.
@@ -56,6 +59,7 @@ pub enum Role {
 }
 
 /// Static description of one observed body: what the observer knows a priori.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ObserverEdge {
     /// Index (0-based) of the observed body j.
@@ -67,6 +71,7 @@ pub struct ObserverEdge {
 }
 
 /// Signals of one edge at one step, for the metrics and the telemetry.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq, Default)]
 pub struct EdgeSignals {
     /// Reconstructed estimation error `e_e` (0 when the frame was invalid).
@@ -80,6 +85,7 @@ pub struct EdgeSignals {
 }
 
 /// One body's controller: its observers' estimates and its law.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
 pub struct Controller {
     role: Role,

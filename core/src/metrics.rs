@@ -5,6 +5,7 @@ use crate::scenario::Model;
 use crate::se3::{rotation_angle, Pose, Vec3};
 
 /// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EdgeError {
     pub rotation: f64,
@@ -24,6 +25,7 @@ impl EdgeError {
     }
 }
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, Default, PartialEq)]
 struct EdgeTrack {
     last_rot_above: Option<u64>,
@@ -33,6 +35,7 @@ struct EdgeTrack {
 }
 
 /// Accumulates the metrics along a run, step by step.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, PartialEq)]
 pub struct Metrics {
     h: f64,

@@ -4,6 +4,7 @@
 use crate::se3::Vec6;
 
 /// One harmonic term `a sin(w t) + b cos(w t)`.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Harmonic {
     pub a: f64,
@@ -12,6 +13,7 @@ pub struct Harmonic {
 }
 
 /// One velocity component.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct Signal {
     pub c: f64,
@@ -33,6 +35,7 @@ impl Signal {
 }
 
 /// A segment active from `start` until the next segment's start.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
 pub struct Segment {
     pub start: f64,
@@ -40,6 +43,7 @@ pub struct Segment {
 }
 
 /// The leader's body velocity `V_w1(t)`; zero before the first segment.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct MotionProfile {
     pub segments: Vec<Segment>,

@@ -5,6 +5,7 @@ use crate::se3::{exp_se3, Pose, Vec6};
 
 /// Kinematic rigid body `ġ = g V̂` (2.2), integrated exactly over a step
 /// with the input held (SPEC §5 step 4).
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Plant {
     pose: Pose,

@@ -275,6 +275,7 @@ pub fn json_schema() -> schemars::schema::RootSchema {
 
 // ------------------------------------------------------------ validated model
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
 pub struct BodyModel {
     pub id: u32,
@@ -285,6 +286,7 @@ pub struct BodyModel {
     pub gains: Option<Gains>,
 }
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct EdgeModel {
     /// 0-based index of the body that sees.
@@ -294,12 +296,14 @@ pub struct EdgeModel {
     pub bias: Vec3,
 }
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Noise {
     pub pixel_std: f64,
     pub seed: u64,
 }
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MetricsConfig {
     pub position_threshold: f64,
@@ -308,6 +312,7 @@ pub struct MetricsConfig {
 }
 
 /// A validated scenario: everything the fronts need, nothing unchecked.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
 pub struct Model {
     pub name: String,

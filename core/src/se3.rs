@@ -12,6 +12,7 @@ pub type Mat3 = Matrix3<f64>;
 pub type Mat6 = Matrix6<f64>;
 
 /// A rigid-body pose `g = (p, R) ∈ SE(3)`.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
     pub r: Mat3,

@@ -11,6 +11,7 @@ use crate::scenario::{Model, ObserverStart, Reconstruction};
 use crate::se3::Pose;
 use sha2::{Digest, Sha256};
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     #[error("observer start: body {observer} cannot fit the pose of body {target} from its first image ({reason})")]
@@ -165,6 +166,7 @@ pub struct StepReport {
 }
 
 /// The monolithic in-process simulator (`visync run`).
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone)]
 pub struct Simulation {
     model: Model,

@@ -1,0 +1,826 @@
+//! The exported FMI 2.0 Co-Simulation C API. Every entry point checks its
+//! pointers, checks the call against the instance's state, runs inside
+//! `catch_unwind` (a panic becomes `fmi2Error`, never an abort across the
+//! C boundary) and reports failures through the environment's logger.
+
+#![allow(non_snake_case)]
+#![allow(clippy::missing_safety_doc)]
+
+use crate::instance::{allowed, is_allowed, Fail, Fsm, Instance, Res, Snapshot, Status};
+use crate::vars::VarType;
+use fmi_sys::fmi2::*;
+use std::ffi::{c_char, CStr, CString};
+use std::panic::{catch_unwind, AssertUnwindSafe};
+use std::path::PathBuf;
+
+const OK: fmi2Status = fmi2Status_fmi2OK;
+const WARNING: fmi2Status = fmi2Status_fmi2Warning;
+const DISCARD: fmi2Status = fmi2Status_fmi2Discard;
+const ERROR: fmi2Status = fmi2Status_fmi2Error;
+
+/// What `fmi2Component` points to.
+pub struct Component {
+    pub inst: Instance,
+    cb: fmi2CallbackFunctions,
+}
+
+fn status_code(s: Status) -> fmi2Status {
+    match s {
+        Status::Ok => OK,
+        Status::Warning => WARNING,
+        Status::Discard => DISCARD,
+        Status::Error => ERROR,
+    }
+}
+
+/// Pass one message to the logger callback. The message is the format
+/// string (with `%` doubled), so loggers that format and loggers that do
+/// not both show it verbatim.
+fn log_raw(cb: &fmi2CallbackFunctions, name: &CStr, status: Status, category: &str, msg: &str) {
+    if let Some(logger) = cb.logger {
+        let m = CString::new(msg.replace('%', "%%").replace('\0', " ")).unwrap_or_default();
+        let cat = CString::new(category).unwrap_or_default();
+        // SAFETY: the logger is the environment's callback, called with
+        // valid NUL-terminated strings that outlive the call.
+        unsafe {
+            logger(
+                cb.componentEnvironment,
+                name.as_ptr(),
+                status_code(status),
+                cat.as_ptr(),
+                m.as_ptr(),
+            )
+        }
+    }
+}
+
+impl Component {
+    fn log(&self, status: Status, category: &str, msg: &str) {
+        if self.inst.wants(category) {
+            log_raw(&self.cb, &self.inst.name, status, category, msg);
+        }
+    }
+
+    fn report(&mut self, func: &str, fail: Fail) -> fmi2Status {
+        match fail {
+            Fail::Rejected(m) => {
+                self.log(Status::Error, "logStatusError", &format!("{func}: {m}"));
+                ERROR
+            }
+            Fail::Failed(m) => {
+                self.inst.s.fsm = Fsm::Error;
+                self.log(Status::Error, "logStatusError", &format!("{func}: {m}"));
+                ERROR
+            }
+            Fail::Discard(m) => {
+                self.log(Status::Discard, "logStatusDiscard", &format!("{func}: {m}"));
+                DISCARD
+            }
+        }
+    }
+}
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    p.downcast_ref::<&str>()
+        .map(|s| s.to_string())
+        .or_else(|| p.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "unknown".into())
+}
+
+/// The common frame of every instance function.
+unsafe fn with(
+    c: fmi2Component,
+    func: &str,
+    states: u8,
+    f: impl FnOnce(&mut Component) -> Res,
+) -> fmi2Status {
+    if c.is_null() {
+        return ERROR;
+    }
+    // SAFETY: a non-null component is one this library returned from
+    // fmi2Instantiate and that was not freed (the master's obligation).
+    let comp = unsafe { &mut *(c as *mut Component) };
+    let r = catch_unwind(AssertUnwindSafe(|| {
+        comp.log(Status::Ok, "logCalls", func);
+        let fsm = comp.inst.s.fsm;
+        if !is_allowed(fsm, states) {
+            return Err(Fail::Rejected(format!(
+                "illegal call sequence: not allowed in state {fsm:?}"
+            )));
+        }
+        f(comp)
+    }));
+    match r {
+        Ok(Ok(())) => OK,
+        Ok(Err(fail)) => comp.report(func, fail),
+        Err(p) => {
+            comp.inst.s.fsm = Fsm::Error;
+            let m = format!("{func}: internal error: {}", panic_message(&*p));
+            comp.log(Status::Error, "logStatusError", &m);
+            ERROR
+        }
+    }
+}
+
+fn null(what: &str) -> Fail {
+    Fail::Rejected(format!("{what} is a null pointer"))
+}
+
+/// `(vr, n)` as a slice; a null array is allowed only when n = 0.
+unsafe fn slice<'a, T>(p: *const T, n: usize, what: &str) -> Res<&'a [T]> {
+    if n == 0 {
+        return Ok(&[]);
+    }
+    if p.is_null() {
+        return Err(null(what));
+    }
+    // SAFETY: the caller passes an array of n elements (FMI contract).
+    Ok(unsafe { std::slice::from_raw_parts(p, n) })
+}
+
+unsafe fn slice_mut<'a, T>(p: *mut T, n: usize, what: &str) -> Res<&'a mut [T]> {
+    if n == 0 {
+        return Ok(&mut []);
+    }
+    if p.is_null() {
+        return Err(null(what));
+    }
+    // SAFETY: as `slice`.
+    Ok(unsafe { std::slice::from_raw_parts_mut(p, n) })
+}
+
+unsafe fn string(p: fmi2String) -> Option<String> {
+    if p.is_null() {
+        None
+    } else {
+        // SAFETY: a non-null fmi2String is NUL-terminated (FMI contract).
+        Some(unsafe { CStr::from_ptr(p) }.to_string_lossy().into_owned())
+    }
+}
+
+/// `file:///a/b%20c` (or `file:/a/b`, `file://localhost/a/b`, a plain
+/// absolute path) → `/a/b c`.
+pub fn resource_dir(uri: &str) -> Option<PathBuf> {
+    let rest = if let Some(r) = uri.strip_prefix("file://") {
+        r.strip_prefix("localhost").unwrap_or(r)
+    } else if let Some(r) = uri.strip_prefix("file:") {
+        r
+    } else {
+        uri
+    };
+    if !rest.starts_with('/') {
+        return None;
+    }
+    let bytes = rest.as_bytes();
+    let mut out = Vec::with_capacity(bytes.len());
+    let mut i = 0;
+    while i < bytes.len() {
+        if bytes[i] == b'%' {
+            if let Some(b) = bytes
+                .get(i + 1..i + 3)
+                .and_then(|h| std::str::from_utf8(h).ok())
+                .and_then(|h| u8::from_str_radix(h, 16).ok())
+            {
+                out.push(b);
+                i += 3;
+                continue;
+            }
+        }
+        out.push(bytes[i]);
+        i += 1;
+    }
+    Some(PathBuf::from(String::from_utf8_lossy(&out).into_owned()))
+}
+
+// ------------------------------------------------------------ the entry points
+
+#[no_mangle]
+pub extern "C" fn fmi2GetTypesPlatform() -> *const c_char {
+    c"default".as_ptr()
+}
+
+#[no_mangle]
+pub extern "C" fn fmi2GetVersion() -> *const c_char {
+    c"2.0".as_ptr()
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2Instantiate(
+    instanceName: fmi2String,
+    fmuType: fmi2Type,
+    fmuGUID: fmi2String,
+    fmuResourceLocation: fmi2String,
+    functions: *const fmi2CallbackFunctions,
+    _visible: fmi2Boolean,
+    loggingOn: fmi2Boolean,
+) -> fmi2Component {
+    if functions.is_null() {
+        return std::ptr::null_mut();
+    }
+    // SAFETY: non-null, points to the environment's callback struct.
+    let cb = unsafe { *functions };
+    let r = catch_unwind(AssertUnwindSafe(|| {
+        let name = unsafe { string(instanceName) };
+        let cname = CString::new(name.clone().unwrap_or_default()).unwrap_or_default();
+        let fail = |m: String| {
+            log_raw(
+                &cb,
+                &cname,
+                Status::Error,
+                "logStatusError",
+                &format!("fmi2Instantiate: {m}"),
+            );
+            std::ptr::null_mut()
+        };
+        if name.is_none() {
+            return fail("instanceName is a null pointer".into());
+        }
+        if cb.logger.is_none() {
+            return std::ptr::null_mut();
+        }
+        if fmuType != fmi2Type_fmi2CoSimulation {
+            return fail(format!(
+                "fmuType = {fmuType}: this FMU supports Co-Simulation only"
+            ));
+        }
+        let Some(guid) = (unsafe { string(fmuGUID) }) else {
+            return fail("fmuGUID is a null pointer".into());
+        };
+        let res = unsafe { string(fmuResourceLocation) }.and_then(|u| resource_dir(&u));
+        match Instance::new(cname.clone(), &guid, res, loggingOn != 0) {
+            Ok(inst) => {
+                let comp = Box::new(Component { inst, cb });
+                comp.log(
+                    Status::Ok,
+                    "logEvents",
+                    &format!("fmi2Instantiate: GUID {guid}"),
+                );
+                Box::into_raw(comp) as fmi2Component
+            }
+            Err(m) => fail(m),
+        }
+    }));
+    r.unwrap_or(std::ptr::null_mut())
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2FreeInstance(c: fmi2Component) {
+    if c.is_null() {
+        return;
+    }
+    let _ = catch_unwind(AssertUnwindSafe(|| {
+        // SAFETY: c came from fmi2Instantiate (Box::into_raw) and is freed once.
+        drop(unsafe { Box::from_raw(c as *mut Component) });
+    }));
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetDebugLogging(
+    c: fmi2Component,
+    loggingOn: fmi2Boolean,
+    nCategories: usize,
+    categories: *const fmi2String,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2SetDebugLogging", allowed::DEBUG_LOGGING, |comp| {
+            let cats = slice(categories, nCategories, "categories")?;
+            let mut names = vec![];
+            for &p in cats {
+                names.push(string(p).ok_or_else(|| null("a category"))?);
+            }
+            comp.inst.set_debug_logging(loggingOn != 0, &names)
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetupExperiment(
+    c: fmi2Component,
+    _toleranceDefined: fmi2Boolean,
+    _tolerance: fmi2Real,
+    startTime: fmi2Real,
+    _stopTimeDefined: fmi2Boolean,
+    _stopTime: fmi2Real,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2SetupExperiment", allowed::SETUP, |comp| {
+            comp.inst.setup_experiment(startTime)
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2EnterInitializationMode(c: fmi2Component) -> fmi2Status {
+    unsafe {
+        with(
+            c,
+            "fmi2EnterInitializationMode",
+            allowed::ENTER_INIT,
+            |comp| comp.inst.enter_initialization_mode(),
+        )
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2ExitInitializationMode(c: fmi2Component) -> fmi2Status {
+    unsafe {
+        with(
+            c,
+            "fmi2ExitInitializationMode",
+            allowed::EXIT_INIT,
+            |comp| comp.inst.exit_initialization_mode(),
+        )
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2Terminate(c: fmi2Component) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2Terminate", allowed::TERMINATE, |comp| {
+            comp.inst.terminate()
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2Reset(c: fmi2Component) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2Reset", allowed::FREE_RESET, |comp| {
+            comp.inst.reset()
+        })
+    }
+}
+
+unsafe fn get_values<T: Copy>(
+    c: fmi2Component,
+    func: &str,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *mut T,
+    ty: VarType,
+    conv: impl Fn(f64) -> T,
+) -> fmi2Status {
+    unsafe {
+        with(c, func, allowed::GET, |comp| {
+            let vrs = slice(vr, nvr, "vr")?;
+            let out = slice_mut(value, nvr, "value")?;
+            let mut tmp = vec![0.0; nvr];
+            comp.inst.get(vrs, ty, &mut tmp)?;
+            for (o, x) in out.iter_mut().zip(tmp) {
+                *o = conv(x);
+            }
+            Ok(())
+        })
+    }
+}
+
+unsafe fn set_values<T: Copy>(
+    c: fmi2Component,
+    func: &str,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *const T,
+    ty: VarType,
+    conv: impl Fn(T) -> f64,
+) -> fmi2Status {
+    unsafe {
+        with(c, func, allowed::SET, |comp| {
+            let vrs = slice(vr, nvr, "vr")?;
+            let vals: Vec<f64> = slice(value, nvr, "value")?
+                .iter()
+                .map(|&v| conv(v))
+                .collect();
+            comp.inst.set(vrs, ty, &vals)
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetReal(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *mut fmi2Real,
+) -> fmi2Status {
+    unsafe { get_values(c, "fmi2GetReal", vr, nvr, value, VarType::Real, |x| x) }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetInteger(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *mut fmi2Integer,
+) -> fmi2Status {
+    unsafe {
+        get_values(c, "fmi2GetInteger", vr, nvr, value, VarType::Integer, |x| {
+            x as fmi2Integer
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetBoolean(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *mut fmi2Boolean,
+) -> fmi2Status {
+    unsafe {
+        get_values(c, "fmi2GetBoolean", vr, nvr, value, VarType::Boolean, |x| {
+            (x != 0.0) as fmi2Boolean
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetString(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *mut fmi2String,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetString", allowed::GET, |_| {
+            slice(vr, nvr, "vr")?;
+            slice_mut(value, nvr, "value")?;
+            if nvr > 0 {
+                return Err(Fail::Rejected("this FMU has no String variables".into()));
+            }
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetReal(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *const fmi2Real,
+) -> fmi2Status {
+    unsafe { set_values(c, "fmi2SetReal", vr, nvr, value, VarType::Real, |x| x) }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetInteger(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *const fmi2Integer,
+) -> fmi2Status {
+    unsafe {
+        set_values(c, "fmi2SetInteger", vr, nvr, value, VarType::Integer, |x| {
+            x as f64
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetBoolean(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *const fmi2Boolean,
+) -> fmi2Status {
+    unsafe {
+        set_values(c, "fmi2SetBoolean", vr, nvr, value, VarType::Boolean, |x| {
+            (x != 0) as u8 as f64
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetString(
+    c: fmi2Component,
+    vr: *const fmi2ValueReference,
+    nvr: usize,
+    value: *const fmi2String,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2SetString", allowed::SET, |_| {
+            slice(vr, nvr, "vr")?;
+            slice(value, nvr, "value")?;
+            if nvr > 0 {
+                return Err(Fail::Rejected("this FMU has no String variables".into()));
+            }
+            Ok(())
+        })
+    }
+}
+
+// ---------------------------------------------------------------- FMU states
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetFMUstate(
+    c: fmi2Component,
+    FMUstate: *mut fmi2FMUstate,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetFMUstate", allowed::FMU_STATE, |comp| {
+            if FMUstate.is_null() {
+                return Err(null("FMUstate"));
+            }
+            let snap = comp.inst.snapshot();
+            if (*FMUstate).is_null() {
+                *FMUstate = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+            } else {
+                // Overwrite a state this FMU returned before (FMI 2.0 §2.1.8).
+                *((*FMUstate) as *mut Snapshot) = snap;
+            }
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetFMUstate(c: fmi2Component, FMUstate: fmi2FMUstate) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2SetFMUstate", allowed::FMU_STATE, |comp| {
+            if FMUstate.is_null() {
+                return Err(null("FMUstate"));
+            }
+            let s = &*(FMUstate as *const Snapshot);
+            comp.inst.restore(s)
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2FreeFMUstate(
+    c: fmi2Component,
+    FMUstate: *mut fmi2FMUstate,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2FreeFMUstate", allowed::FMU_STATE, |_| {
+            if FMUstate.is_null() {
+                return Err(null("FMUstate"));
+            }
+            if !(*FMUstate).is_null() {
+                drop(Box::from_raw((*FMUstate) as *mut Snapshot));
+                *FMUstate = std::ptr::null_mut();
+            }
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SerializedFMUstateSize(
+    c: fmi2Component,
+    FMUstate: fmi2FMUstate,
+    size: *mut usize,
+) -> fmi2Status {
+    unsafe {
+        with(
+            c,
+            "fmi2SerializedFMUstateSize",
+            allowed::FMU_STATE,
+            |comp| {
+                if FMUstate.is_null() || size.is_null() {
+                    return Err(null("FMUstate or size"));
+                }
+                let bytes = comp.inst.serialize(&*(FMUstate as *const Snapshot))?;
+                *size = bytes.len();
+                Ok(())
+            },
+        )
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SerializeFMUstate(
+    c: fmi2Component,
+    FMUstate: fmi2FMUstate,
+    serializedState: *mut fmi2Byte,
+    size: usize,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2SerializeFMUstate", allowed::FMU_STATE, |comp| {
+            if FMUstate.is_null() {
+                return Err(null("FMUstate"));
+            }
+            let bytes = comp.inst.serialize(&*(FMUstate as *const Snapshot))?;
+            if bytes.len() != size {
+                return Err(Fail::Rejected(format!(
+                    "size = {size}, but the serialised state has {} bytes (fmi2SerializedFMUstateSize)",
+                    bytes.len()
+                )));
+            }
+            let out = slice_mut(serializedState as *mut u8, size, "serializedState")?;
+            out.copy_from_slice(&bytes);
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
+    c: fmi2Component,
+    serializedState: *const fmi2Byte,
+    size: usize,
+    FMUstate: *mut fmi2FMUstate,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2DeSerializeFMUstate", allowed::FMU_STATE, |comp| {
+            if FMUstate.is_null() {
+                return Err(null("FMUstate"));
+            }
+            let bytes = slice(serializedState as *const u8, size, "serializedState")?;
+            let snap = comp.inst.deserialize(bytes)?;
+            if (*FMUstate).is_null() {
+                *FMUstate = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
+            } else {
+                *((*FMUstate) as *mut Snapshot) = snap;
+            }
+            Ok(())
+        })
+    }
+}
+
+// ------------------------------------------------------------ not provided
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetDirectionalDerivative(
+    c: fmi2Component,
+    _vUnknown_ref: *const fmi2ValueReference,
+    _nUnknown: usize,
+    _vKnown_ref: *const fmi2ValueReference,
+    _nKnown: usize,
+    _dvKnown: *const fmi2Real,
+    _dvUnknown: *mut fmi2Real,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetDirectionalDerivative", allowed::GET, |_| {
+            Err(Fail::Rejected(
+                "not provided (providesDirectionalDerivative = false)".into(),
+            ))
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2SetRealInputDerivatives(
+    c: fmi2Component,
+    _vr: *const fmi2ValueReference,
+    _nvr: usize,
+    _order: *const fmi2Integer,
+    _value: *const fmi2Real,
+) -> fmi2Status {
+    unsafe {
+        with(
+            c,
+            "fmi2SetRealInputDerivatives",
+            allowed::INPUT_DERIVATIVES,
+            |_| {
+                Err(Fail::Rejected(
+                    "inputs are held over a step (canInterpolateInputs = false)".into(),
+                ))
+            },
+        )
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetRealOutputDerivatives(
+    c: fmi2Component,
+    _vr: *const fmi2ValueReference,
+    _nvr: usize,
+    _order: *const fmi2Integer,
+    _value: *mut fmi2Real,
+) -> fmi2Status {
+    unsafe {
+        with(
+            c,
+            "fmi2GetRealOutputDerivatives",
+            allowed::OUTPUT_DERIVATIVES,
+            |_| Err(Fail::Rejected("maxOutputDerivativeOrder = 0".into())),
+        )
+    }
+}
+
+// ------------------------------------------------------------ stepping
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2DoStep(
+    c: fmi2Component,
+    currentCommunicationPoint: fmi2Real,
+    communicationStepSize: fmi2Real,
+    _noSetFMUStatePriorToCurrentPoint: fmi2Boolean,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2DoStep", allowed::DO_STEP, |comp| {
+            comp.inst
+                .do_step(currentCommunicationPoint, communicationStepSize)
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2CancelStep(c: fmi2Component) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2CancelStep", allowed::ANY, |_| {
+            Err(Fail::Rejected(
+                "illegal call sequence: steps are synchronous, none is in progress".into(),
+            ))
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetStatus(
+    c: fmi2Component,
+    s: fmi2StatusKind,
+    value: *mut fmi2Status,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetStatus", allowed::STATUS, |_| {
+            if value.is_null() {
+                return Err(null("value"));
+            }
+            Err(Fail::Discard(format!(
+                "status kind {s} is not available (steps are synchronous)"
+            )))
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetRealStatus(
+    c: fmi2Component,
+    s: fmi2StatusKind,
+    value: *mut fmi2Real,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetRealStatus", allowed::STATUS, |comp| {
+            if value.is_null() {
+                return Err(null("value"));
+            }
+            if s != fmi2StatusKind_fmi2LastSuccessfulTime {
+                return Err(Fail::Discard(format!(
+                    "status kind {s} is not a Real status"
+                )));
+            }
+            *value = comp.inst.s.time;
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetIntegerStatus(
+    c: fmi2Component,
+    s: fmi2StatusKind,
+    value: *mut fmi2Integer,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetIntegerStatus", allowed::STATUS, |_| {
+            if value.is_null() {
+                return Err(null("value"));
+            }
+            Err(Fail::Discard(format!(
+                "status kind {s} has no Integer value"
+            )))
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetBooleanStatus(
+    c: fmi2Component,
+    s: fmi2StatusKind,
+    value: *mut fmi2Boolean,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetBooleanStatus", allowed::STATUS, |comp| {
+            if value.is_null() {
+                return Err(null("value"));
+            }
+            if s != fmi2StatusKind_fmi2Terminated {
+                return Err(Fail::Discard(format!(
+                    "status kind {s} is not a Boolean status"
+                )));
+            }
+            *value = comp.inst.s.terminated as fmi2Boolean;
+            Ok(())
+        })
+    }
+}
+
+#[no_mangle]
+pub unsafe extern "C" fn fmi2GetStringStatus(
+    c: fmi2Component,
+    s: fmi2StatusKind,
+    value: *mut fmi2String,
+) -> fmi2Status {
+    unsafe {
+        with(c, "fmi2GetStringStatus", allowed::STATUS, |_| {
+            if value.is_null() {
+                return Err(null("value"));
+            }
+            Err(Fail::Discard(format!(
+                "status kind {s} is not available (steps are synchronous)"
+            )))
+        })
+    }
+}

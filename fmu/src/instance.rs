@@ -1,0 +1,474 @@
+//! The generic FMI 2.0 Co-Simulation layer: one instance's state machine
+//! (with the standard's allowed-call set per function), variable access
+//! checked against the variable table, FMU states, logging. Safe Rust; the
+//! C entry points in [`crate::api`] only translate pointers.
+
+use crate::agent::{self, Agent};
+use crate::network::{self, Network};
+use crate::vars::{Causality, Table, VarType};
+use crate::xml::{self, Description, LOG_CATEGORIES};
+use serde::{Deserialize, Serialize};
+use std::ffi::CString;
+use visync_core::Model;
+
+/// Instance states of FMI 2.0 CS (§4.2.4); `stepInProgress`/`stepCanceled`
+/// never occur (no asynchronous steps).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Fsm {
+    Instantiated,
+    InitializationMode,
+    StepComplete,
+    StepFailed,
+    Terminated,
+    Error,
+}
+
+impl Fsm {
+    const fn bit(self) -> u8 {
+        1 << self as u8
+    }
+}
+
+/// Allowed-state sets of the standard's calling sequence table.
+pub mod allowed {
+    use super::Fsm::*;
+    pub const ANY: u8 = 0xff;
+    pub const DEBUG_LOGGING: u8 = Instantiated.bit()
+        | InitializationMode.bit()
+        | StepComplete.bit()
+        | StepFailed.bit()
+        | Terminated.bit()
+        | Error.bit();
+    pub const FREE_RESET: u8 = DEBUG_LOGGING;
+    pub const SETUP: u8 = Instantiated.bit();
+    pub const ENTER_INIT: u8 = Instantiated.bit();
+    pub const EXIT_INIT: u8 = InitializationMode.bit();
+    pub const TERMINATE: u8 = StepComplete.bit() | StepFailed.bit();
+    pub const GET: u8 = InitializationMode.bit()
+        | StepComplete.bit()
+        | StepFailed.bit()
+        | Terminated.bit()
+        | Error.bit();
+    pub const SET: u8 = Instantiated.bit() | InitializationMode.bit() | StepComplete.bit();
+    pub const FMU_STATE: u8 = DEBUG_LOGGING;
+    pub const DO_STEP: u8 = StepComplete.bit();
+    pub const STATUS: u8 = StepComplete.bit() | StepFailed.bit() | Terminated.bit();
+    pub const INPUT_DERIVATIVES: u8 =
+        Instantiated.bit() | InitializationMode.bit() | StepComplete.bit();
+    pub const OUTPUT_DERIVATIVES: u8 =
+        StepComplete.bit() | StepFailed.bit() | Terminated.bit() | Error.bit();
+}
+
+pub fn is_allowed(state: Fsm, set: u8) -> bool {
+    state.bit() & set != 0
+}
+
+/// Why a call failed.
+#[derive(Debug)]
+pub enum Fail {
+    /// `fmi2Error`; the call was rejected before it changed anything, the
+    /// instance keeps its state (illegal sequence, bad argument or value).
+    Rejected(String),
+    /// `fmi2Error`; a computation failed: the instance enters `Error`
+    /// (recover with `fmi2Reset` or `fmi2SetFMUstate`).
+    Failed(String),
+    /// `fmi2Discard`: a value or step was not accepted; still usable.
+    Discard(String),
+}
+
+pub type Res<T = ()> = Result<T, Fail>;
+
+fn rejected<T>(m: impl Into<String>) -> Res<T> {
+    Err(Fail::Rejected(m.into()))
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[allow(clippy::large_enum_variant)]
+pub enum Adapter {
+    Agent(Agent),
+    Network(Network),
+}
+
+#[derive(Clone, Debug)]
+pub enum Layout {
+    Agent(agent::Layout),
+    Network(network::Layout),
+}
+
+/// Everything `fmi2GetFMUstate` captures (and `fmi2Reset` restores from the
+/// instantiation-time copy).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Snapshot {
+    pub fsm: Fsm,
+    pub time: f64,
+    pub vals: Vec<f64>,
+    pub adapter: Adapter,
+    pub terminated: bool,
+}
+
+/// Message sink: the environment's logger callback, wrapped by the API.
+pub trait Log {
+    fn log(&self, status: Status, category: &str, message: &str);
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Status {
+    Ok,
+    Warning,
+    Discard,
+    Error,
+}
+
+/// Magic at the head of a serialised state.
+const STATE_MAGIC: &[u8; 8] = b"VSYNCST1";
+
+pub struct Instance {
+    pub name: CString,
+    pub guid: String,
+    pub table: Table,
+    pub layout: Layout,
+    pub logging_on: bool,
+    pub categories: [bool; LOG_CATEGORIES.len()],
+    pub s: Snapshot,
+    initial: Snapshot,
+}
+
+/// The agent FMU's description (the same for every agent).
+pub fn agent_description() -> (String, String) {
+    let (t, _) = agent::table();
+    xml::model_description(&Description {
+        model_name: agent::MODEL_NAME,
+        model_identifier: agent::MODEL_NAME,
+        description: "visync agent: one body's visual motion observer and synchronisation law (Ibuki 2013) with one visible target",
+        table: &t,
+        experiment: (0.0, None, 1e-3),
+    })
+}
+
+/// A network FMU's description for a validated scenario.
+pub fn network_description(model: &Model) -> (String, String) {
+    let (t, _) = network::table(model);
+    let id = network::model_identifier(model);
+    let desc = format!(
+        "visync network {}: the closed loop of scenario '{}' ({} law, {} bodies, h = {} s)",
+        id,
+        model.name,
+        model.law.name(),
+        model.bodies.len(),
+        model.h
+    );
+    xml::model_description(&Description {
+        model_name: &model.name,
+        model_identifier: &id,
+        description: &desc,
+        table: &t,
+        experiment: (0.0, Some(model.time(model.steps)), model.h),
+    })
+}
+
+impl Instance {
+    /// `fmi2Instantiate` after the pointer checks. `resources` is the
+    /// resource directory (network FMUs read their scenario there).
+    pub fn new(
+        name: CString,
+        guid: &str,
+        resources: Option<std::path::PathBuf>,
+        logging_on: bool,
+    ) -> Result<Instance, String> {
+        let (_, agent_guid) = agent_description();
+        let (table, layout, adapter) = if guid == agent_guid {
+            let (t, l) = agent::table();
+            (t, Layout::Agent(l), Adapter::Agent(Agent::new()))
+        } else {
+            let dir = resources.ok_or_else(|| {
+                format!("GUID {guid} is not VisyncAgent's ({agent_guid}) and no resource location was given to find a network scenario")
+            })?;
+            let path = dir.join(network::SCENARIO_RESOURCE);
+            let text = std::fs::read_to_string(&path).map_err(|e| {
+                format!(
+                    "GUID {guid} is not VisyncAgent's ({agent_guid}); cannot read the network scenario {}: {e}",
+                    path.display()
+                )
+            })?;
+            let model = Model::from_toml(&text, &path.display().to_string())
+                .map_err(|e| format!("embedded scenario: {e}"))?;
+            let (_, net_guid) = network_description(&model);
+            if net_guid != guid {
+                return Err(format!(
+                    "GUID mismatch: the instance was asked for {guid}, the FMU's scenario '{}' has {net_guid} (and VisyncAgent has {agent_guid})",
+                    model.name
+                ));
+            }
+            let (t, l) = network::table(&model);
+            (
+                t,
+                Layout::Network(l),
+                Adapter::Network(Network::new(model)?),
+            )
+        };
+        let vals = table.start_values();
+        let mut inst = Instance {
+            name,
+            guid: guid.to_string(),
+            table,
+            layout,
+            logging_on,
+            categories: [true; LOG_CATEGORIES.len()],
+            s: Snapshot {
+                fsm: Fsm::Instantiated,
+                time: 0.0,
+                vals,
+                adapter,
+                terminated: false,
+            },
+            initial: Snapshot {
+                fsm: Fsm::Instantiated,
+                time: 0.0,
+                vals: vec![],
+                adapter: Adapter::Agent(Agent::new()),
+                terminated: false,
+            },
+        };
+        inst.refresh_outputs();
+        inst.initial = inst.s.clone();
+        Ok(inst)
+    }
+
+    pub fn is_network(&self) -> bool {
+        matches!(self.layout, Layout::Network(_))
+    }
+
+    /// Whether a message of this category passes the debug-logging filter.
+    /// Errors and discards are always reported.
+    pub fn wants(&self, category: &str) -> bool {
+        match LOG_CATEGORIES.iter().position(|(c, _)| *c == category) {
+            Some(i) if i == 2 || i == 3 => true,
+            Some(i) => self.logging_on && self.categories[i],
+            None => self.logging_on,
+        }
+    }
+
+    pub fn set_debug_logging(&mut self, on: bool, categories: &[String]) -> Res {
+        let mut idx = vec![];
+        for c in categories {
+            match LOG_CATEGORIES.iter().position(|(n, _)| n == c) {
+                Some(i) => idx.push(i),
+                None => {
+                    return rejected(format!(
+                        "unknown log category '{c}' (known: {})",
+                        LOG_CATEGORIES
+                            .iter()
+                            .map(|(n, _)| *n)
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ))
+                }
+            }
+        }
+        self.logging_on = on;
+        if idx.is_empty() {
+            self.categories = [on; LOG_CATEGORIES.len()];
+        } else {
+            for i in idx {
+                self.categories[i] = on;
+            }
+        }
+        Ok(())
+    }
+
+    fn refresh_outputs(&mut self) {
+        let s = &mut self.s;
+        match (&self.layout, &s.adapter) {
+            (Layout::Agent(l), Adapter::Agent(a)) => a.outputs(l, &mut s.vals),
+            (Layout::Network(l), Adapter::Network(n)) => n.outputs(l, &mut s.vals),
+            _ => unreachable!("layout and adapter are built together"),
+        }
+    }
+
+    pub fn setup_experiment(&mut self, start: f64) -> Res {
+        if !start.is_finite() {
+            return rejected(format!("startTime = {start}: must be finite"));
+        }
+        if self.is_network() && start != 0.0 {
+            return rejected(format!(
+                "startTime = {start}: a network FMU runs its scenario from t = 0"
+            ));
+        }
+        self.s.time = start;
+        Ok(())
+    }
+
+    pub fn enter_initialization_mode(&mut self) -> Res {
+        self.s.fsm = Fsm::InitializationMode;
+        Ok(())
+    }
+
+    pub fn exit_initialization_mode(&mut self) -> Res {
+        let s = &mut self.s;
+        if let (Layout::Agent(l), Adapter::Agent(a)) = (&self.layout, &mut s.adapter) {
+            a.initialize(l, &s.vals).map_err(Fail::Failed)?;
+        }
+        self.refresh_outputs();
+        self.s.fsm = Fsm::StepComplete;
+        Ok(())
+    }
+
+    pub fn terminate(&mut self) -> Res {
+        self.s.fsm = Fsm::Terminated;
+        Ok(())
+    }
+
+    pub fn reset(&mut self) -> Res {
+        self.s = self.initial.clone();
+        Ok(())
+    }
+
+    fn check_vr(&self, vr: u32, ty: VarType) -> Res<usize> {
+        match self.table.vars.get(vr as usize) {
+            None => rejected(format!(
+                "unknown value reference {vr} (this FMU has 0..{})",
+                self.table.vars.len()
+            )),
+            Some(v) if v.ty != ty => rejected(format!(
+                "value reference {vr} ({}) is a {}, not a {}",
+                v.name,
+                v.ty.xml(),
+                ty.xml()
+            )),
+            Some(_) => Ok(vr as usize),
+        }
+    }
+
+    pub fn get(&mut self, vrs: &[u32], ty: VarType, out: &mut [f64]) -> Res {
+        if self.s.fsm == Fsm::InitializationMode {
+            self.refresh_outputs();
+        }
+        for (k, &vr) in vrs.iter().enumerate() {
+            let i = self.check_vr(vr, ty)?;
+            out[k] = self.s.vals[i];
+        }
+        Ok(())
+    }
+
+    /// Set values: all are checked before any is applied (a rejected call
+    /// changes nothing).
+    pub fn set(&mut self, vrs: &[u32], ty: VarType, values: &[f64]) -> Res {
+        let fsm = self.s.fsm;
+        for (&vr, &x) in vrs.iter().zip(values) {
+            let i = self.check_vr(vr, ty)?;
+            let v = &self.table.vars[i];
+            match v.causality {
+                Causality::Output => {
+                    return rejected(format!("{} is an output: it cannot be set", v.name))
+                }
+                Causality::Parameter if fsm == Fsm::StepComplete => return rejected(format!(
+                    "{} is a fixed parameter: it can be set only before fmi2ExitInitializationMode",
+                    v.name
+                )),
+                _ => {}
+            }
+            if let Err(m) = v.check(x) {
+                return Err(if v.causality == Causality::Input && !x.is_finite() {
+                    Fail::Discard(format!("{m}; the input keeps its previous value"))
+                } else {
+                    Fail::Rejected(m)
+                });
+            }
+        }
+        for (&vr, &x) in vrs.iter().zip(values) {
+            self.s.vals[vr as usize] = x;
+        }
+        Ok(())
+    }
+
+    /// `fmi2DoStep(t, h)`: the agent takes one sampled-data step of size h;
+    /// a network FMU takes h / h_scenario steps of its simulation.
+    pub fn do_step(&mut self, t: f64, h: f64) -> Res {
+        if !(t.is_finite() && h.is_finite() && h > 0.0) {
+            return rejected(format!(
+                "currentCommunicationPoint = {t}, communicationStepSize = {h}: need finite t and h > 0"
+            ));
+        }
+        let now = self.s.time;
+        if (t - now).abs() > 1e-9 * now.abs().max(1.0) {
+            return rejected(format!(
+                "currentCommunicationPoint = {t}, but the FMU is at t = {now}"
+            ));
+        }
+        let s = &mut self.s;
+        match (&self.layout, &mut s.adapter) {
+            (Layout::Agent(l), Adapter::Agent(a)) => {
+                a.step(l, &mut s.vals, t, h).map_err(Fail::Failed)?;
+                s.time = t + h;
+                Ok(())
+            }
+            (Layout::Network(l), Adapter::Network(n)) => {
+                let hs = n.sim.model().h;
+                let steps = (h / hs).round();
+                if steps < 1.0 || (steps * hs - h).abs() > 1e-6 * hs {
+                    return rejected(format!(
+                        "communicationStepSize = {h} is not a positive integer multiple of the scenario's h = {hs}"
+                    ));
+                }
+                let r = n.step(l, &mut s.vals, steps as u64);
+                s.time = n.sim.time();
+                r.map_err(|m| {
+                    s.fsm = Fsm::StepFailed;
+                    s.terminated = true;
+                    Fail::Discard(format!("the simulation stopped: {m}"))
+                })
+            }
+            _ => unreachable!("layout and adapter are built together"),
+        }
+    }
+
+    pub fn snapshot(&self) -> Snapshot {
+        self.s.clone()
+    }
+
+    pub fn restore(&mut self, s: &Snapshot) -> Res {
+        if s.vals.len() != self.s.vals.len()
+            || std::mem::discriminant(&s.adapter) != std::mem::discriminant(&self.s.adapter)
+        {
+            return rejected("the FMU state belongs to another FMU");
+        }
+        self.s = s.clone();
+        Ok(())
+    }
+
+    /// Serialised state: magic, GUID, then the snapshot (postcard: f64 as
+    /// their 8 bytes, so a round trip is exact).
+    pub fn serialize(&self, s: &Snapshot) -> Res<Vec<u8>> {
+        let mut out = STATE_MAGIC.to_vec();
+        let g = self.guid.as_bytes();
+        out.extend_from_slice(&(g.len() as u32).to_le_bytes());
+        out.extend_from_slice(g);
+        let body = postcard::to_stdvec(s).map_err(|e| Fail::Rejected(format!("serialise: {e}")))?;
+        out.extend_from_slice(&body);
+        Ok(out)
+    }
+
+    pub fn deserialize(&self, bytes: &[u8]) -> Res<Snapshot> {
+        let bad = |m: &str| Fail::Rejected(format!("not a serialised state of this FMU: {m}"));
+        if bytes.len() < 12 || &bytes[..8] != STATE_MAGIC {
+            return Err(bad("bad header"));
+        }
+        let n = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
+        let g = bytes.get(12..12 + n).ok_or_else(|| bad("truncated"))?;
+        if g != self.guid.as_bytes() {
+            return Err(bad(&format!(
+                "GUID {} (this FMU: {})",
+                String::from_utf8_lossy(g),
+                self.guid
+            )));
+        }
+        let s: Snapshot =
+            postcard::from_bytes(&bytes[12 + n..]).map_err(|e| bad(&format!("{e}")))?;
+        if s.vals.len() != self.s.vals.len()
+            || std::mem::discriminant(&s.adapter) != std::mem::discriminant(&self.s.adapter)
+        {
+            return Err(bad("another model"));
+        }
+        Ok(s)
+    }
+}

@@ -1,0 +1,166 @@
+//! `modelDescription.xml` from a variable table, and the GUID derived from it.
+
+use crate::vars::{Causality, Table, UNITS};
+use sha2::{Digest, Sha256};
+use std::fmt::Write;
+
+/// What an FMU description needs besides its variables.
+pub struct Description<'a> {
+    pub model_name: &'a str,
+    pub model_identifier: &'a str,
+    pub description: &'a str,
+    pub table: &'a Table,
+    /// `(start, stop, step)` of the default experiment.
+    pub experiment: (f64, Option<f64>, f64),
+}
+
+/// Log categories the FMU knows (`fmi2SetDebugLogging`).
+pub const LOG_CATEGORIES: &[(&str, &str)] = &[
+    ("logEvents", "Instantiation, initialisation, state changes"),
+    ("logStatusWarning", "Warnings"),
+    (
+        "logStatusDiscard",
+        "Rejected values and steps (fmi2Discard)",
+    ),
+    ("logStatusError", "Errors (fmi2Error)"),
+    ("logCalls", "Every FMI call"),
+];
+
+const GUID_PLACEHOLDER: &str = "{00000000-0000-0000-0000-000000000000}";
+
+pub fn escape(s: &str) -> String {
+    let mut o = String::with_capacity(s.len());
+    for c in s.chars() {
+        match c {
+            '&' => o.push_str("&amp;"),
+            '<' => o.push_str("&lt;"),
+            '>' => o.push_str("&gt;"),
+            '"' => o.push_str("&quot;"),
+            '\'' => o.push_str("&apos;"),
+            c if (c as u32) < 0x20 && c != '\t' => o.push(' '),
+            c => o.push(c),
+        }
+    }
+    o
+}
+
+/// Shortest text that parses back to the same f64.
+fn num(x: f64) -> String {
+    format!("{x:?}")
+}
+
+fn render(d: &Description, guid: &str) -> String {
+    let mut x = String::new();
+    let _ = writeln!(x, r#"<?xml version="1.0" encoding="UTF-8"?>"#);
+    let _ = writeln!(
+        x,
+        r#"<fmiModelDescription fmiVersion="2.0" modelName="{}" guid="{}" description="{}" generationTool="visync-fmu {}" variableNamingConvention="structured" numberOfEventIndicators="0">"#,
+        escape(d.model_name),
+        guid,
+        escape(d.description),
+        env!("CARGO_PKG_VERSION"),
+    );
+    let _ = writeln!(
+        x,
+        r#"  <CoSimulation modelIdentifier="{}" canHandleVariableCommunicationStepSize="true" canInterpolateInputs="false" maxOutputDerivativeOrder="0" canRunAsynchronuously="false" canBeInstantiatedOnlyOncePerProcess="false" canNotUseMemoryManagementFunctions="true" canGetAndSetFMUstate="true" canSerializeFMUstate="true" providesDirectionalDerivative="false"/>"#,
+        escape(d.model_identifier)
+    );
+    x.push_str("  <UnitDefinitions>\n");
+    for (u, base) in UNITS {
+        let _ = writeln!(
+            x,
+            r#"    <Unit name="{}"><BaseUnit {base}/></Unit>"#,
+            escape(u)
+        );
+    }
+    x.push_str("  </UnitDefinitions>\n  <LogCategories>\n");
+    for (name, desc) in LOG_CATEGORIES {
+        let _ = writeln!(
+            x,
+            r#"    <Category name="{name}" description="{}"/>"#,
+            escape(desc)
+        );
+    }
+    x.push_str("  </LogCategories>\n");
+    let (start, stop, step) = d.experiment;
+    let _ = write!(x, r#"  <DefaultExperiment startTime="{}""#, num(start));
+    if let Some(stop) = stop {
+        let _ = write!(x, r#" stopTime="{}""#, num(stop));
+    }
+    let _ = writeln!(x, r#" stepSize="{}"/>"#, num(step));
+    x.push_str("  <ModelVariables>\n");
+    for (vr, v) in d.table.vars.iter().enumerate() {
+        let _ = write!(
+            x,
+            r#"    <ScalarVariable name="{}" valueReference="{vr}" description="{}" causality="{}" variability="{}""#,
+            escape(&v.name),
+            escape(&v.description),
+            v.causality.xml(),
+            v.variability.xml(),
+        );
+        if let Some(i) = v.initial() {
+            let _ = write!(x, r#" initial="{i}""#);
+        }
+        let _ = write!(x, ">\n      <{}", v.ty.xml());
+        if let Some(u) = v.unit {
+            let _ = write!(x, r#" unit="{}""#, escape(u));
+        }
+        if let Some(m) = v.min {
+            let _ = write!(x, r#" min="{}""#, fmt_value(v.ty, m));
+        }
+        if let Some(m) = v.max {
+            let _ = write!(x, r#" max="{}""#, fmt_value(v.ty, m));
+        }
+        if let Some(s) = v.start {
+            let _ = write!(x, r#" start="{}""#, fmt_value(v.ty, s));
+        }
+        let _ = writeln!(x, "/>\n    </ScalarVariable>");
+    }
+    x.push_str("  </ModelVariables>\n  <ModelStructure>\n    <Outputs>\n");
+    let outputs: Vec<usize> = d
+        .table
+        .vars
+        .iter()
+        .enumerate()
+        .filter(|(_, v)| v.causality == Causality::Output)
+        .map(|(i, _)| i + 1)
+        .collect();
+    for i in &outputs {
+        let _ = writeln!(x, r#"      <Unknown index="{i}"/>"#);
+    }
+    x.push_str("    </Outputs>\n    <InitialUnknowns>\n");
+    for i in &outputs {
+        let _ = writeln!(x, r#"      <Unknown index="{i}"/>"#);
+    }
+    x.push_str("    </InitialUnknowns>\n  </ModelStructure>\n</fmiModelDescription>\n");
+    x
+}
+
+fn fmt_value(ty: crate::vars::VarType, v: f64) -> String {
+    match ty {
+        crate::vars::VarType::Real => num(v),
+        crate::vars::VarType::Integer => format!("{}", v as i64),
+        crate::vars::VarType::Boolean => (if v != 0.0 { "true" } else { "false" }).into(),
+    }
+}
+
+/// GUID: the SHA-256 of the description rendered with a zero GUID,
+/// formatted as a UUID. Same table ⇒ same GUID; any change ⇒ a new one.
+pub fn guid(d: &Description) -> String {
+    let digest = Sha256::digest(render(d, GUID_PLACEHOLDER).as_bytes());
+    let h: String = digest[..16].iter().map(|b| format!("{b:02x}")).collect();
+    format!(
+        "{{{}-{}-{}-{}-{}}}",
+        &h[..8],
+        &h[8..12],
+        &h[12..16],
+        &h[16..20],
+        &h[20..32]
+    )
+}
+
+/// The complete `modelDescription.xml` and its GUID.
+pub fn model_description(d: &Description) -> (String, String) {
+    let g = guid(d);
+    (render(d, &g), g)
+}
