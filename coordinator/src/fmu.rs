@@ -1,12 +1,111 @@
-//! `visync fmu` (not built yet: see the open issue).
+//! `visync fmu`: write FMI 2.0 Co-Simulation FMUs of the control core.
+//!
+//! `visync fmu agent` packs `VisyncAgent` (one body's observer and law);
+//! `visync fmu network <scenario>` packs a scenario's whole closed loop with
+//! the scenario embedded in `resources/`. Both use the one shared library
+//! `libvisync_fmu.so` (crate `visync-fmu`), found next to this executable.
+
+use anyhow::{bail, Context};
+use std::path::{Path, PathBuf};
+use visync_fmu::network::{model_identifier, SCENARIO_RESOURCE};
+use visync_fmu::package::{write_fmu, FmuFiles};
 
 #[derive(clap::Args)]
 pub struct FmuArgs {
-    /// Arguments (placeholder).
-    #[arg(trailing_var_arg = true)]
-    pub rest: Vec<String>,
+    #[command(subcommand)]
+    pub kind: FmuKind,
 }
 
-pub fn main(_args: FmuArgs) -> anyhow::Result<std::process::ExitCode> {
-    anyhow::bail!("`visync fmu` is not implemented yet")
+#[derive(clap::Subcommand)]
+pub enum FmuKind {
+    /// The generic VisyncAgent FMU (everything set through parameters).
+    Agent {
+        /// Output file.
+        #[arg(long, default_value = "dist/VisyncAgent.fmu")]
+        out: PathBuf,
+        /// The visync-fmu shared library (default: next to this executable).
+        #[arg(long)]
+        library: Option<PathBuf>,
+    },
+    /// The closed loop of one scenario as a single FMU.
+    Network {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Output file (default `dist/<scenario name>.fmu`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The visync-fmu shared library (default: next to this executable).
+        #[arg(long)]
+        library: Option<PathBuf>,
+    },
+}
+
+const LIB_NAME: &str = "libvisync_fmu.so";
+
+/// The shared library: `--library`, else next to the running `visync`.
+fn library(arg: Option<PathBuf>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
+    let path = match arg {
+        Some(p) => p,
+        None => std::env::current_exe()
+            .context("cannot locate the running executable")?
+            .parent()
+            .map(|d| d.join(LIB_NAME))
+            .unwrap_or_else(|| PathBuf::from(LIB_NAME)),
+    };
+    if !path.is_file() {
+        bail!(
+            "the FMU shared library {} does not exist: run `cargo build --release -p visync-fmu` (or pass --library PATH)",
+            path.display()
+        );
+    }
+    let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+    Ok((path, bytes))
+}
+
+fn report(out: &Path, guid: &str) {
+    println!("wrote {} (GUID {guid})", out.display());
+}
+
+pub fn main(args: FmuArgs) -> anyhow::Result<std::process::ExitCode> {
+    match args.kind {
+        FmuKind::Agent { out, library: lib } => {
+            let (_, bytes) = library(lib)?;
+            let (xml, guid) = visync_fmu::agent_description();
+            write_fmu(
+                &out,
+                &FmuFiles {
+                    model_identifier: visync_fmu::agent::MODEL_NAME,
+                    model_description: &xml,
+                    library: &bytes,
+                    resources: vec![],
+                },
+            )
+            .with_context(|| format!("cannot write {}", out.display()))?;
+            report(&out, &guid);
+        }
+        FmuKind::Network {
+            scenario,
+            out,
+            library: lib,
+        } => {
+            let model = crate::run::load_model(&scenario)?;
+            let text = std::fs::read(&scenario)?;
+            let (_, bytes) = library(lib)?;
+            let (xml, guid) = visync_fmu::network_description(&model);
+            let out =
+                out.unwrap_or_else(|| PathBuf::from("dist").join(format!("{}.fmu", model.name)));
+            write_fmu(
+                &out,
+                &FmuFiles {
+                    model_identifier: &model_identifier(&model),
+                    model_description: &xml,
+                    library: &bytes,
+                    resources: vec![(SCENARIO_RESOURCE.to_string(), text)],
+                },
+            )
+            .with_context(|| format!("cannot write {}", out.display()))?;
+            report(&out, &guid);
+        }
+    }
+    Ok(std::process::ExitCode::SUCCESS)
 }

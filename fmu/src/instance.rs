@@ -361,10 +361,12 @@ impl Instance {
                 Causality::Output => {
                     return rejected(format!("{} is an output: it cannot be set", v.name))
                 }
-                Causality::Parameter if fsm == Fsm::StepComplete => return rejected(format!(
+                Causality::Parameter if fsm == Fsm::StepComplete => {
+                    return rejected(format!(
                     "{} is a fixed parameter: it can be set only before fmi2ExitInitializationMode",
                     v.name
-                )),
+                ))
+                }
                 _ => {}
             }
             if let Err(m) = v.check(x) {
