@@ -538,7 +538,7 @@ impl Agent {
     }
 
     /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3).
-    pub fn step(&mut self, l: &Layout, vals: &mut [f64], t: f64, h: f64) -> Result<(), String> {
+    pub fn step(&mut self, l: &Layout, vals: &[f64], t: f64, h: f64) -> Result<(), String> {
         let n = self.points;
         let c = self
             .controller
@@ -552,7 +552,6 @@ impl Agent {
         };
         c.update(t, &[frame]);
         c.advance_observers(h);
-        self.outputs(l, vals);
         Ok(())
     }
 }

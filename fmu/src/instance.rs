@@ -131,6 +131,9 @@ pub struct Instance {
     pub categories: [bool; LOG_CATEGORIES.len()],
     pub s: Snapshot,
     initial: Snapshot,
+    /// Outputs are a pure function of the state: computed when read, not
+    /// on every step (keeps `fmi2DoStep` at the cost of the core's step).
+    outputs_stale: bool,
 }
 
 /// The agent FMU's description (the same for every agent).
@@ -228,6 +231,7 @@ impl Instance {
                 adapter: Adapter::Agent(Agent::new()),
                 terminated: false,
             },
+            outputs_stale: true,
         };
         inst.refresh_outputs();
         inst.initial = inst.s.clone();
@@ -277,6 +281,7 @@ impl Instance {
     }
 
     fn refresh_outputs(&mut self) {
+        self.outputs_stale = false;
         let s = &mut self.s;
         match (&self.layout, &s.adapter) {
             (Layout::Agent(l), Adapter::Agent(a)) => a.outputs(l, &mut s.vals),
@@ -320,6 +325,7 @@ impl Instance {
 
     pub fn reset(&mut self) -> Res {
         self.s = self.initial.clone();
+        self.outputs_stale = true;
         Ok(())
     }
 
@@ -340,7 +346,7 @@ impl Instance {
     }
 
     pub fn get(&mut self, vrs: &[u32], ty: VarType, out: &mut [f64]) -> Res {
-        if self.s.fsm == Fsm::InitializationMode {
+        if self.outputs_stale || self.s.fsm == Fsm::InitializationMode {
             self.refresh_outputs();
         }
         for (k, &vr) in vrs.iter().enumerate() {
@@ -397,10 +403,11 @@ impl Instance {
                 "currentCommunicationPoint = {t}, but the FMU is at t = {now}"
             ));
         }
+        self.outputs_stale = true;
         let s = &mut self.s;
         match (&self.layout, &mut s.adapter) {
             (Layout::Agent(l), Adapter::Agent(a)) => {
-                a.step(l, &mut s.vals, t, h).map_err(Fail::Failed)?;
+                a.step(l, &s.vals, t, h).map_err(Fail::Failed)?;
                 s.time = t + h;
                 Ok(())
             }
@@ -412,7 +419,7 @@ impl Instance {
                         "communicationStepSize = {h} is not a positive integer multiple of the scenario's h = {hs}"
                     ));
                 }
-                let r = n.step(l, &mut s.vals, steps as u64);
+                let r = n.step(l, &s.vals, steps as u64);
                 s.time = n.sim.time();
                 r.map_err(|m| {
                     s.fsm = Fsm::StepFailed;
@@ -435,6 +442,7 @@ impl Instance {
             return rejected("the FMU state belongs to another FMU");
         }
         self.s = s.clone();
+        self.outputs_stale = true;
         Ok(())
     }
 

@@ -165,8 +165,8 @@ impl Network {
         vals[l.step as usize] = self.sim.step_index() as f64;
     }
 
-    /// `n` simulation steps with the inputs held.
-    pub fn step(&mut self, l: &Layout, vals: &mut [f64], n: u64) -> Result<(), String> {
+    /// `n` simulation steps with the inputs held (outputs are read lazily).
+    pub fn step(&mut self, l: &Layout, vals: &[f64], n: u64) -> Result<(), String> {
         let v = if vals[l.leader_override as usize] != 0.0 {
             let i = l.leader_v as usize;
             Some(Vec6::from_column_slice(&vals[i..i + 6]))
@@ -181,7 +181,6 @@ impl Network {
                 break;
             }
         }
-        self.outputs(l, vals);
         result
     }
 }
