@@ -6,13 +6,16 @@
 //! true poses, which live in [`crate::plant::Plant`]s owned by the simulator.
 
 use crate::camera::CameraModel;
+use crate::dynamics::Dynamics;
 use crate::features::{FeaturePoints, Frame};
 use crate::motion::MotionProfile;
+use crate::potentials::{avoidance_gradient, Avoidance};
 use crate::reconstruction::{oracle_error, reconstruct};
 use crate::se3::{
     ad_apply, ad_rotation_apply, ad_translation_apply, error_vector, exp_se3, rotation_from_sk,
     sk_vee, twist, Pose, Vec3, Vec6,
 };
+use crate::velocity_observer::{Frequencies, VelocityObserver};
 
 /// Controller gains of one body.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -31,6 +34,22 @@ pub enum LawKind {
     /// Pose synchronisation (4.1)/(4.6) with target velocity `V_d`;
     /// `feedforward` adds `V_d` to the observer input (SPEC §4).
     Pose { v_d: Vec6, feedforward: bool },
+    /// Attitude synchronisation with a linear velocity observer (5.3): the
+    /// followers estimate the leader's linear velocity, modelled by (5.1)
+    /// with the known frequencies `freqs`, with gain `k_v`.
+    VelocityObserver { k_v: f64, freqs: Frequencies },
+    /// Leaderless attitude synchronisation under ring visibility (5.11),
+    /// common linear velocity `v`; the common gain `k` is every body's
+    /// `k_c = k_e`.
+    RingAttitude { v: Vec3 },
+    /// Dynamic pose synchronisation (5.12)–(5.17): Newton–Euler followers,
+    /// force/torque input; `V_d` of (4.6a) as the desired velocity, `k_a`
+    /// the velocity-error gain of (5.16).
+    DynamicPose {
+        v_d: Vec6,
+        feedforward: bool,
+        k_a: f64,
+    },
 }
 
 impl LawKind {
@@ -38,11 +57,25 @@ impl LawKind {
         match self {
             LawKind::Attitude { .. } => "attitude",
             LawKind::Pose { .. } => "pose",
+            LawKind::VelocityObserver { .. } => "velocity_observer",
+            LawKind::RingAttitude { .. } => "ring_attitude",
+            LawKind::DynamicPose { .. } => "dynamic_pose",
         }
     }
 
+    /// Attitude-type laws: error `[sk(R̄_ij)∨; e_e]`, no position goal.
     pub fn is_attitude(&self) -> bool {
-        matches!(self, LawKind::Attitude { .. })
+        matches!(
+            self,
+            LawKind::Attitude { .. }
+                | LawKind::VelocityObserver { .. }
+                | LawKind::RingAttitude { .. }
+        )
+    }
+
+    /// Laws whose plant is the Newton–Euler model (the command is a wrench).
+    pub fn is_dynamic(&self) -> bool {
+        matches!(self, LawKind::DynamicPose { .. })
     }
 }
 
@@ -96,6 +129,22 @@ pub struct Controller {
     /// Leader only: a velocity that replaces the profile (FMU input,
     /// campaign event "set the leader's velocity").
     velocity_override: Option<Vec6>,
+    /// `V_wi` in the observer's prediction (3.1c)/(4.1b): the command for
+    /// kinematic laws, the measured own velocity for the dynamic law.
+    observer_velocity: Vec6,
+    /// (5.3c–d): `x̄_v` and the input `u_v = k_v p_e` held over the step.
+    velocity_observer: Option<VelocityObserver>,
+    u_v: Vec3,
+    /// Dynamic law: own mass/inertia (known to the body) and own velocity
+    /// (proprioceptive measurement, never a pose).
+    dynamics: Option<Dynamics>,
+    own_velocity: Vec6,
+    /// `(t, V_d)` of the last update, for the backward difference `V̇_d`.
+    last_v_d: Option<(f64, Vec6)>,
+    /// `r_i = V_wi − V_di` (5.15) of the last update.
+    velocity_error: Vec6,
+    /// (5.20)–(5.22) potentials added to the pose laws.
+    avoidance: Option<Avoidance>,
 }
 
 /// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
@@ -113,6 +162,13 @@ impl Controller {
         initial_estimates: Vec<Pose>,
     ) -> Self {
         let n = edges.len();
+        let velocity_observer = match role {
+            Role::Follower {
+                law: LawKind::VelocityObserver { freqs, .. },
+                ..
+            } => Some(VelocityObserver::new(freqs)),
+            _ => None,
+        };
         Controller {
             role,
             model,
@@ -123,7 +179,46 @@ impl Controller {
             signals: vec![EdgeSignals::default(); n],
             command: Vec6::zeros(),
             velocity_override: None,
+            observer_velocity: Vec6::zeros(),
+            velocity_observer,
+            u_v: Vec3::zeros(),
+            dynamics: None,
+            own_velocity: Vec6::zeros(),
+            last_v_d: None,
+            velocity_error: Vec6::zeros(),
+            avoidance: None,
         }
+    }
+
+    /// The body's own mass and inertia (dynamic law).
+    pub fn set_dynamics(&mut self, d: Option<Dynamics>) {
+        self.dynamics = d;
+    }
+
+    /// Collision avoidance / visibility maintenance (5.22) on the pose laws.
+    pub fn set_avoidance(&mut self, a: Option<Avoidance>) {
+        self.avoidance = a;
+    }
+
+    /// Proprioceptive measurement of the body's own velocity `V_wi(k)`,
+    /// given before [`Controller::update`] (dynamic law only; ignored otherwise).
+    pub fn measure_own_velocity(&mut self, v: Vec6) {
+        self.own_velocity = v;
+    }
+
+    /// Linear velocity estimate `v̄_i` of (5.3c), if this body runs the observer.
+    pub fn velocity_estimate(&self) -> Option<Vec3> {
+        self.velocity_observer.as_ref().map(|o| o.estimate())
+    }
+
+    /// Velocity error `r_i = V_wi − V_di` of the dynamic law at the last update.
+    pub fn velocity_error(&self) -> Option<Vec6> {
+        self.dynamics.map(|_| self.velocity_error)
+    }
+
+    /// `V_wi` the observers use in their prediction (SPEC §5 step 3).
+    pub fn observer_velocity(&self) -> Vec6 {
+        self.observer_velocity
     }
 
     pub fn role(&self) -> &Role {
@@ -172,10 +267,22 @@ impl Controller {
             Role::Leader(profile) => self.velocity_override.unwrap_or_else(|| profile.at(t)),
             Role::Follower { law, gains } => {
                 let (law, gains) = (*law, *gains);
-                self.follower_update(&law, &gains, frames)
+                self.follower_update(t, &law, &gains, frames)
             }
         };
         self.command = if self.planar { project_planar(&v) } else { v };
+        let dynamic = matches!(
+            self.role,
+            Role::Follower {
+                law: LawKind::DynamicPose { .. },
+                ..
+            }
+        );
+        self.observer_velocity = if dynamic {
+            self.own_velocity
+        } else {
+            self.command
+        };
         self.command
     }
 
@@ -188,8 +295,8 @@ impl Controller {
         }
     }
 
-    fn follower_update(&mut self, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
-        let mut v_wi = Vec6::zeros();
+    fn follower_update(&mut self, t: f64, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
+        let v_wi: Vec6;
         for e in 0..self.edges.len() {
             let e_e = self.reconstruct_edge(e, frames.get(e));
             let s = &mut self.signals[e];
@@ -214,7 +321,62 @@ impl Controller {
                 }
             }
             LawKind::Pose { v_d, feedforward } => {
+                v_wi = self.pose_velocity(&v_d, feedforward, gains);
+            }
+            LawKind::VelocityObserver { k_v, .. } => {
+                // (5.3a–b): v_wi = v̄_i, ω_wi = k_c Σ sk(R̄_ij)∨.
+                let vbar = self.velocity_estimate().unwrap_or_else(Vec3::zeros);
+                let mut w = Vec3::zeros();
+                let mut p_e = Vec3::zeros();
                 for e in 0..self.edges.len() {
+                    let rbar = self.sensor.r * self.estimates[e].r;
+                    let s = sk_vee(&rbar);
+                    w += s * gains.k_c;
+                    self.signals[e].e_c = twist(&Vec3::zeros(), &s);
+                    let ee = self.signals[e].e_e;
+                    p_e += Vec3::new(ee[0], ee[1], ee[2]);
+                }
+                v_wi = twist(&vbar, &w);
+                // (5.3e–f): observer input k_e (e_e − [0; sk(R̄_ij)∨]) plus the
+                // target-motion term [v̄; 0]; (5.3d): u_v = k_v p_e.
+                for sig in self.signals.iter_mut() {
+                    sig.u = (sig.e_e - sig.e_c) * gains.k_e + twist(&vbar, &Vec3::zeros());
+                }
+                self.u_v = p_e * k_v;
+            }
+            LawKind::RingAttitude { v } => {
+                // (5.11a–b): ω_wi = k Σ sk(R̄_ij)∨ (k = k_c).
+                let mut w = Vec3::zeros();
+                for e in 0..self.edges.len() {
+                    let rbar = self.sensor.r * self.estimates[e].r;
+                    let s = sk_vee(&rbar);
+                    w += s * gains.k_c;
+                    self.signals[e].e_c = twist(&Vec3::zeros(), &s);
+                }
+                v_wi = twist(&v, &w);
+                // (5.11d): u = k e_e + [R_e v; 0] (k = k_e), no −sk(R̄) term.
+                for sig in self.signals.iter_mut() {
+                    let r_e = rotation_from_sk(&Vec3::new(sig.e_e[3], sig.e_e[4], sig.e_e[5]));
+                    sig.u = sig.e_e * gains.k_e + twist(&(r_e * v), &Vec3::zeros());
+                }
+            }
+            LawKind::DynamicPose {
+                v_d,
+                feedforward,
+                k_a,
+            } => {
+                v_wi = self.dynamic_wrench(t, &v_d, feedforward, k_a, gains);
+            }
+        }
+        v_wi
+    }
+
+    /// (4.1a)/(4.6): `V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d`, the observer
+    /// inputs, and the (5.22) potential terms when configured.
+    fn pose_velocity(&mut self, v_d: &Vec6, feedforward: bool, gains: &Gains) -> Vec6 {
+        let v_d = *v_d;
+        let mut v_wi = Vec6::zeros();
+        for e in 0..self.edges.len() {
                     // (4.1): g_c = g_dij⁻¹ g_is ḡ, e_c = e(g_c).
                     let d = self.edges[e].bias;
                     let g_c =
@@ -234,9 +396,40 @@ impl Controller {
                     }
                     sig.u = u;
                 }
+        if let Some(a) = self.avoidance {
+            // (5.22): V_wi −= k_c Σ [∂U_ca/∂p + ∂U_vm/∂p; ∂U_vm/∂Φ], from the estimates.
+            for est in &self.estimates {
+                v_wi -= avoidance_gradient(&a, &self.sensor, est) * gains.k_c;
             }
         }
         v_wi
+    }
+
+    /// (5.17a): `F = M V̇_d + C(ω) V_d + Σ Ad(g_dij⁻¹)ᵀ e_c − k_a (V − V_d)`.
+    /// `V̇_d` is a backward difference (as the thesis does); the coupling
+    /// `Ad(g_d⁻¹)ᵀ e_c` is what cancels the cross term of `U_dij` (5.19)
+    /// (it is `e_c` for `d = 0`; docs/gains.md).
+    fn dynamic_wrench(&mut self, t: f64, v_d: &Vec6, feedforward: bool, k_a: f64, gains: &Gains) -> Vec6 {
+        let vd = self.pose_velocity(v_d, feedforward, gains);
+        let vd_dot = match self.last_v_d {
+            Some((t0, v0)) if t > t0 => (vd - v0) / (t - t0),
+            _ => Vec6::zeros(),
+        };
+        self.last_v_d = Some((t, vd));
+        let Some(dyn_) = self.dynamics else {
+            return Vec6::zeros();
+        };
+        let v = self.own_velocity;
+        let r = v - vd;
+        self.velocity_error = r;
+        let mut f = dyn_.m_apply(&vd_dot) + dyn_.c_apply(&v, &vd) - r * k_a;
+        for (edge, sig) in self.edges.iter().zip(&self.signals) {
+            let d = edge.bias;
+            let ep = Vec3::new(sig.e_c[0], sig.e_c[1], sig.e_c[2]);
+            let er = Vec3::new(sig.e_c[3], sig.e_c[4], sig.e_c[5]);
+            f += twist(&ep, &(d.cross(&ep) + er));
+        }
+        f
     }
 
     /// SPEC §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
@@ -245,7 +438,10 @@ impl Controller {
         if self.estimates.is_empty() {
             return;
         }
-        let left = exp_se3(&(ad_apply(&self.sensor.inverse(), &self.command) * -h));
+        if let Some(o) = &mut self.velocity_observer {
+            o.advance(&self.u_v, h);
+        }
+        let left = exp_se3(&(ad_apply(&self.sensor.inverse(), &self.observer_velocity) * -h));
         for (est, sig) in self.estimates.iter_mut().zip(&self.signals) {
             *est = left.compose(est).compose(&exp_se3(&(sig.u * h)));
         }

@@ -7,17 +7,20 @@
 //! No I/O, no async, no global state.
 
 pub mod camera;
+pub mod dynamics;
 pub mod features;
 pub mod law;
 pub mod metrics;
 pub mod motion;
 pub mod noise;
+pub mod potentials;
 pub mod plant;
 pub mod reconstruction;
 pub mod scenario;
 pub mod se3;
 pub mod sim;
 pub mod summary;
+pub mod velocity_observer;
 
 pub use scenario::{Model, ScenarioError};
 pub use sim::{SimError, Simulation};

@@ -1,26 +1,55 @@
 //! Plants: the true rigid-body motion. Only the simulator (the "physics")
 //! holds plants; controllers never see them.
 
+use crate::dynamics::Dynamics;
 use crate::se3::{exp_se3, Pose, Vec6};
 
-/// Kinematic rigid body `ġ = g V̂` (2.2), integrated exactly over a step
-/// with the input held (SPEC §5 step 4).
+/// A rigid body: kinematic `ġ = g V̂` (2.2), or Newton–Euler (5.12) whose
+/// input is the wrench `F` and whose state includes the body velocity.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Plant {
     pose: Pose,
+    dynamics: Option<(Dynamics, Vec6)>,
 }
 
 impl Plant {
+    /// Kinematic plant: [`Plant::advance`] takes the body velocity.
     pub fn new(pose: Pose) -> Self {
-        Plant { pose }
+        Plant {
+            pose,
+            dynamics: None,
+        }
+    }
+
+    /// Newton–Euler plant with initial body velocity `v`:
+    /// [`Plant::advance`] takes the wrench `F = [f; τ]`.
+    pub fn newton_euler(pose: Pose, dynamics: Dynamics, v: Vec6) -> Self {
+        Plant {
+            pose,
+            dynamics: Some((dynamics, v)),
+        }
     }
 
     pub fn pose(&self) -> &Pose {
         &self.pose
     }
 
-    /// `g(k+1) = g(k) exp(h V)^`.
-    pub fn advance(&mut self, body_velocity: &Vec6, h: f64) {
-        self.pose = self.pose.compose(&exp_se3(&(body_velocity * h)));
+    /// Body velocity of a Newton–Euler plant (the body's proprioceptive
+    /// measurement); `None` for kinematic plants.
+    pub fn velocity(&self) -> Option<Vec6> {
+        self.dynamics.map(|(_, v)| v)
+    }
+
+    /// SPEC §5 step 4. Kinematic: `g(k+1) = g(k) exp(h V)^`. Newton–Euler:
+    /// `g(k+1) = g(k) exp(h V(k))^` (the velocity the observers used, held
+    /// over the step), then `V(k+1) = V(k) + h M⁻¹ (F − C(ω(k)) V(k))`.
+    pub fn advance(&mut self, input: &Vec6, h: f64) {
+        match &mut self.dynamics {
+            None => self.pose = self.pose.compose(&exp_se3(&(input * h))),
+            Some((d, v)) => {
+                self.pose = self.pose.compose(&exp_se3(&(*v * h)));
+                *v = d.velocity_step(v, input, h);
+            }
+        }
     }
 }

@@ -3,8 +3,11 @@
 
 use crate::camera::{Camera, CameraModel};
 use crate::features::{FeaturePoints, MAX_FEATURES};
+use crate::dynamics::Dynamics;
 use crate::law::{Gains, LawKind};
 use crate::motion::{Harmonic, MotionProfile, Segment, Signal};
+use crate::potentials::Avoidance;
+use crate::velocity_observer::{Frequencies, MAX_FREQUENCIES};
 use crate::se3::{Pose, Vec3, Vec6};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -66,6 +69,12 @@ fn default_true() -> bool {
 pub enum LawName {
     Attitude,
     Pose,
+    /// (5.3): attitude synchronisation with a linear velocity observer.
+    VelocityObserver,
+    /// (5.11): leaderless attitude synchronisation, ring visibility (Assumption 2).
+    RingAttitude,
+    /// (5.17): dynamic pose synchronisation, Newton–Euler followers.
+    DynamicPose,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
@@ -79,6 +88,52 @@ pub struct LawSpec {
     /// Add V_d to the observer input (pose law); false = the law as printed.
     #[serde(default = "default_true")]
     pub feedforward: bool,
+    /// Velocity-observer gain k_v (velocity_observer law).
+    pub k_v: Option<f64>,
+    /// Known angular frequencies w_l (rad/s) of the leader's velocity model
+    /// (5.1) (velocity_observer law; default: those of the leader profile).
+    pub frequencies: Option<Vec<f64>>,
+    /// Common gain k of the ring law (5.11).
+    pub k: Option<f64>,
+    /// Velocity-error gain k_a of the dynamic law (5.16).
+    pub k_a: Option<f64>,
+    /// Collision avoidance / visibility maintenance (5.20)–(5.22) (pose laws).
+    pub avoidance: Option<AvoidanceSpec>,
+}
+
+/// Potentials (5.20)–(5.21), evaluated on the estimated relative poses.
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AvoidanceSpec {
+    /// Collision distance r_c (m).
+    pub r_c: f64,
+    /// Distance R_c > r_c below which the collision potential acts (m).
+    #[serde(rename = "R_c")]
+    pub big_r_c: f64,
+    /// Visibility potential: angle χ_m (deg) from which it acts; absent = off.
+    pub chi_m_deg: Option<f64>,
+    /// Visibility potential: maximum view angle χ_M (deg) > χ_m.
+    #[serde(rename = "chi_M_deg")]
+    pub chi_big_m_deg: Option<f64>,
+    /// Scale of the potential terms relative to k_c (default 1, as (5.22)).
+    pub gain: Option<f64>,
+}
+
+/// Mass and inertia of a Newton–Euler body (dynamic_pose law).
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DynamicsSpec {
+    /// Mass m (kg).
+    pub mass: f64,
+    /// Inertia tensor J (kg m²): principal moments `[Jx, Jy, Jz]` or a full 3×3 matrix.
+    pub inertia: InertiaSpec,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+#[serde(untagged)]
+pub enum InertiaSpec {
+    Diagonal([f64; 3]),
+    Full([[f64; 3]; 3]),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]
@@ -208,6 +263,7 @@ pub struct BodyDefaults {
     pub camera: Option<CameraSpec>,
     pub features: Option<Vec<[f64; 3]>>,
     pub gains: Option<GainsSpec>,
+    pub dynamics: Option<DynamicsSpec>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
@@ -224,6 +280,8 @@ pub struct BodySpec {
     /// Feature points in the body frame (m), at least 4.
     pub features: Option<Vec<[f64; 3]>>,
     pub gains: Option<GainsSpec>,
+    /// Mass and inertia (dynamic_pose followers).
+    pub dynamics: Option<DynamicsSpec>,
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
@@ -283,6 +341,8 @@ pub struct BodyModel {
     pub points: FeaturePoints,
     /// `None` for the leader.
     pub gains: Option<Gains>,
+    /// Newton–Euler parameters (dynamic_pose followers), else `None`.
+    pub dynamics: Option<Dynamics>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -324,6 +384,8 @@ pub struct Model {
     pub noise: Noise,
     pub planar: bool,
     pub metrics: MetricsConfig,
+    /// (5.20)–(5.22) potentials of the pose laws, if configured.
+    pub avoidance: Option<Avoidance>,
 }
 
 impl Model {
@@ -478,7 +540,35 @@ impl ScenarioFile {
             bodies.push(self.body(&cx, idx, b)?);
         }
         let edges = self.edges_checked(&cx)?;
-        check_assumption_1(&cx, &bodies, &edges)?;
+        if self.law.kind == LawName::RingAttitude {
+            check_assumption_2(&cx, &bodies, &edges)?;
+            let k = cx.positive(
+                "law.k",
+                self.law.k.ok_or_else(|| {
+                    cx.err("law.k", "(missing)", "the ring law needs the common gain k")
+                })?,
+            )?;
+            if let Some(idx) = self.bodies.iter().position(|b| b.gains.is_some()) {
+                return Err(cx.err(
+                    format!("bodies[{idx}].gains"),
+                    "(set)",
+                    "the ring law (5.11) uses the common gain law.k for every body",
+                ));
+            }
+            if self.defaults.gains.is_some() {
+                return Err(cx.err(
+                    "defaults.gains",
+                    "(set)",
+                    "the ring law (5.11) uses the common gain law.k for every body",
+                ));
+            }
+            for b in bodies.iter_mut() {
+                b.gains = Some(Gains { k_c: k, k_e: k });
+            }
+        } else {
+            check_assumption_1(&cx, &bodies, &edges)?;
+        }
+        self.check_dynamics(&cx, &law, &bodies)?;
         for (idx, b) in bodies.iter().enumerate() {
             if idx > 0 && b.gains.is_none() {
                 return Err(cx.err(
@@ -492,6 +582,26 @@ impl ScenarioFile {
             }
         }
         let leader = self.leader_profile(&cx, &law)?;
+        let law = match law {
+            LawKind::VelocityObserver { k_v, .. } => {
+                let (ws, field) = match &self.law.frequencies {
+                    Some(ws) => (ws.clone(), "law.frequencies"),
+                    None => (leader.frequencies(), "leader"),
+                };
+                let freqs = Frequencies::new(&ws).ok_or_else(|| {
+                    cx.err(
+                        field,
+                        fmt_vec(&ws),
+                        format!(
+                            "the velocity model (5.1) needs at most {MAX_FREQUENCIES} positive, finite frequencies"
+                        ),
+                    )
+                })?;
+                LawKind::VelocityObserver { k_v, freqs }
+            }
+            other => other,
+        };
+        let avoidance = self.avoidance(&cx, &law)?;
         Ok(Model {
             name: self.name.clone(),
             description: self.description.clone(),
@@ -509,10 +619,122 @@ impl ScenarioFile {
             },
             planar: self.simulation.planar,
             metrics,
+            avoidance,
         })
     }
 
+    fn avoidance(&self, cx: &Ctx, law: &LawKind) -> Result<Option<Avoidance>, ScenarioError> {
+        let Some(a) = &self.law.avoidance else {
+            return Ok(None);
+        };
+        if !matches!(law, LawKind::Pose { .. } | LawKind::DynamicPose { .. }) {
+            return Err(cx.err(
+                "law.avoidance",
+                "(set)",
+                "collision avoidance / visibility maintenance (5.22) applies to the pose laws",
+            ));
+        }
+        let r_c = cx.positive("law.avoidance.r_c", a.r_c)?;
+        let big = cx.positive("law.avoidance.R_c", a.big_r_c)?;
+        if big <= r_c {
+            return Err(cx.err("law.avoidance.R_c", big, format!("must exceed r_c = {r_c}")));
+        }
+        let (chi_m, chi_big_m) = match (a.chi_m_deg, a.chi_big_m_deg) {
+            (None, None) => (None, std::f64::consts::FRAC_PI_2),
+            (Some(m), Some(big_m)) => {
+                let m = cx.positive("law.avoidance.chi_m_deg", m)?;
+                let big_m = cx.positive("law.avoidance.chi_M_deg", big_m)?;
+                if big_m <= m || big_m >= 180.0 {
+                    return Err(cx.err(
+                        "law.avoidance.chi_M_deg",
+                        big_m,
+                        format!("must lie in (chi_m_deg = {m}, 180)"),
+                    ));
+                }
+                (Some(m.to_radians()), big_m.to_radians())
+            }
+            (Some(m), None) => {
+                return Err(cx.err(
+                    "law.avoidance.chi_M_deg",
+                    "(missing)",
+                    format!("chi_m_deg = {m} needs the maximum view angle chi_M_deg"),
+                ))
+            }
+            (None, Some(big_m)) => {
+                return Err(cx.err(
+                    "law.avoidance.chi_m_deg",
+                    "(missing)",
+                    format!("chi_M_deg = {big_m} needs chi_m_deg"),
+                ))
+            }
+        };
+        let gain = cx.positive("law.avoidance.gain", a.gain.unwrap_or(1.0))?;
+        Ok(Some(Avoidance {
+            r_c,
+            big_r_c: big,
+            chi_m,
+            chi_big_m,
+            gain,
+        }))
+    }
+
+    fn check_dynamics(
+        &self,
+        cx: &Ctx,
+        law: &LawKind,
+        bodies: &[BodyModel],
+    ) -> Result<(), ScenarioError> {
+        for (idx, b) in bodies.iter().enumerate() {
+            let f = format!("bodies[{idx}].dynamics");
+            match (law.is_dynamic(), idx, b.dynamics.is_some()) {
+                (true, 0, true) => {
+                    return Err(cx.err(
+                        f,
+                        "(set)",
+                        "the leader follows its velocity profile kinematically; only followers have dynamics",
+                    ))
+                }
+                (true, i, false) if i > 0 => {
+                    return Err(cx.err(
+                        f,
+                        "(missing)",
+                        format!(
+                            "dynamic_pose follower {} needs dynamics {{ mass, inertia }} (or defaults.dynamics)",
+                            b.id
+                        ),
+                    ))
+                }
+                (false, _, true) if self.bodies[idx].dynamics.is_some() => {
+                    return Err(cx.err(
+                        f,
+                        "(set)",
+                        format!("only the dynamic_pose law uses dynamics (law.kind = {})", law.name()),
+                    ))
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
     fn law_kind(&self, cx: &Ctx) -> Result<LawKind, ScenarioError> {
+        let misplaced = [
+            ("law.k_v", self.law.k_v.is_some(), self.law.kind == LawName::VelocityObserver),
+            (
+                "law.frequencies",
+                self.law.frequencies.is_some(),
+                self.law.kind == LawName::VelocityObserver,
+            ),
+            ("law.k", self.law.k.is_some(), self.law.kind == LawName::RingAttitude),
+            ("law.k_a", self.law.k_a.is_some(), self.law.kind == LawName::DynamicPose),
+        ];
+        if let Some((field, _, _)) = misplaced.iter().find(|(_, set, ok)| *set && !*ok) {
+            return Err(cx.err(
+                *field,
+                "(set)",
+                format!("not a parameter of the {:?} law", self.law.kind).to_lowercase(),
+            ));
+        }
         match self.law.kind {
             LawName::Attitude => {
                 if self.law.v_d.is_some() {
@@ -533,7 +755,7 @@ impl ScenarioFile {
                     v: cx.vec3("law.v", &v)?,
                 })
             }
-            LawName::Pose => {
+            LawName::Pose | LawName::DynamicPose => {
                 if self.law.v.is_some() {
                     return Err(cx.err(
                         "law.v",
@@ -545,9 +767,60 @@ impl ScenarioFile {
                 for (k, x) in v.iter().enumerate() {
                     cx.finite(&format!("law.v_d[{k}]"), *x)?;
                 }
+                let v_d = Vec6::from_column_slice(&v);
+                if self.law.kind == LawName::DynamicPose {
+                    let k_a = self.law.k_a.ok_or_else(|| {
+                        cx.err(
+                            "law.k_a",
+                            "(missing)",
+                            "the dynamic law needs the velocity-error gain k_a (5.16)",
+                        )
+                    })?;
+                    return Ok(LawKind::DynamicPose {
+                        v_d,
+                        feedforward: self.law.feedforward,
+                        k_a: cx.positive("law.k_a", k_a)?,
+                    });
+                }
                 Ok(LawKind::Pose {
-                    v_d: Vec6::from_column_slice(&v),
+                    v_d,
                     feedforward: self.law.feedforward,
+                })
+            }
+            LawName::VelocityObserver => {
+                if let Some(v) = self.law.v {
+                    return Err(cx.err(
+                        "law.v",
+                        fmt_vec(&v),
+                        "the velocity observer law estimates v; give the leader's motion as `leader` segments",
+                    ));
+                }
+                if self.leader.is_empty() {
+                    return Err(cx.err(
+                        "leader",
+                        "[]",
+                        "the velocity_observer law needs the leader's velocity as `leader` segments",
+                    ));
+                }
+                let k_v = self.law.k_v.ok_or_else(|| {
+                    cx.err("law.k_v", "(missing)", "the velocity observer needs its gain k_v")
+                })?;
+                Ok(LawKind::VelocityObserver {
+                    k_v: cx.positive("law.k_v", k_v)?,
+                    // Filled in once the leader profile is known.
+                    freqs: Frequencies::new(&[]).expect("empty is valid"),
+                })
+            }
+            LawName::RingAttitude => {
+                let v = self.law.v.ok_or_else(|| {
+                    cx.err(
+                        "law.v",
+                        "(missing)",
+                        "the ring law needs the common linear velocity v",
+                    )
+                })?;
+                Ok(LawKind::RingAttitude {
+                    v: cx.vec3("law.v", &v)?,
                 })
             }
         }
@@ -596,12 +869,18 @@ impl ScenarioFile {
             (None, Some(g)) if idx > 0 => Some(gains(cx, "defaults.gains", g)?),
             _ => None,
         };
+        let dynamics = match (&b.dynamics, &self.defaults.dynamics) {
+            (Some(d), _) => Some(dynamics(cx, &format!("{f}.dynamics"), d)?),
+            (None, Some(d)) if idx > 0 => Some(dynamics(cx, "defaults.dynamics", d)?),
+            _ => None,
+        };
         Ok(BodyModel {
             id: b.id,
             initial: Pose::from_position_rotvec(p, r),
             camera,
             points,
             gains,
+            dynamics,
         })
     }
 
@@ -655,7 +934,13 @@ impl ScenarioFile {
                 LawKind::Attitude { v } => {
                     MotionProfile::constant(Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0))
                 }
-                LawKind::Pose { v_d, .. } => MotionProfile::constant(*v_d),
+                LawKind::Pose { v_d, .. } | LawKind::DynamicPose { v_d, .. } => {
+                    MotionProfile::constant(*v_d)
+                }
+                LawKind::RingAttitude { v } => {
+                    MotionProfile::constant(Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0))
+                }
+                LawKind::VelocityObserver { .. } => MotionProfile::default(),
             });
         }
         let mut segments = vec![];
@@ -805,11 +1090,84 @@ fn feature_points(cx: &Ctx, f: &str, pts: &[[f64; 3]]) -> Result<FeaturePoints, 
     Ok(FeaturePoints::new(&v).expect("count checked"))
 }
 
+fn dynamics(cx: &Ctx, f: &str, d: &DynamicsSpec) -> Result<Dynamics, ScenarioError> {
+    let mass = cx.positive(&format!("{f}.mass"), d.mass)?;
+    let j = match &d.inertia {
+        InertiaSpec::Diagonal(v) => nalgebra::Matrix3::from_diagonal(&cx.vec3(&format!("{f}.inertia"), v)?),
+        InertiaSpec::Full(rows) => {
+            let mut m = nalgebra::Matrix3::zeros();
+            for (r, row) in rows.iter().enumerate() {
+                for (c, x) in row.iter().enumerate() {
+                    m[(r, c)] = cx.finite(&format!("{f}.inertia[{r}][{c}]"), *x)?;
+                }
+            }
+            m
+        }
+    };
+    let show = || {
+        let rows: Vec<String> = (0..3)
+            .map(|r| fmt_vec(&[j[(r, 0)], j[(r, 1)], j[(r, 2)]]))
+            .collect();
+        format!("[{}]", rows.join(", "))
+    };
+    if (j - j.transpose()).abs().max() > 1e-12 * j.abs().max().max(1.0) {
+        return Err(cx.err(format!("{f}.inertia"), show(), "an inertia tensor is symmetric"));
+    }
+    if j.symmetric_eigenvalues().iter().any(|e| !(*e > 0.0)) {
+        return Err(cx.err(
+            format!("{f}.inertia"),
+            show(),
+            "an inertia tensor is positive definite",
+        ));
+    }
+    Ok(Dynamics { mass, inertia: j })
+}
+
 fn gains(cx: &Ctx, f: &str, g: &GainsSpec) -> Result<Gains, ScenarioError> {
     Ok(Gains {
         k_c: cx.positive(&format!("{f}.k_c"), g.k_c)?,
         k_e: cx.positive(&format!("{f}.k_e"), g.k_e)?,
     })
+}
+
+/// Assumption 2 (ring): `N_1 = {n}`, `N_i = {i−1}`, n ≥ 2.
+fn check_assumption_2(
+    cx: &Ctx,
+    bodies: &[BodyModel],
+    edges: &[EdgeModel],
+) -> Result<(), ScenarioError> {
+    let n = bodies.len();
+    if n < 2 {
+        return Err(cx.err("bodies", format!("{n} body"), "Assumption 2: a ring needs at least 2 bodies"));
+    }
+    let expected = |i: usize| if i == 0 { n - 1 } else { i - 1 };
+    let mut seen = vec![false; n];
+    for e in edges {
+        if e.target != expected(e.observer) {
+            return Err(cx.err(
+                "edges",
+                format!("{} sees {}", e.observer + 1, e.target + 1),
+                format!(
+                    "Assumption 2 (ring): body {} must see exactly body {} (N_1 = {{n}}, N_i = {{i−1}})",
+                    e.observer + 1,
+                    expected(e.observer) + 1
+                ),
+            ));
+        }
+        seen[e.observer] = true;
+    }
+    if let Some(i) = seen.iter().position(|s| !s) {
+        return Err(cx.err(
+            "edges",
+            format!("body {}", i + 1),
+            format!(
+                "Assumption 2 (ring): body {} sees no body; it must see body {}",
+                i + 1,
+                expected(i) + 1
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// Assumption 1 (leader-following): `N_1 = ∅`, `|N_i| = 1`, every body has a

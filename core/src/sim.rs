@@ -2,7 +2,7 @@
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::features::{relative_sensor_pose, render, Frame};
-use crate::law::{Controller, ObserverEdge, Role};
+use crate::law::{Controller, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
@@ -122,21 +122,41 @@ pub fn initial_estimates(
 /// Build body `i`'s controller from the model (measurements only from here on).
 pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Controller {
     let body = &model.bodies[i];
+    // Under the ring law (5.11) there is no leader: body 1 runs the law too.
+    let leaderless = matches!(model.law, LawKind::RingAttitude { .. });
     let role = match body.gains {
-        Some(gains) if i > 0 => Role::Follower {
+        Some(gains) if i > 0 || leaderless => Role::Follower {
             law: model.law,
             gains,
         },
         _ => Role::Leader(model.leader.clone()),
     };
-    Controller::new(
+    let follower = matches!(role, Role::Follower { .. });
+    let mut c = Controller::new(
         role,
         body.camera.model,
         body.camera.sensor_pose(),
         model.planar,
         observer_edges(model, i),
         estimates,
-    )
+    );
+    if follower {
+        c.set_dynamics(body.dynamics);
+        c.set_avoidance(model.avoidance);
+    }
+    c
+}
+
+/// Body `i`'s plant: Newton–Euler (at rest) for dynamic-law followers,
+/// kinematic otherwise.
+pub fn build_plant(model: &Model, i: usize) -> Plant {
+    let b = &model.bodies[i];
+    match b.dynamics {
+        Some(d) if model.law.is_dynamic() && i > 0 => {
+            Plant::newton_euler(b.initial, d, crate::se3::Vec6::zeros())
+        }
+        _ => Plant::new(b.initial),
+    }
 }
 
 /// SHA-256 of the final true poses then the final estimates (body index
@@ -181,7 +201,9 @@ pub struct Simulation {
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
         let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
-        let plants = initial.iter().map(|g| Plant::new(*g)).collect();
+        let plants = (0..model.bodies.len())
+            .map(|i| build_plant(&model, i))
+            .collect();
         let frames: Vec<Frame> = (0..model.edges.len())
             .map(|e| {
                 let ed = &model.edges[e];
@@ -232,6 +254,12 @@ impl Simulation {
     pub fn controllers(&self) -> &[Controller] {
         &self.controllers
     }
+
+    /// Body velocities of the Newton–Euler plants (`None` for kinematic ones).
+    pub fn plant_velocities(&self) -> Vec<Option<crate::se3::Vec6>> {
+        self.plants.iter().map(|p| p.velocity()).collect()
+    }
+
 
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
@@ -298,6 +326,10 @@ impl Simulation {
         let mut first = 0;
         for (i, c) in self.controllers.iter_mut().enumerate() {
             let n = c.edges().len();
+            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+            if let Some(v) = self.plants[i].velocity() {
+                c.measure_own_velocity(v);
+            }
             c.update(t, &self.frames[first..first + n]);
             debug_assert!(self.model.edges[first..first + n]
                 .iter()
