@@ -377,30 +377,34 @@ impl Controller {
         let v_d = *v_d;
         let mut v_wi = Vec6::zeros();
         for e in 0..self.edges.len() {
-                    // (4.1): g_c = g_dij⁻¹ g_is ḡ, e_c = e(g_c).
-                    let d = self.edges[e].bias;
-                    let g_c =
-                        Pose::translation(d).inv_compose(&self.sensor.compose(&self.estimates[e]));
-                    let e_c = error_vector(&g_c);
-                    // (4.1a): V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d.
-                    v_wi += ad_translation_apply(&d, &e_c) * gains.k_c;
-                    if e == 0 {
-                        v_wi += ad_translation_apply(&d, &v_d);
-                    }
-                    // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
-                    let sig = &mut self.signals[e];
-                    sig.e_c = e_c;
-                    let mut u = (sig.e_e - ad_rotation_apply(&g_c.r.transpose(), &e_c)) * gains.k_e;
-                    if feedforward {
-                        u += v_d;
-                    }
-                    sig.u = u;
+            // (4.1): g_c = g_dij⁻¹ g_is ḡ, e_c = e(g_c).
+            let d = self.edges[e].bias;
+            let g_c = Pose::translation(d).inv_compose(&self.sensor.compose(&self.estimates[e]));
+            let e_c = error_vector(&g_c);
+            // (5.22) folds the potentials' gradient G into the control error:
+            // V_wi = k_c Ad(g_d)(e_c − Ad(g_d⁻¹) G) and the observer's
+            // cross term uses the same corrected error, so the observer is
+            // not biased at the potentials' equilibrium (docs/gains.md).
+            let e_u = match self.avoidance {
+                None => e_c,
+                Some(a) => {
+                    let grad = avoidance_gradient(&a, &self.sensor, &self.estimates[e]);
+                    e_c - ad_translation_apply(&(-d), &grad)
                 }
-        if let Some(a) = self.avoidance {
-            // (5.22): V_wi −= k_c Σ [∂U_ca/∂p + ∂U_vm/∂p; ∂U_vm/∂Φ], from the estimates.
-            for est in &self.estimates {
-                v_wi -= avoidance_gradient(&a, &self.sensor, est) * gains.k_c;
+            };
+            // (4.1a): V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d.
+            v_wi += ad_translation_apply(&d, &e_u) * gains.k_c;
+            if e == 0 {
+                v_wi += ad_translation_apply(&d, &v_d);
             }
+            // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
+            let sig = &mut self.signals[e];
+            sig.e_c = e_c;
+            let mut u = (sig.e_e - ad_rotation_apply(&g_c.r.transpose(), &e_u)) * gains.k_e;
+            if feedforward {
+                u += v_d;
+            }
+            sig.u = u;
         }
         v_wi
     }
