@@ -9,6 +9,7 @@
 pub mod camera;
 pub mod dynamics;
 pub mod features;
+pub mod gains;
 pub mod law;
 pub mod metrics;
 pub mod motion;
