@@ -2,7 +2,9 @@
 //! their margins and the smallest certified L2 gain κ (docs/gains.md).
 
 use std::path::PathBuf;
-use visync_core::gains::{analyse, synthesize, Analysed, Analysis, Certificate, Condition, Network};
+use visync_core::gains::{
+    analyse, synthesize, Analysed, Analysis, Certificate, Condition, Network,
+};
 
 #[derive(clap::Args)]
 pub struct GainsArgs {
@@ -106,7 +108,10 @@ fn print_text(a: &Analysis, name: &str) {
             println!("  κ_i > {:.4} (infimum)", k);
         }
         if let Some(cs) = &certified {
-            let m = cs[i].iter().map(|c| c.margin()).fold(f64::INFINITY, f64::min);
+            let m = cs[i]
+                .iter()
+                .map(|c| c.margin())
+                .fold(f64::INFINITY, f64::min);
             println!("  certificate (G3): smallest margin {m:+.4}");
         }
     }
@@ -145,7 +150,10 @@ pub fn main(args: GainsArgs) -> anyhow::Result<std::process::ExitCode> {
             });
         } else {
             print_text(&analysis, &model.name);
-            println!("\nproposed gains certifying κ = {:.4} ≤ {target}:", (k2 * 1e4).ceil() / 1e4);
+            println!(
+                "\nproposed gains certifying κ = {:.4} ≤ {target}:",
+                (k2 * 1e4).ceil() / 1e4
+            );
             for n in &n2.nodes {
                 println!(
                     "  body {}: gains = {{ k_c = {:.6}, k_e = {:.6} }}",

@@ -76,11 +76,14 @@ impl CameraModel {
             CameraModel::Pinhole { .. } => q.z > PINHOLE_MIN_DEPTH,
             CameraModel::Panoramic { a, b, .. } => {
                 let den = a * a * (q.x * q.x + q.y * q.y) - b * b * q.z * q.z;
-                // Keep a margin off the cone itself: (2.8) is singular there.
-                den.abs() > 1e-9 * (a * a + b * b) * q.norm_squared() && {
-                    let c = self.panoramic_c(q);
-                    (2.0 * self.mirror_d() + c * q.z).abs() > 1e-12
-                }
+                // Keep a margin off the cone itself: (2.8) is singular there,
+                // and off the mirror axis, where the image is a point.
+                q.x * q.x + q.y * q.y > 1e-18 * q.norm_squared()
+                    && den.abs() > 1e-9 * (a * a + b * b) * q.norm_squared()
+                    && {
+                        let c = self.panoramic_c(q);
+                        (2.0 * self.mirror_d() + c * q.z).abs() > 1e-12
+                    }
             }
         }
     }

@@ -50,7 +50,7 @@ pub struct Image {
 
 impl Image {
     pub fn from_slice(values: &[f64]) -> Option<Self> {
-        if values.len() > 2 * MAX_FEATURES || values.len() % 2 != 0 {
+        if values.len() > 2 * MAX_FEATURES || values.len() % 2 == 1 {
             return None;
         }
         let mut f = [0.0; 2 * MAX_FEATURES];

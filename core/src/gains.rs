@@ -288,7 +288,11 @@ fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, x0: &[f64], step: f64, iters: usize) -
     let mut vals: Vec<f64> = pts.iter().map(|p| f(p)).collect();
     for _ in 0..iters {
         let mut idx: Vec<usize> = (0..=n).collect();
-        idx.sort_by(|&a, &b| vals[a].partial_cmp(&vals[b]).unwrap_or(std::cmp::Ordering::Equal));
+        idx.sort_by(|&a, &b| {
+            vals[a]
+                .partial_cmp(&vals[b])
+                .unwrap_or(std::cmp::Ordering::Equal)
+        });
         pts = idx.iter().map(|&i| pts[i].clone()).collect();
         vals = idx.iter().map(|&i| vals[i]).collect();
         let spread = (vals[n] - vals[0]).abs();
@@ -298,7 +302,8 @@ fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, x0: &[f64], step: f64, iters: usize) -
         let cen: Vec<f64> = (0..n)
             .map(|k| pts[..n].iter().map(|p| p[k]).sum::<f64>() / n as f64)
             .collect();
-        let along = |t: f64| -> Vec<f64> { (0..n).map(|k| cen[k] + t * (pts[n][k] - cen[k])).collect() };
+        let along =
+            |t: f64| -> Vec<f64> { (0..n).map(|k| cen[k] + t * (pts[n][k] - cen[k])).collect() };
         let xr = along(-1.0);
         let fr = f(&xr);
         if fr < vals[0] {
@@ -322,14 +327,20 @@ fn nelder_mead(f: &dyn Fn(&[f64]) -> f64, x0: &[f64], step: f64, iters: usize) -
                 vals[n] = fc;
             } else {
                 for i in 1..=n {
-                    pts[i] = (0..n).map(|k| pts[0][k] + 0.5 * (pts[i][k] - pts[0][k])).collect();
+                    pts[i] = (0..n)
+                        .map(|k| pts[0][k] + 0.5 * (pts[i][k] - pts[0][k]))
+                        .collect();
                     vals[i] = f(&pts[i]);
                 }
             }
         }
     }
     let best = (0..=n)
-        .min_by(|&a, &b| vals[a].partial_cmp(&vals[b]).unwrap_or(std::cmp::Ordering::Equal))
+        .min_by(|&a, &b| {
+            vals[a]
+                .partial_cmp(&vals[b])
+                .unwrap_or(std::cmp::Ordering::Equal)
+        })
         .unwrap_or(0);
     pts[best].clone()
 }
@@ -380,7 +391,11 @@ fn constructive_start(net: &Network) -> Vec<f64> {
         if let Some(p) = n.parent {
             let slack = ke - 1.0 / c.w[i] - ke * ke / a;
             let kcp = net.nodes[p].gains.k_c;
-            c.alpha[i] = if a > 0.0 && slack > 0.0 { slack / kcp } else { 1e-3 };
+            c.alpha[i] = if a > 0.0 && slack > 0.0 {
+                slack / kcp
+            } else {
+                1e-3
+            };
         }
     }
     c.w.iter().chain(&c.alpha).map(|x| x.ln()).collect()
@@ -582,7 +597,7 @@ pub fn scaled(net: &Network, cert: &Certificate, s: f64) -> (Network, Certificat
 /// no certificate at them, `k_c = 1, k_e = 3` scaled). Returns the new
 /// network, its certificate and its re-checked κ ≤ target.
 pub fn synthesize(net: &Network, epsilon: f64, target: f64) -> Option<(Network, Certificate, f64)> {
-    if !(target > 0.0) {
+    if target.is_nan() || target <= 0.0 {
         return None;
     }
     let start = analyse(net, epsilon);
@@ -614,7 +629,10 @@ mod tests {
                 .map(|i| Node {
                     id: i as u32 + 2,
                     parent: parents[i],
-                    gains: Gains { k_c: kc[i], k_e: ke[i] },
+                    gains: Gains {
+                        k_c: kc[i],
+                        k_e: ke[i],
+                    },
                     mu,
                 })
                 .collect(),
@@ -632,14 +650,26 @@ mod tests {
 
     #[test]
     fn q_counts_downstream_leaves() {
-        let n = chain(&[1.0; 4], &[3.0; 4], &[None, None, Some(0), Some(0)], 1.0, Analysed::Attitude);
+        let n = chain(
+            &[1.0; 4],
+            &[3.0; 4],
+            &[None, None, Some(0), Some(0)],
+            1.0,
+            Analysed::Attitude,
+        );
         assert_eq!((n.q(0), n.q(1), n.q(2), n.q(3)), (2, 1, 1, 1));
         assert_eq!(n.classes(1), vec!["V_p", "V_q"]);
     }
 
     #[test]
     fn scaling_gains_scales_kappa_exactly() {
-        let n = chain(&[2.73, 4.45, 5.69, 8.38], &[3.37, 3.94, 6.65, 7.72], &[None, None, Some(0), Some(0)], 1.0, Analysed::Attitude);
+        let n = chain(
+            &[2.73, 4.45, 5.69, 8.38],
+            &[3.37, 3.94, 6.65, 7.72],
+            &[None, None, Some(0), Some(0)],
+            1.0,
+            Analysed::Attitude,
+        );
         let a = analyse(&n, 0.5);
         let (k, c) = (a.kappa.unwrap(), a.certificate.unwrap());
         let (n2, c2) = scaled(&n, &c, 2.0);
@@ -651,7 +681,13 @@ mod tests {
     fn a_violated_condition_yields_no_certificate() {
         // k_e ≤ ε for the V_p body: b_i ≤ k_e − 1/w_i can still be > 0 for
         // large w, but with k_c = k_e tiny the child's load cannot be carried.
-        let n = chain(&[50.0, 1.0], &[0.01, 0.01], &[None, Some(0)], 1.0, Analysed::Attitude);
+        let n = chain(
+            &[50.0, 1.0],
+            &[0.01, 0.01],
+            &[None, Some(0)],
+            1.0,
+            Analysed::Attitude,
+        );
         let c = thesis_certificate(&n, 0.5);
         assert!(certificate_kappa(&n, &c).is_none());
         assert!(thesis_form(&n, 0.5).kappa_printed.is_none());

@@ -413,7 +413,14 @@ impl Controller {
     /// `V̇_d` is a backward difference (as the thesis does); the coupling
     /// `Ad(g_d⁻¹)ᵀ e_c` is what cancels the cross term of `U_dij` (5.19)
     /// (it is `e_c` for `d = 0`; docs/gains.md).
-    fn dynamic_wrench(&mut self, t: f64, v_d: &Vec6, feedforward: bool, k_a: f64, gains: &Gains) -> Vec6 {
+    fn dynamic_wrench(
+        &mut self,
+        t: f64,
+        v_d: &Vec6,
+        feedforward: bool,
+        k_a: f64,
+        gains: &Gains,
+    ) -> Vec6 {
         let vd = self.pose_velocity(v_d, feedforward, gains);
         let vd_dot = match self.last_v_d {
             Some((t0, v0)) if t > t0 => (vd - v0) / (t - t0),

@@ -91,10 +91,10 @@ impl Metrics {
             if !m && k < self.steps {
                 t.unmeasured += 1;
             }
-            if !(e.rotation < self.rot_thr) {
+            if e.rotation >= self.rot_thr || e.rotation.is_nan() {
                 t.last_rot_above = Some(k);
             }
-            if !(e.position < self.pos_thr) {
+            if e.position >= self.pos_thr || e.position.is_nan() {
                 t.last_pos_above = Some(k);
             }
             self.min_distance = self.min_distance.min(e.distance);

@@ -103,9 +103,16 @@ mod tests {
             let mut d = Vec3::zeros();
             d[k] = 1e-6;
             let fd = (u_ca(&(p - d), 1.0, 2.0) - u_ca(&(p + d), 1.0, 2.0)) / 2e-6;
-            assert!((fd - g[k]).abs() < 1e-5 * (1.0 + g[k].abs()), "{k}: {fd} vs {}", g[k]);
+            assert!(
+                (fd - g[k]).abs() < 1e-5 * (1.0 + g[k].abs()),
+                "{k}: {fd} vs {}",
+                g[k]
+            );
         }
-        assert_eq!(collision_gradient(&Vec3::new(3.0, 0.0, 0.0), 1.0, 2.0), Vec3::zeros());
+        assert_eq!(
+            collision_gradient(&Vec3::new(3.0, 0.0, 0.0), 1.0, 2.0),
+            Vec3::zeros()
+        );
     }
 
     #[test]
@@ -135,7 +142,11 @@ mod tests {
             let lin = |s: f64| Vec3::new(e[0], e[1], e[2]) * s;
             let ang = |s: f64| Vec3::new(e[3], e[4], e[5]) * s;
             let fd = (u_of(lin(1.0), ang(1.0)) - u_of(lin(-1.0), ang(-1.0))) / 2e-6;
-            assert!((fd - grad[k]).abs() < 1e-5 * (1.0 + grad[k].abs()), "{k}: {fd} vs {}", grad[k]);
+            assert!(
+                (fd - grad[k]).abs() < 1e-5 * (1.0 + grad[k].abs()),
+                "{k}: {fd} vs {}",
+                grad[k]
+            );
         }
     }
 }

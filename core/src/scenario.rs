@@ -2,13 +2,13 @@
 //! into a [`Model`]. Every error names the file, the field and the value.
 
 use crate::camera::{Camera, CameraModel};
-use crate::features::{FeaturePoints, MAX_FEATURES};
 use crate::dynamics::Dynamics;
+use crate::features::{FeaturePoints, MAX_FEATURES};
 use crate::law::{Gains, LawKind};
 use crate::motion::{Harmonic, MotionProfile, Segment, Signal};
 use crate::potentials::Avoidance;
-use crate::velocity_observer::{Frequencies, MAX_FREQUENCIES};
 use crate::se3::{Pose, Vec3, Vec6};
+use crate::velocity_observer::{Frequencies, MAX_FREQUENCIES};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 use std::fmt;
@@ -505,7 +505,7 @@ impl ScenarioFile {
         let h = cx.positive("h", self.h)?;
         let duration = cx.positive("duration", self.duration)?;
         let steps_f = (duration / h).round();
-        if steps_f < 1.0 || steps_f > 1e10 {
+        if !(1.0..=1e10).contains(&steps_f) {
             return Err(cx.err(
                 "duration",
                 duration,
@@ -719,14 +719,26 @@ impl ScenarioFile {
 
     fn law_kind(&self, cx: &Ctx) -> Result<LawKind, ScenarioError> {
         let misplaced = [
-            ("law.k_v", self.law.k_v.is_some(), self.law.kind == LawName::VelocityObserver),
+            (
+                "law.k_v",
+                self.law.k_v.is_some(),
+                self.law.kind == LawName::VelocityObserver,
+            ),
             (
                 "law.frequencies",
                 self.law.frequencies.is_some(),
                 self.law.kind == LawName::VelocityObserver,
             ),
-            ("law.k", self.law.k.is_some(), self.law.kind == LawName::RingAttitude),
-            ("law.k_a", self.law.k_a.is_some(), self.law.kind == LawName::DynamicPose),
+            (
+                "law.k",
+                self.law.k.is_some(),
+                self.law.kind == LawName::RingAttitude,
+            ),
+            (
+                "law.k_a",
+                self.law.k_a.is_some(),
+                self.law.kind == LawName::DynamicPose,
+            ),
         ];
         if let Some((field, _, _)) = misplaced.iter().find(|(_, set, ok)| *set && !*ok) {
             return Err(cx.err(
@@ -737,10 +749,10 @@ impl ScenarioFile {
         }
         match self.law.kind {
             LawName::Attitude => {
-                if self.law.v_d.is_some() {
+                if let Some(v_d) = self.law.v_d {
                     return Err(cx.err(
                         "law.v_d",
-                        fmt_vec(&self.law.v_d.unwrap()),
+                        fmt_vec(&v_d),
                         "the attitude law takes `v`, not `v_d`",
                     ));
                 }
@@ -756,12 +768,8 @@ impl ScenarioFile {
                 })
             }
             LawName::Pose | LawName::DynamicPose => {
-                if self.law.v.is_some() {
-                    return Err(cx.err(
-                        "law.v",
-                        fmt_vec(&self.law.v.unwrap()),
-                        "the pose law takes `v_d`, not `v`",
-                    ));
+                if let Some(v) = self.law.v {
+                    return Err(cx.err("law.v", fmt_vec(&v), "the pose law takes `v_d`, not `v`"));
                 }
                 let v = self.law.v_d.unwrap_or([0.0; 6]);
                 for (k, x) in v.iter().enumerate() {
@@ -803,7 +811,11 @@ impl ScenarioFile {
                     ));
                 }
                 let k_v = self.law.k_v.ok_or_else(|| {
-                    cx.err("law.k_v", "(missing)", "the velocity observer needs its gain k_v")
+                    cx.err(
+                        "law.k_v",
+                        "(missing)",
+                        "the velocity observer needs its gain k_v",
+                    )
                 })?;
                 Ok(LawKind::VelocityObserver {
                     k_v: cx.positive("law.k_v", k_v)?,
@@ -909,7 +921,7 @@ impl ScenarioFile {
                 m.observer + 1 == e.observer as usize && m.target + 1 == e.target as usize
             }) {
                 return Err(cx.err(
-                    format!("{f}"),
+                    f.clone(),
                     format!("{} sees {}", e.observer, e.target),
                     format!("duplicate of edges[{j}]"),
                 ));
@@ -1093,7 +1105,9 @@ fn feature_points(cx: &Ctx, f: &str, pts: &[[f64; 3]]) -> Result<FeaturePoints, 
 fn dynamics(cx: &Ctx, f: &str, d: &DynamicsSpec) -> Result<Dynamics, ScenarioError> {
     let mass = cx.positive(&format!("{f}.mass"), d.mass)?;
     let j = match &d.inertia {
-        InertiaSpec::Diagonal(v) => nalgebra::Matrix3::from_diagonal(&cx.vec3(&format!("{f}.inertia"), v)?),
+        InertiaSpec::Diagonal(v) => {
+            nalgebra::Matrix3::from_diagonal(&cx.vec3(&format!("{f}.inertia"), v)?)
+        }
         InertiaSpec::Full(rows) => {
             let mut m = nalgebra::Matrix3::zeros();
             for (r, row) in rows.iter().enumerate() {
@@ -1111,9 +1125,16 @@ fn dynamics(cx: &Ctx, f: &str, d: &DynamicsSpec) -> Result<Dynamics, ScenarioErr
         format!("[{}]", rows.join(", "))
     };
     if (j - j.transpose()).abs().max() > 1e-12 * j.abs().max().max(1.0) {
-        return Err(cx.err(format!("{f}.inertia"), show(), "an inertia tensor is symmetric"));
+        return Err(cx.err(
+            format!("{f}.inertia"),
+            show(),
+            "an inertia tensor is symmetric",
+        ));
     }
-    if j.symmetric_eigenvalues().iter().any(|e| !(*e > 0.0)) {
+    if j.symmetric_eigenvalues()
+        .iter()
+        .any(|e| *e <= 0.0 || e.is_nan())
+    {
         return Err(cx.err(
             format!("{f}.inertia"),
             show(),
@@ -1138,7 +1159,11 @@ fn check_assumption_2(
 ) -> Result<(), ScenarioError> {
     let n = bodies.len();
     if n < 2 {
-        return Err(cx.err("bodies", format!("{n} body"), "Assumption 2: a ring needs at least 2 bodies"));
+        return Err(cx.err(
+            "bodies",
+            format!("{n} body"),
+            "Assumption 2: a ring needs at least 2 bodies",
+        ));
     }
     let expected = |i: usize| if i == 0 { n - 1 } else { i - 1 };
     let mut seen = vec![false; n];

@@ -341,7 +341,7 @@ mod tests {
         for w in [
             Vec3::new(0.1, -0.2, 0.3),
             Vec3::new(1e-9, 2e-9, -1e-9),
-            Vec3::new(0.0, 0.0, 3.1415),
+            Vec3::new(0.0, 0.0, std::f64::consts::PI - 1e-4),
             Vec3::new(2.0, 1.0, -0.5),
         ] {
             let r = exp_so3(&w);

@@ -260,7 +260,6 @@ impl Simulation {
         self.plants.iter().map(|p| p.velocity()).collect()
     }
 
-
     pub fn metrics(&self) -> &Metrics {
         &self.metrics
     }
@@ -393,7 +392,10 @@ impl Simulation {
             self.plants
                 .iter()
                 .enumerate()
-                .find(|(_, p)| !(p.pose().p.norm() <= bound) || !p.pose().is_finite())
+                .find(|(_, p)| {
+                    (p.pose().p.norm() > bound || p.pose().p.norm().is_nan())
+                        || !p.pose().is_finite()
+                })
                 .map(|(i, p)| {
                     format!(
                         "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",

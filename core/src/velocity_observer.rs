@@ -63,7 +63,12 @@ impl VelocityObserver {
     /// One step of `x̄̇_v = A_v x̄_v + B_v u` with `u` held over `h` (exact).
     pub fn advance(&mut self, u: &Vec3, h: f64) {
         self.z0 += u * h;
-        for ((z, zd), w) in self.z.iter_mut().zip(&mut self.zdot).zip(self.freqs.as_slice()) {
+        for ((z, zd), w) in self
+            .z
+            .iter_mut()
+            .zip(&mut self.zdot)
+            .zip(self.freqs.as_slice())
+        {
             // ż = ζ + u, ζ̇ = −w² z: Φ = [[c, s/w], [−w s, c]], Γ = [s/w; c − 1].
             let (s, c) = (w * h).sin_cos();
             let z_new = *z * c + *zd * (s / w) + u * (s / w);
@@ -87,7 +92,12 @@ mod tests {
         o.zdot[1] = Vec3::new(0.0, 0.3, 0.0);
         let s = |o: &VelocityObserver| {
             o.z0.norm_squared()
-                + o.z.iter().zip(&o.zdot).zip(f.as_slice()).map(|((z, zd), w)| z.norm_squared() + zd.norm_squared() / (w * w)).sum::<f64>()
+                + o.z
+                    .iter()
+                    .zip(&o.zdot)
+                    .zip(f.as_slice())
+                    .map(|((z, zd), w)| z.norm_squared() + zd.norm_squared() / (w * w))
+                    .sum::<f64>()
         };
         let s0 = s(&o);
         for _ in 0..10_000 {
