@@ -207,10 +207,18 @@ pub fn certificate_conditions(net: &Network, c: &Certificate) -> Vec<Vec<Conditi
 
 /// κ of a certificate if all its conditions hold strictly, else `None`.
 pub fn certificate_kappa(net: &Network, c: &Certificate) -> Option<f64> {
+    kappa_with_margin(net, c, 0.0)
+}
+
+/// As [`certificate_kappa`], requiring every margin to exceed `rel` times
+/// its right-hand side (or `rel` for `… > 0`): the optimiser searches with
+/// `rel > 0` so its certificates stay strictly inside, robust to rounding
+/// (and to the exact rescaling of the synthesis).
+fn kappa_with_margin(net: &Network, c: &Certificate, rel: f64) -> Option<f64> {
     let ok = certificate_conditions(net, c)
         .iter()
         .flatten()
-        .all(|k| k.holds() && k.lhs.is_finite());
+        .all(|k| k.lhs.is_finite() && k.margin() > rel * k.rhs.abs().max(1.0));
     if !ok {
         return None;
     }
@@ -230,7 +238,7 @@ fn best_betas(net: &Network, c: &mut Certificate) {
             let (a, _) = body_terms(net, c, i);
             let slack = ke - 1.0 / c.w[i] - ke * ke / a;
             c.beta[i] = if a > 0.0 && slack > 0.0 {
-                2.0 * slack * (1.0 - 1e-9)
+                2.0 * slack * (1.0 - 1e-6)
             } else {
                 f64::NAN
             };
@@ -386,7 +394,7 @@ fn constructive_start(net: &Network) -> Vec<f64> {
             .children(i)
             .map(|k| c.w[k] * kc * n.mu / (2.0 * c.alpha[k]))
             .sum();
-        c.w[i] = (10.0 / ke).max(pull / (0.25 * (kc + ke)));
+        c.w[i] = (10.0 / kc.min(ke)).max(pull / (0.25 * (kc + ke)));
         let (a, _) = body_terms(net, &c, i);
         if let Some(p) = n.parent {
             let slack = ke - 1.0 / c.w[i] - ke * ke / a;
@@ -408,7 +416,7 @@ pub fn optimise(net: &Network, epsilon: f64) -> Option<(f64, Certificate)> {
         return None;
     }
     let k2 = |z: &[f64]| -> f64 {
-        match certificate_kappa(net, &unpack(net, z)) {
+        match kappa_with_margin(net, &unpack(net, z), 1e-10) {
             Some(k) => k * k,
             None => f64::INFINITY,
         }
@@ -443,9 +451,10 @@ pub fn optimise(net: &Network, epsilon: f64) -> Option<(f64, Certificate)> {
         if !k2(&z).is_finite() {
             continue;
         }
+        // Restarted Nelder–Mead with shrinking initial simplices.
         let mut zb = z;
-        for _ in 0..3 {
-            zb = nelder_mead(&k2, &zb, 0.5, 20_000);
+        for step in [1.0, 0.5, 0.5, 0.2, 0.2, 0.05, 0.05, 0.01] {
+            zb = nelder_mead(&k2, &zb, step, 20_000);
         }
         let c = unpack(net, &zb);
         if let Some(k) = certificate_kappa(net, &c) {
