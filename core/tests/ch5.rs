@@ -179,7 +179,10 @@ fn empirical_gain(mut m: Model, attitude: bool) -> (f64, f64) {
         })
         .sum();
     let ratio = sim.metrics().l2_error_norm() / d2.sqrt();
-    eprintln!("{}: ‖x‖_L2/‖d‖_L2 = {ratio:.4}, certified κ = {kappa:.4}", sim.model().name);
+    eprintln!(
+        "{}: ‖x‖_L2/‖d‖_L2 = {ratio:.4}, certified κ = {kappa:.4}",
+        sim.model().name
+    );
     (ratio, kappa)
 }
 
