@@ -450,6 +450,7 @@ impl Agent {
             camera: Some(camera.clone()),
             features: Some(points.clone()),
             gains,
+            dynamics: None,
         };
         let spec = ScenarioFile {
             name: MODEL_NAME.into(),
@@ -465,6 +466,11 @@ impl Agent {
                 v: attitude.then(|| arr3(vals, l.v)),
                 v_d: (!attitude).then_some(v_d),
                 feedforward: vals[l.feedforward as usize] != 0.0,
+                k_v: None,
+                frequencies: None,
+                k: None,
+                k_a: None,
+                avoidance: None,
             },
             simulation: SimulationSpec {
                 planar: vals[l.planar as usize] != 0.0,
