@@ -50,7 +50,7 @@ const FONT_PATHS: &[&str] = &[
 
 /// plotters' ab_glyph backend needs a registered font; we take a system one
 /// once per process (fonts-dejavu-core on Debian).
-fn ensure_font() -> anyhow::Result<()> {
+pub(crate) fn ensure_font() -> anyhow::Result<()> {
     use std::sync::OnceLock;
     static FONT: OnceLock<Result<(), String>> = OnceLock::new();
     FONT.get_or_init(|| {
@@ -69,7 +69,7 @@ fn ensure_font() -> anyhow::Result<()> {
     .map_err(anyhow::Error::msg)
 }
 
-fn palette(k: usize) -> RGBColor {
+pub(crate) fn palette(k: usize) -> RGBColor {
     const C: [RGBColor; 8] = [
         RGBColor(214, 39, 40),
         RGBColor(31, 119, 180),
@@ -83,7 +83,7 @@ fn palette(k: usize) -> RGBColor {
     C[k % C.len()]
 }
 
-fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
+pub(crate) fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
     for v in values.filter(|v| v.is_finite()) {
         lo = lo.min(v);

@@ -1,0 +1,269 @@
+//! Timed events, resolved to exact step indices. An event at step k acts
+//! before step k runs: the frames captured at k, the leader's input at k and
+//! the noise added at k all see it (a front end delivers it with the step).
+
+use super::spec::{EventKind, EventSpec};
+use visync_core::se3::Vec6;
+use visync_core::Model;
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// `Some(v)`: the leader moves with `v`; `None`: its scenario profile again.
+    LeaderVelocity(Option<Vec6>),
+    /// Frames of edge `edge` (index into `model.edges`) invalid or valid again.
+    EdgeDropped {
+        edge: usize,
+        dropped: bool,
+    },
+    PixelStd(f64),
+    /// `agents` backend only; `body` is the 0-based index.
+    Agent {
+        body: usize,
+        op: AgentOp,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum AgentOp {
+    Kill,
+    Restart,
+    Pause,
+    Resume,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Event {
+    pub step: u64,
+    pub action: Action,
+}
+
+/// Relative tolerance of "`at` is a multiple of h".
+const MULTIPLE_TOL: f64 = 1e-9;
+
+/// Step of time `t` in steps of `h`; `Err` when `t` is not a multiple of `h`.
+pub fn step_of(t: f64, h: f64) -> Result<u64, String> {
+    if !t.is_finite() || t < 0.0 {
+        return Err("must be a finite time ≥ 0 (s)".into());
+    }
+    let k = t / h;
+    let r = k.round();
+    if (k - r).abs() > MULTIPLE_TOL * r.max(1.0) {
+        return Err(format!(
+            "is not a multiple of the scenario's h = {h} s (between steps {} and {}); \
+             give a multiple of h or `step = N`",
+            k.floor(),
+            k.ceil()
+        ));
+    }
+    Ok(r as u64)
+}
+
+/// Index of the edge where body `observer` sees body `target` (ids).
+pub fn edge_index(model: &Model, [i, j]: [u32; 2]) -> Result<usize, String> {
+    model
+        .edges
+        .iter()
+        .position(|e| model.bodies[e.observer].id == i && model.bodies[e.target].id == j)
+        .ok_or_else(|| {
+            let have: Vec<String> = model
+                .edges
+                .iter()
+                .map(|e| {
+                    format!(
+                        "[{}, {}]",
+                        model.bodies[e.observer].id, model.bodies[e.target].id
+                    )
+                })
+                .collect();
+            format!(
+                "the scenario has no edge where {i} sees {j} (edges: {})",
+                have.join(", ")
+            )
+        })
+}
+
+/// Resolve one event against a validated model. `Err((field, value, reason))`.
+pub fn resolve(
+    model: &Model,
+    spec: &EventSpec,
+    agents: bool,
+) -> Result<Event, (String, String, String)> {
+    let err = |f: &str, v: String, r: String| (f.to_string(), v, r);
+    let step = match (spec.at, spec.step) {
+        (Some(t), None) => step_of(t, model.h).map_err(|r| err("at", t.to_string(), r))?,
+        (None, Some(k)) => k,
+        (Some(t), Some(_)) => {
+            return Err(err(
+                "at",
+                t.to_string(),
+                "give either `at` (s) or `step`, not both".into(),
+            ))
+        }
+        (None, None) => {
+            return Err(err(
+                "at",
+                "(missing)".into(),
+                "an event needs `at` (s) or `step`".into(),
+            ))
+        }
+    };
+    if step >= model.steps {
+        return Err(err(
+            if spec.at.is_some() { "at" } else { "step" },
+            spec.at.map_or(step.to_string(), |t| t.to_string()),
+            format!(
+                "step {step} is not before the end of the run ({} steps)",
+                model.steps
+            ),
+        ));
+    }
+    // Which payload fields this kind takes.
+    let (velocity, edge, std, body) = match spec.kind {
+        EventKind::LeaderVelocity => (true, false, false, false),
+        EventKind::LeaderProfile => (false, false, false, false),
+        EventKind::DropEdge | EventKind::RestoreEdge => (false, true, false, false),
+        EventKind::PixelNoise => (false, false, true, false),
+        EventKind::KillAgent
+        | EventKind::RestartAgent
+        | EventKind::PauseAgent
+        | EventKind::ResumeAgent => (false, false, false, true),
+    };
+    let kind = format!("{:?}", spec.kind);
+    for (name, takes, given) in [
+        ("velocity", velocity, spec.velocity.is_some()),
+        ("edge", edge, spec.edge.is_some()),
+        ("std", std, spec.std.is_some()),
+        ("body", body, spec.body.is_some()),
+    ] {
+        if given && !takes {
+            return Err(err(
+                name,
+                "(given)".into(),
+                format!("a `{}` event takes no `{name}`", snake(&kind)),
+            ));
+        }
+        if takes && !given {
+            return Err(err(
+                name,
+                "(missing)".into(),
+                format!("a `{}` event needs `{name}`", snake(&kind)),
+            ));
+        }
+    }
+    let action = match spec.kind {
+        EventKind::LeaderVelocity => {
+            let v = spec.velocity.expect("checked");
+            if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                return Err(err("velocity", x.to_string(), "must be finite".into()));
+            }
+            Action::LeaderVelocity(Some(Vec6::from_column_slice(&v)))
+        }
+        EventKind::LeaderProfile => Action::LeaderVelocity(None),
+        EventKind::DropEdge | EventKind::RestoreEdge => {
+            let e = spec.edge.expect("checked");
+            let edge = edge_index(model, e)
+                .map_err(|r| err("edge", format!("[{}, {}]", e[0], e[1]), r))?;
+            Action::EdgeDropped {
+                edge,
+                dropped: spec.kind == EventKind::DropEdge,
+            }
+        }
+        EventKind::PixelNoise => {
+            let s = spec.std.expect("checked");
+            if !(s.is_finite() && s >= 0.0) {
+                return Err(err("std", s.to_string(), "must be finite and ≥ 0".into()));
+            }
+            Action::PixelStd(s)
+        }
+        k => {
+            if !agents {
+                return Err(err(
+                    "kind",
+                    snake(&kind),
+                    "agent process events need `backend = \"agents\"`".into(),
+                ));
+            }
+            let b = spec.body.expect("checked");
+            if b == 0 || b as usize > model.bodies.len() {
+                return Err(err(
+                    "body",
+                    b.to_string(),
+                    format!("unknown body id (bodies are 1..{})", model.bodies.len()),
+                ));
+            }
+            let op = match k {
+                EventKind::KillAgent => AgentOp::Kill,
+                EventKind::RestartAgent => AgentOp::Restart,
+                EventKind::PauseAgent => AgentOp::Pause,
+                _ => AgentOp::Resume,
+            };
+            Action::Agent {
+                body: b as usize - 1,
+                op,
+            }
+        }
+    };
+    Ok(Event { step, action })
+}
+
+fn snake(camel: &str) -> String {
+    let mut s = String::new();
+    for (n, c) in camel.chars().enumerate() {
+        if c.is_uppercase() {
+            if n > 0 {
+                s.push('_');
+            }
+            s.extend(c.to_lowercase());
+        } else {
+            s.push(c);
+        }
+    }
+    s
+}
+
+/// Disturbance `w(k)` the leader injects: its input minus the motion the
+/// followers are told (`[v; 0]` attitude, `V_d` pose), after the events.
+/// `‖w‖_L2 = √(Σ_k ‖w(k)‖² h)`: the denominator of the measured L2 gain.
+/// It depends on the model and the events only, so every backend shares it.
+pub fn disturbance_l2(model: &Model, events: &[Event]) -> f64 {
+    use visync_core::law::LawKind;
+    let nominal = match model.law {
+        LawKind::Attitude { v } => Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0),
+        LawKind::Pose { v_d, .. } => v_d,
+    };
+    let mut overridden: Option<Vec6> = None;
+    let mut next = 0;
+    let mut sum = 0.0;
+    for k in 0..model.steps {
+        while next < events.len() && events[next].step == k {
+            if let Action::LeaderVelocity(v) = &events[next].action {
+                overridden = *v;
+            }
+            next += 1;
+        }
+        let t = model.time(k);
+        let v = overridden.unwrap_or_else(|| model.leader.at(t));
+        let v = if model.planar {
+            visync_core::law::project_planar(&v)
+        } else {
+            v
+        };
+        sum += (v - nominal).norm_squared() * model.h;
+    }
+    sum.sqrt()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn times_convert_to_exact_steps() {
+        assert_eq!(step_of(1.5, 1e-3), Ok(1500));
+        assert_eq!(step_of(0.0, 1e-3), Ok(0));
+        assert_eq!(step_of(0.66, 0.033), Ok(20));
+        assert!(step_of(0.0015, 1e-3).unwrap_err().contains("steps 1 and 2"));
+        assert!(step_of(-1.0, 1e-3).is_err());
+        assert_eq!(snake("KillAgent"), "kill_agent");
+    }
+}

@@ -1,0 +1,320 @@
+//! The campaign file format (TOML). Parsing only: every rule that needs the
+//! scenario (edges, bodies, h) is checked in `plan`.
+
+use serde::Deserialize;
+use std::fmt;
+
+/// A validation or parse error of a campaign file: `file: field = value: reason`
+/// (the same shape as the scenario's `ScenarioError`).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}: {field} = {value}: {reason}")]
+pub struct CampaignError {
+    pub file: String,
+    pub field: String,
+    pub value: String,
+    pub reason: String,
+}
+
+impl CampaignError {
+    pub fn new(
+        file: &str,
+        field: impl Into<String>,
+        value: impl fmt::Display,
+        reason: impl Into<String>,
+    ) -> Self {
+        CampaignError {
+            file: file.into(),
+            field: field.into(),
+            value: value.to_string(),
+            reason: reason.into(),
+        }
+    }
+}
+
+/// A campaign: a base scenario, cases (overrides, sweeps, events), expectations.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CampaignFile {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Base scenario, relative to the campaign file (cases may name another).
+    pub scenario: Option<String>,
+    /// Default backend of the cases.
+    pub backend: Option<BackendName>,
+    /// Default process layout (`agents` backend only).
+    pub processes: Option<ProcessesSpec>,
+    /// Record every step in `run.mcap` (event tests); default: `samples` evenly spaced.
+    #[serde(default)]
+    pub record_every_step: bool,
+    /// Recorded samples per case when not every step is recorded (default 1000).
+    pub samples: Option<usize>,
+    /// Write each case's PNG figures next to its recording (default false).
+    #[serde(default)]
+    pub figures: bool,
+    /// Overrides applied to every case (before the case's own).
+    #[serde(default)]
+    pub set: toml::Table,
+    /// Expectations every case must meet (in addition to its own).
+    #[serde(default)]
+    pub expect: Vec<ExpectSpec>,
+    pub cases: Vec<CaseSpec>,
+    /// Cross-case expectations.
+    #[serde(default)]
+    pub compare: Vec<CompareSpec>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum BackendName {
+    Inproc,
+    Agents,
+    Fmu,
+}
+
+impl BackendName {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            BackendName::Inproc => "inproc",
+            BackendName::Agents => "agents",
+            BackendName::Fmu => "fmu",
+        }
+    }
+}
+
+/// `processes = N` (bodies spread over N processes) or explicit groups of body ids.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum ProcessesSpec {
+    Count(u32),
+    Groups(Vec<Vec<u32>>),
+}
+
+/// `seeds = N` (0..N) or `seeds = [..]`: Monte Carlo over `noise.seed`.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(untagged)]
+pub enum SeedsSpec {
+    Count(u64),
+    List(Vec<u64>),
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CaseSpec {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub scenario: Option<String>,
+    pub backend: Option<BackendName>,
+    pub processes: Option<ProcessesSpec>,
+    /// Overrides by path: `"bodies.3.gains.k_c" = 20.0`.
+    #[serde(default)]
+    pub set: toml::Table,
+    /// Cartesian sweep: path → list of values.
+    #[serde(default)]
+    pub matrix: toml::Table,
+    pub seeds: Option<SeedsSpec>,
+    #[serde(default)]
+    pub events: Vec<EventSpec>,
+    #[serde(default)]
+    pub expect: Vec<ExpectSpec>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EventKind {
+    /// Replace the leader's velocity by `velocity` from this step on.
+    LeaderVelocity,
+    /// Give the leader its scenario profile back.
+    LeaderProfile,
+    /// Frames of `edge` are invalid from this step on (the observer coasts).
+    DropEdge,
+    RestoreEdge,
+    /// Set the pixel noise standard deviation to `std`.
+    PixelNoise,
+    /// `agents` backend: kill the process of `body` / restart it / pause it / resume it.
+    KillAgent,
+    RestartAgent,
+    PauseAgent,
+    ResumeAgent,
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EventSpec {
+    pub kind: EventKind,
+    /// Time (s); must be a multiple of the scenario's h.
+    pub at: Option<f64>,
+    /// Or the step index directly.
+    pub step: Option<u64>,
+    pub velocity: Option<[f64; 6]>,
+    /// `[observer, target]` body ids.
+    pub edge: Option<[u32; 2]>,
+    pub std: Option<f64>,
+    pub body: Option<u32>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExpectKind {
+    /// Rotation settle time (s) of an edge or every edge.
+    RotationSettle,
+    /// Position settle time (s), pose laws.
+    PositionSettle,
+    /// Final rotation error (deg).
+    FinalRotationError,
+    /// Final position error ‖p_ij − d_ij‖ (m), pose laws.
+    FinalPositionError,
+    /// ‖x‖_L2.
+    L2Norm,
+    /// Final ‖x(K)‖.
+    FinalErrorNorm,
+    /// The run did not diverge.
+    NoDivergence,
+    /// Minimum distance between an observer and its target (m).
+    MinDistance,
+    /// Measured L2 gain ‖x‖_L2 / ‖w‖_L2 ≤ certified κ.
+    L2Gain,
+    /// Whether the run was aborted (`value`, default false).
+    Aborted,
+    /// Steps without a valid frame (count) of an edge or every edge.
+    UnmeasuredSteps,
+    /// The final state fingerprint equals `sha256`.
+    FinalStateSha256,
+}
+
+impl ExpectKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            ExpectKind::RotationSettle => "rotation_settle",
+            ExpectKind::PositionSettle => "position_settle",
+            ExpectKind::FinalRotationError => "final_rotation_error",
+            ExpectKind::FinalPositionError => "final_position_error",
+            ExpectKind::L2Norm => "l2_norm",
+            ExpectKind::FinalErrorNorm => "final_error_norm",
+            ExpectKind::NoDivergence => "no_divergence",
+            ExpectKind::MinDistance => "min_distance",
+            ExpectKind::L2Gain => "l2_gain",
+            ExpectKind::Aborted => "aborted",
+            ExpectKind::UnmeasuredSteps => "unmeasured_steps",
+            ExpectKind::FinalStateSha256 => "final_state_sha256",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExpectSpec {
+    pub kind: ExpectKind,
+    /// `[observer, target]`; absent = every edge (the worst one is reported).
+    pub edge: Option<[u32; 2]>,
+    pub min: Option<f64>,
+    pub max: Option<f64>,
+    /// `approx` within `rel_tol` (default 0.01).
+    pub approx: Option<f64>,
+    pub rel_tol: Option<f64>,
+    /// Certified κ for `l2_gain` (until the gains tool provides it).
+    pub kappa: Option<f64>,
+    /// For `aborted`.
+    pub value: Option<bool>,
+    /// For `final_state_sha256`.
+    pub sha256: Option<String>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CompareMetric {
+    L2ErrorNorm,
+    FinalErrorNorm,
+    MinEdgeDistanceM,
+    MaxRotationSettleS,
+    MaxPositionSettleS,
+    MaxFinalRotationErrorDeg,
+    MaxFinalPositionErrorM,
+    FinalStateSha256,
+}
+
+impl CompareMetric {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CompareMetric::L2ErrorNorm => "l2_error_norm",
+            CompareMetric::FinalErrorNorm => "final_error_norm",
+            CompareMetric::MinEdgeDistanceM => "min_edge_distance_m",
+            CompareMetric::MaxRotationSettleS => "max_rotation_settle_s",
+            CompareMetric::MaxPositionSettleS => "max_position_settle_s",
+            CompareMetric::MaxFinalRotationErrorDeg => "max_final_rotation_error_deg",
+            CompareMetric::MaxFinalPositionErrorM => "max_final_position_error_m",
+            CompareMetric::FinalStateSha256 => "final_state_sha256",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+pub enum CompareOp {
+    #[serde(rename = "<")]
+    Lt,
+    #[serde(rename = "<=")]
+    Le,
+    #[serde(rename = "==")]
+    Eq,
+    #[serde(rename = "!=")]
+    Ne,
+    #[serde(rename = ">=")]
+    Ge,
+    #[serde(rename = ">")]
+    Gt,
+}
+
+impl CompareOp {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CompareOp::Lt => "<",
+            CompareOp::Le => "<=",
+            CompareOp::Eq => "==",
+            CompareOp::Ne => "!=",
+            CompareOp::Ge => ">=",
+            CompareOp::Gt => ">",
+        }
+    }
+}
+
+/// `left.metric op right.metric`, both names of (expanded) cases.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CompareSpec {
+    pub name: Option<String>,
+    pub left: String,
+    pub op: CompareOp,
+    pub right: String,
+    pub metric: CompareMetric,
+}
+
+/// Parse the text of a campaign file; errors carry the key path and line.
+pub fn parse(text: &str, file: &str) -> Result<CampaignFile, CampaignError> {
+    let de = toml::Deserializer::new(text);
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let msg = inner.message().to_string();
+        let value = msg
+            .split('`')
+            .nth(1)
+            .map(|s| s.to_string())
+            .unwrap_or_else(|| "?".into());
+        let line = inner
+            .span()
+            .map(|s| {
+                format!(
+                    " (line {})",
+                    text[..s.start.min(text.len())].lines().count().max(1)
+                )
+            })
+            .unwrap_or_default();
+        CampaignError::new(
+            file,
+            if path == "." { "(root)".into() } else { path },
+            value,
+            format!("{}{line}", msg.trim()),
+        )
+    })
+}
