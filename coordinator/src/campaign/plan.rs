@@ -36,6 +36,8 @@ pub struct Param {
     pub label: String,
     pub path: String,
     pub value: Value,
+    /// Part of the case's name (the first path of a zipped sweep only).
+    pub shown: bool,
 }
 
 #[derive(Debug, Clone)]
@@ -348,10 +350,11 @@ fn expand_case(
     let base = &scenarios[&scen_path];
     let backend = case.backend.or(spec.backend).unwrap_or(BackendName::Inproc);
     let agents = backend == BackendName::Agents;
+    // The campaign's `processes` is the default of its `agents` cases only.
     let (procs, procs_field) = match (&case.processes, &spec.processes) {
         (Some(p), _) => (Some(p), format!("{cf}.processes")),
-        (None, Some(p)) => (Some(p), "processes".into()),
-        (None, None) => (None, String::new()),
+        (None, Some(p)) if agents => (Some(p), "processes".into()),
+        _ => (None, String::new()),
     };
     if procs.is_some() && !agents {
         return Err(e(
@@ -374,20 +377,38 @@ fn expand_case(
                 .map(|(p, v)| (format!("{origin}.\"{p}\""), p, v)),
         );
     }
-    // Sweeps: matrix entries, then seeds.
+    // Sweeps: matrix entries (one dimension each), the zipped entries (one
+    // dimension together), then seeds. `dims[k]` is entry k's dimension.
     let mut sweep: Vec<(String, String, Vec<Value>)> = vec![];
-    let mut flat = vec![];
-    flatten("", &case.matrix, &mut flat);
-    for (p, v) in flat {
-        let f = format!("{cf}.matrix.\"{p}\"");
-        match v {
-            Value::Array(a) if !a.is_empty() => sweep.push((f, p, a)),
-            other => {
-                return Err(e(
-                    f,
-                    &other,
-                    "a sweep is a non-empty list of values for the path",
-                ))
+    let mut dims: Vec<usize> = vec![];
+    for (table, zipped) in [(&case.matrix, false), (&case.zip, true)] {
+        let mut flat = vec![];
+        flatten("", table, &mut flat);
+        let dim = dims.iter().max().map_or(0, |d| d + 1);
+        for (n, (p, v)) in flat.into_iter().enumerate() {
+            let f = format!("{cf}.{}.\"{p}\"", if zipped { "zip" } else { "matrix" });
+            match v {
+                Value::Array(a) if !a.is_empty() => {
+                    if zipped && n > 0 && a.len() != sweep.last().map_or(0, |s| s.2.len()) {
+                        return Err(e(
+                            f,
+                            &format!("{} values", a.len()),
+                            &format!(
+                                "zipped sweeps advance together: every list needs {} values",
+                                sweep.last().map_or(0, |s| s.2.len())
+                            ),
+                        ));
+                    }
+                    sweep.push((f, p, a));
+                    dims.push(if zipped { dim } else { dim + n });
+                }
+                other => {
+                    return Err(e(
+                        f,
+                        &other,
+                        "a sweep is a non-empty list of values for the path",
+                    ))
+                }
             }
         }
     }
@@ -404,10 +425,11 @@ fn expand_case(
             .map(|s| Value::Integer(s.min(i64::MAX as u64) as i64))
             .collect();
         sweep.push((f, "noise.seed".into(), vals));
+        dims.push(dims.iter().max().map_or(0, |d| d + 1));
     }
     for (k, (f, p, _)) in sweep.iter().enumerate() {
         if sweep[..k].iter().any(|(_, q, _)| q == p) {
-            return Err(e(f.clone(), p, "swept twice (matrix and seeds?)"));
+            return Err(e(f.clone(), p, "swept twice (matrix, zip or seeds)"));
         }
         if let Some((g, _, _)) = fixed.iter().find(|(_, q, _)| q == p) {
             return Err(e(
@@ -417,33 +439,48 @@ fn expand_case(
             ));
         }
     }
-    let labels = labels(&sweep);
-    let total: usize = sweep.iter().map(|(_, _, v)| v.len()).product();
-    if total > MAX_CASES {
+    // A zipped dimension is labelled by its first path only.
+    let shown: Vec<bool> = (0..sweep.len())
+        .map(|k| k == 0 || dims[k] != dims[k - 1])
+        .collect();
+    let labels = labels(&sweep, &shown);
+    let n_dims = dims.iter().max().map_or(0, |d| d + 1);
+    let mut dim_len = vec![1usize; n_dims];
+    for (k, &d) in dims.iter().enumerate() {
+        dim_len[d] = sweep[k].2.len();
+    }
+    let total = dim_len.iter().try_fold(1usize, |acc, &l| {
+        acc.checked_mul(l).filter(|t| *t <= MAX_CASES)
+    });
+    let Some(total) = total else {
         return Err(e(
             format!("{cf}.matrix"),
-            &total,
+            &dim_len
+                .iter()
+                .map(|l| l.to_string())
+                .collect::<Vec<_>>()
+                .join(" × "),
             &format!("a sweep of more than {MAX_CASES} cases"),
         ));
-    }
+    };
 
     let mut out = vec![];
     for n in 0..total {
-        // Mixed-radix digits of n: the cartesian product, last key fastest.
+        // Mixed-radix digits of n: the cartesian product, last dimension fastest.
         let mut rem = n;
-        let mut picks = vec![0; sweep.len()];
-        for k in (0..sweep.len()).rev() {
-            picks[k] = rem % sweep[k].2.len();
-            rem /= sweep[k].2.len();
+        let mut picks = vec![0; n_dims];
+        for d in (0..n_dims).rev() {
+            picks[d] = rem % dim_len[d];
+            rem /= dim_len[d];
         }
         let params: Vec<Param> = sweep
             .iter()
-            .zip(&picks)
-            .zip(&labels)
-            .map(|(((_, p, vals), &i), l)| Param {
-                label: l.clone(),
+            .enumerate()
+            .map(|(k, (_, p, vals))| Param {
+                label: labels[k].clone(),
                 path: p.clone(),
-                value: vals[i].clone(),
+                value: vals[picks[dims[k]]].clone(),
+                shown: shown[k],
             })
             .collect();
         let mut tree = base.clone();
@@ -459,6 +496,7 @@ fn expand_case(
         }
         let tag = params
             .iter()
+            .filter(|p| p.shown)
             .map(|p| format!("{}={}", p.label, toml_str(&p.value)))
             .collect::<Vec<_>>()
             .join(",");
@@ -544,7 +582,7 @@ fn expand_case(
 }
 
 /// Short labels: the last path segment, unless two swept paths share it.
-fn labels(sweep: &[(String, String, Vec<Value>)]) -> Vec<String> {
+fn labels(sweep: &[(String, String, Vec<Value>)], shown: &[bool]) -> Vec<String> {
     let last = |p: &str| {
         if p == "noise.seed" {
             "seed".to_string()
@@ -556,7 +594,12 @@ fn labels(sweep: &[(String, String, Vec<Value>)]) -> Vec<String> {
         .iter()
         .map(|(_, p, _)| {
             let l = last(p);
-            if sweep.iter().filter(|(_, q, _)| last(q) == l).count() > 1 {
+            let same = sweep
+                .iter()
+                .zip(shown)
+                .filter(|((_, q, _), s)| **s && last(q) == l)
+                .count();
+            if same > 1 {
                 p.clone()
             } else {
                 l

@@ -227,7 +227,7 @@ fn sweep_plots(
                         .params
                         .iter()
                         .enumerate()
-                        .filter(|(j, q)| *j != k && q.path != "noise.seed")
+                        .filter(|(j, q)| *j != k && q.shown && q.path != "noise.seed")
                         .map(|(_, q)| format!("{}={}", q.label, q.value))
                         .collect();
                     let y = metric(results[i].summary.as_ref().expect("filtered"), m)

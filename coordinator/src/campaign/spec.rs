@@ -113,6 +113,10 @@ pub struct CaseSpec {
     /// Cartesian sweep: path → list of values.
     #[serde(default)]
     pub matrix: toml::Table,
+    /// Linked sweep: every list has the same length and they advance
+    /// together (one dimension of the product), e.g. one gain on every body.
+    #[serde(default)]
+    pub zip: toml::Table,
     pub seeds: Option<SeedsSpec>,
     #[serde(default)]
     pub events: Vec<EventSpec>,
