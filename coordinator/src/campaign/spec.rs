@@ -300,10 +300,17 @@ pub fn parse(text: &str, file: &str) -> Result<CampaignFile, CampaignError> {
         let path = e.path().to_string();
         let inner = e.into_inner();
         let msg = inner.message().to_string();
+        // The value: quoted in the message, else the source text it spans.
+        let spanned = inner
+            .span()
+            .and_then(|s| text.get(s))
+            .map(|s| s.trim().chars().take(60).collect::<String>())
+            .filter(|s| !s.is_empty());
         let value = msg
             .split('`')
             .nth(1)
             .map(|s| s.to_string())
+            .or(spanned)
             .unwrap_or_else(|| "?".into());
         let line = inner
             .span()

@@ -1,0 +1,542 @@
+//! End-to-end tests of `visync campaign`, driving the binary on small
+//! campaign files (ch4_pose cut to 0.1 s: 100 steps).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_visync")
+}
+
+fn models() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../models")
+}
+
+/// A fresh directory for one test.
+fn dir(name: &str) -> PathBuf {
+    let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("campaign")
+        .join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// Write `body` after a header naming the base scenario; returns the file.
+fn campaign(d: &Path, scenario: &str, body: &str) -> PathBuf {
+    let f = d.join("c.toml");
+    let scen = models().join(scenario);
+    std::fs::write(
+        &f,
+        format!(
+            "name = \"t\"\nscenario = {:?}\n{body}",
+            scen.display().to_string()
+        ),
+    )
+    .unwrap();
+    f
+}
+
+fn run(args: &[&std::ffi::OsStr]) -> Output {
+    Command::new(bin())
+        .arg("campaign")
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+fn run_campaign(f: &Path, out: &Path) -> Output {
+    run(&[f.as_os_str(), "--out".as_ref(), out.as_os_str()])
+}
+
+#[test]
+fn a_failing_expectation_exits_non_zero_and_junit_names_it() {
+    let d = dir("failing");
+    let f = campaign(
+        &d,
+        "ch4_pose.toml",
+        r#"
+set = { duration = 0.1 }
+[[cases]]
+name = "holds"
+[[cases.expect]]
+kind = "no_divergence"
+[[cases]]
+name = "too_strict"
+[[cases.expect]]
+kind = "no_divergence"
+[[cases.expect]]
+kind = "final_position_error"
+edge = [3, 2]
+max = 1e-9
+"#,
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(!o.status.success(), "{o:?}");
+    let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains(r#"tests="2" failures="1" errors="0""#),
+        "{junit}"
+    );
+    // The passing case has no failure element; the failing one names the
+    // expectation, the expected and the actual value.
+    let (holds, strict) = junit.split_once(r#"name="too_strict""#).unwrap();
+    assert!(!holds.contains("<failure"), "{junit}");
+    let failure = strict.split("</failure>").next().unwrap();
+    assert!(
+        failure.contains("final_position_error (edge 3→2)"),
+        "{failure}"
+    );
+    assert!(failure.contains("expected ≤ 1.0000e-9 m"), "{failure}");
+    assert!(failure.contains("actual "), "{failure}");
+    assert!(failure.contains("cases[1].expect[1]"), "{failure}");
+    for case in ["holds", "too_strict"] {
+        assert!(out.join(case).join("summary.json").is_file());
+        assert!(out.join(case).join("run.mcap").is_file());
+    }
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(report.contains("1 of 2 cases pass"), "{report}");
+
+    // The same campaign without the strict expectation passes.
+    let text = std::fs::read_to_string(&f).unwrap();
+    let relaxed = text.replace("max = 1e-9", "max = 100.0");
+    std::fs::write(&f, relaxed).unwrap();
+    let o = run_campaign(&f, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+}
+
+/// The messages of one topic: time (ns) → JSON.
+fn topic(mcap: &Path, name: &str) -> BTreeMap<u64, serde_json::Value> {
+    let buf = std::fs::read(mcap).unwrap();
+    mcap::MessageStream::new(&buf)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .filter(|m| m.channel.topic == name)
+        .map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap()))
+        .collect()
+}
+
+fn leader_position(v: &serde_json::Value) -> [f64; 3] {
+    let t = &v["transforms"][0];
+    assert_eq!(t["child_frame_id"], "body1");
+    let p = &t["translation"];
+    [
+        p["x"].as_f64().unwrap(),
+        p["y"].as_f64().unwrap(),
+        p["z"].as_f64().unwrap(),
+    ]
+}
+
+/// ns of step k (h = 1 ms).
+fn at(k: u64) -> u64 {
+    k * 1_000_000
+}
+
+/// The first time two recordings of a topic differ in `field`.
+fn first_difference(
+    a: &BTreeMap<u64, serde_json::Value>,
+    b: &BTreeMap<u64, serde_json::Value>,
+    field: &dyn Fn(&serde_json::Value) -> serde_json::Value,
+) -> Option<u64> {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .find(|((ta, va), (tb, vb))| {
+            assert_eq!(ta, tb);
+            field(va) != field(vb)
+        })
+        .map(|((t, _), _)| *t)
+}
+
+#[test]
+fn every_event_type_acts_at_its_scheduled_step() {
+    // Every step recorded. A message at t = (k+1) h carries the poses of
+    // step k+1 and the signals (e_e, measured) computed in step k, so an
+    // event at step k first shows at t = (k+1) h.
+    let d = dir("events");
+    let f = campaign(
+        &d,
+        "ch4_pose.toml",
+        r#"
+record_every_step = true
+set = { duration = 0.1 }
+[[cases]]
+name = "baseline"
+[[cases]]
+name = "leader"
+[[cases.events]]
+kind = "leader_velocity"
+step = 20
+velocity = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+[[cases.events]]
+kind = "leader_profile"
+at = 0.04
+[[cases]]
+name = "drop"
+[[cases.events]]
+kind = "drop_edge"
+at = 0.05
+edge = [3, 2]
+[[cases.events]]
+kind = "restore_edge"
+step = 60
+edge = [3, 2]
+[[cases]]
+name = "noise"
+[[cases.events]]
+kind = "pixel_noise"
+at = 0.07
+std = 0.01
+"#,
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let rec = |case: &str| out.join(case).join("run.mcap");
+
+    // Leader velocity: zero from step 20 (pose of 21 = pose of 20, still
+    // moving before), its profile again from step 40.
+    let base = topic(&rec("baseline"), "/tf");
+    let lead = topic(&rec("leader"), "/tf");
+    assert_eq!(lead.len(), 101);
+    let p = |k: u64| leader_position(&lead[&at(k)]);
+    assert_ne!(p(20), p(19));
+    for k in 21..=40 {
+        assert_eq!(p(k), p(20), "leader moved at step {k}");
+    }
+    assert_ne!(p(41), p(40));
+    assert_eq!(
+        first_difference(&base, &lead, &|v| serde_json::json!(leader_position(v))),
+        Some(at(21))
+    );
+
+    // Edge dropout: `measured` false in exactly the signals of steps 50..59.
+    let edge = topic(&rec("drop"), "/edges/3_2");
+    let unmeasured: Vec<u64> = edge
+        .iter()
+        .filter(|(_, v)| v["measured"] == false)
+        .map(|(t, _)| *t)
+        .collect();
+    assert_eq!(unmeasured, (51..=60).map(at).collect::<Vec<_>>());
+    for other in ["/edges/2_1", "/edges/4_2", "/edges/5_3"] {
+        assert!(topic(&rec("drop"), other)
+            .values()
+            .all(|v| v["measured"] == true));
+    }
+    let summary: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("drop/summary.json")).unwrap()).unwrap();
+    let unm: Vec<u64> = summary["edges"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["unmeasured_steps"].as_u64().unwrap())
+        .collect();
+    assert_eq!(unm, [0, 10, 0, 0]);
+
+    // Pixel noise: e_e first differs from the noise-free run in step 70's signals.
+    let e_e = |v: &serde_json::Value| v["e_e_norm"].clone();
+    for name in ["/edges/2_1", "/edges/3_2", "/edges/4_2", "/edges/5_3"] {
+        let a = topic(&rec("baseline"), name);
+        let b = topic(&rec("noise"), name);
+        assert_eq!(first_difference(&a, &b, &e_e), Some(at(71)), "{name}");
+    }
+}
+
+#[test]
+fn the_same_event_script_gives_the_same_fingerprint_in_every_backend() {
+    // The inproc twin runs twice (two cases, two jobs); the agents twin
+    // must match it once the backend exists, and until then reports
+    // clearly that it is not available.
+    let d = dir("fingerprint");
+    let script = r#"
+[[cases.events]]
+kind = "drop_edge"
+at = 0.02
+edge = [2, 1]
+[[cases.events]]
+kind = "pixel_noise"
+step = 30
+std = 0.001
+[[cases.events]]
+kind = "restore_edge"
+at = 0.05
+edge = [2, 1]
+[[cases.events]]
+kind = "leader_velocity"
+step = 60
+velocity = [0.1, 0.0, 0.0, 0.0, 0.0, 0.2]
+"#;
+    let body = format!(
+        "set = {{ duration = 0.1 }}\n\
+         [[cases]]\nname = \"inproc_a\"\nbackend = \"inproc\"\n{script}\n\
+         [[cases]]\nname = \"inproc_b\"\nbackend = \"inproc\"\n{script}\n\
+         [[cases]]\nname = \"agents\"\nbackend = \"agents\"\nprocesses = 5\n{script}\n\
+         [[cases]]\nname = \"plain\"\n\
+         [[compare]]\nleft = \"inproc_a\"\nop = \"==\"\nright = \"inproc_b\"\nmetric = \"final_state_sha256\"\n\
+         [[compare]]\nleft = \"inproc_a\"\nop = \"!=\"\nright = \"plain\"\nmetric = \"final_state_sha256\"\n"
+    );
+    let f = campaign(&d, "ch4_pose.toml", &body);
+    let out = d.join("out");
+    let o = Command::new(bin())
+        .args(["campaign".as_ref(), f.as_os_str()])
+        .args([
+            "--out".as_ref(),
+            out.as_os_str(),
+            "--jobs".as_ref(),
+            "2".as_ref(),
+        ])
+        .output()
+        .unwrap();
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let case = |n: &str| {
+        results["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == n)
+            .unwrap()
+            .clone()
+    };
+    let sha = |n: &str| case(n)["summary"]["final_state_sha256"].clone();
+    assert!(sha("inproc_a").is_string());
+    assert_eq!(sha("inproc_a"), sha("inproc_b"));
+    assert_ne!(sha("inproc_a"), sha("plain"));
+    for c in results["compare"].as_array().unwrap() {
+        assert_eq!(c["verdict"]["status"], "pass", "{c}");
+    }
+    let agents = case("agents");
+    match agents["error"].as_str() {
+        Some(e) => {
+            // Not wired in this build: a clear error, a junit <error>, exit ≠ 0.
+            assert!(e.contains("backend `agents` is not available in this build"));
+            assert!(!o.status.success());
+            let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+            assert!(junit.contains(r#"errors="1""#), "{junit}");
+        }
+        None => assert_eq!(agents["summary"]["final_state_sha256"], sha("inproc_a")),
+    }
+}
+
+#[test]
+fn sweeps_expand_to_the_cartesian_product_and_report_plots() {
+    let d = dir("sweep");
+    let f = campaign(
+        &d,
+        "ch4_pose.toml",
+        r#"
+set = { duration = 0.05 }
+[[cases]]
+name = "grid"
+seeds = 2
+[cases.matrix]
+"noise.pixel_std" = [0.0, 0.001]
+[cases.zip]
+"bodies.2.gains.k_c" = [10.0, 15.0, 20.0]
+"bodies.3.gains.k_c" = [30.0, 36.0, 40.0]
+"#,
+    );
+    let o = run(&[f.as_os_str(), "--list".as_ref()]);
+    assert!(o.status.success());
+    let listing = String::from_utf8_lossy(&o.stdout);
+    assert!(listing.contains("12 cases"), "{listing}");
+    assert!(
+        listing.contains("grid[pixel_std=0.001,k_c=20.0,seed=1]"),
+        "{listing}"
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    let report = std::fs::read_to_string(out.join("report.md")).unwrap();
+    assert!(
+        report.contains("plots/grid_l2_error_norm_vs_k_c.png"),
+        "{report}"
+    );
+    assert!(out
+        .join("plots/grid_l2_error_norm_vs_pixel_std.png")
+        .is_file());
+    // The override reached the model: body 2's k_c changes the run.
+    let s = |dir: &str| -> serde_json::Value {
+        serde_json::from_slice(
+            &std::fs::read(out.join("grid").join(dir).join("summary.json")).unwrap(),
+        )
+        .unwrap()
+    };
+    assert_ne!(
+        s("pixel_std=0.0,k_c=10.0,seed=0")["l2_error_norm"],
+        s("pixel_std=0.0,k_c=20.0,seed=0")["l2_error_norm"]
+    );
+    // Seeds matter only with noise.
+    assert_eq!(
+        s("pixel_std=0.0,k_c=10.0,seed=0")["final_state_sha256"],
+        s("pixel_std=0.0,k_c=10.0,seed=1")["final_state_sha256"]
+    );
+    assert_ne!(
+        s("pixel_std=0.001,k_c=10.0,seed=0")["final_state_sha256"],
+        s("pixel_std=0.001,k_c=10.0,seed=1")["final_state_sha256"]
+    );
+}
+
+#[test]
+fn the_shipped_campaigns_are_valid() {
+    let dir = models().join("campaigns");
+    for f in ["thesis", "literal_vs_feedforward", "robustness", "faults"] {
+        let path = dir.join(format!("{f}.toml"));
+        let o = run(&[path.as_os_str(), "--list".as_ref()]);
+        assert!(
+            o.status.success(),
+            "{f}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+    }
+}
+
+// ------------------------------------------------ malformed campaign files
+
+/// `body` must be rejected before anything runs, with an error naming the
+/// campaign file, the field and the value.
+fn rejects(name: &str, scenario: &str, body: &str, field: &str, value: &str, reason: &str) {
+    let d = dir(&format!("bad_{name}"));
+    let f = campaign(&d, scenario, body);
+    let o = run(&[f.as_os_str(), "--out".as_ref(), d.join("out").as_os_str()]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{name}: accepted");
+    let head = format!("{}: {field} = {value}: ", f.display());
+    assert!(err.contains(&head), "{name}: expected `{head}` in {err}");
+    assert!(err.contains(reason), "{name}: expected `{reason}` in {err}");
+    assert!(!d.join("out").exists(), "{name}: something ran");
+}
+
+macro_rules! malformed {
+    ($($test:ident: $scen:expr, $body:expr, $field:expr, $value:expr, $reason:expr;)*) => {$(
+        #[test]
+        fn $test() {
+            rejects(stringify!($test), $scen, $body, $field, $value, $reason);
+        }
+    )*};
+}
+
+const POSE: &str = "ch4_pose.toml";
+const ATT: &str = "ch3_attitude_gain_a.toml";
+
+malformed! {
+    rule_unknown_field: POSE, "[[cases]]\nname = \"a\"\nbogus = 1\n",
+        "cases[0].bogus", "bogus", "unknown field";
+    rule_wrong_type: POSE, "[[cases]]\nname = \"a\"\nbackend = 3\n",
+        "cases[0].backend", "3", "wanted string";
+    rule_unknown_backend: POSE, "[[cases]]\nname = \"a\"\nbackend = \"cloud\"\n",
+        "cases[0].backend", "cloud", "unknown variant";
+    rule_no_cases: POSE, "cases = []\n", "cases", "[]", "at least one";
+    rule_bad_case_name: POSE, "[[cases]]\nname = \"a b\"\n",
+        "cases[0].name", "\"a b\"", "letters, digits";
+    rule_duplicate_case_name: POSE, "[[cases]]\nname = \"a\"\n[[cases]]\nname = \"a\"\n",
+        "cases[1].name", "a", "duplicate case name";
+    rule_override_unknown_body: POSE, "[[cases]]\nname = \"a\"\nset = { \"bodies.9.gains.k_c\" = 1.0 }\n",
+        "cases[0].set.\"bodies.9.gains.k_c\"", "1.0", "no body with id 9";
+    rule_override_bad_index: POSE, "[[cases]]\nname = \"a\"\nset = { \"edges.7.d\" = [0.0, 0.0, 0.0] }\n",
+        "cases[0].set.\"edges.7.d\"", "[0.0, 0.0, 0.0]", "no index 7";
+    rule_override_invalid_value: POSE, "[[cases]]\nname = \"a\"\nset = { \"bodies.3.gains.k_c\" = -20.0 }\n",
+        "cases[0].set.\"bodies.3.gains.k_c\"", "-20.0", "bodies[2].gains.k_c = -20: must be positive";
+    rule_override_unknown_scenario_field: POSE, "[[cases]]\nname = \"a\"\nset = { \"noise.colour\" = 1 }\n",
+        "cases[0].set.\"noise.colour\"", "1", "unknown field";
+    rule_sweep_not_a_list: POSE, "[[cases]]\nname = \"a\"\nmatrix = { h = 0.001 }\n",
+        "cases[0].matrix.\"h\"", "0.001", "non-empty list";
+    rule_sweep_value_invalid: POSE, "[[cases]]\nname = \"a\"\nmatrix = { h = [0.001, -1.0] }\n",
+        "cases[0].matrix.\"h\"", "-1.0", "h = -1: must be positive";
+    rule_zip_lengths_differ: POSE, "[[cases]]\nname = \"a\"\nzip = { \"bodies.2.gains.k_c\" = [1.0, 2.0], \"bodies.3.gains.k_c\" = [1.0] }\n",
+        "cases[0].zip.\"bodies.3.gains.k_c\"", "1 values", "advance together";
+    rule_swept_and_set: POSE, "[[cases]]\nname = \"a\"\nset = { h = 0.001 }\nmatrix = { h = [0.001] }\n",
+        "cases[0].matrix.\"h\"", "h", "sweep it or set it";
+    rule_zero_seeds: POSE, "[[cases]]\nname = \"a\"\nseeds = 0\n",
+        "cases[0].seeds", "0", "at least one seed";
+    rule_event_time_not_a_multiple_of_h: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pixel_noise\"\nat = 0.0015\nstd = 0.1\n",
+        "cases[0].events[0].at", "0.0015", "not a multiple of the scenario's h = 0.001 s (between steps 1 and 2)";
+    rule_event_after_the_end: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pixel_noise\"\nstep = 5000\nstd = 0.1\n",
+        "cases[0].events[0].step", "5000", "not before the end of the run (5000 steps)";
+    rule_event_at_and_step: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"leader_profile\"\nat = 1.0\nstep = 3\n",
+        "cases[0].events[0].at", "1", "not both";
+    rule_event_without_time: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"leader_profile\"\n",
+        "cases[0].events[0].at", "(missing)", "`at` (s) or `step`";
+    rule_event_missing_payload: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"drop_edge\"\nstep = 1\n",
+        "cases[0].events[0].edge", "(missing)", "a `drop_edge` event needs `edge`";
+    rule_event_extra_payload: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pixel_noise\"\nstep = 1\nstd = 0.1\nbody = 2\n",
+        "cases[0].events[0].body", "(given)", "takes no `body`";
+    rule_event_unknown_edge: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"drop_edge\"\nstep = 1\nedge = [1, 2]\n",
+        "cases[0].events[0].edge", "[1, 2]", "no edge where 1 sees 2";
+    rule_event_negative_noise: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pixel_noise\"\nstep = 1\nstd = -1.0\n",
+        "cases[0].events[0].std", "-1", "≥ 0";
+    rule_agent_event_needs_agents_backend: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
+        "cases[0].events[0].kind", "kill_agent", "backend = \"agents\"";
+    rule_agent_event_unknown_body: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pause_agent\"\nstep = 1\nbody = 9\n",
+        "cases[0].events[0].body", "9", "unknown body id";
+    rule_processes_need_agents: POSE, "[[cases]]\nname = \"a\"\nprocesses = 2\n",
+        "cases[0].processes", "inproc", "`agents` backend only";
+    rule_processes_count: POSE, "backend = \"agents\"\nprocesses = 9\n[[cases]]\nname = \"a\"\n",
+        "processes", "9", "between 1 and the number of bodies (5)";
+    rule_process_groups_partition_bodies: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\nprocesses = [[1, 2], [2, 3, 4, 5]]\n",
+        "cases[0].processes", "2", "exactly one group";
+    rule_expectation_needs_a_bound: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"l2_norm\"\n",
+        "cases[0].expect[0].max", "(missing)", "needs `min`, `max` or `approx`";
+    rule_expectation_approx_and_max: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"l2_norm\"\napprox = 1.0\nmax = 2.0\n",
+        "cases[0].expect[0].approx", "1", "not both";
+    rule_expectation_min_above_max: POSE, "[[expect]]\nkind = \"min_distance\"\nmin = 3.0\nmax = 2.0\n[[cases]]\nname = \"a\"\n",
+        "expect[0].min", "3", "is above max = 2";
+    rule_expectation_position_on_attitude_law: ATT, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"position_settle\"\nmax = 1.0\n",
+        "cases[0].expect[0].kind", "position_settle", "pose laws only";
+    rule_expectation_unknown_edge: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"rotation_settle\"\nedge = [5, 1]\nmax = 1.0\n",
+        "cases[0].expect[0].edge", "[5, 1]", "no edge where 5 sees 1";
+    rule_expectation_foreign_parameter: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"l2_gain\"\nmax = 1.0\n",
+        "cases[0].expect[0].max", "(given)", "a `l2_gain` expectation takes no `max`";
+    rule_expectation_edge_on_global_metric: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"l2_norm\"\nedge = [2, 1]\nmax = 1.0\n",
+        "cases[0].expect[0].edge", "(given)", "takes no `edge`";
+    rule_expectation_bad_sha: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"final_state_sha256\"\nsha256 = \"abc\"\n",
+        "cases[0].expect[0].sha256", "abc", "64 hex digits";
+    rule_expectation_bad_kappa: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"l2_gain\"\nkappa = -2.0\n",
+        "cases[0].expect[0].kappa", "-2", "positive";
+    rule_compare_unknown_case: POSE, "[[cases]]\nname = \"a\"\n[[compare]]\nleft = \"a\"\nop = \"<\"\nright = \"b\"\nmetric = \"l2_error_norm\"\n",
+        "compare[0].right", "b", "names no case";
+    rule_compare_swept_case_needs_expanded_name: POSE, "[[cases]]\nname = \"a\"\nseeds = 2\n[[compare]]\nleft = \"a\"\nop = \"<\"\nright = \"a\"\nmetric = \"l2_error_norm\"\n",
+        "compare[0].left", "a", "expanded name";
+    rule_compare_fingerprint_order: POSE, "[[cases]]\nname = \"a\"\n[[compare]]\nleft = \"a\"\nop = \"<\"\nright = \"a\"\nmetric = \"final_state_sha256\"\n",
+        "compare[0].op", "<", "`==` or `!=` only";
+    rule_samples_zero: POSE, "samples = 0\n[[cases]]\nname = \"a\"\n",
+        "samples", "0", "at least 1";
+}
+
+#[test]
+fn rule_missing_scenario_file() {
+    let missing = models().join("nope.toml").display().to_string();
+    rejects(
+        "missing_scenario_file",
+        "nope.toml",
+        "[[cases]]\nname = \"a\"\n",
+        "scenario",
+        &missing,
+        "cannot read",
+    );
+}
+
+#[test]
+fn rule_unreadable_campaign_file() {
+    let o = run(&["/nonexistent/c.toml".as_ref()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("/nonexistent/c.toml: (file) = /nonexistent/c.toml: cannot read"),
+        "{err}"
+    );
+}
+
+#[test]
+fn rule_not_toml() {
+    let d = dir("bad_not_toml");
+    let f = d.join("c.toml");
+    std::fs::write(&f, "name = \"t\"\n[[cases]\n").unwrap();
+    let o = run(&[f.as_os_str()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains(&format!("{}: ", f.display())), "{err}");
+    assert!(err.contains("line 2"), "{err}");
+}
