@@ -303,7 +303,7 @@ impl Recorder {
             ));
         }
         self.write(self.tf, s.time, &json!({ "transforms": tfs }))?;
-        if self.records % SCENE_EVERY == 0 {
+        if self.records.is_multiple_of(SCENE_EVERY) {
             self.write(self.scene, s.time, &self.scene_update(s))?;
         }
         self.records += 1;

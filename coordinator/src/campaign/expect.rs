@@ -28,11 +28,9 @@ pub struct Bound {
 
 impl Bound {
     fn holds(&self, x: f64) -> bool {
-        let lo = self.min.map_or(true, |m| x >= m);
-        let hi = self.max.map_or(true, |m| x <= m);
-        let near = self
-            .approx
-            .map_or(true, |a| (x - a).abs() <= self.rel_tol * a.abs());
+        let lo = !matches!(self.min, Some(m) if x < m);
+        let hi = !matches!(self.max, Some(m) if x > m);
+        let near = !matches!(self.approx, Some(a) if (x - a).abs() > self.rel_tol * a.abs());
         x.is_finite() && lo && hi && near
     }
 
