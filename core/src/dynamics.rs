@@ -5,8 +5,7 @@
 use crate::se3::{hat, Mat3, Vec3, Vec6};
 
 /// Mass and inertia tensor of one body.
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)] // FMU state serialisation
 pub struct Dynamics {
     pub mass: f64,
     /// Inertia tensor `J` in the body frame (symmetric positive definite).

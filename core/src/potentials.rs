@@ -8,8 +8,7 @@
 use crate::se3::{Pose, Vec3, Vec6};
 
 /// Parameters of (5.20)–(5.22): `r_c < R_c` (m), `χ_m < χ_M` (rad).
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)] // FMU state serialisation
 pub struct Avoidance {
     /// Collision distance `r_c`.
     pub r_c: f64,

@@ -12,8 +12,7 @@ use crate::se3::Vec3;
 pub const MAX_FREQUENCIES: usize = 8;
 
 /// The known angular frequencies `w_l` (rad/s) of (5.1).
-#[derive(Clone, Copy, Debug, PartialEq)]
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)] // FMU state serialisation
 pub struct Frequencies {
     w: [f64; MAX_FREQUENCIES],
     len: usize,
@@ -36,8 +35,7 @@ impl Frequencies {
 }
 
 /// Observer state `x̄_v` of one body: `z_0`, then `(z_l, ż_l)` per frequency.
-#[derive(Clone, Debug, PartialEq)]
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)] // FMU state serialisation
 pub struct VelocityObserver {
     freqs: Frequencies,
     z0: Vec3,

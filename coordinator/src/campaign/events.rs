@@ -228,8 +228,12 @@ fn snake(camel: &str) -> String {
 pub fn disturbance_l2(model: &Model, events: &[Event]) -> f64 {
     use visync_core::law::LawKind;
     let nominal = match model.law {
-        LawKind::Attitude { v } => Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0),
-        LawKind::Pose { v_d, .. } => v_d,
+        LawKind::Attitude { v } | LawKind::RingAttitude { v } => {
+            Vec6::new(v.x, v.y, v.z, 0.0, 0.0, 0.0)
+        }
+        LawKind::Pose { v_d, .. } | LawKind::DynamicPose { v_d, .. } => v_d,
+        // The velocity observer is told nothing: the whole leader motion is the disturbance.
+        LawKind::VelocityObserver { .. } => Vec6::zeros(),
     };
     let mut overridden: Option<Vec6> = None;
     let mut next = 0;
