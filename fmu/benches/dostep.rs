@@ -77,7 +77,12 @@ fn main() {
     }
     let _ = std::fs::remove_dir_all(&dir);
     let (a, b) = (median(inproc), median(fmu));
-    println!("scenario {} ({} bodies, {} edges, {steps} steps, median of {reps} runs)", model.name, model.bodies.len(), model.edges.len());
+    println!(
+        "scenario {} ({} bodies, {} edges, {steps} steps, median of {reps} runs)",
+        model.name,
+        model.bodies.len(),
+        model.edges.len()
+    );
     println!("in-process Simulation::step : {:8.3} µs/step", a * 1e6);
     println!("fmi2DoStep (h)              : {:8.3} µs/step", b * 1e6);
     println!("ratio                       : {:8.3}×", b / a);

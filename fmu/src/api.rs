@@ -824,3 +824,22 @@ pub unsafe extern "C" fn fmi2GetStringStatus(
         })
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::resource_dir;
+    use std::path::PathBuf;
+
+    #[test]
+    fn resource_locations_become_paths() {
+        let p = |s: &str| resource_dir(s);
+        assert_eq!(
+            p("file:///tmp/a%20b/resources"),
+            Some(PathBuf::from("/tmp/a b/resources"))
+        );
+        assert_eq!(p("file:/tmp/x"), Some(PathBuf::from("/tmp/x")));
+        assert_eq!(p("file://localhost/tmp/x"), Some(PathBuf::from("/tmp/x")));
+        assert_eq!(p("/tmp/x%2"), Some(PathBuf::from("/tmp/x%2")));
+        assert_eq!(p("relative/path"), None);
+    }
+}

@@ -8,6 +8,7 @@ use crate::network::{self, Network};
 use crate::vars::{Causality, Table, VarType};
 use crate::xml::{self, Description, LOG_CATEGORIES};
 use serde::{Deserialize, Serialize};
+use sha2::Digest;
 use std::ffi::CString;
 use visync_core::Model;
 
@@ -152,8 +153,12 @@ pub fn agent_description() -> (String, String) {
 pub fn network_description(model: &Model) -> (String, String) {
     let (t, _) = network::table(model);
     let id = network::model_identifier(model);
+    // The model's own digest enters the description, so the GUID changes
+    // with any change of the embedded scenario, not only of the interface.
+    let digest = sha2::Sha256::digest(format!("{model:?}").as_bytes());
+    let digest: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
     let desc = format!(
-        "visync network {}: the closed loop of scenario '{}' ({} law, {} bodies, h = {} s)",
+        "visync network {}: the closed loop of scenario '{}' ({} law, {} bodies, h = {} s; model digest {digest})",
         id,
         model.name,
         model.law.name(),

@@ -164,3 +164,45 @@ pub fn model_description(d: &Description) -> (String, String) {
     let g = guid(d);
     (render(d, &g), g)
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{agent_description, network_description};
+    use visync_core::Model;
+
+    fn ch4() -> Model {
+        let text = include_str!("../../models/ch4_pose.toml");
+        Model::from_toml(text, "ch4_pose.toml").expect("valid")
+    }
+
+    #[test]
+    fn guid_is_deterministic_and_follows_the_content() {
+        let (xml, g) = agent_description();
+        assert_eq!(agent_description(), (xml.clone(), g.clone()));
+        assert!(xml.contains(&format!("guid=\"{g}\"")));
+        let mut m = ch4();
+        let (_, g1) = network_description(&m);
+        assert_ne!(g1, g);
+        // Any change of the embedded scenario changes the GUID, even one
+        // that leaves the variables as they are.
+        m.edges[0].bias.x += 1.0;
+        assert_ne!(network_description(&m).1, g1);
+        m.edges[0].bias.x -= 1.0;
+        assert_eq!(network_description(&m).1, g1);
+    }
+
+    #[test]
+    fn description_lists_every_variable_once_with_its_value_reference() {
+        let m = ch4();
+        let (xml, _) = network_description(&m);
+        let (t, _) = crate::network::table(&m);
+        for (vr, v) in t.vars.iter().enumerate() {
+            let tag = format!("name=\"{}\" valueReference=\"{vr}\"", v.name);
+            assert_eq!(xml.matches(&tag).count(), 1, "{tag}");
+        }
+        assert!(xml.contains("name=\"body5.r[3]\""));
+        assert!(xml.contains("stopTime=\"5.0\" stepSize=\"0.001\""));
+        assert!(xml.contains("modelIdentifier=\"ch4_pose\""));
+        assert!(xml.contains("canGetAndSetFMUstate=\"true\" canSerializeFMUstate=\"true\""));
+    }
+}
