@@ -9,6 +9,7 @@
 //! checks. The C types come from `fmi-sys`.
 
 pub mod agent;
+#[cfg(feature = "ffi")]
 pub mod api;
 pub mod instance;
 pub mod network;
