@@ -11,6 +11,7 @@ mod plots;
 mod record;
 mod run;
 mod spawn;
+mod spawn_record;
 
 #[derive(Parser)]
 #[command(

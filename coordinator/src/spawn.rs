@@ -1,12 +1,520 @@
-//! `visync spawn` (not built yet: see the open issue).
+//! `visync spawn`: run a scenario as distributed agents. Starts the agent
+//! processes (bodies spread over them), waits for every body's liveliness
+//! token, starts the run, records the telemetry to `run.mcap`, writes the
+//! same `summary.json` as `visync run`, stops and reaps every agent.
 
-#[derive(clap::Args)]
+use crate::spawn_record::SpawnRecorder;
+use anyhow::{bail, Context};
+use std::collections::{BTreeMap, HashSet};
+use std::path::PathBuf;
+use std::process::{Child, Command, ExitCode};
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+use visync_agents::aggregate::Aggregator;
+use visync_agents::agent::scenario_sha256;
+use visync_agents::net;
+use visync_agents::protocol::{decode, encode, Counters, Ctl, Keys, Telemetry};
+use visync_core::Model;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+
+#[derive(clap::Args, Debug, Clone)]
 pub struct SpawnArgs {
-    /// Arguments (placeholder).
-    #[arg(trailing_var_arg = true)]
-    pub rest: Vec<String>,
+    /// Scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Agent processes to start, bodies spread over them in contiguous
+    /// blocks (default: one per body, at most 16). 0 = start none and wait
+    /// for agents started by hand (`visync-agent --connect ...`).
+    #[arg(long)]
+    pub processes: Option<usize>,
+    /// Output directory (default `out/<scenario name>/`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Zenoh endpoint the coordinator listens on, repeatable (default a
+    /// free port on 127.0.0.1). Outside peers or routers may connect to it.
+    #[arg(long)]
+    pub listen: Vec<String>,
+    /// Zenoh JSON5 configuration file for the coordinator and its agents.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+    /// Pace the steps to the wall clock (step k at k h).
+    #[arg(long)]
+    pub realtime: bool,
+    /// Run id (a key chunk; default: generated).
+    #[arg(long)]
+    pub run_id: Option<String>,
+    /// Longest wait (s) for one step's inputs in an agent, and for the
+    /// agents to join.
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout: f64,
+    /// One Zenoh session per agent process instead of one per body
+    /// (for large networks).
+    #[arg(long)]
+    pub shared_session: bool,
+    /// Record every n-th step to run.mcap (the summary uses every step).
+    #[arg(long, default_value_t = 1)]
+    pub record_every: u64,
+    /// Measure the raw Zenoh round trip with agent process 0 this many
+    /// times before the run (written to agents.json).
+    #[arg(long, default_value_t = 0)]
+    pub ping: u32,
+    /// Worker threads of each agent's async runtime.
+    #[arg(long, default_value_t = 1)]
+    pub agent_threads: usize,
+    /// The `visync-agent` executable (default: next to `visync`).
+    #[arg(long)]
+    pub agent_bin: Option<PathBuf>,
 }
 
-pub fn main(_args: SpawnArgs) -> anyhow::Result<std::process::ExitCode> {
-    anyhow::bail!("`visync spawn` is not implemented yet")
+/// The agent processes; killed and reaped on drop, whatever happened.
+struct Agents {
+    procs: Vec<(Vec<u32>, Child)>,
+}
+
+impl Agents {
+    /// First process that exited, with its bodies and status.
+    fn exited(&mut self) -> Option<(Vec<u32>, std::process::ExitStatus)> {
+        for (ids, c) in &mut self.procs {
+            if let Ok(Some(st)) = c.try_wait() {
+                return Some((ids.clone(), st));
+            }
+        }
+        None
+    }
+
+    /// Wait up to `grace` for every process to exit, then kill the rest.
+    fn reap(&mut self, grace: Duration) {
+        let t = Instant::now();
+        for (_, c) in &mut self.procs {
+            while t.elapsed() < grace {
+                if let Ok(Some(_)) = c.try_wait() {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            if !matches!(c.try_wait(), Ok(Some(_))) {
+                let _ = c.kill();
+            }
+            let _ = c.wait();
+        }
+    }
+}
+
+impl Drop for Agents {
+    fn drop(&mut self) {
+        self.reap(Duration::ZERO);
+    }
+}
+
+fn agent_binary(args: &SpawnArgs) -> anyhow::Result<PathBuf> {
+    if let Some(p) = &args.agent_bin {
+        return Ok(p.clone());
+    }
+    let me = std::env::current_exe().context("cannot locate the visync executable")?;
+    let p = me.with_file_name(format!("visync-agent{}", std::env::consts::EXE_SUFFIX));
+    if !p.exists() {
+        bail!(
+            "{} not found: build it (cargo build --release -p visync-agents) or pass --agent-bin",
+            p.display()
+        );
+    }
+    Ok(p)
+}
+
+fn valid_run_id(id: &str) -> bool {
+    !id.is_empty()
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+}
+
+/// Contiguous blocks of body ids, one per process.
+fn spread(model: &Model, processes: usize) -> Vec<Vec<u32>> {
+    let ids: Vec<u32> = model.bodies.iter().map(|b| b.id).collect();
+    let n = processes.clamp(1, ids.len());
+    let mut out = vec![];
+    for p in 0..n {
+        let (a, b) = (p * ids.len() / n, (p + 1) * ids.len() / n);
+        out.push(ids[a..b].to_vec());
+    }
+    out
+}
+
+/// The endpoint agents connect to: the first listen endpoint, with a
+/// wildcard address replaced by loopback.
+fn connect_endpoint(listen: &str) -> String {
+    listen
+        .replace("0.0.0.0", "127.0.0.1")
+        .replace("[::]", "127.0.0.1")
+}
+
+enum Event {
+    Alive(String, bool),
+    Telemetry(Vec<u8>),
+    Report(Vec<u8>),
+    Pong(Vec<u8>),
+    Interrupt,
+}
+
+pub fn main(args: SpawnArgs) -> anyhow::Result<ExitCode> {
+    if !(args.timeout > 0.0 && args.timeout.is_finite()) {
+        bail!("--timeout = {}: must be a positive number of seconds", args.timeout);
+    }
+    if args.record_every == 0 {
+        bail!("--record-every = 0: must be at least 1");
+    }
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    rt.block_on(coordinate(args))
+}
+
+#[derive(serde::Serialize)]
+struct AgentsReport {
+    run_id: String,
+    processes: Vec<Vec<u32>>,
+    steps_per_second: f64,
+    run_wall_time_s: f64,
+    ping_round_trips: usize,
+    ping_rtt_median_us: Option<f64>,
+    ping_rtt_mean_us: Option<f64>,
+    counters: BTreeMap<u32, Counters>,
+    rejected_telemetry: u64,
+}
+
+async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
+    let t_wall = Instant::now();
+    let text = std::fs::read_to_string(&args.scenario)
+        .with_context(|| format!("cannot read scenario {}", args.scenario.display()))?;
+    let model = crate::run::load_model(&args.scenario)?;
+    let sha = scenario_sha256(&text);
+    let out = args
+        .out
+        .clone()
+        .unwrap_or_else(|| PathBuf::from("out").join(&model.name));
+    std::fs::create_dir_all(&out)
+        .with_context(|| format!("cannot create {}", out.display()))?;
+    let run_id = match &args.run_id {
+        Some(r) if valid_run_id(r) => r.clone(),
+        Some(r) => bail!("--run-id = {r}: use letters, digits, '-' and '_' only"),
+        None => format!(
+            "r{:x}{:x}",
+            std::process::id(),
+            std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map(|d| d.subsec_nanos())
+                .unwrap_or(0)
+        ),
+    };
+    let keys = Keys::new(&run_id);
+    let listen = if args.listen.is_empty() {
+        vec![format!("tcp/127.0.0.1:{}", net::free_loopback_port()?)]
+    } else {
+        args.listen.clone()
+    };
+    let session = net::open(net::peer_config(args.zenoh_config.as_deref(), &listen, &[])?).await?;
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+
+    let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
+    let _alive_sub = {
+        let tx = tx.clone();
+        session
+            .liveliness()
+            .declare_subscriber(keys.alive_all())
+            .history(true)
+            .callback(move |s| {
+                let who = Keys::last(s.key_expr().as_str()).to_string();
+                let _ = tx.send(Event::Alive(who, s.kind() == SampleKind::Put));
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _tel_sub = {
+        let tx = tx.clone();
+        session
+            .declare_subscriber(keys.telemetry_all())
+            .callback(move |s| {
+                let _ = tx.send(Event::Telemetry(s.payload().to_bytes().into_owned()));
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _rep_sub = {
+        let tx = tx.clone();
+        session
+            .declare_subscriber(keys.ctl("report/*"))
+            .callback(move |s| {
+                let _ = tx.send(Event::Report(s.payload().to_bytes().into_owned()));
+            })
+            .await
+            .map_err(zerr)?
+    };
+    let _pong_sub = {
+        let tx = tx.clone();
+        session
+            .declare_subscriber(keys.ctl("pong/0"))
+            .callback(move |s| {
+                let _ = tx.send(Event::Pong(s.payload().to_bytes().into_owned()));
+            })
+            .await
+            .map_err(zerr)?
+    };
+    {
+        let tx = tx.clone();
+        // A second handler cannot be installed (e.g. in tests): run without one.
+        let _ = ctrlc::set_handler(move || {
+            let _ = tx.send(Event::Interrupt);
+        });
+    }
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive("coordinator"))
+        .await
+        .map_err(zerr)?;
+
+    let connect = connect_endpoint(&listen[0]);
+    let blocks = match args.processes {
+        Some(0) => vec![],
+        Some(n) => spread(&model, n),
+        None => spread(&model, model.bodies.len().min(16)),
+    };
+    let scenario_abs = std::fs::canonicalize(&args.scenario)?;
+    let mut agents = Agents { procs: vec![] };
+    if !blocks.is_empty() {
+        let bin = agent_binary(&args)?;
+        for (p, ids) in blocks.iter().enumerate() {
+            let list: Vec<String> = ids.iter().map(u32::to_string).collect();
+            let mut cmd = Command::new(&bin);
+            cmd.arg("--scenario")
+                .arg(&scenario_abs)
+                .arg("--bodies")
+                .arg(list.join(","))
+                .arg("--run")
+                .arg(&run_id)
+                .arg("--connect")
+                .arg(&connect)
+                .arg("--process")
+                .arg(p.to_string())
+                .arg("--timeout")
+                .arg(args.timeout.to_string())
+                .arg("--threads")
+                .arg(args.agent_threads.to_string());
+            if args.shared_session {
+                cmd.arg("--shared-session");
+            }
+            if let Some(c) = &args.zenoh_config {
+                cmd.arg("--zenoh-config").arg(c);
+            }
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("cannot start {}", bin.display()))?;
+            agents.procs.push((ids.clone(), child));
+        }
+    } else {
+        eprintln!(
+            "visync spawn: run id {run_id}; waiting for agents: visync-agent --scenario {} --run {run_id} --connect {connect} --bodies ...",
+            args.scenario.display()
+        );
+    }
+
+    // Wait for every body's liveliness token.
+    let all: HashSet<String> = model.bodies.iter().map(|b| b.id.to_string()).collect();
+    let mut alive: HashSet<String> = HashSet::new();
+    let join_deadline = Instant::now() + Duration::from_secs_f64(args.timeout.max(30.0));
+    while !all.is_subset(&alive) {
+        if let Some((ids, st)) = agents.exited() {
+            bail!("the agent process of bodies {ids:?} exited before the start ({st})");
+        }
+        if Instant::now() > join_deadline {
+            let mut missing: Vec<&String> = all.difference(&alive).collect();
+            missing.sort();
+            bail!("bodies {missing:?} did not join within {:.0} s", args.timeout.max(30.0));
+        }
+        match tokio::time::timeout(Duration::from_millis(100), rx.recv()).await {
+            Ok(Some(Event::Alive(who, true))) => {
+                alive.insert(who);
+            }
+            Ok(Some(Event::Alive(who, false))) => {
+                alive.remove(&who);
+            }
+            Ok(Some(Event::Interrupt)) => bail!("interrupted"),
+            _ => {}
+        }
+    }
+
+    // Baseline: raw Zenoh round trip with agent process 0.
+    let mut rtts = vec![];
+    if args.ping > 0 {
+        let ping_key = keys.ctl("ping/0");
+        let publ = session
+            .declare_publisher(ping_key)
+            .congestion_control(CongestionControl::Block)
+            .express(true)
+            .await
+            .map_err(zerr)?;
+        // Wait until agent 0's ping subscriber is known.
+        let t = Instant::now();
+        while !publ.matching_status().await.map_err(zerr)?.matching() && t.elapsed().as_secs() < 5 {
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        for seq in 0..args.ping as u64 {
+            let t0 = Instant::now();
+            publ.put(encode(&run_id, 0, &Ctl::Ping { seq })).await.map_err(zerr)?;
+            loop {
+                match tokio::time::timeout(Duration::from_secs(2), rx.recv()).await {
+                    Ok(Some(Event::Pong(b))) => {
+                        if let Ok((_, Ctl::Pong { seq: s })) = decode::<Ctl>(&b, &run_id) {
+                            if s == seq {
+                                rtts.push(t0.elapsed().as_secs_f64() * 1e6);
+                                break;
+                            }
+                        }
+                    }
+                    Ok(Some(_)) => {}
+                    _ => bail!("no pong from agent process 0 within 2 s"),
+                }
+            }
+        }
+    }
+
+    let mut recorder = SpawnRecorder::create(&out.join("run.mcap"), &model)?;
+    let mut agg = Aggregator::new(model.clone());
+    let start = Ctl::Start {
+        scenario_sha256: sha,
+        realtime: args.realtime,
+        events: vec![],
+    };
+    session
+        .put(keys.ctl("start"), encode(&run_id, 0, &start))
+        .congestion_control(CongestionControl::Block)
+        .await
+        .map_err(zerr)?;
+    let t_run = Instant::now();
+    let mut counters = BTreeMap::new();
+    let mut last_telemetry = Instant::now();
+    let stall = Duration::from_secs_f64(args.timeout + 5.0);
+    let mut aborted: Option<String> = None;
+    let mut last_child_check = Instant::now();
+    while !agg.is_finished() {
+        let ev = tokio::time::timeout(Duration::from_millis(100), rx.recv()).await;
+        match ev {
+            Ok(Some(Event::Telemetry(b))) => match decode::<Telemetry>(&b, &run_id) {
+                Ok((k, t)) => {
+                    last_telemetry = Instant::now();
+                    if k % args.record_every == 0 || k == model.steps {
+                        recorder.telemetry(k, &t)?;
+                    }
+                    for rec in agg.push(k, t) {
+                        if rec.step % args.record_every == 0 || rec.step == model.steps {
+                            recorder.transforms(&rec)?;
+                        }
+                    }
+                }
+                Err(e) => {
+                    aborted = Some(format!("undecodable telemetry: {e}"));
+                }
+            },
+            Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
+                aborted = Some(format!(
+                    "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
+                    agg.last_step().map_or("none".into(), |k| k.to_string())
+                ));
+            }
+            Ok(Some(Event::Report(b))) => match decode::<Ctl>(&b, &run_id) {
+                Ok((_, Ctl::Failed { body, reason })) => {
+                    aborted = Some(format!("body {body} failed: {reason}"));
+                }
+                Ok((_, Ctl::Done { body, counters: c })) => {
+                    counters.insert(body, c);
+                }
+                Ok(_) => {}
+                Err(e) => aborted = Some(format!("undecodable agent report: {e}")),
+            },
+            Ok(Some(Event::Interrupt)) => aborted = Some("interrupted".into()),
+            Ok(Some(_)) => {}
+            Ok(None) => aborted = Some("event channel closed".into()),
+            Err(_) => {}
+        }
+        if aborted.is_none() && last_child_check.elapsed() > Duration::from_millis(100) {
+            last_child_check = Instant::now();
+            if let Some((ids, st)) = agents.exited() {
+                aborted = Some(format!(
+                    "the agent process of bodies {ids:?} exited during the run ({st})"
+                ));
+            }
+        }
+        if aborted.is_none() && last_telemetry.elapsed() > stall {
+            aborted = Some(format!(
+                "no telemetry for {:.0} s; step {} still lacks bodies {:?}",
+                stall.as_secs_f64(),
+                agg.last_step().map_or(0, |k| k + 1),
+                agg.waiting_for()
+            ));
+        }
+        if aborted.is_some() {
+            break;
+        }
+    }
+    let run_wall = t_run.elapsed().as_secs_f64();
+    let reason = aborted.clone().unwrap_or_default();
+    let _ = session
+        .put(keys.ctl("stop"), encode(&run_id, 0, &Ctl::Stop { reason }))
+        .congestion_control(CongestionControl::Block)
+        .await;
+    // Collect the last reports while the agents wind down.
+    let t_reports = Instant::now();
+    while aborted.is_none() && counters.len() < model.bodies.len() && t_reports.elapsed().as_secs() < 2 {
+        if let Ok(Some(Event::Report(b))) =
+            tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
+        {
+            if let Ok((_, Ctl::Done { body, counters: c })) = decode::<Ctl>(&b, &run_id) {
+                counters.insert(body, c);
+            }
+        }
+    }
+    recorder.finish()?;
+    let summary = agg.summary(t_wall.elapsed().as_secs_f64(), aborted.clone());
+    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    let steps = agg.last_step().map_or(0, |k| k + 1);
+    let report = AgentsReport {
+        run_id,
+        processes: blocks.clone(),
+        steps_per_second: steps as f64 / run_wall,
+        run_wall_time_s: run_wall,
+        ping_round_trips: rtts.len(),
+        ping_rtt_median_us: median(&mut rtts),
+        ping_rtt_mean_us: (!rtts.is_empty()).then(|| rtts.iter().sum::<f64>() / rtts.len() as f64),
+        counters,
+        rejected_telemetry: agg.rejected,
+    };
+    std::fs::write(out.join("agents.json"), serde_json::to_string_pretty(&report)?)?;
+    agents.reap(Duration::from_secs(3));
+    drop(session);
+    eprintln!(
+        "visync spawn: {} steps in {:.3} s ({:.0} steps/s) over {} processes{}; {}",
+        steps,
+        run_wall,
+        report.steps_per_second,
+        blocks.len(),
+        report
+            .ping_rtt_median_us
+            .map_or(String::new(), |m| format!(", Zenoh round trip median {m:.1} µs")),
+        out.join("summary.json").display()
+    );
+    match aborted {
+        Some(reason) => {
+            eprintln!("error: run aborted: {reason}");
+            Ok(ExitCode::FAILURE)
+        }
+        None => Ok(ExitCode::SUCCESS),
+    }
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
 }

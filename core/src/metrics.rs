@@ -1,6 +1,6 @@
 //! Metrics of SPEC §6: ‖x‖_L2, per-edge true errors, settle times.
 
-use crate::law::Controller;
+use crate::law::{Controller, EdgeSignals};
 use crate::scenario::Model;
 use crate::se3::{rotation_angle, Pose, Vec3};
 
@@ -48,9 +48,13 @@ pub struct Metrics {
 /// ‖x(k)‖²: `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`
 /// (both are `[e_c; e_e]` in the controller's signals).
 pub fn x_norm_squared(controllers: &[Controller]) -> f64 {
-    controllers
-        .iter()
-        .flat_map(|c| c.signals())
+    x_norm_squared_of(controllers.iter().flat_map(|c| c.signals()))
+}
+
+/// ‖x(k)‖² from the edge signals in global edge order (body order, then
+/// each body's edges): the same sum, in the same order, for every front.
+pub fn x_norm_squared_of<'a>(signals: impl Iterator<Item = &'a EdgeSignals>) -> f64 {
+    signals
         .map(|s| s.e_c.norm_squared() + s.e_e.norm_squared())
         .sum()
 }
@@ -78,15 +82,23 @@ impl Metrics {
         errors: &[EdgeError],
         _poses: impl Iterator<Item = &'a Pose>,
     ) -> f64 {
-        let x2 = x_norm_squared(controllers);
+        self.record_signals(k, controllers.iter().flat_map(|c| c.signals()), errors)
+    }
+
+    /// [`Metrics::record`] from the edge signals (global edge order) instead
+    /// of the controllers: for fronts that receive the signals as telemetry.
+    pub fn record_signals<'a>(
+        &mut self,
+        k: u64,
+        signals: impl Iterator<Item = &'a EdgeSignals> + Clone,
+        errors: &[EdgeError],
+    ) -> f64 {
+        let x2 = x_norm_squared_of(signals.clone());
         if k < self.steps {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
-        let measured = controllers
-            .iter()
-            .flat_map(|c| c.signals())
-            .map(|s| s.measured);
+        let measured = signals.map(|s| s.measured);
         for ((t, e), m) in self.edges.iter_mut().zip(errors).zip(measured) {
             if !m && k < self.steps {
                 t.unmeasured += 1;

@@ -155,6 +155,34 @@ pub fn state_fingerprint<'a>(
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
+/// The divergence test of SPEC §6 on one step's state: ‖x(k)‖, every
+/// estimate and every true pose (body order). `None` while all is well.
+pub fn divergence_reason<'a>(
+    x: f64,
+    mut estimates: impl Iterator<Item = &'a Pose>,
+    poses: impl Iterator<Item = &'a Pose>,
+    bound: f64,
+) -> Option<String> {
+    if !x.is_finite() || estimates.any(|g| !g.is_finite()) {
+        Some("a state or error became non-finite".to_string())
+    } else if x > bound {
+        Some(format!(
+            "‖x‖ = {x:.3e} exceeds the divergence bound {bound:.1e}"
+        ))
+    } else {
+        poses
+            .enumerate()
+            .find(|(_, p)| !(p.p.norm() <= bound) || !p.is_finite())
+            .map(|(i, p)| {
+                format!(
+                    "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",
+                    i + 1,
+                    p.p.norm()
+                )
+            })
+    }
+}
+
 /// What one step produced, for recorders.
 #[derive(Debug, Clone)]
 pub struct StepReport {
@@ -345,31 +373,12 @@ impl Simulation {
             &errs,
             self.plants.iter().map(|p| p.pose()),
         );
-        let bound = self.model.metrics.divergence_bound;
-        let reason = if !x.is_finite()
-            || self
-                .controllers
-                .iter()
-                .any(|c| c.estimates().iter().any(|g| !g.is_finite()))
-        {
-            Some("a state or error became non-finite".to_string())
-        } else if x > bound {
-            Some(format!(
-                "‖x‖ = {x:.3e} exceeds the divergence bound {bound:.1e}"
-            ))
-        } else {
-            self.plants
-                .iter()
-                .enumerate()
-                .find(|(_, p)| !(p.pose().p.norm() <= bound) || !p.pose().is_finite())
-                .map(|(i, p)| {
-                    format!(
-                        "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",
-                        i + 1,
-                        p.pose().p.norm()
-                    )
-                })
-        };
+        let reason = divergence_reason(
+            x,
+            self.controllers.iter().flat_map(|c| c.estimates().iter()),
+            self.plants.iter().map(|p| p.pose()),
+            self.model.metrics.divergence_bound,
+        );
         match reason {
             Some(reason) => {
                 let err = SimError::Diverged {

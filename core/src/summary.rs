@@ -1,6 +1,8 @@
 //! `summary.json`: the contract every front writes and other tools read.
 
+use crate::metrics::Metrics;
 use crate::scenario::Model;
+use crate::se3::Pose;
 use crate::sim::Simulation;
 use serde::{Deserialize, Serialize};
 
@@ -50,8 +52,32 @@ pub struct Summary {
 impl Summary {
     /// Summary of a simulation in its current state (steps = steps taken).
     pub fn of(sim: &Simulation, front: &str, wall_time_s: f64) -> Summary {
-        let model: &Model = sim.model();
-        let m = sim.metrics();
+        let poses: Vec<Pose> = sim.poses().copied().collect();
+        Summary::from_parts(
+            sim.model(),
+            sim.metrics(),
+            &poses,
+            sim.fingerprint(),
+            sim.step_index(),
+            sim.divergence().map(|d| d.to_string()),
+            front,
+            wall_time_s,
+        )
+    }
+
+    /// Summary from the pieces a front holds: the metrics accumulated over
+    /// the steps taken, the true poses and the fingerprint of the last state.
+    #[allow(clippy::too_many_arguments)]
+    pub fn from_parts(
+        model: &Model,
+        m: &Metrics,
+        poses: &[Pose],
+        final_state_sha256: String,
+        steps: u64,
+        divergence: Option<String>,
+        front: &str,
+        wall_time_s: f64,
+    ) -> Summary {
         let attitude = model.law.is_attitude();
         let edges = model
             .edges
@@ -71,8 +97,8 @@ impl Summary {
                 }
             })
             .collect();
-        let bodies = sim
-            .poses()
+        let bodies = poses
+            .iter()
             .zip(&model.bodies)
             .map(|(g, b)| {
                 let r = g.rotvec();
@@ -87,7 +113,7 @@ impl Summary {
             scenario: model.name.clone(),
             law: model.law.name().to_string(),
             front: front.to_string(),
-            steps: sim.step_index(),
+            steps,
             h: model.h,
             duration_s: model.time(model.steps),
             edges,
@@ -95,9 +121,9 @@ impl Summary {
             final_error_norm: m.final_error_norm(),
             min_edge_distance_m: m.min_edge_distance(),
             bodies,
-            final_state_sha256: sim.fingerprint(),
-            diverged: sim.divergence().is_some(),
-            divergence: sim.divergence().map(|d| d.to_string()),
+            final_state_sha256,
+            diverged: divergence.is_some(),
+            divergence,
             aborted: None,
             wall_time_s,
         }

@@ -1,0 +1,492 @@
+//! An agent process: hosts one or more bodies, each an async task with its
+//! own Zenoh session (or one shared session with `--shared-session`),
+//! driving a [`BodyState`] from the messages it receives.
+
+use crate::body::{BodyState, Output, Status};
+use crate::net;
+use crate::protocol::{
+    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, WorldPose,
+};
+use anyhow::{bail, Context};
+use sha2::{Digest, Sha256};
+use std::collections::HashMap;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, watch};
+use visync_core::Model;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::SampleKind;
+use zenoh::Session;
+
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    pub scenario: PathBuf,
+    /// Scenario ids of the hosted bodies; `None` = all.
+    pub bodies: Option<Vec<u32>>,
+    pub run: String,
+    pub connect: Vec<String>,
+    pub listen: Vec<String>,
+    pub zenoh_config: Option<PathBuf>,
+    /// Index of this process (ping/pong key).
+    pub process: u32,
+    pub shared_session: bool,
+    /// Longest wait for the inputs of one step (and for the start).
+    pub timeout: Duration,
+}
+
+/// SHA-256 of the scenario text: the coordinator's `start` carries it so
+/// an agent started by hand with another file refuses to run.
+pub fn scenario_sha256(text: &str) -> String {
+    Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Re-publish the last outputs after this long without any message: a
+/// frame sent while the peer mesh was still forming is never lost for good.
+const RESEND_AFTER: Duration = Duration::from_millis(50);
+
+pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
+    let text = std::fs::read_to_string(&opts.scenario)
+        .with_context(|| format!("cannot read scenario {}", opts.scenario.display()))?;
+    let model = Model::from_toml(&text, &opts.scenario.display().to_string())?;
+    let sha = scenario_sha256(&text);
+    let indices: Vec<usize> = match &opts.bodies {
+        None => (0..model.bodies.len()).collect(),
+        Some(ids) => ids
+            .iter()
+            .map(|id| {
+                model.bodies.iter().position(|b| b.id == *id).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "--bodies: scenario {} has no body with id {id}",
+                        opts.scenario.display()
+                    )
+                })
+            })
+            .collect::<anyhow::Result<_>>()?,
+    };
+    let keys = Keys::new(&opts.run);
+    let config = || {
+        let listen = if opts.listen.is_empty() && opts.zenoh_config.is_none() {
+            vec!["tcp/127.0.0.1:0".to_string()]
+        } else {
+            opts.listen.clone()
+        };
+        net::peer_config(opts.zenoh_config.as_deref(), &listen, &opts.connect)
+    };
+    let process_session = net::open(config()?).await?;
+
+    // Agents exit when the coordinator disappears (its liveliness token goes).
+    let (gone_tx, gone_rx) = watch::channel(false);
+    let coord = process_session
+        .liveliness()
+        .declare_subscriber(keys.alive("coordinator"))
+        .history(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    tokio::spawn(async move {
+        while let Ok(s) = coord.recv_async().await {
+            if s.kind() == SampleKind::Delete {
+                let _ = gone_tx.send(true);
+                break;
+            }
+        }
+    });
+    spawn_pong(&process_session, &keys, opts.process).await?;
+
+    let mut tasks = vec![];
+    for i in indices {
+        let session = if opts.shared_session {
+            process_session.clone()
+        } else {
+            net::open(config()?).await?
+        };
+        let (keys, model, sha, gone) = (keys.clone(), model.clone(), sha.clone(), gone_rx.clone());
+        let timeout = opts.timeout;
+        tasks.push(tokio::spawn(async move {
+            let id = model.bodies[i].id;
+            let r = body_task(&session, &keys, model, i, &sha, timeout, gone).await;
+            if let Err(e) = &r {
+                // Tell the coordinator before going away.
+                let msg = Ctl::Failed {
+                    body: id,
+                    reason: format!("{e:#}"),
+                };
+                let _ = session
+                    .put(keys.ctl(&format!("report/{id}")), encode(&keys.run, 0, &msg))
+                    .congestion_control(CongestionControl::Block)
+                    .await;
+            }
+            r.with_context(|| format!("body {id}"))
+        }));
+    }
+    let mut first_err = None;
+    for t in tasks {
+        if let Err(e) = t.await? {
+            eprintln!("visync-agent: {e:#}");
+            first_err.get_or_insert(e);
+        }
+    }
+    match first_err {
+        Some(e) => Err(e),
+        None => Ok(()),
+    }
+}
+
+/// Answer the coordinator's `ctl/ping/<p>` on `ctl/pong/<p>` (baseline RTT).
+async fn spawn_pong(session: &Session, keys: &Keys, process: u32) -> anyhow::Result<()> {
+    let sub = session
+        .declare_subscriber(keys.ctl(&format!("ping/{process}")))
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let publ = session
+        .declare_publisher(keys.ctl(&format!("pong/{process}")))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))?;
+    let run = keys.run.clone();
+    tokio::spawn(async move {
+        while let Ok(s) = sub.recv_async().await {
+            if let Ok((_, Ctl::Ping { seq })) = decode::<Ctl>(&s.payload().to_bytes(), &run) {
+                let _ = publ.put(encode(&run, 0, &Ctl::Pong { seq })).await;
+            }
+        }
+    });
+    Ok(())
+}
+
+enum Inbox {
+    World(Vec<u8>),
+    Camera(String, Vec<u8>),
+    Ctl(Vec<u8>),
+}
+
+/// Where a re-sendable output goes.
+#[derive(Clone, Copy)]
+enum Dest {
+    World,
+    Camera(u32),
+}
+
+struct Outbox<'a> {
+    keys: &'a Keys,
+    id: u32,
+    world: Option<Publisher<'static>>,
+    cameras: HashMap<u32, Publisher<'static>>,
+    telemetry: Publisher<'static>,
+    /// Encoded outputs of the last two steps, for re-sending.
+    sent: Vec<(u64, Dest, Vec<u8>)>,
+}
+
+impl Outbox<'_> {
+    async fn publish(&mut self, out: &mut Vec<Output>, current: u64) -> anyhow::Result<()> {
+        let run = &self.keys.run;
+        for o in out.drain(..) {
+            match o {
+                Output::World { step, pose } => {
+                    let b = encode(
+                        run,
+                        step,
+                        &WorldPose {
+                            body: self.id,
+                            pose: pose.to_array(),
+                        },
+                    );
+                    if let Some(p) = &self.world {
+                        p.put(b.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    }
+                    self.sent.push((step, Dest::World, b));
+                }
+                Output::Camera {
+                    observer,
+                    step,
+                    frame,
+                } => {
+                    let b = encode(
+                        run,
+                        step,
+                        &CameraFrame {
+                            observer,
+                            target: self.id,
+                            frame: crate::protocol::WireFrame::from_frame(&frame),
+                        },
+                    );
+                    self.cameras[&observer]
+                        .put(b.clone())
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    self.sent.push((step, Dest::Camera(observer), b));
+                }
+                Output::Telemetry { step, telemetry } => {
+                    self.telemetry
+                        .put(encode(run, step, &telemetry))
+                        .await
+                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                }
+            }
+        }
+        self.sent.retain(|(s, _, _)| s + 1 >= current);
+        Ok(())
+    }
+
+    async fn resend(&self) -> anyhow::Result<()> {
+        for (_, d, b) in &self.sent {
+            let p = match d {
+                Dest::World => self.world.as_ref(),
+                Dest::Camera(o) => self.cameras.get(o),
+            };
+            if let Some(p) = p {
+                p.put(b.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            }
+        }
+        Ok(())
+    }
+}
+
+async fn publisher(session: &Session, key: String, express: bool) -> anyhow::Result<Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .express(express)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// Parse `.../camera/<observer>/<target>`.
+fn camera_key(key: &str) -> Option<(u32, u32)> {
+    let mut it = key.rsplit('/');
+    let target = it.next()?.parse().ok()?;
+    let observer = it.next()?.parse().ok()?;
+    Some((observer, target))
+}
+
+async fn body_task(
+    session: &Session,
+    keys: &Keys,
+    model: Model,
+    i: usize,
+    sha: &str,
+    timeout: Duration,
+    mut gone: watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    let h = model.h;
+    let mut st = BodyState::new(model, i);
+    let id = st.id();
+    let run = keys.run.clone();
+    let (tx, mut rx) = mpsc::unbounded_channel::<Inbox>();
+    let mut subs = vec![];
+    let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
+    // Only the poses of the bodies that see me reach me (the light path).
+    for o in st.observer_ids() {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.world(o))
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::World(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.camera_into(id))
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::Camera(
+                        s.key_expr().as_str().to_string(),
+                        s.payload().to_bytes().into_owned(),
+                    ));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    for what in ["start", "stop", "event"] {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.ctl(what))
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::Ctl(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    let world = if st.target_ids().is_empty() {
+        None
+    } else {
+        Some(publisher(session, keys.world(id), true).await?)
+    };
+    let mut cameras = HashMap::new();
+    for o in st.observer_ids() {
+        cameras.insert(o, publisher(session, keys.camera(o, id), true).await?);
+    }
+    let mut outbox = Outbox {
+        keys,
+        id,
+        world,
+        cameras,
+        telemetry: publisher(session, keys.telemetry(id), false).await?,
+        sent: vec![],
+    };
+    // Ready when every receiver of my frames and poses is known; the
+    // re-send on stall covers a peer that connects later.
+    let t_ready = Instant::now();
+    loop {
+        let mut all = true;
+        for p in outbox.world.iter().chain(outbox.cameras.values()) {
+            all &= p.matching_status().await.map_err(zerr)?.matching();
+        }
+        if all || t_ready.elapsed() > timeout {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let _token = session
+        .liveliness()
+        .declare_token(keys.alive(&id.to_string()))
+        .await
+        .map_err(zerr)?;
+
+    let mut out = vec![];
+    let mut started: Option<Instant> = None;
+    let mut realtime = false;
+    let mut last_progress = Instant::now();
+    let mut progress_step = 0;
+    let mut reported_done = false;
+    let mut logged_malformed = false;
+    loop {
+        if let Some(t0) = started {
+            loop {
+                match st.pump(&mut out) {
+                    Status::Ready => {
+                        if realtime {
+                            let due = t0 + Duration::from_secs_f64((st.step() + 1) as f64 * h);
+                            tokio::time::sleep_until(due.into()).await;
+                        }
+                        st.complete_step(&mut out)?;
+                    }
+                    Status::Waiting => break,
+                    Status::Done => {
+                        if !reported_done {
+                            outbox.publish(&mut out, st.step()).await?;
+                            let msg = Ctl::Done {
+                                body: id,
+                                counters: st.counters.clone(),
+                            };
+                            session
+                                .put(keys.ctl(&format!("report/{id}")), encode(&run, st.step(), &msg))
+                                .congestion_control(CongestionControl::Block)
+                                .await
+                                .map_err(zerr)?;
+                            reported_done = true;
+                        }
+                        break;
+                    }
+                }
+            }
+            outbox.publish(&mut out, st.step()).await?;
+            if st.step() != progress_step {
+                progress_step = st.step();
+                last_progress = Instant::now();
+            }
+        }
+        let msg = tokio::select! {
+            m = rx.recv() => m,
+            _ = tokio::time::sleep(RESEND_AFTER) => {
+                if started.is_some() {
+                    outbox.resend().await?;
+                    st.counters.resends += 1;
+                }
+                let waited = last_progress.elapsed();
+                if !st.is_done() && waited > timeout {
+                    if started.is_none() {
+                        bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
+                    }
+                    bail!(
+                        "waited {:.1} s at step {} for: {}",
+                        waited.as_secs_f64(),
+                        st.step(),
+                        st.missing(&run).join(", ")
+                    );
+                }
+                continue;
+            }
+            _ = gone.changed() => bail!("the coordinator disappeared"),
+        };
+        let Some(msg) = msg else {
+            bail!("inbox closed")
+        };
+        // Take everything already queued before pumping again.
+        let mut batch = vec![msg];
+        while let Ok(m) = rx.try_recv() {
+            batch.push(m);
+        }
+        for m in batch {
+            let r: Result<(), DecodeError> = match m {
+                Inbox::World(b) => decode::<WorldPose>(&b, &run)
+                    .map(|(k, w)| st.on_world(w.body, k, pose_from_wire(&w.pose))),
+                Inbox::Camera(key, b) => decode::<CameraFrame>(&b, &run).map(|(k, c)| {
+                    match (camera_key(&key), c.frame.to_frame()) {
+                        (Some((o, t)), Some(f)) if o == c.observer && t == c.target => {
+                            st.on_camera(o, t, k, f)
+                        }
+                        _ => st.counters.unexpected_key += 1,
+                    }
+                }),
+                Inbox::Ctl(b) => match decode::<Ctl>(&b, &run) {
+                    Ok((_, Ctl::Start {
+                        scenario_sha256,
+                        realtime: rt,
+                        events,
+                    })) => {
+                        if started.is_some() {
+                            continue;
+                        }
+                        if scenario_sha256 != sha {
+                            bail!("the coordinator runs another scenario file (SHA-256 {scenario_sha256}, mine {sha})");
+                        }
+                        for ev in events {
+                            if let Err(e) = st.schedule(ev.step, ev.action) {
+                                bail!("start: {e}");
+                            }
+                        }
+                        realtime = rt;
+                        started = Some(Instant::now());
+                        last_progress = Instant::now();
+                        st.start(&mut out);
+                        Ok(())
+                    }
+                    Ok((_, Ctl::Stop { reason })) => {
+                        if !st.is_done() && !reason.is_empty() {
+                            eprintln!("visync-agent: body {id} stopped at step {}: {reason}", st.step());
+                        }
+                        return Ok(());
+                    }
+                    Ok((k, Ctl::Event(ev))) => {
+                        if let Err(e) = st.schedule(ev.step.max(k), ev.action) {
+                            eprintln!("visync-agent: body {id}: late event rejected: {e}");
+                        }
+                        Ok(())
+                    }
+                    Ok(_) => Ok(()),
+                    Err(e) => Err(e),
+                },
+            };
+            if let Err(e) = r {
+                st.counters.malformed += 1;
+                if !logged_malformed {
+                    eprintln!("visync-agent: body {id}: rejected a message: {e}");
+                    logged_malformed = true;
+                }
+            }
+        }
+    }
+}

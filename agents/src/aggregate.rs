@@ -1,0 +1,198 @@
+//! The coordinator's view of a distributed run: telemetry of every body,
+//! step by step, folded into the core's [`Metrics`] in the order
+//! `visync run` uses, and the final [`Summary`] (same fields, same
+//! `final_state_sha256`).
+
+use crate::protocol::{pose_from_wire, Telemetry};
+use std::collections::{BTreeMap, HashMap};
+use visync_core::law::EdgeSignals;
+use visync_core::metrics::{EdgeError, Metrics};
+use visync_core::se3::Pose;
+use visync_core::sim::{divergence_reason, state_fingerprint, SimError};
+use visync_core::{Model, Summary};
+
+/// One completed step, for recorders.
+#[derive(Debug, Clone)]
+pub struct StepRecord {
+    pub step: u64,
+    pub time: f64,
+    pub x_norm: f64,
+    pub poses: Vec<Pose>,
+}
+
+#[derive(Debug, Clone)]
+struct State {
+    step: u64,
+    poses: Vec<Pose>,
+    estimates: Vec<Pose>,
+}
+
+pub struct Aggregator {
+    model: Model,
+    metrics: Metrics,
+    index_of: HashMap<u32, usize>,
+    pending: BTreeMap<u64, Vec<Option<Telemetry>>>,
+    next: u64,
+    last: Option<State>,
+    divergence: Option<String>,
+    finished: bool,
+    /// Telemetry that could not be used (unknown body, old step, duplicate).
+    pub rejected: u64,
+}
+
+impl Aggregator {
+    pub fn new(model: Model) -> Self {
+        Aggregator {
+            metrics: Metrics::new(&model),
+            index_of: model
+                .bodies
+                .iter()
+                .enumerate()
+                .map(|(n, b)| (b.id, n))
+                .collect(),
+            model,
+            pending: BTreeMap::new(),
+            next: 0,
+            last: None,
+            divergence: None,
+            finished: false,
+            rejected: 0,
+        }
+    }
+
+    pub fn is_finished(&self) -> bool {
+        self.finished
+    }
+
+    /// Last step whose telemetry is complete.
+    pub fn last_step(&self) -> Option<u64> {
+        self.last.as_ref().map(|s| s.step)
+    }
+
+    /// Steps whose telemetry has not fully arrived, with the bodies missing.
+    pub fn waiting_for(&self) -> Vec<u32> {
+        match self.pending.get(&self.next) {
+            None => self.model.bodies.iter().map(|b| b.id).collect(),
+            Some(v) => v
+                .iter()
+                .zip(&self.model.bodies)
+                .filter(|(t, _)| t.is_none())
+                .map(|(_, b)| b.id)
+                .collect(),
+        }
+    }
+
+    /// Take one telemetry message; returns the steps it completed.
+    pub fn push(&mut self, step: u64, t: Telemetry) -> Vec<StepRecord> {
+        let n = self.model.bodies.len();
+        let Some(&i) = self.index_of.get(&t.body) else {
+            self.rejected += 1;
+            return vec![];
+        };
+        if self.finished || step < self.next || step > self.model.steps {
+            self.rejected += 1;
+            return vec![];
+        }
+        let slot = self.pending.entry(step).or_insert_with(|| vec![None; n]);
+        if slot[i].is_some() || t.edges.len() != self.model.edges_of(i).count() {
+            self.rejected += 1;
+            return vec![];
+        }
+        slot[i] = Some(t);
+        let mut done = vec![];
+        while !self.finished
+            && self
+                .pending
+                .get(&self.next)
+                .is_some_and(|v| v.iter().all(Option::is_some))
+        {
+            let k = self.next;
+            let ts: Vec<Telemetry> = self
+                .pending
+                .remove(&k)
+                .expect("checked")
+                .into_iter()
+                .map(|t| t.expect("checked"))
+                .collect();
+            done.push(self.process(k, &ts));
+            self.next += 1;
+        }
+        done
+    }
+
+    /// Step k of every body: the metrics and divergence test of
+    /// `Simulation::observe`, on the same values in the same order.
+    fn process(&mut self, k: u64, ts: &[Telemetry]) -> StepRecord {
+        let poses: Vec<Pose> = ts.iter().map(|t| pose_from_wire(&t.pose)).collect();
+        let signals: Vec<EdgeSignals> = ts
+            .iter()
+            .flat_map(|t| t.edges.iter().map(|e| e.signals()))
+            .collect();
+        let estimates: Vec<Pose> = ts
+            .iter()
+            .flat_map(|t| t.edges.iter().map(|e| pose_from_wire(&e.estimate)))
+            .collect();
+        let errors: Vec<EdgeError> = self
+            .model
+            .edges
+            .iter()
+            .map(|e| EdgeError::of(&poses[e.observer], &poses[e.target], &e.bias))
+            .collect();
+        let x = self.metrics.record_signals(k, signals.iter(), &errors);
+        let time = self.model.time(k);
+        if let Some(reason) = divergence_reason(
+            x,
+            estimates.iter(),
+            poses.iter(),
+            self.model.metrics.divergence_bound,
+        ) {
+            self.divergence = Some(
+                SimError::Diverged {
+                    step: k,
+                    time,
+                    reason,
+                }
+                .to_string(),
+            );
+            self.finished = true;
+        }
+        if k == self.model.steps {
+            self.finished = true;
+        }
+        self.last = Some(State {
+            step: k,
+            poses: poses.clone(),
+            estimates,
+        });
+        StepRecord {
+            step: k,
+            time,
+            x_norm: x,
+            poses,
+        }
+    }
+
+    /// `summary.json` of the run so far (`aborted` when it was cut short).
+    pub fn summary(&self, wall_time_s: f64, aborted: Option<String>) -> Summary {
+        let (poses, estimates, steps) = match &self.last {
+            Some(s) => (s.poses.clone(), s.estimates.clone(), s.step),
+            None => (
+                self.model.bodies.iter().map(|b| b.initial).collect(),
+                vec![],
+                0,
+            ),
+        };
+        let mut s = Summary::from_parts(
+            &self.model,
+            &self.metrics,
+            &poses,
+            state_fingerprint(&poses, &estimates),
+            steps,
+            self.divergence.clone(),
+            "agents",
+            wall_time_s,
+        );
+        s.aborted = aborted;
+        s
+    }
+}

@@ -1,0 +1,10 @@
+//! visync-agents: the distributed front end. One Zenoh peer per body; a
+//! body's camera images travel only along the visibility graph, and every
+//! step is the core's step function, so a run is bit-identical to
+//! `visync run` (SPEC §5, §9; the wire format is docs/protocol.md).
+
+pub mod agent;
+pub mod aggregate;
+pub mod body;
+pub mod net;
+pub mod protocol;

@@ -1,0 +1,421 @@
+//! The visync agent wire protocol (docs/protocol.md is its reference).
+//!
+//! Every message is a postcard-encoded [`Envelope`]: format version, run id,
+//! step, then the payload. Floats travel as their exact IEEE-754 bits
+//! (postcard writes an `f64` as 8 little-endian bytes), so a pose decoded on
+//! the other side is the very value the sender computed: the distributed run
+//! stays bit-identical to `visync run`.
+
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use visync_core::features::{Frame, Image};
+use visync_core::law::EdgeSignals;
+use visync_core::se3::{Pose, Vec6};
+
+/// Bumped on every incompatible change of a message layout.
+pub const FORMAT_VERSION: u16 = 1;
+
+/// The common head of every message, then its payload.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Envelope<T> {
+    pub version: u16,
+    pub run: String,
+    pub step: u64,
+    pub payload: T,
+}
+
+/// A pose as `p` then `R` row-major (the core's `Pose::to_array`).
+pub type WirePose = [f64; 12];
+
+pub fn pose_to_wire(g: &Pose) -> WirePose {
+    g.to_array()
+}
+
+pub fn pose_from_wire(a: &WirePose) -> Pose {
+    Pose::from_array(a)
+}
+
+fn vec6_to_wire(v: &Vec6) -> [f64; 6] {
+    [v[0], v[1], v[2], v[3], v[4], v[5]]
+}
+
+fn vec6_from_wire(a: &[f64; 6]) -> Vec6 {
+    Vec6::from_column_slice(a)
+}
+
+/// `visync/<run>/world/<i>`: true pose `g_wi(k)` of body i (simulated
+/// physics), delivered only to the bodies i sees so they render themselves
+/// into i's camera.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorldPose {
+    pub body: u32,
+    pub pose: WirePose,
+}
+
+/// One camera measurement on the wire.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum WireFrame {
+    /// Target outside the field of view, or the edge is dropped: coast.
+    Invalid,
+    /// Feature vector `f_ij ∈ R^{2s}`.
+    Image(Vec<f64>),
+    /// Ideal relative-pose sensor `g_sj` (oracle reconstruction mode).
+    RelativePose(WirePose),
+}
+
+impl WireFrame {
+    pub fn from_frame(f: &Frame) -> Self {
+        match f {
+            Frame::Invalid => WireFrame::Invalid,
+            Frame::Image(img) => WireFrame::Image(img.as_slice().to_vec()),
+            Frame::RelativePose(g) => WireFrame::RelativePose(pose_to_wire(g)),
+        }
+    }
+
+    /// `None` when the feature vector is too long or odd.
+    pub fn to_frame(&self) -> Option<Frame> {
+        Some(match self {
+            WireFrame::Invalid => Frame::Invalid,
+            WireFrame::Image(v) => Frame::Image(Image::from_slice(v)?),
+            WireFrame::RelativePose(a) => Frame::RelativePose(pose_from_wire(a)),
+        })
+    }
+}
+
+/// `visync/<run>/camera/<i>/<j>`: image of body j in body i's camera,
+/// published by j only when i sees j.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CameraFrame {
+    pub observer: u32,
+    pub target: u32,
+    pub frame: WireFrame,
+}
+
+/// Signals of one observer edge of the publishing body at the step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EdgeTelemetry {
+    pub target: u32,
+    /// Estimate `ḡ_sj(k)` the step's inputs were computed from.
+    pub estimate: WirePose,
+    pub e_e: [f64; 6],
+    pub e_c: [f64; 6],
+    pub u: [f64; 6],
+    pub measured: bool,
+}
+
+impl EdgeTelemetry {
+    pub fn new(target: u32, estimate: &Pose, s: &EdgeSignals) -> Self {
+        EdgeTelemetry {
+            target,
+            estimate: pose_to_wire(estimate),
+            e_e: vec6_to_wire(&s.e_e),
+            e_c: vec6_to_wire(&s.e_c),
+            u: vec6_to_wire(&s.u),
+            measured: s.measured,
+        }
+    }
+
+    pub fn signals(&self) -> EdgeSignals {
+        EdgeSignals {
+            e_e: vec6_from_wire(&self.e_e),
+            e_c: vec6_from_wire(&self.e_c),
+            u: vec6_from_wire(&self.u),
+            measured: self.measured,
+        }
+    }
+}
+
+/// `visync/<run>/telemetry/<i>`: what body i did at step k.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry {
+    pub body: u32,
+    pub time: f64,
+    /// True pose `g_wi(k)` (before the step's advance).
+    pub pose: WirePose,
+    /// Commanded body velocity `V_wi(k)`.
+    pub command: [f64; 6],
+    pub edges: Vec<EdgeTelemetry>,
+}
+
+impl Telemetry {
+    pub fn command_vec(&self) -> Vec6 {
+        vec6_from_wire(&self.command)
+    }
+}
+
+pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
+    vec6_to_wire(v)
+}
+
+/// An event that acts at the step carried in its envelope (campaigns).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Action {
+    /// Replace the leader's velocity profile (`None` restores it).
+    LeaderVelocity(Option<[f64; 6]>),
+    /// Drop (frames sent invalid) or restore the edge `observer` sees `target`.
+    EdgeDropped {
+        observer: u32,
+        target: u32,
+        dropped: bool,
+    },
+    /// New pixel noise standard deviation.
+    PixelStd(f64),
+}
+
+/// An action scheduled for a step (applied before that step's capture).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Event {
+    pub step: u64,
+    pub action: Action,
+}
+
+/// Counters of rejected or redundant messages, per body.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Counters {
+    /// Frames on a key this body does not expect (e.g. from a body it does not see).
+    pub unexpected_key: u64,
+    /// Messages for a step already completed (late re-sends, or after the end).
+    pub stale_step: u64,
+    /// Messages for a step beyond the next one (impossible in lockstep).
+    pub future_step: u64,
+    /// Undecodable payloads, wrong version or wrong run id.
+    pub malformed: u64,
+    /// Re-sent copies of a message already held (harmless).
+    pub duplicates: u64,
+    /// Times this body re-published its last outputs while stalled.
+    pub resends: u64,
+}
+
+/// `visync/<run>/ctl/...`: coordinator commands and agent reports.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Ctl {
+    /// `ctl/start`: begin at step 0. The agents check the scenario hash.
+    Start {
+        scenario_sha256: String,
+        realtime: bool,
+        events: Vec<Event>,
+    },
+    /// `ctl/stop`: end the run (after completion or on abort).
+    Stop { reason: String },
+    /// `ctl/event`: a late event; rejected if its step has passed.
+    Event(Event),
+    /// `ctl/report/<i>`: body i finished all steps.
+    Done { body: u32, counters: Counters },
+    /// `ctl/report/<i>`: body i cannot go on.
+    Failed { body: u32, reason: String },
+    /// `ctl/ping/<p>` and `ctl/pong/<p>`: raw round trip with agent process p.
+    Ping { seq: u64 },
+    Pong { seq: u64 },
+}
+
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DecodeError {
+    #[error("message format version {got}, this build speaks version {expected}: run agents and coordinator of the same visync release")]
+    Version { got: u16, expected: u16 },
+    #[error("message for run `{got}`, this run is `{expected}`")]
+    Run { got: String, expected: String },
+    #[error("undecodable message: {0}")]
+    Malformed(String),
+}
+
+pub fn encode<T: Serialize>(run: &str, step: u64, payload: &T) -> Vec<u8> {
+    #[derive(Serialize)]
+    struct Out<'a, T> {
+        version: u16,
+        run: &'a str,
+        step: u64,
+        payload: &'a T,
+    }
+    postcard::to_stdvec(&Out {
+        version: FORMAT_VERSION,
+        run,
+        step,
+        payload,
+    })
+    .expect("in-memory postcard encoding cannot fail")
+}
+
+/// Decode a message of run `run`; the version is checked first so an old
+/// or new peer gets a clear error instead of garbage.
+pub fn decode<T: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(u64, T), DecodeError> {
+    let (version, _) = postcard::take_from_bytes::<u16>(bytes)
+        .map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    if version != FORMAT_VERSION {
+        return Err(DecodeError::Version {
+            got: version,
+            expected: FORMAT_VERSION,
+        });
+    }
+    let env: Envelope<T> =
+        postcard::from_bytes(bytes).map_err(|e| DecodeError::Malformed(e.to_string()))?;
+    if env.run != run {
+        return Err(DecodeError::Run {
+            got: env.run,
+            expected: run.to_string(),
+        });
+    }
+    Ok((env.step, env.payload))
+}
+
+/// The key space of one run (SPEC §9). Bodies are named by their scenario ids.
+#[derive(Debug, Clone)]
+pub struct Keys {
+    pub run: String,
+}
+
+impl Keys {
+    pub fn new(run: &str) -> Self {
+        Keys { run: run.into() }
+    }
+    pub fn world(&self, i: u32) -> String {
+        format!("visync/{}/world/{i}", self.run)
+    }
+    pub fn camera(&self, observer: u32, target: u32) -> String {
+        format!("visync/{}/camera/{observer}/{target}", self.run)
+    }
+    /// Every image into body i's camera (the observer subscribes to this
+    /// and rejects frames of bodies it does not see).
+    pub fn camera_into(&self, observer: u32) -> String {
+        format!("visync/{}/camera/{observer}/*", self.run)
+    }
+    pub fn telemetry(&self, i: u32) -> String {
+        format!("visync/{}/telemetry/{i}", self.run)
+    }
+    pub fn telemetry_all(&self) -> String {
+        format!("visync/{}/telemetry/*", self.run)
+    }
+    pub fn ctl(&self, what: &str) -> String {
+        format!("visync/{}/ctl/{what}", self.run)
+    }
+    pub fn alive(&self, who: &str) -> String {
+        format!("visync/{}/alive/{who}", self.run)
+    }
+    pub fn alive_all(&self) -> String {
+        format!("visync/{}/alive/*", self.run)
+    }
+    /// The last chunk of a key (`.../alive/3` → `3`).
+    pub fn last(key: &str) -> &str {
+        key.rsplit('/').next().unwrap_or("")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample_pose() -> Pose {
+        use visync_core::se3::{exp_se3, Vec6};
+        exp_se3(&Vec6::new(0.1, -2.0, 3.3, 0.4, -0.5, 0.6))
+    }
+
+    #[test]
+    fn world_pose_round_trip_is_bit_exact() {
+        let g = sample_pose();
+        let msg = WorldPose {
+            body: 3,
+            pose: pose_to_wire(&g),
+        };
+        let bytes = encode("r1", 42, &msg);
+        let (step, back): (u64, WorldPose) = decode(&bytes, "r1").unwrap();
+        assert_eq!(step, 42);
+        assert_eq!(back, msg);
+        let g2 = pose_from_wire(&back.pose);
+        for (a, b) in g.to_array().iter().zip(g2.to_array()) {
+            assert_eq!(a.to_bits(), b.to_bits());
+        }
+    }
+
+    #[test]
+    fn frames_and_telemetry_round_trip() {
+        for frame in [
+            WireFrame::Invalid,
+            WireFrame::Image(vec![1.0, -0.0, f64::MIN_POSITIVE, 1e300, 0.1, 0.2, 3.0, 4.0]),
+            WireFrame::RelativePose(pose_to_wire(&sample_pose())),
+        ] {
+            let msg = CameraFrame {
+                observer: 2,
+                target: 1,
+                frame,
+            };
+            let (_, back): (u64, CameraFrame) = decode(&encode("r", 7, &msg), "r").unwrap();
+            assert_eq!(back, msg);
+            let f = back.frame.to_frame().unwrap();
+            assert_eq!(WireFrame::from_frame(&f), msg.frame);
+        }
+        let s = EdgeSignals {
+            e_e: Vec6::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0),
+            e_c: Vec6::new(-1.0, 0.5, 0.25, 1e-17, 0.0, -0.0),
+            u: Vec6::repeat(0.1),
+            measured: true,
+        };
+        let t = Telemetry {
+            body: 2,
+            time: 0.001,
+            pose: pose_to_wire(&sample_pose()),
+            command: command_to_wire(&Vec6::repeat(0.3)),
+            edges: vec![EdgeTelemetry::new(1, &sample_pose(), &s)],
+        };
+        let (_, back): (u64, Telemetry) = decode(&encode("r", 1, &t), "r").unwrap();
+        assert_eq!(back, t);
+        assert_eq!(back.edges[0].signals(), s);
+        let c = Ctl::Start {
+            scenario_sha256: "ab".into(),
+            realtime: false,
+            events: vec![Event {
+                step: 10,
+                action: Action::EdgeDropped {
+                    observer: 2,
+                    target: 1,
+                    dropped: true,
+                },
+            }],
+        };
+        let (_, back): (u64, Ctl) = decode(&encode("r", 0, &c), "r").unwrap();
+        assert_eq!(back, c);
+    }
+
+    #[test]
+    fn version_mismatch_is_a_clear_error() {
+        let mut bytes = encode("r", 0, &Ctl::Ping { seq: 1 });
+        bytes[0] = 9; // version varint
+        let err = decode::<Ctl>(&bytes, "r").unwrap_err();
+        assert_eq!(
+            err,
+            DecodeError::Version {
+                got: 9,
+                expected: FORMAT_VERSION
+            }
+        );
+        assert!(err.to_string().contains("version 9"));
+    }
+
+    #[test]
+    fn wrong_run_and_garbage_are_rejected() {
+        let bytes = encode("a", 0, &Ctl::Ping { seq: 1 });
+        assert!(matches!(
+            decode::<Ctl>(&bytes, "b"),
+            Err(DecodeError::Run { .. })
+        ));
+        assert!(matches!(
+            decode::<Ctl>(&bytes[..3], "a"),
+            Err(DecodeError::Malformed(_))
+        ));
+    }
+
+    #[test]
+    fn layout_is_the_documented_one() {
+        // docs/protocol.md: version varint, run (len + UTF-8), step varint,
+        // then the payload; f64 as 8 little-endian bytes.
+        let bytes = encode(
+            "ab",
+            300,
+            &WorldPose {
+                body: 5,
+                pose: [1.5; 12],
+            },
+        );
+        assert_eq!(&bytes[..6], &[1, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(bytes[6], 5);
+        assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
+        assert_eq!(bytes.len(), 7 + 12 * 8);
+    }
+}

@@ -1,0 +1,305 @@
+//! End-to-end tests of `visync spawn` (real agent processes on loopback).
+//! Needs `visync-agent` next to `visync` (`cargo build --release --workspace`).
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const VISYNC: &str = env!("CARGO_BIN_EXE_visync");
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("visync-spawn-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn agent_exists() {
+    let a = Path::new(VISYNC).with_file_name("visync-agent");
+    assert!(
+        a.exists(),
+        "{} missing: run `cargo build --release --workspace` first",
+        a.display()
+    );
+}
+
+/// Wait for a child with a deadline; kill it if it overruns.
+fn wait_bounded(mut c: Child, limit: Duration) -> Output {
+    let t = Instant::now();
+    loop {
+        if c.try_wait().unwrap().is_some() {
+            return c.wait_with_output().unwrap();
+        }
+        if t.elapsed() > limit {
+            let _ = c.kill();
+            let out = c.wait_with_output().unwrap();
+            panic!(
+                "timed out after {limit:?}; stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn visync(args: &[&str], limit: Duration) -> Output {
+    let c = Command::new(VISYNC)
+        .args(args)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_bounded(c, limit)
+}
+
+fn summary(dir: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    serde_json::from_str(&text).unwrap()
+}
+
+/// Everything but the front name and the wall time must agree.
+fn assert_same_run(a: &serde_json::Value, b: &serde_json::Value) {
+    let strip = |v: &serde_json::Value| {
+        let mut v = v.clone();
+        let o = v.as_object_mut().unwrap();
+        o.remove("front");
+        o.remove("wall_time_s");
+        v
+    };
+    assert_eq!(strip(a), strip(b));
+}
+
+fn compare_with_run(scenario: &str, processes: &str, name: &str) {
+    agent_exists();
+    let d = tmp(name);
+    let (r, s) = (d.join("run"), d.join("spawn"));
+    let out = visync(
+        &["run", scenario, "--out", r.to_str().unwrap()],
+        Duration::from_secs(120),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let out = visync(
+        &["spawn", scenario, "--processes", processes, "--out", s.to_str().unwrap()],
+        Duration::from_secs(120),
+    );
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    let (a, b) = (summary(&r), summary(&s));
+    assert_eq!(a["final_state_sha256"], b["final_state_sha256"]);
+    assert_eq!(b["front"], "agents");
+    assert_eq!(b["aborted"], serde_json::Value::Null);
+    assert_same_run(&a, &b);
+    assert_mcap_readable(&s.join("run.mcap"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+fn assert_mcap_readable(path: &Path) -> usize {
+    let bytes = std::fs::read(path).unwrap();
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        serde_json::from_slice::<serde_json::Value>(&m.data).unwrap();
+        n += 1;
+    }
+    assert!(n > 0, "empty MCAP");
+    n
+}
+
+#[test]
+fn spawn_ch4_pose_in_5_processes_is_bit_identical_to_run() {
+    compare_with_run("models/ch4_pose.toml", "5", "ch4");
+}
+
+#[test]
+fn spawn_ch3_gain_a_is_bit_identical_to_run() {
+    compare_with_run("models/ch3_attitude_gain_a.toml", "3", "ch3");
+}
+
+/// The ids of the agent processes started by `parent`, with their command lines.
+fn agents_of(parent: u32) -> Vec<(u32, String)> {
+    let mut v = vec![];
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(stat) = std::fs::read_to_string(format!("/proc/{pid}/stat")) else {
+            continue;
+        };
+        // pid (comm) state ppid ...
+        let after = &stat[stat.rfind(')').unwrap() + 2..];
+        let ppid: u32 = after.split(' ').nth(1).unwrap().parse().unwrap();
+        if ppid == parent {
+            let cmd = std::fs::read_to_string(format!("/proc/{pid}/cmdline"))
+                .unwrap_or_default()
+                .replace('\0', " ");
+            if cmd.contains("visync-agent") {
+                v.push((pid, cmd));
+            }
+        }
+    }
+    v
+}
+
+#[test]
+fn killing_an_agent_aborts_the_run_naming_the_body() {
+    agent_exists();
+    let d = tmp("kill");
+    let child = Command::new(VISYNC)
+        .args([
+            "spawn",
+            "models/ch3_attitude_gain_a.toml",
+            "--processes",
+            "5",
+            "--realtime",
+            "--out",
+            d.to_str().unwrap(),
+        ])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let parent = child.id();
+    // Wait until the run is under way (all five agents up, telemetry flowing).
+    let t = Instant::now();
+    let victim = loop {
+        let a = agents_of(parent);
+        if a.len() == 5 && t.elapsed() > Duration::from_secs(3) {
+            break a.into_iter().find(|(_, c)| c.contains("--bodies 3 ")).unwrap();
+        }
+        assert!(t.elapsed() < Duration::from_secs(30), "agents did not start");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let killed_at = Instant::now();
+    Command::new("kill").args(["-9", &victim.0.to_string()]).status().unwrap();
+    let out = wait_bounded(child, Duration::from_secs(30));
+    let took = killed_at.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("body 3"), "stderr does not name body 3: {err}");
+    assert!(took < Duration::from_secs(6), "took {took:?} to stop");
+    let s = summary(&d);
+    let reason = s["aborted"].as_str().expect("aborted reason");
+    assert!(reason.contains("body 3"), "{reason}");
+    assert!(s["steps"].as_u64().unwrap() > 0);
+    assert_mcap_readable(&d.join("run.mcap"));
+    // Every agent was reaped.
+    assert!(agents_of(parent).is_empty());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A copy of ch4_pose, shortened.
+fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();
+    let text = text.replace("duration = 5.0", &format!("duration = {duration}"));
+    let p = dir.join("short.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+#[test]
+fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
+    use std::collections::BTreeSet;
+    use visync_agents::protocol::{encode, CameraFrame, WireFrame};
+    agent_exists();
+    let d = tmp("monitor");
+    let scenario = short_ch4(&d, 2.0);
+    let port = visync_agents::net::free_loopback_port().unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let keys = rt.block_on(async {
+        let cfg = visync_agents::net::peer_config(None, &[], &[endpoint.clone()]).unwrap();
+        let session = zenoh::open(cfg).await.unwrap();
+        let sub = session.declare_subscriber("visync/**").await.unwrap();
+        let child = Command::new(VISYNC)
+            .args([
+                "spawn",
+                scenario.to_str().unwrap(),
+                "--processes",
+                "5",
+                "--run-id",
+                "mon",
+                "--listen",
+                &endpoint,
+                "--out",
+                d.join("out").to_str().unwrap(),
+            ])
+            .current_dir(root())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut keys = BTreeSet::new();
+        let mut injected = false;
+        let t = Instant::now();
+        let mut child = Some(child);
+        let mut out = None;
+        while t.elapsed() < Duration::from_secs(60) {
+            match tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await {
+                Ok(Ok(s)) => {
+                    let k = s.key_expr().as_str().to_string();
+                    if !injected && k.contains("/telemetry/") {
+                        // Frames a body must reject: 2 does not see 5; a wrong version.
+                        let bogus = CameraFrame {
+                            observer: 2,
+                            target: 5,
+                            frame: WireFrame::Invalid,
+                        };
+                        session.put("visync/mon/camera/2/5", encode("mon", 1, &bogus)).await.unwrap();
+                        let mut old = encode("mon", 1, &bogus);
+                        old[0] = 0;
+                        session.put("visync/mon/camera/2/1", old).await.unwrap();
+                        injected = true;
+                    }
+                    keys.insert(k);
+                }
+                Ok(Err(_)) => break,
+                Err(_) => {}
+            }
+            if let Some(c) = child.as_mut() {
+                if c.try_wait().unwrap().is_some() {
+                    out = Some(child.take().unwrap().wait_with_output().unwrap());
+                    break;
+                }
+            }
+        }
+        if let Some(mut c) = child {
+            let _ = c.kill();
+            panic!("spawn did not finish");
+        }
+        let out = out.unwrap();
+        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        keys
+    });
+    // Our own injected keys are excluded by name.
+    let camera: BTreeSet<&str> = keys
+        .iter()
+        .filter_map(|k| k.strip_prefix("visync/mon/camera/"))
+        .filter(|k| *k != "2/5")
+        .collect();
+    // ch4: 2 sees 1, 3 sees 2, 4 sees 2, 5 sees 3.
+    assert_eq!(camera, BTreeSet::from(["2/1", "3/2", "4/2", "5/3"]));
+    let world: BTreeSet<&str> = keys
+        .iter()
+        .filter_map(|k| k.strip_prefix("visync/mon/world/"))
+        .collect();
+    // Only observers send their pose (to the bodies they see); the leader 1
+    // and body 4, 5 ... : 4 and 5 see someone, 1 sees nobody.
+    assert_eq!(world, BTreeSet::from(["2", "3", "4", "5"]));
+    let telemetry: BTreeSet<&str> = keys
+        .iter()
+        .filter_map(|k| k.strip_prefix("visync/mon/telemetry/"))
+        .collect();
+    assert_eq!(telemetry, BTreeSet::from(["1", "2", "3", "4", "5"]));
+    // The bogus frames were rejected and counted by body 2.
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("out/agents.json")).unwrap()).unwrap();
+    let c = &report["counters"]["2"];
+    assert!(c["unexpected_key"].as_u64().unwrap() >= 1, "{c}");
+    assert!(c["malformed"].as_u64().unwrap() >= 1, "{c}");
+    let _ = std::fs::remove_dir_all(&d);
+}
