@@ -20,7 +20,9 @@ fn main() {
     println!("# agents/examples/gen_tree.rs). Not a thesis scenario.");
     println!("name = \"tree{n}\"\nduration = {duration}\nh = 0.001\n");
     println!("[law]\nkind = \"pose\"\nv_d = [0.707, 0.0, 0.707, 0.0, 0.0, 0.0]\n");
-    println!("[defaults]\ncamera = {{ model = \"panoramic\", lambda = 400.0, a = 0.0281, b = 0.0234 }}");
+    println!(
+        "[defaults]\ncamera = {{ model = \"panoramic\", lambda = 400.0, a = 0.0281, b = 0.0234 }}"
+    );
     println!("features = [[0.0, 0.0, 1.0], [0.9428, 0.0, -0.3333], [-0.4714, 0.8165, -0.3333], [-0.4714, -0.8165, -0.3333]]");
     println!("gains = {{ k_c = 5.0, k_e = 30.0 }}\n");
     let mut pos = vec![[0.0f64; 3]; n];
@@ -47,6 +49,9 @@ fn main() {
         );
     }
     for (o, t, d) in edges {
-        println!("[[edges]]\nobserver = {o}\ntarget = {t}\nd = [{}, {}, {}]\n", d[0], d[1], d[2]);
+        println!(
+            "[[edges]]\nobserver = {o}\ntarget = {t}\nd = [{}, {}, {}]\n",
+            d[0], d[1], d[2]
+        );
     }
 }

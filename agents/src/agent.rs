@@ -58,12 +58,16 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         Some(ids) => ids
             .iter()
             .map(|id| {
-                model.bodies.iter().position(|b| b.id == *id).ok_or_else(|| {
-                    anyhow::anyhow!(
-                        "--bodies: scenario {} has no body with id {id}",
-                        opts.scenario.display()
-                    )
-                })
+                model
+                    .bodies
+                    .iter()
+                    .position(|b| b.id == *id)
+                    .ok_or_else(|| {
+                        anyhow::anyhow!(
+                            "--bodies: scenario {} has no body with id {id}",
+                            opts.scenario.display()
+                        )
+                    })
             })
             .collect::<anyhow::Result<_>>()?,
     };
@@ -115,7 +119,10 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
                     reason: format!("{e:#}"),
                 };
                 let _ = session
-                    .put(keys.ctl(&format!("report/{id}")), encode(&keys.run, 0, &msg))
+                    .put(
+                        keys.ctl(&format!("report/{id}")),
+                        encode(&keys.run, 0, &msg),
+                    )
                     .congestion_control(CongestionControl::Block)
                     .await;
             }
@@ -246,7 +253,11 @@ impl Outbox<'_> {
     }
 }
 
-async fn publisher(session: &Session, key: String, express: bool) -> anyhow::Result<Publisher<'static>> {
+async fn publisher(
+    session: &Session,
+    key: String,
+    express: bool,
+) -> anyhow::Result<Publisher<'static>> {
     session
         .declare_publisher(key)
         .congestion_control(CongestionControl::Block)
@@ -382,7 +393,10 @@ async fn body_task(
                                 counters: st.counters.clone(),
                             };
                             session
-                                .put(keys.ctl(&format!("report/{id}")), encode(&run, st.step(), &msg))
+                                .put(
+                                    keys.ctl(&format!("report/{id}")),
+                                    encode(&run, st.step(), &msg),
+                                )
                                 .congestion_control(CongestionControl::Block)
                                 .await
                                 .map_err(zerr)?;
@@ -442,11 +456,14 @@ async fn body_task(
                     }
                 }),
                 Inbox::Ctl(b) => match decode::<Ctl>(&b, &run) {
-                    Ok((_, Ctl::Start {
-                        scenario_sha256,
-                        realtime: rt,
-                        events,
-                    })) => {
+                    Ok((
+                        _,
+                        Ctl::Start {
+                            scenario_sha256,
+                            realtime: rt,
+                            events,
+                        },
+                    )) => {
                         if started.is_some() {
                             continue;
                         }
@@ -466,7 +483,10 @@ async fn body_task(
                     }
                     Ok((_, Ctl::Stop { reason })) => {
                         if !st.is_done() && !reason.is_empty() {
-                            eprintln!("visync-agent: body {id} stopped at step {}: {reason}", st.step());
+                            eprintln!(
+                                "visync-agent: body {id} stopped at step {}: {reason}",
+                                st.step()
+                            );
                         }
                         return Ok(());
                     }

@@ -21,7 +21,7 @@ use visync_core::features::Frame;
 use visync_core::law::Controller;
 use visync_core::plant::Plant;
 use visync_core::se3::{Pose, Vec6};
-use visync_core::sim::{build_controller, capture, initial_estimates, SimError};
+use visync_core::sim::{build_controller, build_plant, capture, initial_estimates, SimError};
 use visync_core::Model;
 
 /// What a body sends.
@@ -90,8 +90,10 @@ impl BodyState {
     /// Body with 0-based index `i` of `model`.
     pub fn new(model: Model, i: usize) -> Self {
         let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
-        let observers: Vec<(usize, usize)> =
-            model.observers_of(i).map(|(e, ed)| (e, ed.observer)).collect();
+        let observers: Vec<(usize, usize)> = model
+            .observers_of(i)
+            .map(|(e, ed)| (e, ed.observer))
+            .collect();
         let targets: Vec<(usize, usize)> =
             model.edges_of(i).map(|(e, ed)| (e, ed.target)).collect();
         let index_of = model
@@ -103,7 +105,7 @@ impl BodyState {
         let no = observers.len();
         let nt = targets.len();
         BodyState {
-            plant: Plant::new(initial[i]),
+            plant: build_plant(&model, i),
             controller: None,
             dropped: vec![false; model.edges.len()],
             initial,
@@ -166,7 +168,9 @@ impl BodyState {
         } = &action
         {
             if self.edge_index(*observer, *target).is_none() {
-                return Err(format!("no edge: body {observer} does not see body {target}"));
+                return Err(format!(
+                    "no edge: body {observer} does not see body {target}"
+                ));
             }
         }
         self.events.push(Pending { step, action });
@@ -300,13 +304,20 @@ impl BodyState {
 
     /// SPEC §5 steps 2–4 for this body (call when `pump` said `Ready`).
     pub fn complete_step(&mut self, out: &mut Vec<Output>) -> Result<(), SimError> {
-        let frames: Vec<Frame> = self.frames[0].iter().map(|f| f.unwrap_or(Frame::Invalid)).collect();
+        let frames: Vec<Frame> = self.frames[0]
+            .iter()
+            .map(|f| f.unwrap_or(Frame::Invalid))
+            .collect();
         if self.controller.is_none() {
             let est = initial_estimates(&self.model, self.i, &self.initial, &frames)?;
             self.controller = Some(build_controller(&self.model, self.i, est));
         }
         let c = self.controller.as_mut().expect("built above");
         c.set_velocity_override(self.velocity_override);
+        // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+        if let Some(v) = self.plant.velocity() {
+            c.measure_own_velocity(v);
+        }
         let t = self.model.time(self.k);
         c.update(t, &frames);
         let edges = self
@@ -382,7 +393,9 @@ mod tests {
     fn run_local(model: &Model, steps: u64) -> Vec<BodyState> {
         let mut m = model.clone();
         m.steps = steps;
-        let mut bodies: Vec<BodyState> = (0..m.bodies.len()).map(|i| BodyState::new(m.clone(), i)).collect();
+        let mut bodies: Vec<BodyState> = (0..m.bodies.len())
+            .map(|i| BodyState::new(m.clone(), i))
+            .collect();
         let mut queue: Vec<(usize, Output)> = vec![];
         for (i, b) in bodies.iter_mut().enumerate() {
             let mut out = vec![];

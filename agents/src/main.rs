@@ -9,7 +9,11 @@ use std::time::Duration;
 use visync_agents::agent::{run, AgentOptions};
 
 #[derive(Parser)]
-#[command(name = "visync-agent", version, about = "visync distributed agent: bodies of a scenario as Zenoh peers")]
+#[command(
+    name = "visync-agent",
+    version,
+    about = "visync distributed agent: bodies of a scenario as Zenoh peers"
+)]
 struct Cli {
     /// Scenario file (TOML); must be the coordinator's (its SHA-256 is checked).
     #[arg(long)]
@@ -46,7 +50,10 @@ struct Cli {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     if !(cli.timeout > 0.0 && cli.timeout.is_finite()) {
-        eprintln!("error: --timeout = {}: must be a positive number of seconds", cli.timeout);
+        eprintln!(
+            "error: --timeout = {}: must be a positive number of seconds",
+            cli.timeout
+        );
         return ExitCode::FAILURE;
     }
     let opts = AgentOptions {

@@ -195,16 +195,28 @@ pub enum Ctl {
         events: Vec<Event>,
     },
     /// `ctl/stop`: end the run (after completion or on abort).
-    Stop { reason: String },
+    Stop {
+        reason: String,
+    },
     /// `ctl/event`: a late event; rejected if its step has passed.
     Event(Event),
     /// `ctl/report/<i>`: body i finished all steps.
-    Done { body: u32, counters: Counters },
+    Done {
+        body: u32,
+        counters: Counters,
+    },
     /// `ctl/report/<i>`: body i cannot go on.
-    Failed { body: u32, reason: String },
+    Failed {
+        body: u32,
+        reason: String,
+    },
     /// `ctl/ping/<p>` and `ctl/pong/<p>`: raw round trip with agent process p.
-    Ping { seq: u64 },
-    Pong { seq: u64 },
+    Ping {
+        seq: u64,
+    },
+    Pong {
+        seq: u64,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -328,7 +340,16 @@ mod tests {
     fn frames_and_telemetry_round_trip() {
         for frame in [
             WireFrame::Invalid,
-            WireFrame::Image(vec![1.0, -0.0, f64::MIN_POSITIVE, 1e300, 0.1, 0.2, 3.0, 4.0]),
+            WireFrame::Image(vec![
+                1.0,
+                -0.0,
+                f64::MIN_POSITIVE,
+                1e300,
+                0.1,
+                0.2,
+                3.0,
+                4.0,
+            ]),
             WireFrame::RelativePose(pose_to_wire(&sample_pose())),
         ] {
             let msg = CameraFrame {

@@ -10,8 +10,8 @@ use std::path::PathBuf;
 use std::process::{Child, Command, ExitCode};
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
-use visync_agents::aggregate::Aggregator;
 use visync_agents::agent::scenario_sha256;
+use visync_agents::aggregate::Aggregator;
 use visync_agents::net;
 use visync_agents::protocol::{decode, encode, Counters, Ctl, Keys, Telemetry};
 use visync_core::Model;
@@ -158,7 +158,10 @@ enum Event {
 
 pub fn main(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     if !(args.timeout > 0.0 && args.timeout.is_finite()) {
-        bail!("--timeout = {}: must be a positive number of seconds", args.timeout);
+        bail!(
+            "--timeout = {}: must be a positive number of seconds",
+            args.timeout
+        );
     }
     if args.record_every == 0 {
         bail!("--record-every = 0: must be at least 1");
@@ -193,8 +196,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from("out").join(&model.name));
-    std::fs::create_dir_all(&out)
-        .with_context(|| format!("cannot create {}", out.display()))?;
+    std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
     let run_id = match &args.run_id {
         Some(r) if valid_run_id(r) => r.clone(),
         Some(r) => bail!("--run-id = {r}: use letters, digits, '-' and '_' only"),
@@ -213,7 +215,12 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     } else {
         args.listen.clone()
     };
-    let session = net::open(net::peer_config(args.zenoh_config.as_deref(), &listen, &[])?).await?;
+    let session = net::open(net::peer_config(
+        args.zenoh_config.as_deref(),
+        &listen,
+        &[],
+    )?)
+    .await?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
 
     let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
@@ -329,7 +336,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         if Instant::now() > join_deadline {
             let mut missing: Vec<&String> = all.difference(&alive).collect();
             missing.sort();
-            bail!("bodies {missing:?} did not join within {:.0} s", args.timeout.max(30.0));
+            bail!(
+                "bodies {missing:?} did not join within {:.0} s",
+                args.timeout.max(30.0)
+            );
         }
         match tokio::time::timeout(Duration::from_millis(100), rx.recv()).await {
             Ok(Some(Event::Alive(who, true))) => {
@@ -360,7 +370,9 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         }
         for seq in 0..args.ping as u64 {
             let t0 = Instant::now();
-            publ.put(encode(&run_id, 0, &Ctl::Ping { seq })).await.map_err(zerr)?;
+            publ.put(encode(&run_id, 0, &Ctl::Ping { seq }))
+                .await
+                .map_err(zerr)?;
             loop {
                 match tokio::time::timeout(Duration::from_secs(2), rx.recv()).await {
                     Ok(Some(Event::Pong(b))) => {
@@ -464,7 +476,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .await;
     // Collect the last reports while the agents wind down.
     let t_reports = Instant::now();
-    while aborted.is_none() && counters.len() < model.bodies.len() && t_reports.elapsed().as_secs() < 2 {
+    while aborted.is_none()
+        && counters.len() < model.bodies.len()
+        && t_reports.elapsed().as_secs() < 2
+    {
         if let Ok(Some(Event::Report(b))) =
             tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
         {
@@ -475,7 +490,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     }
     recorder.finish()?;
     let summary = agg.summary(t_wall.elapsed().as_secs_f64(), aborted.clone());
-    std::fs::write(out.join("summary.json"), serde_json::to_string_pretty(&summary)?)?;
+    std::fs::write(
+        out.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
     let steps = agg.last_step().map_or(0, |k| k + 1);
     let report = AgentsReport {
         run_id,
@@ -488,7 +506,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         counters,
         rejected_telemetry: agg.rejected,
     };
-    std::fs::write(out.join("agents.json"), serde_json::to_string_pretty(&report)?)?;
+    std::fs::write(
+        out.join("agents.json"),
+        serde_json::to_string_pretty(&report)?,
+    )?;
     agents.reap(Duration::from_secs(3));
     drop(session);
     eprintln!(
@@ -497,9 +518,9 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         run_wall,
         report.steps_per_second,
         blocks.len(),
-        report
-            .ping_rtt_median_us
-            .map_or(String::new(), |m| format!(", Zenoh round trip median {m:.1} µs")),
+        report.ping_rtt_median_us.map_or(String::new(), |m| format!(
+            ", Zenoh round trip median {m:.1} µs"
+        )),
         out.join("summary.json").display()
     );
     match aborted {

@@ -42,7 +42,11 @@ impl SpawnRecorder {
         let file = std::fs::File::create(path)
             .with_context(|| format!("cannot create {}", path.display()))?;
         let mut w = mcap::Writer::new(BufWriter::new(file))?;
-        let ts = w.add_schema("visync.Telemetry", "jsonschema", TELEMETRY_SCHEMA.as_bytes())?;
+        let ts = w.add_schema(
+            "visync.Telemetry",
+            "jsonschema",
+            TELEMETRY_SCHEMA.as_bytes(),
+        )?;
         let fs = w.add_schema(
             "foxglove.FrameTransforms",
             "jsonschema",

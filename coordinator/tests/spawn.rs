@@ -8,7 +8,10 @@ use std::time::{Duration, Instant};
 const VISYNC: &str = env!("CARGO_BIN_EXE_visync");
 
 fn root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap().to_path_buf()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -82,12 +85,27 @@ fn compare_with_run(scenario: &str, processes: &str, name: &str) {
         &["run", scenario, "--out", r.to_str().unwrap()],
         Duration::from_secs(120),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let out = visync(
-        &["spawn", scenario, "--processes", processes, "--out", s.to_str().unwrap()],
+        &[
+            "spawn",
+            scenario,
+            "--processes",
+            processes,
+            "--out",
+            s.to_str().unwrap(),
+        ],
         Duration::from_secs(120),
     );
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let (a, b) = (summary(&r), summary(&s));
     assert_eq!(a["final_state_sha256"], b["final_state_sha256"]);
     assert_eq!(b["front"], "agents");
@@ -169,13 +187,22 @@ fn killing_an_agent_aborts_the_run_naming_the_body() {
     let victim = loop {
         let a = agents_of(parent);
         if a.len() == 5 && t.elapsed() > Duration::from_secs(3) {
-            break a.into_iter().find(|(_, c)| c.contains("--bodies 3 ")).unwrap();
+            break a
+                .into_iter()
+                .find(|(_, c)| c.contains("--bodies 3 "))
+                .unwrap();
         }
-        assert!(t.elapsed() < Duration::from_secs(30), "agents did not start");
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "agents did not start"
+        );
         std::thread::sleep(Duration::from_millis(50));
     };
     let killed_at = Instant::now();
-    Command::new("kill").args(["-9", &victim.0.to_string()]).status().unwrap();
+    Command::new("kill")
+        .args(["-9", &victim.0.to_string()])
+        .status()
+        .unwrap();
     let out = wait_bounded(child, Duration::from_secs(30));
     let took = killed_at.elapsed();
     let err = String::from_utf8_lossy(&out.stderr);
@@ -249,7 +276,10 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                             target: 5,
                             frame: WireFrame::Invalid,
                         };
-                        session.put("visync/mon/camera/2/5", encode("mon", 1, &bogus)).await.unwrap();
+                        session
+                            .put("visync/mon/camera/2/5", encode("mon", 1, &bogus))
+                            .await
+                            .unwrap();
                         let mut old = encode("mon", 1, &bogus);
                         old[0] = 0;
                         session.put("visync/mon/camera/2/1", old).await.unwrap();
@@ -272,7 +302,11 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             panic!("spawn did not finish");
         }
         let out = out.unwrap();
-        assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         keys
     });
     // Our own injected keys are excluded by name.

@@ -5,6 +5,7 @@ use crate::scenario::Model;
 use crate::se3::{rotation_angle, Pose, Vec3};
 
 /// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct EdgeError {
     pub rotation: f64,
@@ -24,6 +25,7 @@ impl EdgeError {
     }
 }
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, Default, PartialEq)]
 struct EdgeTrack {
     last_rot_above: Option<u64>,
@@ -33,6 +35,7 @@ struct EdgeTrack {
 }
 
 /// Accumulates the metrics along a run, step by step.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, PartialEq)]
 pub struct Metrics {
     h: f64,
@@ -75,13 +78,7 @@ impl Metrics {
 
     /// Record step k (0..=K); returns ‖x(k)‖. Step K (the final state)
     /// enters the final values but not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
-    pub fn record<'a>(
-        &mut self,
-        k: u64,
-        controllers: &[Controller],
-        errors: &[EdgeError],
-        _poses: impl Iterator<Item = &'a Pose>,
-    ) -> f64 {
+    pub fn record(&mut self, k: u64, controllers: &[Controller], errors: &[EdgeError]) -> f64 {
         self.record_signals(k, controllers.iter().flat_map(|c| c.signals()), errors)
     }
 
@@ -103,10 +100,11 @@ impl Metrics {
             if !m && k < self.steps {
                 t.unmeasured += 1;
             }
-            if !(e.rotation < self.rot_thr) {
+            // NaN counts as "above": a non-finite error never settles.
+            if e.rotation >= self.rot_thr || e.rotation.is_nan() {
                 t.last_rot_above = Some(k);
             }
-            if !(e.position < self.pos_thr) {
+            if e.position >= self.pos_thr || e.position.is_nan() {
                 t.last_pos_above = Some(k);
             }
             self.min_distance = self.min_distance.min(e.distance);

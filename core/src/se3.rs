@@ -12,6 +12,7 @@ pub type Mat3 = Matrix3<f64>;
 pub type Mat6 = Matrix6<f64>;
 
 /// A rigid-body pose `g = (p, R) ∈ SE(3)`.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Pose {
     pub r: Mat3,
@@ -341,7 +342,7 @@ mod tests {
         for w in [
             Vec3::new(0.1, -0.2, 0.3),
             Vec3::new(1e-9, 2e-9, -1e-9),
-            Vec3::new(0.0, 0.0, 3.1415),
+            Vec3::new(0.0, 0.0, std::f64::consts::PI - 1e-4),
             Vec3::new(2.0, 1.0, -0.5),
         ] {
             let r = exp_so3(&w);

@@ -2,7 +2,7 @@
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::features::{relative_sensor_pose, render, Frame};
-use crate::law::{Controller, ObserverEdge, Role};
+use crate::law::{Controller, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
@@ -11,6 +11,7 @@ use crate::scenario::{Model, ObserverStart, Reconstruction};
 use crate::se3::Pose;
 use sha2::{Digest, Sha256};
 
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum SimError {
     #[error("observer start: body {observer} cannot fit the pose of body {target} from its first image ({reason})")]
@@ -122,21 +123,41 @@ pub fn initial_estimates(
 /// Build body `i`'s controller from the model (measurements only from here on).
 pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Controller {
     let body = &model.bodies[i];
+    // Under the ring law (5.11) there is no leader: body 1 runs the law too.
+    let leaderless = matches!(model.law, LawKind::RingAttitude { .. });
     let role = match body.gains {
-        Some(gains) if i > 0 => Role::Follower {
+        Some(gains) if i > 0 || leaderless => Role::Follower {
             law: model.law,
             gains,
         },
         _ => Role::Leader(model.leader.clone()),
     };
-    Controller::new(
+    let follower = matches!(role, Role::Follower { .. });
+    let mut c = Controller::new(
         role,
         body.camera.model,
         body.camera.sensor_pose(),
         model.planar,
         observer_edges(model, i),
         estimates,
-    )
+    );
+    if follower {
+        c.set_dynamics(body.dynamics);
+        c.set_avoidance(model.avoidance);
+    }
+    c
+}
+
+/// Body `i`'s plant: Newton–Euler (at rest) for dynamic-law followers,
+/// kinematic otherwise.
+pub fn build_plant(model: &Model, i: usize) -> Plant {
+    let b = &model.bodies[i];
+    match b.dynamics {
+        Some(d) if model.law.is_dynamic() && i > 0 => {
+            Plant::newton_euler(b.initial, d, crate::se3::Vec6::zeros())
+        }
+        _ => Plant::new(b.initial),
+    }
 }
 
 /// SHA-256 of the final true poses then the final estimates (body index
@@ -172,7 +193,7 @@ pub fn divergence_reason<'a>(
     } else {
         poses
             .enumerate()
-            .find(|(_, p)| !(p.p.norm() <= bound) || !p.is_finite())
+            .find(|(_, p)| !p.is_finite() || p.p.norm() > bound)
             .map(|(i, p)| {
                 format!(
                     "body {} at |p| = {:.3e} exceeds the divergence bound {bound:.1e}",
@@ -193,6 +214,7 @@ pub struct StepReport {
 }
 
 /// The monolithic in-process simulator (`visync run`).
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone)]
 pub struct Simulation {
     model: Model,
@@ -204,12 +226,16 @@ pub struct Simulation {
     diverged: Option<SimError>,
     /// Edges whose frames are dropped (delivered invalid): fault injection.
     dropped: Vec<bool>,
+    /// Scratch for the per-step true edge errors (no allocation per step).
+    errors: Vec<EdgeError>,
 }
 
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
         let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
-        let plants = initial.iter().map(|g| Plant::new(*g)).collect();
+        let plants = (0..model.bodies.len())
+            .map(|i| build_plant(&model, i))
+            .collect();
         let frames: Vec<Frame> = (0..model.edges.len())
             .map(|e| {
                 let ed = &model.edges[e];
@@ -224,8 +250,9 @@ impl Simulation {
         }
         let metrics = Metrics::new(&model);
         let dropped = vec![false; model.edges.len()];
-        Ok(Simulation {
+        let mut sim = Simulation {
             dropped,
+            errors: Vec::new(),
             model,
             plants,
             controllers,
@@ -233,7 +260,10 @@ impl Simulation {
             k: 0,
             metrics,
             diverged: None,
-        })
+        };
+        // Signals at k = 0 for recorders; step() recomputes them identically.
+        sim.update_all();
+        Ok(sim)
     }
 
     pub fn model(&self) -> &Model {
@@ -259,6 +289,11 @@ impl Simulation {
 
     pub fn controllers(&self) -> &[Controller] {
         &self.controllers
+    }
+
+    /// Body velocities of the Newton–Euler plants (`None` for kinematic ones).
+    pub fn plant_velocities(&self) -> Vec<Option<crate::se3::Vec6>> {
+        self.plants.iter().map(|p| p.velocity()).collect()
     }
 
     pub fn metrics(&self) -> &Metrics {
@@ -326,6 +361,10 @@ impl Simulation {
         let mut first = 0;
         for (i, c) in self.controllers.iter_mut().enumerate() {
             let n = c.edges().len();
+            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+            if let Some(v) = self.plants[i].velocity() {
+                c.measure_own_velocity(v);
+            }
             c.update(t, &self.frames[first..first + n]);
             debug_assert!(self.model.edges[first..first + n]
                 .iter()
@@ -366,13 +405,12 @@ impl Simulation {
 
     /// Metrics of the current step; divergence check.
     fn observe(&mut self) -> Result<f64, SimError> {
-        let errs = self.edge_errors();
-        let x = self.metrics.record(
-            self.k,
-            &self.controllers,
-            &errs,
-            self.plants.iter().map(|p| p.pose()),
-        );
+        self.errors.clear();
+        for e in &self.model.edges {
+            let (gi, gj) = (self.plants[e.observer].pose(), self.plants[e.target].pose());
+            self.errors.push(EdgeError::of(gi, gj, &e.bias));
+        }
+        let x = self.metrics.record(self.k, &self.controllers, &self.errors);
         let reason = divergence_reason(
             x,
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
