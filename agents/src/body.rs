@@ -8,7 +8,7 @@
 //!    observer i of j, on receipt of `g_wi(k)`, j renders itself into i's
 //!    camera (`capture`, same noise key as `visync run`) and publishes the frame;
 //! 2. once j holds its own step-k frames, its controller updates from them;
-//! 3./4. j advances its observers and its plant, and goes on with k+1.
+//! 3. (and 4.) j advances its observers and its plant, and goes on with k+1.
 //!
 //! A body never waits for anything but the inputs of its own step, so the
 //! network runs in lockstep without a global barrier; an observer can be

@@ -239,7 +239,8 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let rt = tokio::runtime::Runtime::new().unwrap();
     let keys = rt.block_on(async {
-        let cfg = visync_agents::net::peer_config(None, &[], &[endpoint.clone()]).unwrap();
+        let cfg =
+            visync_agents::net::peer_config(None, &[], std::slice::from_ref(&endpoint)).unwrap();
         let session = zenoh::open(cfg).await.unwrap();
         let sub = session.declare_subscriber("visync/**").await.unwrap();
         let child = Command::new(VISYNC)
