@@ -30,7 +30,9 @@ fn main() {
     for i in 0..n {
         if i > 0 {
             let parent = ((rnd() + 1.0) / 2.0 * i as f64) as usize % i;
-            let d = [5.0 * rnd(), 5.0 * rnd(), 5.0 + 2.0 * rnd()];
+            // Targets off the panoramic mirror axis (body z): a horizontal bias.
+            let a = std::f64::consts::PI * rnd();
+            let d = [5.0 * a.cos(), 5.0 * a.sin(), 1.0 * rnd()];
             for c in 0..3 {
                 pos[i][c] = pos[parent][c] - d[c] + 0.5 * rnd();
             }

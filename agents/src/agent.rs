@@ -370,6 +370,7 @@ async fn body_task(
     let mut started: Option<Instant> = None;
     let mut realtime = false;
     let mut last_progress = Instant::now();
+    let mut last_change = Instant::now();
     let mut progress_step = 0;
     let mut reported_done = false;
     let mut logged_malformed = false;
@@ -406,6 +407,9 @@ async fn body_task(
                     }
                 }
             }
+            if !out.is_empty() {
+                last_change = Instant::now();
+            }
             outbox.publish(&mut out, st.step()).await?;
             if st.step() != progress_step {
                 progress_step = st.step();
@@ -414,7 +418,10 @@ async fn body_task(
         }
         let msg = tokio::select! {
             m = rx.recv() => m,
-            _ = tokio::time::sleep(RESEND_AFTER) => {
+            // Re-send after RESEND_AFTER without anything new from me (the
+            // duplicates others re-send must not postpone mine).
+            _ = tokio::time::sleep_until((last_change + RESEND_AFTER).into()) => {
+                last_change = Instant::now();
                 if started.is_some() {
                     outbox.resend().await?;
                     st.counters.resends += 1;
