@@ -13,7 +13,9 @@ use tokio::sync::mpsc;
 use visync_agents::agent::scenario_sha256;
 use visync_agents::aggregate::Aggregator;
 use visync_agents::net;
-use visync_agents::protocol::{decode, encode, Counters, Ctl, Keys, Telemetry};
+use visync_agents::protocol::{
+    decode, encode, Action as ProtoAction, Counters, Ctl, Event as ProtoEvent, Keys, Telemetry,
+};
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
@@ -25,8 +27,19 @@ pub struct SpawnArgs {
     /// Agent processes to start, bodies spread over them in contiguous
     /// blocks (default: one per body, at most 16). 0 = start none and wait
     /// for agents started by hand (`visync-agent --connect ...`).
-    #[arg(long)]
+    #[arg(long, conflicts_with = "partition")]
     pub processes: Option<usize>,
+    /// Agent processes given by their bodies: groups of body ids separated
+    /// by `;`, ids by `,` (e.g. `1,2,3;4,5`); every body in exactly one group.
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Timed event script (JSON): a list of `{"step": k, "action": A}` with
+    /// A one of `{"leader_velocity": [6 numbers] | null}`,
+    /// `{"edge_dropped": {"edge": e, "dropped": bool}}` (e: index into the
+    /// scenario's edges, observer order) or `{"pixel_std": s}`. An event at
+    /// step k acts before step k runs, as in `visync campaign`.
+    #[arg(long)]
+    pub events: Option<PathBuf>,
     /// Output directory (default `out/<scenario name>/`).
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -140,6 +153,107 @@ fn spread(model: &Model, processes: usize) -> Vec<Vec<u32>> {
     out
 }
 
+/// `--partition 1,2;3,4,5` into process blocks of body ids.
+fn partition(model: &Model, text: &str) -> anyhow::Result<Vec<Vec<u32>>> {
+    let ids: Vec<u32> = model.bodies.iter().map(|b| b.id).collect();
+    let mut seen = HashSet::new();
+    let mut out = vec![];
+    for group in text.split(';') {
+        let mut block = vec![];
+        for id in group.split(',').map(str::trim) {
+            let b: u32 = id
+                .parse()
+                .ok()
+                .filter(|b| ids.contains(b))
+                .with_context(|| {
+                    format!("--partition = {text}: `{id}` is not a body id of the scenario (ids: {ids:?})")
+                })?;
+            if !seen.insert(b) {
+                bail!("--partition = {text}: body {b} is in two groups");
+            }
+            block.push(b);
+        }
+        out.push(block);
+    }
+    if let Some(b) = ids.iter().find(|b| !seen.contains(b)) {
+        bail!("--partition = {text}: body {b} is in no group");
+    }
+    Ok(out)
+}
+
+/// One entry of the `--events` file.
+#[derive(serde::Serialize, serde::Deserialize, Debug, Clone, PartialEq)]
+pub struct ScriptEvent {
+    pub step: u64,
+    pub action: ScriptAction,
+}
+
+#[derive(serde::Serialize, serde::Deserialize, Debug, Clone, PartialEq)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ScriptAction {
+    /// `Some(v)`: the leader moves with `v`; `None`: its scenario profile again.
+    LeaderVelocity(Option<[f64; 6]>),
+    /// Frames of edge `edge` (index into the scenario's edges) invalid or valid again.
+    EdgeDropped {
+        edge: usize,
+        dropped: bool,
+    },
+    PixelStd(f64),
+}
+
+/// Read and check an event script; the protocol's events, in step order
+/// (file order within a step).
+fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Vec<ProtoEvent>> {
+    let file = path.display();
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read events {file}"))?;
+    let script: Vec<ScriptEvent> =
+        serde_json::from_str(&text).with_context(|| format!("{file}: not an event script"))?;
+    let mut out = vec![];
+    for (n, ev) in script.into_iter().enumerate() {
+        if ev.step >= model.steps {
+            bail!(
+                "{file}: event {n}: step = {}: not before the end of the run ({} steps)",
+                ev.step,
+                model.steps
+            );
+        }
+        let action = match ev.action {
+            ScriptAction::LeaderVelocity(v) => {
+                if let Some(x) = v.iter().flatten().find(|x| !x.is_finite()) {
+                    bail!("{file}: event {n}: leader_velocity = {x}: must be finite");
+                }
+                ProtoAction::LeaderVelocity(v)
+            }
+            ScriptAction::EdgeDropped { edge, dropped } => {
+                let e = model.edges.get(edge).with_context(|| {
+                    format!(
+                        "{file}: event {n}: edge = {edge}: the scenario has {} edges",
+                        model.edges.len()
+                    )
+                })?;
+                ProtoAction::EdgeDropped {
+                    observer: model.bodies[e.observer].id,
+                    target: model.bodies[e.target].id,
+                    dropped,
+                }
+            }
+            ScriptAction::PixelStd(s) => {
+                if !(s.is_finite() && s >= 0.0) {
+                    bail!("{file}: event {n}: pixel_std = {s}: must be finite and ≥ 0");
+                }
+                ProtoAction::PixelStd(s)
+            }
+        };
+        out.push(ProtoEvent {
+            step: ev.step,
+            action,
+        });
+    }
+    out.sort_by_key(|e| e.step);
+    Ok(out)
+}
+
 /// The endpoint agents connect to: the first listen endpoint, with a
 /// wildcard address replaced by loopback.
 fn connect_endpoint(listen: &str) -> String {
@@ -192,6 +306,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("cannot read scenario {}", args.scenario.display()))?;
     let model = crate::run::load_model(&args.scenario)?;
     let sha = scenario_sha256(&text);
+    let events = match &args.events {
+        Some(p) => read_events(p, &model)?,
+        None => vec![],
+    };
     let out = args
         .out
         .clone()
@@ -281,10 +399,11 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .map_err(zerr)?;
 
     let connect = connect_endpoint(&listen[0]);
-    let blocks = match args.processes {
-        Some(0) => vec![],
-        Some(n) => spread(&model, n),
-        None => spread(&model, model.bodies.len().min(16)),
+    let blocks = match (&args.partition, args.processes) {
+        (Some(p), _) => partition(&model, p)?,
+        (None, Some(0)) => vec![],
+        (None, Some(n)) => spread(&model, n),
+        (None, None) => spread(&model, model.bodies.len().min(16)),
     };
     let scenario_abs = std::fs::canonicalize(&args.scenario)?;
     let mut agents = Agents { procs: vec![] };
@@ -395,7 +514,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     let start = Ctl::Start {
         scenario_sha256: sha,
         realtime: args.realtime,
-        events: vec![],
+        events,
     };
     session
         .put(keys.ctl("start"), encode(&run_id, 0, &start))

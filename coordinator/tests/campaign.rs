@@ -247,8 +247,8 @@ std = 0.01
 #[test]
 fn the_same_event_script_gives_the_same_fingerprint_in_every_backend() {
     // The inproc twin runs twice (two cases, two jobs); the agents twin
-    // must match it once the backend exists, and until then reports
-    // clearly that it is not available.
+    // (five processes over Zenoh, events delivered in `ctl/start`) must end
+    // bit for bit in the same state, and a grouped partition too.
     let d = dir("fingerprint");
     let script = r#"
 [[cases.events]]
@@ -267,12 +267,16 @@ edge = [2, 1]
 kind = "leader_velocity"
 step = 60
 velocity = [0.1, 0.0, 0.0, 0.0, 0.0, 0.2]
+[[cases.events]]
+kind = "leader_profile"
+step = 80
 "#;
     let body = format!(
         "set = {{ duration = 0.1 }}\n\
          [[cases]]\nname = \"inproc_a\"\nbackend = \"inproc\"\n{script}\n\
          [[cases]]\nname = \"inproc_b\"\nbackend = \"inproc\"\n{script}\n\
          [[cases]]\nname = \"agents\"\nbackend = \"agents\"\nprocesses = 5\n{script}\n\
+         [[cases]]\nname = \"agents_grouped\"\nbackend = \"agents\"\nprocesses = [[1, 4], [2, 3, 5]]\n{script}\n\
          [[cases]]\nname = \"plain\"\n\
          [[compare]]\nleft = \"inproc_a\"\nop = \"==\"\nright = \"inproc_b\"\nmetric = \"final_state_sha256\"\n\
          [[compare]]\nleft = \"inproc_a\"\nop = \"!=\"\nright = \"plain\"\nmetric = \"final_state_sha256\"\n"
@@ -307,17 +311,45 @@ velocity = [0.1, 0.0, 0.0, 0.0, 0.0, 0.2]
     for c in results["compare"].as_array().unwrap() {
         assert_eq!(c["verdict"]["status"], "pass", "{c}");
     }
-    let agents = case("agents");
-    match agents["error"].as_str() {
-        Some(e) => {
-            // Not wired in this build: a clear error, a junit <error>, exit ≠ 0.
-            assert!(e.contains("backend `agents` is not available in this build"));
-            assert!(!o.status.success());
-            let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
-            assert!(junit.contains(r#"errors="1""#), "{junit}");
-        }
-        None => assert_eq!(agents["summary"]["final_state_sha256"], sha("inproc_a")),
+    for n in ["agents", "agents_grouped"] {
+        let c = case(n);
+        assert!(c["error"].is_null(), "{n}: {c}");
+        assert_eq!(c["summary"]["final_state_sha256"], sha("inproc_a"), "{n}");
+        assert_eq!(
+            c["summary"]["steps"],
+            case("inproc_a")["summary"]["steps"],
+            "{n}"
+        );
     }
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // The agents case ran from the overridden scenario and the event script.
+    let written = std::fs::read_to_string(out.join("agents/scenario.toml")).unwrap();
+    assert!(written.contains("duration = 0.1"), "{written}");
+    let script: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("agents/events.json")).unwrap()).unwrap();
+    assert_eq!(script.as_array().unwrap().len(), 5, "{script}");
+}
+
+#[test]
+fn agent_process_events_fail_the_case_with_a_clear_error() {
+    let d = dir("agent_events");
+    let f = campaign(
+        &d,
+        "ch4_pose.toml",
+        "set = { duration = 0.01 }\nbackend = \"agents\"\n\
+         [[cases]]\nname = \"kill\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 5\nbody = 3\n",
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(!o.status.success());
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let e = results["cases"][0]["error"].as_str().unwrap().to_string();
+    assert!(
+        e.contains("agent kill/restart/pause events are not supported by visync spawn yet"),
+        "{e}"
+    );
+    assert!(e.contains("`kill_agent` of body 3 at step 5"), "{e}");
 }
 
 #[test]

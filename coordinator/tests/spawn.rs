@@ -338,3 +338,102 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
     assert!(c["malformed"].as_u64().unwrap() >= 1, "{c}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+#[test]
+fn bad_event_scripts_and_partitions_are_rejected_naming_the_value() {
+    let d = tmp("bad_events");
+    let scen = short_ch4(&d, 0.01);
+    let ev = d.join("events.json");
+    let s = d.join("out");
+    for (script, partition, want) in [
+        (
+            r#"[{"step": 3, "action": {"edge_dropped": {"edge": 9, "dropped": true}}}]"#,
+            None,
+            "edge = 9: the scenario has 4 edges",
+        ),
+        (
+            r#"[{"step": 10, "action": {"pixel_std": 0.1}}]"#,
+            None,
+            "step = 10: not before the end of the run (10 steps)",
+        ),
+        (
+            r#"[{"step": 1, "action": {"pixel_std": -1.0}}]"#,
+            None,
+            "pixel_std = -1: must be finite and ≥ 0",
+        ),
+        (
+            r#"[{"step": 1, "action": {"teleport": 1}}]"#,
+            None,
+            "not an event script",
+        ),
+        ("[]", Some("1,2;3,4"), "body 5 is in no group"),
+        ("[]", Some("1,2;2,3,4,5"), "body 2 is in two groups"),
+        ("[]", Some("1,2,3,4,5,6"), "`6` is not a body id"),
+    ] {
+        std::fs::write(&ev, script).unwrap();
+        let mut args = vec![
+            "spawn",
+            scen.to_str().unwrap(),
+            "--events",
+            ev.to_str().unwrap(),
+            "--out",
+            s.to_str().unwrap(),
+        ];
+        if let Some(p) = partition {
+            args.extend(["--partition", p]);
+        }
+        let out = visync(&args, Duration::from_secs(30));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{script}");
+        assert!(err.contains(want), "{script}: {err}");
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn an_event_script_changes_the_run_and_a_partition_is_honoured() {
+    agent_exists();
+    let d = tmp("events");
+    let scen = short_ch4(&d, 0.05);
+    let ev = d.join("events.json");
+    std::fs::write(
+        &ev,
+        r#"[{"step": 10, "action": {"edge_dropped": {"edge": 0, "dropped": true}}},
+            {"step": 20, "action": {"leader_velocity": [0, 0, 0, 0, 0, 0.5]}},
+            {"step": 30, "action": {"leader_velocity": null}}]"#,
+    )
+    .unwrap();
+    let (a, b) = (d.join("plain"), d.join("events"));
+    for (out, extra) in [(&a, None), (&b, Some(&ev))] {
+        let mut args = vec![
+            "spawn",
+            scen.to_str().unwrap(),
+            "--partition",
+            "1,5;2,3,4",
+            "--out",
+            out.to_str().unwrap(),
+        ];
+        if let Some(e) = extra {
+            args.extend(["--events", e.to_str().unwrap()]);
+        }
+        let o = visync(&args, Duration::from_secs(60));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    let (sa, sb) = (summary(&a), summary(&b));
+    assert_ne!(sa["final_state_sha256"], sb["final_state_sha256"]);
+    // Edge 0 (2 sees 1) dropped from step 10 on: steps 10..49 of 50 unmeasured.
+    let unmeasured = |s: &serde_json::Value| -> Vec<u64> {
+        s["edges"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|e| e["unmeasured_steps"].as_u64().unwrap())
+            .collect()
+    };
+    assert_eq!(unmeasured(&sb), [40, 0, 0, 0]);
+    assert_eq!(unmeasured(&sa), [0, 0, 0, 0]);
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(b.join("agents.json")).unwrap()).unwrap();
+    assert_eq!(report["processes"], serde_json::json!([[1, 5], [2, 3, 4]]));
+    let _ = std::fs::remove_dir_all(&d);
+}

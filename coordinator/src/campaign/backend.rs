@@ -2,12 +2,16 @@
 //! events at the same steps and writes `summary.json` + `run.mcap` into the
 //! case's directory; the campaign only reads the summary.
 
-use super::events::{Action, Event};
+use super::events::{Action, AgentOp, Event};
 use super::plan::Case;
 use super::spec::BackendName;
 use crate::run::{self, RunOptions};
+use crate::spawn::{ScriptAction, ScriptEvent};
+use anyhow::{bail, Context};
 use std::path::Path;
-use std::sync::atomic::AtomicBool;
+use std::process::{Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
 use visync_core::Summary;
 
 pub trait Backend: Sync {
@@ -19,11 +23,7 @@ pub trait Backend: Sync {
 pub fn backend(name: BackendName) -> Result<&'static dyn Backend, String> {
     match name {
         BackendName::Inproc => Ok(&Inproc),
-        BackendName::Agents => Err(
-            "backend `agents` is not available in this build (the distributed agents \
-             front end, `visync spawn`, is not wired into campaigns yet)"
-                .into(),
-        ),
+        BackendName::Agents => Ok(&Agents),
         BackendName::Fmu => Err(
             "backend `fmu` is not available in this build (the FMU front end is not \
              wired into campaigns yet)"
@@ -59,5 +59,159 @@ impl Backend for Inproc {
             }
             Ok(())
         })
+    }
+}
+
+/// The distributed front end: `visync spawn` as a child process, on the
+/// case's scenario (overrides applied, written to `scenario.toml`), its
+/// partition and its events (`events.json`, delivered in `ctl/start` and
+/// applied by each agent before the step they name, as `Inproc` does).
+pub struct Agents;
+
+impl Backend for Agents {
+    fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
+        let script = agent_script(&case.events)?;
+        std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        let scenario = out.join("scenario.toml");
+        std::fs::write(&scenario, &case.scenario_toml)
+            .with_context(|| format!("cannot write {}", scenario.display()))?;
+        let events = out.join("events.json");
+        std::fs::write(&events, serde_json::to_string_pretty(&script)?)
+            .with_context(|| format!("cannot write {}", events.display()))?;
+        let summary_path = out.join("summary.json");
+        let _ = std::fs::remove_file(&summary_path);
+        let log = out.join("spawn.log");
+        let log_file = std::fs::File::create(&log)
+            .with_context(|| format!("cannot create {}", log.display()))?;
+        let me = std::env::current_exe().context("cannot locate the visync executable")?;
+        let stride = (case.model.steps / case.samples.max(1) as u64).max(1);
+        let mut cmd = Command::new(&me);
+        cmd.arg("spawn")
+            .arg(&scenario)
+            .arg("--out")
+            .arg(out)
+            .arg("--events")
+            .arg(&events)
+            .arg("--record-every")
+            .arg(stride.to_string());
+        if let Some(p) = &case.processes {
+            cmd.arg("--partition").arg(partition_arg(case, p));
+        }
+        let mut child = cmd
+            .stdin(Stdio::null())
+            .stdout(log_file.try_clone()?)
+            .stderr(log_file)
+            .spawn()
+            .with_context(|| format!("cannot start {} spawn", me.display()))?;
+        let status = loop {
+            if let Some(st) = child.try_wait()? {
+                break st;
+            }
+            if stop.load(Ordering::Relaxed) {
+                // SIGINT first: `visync spawn` then stops and reaps its agents.
+                interrupt(&child);
+                let t = Instant::now();
+                while t.elapsed() < Duration::from_secs(5) {
+                    if child.try_wait()?.is_some() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                let _ = child.kill();
+                let _ = child.wait();
+                bail!("interrupted");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let summary: Option<Summary> = std::fs::read(&summary_path)
+            .ok()
+            .and_then(|b| serde_json::from_slice(&b).ok());
+        match summary {
+            // An aborted run has a summary (with `aborted`): the expectations judge it.
+            Some(s) if status.success() || s.aborted.is_some() => Ok(s),
+            _ => bail!(
+                "visync spawn failed ({status}): {}",
+                tail(&std::fs::read_to_string(&log).unwrap_or_default())
+            ),
+        }
+    }
+}
+
+/// The case's events as a `visync spawn --events` script; agent process
+/// events have no counterpart there yet.
+fn agent_script(events: &[Event]) -> anyhow::Result<Vec<ScriptEvent>> {
+    events
+        .iter()
+        .map(|ev| {
+            let action = match &ev.action {
+                Action::LeaderVelocity(v) => ScriptAction::LeaderVelocity(v.map(|v| {
+                    let mut a = [0.0; 6];
+                    a.copy_from_slice(v.as_slice());
+                    a
+                })),
+                Action::EdgeDropped { edge, dropped } => ScriptAction::EdgeDropped {
+                    edge: *edge,
+                    dropped: *dropped,
+                },
+                Action::PixelStd(s) => ScriptAction::PixelStd(*s),
+                Action::Agent { body, op } => {
+                    let kind = match op {
+                        AgentOp::Kill => "kill_agent",
+                        AgentOp::Restart => "restart_agent",
+                        AgentOp::Pause => "pause_agent",
+                        AgentOp::Resume => "resume_agent",
+                    };
+                    bail!(
+                        "agent kill/restart/pause events are not supported by visync spawn yet \
+                         (`{kind}` of body {} at step {})",
+                        body + 1,
+                        ev.step
+                    )
+                }
+            };
+            Ok(ScriptEvent {
+                step: ev.step,
+                action,
+            })
+        })
+        .collect()
+}
+
+/// `--partition` text: body ids, groups separated by `;`.
+fn partition_arg(case: &Case, groups: &[Vec<usize>]) -> String {
+    groups
+        .iter()
+        .map(|g| {
+            g.iter()
+                .map(|&b| case.model.bodies[b].id.to_string())
+                .collect::<Vec<_>>()
+                .join(",")
+        })
+        .collect::<Vec<_>>()
+        .join(";")
+}
+
+#[cfg(unix)]
+fn interrupt(child: &std::process::Child) {
+    if let Ok(pid) = libc::pid_t::try_from(child.id()) {
+        // SAFETY: kill(2) on our own child's pid; no memory is touched.
+        unsafe {
+            libc::kill(pid, libc::SIGINT);
+        }
+    }
+}
+
+#[cfg(not(unix))]
+fn interrupt(_child: &std::process::Child) {}
+
+/// The last lines of a log, for an error message.
+fn tail(log: &str) -> String {
+    let lines: Vec<&str> = log.lines().filter(|l| !l.trim().is_empty()).collect();
+    let from = lines.len().saturating_sub(5);
+    let t = lines[from..].join(" | ");
+    if t.is_empty() {
+        "no output".into()
+    } else {
+        t
     }
 }

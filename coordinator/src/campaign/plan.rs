@@ -51,6 +51,9 @@ pub struct Case {
     /// Output directory relative to the campaign's.
     pub dir: PathBuf,
     pub scenario: PathBuf,
+    /// The scenario with the case's overrides applied (TOML text), for
+    /// backends that hand a scenario file to another process.
+    pub scenario_toml: String,
     pub model: Model,
     pub backend: BackendName,
     pub processes: Option<Vec<Vec<usize>>>,
@@ -506,6 +509,13 @@ fn expand_case(
             format!("{}[{tag}]", case.name)
         };
         let scen_label = scen_path.display().to_string();
+        let scenario_toml = toml::to_string(&tree).map_err(|err| {
+            e(
+                cf.to_string(),
+                &name,
+                &format!("cannot write the scenario: {err}"),
+            )
+        })?;
         let model = validate(tree, &scen_label).map_err(|se| {
             // Name the override the error comes from, when there is one.
             match applied
@@ -569,6 +579,7 @@ fn expand_case(
             params,
             dir,
             scenario: scen_path.clone(),
+            scenario_toml,
             model,
             backend,
             processes,
