@@ -215,3 +215,54 @@ fn tail(log: &str) -> String {
         t
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use visync_core::se3::Vec6;
+
+    #[test]
+    fn campaign_events_become_the_spawn_script_in_order() {
+        let evs = [
+            Event {
+                step: 0,
+                action: Action::LeaderVelocity(Some(Vec6::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0))),
+            },
+            Event {
+                step: 4,
+                action: Action::EdgeDropped {
+                    edge: 2,
+                    dropped: true,
+                },
+            },
+            Event {
+                step: 4,
+                action: Action::LeaderVelocity(None),
+            },
+            Event {
+                step: 7,
+                action: Action::PixelStd(0.5),
+            },
+        ];
+        let script = agent_script(&evs).unwrap();
+        assert_eq!(
+            serde_json::to_value(&script).unwrap(),
+            serde_json::json!([
+                {"step": 0, "action": {"leader_velocity": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]}},
+                {"step": 4, "action": {"edge_dropped": {"edge": 2, "dropped": true}}},
+                {"step": 4, "action": {"leader_velocity": null}},
+                {"step": 7, "action": {"pixel_std": 0.5}},
+            ])
+        );
+        let kill = Event {
+            step: 9,
+            action: Action::Agent {
+                body: 2,
+                op: AgentOp::Restart,
+            },
+        };
+        let e = agent_script(&[kill]).unwrap_err().to_string();
+        assert!(e.contains("not supported by visync spawn yet"), "{e}");
+        assert!(e.contains("`restart_agent` of body 3 at step 9"), "{e}");
+    }
+}
