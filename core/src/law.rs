@@ -301,6 +301,18 @@ impl Controller {
         }
     }
 
+    /// `ω = k_c Σ sk(R̄_ij)∨` with `R̄_ij` the rotation of `g_is ḡ` (3.1b,
+    /// 5.3b, 5.11b); stores `e_c = [0; sk(R̄_ij)∨]` per edge.
+    fn attitude_control_error(&mut self, k_c: f64) -> Vec3 {
+        let mut w = Vec3::zeros();
+        for e in 0..self.edges.len() {
+            let s = sk_vee(&(self.sensor.r * self.estimates[e].r));
+            w += s * k_c;
+            self.signals[e].e_c = twist(&Vec3::zeros(), &s);
+        }
+        w
+    }
+
     fn follower_update(&mut self, t: f64, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
         let v_wi: Vec6;
         for e in 0..self.edges.len() {
@@ -312,13 +324,7 @@ impl Controller {
         match *law {
             LawKind::Attitude { v } => {
                 // (3.1a–b): ω_wi = k_c Σ sk(R̄_ij)∨ with R̄_ij the rotation of g_is ḡ.
-                let mut w = Vec3::zeros();
-                for e in 0..self.edges.len() {
-                    let rbar = self.sensor.r * self.estimates[e].r;
-                    let s = sk_vee(&rbar);
-                    w += s * gains.k_c;
-                    self.signals[e].e_c = twist(&Vec3::zeros(), &s);
-                }
+                let w = self.attitude_control_error(gains.k_c);
                 v_wi = twist(&v, &w);
                 // (3.1c): u = k_e (e_e − [0; sk(R̄_ij)∨]) + [R_e v; 0].
                 for sig in self.signals.iter_mut() {
@@ -332,15 +338,10 @@ impl Controller {
             LawKind::VelocityObserver { k_v, .. } => {
                 // (5.3a–b): v_wi = v̄_i, ω_wi = k_c Σ sk(R̄_ij)∨.
                 let vbar = self.velocity_estimate().unwrap_or_else(Vec3::zeros);
-                let mut w = Vec3::zeros();
+                let w = self.attitude_control_error(gains.k_c);
                 let mut p_e = Vec3::zeros();
-                for e in 0..self.edges.len() {
-                    let rbar = self.sensor.r * self.estimates[e].r;
-                    let s = sk_vee(&rbar);
-                    w += s * gains.k_c;
-                    self.signals[e].e_c = twist(&Vec3::zeros(), &s);
-                    let ee = self.signals[e].e_e;
-                    p_e += Vec3::new(ee[0], ee[1], ee[2]);
+                for sig in &self.signals {
+                    p_e += Vec3::new(sig.e_e[0], sig.e_e[1], sig.e_e[2]);
                 }
                 v_wi = twist(&vbar, &w);
                 // (5.3e–f): observer input k_e (e_e − [0; sk(R̄_ij)∨]) plus the
@@ -352,13 +353,7 @@ impl Controller {
             }
             LawKind::RingAttitude { v } => {
                 // (5.11a–b): ω_wi = k Σ sk(R̄_ij)∨ (k = k_c).
-                let mut w = Vec3::zeros();
-                for e in 0..self.edges.len() {
-                    let rbar = self.sensor.r * self.estimates[e].r;
-                    let s = sk_vee(&rbar);
-                    w += s * gains.k_c;
-                    self.signals[e].e_c = twist(&Vec3::zeros(), &s);
-                }
+                let w = self.attitude_control_error(gains.k_c);
                 v_wi = twist(&v, &w);
                 // (5.11d): u = k e_e + [R_e v; 0] (k = k_e), no −sk(R̄) term.
                 for sig in self.signals.iter_mut() {
