@@ -422,32 +422,49 @@ impl Model {
     }
 }
 
+/// Field path, offending value and reason (with its line) of a TOML
+/// deserialisation error: shared by scenario and campaign files.
+pub fn toml_error_parts(
+    text: &str,
+    e: serde_path_to_error::Error<toml::de::Error>,
+) -> (String, String, String) {
+    let path = e.path().to_string();
+    let inner = e.into_inner();
+    let msg = inner.message().to_string();
+    // The value: quoted in the message, else the source text it spans.
+    let spanned = inner
+        .span()
+        .and_then(|s| text.get(s))
+        .map(|s| s.trim().chars().take(60).collect::<String>())
+        .filter(|s| !s.is_empty());
+    let value = msg
+        .split('`')
+        .nth(1)
+        .map(|s| s.to_string())
+        .or(spanned)
+        .unwrap_or_else(|| "?".into());
+    let line = inner
+        .span()
+        .map(|s| {
+            format!(
+                " (line {})",
+                text[..s.start.min(text.len())].lines().count().max(1)
+            )
+        })
+        .unwrap_or_default();
+    let field = if path == "." { "(root)".into() } else { path };
+    (field, value, format!("{}{line}", msg.trim()))
+}
+
 /// Parse TOML into the file format; errors carry the key path.
 pub fn parse_toml(text: &str, file: &str) -> Result<ScenarioFile, ScenarioError> {
-    let de = toml::Deserializer::new(text);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        let msg = inner.message().to_string();
-        let value = msg
-            .split('`')
-            .nth(1)
-            .map(|s| s.to_string())
-            .unwrap_or_else(|| "?".into());
-        let line = inner
-            .span()
-            .map(|s| {
-                format!(
-                    " (line {})",
-                    text[..s.start.min(text.len())].lines().count().max(1)
-                )
-            })
-            .unwrap_or_default();
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let (field, value, reason) = toml_error_parts(text, e);
         ScenarioError {
             file: file.into(),
-            field: if path == "." { "(root)".into() } else { path },
+            field,
             value,
-            reason: format!("{}{line}", msg.trim()),
+            reason,
         }
     })
 }

@@ -295,37 +295,8 @@ pub struct CompareSpec {
 
 /// Parse the text of a campaign file; errors carry the key path and line.
 pub fn parse(text: &str, file: &str) -> Result<CampaignFile, CampaignError> {
-    let de = toml::Deserializer::new(text);
-    serde_path_to_error::deserialize(de).map_err(|e| {
-        let path = e.path().to_string();
-        let inner = e.into_inner();
-        let msg = inner.message().to_string();
-        // The value: quoted in the message, else the source text it spans.
-        let spanned = inner
-            .span()
-            .and_then(|s| text.get(s))
-            .map(|s| s.trim().chars().take(60).collect::<String>())
-            .filter(|s| !s.is_empty());
-        let value = msg
-            .split('`')
-            .nth(1)
-            .map(|s| s.to_string())
-            .or(spanned)
-            .unwrap_or_else(|| "?".into());
-        let line = inner
-            .span()
-            .map(|s| {
-                format!(
-                    " (line {})",
-                    text[..s.start.min(text.len())].lines().count().max(1)
-                )
-            })
-            .unwrap_or_default();
-        CampaignError::new(
-            file,
-            if path == "." { "(root)".into() } else { path },
-            value,
-            format!("{}{line}", msg.trim()),
-        )
+    serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
+        let (field, value, reason) = visync_core::scenario::toml_error_parts(text, e);
+        CampaignError::new(file, field, value, reason)
     })
 }
