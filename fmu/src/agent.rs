@@ -169,45 +169,33 @@ pub fn table() -> (Table, Layout) {
     t.range(Some(0.0), None);
     let k_e = t.param("k_e", Real, 30.0, None, "Observer gain k_e");
     t.range(Some(0.0), None);
-    let mut d = 0;
-    for k in 1..=3 {
-        let vr = t.param(
+    let d = t.vector(3, |t, k| {
+        t.param(
             format!("d[{k}]"),
             Real,
             0.0,
             Some("m"),
             format!("Desired bias d_ij (pose law), component {k}"),
-        );
-        if k == 1 {
-            d = vr;
-        }
-    }
-    let mut v_d = 0;
-    for k in 1..=6 {
-        let vr = t.param(
+        )
+    });
+    let v_d = t.vector(6, |t, k| {
+        t.param(
             format!("V_d[{k}]"),
             Real,
             0.0,
             Some(twist_unit(k)),
             format!("Target body velocity V_d = [v; w] (pose law), component {k}"),
-        );
-        if k == 1 {
-            v_d = vr;
-        }
-    }
-    let mut v = 0;
-    for k in 1..=3 {
-        let vr = t.param(
+        )
+    });
+    let v = t.vector(3, |t, k| {
+        t.param(
             format!("v[{k}]"),
             Real,
             0.0,
             Some("m/s"),
             format!("Common linear velocity v (attitude law), component {k}"),
-        );
-        if k == 1 {
-            v = vr;
-        }
-    }
+        )
+    });
     let feedforward = t.param(
         "feedforward",
         Boolean,
@@ -264,10 +252,9 @@ pub fn table() -> (Table, Layout) {
         Some("rad"),
         "Initial estimate, rotation vector z",
     );
-    let mut f = 0;
-    for k in 1..=2 * MAX_POINTS {
+    let f = t.vector(2 * MAX_POINTS, |t, k| {
         let axis = if k % 2 == 1 { "horizontal" } else { "vertical" };
-        let vr = t.input(
+        t.input(
             format!("f[{k}]"),
             Real,
             0.0,
@@ -276,11 +263,8 @@ pub fn table() -> (Table, Layout) {
                 "Image of the target at t_k: point {}, {axis} coordinate",
                 k.div_ceil(2)
             ),
-        );
-        if k == 1 {
-            f = vr;
-        }
-    }
+        )
+    });
     let valid = t.input(
         "measurement_valid",
         Boolean,
@@ -288,20 +272,16 @@ pub fn table() -> (Table, Layout) {
         None,
         "The image f is valid (false: the observer coasts, e_e = 0)",
     );
-    let mut out_v = 0;
-    for k in 1..=6 {
-        let vr = t.output(
+    let out_v = t.vector(6, |t, k| {
+        t.output(
             format!("V[{k}]"),
             Real,
             Some(twist_unit(k)),
             format!(
                 "Commanded body velocity V(k) = [v; w] to hold over [t_k, t_k + h], component {k}"
             ),
-        );
-        if k == 1 {
-            out_v = vr;
-        }
-    }
+        )
+    });
     let est_p = t.output(
         "estimate.p[1]",
         Real,

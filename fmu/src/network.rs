@@ -39,19 +39,15 @@ pub fn model_identifier(model: &Model) -> String {
 pub fn table(model: &Model) -> (Table, Layout) {
     use VarType::*;
     let mut t = Table::default();
-    let mut leader_v = 0;
-    for k in 1..=6 {
-        let vr = t.input(
+    let leader_v = t.vector(6, |t, k| {
+        t.input(
             format!("leader.V[{k}]"),
             Real,
             0.0,
             Some(twist_unit(k)),
             format!("Leader body velocity [v; w] used when leader.override is true, component {k}"),
-        );
-        if k == 1 {
-            leader_v = vr;
-        }
-    }
+        )
+    });
     let leader_override = t.input(
         "leader.override",
         Boolean,

@@ -128,6 +128,16 @@ impl Table {
         (self.vars.len() - 1) as u32
     }
 
+    /// Add the components `k = 1..=n` of a vector with `add`; returns the
+    /// first one's value reference (the others follow it contiguously).
+    pub fn vector(&mut self, n: usize, mut add: impl FnMut(&mut Table, usize) -> u32) -> u32 {
+        let first = self.vars.len() as u32;
+        for k in 1..=n {
+            add(self, k);
+        }
+        first
+    }
+
     pub fn param(
         &mut self,
         name: impl Into<String>,
