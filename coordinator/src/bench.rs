@@ -7,7 +7,6 @@ use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
 use visync_core::camera::CameraModel;
-use visync_core::features::Frame;
 use visync_core::reconstruction::{reconstruct, reconstruct_svd};
 use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};
@@ -158,7 +157,6 @@ fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64) {
     let fast = measure(&|| reconstruct(black_box(model), black_box(&est), &pts, black_box(&img)));
     let svd =
         measure(&|| reconstruct_svd(black_box(model), black_box(&est), &pts, black_box(&img)));
-    let _ = Frame::Invalid;
     (fast, svd)
 }
 
