@@ -570,8 +570,11 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         if aborted.is_none() && last_child_check.elapsed() > Duration::from_millis(100) {
             last_child_check = Instant::now();
             if let Some((ids, st)) = agents.exited() {
+                // Name the bodies the way the liveliness path does ("body 3").
+                let names: Vec<String> = ids.iter().map(|i| format!("body {i}")).collect();
                 aborted = Some(format!(
-                    "the agent process of bodies {ids:?} exited during the run ({st})"
+                    "the agent process of {} exited during the run ({st})",
+                    names.join(", ")
                 ));
             }
         }
