@@ -262,7 +262,8 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             .spawn()
             .unwrap();
         let mut keys = BTreeSet::new();
-        let mut injected = false;
+        // Injected a few times: the first puts can race the routes to body 2.
+        let mut injected = 0;
         let t = Instant::now();
         let mut child = Some(child);
         let mut out = None;
@@ -270,7 +271,7 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             match tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await {
                 Ok(Ok(s)) => {
                     let k = s.key_expr().as_str().to_string();
-                    if !injected && k.contains("/telemetry/") {
+                    if injected < 20 && k.contains("/telemetry/") {
                         // Frames a body must reject: 2 does not see 5; a wrong version.
                         let bogus = CameraFrame {
                             observer: 2,
@@ -284,7 +285,7 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                         let mut old = encode("mon", 1, &bogus);
                         old[0] = 0;
                         session.put("visync/mon/camera/2/1", old).await.unwrap();
-                        injected = true;
+                        injected += 1;
                     }
                     keys.insert(k);
                 }
