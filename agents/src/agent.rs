@@ -5,18 +5,20 @@
 use crate::body::{BodyState, Output, Status};
 use crate::net;
 use crate::protocol::{
-    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, WorldPose,
+    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, Telemetry,
+    TelemetryBatch, WorldPose,
 };
 use anyhow::{bail, Context};
 use sha2::{Digest, Sha256};
 use std::collections::HashMap;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 use visync_core::Model;
 use zenoh::pubsub::Publisher;
 use zenoh::qos::CongestionControl;
-use zenoh::sample::SampleKind;
+use zenoh::sample::{Locality, SampleKind};
 use zenoh::Session;
 
 #[derive(Debug, Clone)]
@@ -46,6 +48,9 @@ pub fn scenario_sha256(text: &str) -> String {
 
 /// Re-publish the last outputs after this long without any message: a
 /// frame sent while the peer mesh was still forming is never lost for good.
+/// Express (unbatched) frames measured no faster for ch4_pose and halve the
+/// throughput of large networks (one write per message): batch them.
+const EXPRESS: bool = false;
 const RESEND_AFTER: Duration = Duration::from_millis(50);
 
 pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
@@ -100,8 +105,34 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
     });
     spawn_pong(&process_session, &keys, opts.process).await?;
 
+    // Inboxes exist before any body publishes, so in-memory frames of a
+    // fast body wait in the channel of a slower one.
+    let inboxes: Vec<_> = indices.iter().map(|_| mpsc::unbounded_channel::<Inbox>()).collect();
+    let bus = opts.shared_session.then(|| {
+        Arc::new(LocalBus {
+            inboxes: indices
+                .iter()
+                .zip(&inboxes)
+                .map(|(&i, (tx, _))| (model.bodies[i].id, tx.clone()))
+                .collect(),
+        })
+    });
+    let batch = match opts.shared_session {
+        true => Some(spawn_batcher(
+            publisher(
+                &process_session,
+                keys.telemetry_batch(opts.process),
+                false,
+                Locality::Any,
+            )
+            .await?,
+            keys.run.clone(),
+            indices.len(),
+        )),
+        false => None,
+    };
     let mut tasks = vec![];
-    for i in indices {
+    for (i, inbox) in indices.into_iter().zip(inboxes) {
         let session = if opts.shared_session {
             process_session.clone()
         } else {
@@ -109,9 +140,13 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         };
         let (keys, model, sha, gone) = (keys.clone(), model.clone(), sha.clone(), gone_rx.clone());
         let timeout = opts.timeout;
+        let (bus, batch) = (bus.clone(), batch.clone());
         tasks.push(tokio::spawn(async move {
             let id = model.bodies[i].id;
-            let r = body_task(&session, &keys, model, i, &sha, timeout, gone).await;
+            let r = body_task(
+                &session, &keys, model, i, &sha, timeout, gone, inbox, bus, batch,
+            )
+            .await;
             if let Err(e) = &r {
                 // Tell the coordinator before going away.
                 let msg = Ctl::Failed {
@@ -165,10 +200,26 @@ async fn spawn_pong(session: &Session, keys: &Keys, process: u32) -> anyhow::Res
     Ok(())
 }
 
-enum Inbox {
+pub(crate) enum Inbox {
     World(Vec<u8>),
     Camera(String, Vec<u8>),
     Ctl(Vec<u8>),
+}
+
+/// In-memory delivery between the bodies of one process that share a Zenoh
+/// session (`--shared-session`). A frame for a co-hosted body goes straight
+/// into its inbox; the Zenoh copy is published for remote subscribers only
+/// (`Locality::Remote`), so an outside spy on `visync/**` still sees every
+/// world pose and frame, and nobody receives a message twice.
+#[derive(Default)]
+pub(crate) struct LocalBus {
+    inboxes: HashMap<u32, mpsc::UnboundedSender<Inbox>>,
+}
+
+impl LocalBus {
+    fn inbox(&self, body: u32) -> Option<&mpsc::UnboundedSender<Inbox>> {
+        self.inboxes.get(&body)
+    }
 }
 
 /// Where a re-sendable output goes.
@@ -178,12 +229,67 @@ enum Dest {
     Camera(u32),
 }
 
+/// A Zenoh publisher and the co-hosted receivers of the same messages.
+struct Link {
+    zenoh: Publisher<'static>,
+    local: Vec<mpsc::UnboundedSender<Inbox>>,
+    /// Some receiver is in another process: wait for it to match.
+    remote: bool,
+}
+
+impl Link {
+    async fn put(&self, key: &str, b: &[u8], camera: bool) -> anyhow::Result<()> {
+        for tx in &self.local {
+            let _ = tx.send(if camera {
+                Inbox::Camera(key.to_string(), b.to_vec())
+            } else {
+                Inbox::World(b.to_vec())
+            });
+        }
+        self.zenoh
+            .put(b.to_vec())
+            .await
+            .map_err(|e| anyhow::anyhow!("{e}"))
+    }
+}
+
+/// Where a body's telemetry goes: its own key, or the process's batcher.
+enum TelemetrySink {
+    Own(Publisher<'static>),
+    Batch(mpsc::UnboundedSender<(u64, Telemetry)>),
+}
+
+/// Collect the telemetry of the `n` bodies of this process step by step and
+/// publish each complete step as one [`TelemetryBatch`]: one message per
+/// process and step instead of one per body (the coordinator's load).
+fn spawn_batcher(
+    publ: Publisher<'static>,
+    run: String,
+    n: usize,
+) -> mpsc::UnboundedSender<(u64, Telemetry)> {
+    let (tx, mut rx) = mpsc::unbounded_channel::<(u64, Telemetry)>();
+    tokio::spawn(async move {
+        let mut steps: std::collections::BTreeMap<u64, TelemetryBatch> = Default::default();
+        while let Some((k, t)) = rx.recv().await {
+            let batch = steps.entry(k).or_default();
+            batch.push(t);
+            if batch.len() == n {
+                let batch = steps.remove(&k).expect("present");
+                if publ.put(encode(&run, k, &batch)).await.is_err() {
+                    break;
+                }
+            }
+        }
+    });
+    tx
+}
+
 struct Outbox<'a> {
     keys: &'a Keys,
     id: u32,
-    world: Option<Publisher<'static>>,
-    cameras: HashMap<u32, Publisher<'static>>,
-    telemetry: Publisher<'static>,
+    world: Option<Link>,
+    cameras: HashMap<u32, Link>,
+    telemetry: TelemetrySink,
     /// Encoded outputs of the last two steps, for re-sending.
     sent: Vec<(u64, Dest, Vec<u8>)>,
 }
@@ -202,8 +308,8 @@ impl Outbox<'_> {
                             pose: pose.to_array(),
                         },
                     );
-                    if let Some(p) = &self.world {
-                        p.put(b.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+                    if let Some(l) = &self.world {
+                        l.put("", &b, false).await?;
                     }
                     self.sent.push((step, Dest::World, b));
                 }
@@ -221,32 +327,42 @@ impl Outbox<'_> {
                             frame: crate::protocol::WireFrame::from_frame(&frame),
                         },
                     );
-                    self.cameras[&observer]
-                        .put(b.clone())
-                        .await
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
+                    let l = &self.cameras[&observer];
+                    let key = if l.local.is_empty() {
+                        String::new()
+                    } else {
+                        self.keys.camera(observer, self.id)
+                    };
+                    l.put(&key, &b, true).await?;
                     self.sent.push((step, Dest::Camera(observer), b));
                 }
-                Output::Telemetry { step, telemetry } => {
-                    self.telemetry
+                Output::Telemetry { step, telemetry } => match &self.telemetry {
+                    TelemetrySink::Own(p) => p
                         .put(encode(run, step, &telemetry))
                         .await
-                        .map_err(|e| anyhow::anyhow!("{e}"))?;
-                }
+                        .map_err(|e| anyhow::anyhow!("{e}"))?,
+                    TelemetrySink::Batch(tx) => {
+                        let _ = tx.send((step, telemetry));
+                    }
+                },
             }
         }
         self.sent.retain(|(s, _, _)| s + 1 >= current);
         Ok(())
     }
 
+    /// Re-publish the last outputs on Zenoh (in-memory deliveries are never lost).
     async fn resend(&self) -> anyhow::Result<()> {
         for (_, d, b) in &self.sent {
-            let p = match d {
+            let l = match d {
                 Dest::World => self.world.as_ref(),
                 Dest::Camera(o) => self.cameras.get(o),
             };
-            if let Some(p) = p {
-                p.put(b.clone()).await.map_err(|e| anyhow::anyhow!("{e}"))?;
+            if let Some(l) = l.filter(|l| l.remote) {
+                l.zenoh
+                    .put(b.clone())
+                    .await
+                    .map_err(|e| anyhow::anyhow!("{e}"))?;
             }
         }
         Ok(())
@@ -257,13 +373,39 @@ async fn publisher(
     session: &Session,
     key: String,
     express: bool,
+    destination: Locality,
 ) -> anyhow::Result<Publisher<'static>> {
     session
         .declare_publisher(key)
         .congestion_control(CongestionControl::Block)
         .express(express)
+        .allowed_destination(destination)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// The link to `receivers`: in memory to the co-hosted ones, Zenoh for the rest.
+async fn link(
+    session: &Session,
+    key: String,
+    bus: Option<&LocalBus>,
+    receivers: &[u32],
+) -> anyhow::Result<Link> {
+    let local: Vec<_> = receivers
+        .iter()
+        .filter_map(|r| bus.and_then(|b| b.inbox(*r)).cloned())
+        .collect();
+    let remote = local.len() < receivers.len();
+    let destination = if bus.is_some() {
+        Locality::Remote
+    } else {
+        Locality::Any
+    };
+    Ok(Link {
+        zenoh: publisher(session, key, EXPRESS, destination).await?,
+        local,
+        remote,
+    })
 }
 
 /// Parse `.../camera/<observer>/<target>`.
@@ -282,12 +424,20 @@ async fn body_task(
     sha: &str,
     timeout: Duration,
     mut gone: watch::Receiver<bool>,
+    (tx, mut rx): (mpsc::UnboundedSender<Inbox>, mpsc::UnboundedReceiver<Inbox>),
+    bus: Option<Arc<LocalBus>>,
+    batch: Option<mpsc::UnboundedSender<(u64, Telemetry)>>,
 ) -> anyhow::Result<()> {
     let h = model.h;
     let mut st = BodyState::new(model, i);
     let id = st.id();
     let run = keys.run.clone();
-    let (tx, mut rx) = mpsc::unbounded_channel::<Inbox>();
+    // Co-hosted senders deliver in memory: take only remote publications.
+    let origin = if bus.is_some() {
+        Locality::Remote
+    } else {
+        Locality::Any
+    };
     let mut subs = vec![];
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
     // Only the poses of the bodies that see me reach me (the light path).
@@ -296,6 +446,7 @@ async fn body_task(
         subs.push(
             session
                 .declare_subscriber(keys.world(o))
+                .allowed_origin(origin)
                 .callback(move |s| {
                     let _ = tx.send(Inbox::World(s.payload().to_bytes().into_owned()));
                 })
@@ -303,14 +454,41 @@ async fn body_task(
                 .map_err(zerr)?,
         );
     }
+    // One exact-key subscriber per frame I expect: an exact key is a
+    // resource in Zenoh's routing tables, so its route is cached; frames on
+    // wildcard-only keys are routed by matching every resource (O(N) per
+    // message, which stalls a 1000-body run).
+    for t in st.target_ids() {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.camera(id, t))
+                .allowed_origin(origin)
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::Camera(
+                        s.key_expr().as_str().to_string(),
+                        s.payload().to_bytes().into_owned(),
+                    ));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    // Everything else sent into my camera: rejected and counted (the exact
+    // subscribers above carry the expected frames).
     {
         let tx = tx.clone();
+        let expected: std::collections::HashSet<u32> = st.target_ids().into_iter().collect();
         subs.push(
             session
                 .declare_subscriber(keys.camera_into(id))
                 .callback(move |s| {
+                    let key = s.key_expr().as_str();
+                    if camera_key(key).is_some_and(|(_, t)| expected.contains(&t)) {
+                        return;
+                    }
                     let _ = tx.send(Inbox::Camera(
-                        s.key_expr().as_str().to_string(),
+                        key.to_string(),
                         s.payload().to_bytes().into_owned(),
                     ));
                 })
@@ -330,30 +508,39 @@ async fn body_task(
                 .map_err(zerr)?,
         );
     }
-    let world = if st.target_ids().is_empty() {
+    let bus = bus.as_deref();
+    let targets = st.target_ids();
+    let world = if targets.is_empty() {
         None
     } else {
-        Some(publisher(session, keys.world(id), true).await?)
+        Some(link(session, keys.world(id), bus, &targets).await?)
     };
     let mut cameras = HashMap::new();
     for o in st.observer_ids() {
-        cameras.insert(o, publisher(session, keys.camera(o, id), true).await?);
+        cameras.insert(o, link(session, keys.camera(o, id), bus, &[o]).await?);
     }
     let mut outbox = Outbox {
         keys,
         id,
         world,
         cameras,
-        telemetry: publisher(session, keys.telemetry(id), false).await?,
+        telemetry: match batch {
+            Some(tx) => TelemetrySink::Batch(tx),
+            None => TelemetrySink::Own(
+                publisher(session, keys.telemetry(id), false, Locality::Any).await?,
+            ),
+        },
         sent: vec![],
     };
-    // Ready when every receiver of my frames and poses is known; the
+    // Ready when every remote receiver of my frames and poses is known; the
     // re-send on stall covers a peer that connects later.
     let t_ready = Instant::now();
     loop {
         let mut all = true;
-        for p in outbox.world.iter().chain(outbox.cameras.values()) {
-            all &= p.matching_status().await.map_err(zerr)?.matching();
+        for l in outbox.world.iter().chain(outbox.cameras.values()) {
+            if l.remote {
+                all &= l.zenoh.matching_status().await.map_err(zerr)?.matching();
+            }
         }
         if all || t_ready.elapsed() > timeout {
             break;

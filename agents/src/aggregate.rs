@@ -31,7 +31,10 @@ pub struct Aggregator {
     model: Model,
     metrics: Metrics,
     index_of: HashMap<u32, usize>,
-    pending: BTreeMap<u64, Vec<Option<Telemetry>>>,
+    /// Edges each body observes (its telemetry's edge count).
+    edge_counts: Vec<usize>,
+    /// Telemetry of the steps not yet complete, and how many bodies sent it.
+    pending: BTreeMap<u64, (usize, Vec<Option<Telemetry>>)>,
     next: u64,
     last: Option<State>,
     divergence: Option<String>,
@@ -49,6 +52,9 @@ impl Aggregator {
                 .iter()
                 .enumerate()
                 .map(|(n, b)| (b.id, n))
+                .collect(),
+            edge_counts: (0..model.bodies.len())
+                .map(|i| model.edges_of(i).count())
                 .collect(),
             model,
             pending: BTreeMap::new(),
@@ -73,7 +79,7 @@ impl Aggregator {
     pub fn waiting_for(&self) -> Vec<u32> {
         match self.pending.get(&self.next) {
             None => self.model.bodies.iter().map(|b| b.id).collect(),
-            Some(v) => v
+            Some((_, v)) => v
                 .iter()
                 .zip(&self.model.bodies)
                 .filter(|(t, _)| t.is_none())
@@ -93,26 +99,26 @@ impl Aggregator {
             self.rejected += 1;
             return vec![];
         }
-        let slot = self.pending.entry(step).or_insert_with(|| vec![None; n]);
-        if slot[i].is_some() || t.edges.len() != self.model.edges_of(i).count() {
+        let (count, slot) = self
+            .pending
+            .entry(step)
+            .or_insert_with(|| (0, vec![None; n]));
+        if slot[i].is_some() || t.edges.len() != self.edge_counts[i] {
             self.rejected += 1;
             return vec![];
         }
         slot[i] = Some(t);
+        *count += 1;
         let mut done = vec![];
-        while !self.finished
-            && self
-                .pending
-                .get(&self.next)
-                .is_some_and(|v| v.iter().all(Option::is_some))
-        {
+        while !self.finished && self.pending.get(&self.next).is_some_and(|(c, _)| *c == n) {
             let k = self.next;
             let ts: Vec<Telemetry> = self
                 .pending
                 .remove(&k)
                 .expect("checked")
+                .1
                 .into_iter()
-                .map(|t| t.expect("checked"))
+                .map(|t| t.expect("counted"))
                 .collect();
             done.push(self.process(k, &ts));
             self.next += 1;

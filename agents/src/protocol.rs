@@ -136,6 +136,10 @@ pub struct Telemetry {
     pub edges: Vec<EdgeTelemetry>,
 }
 
+/// `visync/<run>/telemetry/batch/<p>` (`--shared-session`): the telemetry
+/// of every body of agent process p at one step, in one message.
+pub type TelemetryBatch = Vec<Telemetry>;
+
 impl Telemetry {
     pub fn command_vec(&self) -> Vec6 {
         vec6_from_wire(&self.command)
@@ -291,6 +295,13 @@ impl Keys {
     }
     pub fn telemetry(&self, i: u32) -> String {
         format!("visync/{}/telemetry/{i}", self.run)
+    }
+    /// Telemetry of all bodies of agent process `p` (`--shared-session`).
+    pub fn telemetry_batch(&self, p: u32) -> String {
+        format!("visync/{}/telemetry/batch/{p}", self.run)
+    }
+    pub fn telemetry_batch_all(&self) -> String {
+        format!("visync/{}/telemetry/batch/*", self.run)
     }
     pub fn telemetry_all(&self) -> String {
         format!("visync/{}/telemetry/*", self.run)

@@ -15,6 +15,7 @@ use visync_agents::aggregate::Aggregator;
 use visync_agents::net;
 use visync_agents::protocol::{
     decode, encode, Action as ProtoAction, Counters, Ctl, Event as ProtoEvent, Keys, Telemetry,
+    TelemetryBatch,
 };
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
@@ -141,14 +142,50 @@ fn valid_run_id(id: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
 }
 
-/// Contiguous blocks of body ids, one per process.
+/// Bodies in depth-first order over the visibility graph (edges taken
+/// both ways, neighbours in scenario order, components one after the
+/// other): contiguous runs of this order are connected pieces of the
+/// graph (subtrees of a tree), so few frames cross processes.
+fn visibility_order(model: &Model) -> Vec<usize> {
+    let n = model.bodies.len();
+    let mut adj = vec![vec![]; n];
+    for e in &model.edges {
+        adj[e.observer].push(e.target);
+        adj[e.target].push(e.observer);
+    }
+    for a in &mut adj {
+        a.sort_unstable();
+        a.dedup();
+    }
+    let mut seen = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    for root in 0..n {
+        if seen[root] {
+            continue;
+        }
+        let mut stack = vec![root];
+        while let Some(i) = stack.pop() {
+            if std::mem::replace(&mut seen[i], true) {
+                continue;
+            }
+            order.push(i);
+            stack.extend(adj[i].iter().rev().filter(|&&j| !seen[j]));
+        }
+    }
+    order
+}
+
+/// Blocks of body ids, one per process: contiguous runs of
+/// [`visibility_order`], ids sorted within a block.
 fn spread(model: &Model, processes: usize) -> Vec<Vec<u32>> {
-    let ids: Vec<u32> = model.bodies.iter().map(|b| b.id).collect();
-    let n = processes.clamp(1, ids.len());
+    let order = visibility_order(model);
+    let n = processes.clamp(1, order.len());
     let mut out = vec![];
     for p in 0..n {
-        let (a, b) = (p * ids.len() / n, (p + 1) * ids.len() / n);
-        out.push(ids[a..b].to_vec());
+        let (a, b) = (p * order.len() / n, (p + 1) * order.len() / n);
+        let mut ids: Vec<u32> = order[a..b].iter().map(|&i| model.bodies[i].id).collect();
+        ids.sort_unstable();
+        out.push(ids);
     }
     out
 }
@@ -265,6 +302,7 @@ fn connect_endpoint(listen: &str) -> String {
 enum Event {
     Alive(String, bool),
     Telemetry(Vec<u8>),
+    TelemetryBatch(Vec<u8>),
     Report(Vec<u8>),
     Pong(Vec<u8>),
     Interrupt,
@@ -355,16 +393,43 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             .await
             .map_err(zerr)?
     };
-    let _tel_sub = {
+    // Exact keys: Zenoh caches the route of a key it has a resource for.
+    let mut _tel_subs = vec![];
+    for b in &model.bodies {
         let tx = tx.clone();
-        session
-            .declare_subscriber(keys.telemetry_all())
-            .callback(move |s| {
-                let _ = tx.send(Event::Telemetry(s.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(zerr)?
+        _tel_subs.push(
+            session
+                .declare_subscriber(keys.telemetry(b.id))
+                .callback(move |s| {
+                    let _ = tx.send(Event::Telemetry(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    // `--shared-session` agents send one batch per process and step.
+    let batch_keys: Vec<String> = match (&args.partition, args.processes) {
+        _ if !args.shared_session => vec![],
+        (None, Some(0)) => vec![keys.telemetry_batch_all()],
+        (Some(p), _) => (0..p.split(';').count() as u32)
+            .map(|p| keys.telemetry_batch(p))
+            .collect(),
+        (None, n) => (0..n.unwrap_or(model.bodies.len().min(16)).min(model.bodies.len()) as u32)
+            .map(|p| keys.telemetry_batch(p))
+            .collect(),
     };
+    for k in batch_keys {
+        let tx = tx.clone();
+        _tel_subs.push(
+            session
+                .declare_subscriber(k)
+                .callback(move |s| {
+                    let _ = tx.send(Event::TelemetryBatch(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
     let _rep_sub = {
         let tx = tx.clone();
         session
@@ -533,17 +598,21 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             Ok(Some(Event::Telemetry(b))) => match decode::<Telemetry>(&b, &run_id) {
                 Ok((k, t)) => {
                     last_telemetry = Instant::now();
-                    if k % args.record_every == 0 || k == model.steps {
-                        recorder.telemetry(k, &t)?;
-                    }
-                    for rec in agg.push(k, t) {
-                        if rec.step % args.record_every == 0 || rec.step == model.steps {
-                            recorder.transforms(&rec)?;
-                        }
-                    }
+                    take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
                 }
                 Err(e) => {
                     aborted = Some(format!("undecodable telemetry: {e}"));
+                }
+            },
+            Ok(Some(Event::TelemetryBatch(b))) => match decode::<TelemetryBatch>(&b, &run_id) {
+                Ok((k, batch)) => {
+                    last_telemetry = Instant::now();
+                    for t in batch {
+                        take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+                    }
+                }
+                Err(e) => {
+                    aborted = Some(format!("undecodable telemetry batch: {e}"));
                 }
             },
             Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
@@ -652,6 +721,26 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         }
         None => Ok(ExitCode::SUCCESS),
     }
+}
+
+/// Record one body's telemetry of step k and fold it into the summary.
+fn take_telemetry(
+    k: u64,
+    t: Telemetry,
+    args: &SpawnArgs,
+    model: &Model,
+    recorder: &mut SpawnRecorder,
+    agg: &mut Aggregator,
+) -> anyhow::Result<()> {
+    if k % args.record_every == 0 || k == model.steps {
+        recorder.telemetry(k, &t)?;
+    }
+    for rec in agg.push(k, t) {
+        if rec.step % args.record_every == 0 || rec.step == model.steps {
+            recorder.transforms(&rec)?;
+        }
+    }
+    Ok(())
 }
 
 fn median(v: &mut [f64]) -> Option<f64> {
