@@ -16,7 +16,7 @@
 //! held and every other step is rejected and counted.
 
 use crate::protocol::{command_to_wire, pose_to_wire, Action, Counters, EdgeTelemetry, Telemetry};
-use std::collections::HashMap;
+use std::sync::Arc;
 use visync_core::features::Frame;
 use visync_core::law::Controller;
 use visync_core::plant::Plant;
@@ -58,19 +58,16 @@ struct Pending {
 }
 
 pub struct BodyState {
-    model: Model,
+    /// Shared by the bodies of a process (copied on write by a noise event).
+    model: Arc<Model>,
     i: usize,
     plant: Plant,
     controller: Option<Controller>,
-    /// Step-0 poses of every body: what the scenario states a priori
-    /// (the `truth` observer start of the core uses them).
-    initial: Vec<Pose>,
     k: u64,
     /// Bodies that see me: (edge index, observer index), edge order.
     observers: Vec<(usize, usize)>,
     /// Bodies I see: (edge index, target index), my edge order.
     targets: Vec<(usize, usize)>,
-    index_of: HashMap<u32, usize>,
     /// World poses of my observers, for steps k and k+1.
     world: [Vec<Option<Pose>>; 2],
     /// Which observers I have rendered myself for at step k.
@@ -88,34 +85,26 @@ pub struct BodyState {
 
 impl BodyState {
     /// Body with 0-based index `i` of `model`.
-    pub fn new(model: Model, i: usize) -> Self {
-        let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
+    pub fn new(model: impl Into<Arc<Model>>, i: usize) -> Self {
+        let model: Arc<Model> = model.into();
         let observers: Vec<(usize, usize)> = model
             .observers_of(i)
             .map(|(e, ed)| (e, ed.observer))
             .collect();
         let targets: Vec<(usize, usize)> =
             model.edges_of(i).map(|(e, ed)| (e, ed.target)).collect();
-        let index_of = model
-            .bodies
-            .iter()
-            .enumerate()
-            .map(|(n, b)| (b.id, n))
-            .collect();
         let no = observers.len();
         let nt = targets.len();
         BodyState {
             plant: build_plant(&model, i),
             controller: None,
             dropped: vec![false; model.edges.len()],
-            initial,
             k: 0,
             world: [vec![None; no], vec![None; no]],
             rendered: vec![false; no],
             frames: [vec![None; nt], vec![None; nt]],
             observers,
             targets,
-            index_of,
             velocity_override: None,
             events: vec![],
             counters: Counters::default(),
@@ -179,7 +168,8 @@ impl BodyState {
     }
 
     fn edge_index(&self, observer: u32, target: u32) -> Option<usize> {
-        let (o, t) = (*self.index_of.get(&observer)?, *self.index_of.get(&target)?);
+        let index = |id: u32| self.model.bodies.iter().position(|b| b.id == id);
+        let (o, t) = (index(observer)?, index(target)?);
         self.model
             .edges
             .iter()
@@ -208,7 +198,7 @@ impl BodyState {
                         self.dropped[e] = dropped;
                     }
                 }
-                Action::PixelStd(s) => self.model.noise.pixel_std = s.max(0.0),
+                Action::PixelStd(s) => Arc::make_mut(&mut self.model).noise.pixel_std = s.max(0.0),
             }
         }
         if !self.targets.is_empty() {
@@ -309,7 +299,10 @@ impl BodyState {
             .map(|f| f.unwrap_or(Frame::Invalid))
             .collect();
         if self.controller.is_none() {
-            let est = initial_estimates(&self.model, self.i, &self.initial, &frames)?;
+            // Step-0 poses of every body: what the scenario states a priori
+            // (the `truth` observer start of the core uses them).
+            let initial: Vec<Pose> = self.model.bodies.iter().map(|b| b.initial).collect();
+            let est = initial_estimates(&self.model, self.i, &initial, &frames)?;
             self.controller = Some(build_controller(&self.model, self.i, est));
         }
         let c = self.controller.as_mut().expect("built above");

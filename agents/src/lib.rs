@@ -6,5 +6,6 @@
 pub mod agent;
 pub mod aggregate;
 pub mod body;
+pub mod group;
 pub mod net;
 pub mod protocol;

@@ -414,7 +414,9 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         (Some(p), _) => (0..p.split(';').count() as u32)
             .map(|p| keys.telemetry_batch(p))
             .collect(),
-        (None, n) => (0..n.unwrap_or(model.bodies.len().min(16)).min(model.bodies.len()) as u32)
+        (None, n) => (0..n
+            .unwrap_or(model.bodies.len().min(16))
+            .min(model.bodies.len()) as u32)
             .map(|p| keys.telemetry_batch(p))
             .collect(),
     };

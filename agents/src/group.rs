@@ -1,0 +1,641 @@
+//! A group of bodies that share one Zenoh session, driven by one async task.
+//!
+//! By default every body is a group of its own (its own task and its own
+//! Zenoh session: the "one peer per body"). With `--shared-session`
+//! all bodies of an agent process form one group: what one member sends to
+//! another is handed over in memory (a function call into the receiver's
+//! [`BodyState`]), and only what crosses processes goes through Zenoh, on
+//! exactly the keys of the protocol. The members' telemetry of a step then
+//! leaves as one `telemetry/batch/<p>` message. This is what lets a 1000-body
+//! network run in a few processes: per message, Zenoh routing costs microseconds,
+//! a member's step costs about one.
+
+use crate::body::{BodyState, Output, Status};
+use crate::protocol::{
+    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, Telemetry, TelemetryBatch,
+    WorldPose,
+};
+use anyhow::bail;
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::time::{Duration, Instant};
+use tokio::sync::{mpsc, watch};
+use visync_core::Model;
+use zenoh::pubsub::Publisher;
+use zenoh::qos::CongestionControl;
+use zenoh::Session;
+
+/// Re-publish the last outputs after this long without any message: a
+/// frame sent while the peer mesh was still forming is never lost for good.
+const RESEND_AFTER: Duration = Duration::from_millis(50);
+
+/// Express (unbatched) frames measured no faster for ch4_pose and halve the
+/// throughput of large networks (one socket write per message): batch them.
+const EXPRESS: bool = false;
+
+pub struct GroupSpec<'a> {
+    pub session: &'a Session,
+    pub keys: &'a Keys,
+    pub model: &'a Model,
+    /// 0-based body indices of the members.
+    pub members: &'a [usize],
+    /// SHA-256 of the scenario text (checked against `ctl/start`).
+    pub sha: &'a str,
+    /// Longest wait for one step's inputs (and for the start).
+    pub timeout: Duration,
+    /// Agent process index: names the telemetry batch key.
+    pub process: u32,
+}
+
+enum Inbox {
+    World(Vec<u8>),
+    Camera(String, Vec<u8>),
+    Ctl(Vec<u8>),
+}
+
+/// Where the members' telemetry goes.
+enum TelemetrySink {
+    /// One member: `telemetry/<i>`.
+    Own(Publisher<'static>),
+    /// Several: `telemetry/batch/<p>`, one message per complete step.
+    Batch {
+        publisher: Publisher<'static>,
+        steps: BTreeMap<u64, TelemetryBatch>,
+    },
+}
+
+/// The publisher of a re-sendable output.
+#[derive(Clone, Copy)]
+enum Dest {
+    World(u32),
+    Camera(u32, u32),
+}
+
+/// Parse `.../camera/<observer>/<target>`.
+fn camera_key(key: &str) -> Option<(u32, u32)> {
+    let mut it = key.rsplit('/');
+    let target = it.next()?.parse().ok()?;
+    let observer = it.next()?.parse().ok()?;
+    Some((observer, target))
+}
+
+async fn publisher(session: &Session, key: String) -> anyhow::Result<Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .congestion_control(CongestionControl::Block)
+        .express(EXPRESS)
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("{e}")
+}
+
+struct Group<'a> {
+    keys: &'a Keys,
+    bodies: Vec<BodyState>,
+    /// Member position of a body id.
+    pos: HashMap<u32, usize>,
+    /// For a sender id: the members that need its world pose.
+    world_receivers: HashMap<u32, Vec<usize>>,
+    /// `world/<member>` for members seen from another process.
+    world_out: HashMap<u32, Publisher<'static>>,
+    /// `camera/<observer>/<member>` for observers in another process.
+    camera_out: HashMap<(u32, u32), Publisher<'static>>,
+    telemetry: TelemetrySink,
+    /// Encoded remote outputs of the last two steps, for re-sending.
+    sent: Vec<(u64, Dest, Vec<u8>)>,
+    /// Members to pump, and whether each is queued.
+    work: VecDeque<usize>,
+    queued: Vec<bool>,
+    reported_done: Vec<bool>,
+    /// Realtime pacing: the wall clock of step 0.
+    pace: Option<Instant>,
+    h: f64,
+    /// Members ready but not yet due (realtime), with their due time.
+    not_due: Vec<(Instant, usize)>,
+    /// Something was sent since the last check (postpones re-sends).
+    sent_any: bool,
+}
+
+impl Group<'_> {
+    fn enqueue(&mut self, m: usize) {
+        if !std::mem::replace(&mut self.queued[m], true) {
+            self.work.push_back(m);
+        }
+    }
+
+    fn min_step(&self) -> u64 {
+        self.bodies.iter().map(|b| b.step()).min().unwrap_or(0)
+    }
+
+    /// Run every member as far as its inputs allow; returns whether any
+    /// member completed a step.
+    async fn progress(&mut self, session: &Session) -> anyhow::Result<bool> {
+        let mut stepped = false;
+        let mut out = vec![];
+        while let Some(m) = self.work.pop_front() {
+            self.queued[m] = false;
+            loop {
+                match self.bodies[m].pump(&mut out) {
+                    Status::Ready => {
+                        if let Some(t0) = self.pace {
+                            let due = t0
+                                + Duration::from_secs_f64(
+                                    (self.bodies[m].step() + 1) as f64 * self.h,
+                                );
+                            if Instant::now() < due {
+                                self.not_due.push((due, m));
+                                break;
+                            }
+                        }
+                        self.bodies[m].complete_step(&mut out)?;
+                        stepped = true;
+                        self.route(m, &mut out).await?;
+                    }
+                    Status::Waiting => break,
+                    Status::Done => {
+                        self.route(m, &mut out).await?;
+                        if !std::mem::replace(&mut self.reported_done[m], true) {
+                            let b = &self.bodies[m];
+                            let msg = Ctl::Done {
+                                body: b.id(),
+                                counters: b.counters.clone(),
+                            };
+                            session
+                                .put(
+                                    self.keys.ctl(&format!("report/{}", b.id())),
+                                    encode(&self.keys.run, b.step(), &msg),
+                                )
+                                .congestion_control(CongestionControl::Block)
+                                .await
+                                .map_err(zerr)?;
+                        }
+                        break;
+                    }
+                }
+            }
+            self.route(m, &mut out).await?;
+        }
+        let keep = self.min_step();
+        self.sent.retain(|(s, _, _)| s + 1 >= keep);
+        Ok(stepped)
+    }
+
+    /// Deliver member m's outputs: in memory to members, Zenoh to the rest.
+    async fn route(&mut self, m: usize, out: &mut Vec<Output>) -> anyhow::Result<()> {
+        let id = self.bodies[m].id();
+        let run = self.keys.run.clone();
+        for o in out.drain(..) {
+            match o {
+                Output::World { step, pose } => {
+                    if let Some(rs) = self.world_receivers.get_mut(&id) {
+                        let rs = std::mem::take(rs);
+                        for &r in &rs {
+                            self.bodies[r].on_world(id, step, pose);
+                            self.enqueue(r);
+                        }
+                        self.world_receivers.insert(id, rs);
+                    }
+                    if let Some(p) = self.world_out.get(&id) {
+                        let b = encode(
+                            &run,
+                            step,
+                            &WorldPose {
+                                body: id,
+                                pose: pose.to_array(),
+                            },
+                        );
+                        p.put(b.clone()).await.map_err(zerr)?;
+                        self.sent.push((step, Dest::World(id), b));
+                        self.sent_any = true;
+                    }
+                }
+                Output::Camera {
+                    observer,
+                    step,
+                    frame,
+                } => {
+                    if let Some(&r) = self.pos.get(&observer) {
+                        self.bodies[r].on_camera(observer, id, step, frame);
+                        self.enqueue(r);
+                    } else if let Some(p) = self.camera_out.get(&(observer, id)) {
+                        let b = encode(
+                            &run,
+                            step,
+                            &CameraFrame {
+                                observer,
+                                target: id,
+                                frame: crate::protocol::WireFrame::from_frame(&frame),
+                            },
+                        );
+                        p.put(b.clone()).await.map_err(zerr)?;
+                        self.sent.push((step, Dest::Camera(observer, id), b));
+                        self.sent_any = true;
+                    }
+                }
+                Output::Telemetry { step, telemetry } => {
+                    self.telemetry(step, telemetry).await?;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    async fn telemetry(&mut self, step: u64, t: Telemetry) -> anyhow::Result<()> {
+        let n = self.bodies.len();
+        match &mut self.telemetry {
+            TelemetrySink::Own(p) => p.put(encode(&self.keys.run, step, &t)).await.map_err(zerr),
+            TelemetrySink::Batch { publisher, steps } => {
+                let batch = steps.entry(step).or_default();
+                batch.push(t);
+                if batch.len() == n {
+                    let batch = steps.remove(&step).expect("present");
+                    publisher
+                        .put(encode(&self.keys.run, step, &batch))
+                        .await
+                        .map_err(zerr)?;
+                }
+                Ok(())
+            }
+        }
+    }
+
+    async fn resend(&self) -> anyhow::Result<()> {
+        for (_, d, b) in &self.sent {
+            let p = match d {
+                Dest::World(id) => self.world_out.get(id),
+                Dest::Camera(o, id) => self.camera_out.get(&(*o, *id)),
+            };
+            if let Some(p) = p {
+                p.put(b.clone()).await.map_err(zerr)?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The missing inputs of the members furthest behind (at most 12).
+    fn missing(&self) -> String {
+        let k = self.min_step();
+        let mut m: Vec<String> = self
+            .bodies
+            .iter()
+            .filter(|b| b.step() == k && !b.is_done())
+            .flat_map(|b| b.missing(&self.keys.run))
+            .collect();
+        let more = m.len().saturating_sub(12);
+        m.truncate(12);
+        if more > 0 {
+            m.push(format!("and {more} more"));
+        }
+        m.join(", ")
+    }
+}
+
+/// Run the members until the coordinator's stop; `Err` names what failed.
+pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> anyhow::Result<()> {
+    let GroupSpec {
+        session,
+        keys,
+        model,
+        members,
+        sha,
+        timeout,
+        process,
+    } = spec;
+    let run = keys.run.clone();
+    let shared = std::sync::Arc::new(model.clone());
+    let bodies: Vec<BodyState> = members
+        .iter()
+        .map(|&i| BodyState::new(shared.clone(), i))
+        .collect();
+    let pos: HashMap<u32, usize> = bodies
+        .iter()
+        .enumerate()
+        .map(|(m, b)| (b.id(), m))
+        .collect();
+    let is_member = |id: &u32| pos.contains_key(id);
+
+    let (tx, mut rx) = mpsc::unbounded_channel::<Inbox>();
+    let mut subs = vec![];
+    let mut world_receivers: HashMap<u32, Vec<usize>> = HashMap::new();
+    for (m, b) in bodies.iter().enumerate() {
+        for o in b.observer_ids() {
+            world_receivers.entry(o).or_default().push(m);
+        }
+    }
+    // Only the poses of the bodies that see a member reach it (the light
+    // path); members' poses come in memory.
+    let mut remote_world: Vec<u32> = world_receivers
+        .keys()
+        .copied()
+        .filter(|o| !is_member(o))
+        .collect();
+    remote_world.sort_unstable();
+    for o in remote_world {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.world(o))
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::World(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    for b in &bodies {
+        let id = b.id();
+        let remote: HashSet<u32> = b
+            .target_ids()
+            .into_iter()
+            .filter(|t| !is_member(t))
+            .collect();
+        // One exact-key subscriber per frame expected from another process:
+        // Zenoh caches the route of a key it has a resource for; frames on
+        // wildcard-only keys are routed by matching every resource.
+        for &t in &remote {
+            let tx = tx.clone();
+            subs.push(
+                session
+                    .declare_subscriber(keys.camera(id, t))
+                    .callback(move |s| {
+                        let _ = tx.send(Inbox::Camera(
+                            s.key_expr().as_str().to_string(),
+                            s.payload().to_bytes().into_owned(),
+                        ));
+                    })
+                    .await
+                    .map_err(zerr)?,
+            );
+        }
+        // Everything else sent into the member's camera is rejected and
+        // counted (frames of co-hosted targets never travel by Zenoh).
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.camera_into(id))
+                .callback(move |s| {
+                    let key = s.key_expr().as_str();
+                    if camera_key(key).is_some_and(|(_, t)| remote.contains(&t)) {
+                        return;
+                    }
+                    let _ = tx.send(Inbox::Camera(
+                        key.to_string(),
+                        s.payload().to_bytes().into_owned(),
+                    ));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    for what in ["start", "stop", "event"] {
+        let tx = tx.clone();
+        subs.push(
+            session
+                .declare_subscriber(keys.ctl(what))
+                .callback(move |s| {
+                    let _ = tx.send(Inbox::Ctl(s.payload().to_bytes().into_owned()));
+                })
+                .await
+                .map_err(zerr)?,
+        );
+    }
+    drop(tx);
+
+    let mut world_out = HashMap::new();
+    let mut camera_out = HashMap::new();
+    for b in &bodies {
+        let id = b.id();
+        if b.target_ids().iter().any(|t| !is_member(t)) {
+            world_out.insert(id, publisher(session, keys.world(id)).await?);
+        }
+        for o in b.observer_ids().into_iter().filter(|o| !is_member(o)) {
+            camera_out.insert((o, id), publisher(session, keys.camera(o, id)).await?);
+        }
+    }
+    let telemetry = if bodies.len() == 1 {
+        TelemetrySink::Own(publisher(session, keys.telemetry(bodies[0].id())).await?)
+    } else {
+        TelemetrySink::Batch {
+            publisher: publisher(session, keys.telemetry_batch(process)).await?,
+            steps: BTreeMap::new(),
+        }
+    };
+    // Ready when every remote receiver of the members' frames and poses is
+    // known; the re-send on stall covers a peer that connects later.
+    let t_ready = Instant::now();
+    loop {
+        let mut all = true;
+        for p in world_out.values().chain(camera_out.values()) {
+            all &= p.matching_status().await.map_err(zerr)?.matching();
+        }
+        if all || t_ready.elapsed() > timeout {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    let mut tokens = vec![];
+    for b in &bodies {
+        tokens.push(
+            session
+                .liveliness()
+                .declare_token(keys.alive(&b.id().to_string()))
+                .await
+                .map_err(zerr)?,
+        );
+    }
+
+    let n = bodies.len();
+    let mut g = Group {
+        keys,
+        bodies,
+        pos,
+        world_receivers,
+        world_out,
+        camera_out,
+        telemetry,
+        sent: vec![],
+        work: VecDeque::new(),
+        queued: vec![false; n],
+        reported_done: vec![false; n],
+        pace: None,
+        h: model.h,
+        not_due: vec![],
+        sent_any: false,
+    };
+    let mut started = false;
+    let mut last_progress = Instant::now();
+    let mut last_change = Instant::now();
+    let mut logged_malformed = false;
+    loop {
+        if started {
+            if g.progress(session).await? {
+                last_progress = Instant::now();
+            }
+            if std::mem::take(&mut g.sent_any) {
+                last_change = Instant::now();
+            }
+        }
+        let resend_at = last_change + RESEND_AFTER;
+        let wake = g
+            .not_due
+            .iter()
+            .map(|&(d, _)| d)
+            .min()
+            .map_or(resend_at, |d| d.min(resend_at));
+        let msg = tokio::select! {
+            m = rx.recv() => m,
+            _ = tokio::time::sleep_until(wake.into()) => {
+                let now = Instant::now();
+                for (_, m) in std::mem::take(&mut g.not_due) {
+                    g.enqueue(m);
+                }
+                if now < resend_at {
+                    continue;
+                }
+                // Re-send after RESEND_AFTER without anything new from us (the
+                // duplicates others re-send must not postpone ours).
+                last_change = now;
+                if started {
+                    g.resend().await?;
+                    for b in &mut g.bodies {
+                        b.counters.resends += 1;
+                    }
+                }
+                let waited = last_progress.elapsed();
+                if g.bodies.iter().any(|b| !b.is_done()) && waited > timeout {
+                    if !started {
+                        bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
+                    }
+                    bail!(
+                        "waited {:.1} s at step {} for: {}",
+                        waited.as_secs_f64(),
+                        g.min_step(),
+                        g.missing()
+                    );
+                }
+                continue;
+            }
+            _ = gone.changed() => bail!("the coordinator disappeared"),
+        };
+        let Some(msg) = msg else {
+            bail!("inbox closed")
+        };
+        // Take everything already queued before pumping again.
+        let mut batch = vec![msg];
+        while let Ok(m) = rx.try_recv() {
+            batch.push(m);
+        }
+        for msg in batch {
+            let blame = match &msg {
+                Inbox::Camera(key, _) => camera_key(key).and_then(|(o, _)| g.pos.get(&o).copied()),
+                _ => None,
+            };
+            let r: Result<(), DecodeError> = match msg {
+                Inbox::World(b) => decode::<WorldPose>(&b, &run).map(|(k, w)| {
+                    let pose = pose_from_wire(&w.pose);
+                    let from_outside = !g.pos.contains_key(&w.body);
+                    match g
+                        .world_receivers
+                        .get_mut(&w.body)
+                        .filter(|_| from_outside)
+                        .map(std::mem::take)
+                    {
+                        Some(rs) => {
+                            for &r in &rs {
+                                g.bodies[r].on_world(w.body, k, pose);
+                                g.enqueue(r);
+                            }
+                            g.world_receivers.insert(w.body, rs);
+                        }
+                        _ => g.bodies[0].counters.unexpected_key += 1,
+                    }
+                }),
+                Inbox::Camera(key, b) => decode::<CameraFrame>(&b, &run).map(|(k, c)| {
+                    let parsed = camera_key(&key);
+                    let member = parsed.and_then(|(o, _)| g.pos.get(&o).copied());
+                    match (parsed, c.frame.to_frame(), member) {
+                        (Some((o, t)), Some(f), Some(r))
+                            if o == c.observer && t == c.target && !g.pos.contains_key(&t) =>
+                        {
+                            g.bodies[r].on_camera(o, t, k, f);
+                            g.enqueue(r);
+                        }
+                        (_, _, Some(r)) => g.bodies[r].counters.unexpected_key += 1,
+                        _ => {}
+                    }
+                }),
+                Inbox::Ctl(b) => match decode::<Ctl>(&b, &run) {
+                    Ok((
+                        _,
+                        Ctl::Start {
+                            scenario_sha256,
+                            realtime,
+                            events,
+                        },
+                    )) => {
+                        if started {
+                            continue;
+                        }
+                        if scenario_sha256 != sha {
+                            bail!("the coordinator runs another scenario file (SHA-256 {scenario_sha256}, mine {sha})");
+                        }
+                        for b in &mut g.bodies {
+                            for ev in &events {
+                                if let Err(e) = b.schedule(ev.step, ev.action.clone()) {
+                                    bail!("start: {e}");
+                                }
+                            }
+                        }
+                        started = true;
+                        last_progress = Instant::now();
+                        g.pace = realtime.then(Instant::now);
+                        let mut out = vec![];
+                        for m in 0..n {
+                            g.bodies[m].start(&mut out);
+                            g.route(m, &mut out).await?;
+                            g.enqueue(m);
+                        }
+                        Ok(())
+                    }
+                    Ok((_, Ctl::Stop { reason })) => {
+                        if g.bodies.iter().any(|b| !b.is_done()) && !reason.is_empty() {
+                            eprintln!(
+                                "visync-agent: bodies {:?} stopped at step {}: {reason}",
+                                g.pos.keys().collect::<std::collections::BTreeSet<_>>(),
+                                g.min_step()
+                            );
+                        }
+                        return Ok(());
+                    }
+                    Ok((k, Ctl::Event(ev))) => {
+                        for b in &mut g.bodies {
+                            if let Err(e) = b.schedule(ev.step.max(k), ev.action.clone()) {
+                                eprintln!(
+                                    "visync-agent: body {}: late event rejected: {e}",
+                                    b.id()
+                                );
+                            }
+                        }
+                        Ok(())
+                    }
+                    Ok(_) => Ok(()),
+                    Err(e) => Err(e),
+                },
+            };
+            if let Err(e) = r {
+                // Counted on the member whose camera key it came on, else the first.
+                let m = blame.unwrap_or(0);
+                g.bodies[m].counters.malformed += 1;
+                if !logged_malformed {
+                    eprintln!(
+                        "visync-agent: body {}: rejected a message: {e}",
+                        g.bodies[m].id()
+                    );
+                    logged_malformed = true;
+                }
+            }
+        }
+    }
+}
