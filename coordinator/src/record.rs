@@ -43,9 +43,12 @@ impl Snapshot<'_> {
     /// Samples of a simulation's current state.
     pub fn edge_samples(sim: &Simulation) -> Vec<EdgeSample> {
         let errs = sim.edge_errors();
+        // The metrics' view of the signals (a down body's edges: zero, unmeasured).
+        let signals = sim.edge_signals();
         let mut out = Vec::with_capacity(errs.len());
         for c in sim.controllers() {
-            for (est, sig) in c.estimates().iter().zip(c.signals()) {
+            for est in c.estimates() {
+                let sig = signals[out.len()];
                 let e = errs[out.len()];
                 out.push(EdgeSample {
                     rotation_error: e.rotation,

@@ -118,7 +118,7 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
         time: sim.time(),
         poses: &poses,
         edges: &edges,
-        x_norm: visync_core::metrics::x_norm_squared(sim.controllers()).sqrt(),
+        x_norm: visync_core::metrics::x_norm_squared_of(sim.edge_signals().iter()).sqrt(),
     };
     series.push(&snap);
     recorder.record(&snap)

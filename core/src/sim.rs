@@ -2,7 +2,7 @@
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::features::{relative_sensor_pose, render, Frame};
-use crate::law::{Controller, LawKind, ObserverEdge, Role};
+use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
@@ -77,6 +77,31 @@ pub fn observer_edges(model: &Model, i: usize) -> Vec<ObserverEdge> {
         .collect()
 }
 
+/// The observer start `g_is⁻¹ (I, d_ij)`: the desired relative pose of
+/// body `i`'s edge `e` (index into `model.edges`) in its sensor frame.
+fn desired_estimate(model: &Model, i: usize, e: usize) -> Pose {
+    let g_is = model.bodies[i].camera.sensor_pose();
+    g_is.inv_compose(&Pose::translation(model.edges[e].bias))
+}
+
+/// An estimate from one frame alone (no memory): a Gauss–Newton pose fit
+/// on an image started from the desired pose (Appendix A's model), a
+/// relative-pose frame as is. `Err` says why there is none.
+fn fit_from_frame(model: &Model, i: usize, e: usize, frame: &Frame) -> Result<Pose, &'static str> {
+    let target = model.edges[e].target;
+    match frame {
+        Frame::Image(img) => pose_fit(
+            &model.bodies[i].camera.model,
+            &model.bodies[target].points,
+            img,
+            &desired_estimate(model, i, e),
+        )
+        .ok_or("Gauss-Newton did not converge"),
+        Frame::RelativePose(g) => Ok(*g),
+        Frame::Invalid => Err("the target is not in view"),
+    }
+}
+
 /// Initial estimates `ḡ_sj(0)` of body `i`'s observers. `first_frames` are
 /// the step-0 frames of its edges (used by the pose fit); `initial_poses`
 /// are the scenario's initial true poses (used by the `truth` start only).
@@ -87,37 +112,47 @@ pub fn initial_estimates(
     first_frames: &[Frame],
 ) -> Result<Vec<Pose>, SimError> {
     let body = &model.bodies[i];
-    let g_is = body.camera.sensor_pose();
     let mut out = vec![];
-    for (n, (_, e)) in model.edges_of(i).enumerate() {
-        let desired = g_is.inv_compose(&Pose::translation(e.bias));
+    for (n, (e, ed)) in model.edges_of(i).enumerate() {
         let est = match model.observer_start {
             ObserverStart::Truth => {
-                relative_sensor_pose(&body.camera, &initial_poses[i], &initial_poses[e.target])
+                relative_sensor_pose(&body.camera, &initial_poses[i], &initial_poses[ed.target])
             }
-            ObserverStart::Desired => desired,
+            ObserverStart::Desired => desired_estimate(model, i, e),
             ObserverStart::PoseFit => {
-                let fail = |reason: &str| SimError::PoseFit {
+                let frame = first_frames.get(n).unwrap_or(&Frame::Invalid);
+                fit_from_frame(model, i, e, frame).map_err(|reason| SimError::PoseFit {
                     observer: body.id,
-                    target: model.bodies[e.target].id,
-                    reason: reason.into(),
-                };
-                match first_frames.get(n) {
-                    Some(Frame::Image(img)) => pose_fit(
-                        &body.camera.model,
-                        &model.bodies[e.target].points,
-                        img,
-                        &desired,
-                    )
-                    .ok_or_else(|| fail("Gauss-Newton did not converge"))?,
-                    Some(Frame::RelativePose(g)) => *g,
-                    _ => return Err(fail("the target is not in view at t = 0")),
-                }
+                    target: model.bodies[ed.target].id,
+                    reason: if matches!(frame, Frame::Invalid) {
+                        "the target is not in view at t = 0".into()
+                    } else {
+                        reason.into()
+                    },
+                })?
             }
         };
         out.push(est);
     }
     Ok(out)
+}
+
+/// Estimates of body `i`'s observers after a cold restart (its agent
+/// process was killed and started again: the controller lost its memory).
+/// Whatever the scenario's `observer_start`, they come from this step's
+/// frames only, never from the truth: a pose fit on a valid image started
+/// from the desired pose, a relative-pose frame as is, and the desired pose
+/// `g_is⁻¹ (I, d_ij)` when the frame is invalid or the fit fails (a restart
+/// mid-run cannot stop the run).
+pub fn restart_estimates(model: &Model, i: usize, frames: &[Frame]) -> Vec<Pose> {
+    model
+        .edges_of(i)
+        .enumerate()
+        .map(|(n, (e, _))| {
+            let frame = frames.get(n).unwrap_or(&Frame::Invalid);
+            fit_from_frame(model, i, e, frame).unwrap_or_else(|_| desired_estimate(model, i, e))
+        })
+        .collect()
 }
 
 /// Build body `i`'s controller from the model (measurements only from here on).
@@ -228,6 +263,13 @@ pub struct Simulation {
     dropped: Vec<bool>,
     /// Scratch for the per-step true edge errors (no allocation per step).
     errors: Vec<EdgeError>,
+    /// Bodies that are down (their agent process killed or paused):
+    /// motionless, invisible, their controller not updated.
+    #[serde(default)]
+    down: Vec<bool>,
+    /// Bodies whose controller restarts cold from the next step's frames.
+    #[serde(default)]
+    cold: Vec<bool>,
 }
 
 impl Simulation {
@@ -250,8 +292,11 @@ impl Simulation {
         }
         let metrics = Metrics::new(&model);
         let dropped = vec![false; model.edges.len()];
+        let n = model.bodies.len();
         let mut sim = Simulation {
             dropped,
+            down: vec![false; n],
+            cold: vec![false; n],
             errors: Vec::new(),
             model,
             plants,
@@ -323,6 +368,50 @@ impl Simulation {
         self.model.noise.pixel_std = std.max(0.0);
     }
 
+    /// Take body `i` down (`down = true`) or bring it up again: the twin of
+    /// an agent process fault (docs/protocol.md, "Process faults"). In visync
+    /// the process of a body also simulates its light path, so while down
+    /// (from the next step on) the body is invisible and blind — every frame
+    /// into or out of it is invalid, its observers' targets coast (SPEC §5) —
+    /// and motionless: its command is zero and its plant is advanced with
+    /// zero input (a Newton–Euler body coasts with its velocity). Its
+    /// controller is not updated and its observers are not advanced; its
+    /// edges count as unmeasured with zero signals in the metrics.
+    ///
+    /// Up again with `cold_restart = false` (a resumed process), the
+    /// controller goes on from the state it kept. With `cold_restart = true`
+    /// (a restarted process that lost its memory) it is rebuilt from the
+    /// frames of the step it rejoins at ([`restart_estimates`], never the
+    /// truth); the leader keeps its velocity override (a campaign command,
+    /// not controller memory). Unknown bodies are ignored.
+    pub fn set_body_down(&mut self, i: usize, down: bool, cold_restart: bool) {
+        if let (Some(d), Some(c)) = (self.down.get_mut(i), self.cold.get_mut(i)) {
+            *d = down;
+            *c = !down && cold_restart;
+        }
+    }
+
+    /// Whether body `i` is down (see [`Simulation::set_body_down`]).
+    pub fn is_body_down(&self, i: usize) -> bool {
+        self.down.get(i).copied().unwrap_or(false)
+    }
+
+    /// The edge signals of the current step in global edge order, as the
+    /// metrics see them: zero and unmeasured for the edges of a down body.
+    pub fn edge_signals(&self) -> Vec<EdgeSignals> {
+        let none = EdgeSignals::default();
+        self.controllers
+            .iter()
+            .enumerate()
+            .flat_map(|(i, c)| {
+                let down = self.is_body_down(i);
+                c.signals()
+                    .iter()
+                    .map(move |s| if down { none } else { *s })
+            })
+            .collect()
+    }
+
     /// True per-edge errors at the current state.
     pub fn edge_errors(&self) -> Vec<EdgeError> {
         self.model
@@ -342,7 +431,8 @@ impl Simulation {
         let k = self.k;
         for e in 0..self.model.edges.len() {
             let ed = self.model.edges[e];
-            self.frames[e] = if self.dropped[e] {
+            let down = self.down[ed.observer] || self.down[ed.target];
+            self.frames[e] = if self.dropped[e] || down {
                 Frame::Invalid
             } else {
                 capture(
@@ -361,6 +451,10 @@ impl Simulation {
         let mut first = 0;
         for (i, c) in self.controllers.iter_mut().enumerate() {
             let n = c.edges().len();
+            if self.down[i] {
+                first += n;
+                continue;
+            }
             // Dynamic plants: the body's own velocity is a proprioceptive measurement.
             if let Some(v) = self.plants[i].velocity() {
                 c.measure_own_velocity(v);
@@ -381,6 +475,7 @@ impl Simulation {
             return Err(d.clone());
         }
         self.capture_all();
+        self.restart_cold();
         self.update_all();
         let x_norm = self.observe()?;
         let report = StepReport {
@@ -389,18 +484,44 @@ impl Simulation {
             x_norm,
         };
         let h = self.model.h;
-        for (c, p) in self.controllers.iter_mut().zip(self.plants.iter_mut()) {
-            c.advance_observers(h);
-            p.advance(&c.command(), h);
+        for (i, (c, p)) in self
+            .controllers
+            .iter_mut()
+            .zip(self.plants.iter_mut())
+            .enumerate()
+        {
+            if self.down[i] {
+                p.advance(&crate::se3::Vec6::zeros(), h);
+            } else {
+                c.advance_observers(h);
+                p.advance(&c.command(), h);
+            }
         }
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
             self.capture_all();
+            self.restart_cold();
             self.update_all();
             self.observe()?;
         }
         Ok(report)
+    }
+
+    /// Cold restarts due at this step: rebuild the controller from the
+    /// frames just captured (the agent builds it from the same frames).
+    fn restart_cold(&mut self) {
+        let mut first = 0;
+        for i in 0..self.controllers.len() {
+            let n = self.controllers[i].edges().len();
+            if std::mem::take(&mut self.cold[i]) {
+                let est = restart_estimates(&self.model, i, &self.frames[first..first + n]);
+                let mut c = build_controller(&self.model, i, est);
+                c.set_velocity_override(self.controllers[i].velocity_override());
+                self.controllers[i] = c;
+            }
+            first += n;
+        }
     }
 
     /// Metrics of the current step; divergence check.
@@ -410,7 +531,14 @@ impl Simulation {
             let (gi, gj) = (self.plants[e.observer].pose(), self.plants[e.target].pose());
             self.errors.push(EdgeError::of(gi, gj, &e.bias));
         }
-        let x = self.metrics.record(self.k, &self.controllers, &self.errors);
+        // A down body's edges: zero signals, unmeasured (its agent reports the same).
+        let none = &EdgeSignals::default();
+        let down = &self.down;
+        let signals = self.controllers.iter().enumerate().flat_map(|(i, c)| {
+            let d = down[i];
+            c.signals().iter().map(move |s| if d { none } else { s })
+        });
+        let x = self.metrics.record_signals(self.k, signals, &self.errors);
         let reason = divergence_reason(
             x,
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
