@@ -5,7 +5,8 @@
 use crate::body::{BodyState, Output, Status};
 use crate::net;
 use crate::protocol::{
-    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, WorldPose,
+    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, PlantState, ResumeFile,
+    WorldPose,
 };
 use anyhow::{bail, Context};
 use sha2::{Digest, Sha256};
@@ -33,6 +34,43 @@ pub struct AgentOptions {
     pub shared_session: bool,
     /// Longest wait for the inputs of one step (and for the start).
     pub timeout: Duration,
+    /// Process faults (docs/protocol.md): a restarted process's `--resume` file.
+    pub resume: Option<PathBuf>,
+    /// Halt at this step unannounced (`--halt-at`: a crash the coordinator
+    /// turns into a SIGKILL at an exact step).
+    pub halt_at: Option<u64>,
+}
+
+/// What a restarted process knows when it starts (its `--resume` file).
+#[derive(Debug, Clone)]
+struct Resumed {
+    step: u64,
+    file: ResumeFile,
+}
+
+impl Resumed {
+    fn read(path: &std::path::Path, run: &str, sha: &str) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("cannot read the resume file {}", path.display()))?;
+        let (step, file): (u64, ResumeFile) =
+            decode(&bytes, run).with_context(|| format!("resume file {}", path.display()))?;
+        if file.scenario_sha256 != sha {
+            bail!(
+                "resume file {}: written for another scenario file",
+                path.display()
+            );
+        }
+        Ok(Resumed { step, file })
+    }
+
+    fn plant(&self, id: u32) -> anyhow::Result<&PlantState> {
+        self.file
+            .bodies
+            .iter()
+            .find(|(b, _)| *b == id)
+            .map(|(_, p)| p)
+            .with_context(|| format!("the resume file has no state for body {id}"))
+    }
 }
 
 /// SHA-256 of the scenario text: the coordinator's `start` carries it so
@@ -72,6 +110,10 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
             .collect::<anyhow::Result<_>>()?,
     };
     let keys = Keys::new(&opts.run);
+    let resumed = match &opts.resume {
+        Some(p) => Some(Resumed::read(p, &opts.run, &sha)?),
+        None => None,
+    };
     let config = || {
         let listen = if opts.listen.is_empty() && opts.zenoh_config.is_none() {
             vec!["tcp/127.0.0.1:0".to_string()]
@@ -109,9 +151,10 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         };
         let (keys, model, sha, gone) = (keys.clone(), model.clone(), sha.clone(), gone_rx.clone());
         let timeout = opts.timeout;
+        let faults = (opts.halt_at, resumed.clone());
         tasks.push(tokio::spawn(async move {
             let id = model.bodies[i].id;
-            let r = body_task(&session, &keys, model, i, &sha, timeout, gone).await;
+            let r = body_task(&session, &keys, model, i, &sha, timeout, gone, faults).await;
             if let Err(e) = &r {
                 // Tell the coordinator before going away.
                 let msg = Ctl::Failed {
@@ -274,6 +317,7 @@ fn camera_key(key: &str) -> Option<(u32, u32)> {
     Some((observer, target))
 }
 
+#[allow(clippy::too_many_arguments)]
 async fn body_task(
     session: &Session,
     keys: &Keys,
@@ -282,9 +326,13 @@ async fn body_task(
     sha: &str,
     timeout: Duration,
     mut gone: watch::Receiver<bool>,
+    (halt_at, resumed): (Option<u64>, Option<Resumed>),
 ) -> anyhow::Result<()> {
     let h = model.h;
     let mut st = BodyState::new(model, i);
+    if let Some(k) = halt_at {
+        st.crash_at(k);
+    }
     let id = st.id();
     let run = keys.run.clone();
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbox>();
@@ -318,7 +366,7 @@ async fn body_task(
                 .map_err(zerr)?,
         );
     }
-    for what in ["start", "stop", "event"] {
+    for what in ["start", "stop", "event", "resume"] {
         let tx = tx.clone();
         subs.push(
             session
@@ -373,7 +421,23 @@ async fn body_task(
     let mut last_change = Instant::now();
     let mut progress_step = 0;
     let mut reported_done = false;
+    let mut reported_halt = false;
     let mut logged_malformed = false;
+    if let Some(r) = &resumed {
+        // A restarted process: no `ctl/start` comes again; go on at once.
+        for ev in &r.file.events {
+            st.schedule(ev.step, ev.action.clone())
+                .map_err(|e| anyhow::anyhow!("resume file: {e}"))?;
+        }
+        realtime = r.file.realtime;
+        let behind = Duration::from_secs_f64(r.step as f64 * h);
+        started = Some(
+            Instant::now()
+                .checked_sub(behind)
+                .unwrap_or_else(Instant::now),
+        );
+        st.restore(r.step, r.plant(id)?, &mut out);
+    }
     loop {
         if let Some(t0) = started {
             loop {
@@ -386,6 +450,28 @@ async fn body_task(
                         st.complete_step(&mut out)?;
                     }
                     Status::Waiting => break,
+                    Status::Halted => {
+                        if !reported_halt {
+                            // The down steps' telemetry first, then the report.
+                            outbox.publish(&mut out, st.resend_floor()).await?;
+                            let msg = Ctl::Halted {
+                                body: id,
+                                plant: st.plant_state(),
+                            };
+                            session
+                                .put(
+                                    keys.ctl(&format!("report/{id}")),
+                                    encode(&run, st.halted_at(), &msg),
+                                )
+                                .congestion_control(CongestionControl::Block)
+                                .await
+                                .map_err(zerr)?;
+                            reported_halt = true;
+                        }
+                        // The coordinator decides when it goes on: no timeout.
+                        last_progress = Instant::now();
+                        break;
+                    }
                     Status::Done => {
                         if !reported_done {
                             outbox.publish(&mut out, st.step()).await?;
@@ -410,7 +496,7 @@ async fn body_task(
             if !out.is_empty() {
                 last_change = Instant::now();
             }
-            outbox.publish(&mut out, st.step()).await?;
+            outbox.publish(&mut out, st.resend_floor()).await?;
             if st.step() != progress_step {
                 progress_step = st.step();
                 last_progress = Instant::now();
@@ -427,7 +513,7 @@ async fn body_task(
                     st.counters.resends += 1;
                 }
                 let waited = last_progress.elapsed();
-                if !st.is_done() && waited > timeout {
+                if !st.is_done() && !reported_halt && waited > timeout {
                     if started.is_none() {
                         bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
                     }
@@ -496,6 +582,14 @@ async fn body_task(
                             );
                         }
                         return Ok(());
+                    }
+                    Ok((_, Ctl::Resume { bodies })) => {
+                        if bodies.contains(&id) && reported_halt {
+                            st.rejoin(&mut out);
+                            reported_halt = false;
+                            last_progress = Instant::now();
+                        }
+                        Ok(())
                     }
                     Ok((k, Ctl::Event(ev))) => {
                         if let Err(e) = st.schedule(ev.step.max(k), ev.action) {

@@ -13,15 +13,30 @@
 //! A body never waits for anything but the inputs of its own step, so the
 //! network runs in lockstep without a global barrier; an observer can be
 //! at most one step ahead of a target, so the messages of step k+1 are
-//! held and every other step is rejected and counted.
+//! held and every other step is rejected and counted (with process faults:
+//! of my next step up, see `next_live`).
+//!
+//! Process faults (docs/protocol.md): every body knows the down intervals
+//! `[from, until)` of every body in advance (`Action::Down` in `ctl/start`).
+//! A frame into or out of a down body is invalid without being sent, so
+//! nobody waits for a down body. A body halts by itself at the start of its
+//! own down interval: it publishes nothing of that step, only the telemetry
+//! of its down steps (its plant coasting with zero input, its edges
+//! unmeasured: the twin of `Simulation::set_body_down`), and waits to
+//! `rejoin` at `until` (a resumed process) or to be killed (a restarted
+//! process starts from [`BodyState::restore`], cold).
 
-use crate::protocol::{command_to_wire, pose_to_wire, Action, Counters, EdgeTelemetry, Telemetry};
+use crate::protocol::{
+    command_to_wire, pose_to_wire, Action, Counters, EdgeTelemetry, PlantState, Telemetry,
+};
 use std::collections::HashMap;
 use visync_core::features::Frame;
-use visync_core::law::Controller;
+use visync_core::law::{Controller, EdgeSignals};
 use visync_core::plant::Plant;
 use visync_core::se3::{Pose, Vec6};
-use visync_core::sim::{build_controller, build_plant, capture, initial_estimates, SimError};
+use visync_core::sim::{
+    build_controller, build_plant, capture, initial_estimates, restart_estimates, SimError,
+};
 use visync_core::Model;
 
 /// What a body sends.
@@ -48,6 +63,9 @@ pub enum Status {
     Ready,
     /// Step K (the final x(K) evaluation) is done.
     Done,
+    /// Halted at the start of a down interval or a crash: nothing to do
+    /// until [`BodyState::rejoin`] (or the process is killed).
+    Halted,
 }
 
 /// A scheduled event for this body (already filtered and resolved).
@@ -81,6 +99,15 @@ pub struct BodyState {
     dropped: Vec<bool>,
     velocity_override: Option<Vec6>,
     events: Vec<Pending>,
+    /// Down intervals `[from, until)` of every body (index), from `Down` events.
+    outages: Vec<Vec<(u64, u64)>>,
+    /// Unannounced crash: halt at this step (nobody else is told).
+    crash_at: Option<u64>,
+    /// Halted (see [`Status::Halted`]); `halted_at` is the step it halted at.
+    halted: bool,
+    halted_at: u64,
+    /// A restarted process: build the controller cold at the next update.
+    cold: bool,
     pub counters: Counters,
     started: bool,
     done: bool,
@@ -118,6 +145,11 @@ impl BodyState {
             index_of,
             velocity_override: None,
             events: vec![],
+            outages: vec![vec![]; model.bodies.len()],
+            crash_at: None,
+            halted: false,
+            halted_at: 0,
+            cold: false,
             counters: Counters::default(),
             started: false,
             done: false,
@@ -173,6 +205,22 @@ impl BodyState {
                 ));
             }
         }
+        if let Action::Down { bodies, until } = &action {
+            // Bookkeeping known in advance, not an action at a step.
+            if step == 0 || *until <= step {
+                return Err(format!(
+                    "down interval [{step}, {until}): needs 1 ≤ step < until"
+                ));
+            }
+            for id in bodies {
+                let b = *self
+                    .index_of
+                    .get(id)
+                    .ok_or_else(|| format!("down interval of unknown body {id}"))?;
+                self.outages[b].push((step, *until));
+            }
+            return Ok(());
+        }
         self.events.push(Pending { step, action });
         self.events.sort_by_key(|e| e.step);
         Ok(())
@@ -192,7 +240,157 @@ impl BodyState {
         self.begin_step(out);
     }
 
+    /// Halt at `step` without a down interval: an unannounced crash (the
+    /// process is killed there; the others are not told and wait for it).
+    pub fn crash_at(&mut self, step: u64) {
+        self.crash_at = Some(step);
+    }
+
+    /// A restarted process: this body goes on at `step` with its plant in
+    /// `plant` and a cold controller (observers re-initialised from the
+    /// frames of `step`, `restart_estimates`). Call after `schedule`-ing
+    /// the run's events; the ones before `step` act at once.
+    pub fn restore(&mut self, step: u64, plant: &PlantState, out: &mut Vec<Output>) {
+        self.plant = plant.apply(&self.plant);
+        self.k = step;
+        self.cold = true;
+        self.started = true;
+        self.begin_step(out);
+    }
+
+    /// A halted (paused) body goes on at the step its down interval ends.
+    pub fn rejoin(&mut self, out: &mut Vec<Output>) {
+        if self.halted && !self.crash_at.is_some_and(|c| c == self.k) {
+            self.halted = false;
+            self.open_step(out);
+        }
+    }
+
+    /// The step this body halted at (valid while halted).
+    pub fn halted_at(&self) -> u64 {
+        self.halted_at
+    }
+
+    /// The oldest step whose outputs may still have to be re-sent: the
+    /// current one, or the one it halted at (its outputs of the step before
+    /// must reach the others even while it is halted).
+    pub fn resend_floor(&self) -> u64 {
+        if self.halted {
+            self.halted_at
+        } else {
+            self.k
+        }
+    }
+
+    /// The state of my plant (reported when halting).
+    pub fn plant_state(&self) -> PlantState {
+        PlantState::of(&self.plant)
+    }
+
+    /// Whether body `b` (index) is down at step `s`.
+    fn is_down(&self, b: usize, s: u64) -> bool {
+        self.outages[b].iter().any(|&(f, u)| f <= s && s < u)
+    }
+
     fn begin_step(&mut self, out: &mut Vec<Output>) {
+        loop {
+            self.apply_events();
+            let me = self.i;
+            let Some(&(from, until)) = self.outages[me]
+                .iter()
+                .find(|&&(f, u)| f <= self.k && self.k < u)
+            else {
+                break;
+            };
+            if !self.halted {
+                self.halted = true;
+                self.halted_at = from.max(self.k);
+            }
+            self.coast(until, out);
+        }
+        if self.crash_at == Some(self.k) {
+            self.halted = true;
+            self.halted_at = self.k;
+        }
+        if !self.halted {
+            self.open_step(out);
+        }
+    }
+
+    /// My down steps up to `until`: the telemetry of a motionless body
+    /// (zero command, zero signals, unmeasured, estimates as held) and its
+    /// plant advanced with zero input, as `Simulation::set_body_down` does.
+    fn coast(&mut self, until: u64, out: &mut Vec<Output>) {
+        let h = self.model.h;
+        let estimates = match &self.controller {
+            Some(c) => c.estimates().to_vec(),
+            None => restart_estimates(&self.model, self.i, &[]),
+        };
+        let none = vec![EdgeSignals::default(); estimates.len()];
+        while self.k < until {
+            let telemetry = self.telemetry(&estimates, &none, &Vec6::zeros());
+            out.push(Output::Telemetry {
+                step: self.k,
+                telemetry,
+            });
+            self.plant.advance(&Vec6::zeros(), h);
+            self.k += 1;
+        }
+        // No slot rotation: slot 0 already holds the messages of `until`
+        // (see `next_live`).
+    }
+
+    /// Telemetry of the current step.
+    fn telemetry(&self, estimates: &[Pose], signals: &[EdgeSignals], command: &Vec6) -> Telemetry {
+        let edges = self
+            .targets
+            .iter()
+            .zip(estimates.iter().zip(signals))
+            .map(|(&(_, tg), (est, sig))| EdgeTelemetry::new(self.model.bodies[tg].id, est, sig))
+            .collect();
+        Telemetry {
+            body: self.model.bodies[self.i].id,
+            time: self.model.time(self.k),
+            pose: pose_to_wire(self.plant.pose()),
+            command: command_to_wire(command),
+            edges,
+        }
+    }
+
+    /// Slots of step k+1 become those of step k.
+    fn next_slots(&mut self) {
+        let [w0, w1] = &mut self.world;
+        std::mem::swap(w0, w1);
+        w1.iter_mut().for_each(|w| *w = None);
+        let [f0, f1] = &mut self.frames;
+        std::mem::swap(f0, f1);
+        f1.iter_mut().for_each(|f| *f = None);
+        self.rendered.iter_mut().for_each(|r| *r = false);
+    }
+
+    /// Step k begins: a down observer needs no image of me, a down target's
+    /// image is invalid (SPEC §5: coast); my pose goes to the targets up.
+    fn open_step(&mut self, out: &mut Vec<Output>) {
+        let k = self.k;
+        for p in 0..self.observers.len() {
+            if self.is_down(self.observers[p].1, k) {
+                self.rendered[p] = true;
+            }
+        }
+        for p in 0..self.targets.len() {
+            if self.is_down(self.targets[p].1, k) {
+                self.frames[0][p] = Some(Frame::Invalid);
+            }
+        }
+        if self.targets.iter().any(|&(_, t)| !self.is_down(t, k)) {
+            out.push(Output::World {
+                step: k,
+                pose: *self.plant.pose(),
+            });
+        }
+    }
+
+    fn apply_events(&mut self) {
         while self.events.first().is_some_and(|e| e.step <= self.k) {
             let ev = self.events.remove(0);
             match ev.action {
@@ -209,21 +407,30 @@ impl BodyState {
                     }
                 }
                 Action::PixelStd(s) => self.model.noise.pixel_std = s.max(0.0),
+                Action::Down { .. } => {} // bookkeeping, see `schedule`
             }
         }
-        if !self.targets.is_empty() {
-            out.push(Output::World {
-                step: self.k,
-                pose: *self.plant.pose(),
-            });
+    }
+
+    /// The step after `k` at which I am up: `k + 1`, or the end of my down
+    /// interval starting at `k + 1` (the others run through my down steps
+    /// without me, so their messages for my rejoin step can come early).
+    fn next_live(&self, k: u64) -> u64 {
+        let mut s = k + 1;
+        while let Some(&(_, u)) = self.outages[self.i].iter().find(|&&(f, u)| f <= s && s < u) {
+            s = u;
         }
+        s
     }
 
     fn slot(&mut self, step: u64) -> Option<usize> {
         if step == self.k && !self.done {
             Some(0)
-        } else if step == self.k + 1 && !self.done {
+        } else if step == self.next_live(self.k) && !self.done {
             Some(1)
+        } else if self.is_down(self.i, step) {
+            // For one of my down steps (e.g. re-sent): expected, not an error.
+            None
         } else {
             if step < self.k || self.done {
                 self.counters.stale_step += 1;
@@ -277,6 +484,9 @@ impl BodyState {
         if self.done {
             return Status::Done;
         }
+        if self.halted {
+            return Status::Halted;
+        }
         for (p, &(e, o)) in self.observers.iter().enumerate() {
             if self.rendered[p] {
                 continue;
@@ -309,7 +519,11 @@ impl BodyState {
             .map(|f| f.unwrap_or(Frame::Invalid))
             .collect();
         if self.controller.is_none() {
-            let est = initial_estimates(&self.model, self.i, &self.initial, &frames)?;
+            let est = if std::mem::take(&mut self.cold) {
+                restart_estimates(&self.model, self.i, &frames)
+            } else {
+                initial_estimates(&self.model, self.i, &self.initial, &frames)?
+            };
             self.controller = Some(build_controller(&self.model, self.i, est));
         }
         let c = self.controller.as_mut().expect("built above");
@@ -320,39 +534,29 @@ impl BodyState {
         }
         let t = self.model.time(self.k);
         c.update(t, &frames);
-        let edges = self
-            .targets
-            .iter()
-            .zip(c.estimates().iter().zip(c.signals()))
-            .map(|(&(_, tg), (est, sig))| EdgeTelemetry::new(self.model.bodies[tg].id, est, sig))
-            .collect();
+        let telemetry = self.telemetry_now();
         out.push(Output::Telemetry {
             step: self.k,
-            telemetry: Telemetry {
-                body: self.model.bodies[self.i].id,
-                time: t,
-                pose: pose_to_wire(self.plant.pose()),
-                command: command_to_wire(&c.command()),
-                edges,
-            },
+            telemetry,
         });
         if self.k == self.model.steps {
             self.done = true;
             return Ok(());
         }
         let h = self.model.h;
+        let c = self.controller.as_mut().expect("built above");
         c.advance_observers(h);
         self.plant.advance(&c.command(), h);
         self.k += 1;
-        let [w0, w1] = &mut self.world;
-        std::mem::swap(w0, w1);
-        w1.iter_mut().for_each(|w| *w = None);
-        let [f0, f1] = &mut self.frames;
-        std::mem::swap(f0, f1);
-        f1.iter_mut().for_each(|f| *f = None);
-        self.rendered.iter_mut().for_each(|r| *r = false);
+        self.next_slots();
         self.begin_step(out);
         Ok(())
+    }
+
+    /// Telemetry of the controller's current signals.
+    fn telemetry_now(&self) -> Telemetry {
+        let c = self.controller.as_ref().expect("built before");
+        self.telemetry(c.estimates(), c.signals(), &c.command())
     }
 
     /// The inputs of the current step still missing, as keys.
@@ -391,13 +595,38 @@ mod tests {
     /// the protocol without a network, in an adversarial order (bodies in
     /// reverse, messages delivered last-in first-out).
     fn run_local(model: &Model, steps: u64) -> Vec<BodyState> {
+        run_local_faults(model, steps, &[]).0
+    }
+
+    /// A process fault of the local protocol: body index, `[from, until)`,
+    /// cold (killed and restarted from its plant state) or warm (paused).
+    type Fault = (usize, u64, u64, bool);
+
+    /// [`run_local`] with process faults; also returns the aggregated summary.
+    fn run_local_faults(
+        model: &Model,
+        steps: u64,
+        faults: &[Fault],
+    ) -> (Vec<BodyState>, visync_core::Summary) {
         let mut m = model.clone();
         m.steps = steps;
+        let events: Vec<(u64, Action)> = faults
+            .iter()
+            .map(|&(b, from, until, _)| {
+                let bodies = vec![m.bodies[b].id];
+                (from, Action::Down { bodies, until })
+            })
+            .collect();
         let mut bodies: Vec<BodyState> = (0..m.bodies.len())
             .map(|i| BodyState::new(m.clone(), i))
             .collect();
+        let mut agg = crate::aggregate::Aggregator::new(m.clone());
         let mut queue: Vec<(usize, Output)> = vec![];
+        let mut sent: Vec<(usize, Output)> = vec![];
         for (i, b) in bodies.iter_mut().enumerate() {
+            for (k, a) in &events {
+                b.schedule(*k, a.clone()).unwrap();
+            }
             let mut out = vec![];
             b.start(&mut out);
             queue.extend(out.into_iter().map(|o| (i, o)));
@@ -405,9 +634,64 @@ mod tests {
         let mut guard = 0;
         while !bodies.iter().all(|b| b.is_done()) {
             guard += 1;
-            assert!(guard < 1_000_000, "protocol deadlock");
+            assert!(
+                guard < 1_000_000,
+                "protocol deadlock: {:?}",
+                bodies
+                    .iter()
+                    .map(|b| (b.id(), b.step(), b.halted, b.missing("r")))
+                    .collect::<Vec<_>>()
+            );
+            // A halted body rejoins once every other body that is up has
+            // completed the step before its rejoin step (the coordinator's rule).
+            for &(b, from, until, cold) in faults {
+                let halted = bodies[b].halted && bodies[b].halted_at() == from;
+                let others_ready = bodies
+                    .iter()
+                    .enumerate()
+                    .all(|(j, o)| j == b || o.halted || o.is_done() || o.step() >= until);
+                if halted && others_ready {
+                    let mut out = vec![];
+                    if cold {
+                        let plant = bodies[b].plant_state();
+                        let mut fresh = BodyState::new(m.clone(), b);
+                        for (k, a) in &events {
+                            fresh.schedule(*k, a.clone()).unwrap();
+                        }
+                        fresh.restore(until, &plant, &mut out);
+                        // What the others sent it before it was up again
+                        // (the agents' re-send on stall does this).
+                        let me = fresh.id();
+                        for (from, msg) in &sent {
+                            let id = bodies[*from].id();
+                            match msg {
+                                Output::World { step, pose } if *step >= until => {
+                                    if fresh.observer_ids().contains(&id) {
+                                        fresh.on_world(id, *step, *pose);
+                                    }
+                                }
+                                Output::Camera {
+                                    observer,
+                                    step,
+                                    frame,
+                                } if *observer == me && *step >= until => {
+                                    fresh.on_camera(me, id, *step, *frame);
+                                }
+                                _ => {}
+                            }
+                        }
+                        bodies[b] = fresh;
+                    } else {
+                        bodies[b].rejoin(&mut out);
+                    }
+                    queue.extend(out.into_iter().map(|o| (b, o)));
+                }
+            }
             if let Some((from, msg)) = queue.pop() {
                 let id = bodies[from].id();
+                if !matches!(msg, Output::Telemetry { .. }) {
+                    sent.push((from, msg.clone()));
+                }
                 match msg {
                     Output::World { step, pose } => {
                         for b in bodies.iter_mut().rev() {
@@ -424,7 +708,9 @@ mod tests {
                         let b = bodies.iter_mut().find(|b| b.id() == observer).unwrap();
                         b.on_camera(observer, id, step, frame);
                     }
-                    Output::Telemetry { .. } => {}
+                    Output::Telemetry { step, telemetry } => {
+                        agg.push(step, telemetry);
+                    }
                 }
             }
             for (i, b) in bodies.iter_mut().enumerate().rev() {
@@ -435,7 +721,74 @@ mod tests {
                 queue.extend(out.into_iter().map(|o| (i, o)));
             }
         }
-        bodies
+        // Deliver the last telemetry.
+        for (_, msg) in queue {
+            if let Output::Telemetry { step, telemetry } = msg {
+                agg.push(step, telemetry);
+            }
+        }
+        (bodies, agg.summary(0.0, None))
+    }
+
+    fn simulate_faults(model: &Model, steps: u64, faults: &[Fault]) -> Simulation {
+        let mut m = model.clone();
+        m.steps = steps;
+        let mut sim = Simulation::new(m).unwrap();
+        while !sim.is_done() {
+            let k = sim.step_index();
+            for &(b, from, until, cold) in faults {
+                if k == from {
+                    sim.set_body_down(b, true, false);
+                }
+                if k == until {
+                    sim.set_body_down(b, false, cold);
+                }
+            }
+            sim.step().unwrap();
+        }
+        sim
+    }
+
+    #[test]
+    fn local_protocol_with_process_faults_is_bit_identical_to_the_simulation() {
+        let model = Model::from_toml(MODEL, "ch4_pose.toml").unwrap();
+        let steps = 300;
+        // Body 3 killed over [50, 90), body 2 paused over [60, 120), body 1
+        // (the leader) killed over [200, 201).
+        let faults = [(2, 50, 90, true), (1, 60, 120, false), (0, 200, 201, true)];
+        let (bodies, summary) = run_local_faults(&model, steps, &faults);
+        let sim = simulate_faults(&model, steps, &faults);
+        for (b, g) in bodies.iter().zip(sim.poses()) {
+            assert_eq!(b.plant.pose().to_array(), g.to_array());
+        }
+        for (b, c) in bodies.iter().zip(sim.controllers()) {
+            assert_eq!(b.controller.as_ref().unwrap().estimates(), c.estimates());
+        }
+        let want = visync_core::Summary::of(&sim, "agents", 0.0);
+        assert_eq!(summary.final_state_sha256, want.final_state_sha256);
+        assert_eq!(
+            summary.l2_error_norm.to_bits(),
+            want.l2_error_norm.to_bits()
+        );
+        let unmeasured: Vec<u64> = summary.edges.iter().map(|e| e.unmeasured_steps).collect();
+        // Edges 2→1, 3→2, 4→2, 5→3: 2 down 60 steps, 3 down 40 (overlapping
+        // 60..90 on edge 3→2: 70 in all), 1 down 1 step.
+        assert_eq!(unmeasured, [60 + 1, 70, 60, 40]);
+        let want_unmeasured: Vec<u64> = want.edges.iter().map(|e| e.unmeasured_steps).collect();
+        assert_eq!(unmeasured, want_unmeasured);
+        // Without the faults the run ends elsewhere.
+        assert_ne!(
+            run_local_faults(&model, steps, &[]).1.final_state_sha256,
+            summary.final_state_sha256
+        );
+        assert!(
+            bodies.iter().all(|b| b.counters == Counters::default()),
+            "{:?}",
+            bodies
+                .iter()
+                .map(|b| b.counters.clone())
+                .collect::<Vec<_>>()
+        );
     }
 
     #[test]

@@ -45,6 +45,15 @@ struct Cli {
     /// Worker threads of the async runtime.
     #[arg(long, default_value_t = 1)]
     threads: usize,
+    /// A restarted process (process faults): the resume file `visync spawn`
+    /// wrote (the run's events and the bodies' plant states); the bodies
+    /// go on at its step, with cold controllers.
+    #[arg(long)]
+    resume: Option<PathBuf>,
+    /// Halt at this step and wait (an unannounced crash: `visync spawn`
+    /// kills the process there).
+    #[arg(long)]
+    halt_at: Option<u64>,
 }
 
 fn main() -> ExitCode {
@@ -66,6 +75,8 @@ fn main() -> ExitCode {
         process: cli.process,
         shared_session: cli.shared_session,
         timeout: Duration::from_secs_f64(cli.timeout),
+        resume: cli.resume,
+        halt_at: cli.halt_at,
     };
     // Zenoh's blocking calls need a multi-thread runtime, even with one worker.
     let rt = tokio::runtime::Builder::new_multi_thread()

@@ -12,7 +12,9 @@ use visync_core::law::EdgeSignals;
 use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
-pub const FORMAT_VERSION: u16 = 1;
+/// Version 2: process faults (`Action::Down`, `Ctl::Halted`, `Ctl::Resume`,
+/// the `--resume` file).
+pub const FORMAT_VERSION: u16 = 2;
 
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -159,6 +161,12 @@ pub enum Action {
     },
     /// New pixel noise standard deviation.
     PixelStd(f64),
+    /// Process fault: the agent process hosting `bodies` is down over the
+    /// steps `step..until` (killed then restarted, or paused then resumed).
+    /// Its bodies are motionless and invisible: every frame into or out of
+    /// them is invalid, so nobody waits for their inputs; they rejoin at
+    /// `until` (docs/protocol.md, "Process faults").
+    Down { bodies: Vec<u32>, until: u64 },
 }
 
 /// An action scheduled for a step (applied before that step's capture).
@@ -166,6 +174,44 @@ pub enum Action {
 pub struct Event {
     pub step: u64,
     pub action: Action,
+}
+
+/// The physical state of a body's plant: what survives its process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PlantState {
+    /// `g_wi`.
+    pub pose: WirePose,
+    /// Body velocity `V = [v; ω]` of a Newton–Euler plant; `None` for a kinematic one.
+    pub velocity: Option<[f64; 6]>,
+}
+
+impl PlantState {
+    pub fn of(p: &visync_core::plant::Plant) -> Self {
+        PlantState {
+            pose: pose_to_wire(p.pose()),
+            velocity: p.velocity().map(|v| vec6_to_wire(&v)),
+        }
+    }
+
+    /// `template` (the scenario's plant of the body) in this state.
+    pub fn apply(&self, template: &visync_core::plant::Plant) -> visync_core::plant::Plant {
+        template.with_state(
+            pose_from_wire(&self.pose),
+            self.velocity.as_ref().map(vec6_from_wire),
+        )
+    }
+}
+
+/// The `--resume` file of a restarted agent process (one `Envelope` whose
+/// step is the rejoin step): what `ctl/start` said, and each body's plant
+/// state at the rejoin step. The controller state is not in it: the
+/// restarted process starts cold.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ResumeFile {
+    pub scenario_sha256: String,
+    pub realtime: bool,
+    pub events: Vec<Event>,
+    pub bodies: Vec<(u32, PlantState)>,
 }
 
 /// Counters of rejected or redundant messages, per body.
@@ -216,6 +262,17 @@ pub enum Ctl {
     },
     Pong {
         seq: u64,
+    },
+    /// `ctl/report/<i>`: body i halted at the envelope's step (the start of a
+    /// down interval, or an unannounced crash), after publishing its down
+    /// steps' telemetry; `plant` is its state at the rejoin step.
+    Halted {
+        body: u32,
+        plant: PlantState,
+    },
+    /// `ctl/resume`: the halted (paused) `bodies` go on at the envelope's step.
+    Resume {
+        bodies: Vec<u32>,
     },
 }
 
@@ -392,6 +449,34 @@ mod tests {
         };
         let (_, back): (u64, Ctl) = decode(&encode("r", 0, &c), "r").unwrap();
         assert_eq!(back, c);
+        let plant = PlantState {
+            pose: pose_to_wire(&sample_pose()),
+            velocity: Some([0.5, -1.0, 0.0, 1e-300, 2.0, 3.0]),
+        };
+        for c in [
+            Ctl::Halted {
+                body: 3,
+                plant: plant.clone(),
+            },
+            Ctl::Resume { bodies: vec![3, 4] },
+        ] {
+            let (k, back): (u64, Ctl) = decode(&encode("r", 7, &c), "r").unwrap();
+            assert_eq!((k, back), (7, c));
+        }
+        let f = ResumeFile {
+            scenario_sha256: "ab".into(),
+            realtime: false,
+            events: vec![Event {
+                step: 5,
+                action: Action::Down {
+                    bodies: vec![3],
+                    until: 9,
+                },
+            }],
+            bodies: vec![(3, plant)],
+        };
+        let (k, back): (u64, ResumeFile) = decode(&encode("r", 9, &f), "r").unwrap();
+        assert_eq!((k, back), (9, f));
     }
 
     #[test]
@@ -434,7 +519,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[1, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[2, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);

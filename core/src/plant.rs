@@ -41,6 +41,16 @@ impl Plant {
         self.dynamics.map(|(_, v)| v)
     }
 
+    /// The same body (its mass and inertia, if any) in another state: pose
+    /// and, for a Newton–Euler plant, body velocity (`None` keeps it). A
+    /// restarted agent process gets its body's physical state back this way.
+    pub fn with_state(&self, pose: Pose, velocity: Option<Vec6>) -> Plant {
+        Plant {
+            pose,
+            dynamics: self.dynamics.map(|(d, v)| (d, velocity.unwrap_or(v))),
+        }
+    }
+
     /// SPEC §5 step 4. Kinematic: `g(k+1) = g(k) exp(h V)^`. Newton–Euler:
     /// `g(k+1) = g(k) exp(h V(k))^` (the velocity the observers used, held
     /// over the step), then `V(k+1) = V(k) + h M⁻¹ (F − C(ω(k)) V(k))`.
