@@ -5,12 +5,14 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod campaign;
+mod faults;
 mod fmu;
 mod gains;
 mod plots;
 mod record;
 mod run;
 mod spawn;
+mod spawn_faults;
 mod spawn_record;
 
 #[derive(Parser)]

@@ -3,6 +3,8 @@
 //! token, starts the run, records the telemetry to `run.mcap`, writes the
 //! same `summary.json` as `visync run`, stops and reaps every agent.
 
+use crate::faults::{FaultEvent, FaultOp, ProcessFault};
+use crate::spawn_faults::{Due, FaultRunner};
 use crate::spawn_record::SpawnRecorder;
 use anyhow::{bail, Context};
 use std::collections::{BTreeMap, HashSet};
@@ -14,7 +16,8 @@ use visync_agents::agent::scenario_sha256;
 use visync_agents::aggregate::Aggregator;
 use visync_agents::net;
 use visync_agents::protocol::{
-    decode, encode, Action as ProtoAction, Counters, Ctl, Event as ProtoEvent, Keys, Telemetry,
+    decode, encode, Action as ProtoAction, Counters, Ctl, Event as ProtoEvent, Keys, ResumeFile,
+    Telemetry,
 };
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
@@ -36,8 +39,11 @@ pub struct SpawnArgs {
     /// Timed event script (JSON): a list of `{"step": k, "action": A}` with
     /// A one of `{"leader_velocity": [6 numbers] | null}`,
     /// `{"edge_dropped": {"edge": e, "dropped": bool}}` (e: index into the
-    /// scenario's edges, observer order) or `{"pixel_std": s}`. An event at
-    /// step k acts before step k runs, as in `visync campaign`.
+    /// scenario's edges, observer order), `{"pixel_std": s}`, or a process
+    /// fault `{"kill_agent" | "restart_agent" | "pause_agent" |
+    /// "resume_agent": {"body": id}}` on the agent process hosting body `id`
+    /// (docs/protocol.md, "Process faults"). An event at step k acts before
+    /// step k runs, as in `visync campaign`.
     #[arg(long)]
     pub events: Option<PathBuf>,
     /// Output directory (default `out/<scenario name>/`).
@@ -82,12 +88,17 @@ pub struct SpawnArgs {
 /// The agent processes; killed and reaped on drop, whatever happened.
 struct Agents {
     procs: Vec<(Vec<u32>, Child)>,
+    /// Processes killed on purpose and not restarted yet (process faults).
+    killed: HashSet<usize>,
 }
 
 impl Agents {
-    /// First process that exited, with its bodies and status.
+    /// First process that exited (not on purpose), with its bodies and status.
     fn exited(&mut self) -> Option<(Vec<u32>, std::process::ExitStatus)> {
-        for (ids, c) in &mut self.procs {
+        for (p, (ids, c)) in self.procs.iter_mut().enumerate() {
+            if self.killed.contains(&p) {
+                continue;
+            }
             if let Ok(Some(st)) = c.try_wait() {
                 return Some((ids.clone(), st));
             }
@@ -199,17 +210,38 @@ pub enum ScriptAction {
         dropped: bool,
     },
     PixelStd(f64),
+    /// Process faults on the agent process hosting body `body` (scenario id).
+    KillAgent {
+        body: u32,
+    },
+    RestartAgent {
+        body: u32,
+    },
+    PauseAgent {
+        body: u32,
+    },
+    ResumeAgent {
+        body: u32,
+    },
+}
+
+/// An event script: the protocol's events, and the process faults (still
+/// to be paired per process) with their position in the script.
+struct Script {
+    events: Vec<ProtoEvent>,
+    faults: Vec<(usize, FaultEvent)>,
 }
 
 /// Read and check an event script; the protocol's events, in step order
 /// (file order within a step).
-fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Vec<ProtoEvent>> {
+fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> {
     let file = path.display();
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read events {file}"))?;
     let script: Vec<ScriptEvent> =
         serde_json::from_str(&text).with_context(|| format!("{file}: not an event script"))?;
     let mut out = vec![];
+    let mut faults = vec![];
     for (n, ev) in script.into_iter().enumerate() {
         if ev.step >= model.steps {
             bail!(
@@ -244,6 +276,36 @@ fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Vec<Prot
                 }
                 ProtoAction::PixelStd(s)
             }
+            ScriptAction::KillAgent { body }
+            | ScriptAction::RestartAgent { body }
+            | ScriptAction::PauseAgent { body }
+            | ScriptAction::ResumeAgent { body } => {
+                let op = match ev.action {
+                    ScriptAction::KillAgent { .. } => FaultOp::Kill,
+                    ScriptAction::RestartAgent { .. } => FaultOp::Restart,
+                    ScriptAction::PauseAgent { .. } => FaultOp::Pause,
+                    _ => FaultOp::Resume,
+                };
+                let i = model
+                    .bodies
+                    .iter()
+                    .position(|b| b.id == body)
+                    .with_context(|| {
+                        format!(
+                            "{file}: event {n}: {}.body = {body}: the scenario has no such body",
+                            op.name()
+                        )
+                    })?;
+                faults.push((
+                    n,
+                    FaultEvent {
+                        step: ev.step,
+                        body: i,
+                        op,
+                    },
+                ));
+                continue;
+            }
         };
         out.push(ProtoEvent {
             step: ev.step,
@@ -251,7 +313,193 @@ fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Vec<Prot
         });
     }
     out.sort_by_key(|e| e.step);
-    Ok(out)
+    Ok(Script {
+        events: out,
+        faults,
+    })
+}
+
+/// Pair a script's process faults over the process layout (body ids).
+fn pair_faults(
+    path: &std::path::Path,
+    model: &Model,
+    script: &Script,
+    blocks: &[Vec<u32>],
+) -> anyhow::Result<Vec<ProcessFault>> {
+    let index = |id: &u32| model.bodies.iter().position(|b| b.id == *id).unwrap_or(0);
+    let layout: Vec<Vec<usize>> = blocks
+        .iter()
+        .map(|g| g.iter().map(index).collect())
+        .collect();
+    let evs: Vec<FaultEvent> = script.faults.iter().map(|(_, e)| *e).collect();
+    crate::faults::pair(&evs, &layout).map_err(|e| {
+        let (n, ev) = script.faults[e.event];
+        anyhow::anyhow!(
+            "{}: event {n}: {}.body = {}: {}",
+            path.display(),
+            ev.op.name(),
+            model.bodies[ev.body].id,
+            e.reason
+        )
+    })
+}
+
+/// The default process layout of `visync spawn`: one process per body
+/// (contiguous blocks when there are more than 16 bodies).
+pub fn default_blocks(model: &Model) -> Vec<Vec<u32>> {
+    spread(model, model.bodies.len().min(16))
+}
+
+/// The command line of the agent process `p` hosting `ids`.
+#[allow(clippy::too_many_arguments)]
+fn agent_command(
+    args: &SpawnArgs,
+    bin: &std::path::Path,
+    scenario: &std::path::Path,
+    ids: &[u32],
+    run_id: &str,
+    connect: &str,
+    p: usize,
+    halt_at: Option<u64>,
+) -> Command {
+    let list: Vec<String> = ids.iter().map(u32::to_string).collect();
+    let mut cmd = Command::new(bin);
+    cmd.arg("--scenario")
+        .arg(scenario)
+        .arg("--bodies")
+        .arg(list.join(","))
+        .arg("--run")
+        .arg(run_id)
+        .arg("--connect")
+        .arg(connect)
+        .arg("--process")
+        .arg(p.to_string())
+        .arg("--timeout")
+        .arg(args.timeout.to_string())
+        .arg("--threads")
+        .arg(args.agent_threads.to_string());
+    if args.shared_session {
+        cmd.arg("--shared-session");
+    }
+    if let Some(c) = &args.zenoh_config {
+        cmd.arg("--zenoh-config").arg(c);
+    }
+    if let Some(k) = halt_at {
+        cmd.arg("--halt-at").arg(k.to_string());
+    }
+    cmd
+}
+
+/// Freeze (SIGSTOP) or continue (SIGCONT) an agent process: a pause.
+#[cfg(unix)]
+fn freeze(child: &Child, frozen: bool) -> anyhow::Result<()> {
+    let sig = if frozen { libc::SIGSTOP } else { libc::SIGCONT };
+    let pid = libc::pid_t::try_from(child.id()).context("agent pid out of range")?;
+    // SAFETY: kill(2) on our own child's pid; no memory is touched.
+    if unsafe { libc::kill(pid, sig) } != 0 {
+        bail!(
+            "cannot signal agent process {pid}: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+    Ok(())
+}
+
+#[cfg(not(unix))]
+fn freeze(_child: &Child, _frozen: bool) -> anyhow::Result<()> {
+    bail!("pausing an agent process needs a Unix system")
+}
+
+/// What carrying out a process fault needs from the run.
+struct FaultContext<'a> {
+    args: &'a SpawnArgs,
+    bin: Option<PathBuf>,
+    scenario: &'a std::path::Path,
+    run_id: &'a str,
+    connect: &'a str,
+    out: &'a std::path::Path,
+    start: &'a Ctl,
+}
+
+/// Carry out one due process fault (docs/protocol.md, "Process faults").
+async fn apply_fault(
+    due: Due,
+    agents: &mut Agents,
+    runner: &FaultRunner,
+    session: &zenoh::Session,
+    keys: &Keys,
+    cx: &FaultContext<'_>,
+) -> anyhow::Result<()> {
+    match due {
+        Due::Kill { process } => {
+            let c = &mut agents.procs[process].1;
+            let _ = c.kill(); // SIGKILL on Unix
+            let _ = c.wait();
+            if runner.is_killed(process) {
+                agents.killed.insert(process);
+            }
+        }
+        Due::Stop { process } => freeze(&agents.procs[process].1, true)?,
+        Due::Continue {
+            process,
+            step,
+            bodies,
+        } => {
+            freeze(&agents.procs[process].1, false)?;
+            session
+                .put(
+                    keys.ctl("resume"),
+                    encode(cx.run_id, step, &Ctl::Resume { bodies }),
+                )
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        Due::Restart {
+            process,
+            step,
+            plants,
+        } => {
+            let Ctl::Start {
+                scenario_sha256,
+                realtime,
+                events,
+            } = cx.start
+            else {
+                bail!("internal: no start message to resume from");
+            };
+            let file = ResumeFile {
+                scenario_sha256: scenario_sha256.clone(),
+                realtime: *realtime,
+                events: events.clone(),
+                bodies: plants,
+            };
+            let path = cx.out.join(format!("resume-p{process}-{step}.bin"));
+            std::fs::write(&path, encode(cx.run_id, step, &file))
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let bin = cx.bin.as_ref().context("no agent executable")?;
+            let ids = agents.procs[process].0.clone();
+            // A later crash of the restarted process is its own `--halt-at`.
+            let halt = runner.crash_step(process).filter(|&k| k > step);
+            let mut cmd = agent_command(
+                cx.args,
+                bin,
+                cx.scenario,
+                &ids,
+                cx.run_id,
+                cx.connect,
+                process,
+                halt,
+            );
+            cmd.arg("--resume").arg(&path);
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("cannot restart {}", bin.display()))?;
+            agents.procs[process].1 = child;
+            agents.killed.remove(&process);
+        }
+    }
+    Ok(())
 }
 
 /// The endpoint agents connect to: the first listen endpoint, with a
@@ -306,10 +554,35 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .with_context(|| format!("cannot read scenario {}", args.scenario.display()))?;
     let model = crate::run::load_model(&args.scenario)?;
     let sha = scenario_sha256(&text);
-    let events = match &args.events {
+    let script = match &args.events {
         Some(p) => read_events(p, &model)?,
-        None => vec![],
+        None => Script {
+            events: vec![],
+            faults: vec![],
+        },
     };
+    let blocks = match (&args.partition, args.processes) {
+        (Some(p), _) => partition(&model, p)?,
+        (None, Some(0)) => vec![],
+        (None, Some(n)) => spread(&model, n),
+        (None, None) => default_blocks(&model),
+    };
+    let faults = match &args.events {
+        Some(p) if !script.faults.is_empty() => {
+            if blocks.is_empty() {
+                bail!(
+                    "{}: process faults need the agent processes started by visync spawn (not --processes 0)",
+                    p.display()
+                );
+            }
+            pair_faults(p, &model, &script, &blocks)?
+        }
+        _ => vec![],
+    };
+    let mut runner = FaultRunner::new(&model, &blocks, &faults);
+    let mut events = script.events;
+    events.extend(runner.start_events());
+    events.sort_by_key(|e| e.step);
     let out = args
         .out
         .clone()
@@ -399,39 +672,19 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .map_err(zerr)?;
 
     let connect = connect_endpoint(&listen[0]);
-    let blocks = match (&args.partition, args.processes) {
-        (Some(p), _) => partition(&model, p)?,
-        (None, Some(0)) => vec![],
-        (None, Some(n)) => spread(&model, n),
-        (None, None) => spread(&model, model.bodies.len().min(16)),
-    };
     let scenario_abs = std::fs::canonicalize(&args.scenario)?;
-    let mut agents = Agents { procs: vec![] };
+    let mut agents = Agents {
+        procs: vec![],
+        killed: HashSet::new(),
+    };
+    let mut bin_path = None;
     if !blocks.is_empty() {
         let bin = agent_binary(&args)?;
+        bin_path = Some(bin.clone());
         for (p, ids) in blocks.iter().enumerate() {
-            let list: Vec<String> = ids.iter().map(u32::to_string).collect();
-            let mut cmd = Command::new(&bin);
-            cmd.arg("--scenario")
-                .arg(&scenario_abs)
-                .arg("--bodies")
-                .arg(list.join(","))
-                .arg("--run")
-                .arg(&run_id)
-                .arg("--connect")
-                .arg(&connect)
-                .arg("--process")
-                .arg(p.to_string())
-                .arg("--timeout")
-                .arg(args.timeout.to_string())
-                .arg("--threads")
-                .arg(args.agent_threads.to_string());
-            if args.shared_session {
-                cmd.arg("--shared-session");
-            }
-            if let Some(c) = &args.zenoh_config {
-                cmd.arg("--zenoh-config").arg(c);
-            }
+            let halt = runner.crash_step(p);
+            let mut cmd =
+                agent_command(&args, &bin, &scenario_abs, ids, &run_id, &connect, p, halt);
             let child = cmd
                 .spawn()
                 .with_context(|| format!("cannot start {}", bin.display()))?;
@@ -521,6 +774,15 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .congestion_control(CongestionControl::Block)
         .await
         .map_err(zerr)?;
+    let fault_cx = FaultContext {
+        args: &args,
+        bin: bin_path,
+        scenario: &scenario_abs,
+        run_id: &run_id,
+        connect: &connect,
+        out: &out,
+        start: &start,
+    };
     let t_run = Instant::now();
     let mut counters = BTreeMap::new();
     let mut last_telemetry = Instant::now();
@@ -533,6 +795,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             Ok(Some(Event::Telemetry(b))) => match decode::<Telemetry>(&b, &run_id) {
                 Ok((k, t)) => {
                     last_telemetry = Instant::now();
+                    runner.on_telemetry(t.body, k);
                     if k % args.record_every == 0 || k == model.steps {
                         recorder.telemetry(k, &t)?;
                     }
@@ -546,6 +809,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                     aborted = Some(format!("undecodable telemetry: {e}"));
                 }
             },
+            Ok(Some(Event::Alive(who, false)))
+                if who.parse().is_ok_and(|b| runner.on_token_lost(b)) => {}
             Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
                 aborted = Some(format!(
                     "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
@@ -559,6 +824,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 Ok((_, Ctl::Done { body, counters: c })) => {
                     counters.insert(body, c);
                 }
+                Ok((k, Ctl::Halted { body, plant })) => runner.on_halted(body, k, plant),
                 Ok(_) => {}
                 Err(e) => aborted = Some(format!("undecodable agent report: {e}")),
             },
@@ -566,6 +832,15 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             Ok(Some(_)) => {}
             Ok(None) => aborted = Some("event channel closed".into()),
             Err(_) => {}
+        }
+        if aborted.is_none() {
+            for due in runner.poll(Instant::now()) {
+                if let Err(e) =
+                    apply_fault(due, &mut agents, &runner, &session, &keys, &fault_cx).await
+                {
+                    aborted = Some(format!("process fault: {e:#}"));
+                }
+            }
         }
         if aborted.is_none() && last_child_check.elapsed() > Duration::from_millis(100) {
             last_child_check = Instant::now();

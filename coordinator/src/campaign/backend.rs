@@ -32,7 +32,9 @@ pub fn backend(name: BackendName) -> Result<&'static dyn Backend, String> {
     }
 }
 
-/// The in-process simulator (`visync run`): events act in `before_step`.
+/// The in-process simulator (`visync run`): events act in `before_step`;
+/// a process fault takes every body of its process (the case's layout)
+/// down or up with `Simulation::set_body_down`, the twin of the agents'.
 pub struct Inproc;
 
 impl Backend for Inproc {
@@ -51,8 +53,16 @@ impl Backend for Inproc {
                     Action::LeaderVelocity(v) => sim.set_leader_velocity(*v),
                     Action::EdgeDropped { edge, dropped } => sim.set_edge_dropped(*edge, *dropped),
                     Action::PixelStd(s) => sim.set_pixel_std(*s),
-                    Action::Agent { .. } => {
-                        anyhow::bail!("agent process events need the `agents` backend")
+                    Action::Agent { body, op } => {
+                        let (down, cold) = match op {
+                            AgentOp::Kill | AgentOp::Pause => (true, false),
+                            AgentOp::Restart => (false, true),
+                            AgentOp::Resume => (false, false),
+                        };
+                        let group = case.layout.iter().find(|g| g.contains(body));
+                        for &b in group.into_iter().flatten() {
+                            sim.set_body_down(b, down, cold);
+                        }
                     }
                 }
                 next += 1;
@@ -70,7 +80,8 @@ pub struct Agents;
 
 impl Backend for Agents {
     fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
-        let script = agent_script(&case.events)?;
+        let ids: Vec<u32> = case.model.bodies.iter().map(|b| b.id).collect();
+        let script = agent_script(&ids, &case.events)?;
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let scenario = out.join("scenario.toml");
         std::fs::write(&scenario, &case.scenario_toml)
@@ -137,9 +148,8 @@ impl Backend for Agents {
     }
 }
 
-/// The case's events as a `visync spawn --events` script; agent process
-/// events have no counterpart there yet.
-fn agent_script(events: &[Event]) -> anyhow::Result<Vec<ScriptEvent>> {
+/// The case's events as a `visync spawn --events` script (bodies by id).
+fn agent_script(case_ids: &[u32], events: &[Event]) -> anyhow::Result<Vec<ScriptEvent>> {
     events
         .iter()
         .map(|ev| {
@@ -155,18 +165,15 @@ fn agent_script(events: &[Event]) -> anyhow::Result<Vec<ScriptEvent>> {
                 },
                 Action::PixelStd(s) => ScriptAction::PixelStd(*s),
                 Action::Agent { body, op } => {
-                    let kind = match op {
-                        AgentOp::Kill => "kill_agent",
-                        AgentOp::Restart => "restart_agent",
-                        AgentOp::Pause => "pause_agent",
-                        AgentOp::Resume => "resume_agent",
-                    };
-                    bail!(
-                        "agent kill/restart/pause events are not supported by visync spawn yet \
-                         (`{kind}` of body {} at step {})",
-                        body + 1,
-                        ev.step
-                    )
+                    let body = *case_ids
+                        .get(*body)
+                        .with_context(|| format!("no body with index {body}"))?;
+                    match op {
+                        AgentOp::Kill => ScriptAction::KillAgent { body },
+                        AgentOp::Restart => ScriptAction::RestartAgent { body },
+                        AgentOp::Pause => ScriptAction::PauseAgent { body },
+                        AgentOp::Resume => ScriptAction::ResumeAgent { body },
+                    }
                 }
             };
             Ok(ScriptEvent {
@@ -244,7 +251,7 @@ mod tests {
                 action: Action::PixelStd(0.5),
             },
         ];
-        let script = agent_script(&evs).unwrap();
+        let script = agent_script(&[1, 2, 3, 4, 5], &evs).unwrap();
         assert_eq!(
             serde_json::to_value(&script).unwrap(),
             serde_json::json!([
@@ -254,15 +261,28 @@ mod tests {
                 {"step": 7, "action": {"pixel_std": 0.5}},
             ])
         );
-        let kill = Event {
-            step: 9,
-            action: Action::Agent {
-                body: 2,
-                op: AgentOp::Restart,
-            },
-        };
-        let e = agent_script(&[kill]).unwrap_err().to_string();
-        assert!(e.contains("not supported by visync spawn yet"), "{e}");
-        assert!(e.contains("`restart_agent` of body 3 at step 9"), "{e}");
+        let faults: Vec<Event> = [
+            AgentOp::Kill,
+            AgentOp::Restart,
+            AgentOp::Pause,
+            AgentOp::Resume,
+        ]
+        .into_iter()
+        .enumerate()
+        .map(|(n, op)| Event {
+            step: 9 + n as u64,
+            action: Action::Agent { body: 2, op },
+        })
+        .collect();
+        let script = agent_script(&[1, 2, 3, 4, 5], &faults).unwrap();
+        assert_eq!(
+            serde_json::to_value(&script).unwrap(),
+            serde_json::json!([
+                {"step": 9, "action": {"kill_agent": {"body": 3}}},
+                {"step": 10, "action": {"restart_agent": {"body": 3}}},
+                {"step": 11, "action": {"pause_agent": {"body": 3}}},
+                {"step": 12, "action": {"resume_agent": {"body": 3}}},
+            ])
+        );
     }
 }

@@ -16,20 +16,15 @@ pub enum Action {
         dropped: bool,
     },
     PixelStd(f64),
-    /// `agents` backend only; `body` is the 0-based index.
+    /// A process fault on the agent process hosting `body` (0-based
+    /// index); `inproc` runs its twin (`Simulation::set_body_down`).
     Agent {
         body: usize,
         op: AgentOp,
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum AgentOp {
-    Kill,
-    Restart,
-    Pause,
-    Resume,
-}
+pub use crate::faults::FaultOp as AgentOp;
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Event {
@@ -83,11 +78,7 @@ pub fn edge_index(model: &Model, [i, j]: [u32; 2]) -> Result<usize, String> {
 }
 
 /// Resolve one event against a validated model. `Err((field, value, reason))`.
-pub fn resolve(
-    model: &Model,
-    spec: &EventSpec,
-    agents: bool,
-) -> Result<Event, (String, String, String)> {
+pub fn resolve(model: &Model, spec: &EventSpec) -> Result<Event, (String, String, String)> {
     let err = |f: &str, v: String, r: String| (f.to_string(), v, r);
     let step = match (spec.at, spec.step) {
         (Some(t), None) => step_of(t, model.h).map_err(|r| err("at", t.to_string(), r))?,
@@ -176,13 +167,6 @@ pub fn resolve(
             Action::PixelStd(s)
         }
         k => {
-            if !agents {
-                return Err(err(
-                    "kind",
-                    snake(&kind),
-                    "agent process events need `backend = \"agents\"`".into(),
-                ));
-            }
             let b = spec.body.expect("checked");
             if b == 0 || b as usize > model.bodies.len() {
                 return Err(err(

@@ -10,6 +10,7 @@ use super::spec::{
     self, BackendName, CampaignError, CampaignFile, CaseSpec, CompareMetric, CompareOp,
     ProcessesSpec, SeedsSpec,
 };
+use crate::faults::{FaultEvent, FaultKind, FaultOp};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use toml::Value;
@@ -57,6 +58,9 @@ pub struct Case {
     pub model: Model,
     pub backend: BackendName,
     pub processes: Option<Vec<Vec<usize>>>,
+    /// Which bodies a process fault takes down together: `processes`, or
+    /// `visync spawn`'s default layout (one process per body up to 16).
+    pub layout: Vec<Vec<usize>>,
     pub events: Vec<Event>,
     pub expects: Vec<Expectation>,
     /// Recorded samples (`model.steps` when every step is recorded).
@@ -353,17 +357,19 @@ fn expand_case(
     let base = &scenarios[&scen_path];
     let backend = case.backend.or(spec.backend).unwrap_or(BackendName::Inproc);
     let agents = backend == BackendName::Agents;
-    // The campaign's `processes` is the default of its `agents` cases only.
+    // The campaign's `processes` is the default of its `agents` cases only;
+    // an `inproc` case may give its own, to group the bodies its process
+    // faults take down together (the twin of an `agents` case).
     let (procs, procs_field) = match (&case.processes, &spec.processes) {
         (Some(p), _) => (Some(p), format!("{cf}.processes")),
         (None, Some(p)) if agents => (Some(p), "processes".into()),
         _ => (None, String::new()),
     };
-    if procs.is_some() && !agents {
+    if procs.is_some() && !agents && backend != BackendName::Inproc {
         return Err(e(
             procs_field,
             &backend.as_str(),
-            "`processes` applies to the `agents` backend only",
+            "`processes` applies to the `agents` and `inproc` backends only",
         ));
     }
 
@@ -529,7 +535,7 @@ fn expand_case(
         })?;
         let mut evs = vec![];
         for (k, ev) in case.events.iter().enumerate() {
-            let r = events::resolve(&model, ev, agents).map_err(|(f, v, r)| {
+            let r = events::resolve(&model, ev).map_err(|(f, v, r)| {
                 let r = if params.is_empty() {
                     r
                 } else {
@@ -539,6 +545,25 @@ fn expand_case(
             })?;
             evs.push(r);
         }
+        let processes = match procs {
+            Some(p) => Some(processes(file, &procs_field, p, model.bodies.len())?),
+            None => None,
+        };
+        let layout = processes.clone().unwrap_or_else(|| {
+            let index = |id: &u32| model.bodies.iter().position(|b| b.id == *id).unwrap_or(0);
+            crate::spawn::default_blocks(&model)
+                .iter()
+                .map(|g| g.iter().map(index).collect())
+                .collect()
+        });
+        check_faults(&evs, &layout, agents).map_err(|(k, v, r)| {
+            let r = if params.is_empty() {
+                r
+            } else {
+                format!("{name}: {r}")
+            };
+            e(format!("{cf}.events[{k}].kind"), &v, &r)
+        })?;
         // Same step: file order (a stable sort).
         evs.sort_by_key(|ev| ev.step);
         let mut expects = vec![];
@@ -558,10 +583,6 @@ fn expand_case(
                 .map_err(|(f, v, r)| e(format!("{src}.{f}"), &v, &r))?;
             expects.push(r);
         }
-        let processes = match procs {
-            Some(p) => Some(processes(file, &procs_field, p, model.bodies.len())?),
-            None => None,
-        };
         let samples = if spec.record_every_step {
             model.steps.min(usize::MAX as u64) as usize
         } else {
@@ -583,6 +604,7 @@ fn expand_case(
             model,
             backend,
             processes,
+            layout,
             events: evs,
             expects,
             samples,
@@ -590,6 +612,53 @@ fn expand_case(
         });
     }
     Ok(out)
+}
+
+/// Check a case's process faults (events in file order) over its process
+/// layout; `Err((event index, kind, reason))`. An unannounced crash (a
+/// kill without a restart) has no in-process twin: the run aborts.
+fn check_faults(
+    evs: &[Event],
+    layout: &[Vec<usize>],
+    agents: bool,
+) -> Result<(), (usize, String, String)> {
+    let faults: Vec<(usize, FaultEvent)> = evs
+        .iter()
+        .enumerate()
+        .filter_map(|(k, ev)| match ev.action {
+            events::Action::Agent { body, op } => Some((
+                k,
+                FaultEvent {
+                    step: ev.step,
+                    body,
+                    op,
+                },
+            )),
+            _ => None,
+        })
+        .collect();
+    let list: Vec<FaultEvent> = faults.iter().map(|(_, f)| *f).collect();
+    let paired = crate::faults::pair(&list, layout).map_err(|err| {
+        let (k, f) = faults[err.event];
+        (k, f.op.name().to_string(), err.reason)
+    })?;
+    if !agents {
+        if let Some(c) = paired.iter().find(|f| f.kind == FaultKind::Crash) {
+            let (k, f) = faults
+                .iter()
+                .find(|(_, f)| {
+                    f.op == FaultOp::Kill && f.step == c.from && layout[c.process].contains(&f.body)
+                })
+                .copied()
+                .expect("a crash comes from a kill");
+            return Err((
+                k,
+                f.op.name().to_string(),
+                "a kill_agent without a later restart_agent is an unannounced crash (the run aborts): `agents` backend only".into(),
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Short labels: the last path segment, unless two swept paths share it.
