@@ -136,7 +136,8 @@ pub enum EventKind {
     RestoreEdge,
     /// Set the pixel noise standard deviation to `std`.
     PixelNoise,
-    /// `agents` backend: kill the process of `body` / restart it / pause it / resume it.
+    /// Process faults on the agent process hosting `body`: kill it / restart
+    /// it (cold) / pause it / resume it (warm); `inproc` runs their twin.
     KillAgent,
     RestartAgent,
     PauseAgent,
