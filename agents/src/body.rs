@@ -260,7 +260,7 @@ impl BodyState {
 
     /// A halted (paused) body goes on at the step its down interval ends.
     pub fn rejoin(&mut self, out: &mut Vec<Output>) {
-        if self.halted && !self.crash_at.is_some_and(|c| c == self.k) {
+        if self.halted && self.crash_at != Some(self.k) {
             self.halted = false;
             self.open_step(out);
         }
@@ -665,10 +665,10 @@ mod tests {
                         for (from, msg) in &sent {
                             let id = bodies[*from].id();
                             match msg {
-                                Output::World { step, pose } if *step >= until => {
-                                    if fresh.observer_ids().contains(&id) {
-                                        fresh.on_world(id, *step, *pose);
-                                    }
+                                Output::World { step, pose }
+                                    if *step >= until && fresh.observer_ids().contains(&id) =>
+                                {
+                                    fresh.on_world(id, *step, *pose);
                                 }
                                 Output::Camera {
                                     observer,

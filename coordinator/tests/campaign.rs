@@ -331,25 +331,24 @@ step = 80
 }
 
 #[test]
-fn agent_process_events_fail_the_case_with_a_clear_error() {
+fn an_agent_crash_aborts_the_case_and_the_aborted_expectation_judges_it() {
     let d = dir("agent_events");
     let f = campaign(
         &d,
         "ch4_pose.toml",
         "set = { duration = 0.01 }\nbackend = \"agents\"\n\
-         [[cases]]\nname = \"kill\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 5\nbody = 3\n",
+         [[cases]]\nname = \"kill\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 5\nbody = 3\n\
+         [[cases.expect]]\nkind = \"aborted\"\nvalue = true\n",
     );
     let out = d.join("out");
     let o = run_campaign(&f, &out);
-    assert!(!o.status.success());
-    let results: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
-    let e = results["cases"][0]["error"].as_str().unwrap().to_string();
-    assert!(
-        e.contains("agent kill/restart/pause events are not supported by visync spawn yet"),
-        "{e}"
-    );
-    assert!(e.contains("`kill_agent` of body 3 at step 5"), "{e}");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
+    let s: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("kill").join("summary.json")).unwrap())
+            .unwrap();
+    let reason = s["aborted"].as_str().expect("aborted");
+    assert!(reason.contains("body 3"), "{reason}");
+    assert_eq!(s["steps"], 4, "killed at the start of step 5");
 }
 
 #[test]
@@ -499,12 +498,14 @@ malformed! {
         "cases[0].events[0].edge", "[1, 2]", "no edge where 1 sees 2";
     rule_event_negative_noise: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pixel_noise\"\nstep = 1\nstd = -1.0\n",
         "cases[0].events[0].std", "-1", "≥ 0";
-    rule_agent_event_needs_agents_backend: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
-        "cases[0].events[0].kind", "kill_agent", "backend = \"agents\"";
+    rule_crash_needs_agents_backend: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
+        "cases[0].events[0].kind", "kill_agent", "unannounced crash (the run aborts): `agents` backend only";
+    rule_pause_needs_resume: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pause_agent\"\nstep = 1\nbody = 2\n",
+        "cases[0].events[0].kind", "pause_agent", "without a later resume_agent";
     rule_agent_event_unknown_body: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pause_agent\"\nstep = 1\nbody = 9\n",
         "cases[0].events[0].body", "9", "unknown body id";
-    rule_processes_need_agents: POSE, "[[cases]]\nname = \"a\"\nprocesses = 2\n",
-        "cases[0].processes", "inproc", "`agents` backend only";
+    rule_processes_need_agents: POSE, "[[cases]]\nname = \"a\"\nbackend = \"fmu\"\nprocesses = 2\n",
+        "cases[0].processes", "fmu", "`agents` and `inproc` backends only";
     rule_processes_count: POSE, "backend = \"agents\"\nprocesses = 9\n[[cases]]\nname = \"a\"\n",
         "processes", "9", "between 1 and the number of bodies (5)";
     rule_process_groups_partition_bodies: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\nprocesses = [[1, 2], [2, 3, 4, 5]]\n",

@@ -275,11 +275,12 @@ fn a_kill_without_restart_is_a_crash_that_aborts_the_run_naming_the_body() {
     // Killed at the start of step 300: step 299 is the last complete one.
     assert_eq!(s["steps"], 299);
     let buf = std::fs::read(out.join("run.mcap")).unwrap();
-    let n = mcap::MessageStream::new(&buf)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .count();
-    assert!(n > 0);
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&buf).unwrap() {
+        serde_json::from_slice::<serde_json::Value>(&m.unwrap().data).unwrap();
+        n += 1;
+    }
+    assert!(n > 0, "readable, not empty");
     assert!(telemetry(&out.join("run.mcap"), 3).keys().max() == Some(&299));
 }
 
