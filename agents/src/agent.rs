@@ -4,8 +4,8 @@
 
 use crate::group::{run_group, GroupSpec};
 use crate::net;
-use crate::protocol::{decode, encode, Ctl, Keys};
-use anyhow::Context;
+use crate::protocol::{decode, encode, Ctl, Keys, PlantState, ResumeFile};
+use anyhow::{bail, Context};
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -29,6 +29,43 @@ pub struct AgentOptions {
     pub shared_session: bool,
     /// Longest wait for the inputs of one step (and for the start).
     pub timeout: Duration,
+    /// Process faults (docs/protocol.md): a restarted process's `--resume` file.
+    pub resume: Option<PathBuf>,
+    /// Halt at this step unannounced (`--halt-at`: a crash the coordinator
+    /// turns into a SIGKILL at an exact step).
+    pub halt_at: Option<u64>,
+}
+
+/// What a restarted process knows when it starts (its `--resume` file).
+#[derive(Debug, Clone)]
+pub struct Resumed {
+    pub step: u64,
+    pub file: ResumeFile,
+}
+
+impl Resumed {
+    fn read(path: &std::path::Path, run: &str, sha: &str) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("cannot read the resume file {}", path.display()))?;
+        let (step, file): (u64, ResumeFile) =
+            decode(&bytes, run).with_context(|| format!("resume file {}", path.display()))?;
+        if file.scenario_sha256 != sha {
+            bail!(
+                "resume file {}: written for another scenario file",
+                path.display()
+            );
+        }
+        Ok(Resumed { step, file })
+    }
+
+    pub fn plant(&self, id: u32) -> anyhow::Result<&PlantState> {
+        self.file
+            .bodies
+            .iter()
+            .find(|(b, _)| *b == id)
+            .map(|(_, p)| p)
+            .with_context(|| format!("the resume file has no state for body {id}"))
+    }
 }
 
 /// SHA-256 of the scenario text: the coordinator's `start` carries it so
@@ -64,6 +101,10 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
             .collect::<anyhow::Result<_>>()?,
     };
     let keys = Keys::new(&opts.run);
+    let resumed = match &opts.resume {
+        Some(p) => Some(Resumed::read(p, &opts.run, &sha)?),
+        None => None,
+    };
     let config = || {
         let listen = if opts.listen.is_empty() && opts.zenoh_config.is_none() {
             vec!["tcp/127.0.0.1:0".to_string()]
@@ -108,6 +149,7 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         };
         let (keys, model, sha, gone) = (keys.clone(), model.clone(), sha.clone(), gone_rx.clone());
         let (timeout, process) = (opts.timeout, opts.process);
+        let (halt_at, resumed) = (opts.halt_at, resumed.clone());
         tasks.push(tokio::spawn(async move {
             let spec = GroupSpec {
                 session: &session,
@@ -117,6 +159,8 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
                 sha: &sha,
                 timeout,
                 process,
+                halt_at,
+                resumed: resumed.as_ref(),
             };
             let r = run_group(spec, gone).await;
             let ids: Vec<String> = members

@@ -10,6 +10,7 @@
 //! network run in a few processes: per message, Zenoh routing costs microseconds,
 //! a member's step costs about one.
 
+use crate::agent::Resumed;
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
     decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, Telemetry, TelemetryBatch,
@@ -44,6 +45,10 @@ pub struct GroupSpec<'a> {
     pub timeout: Duration,
     /// Agent process index: names the telemetry batch key.
     pub process: u32,
+    /// Process faults: halt unannounced at this step (`--halt-at`).
+    pub halt_at: Option<u64>,
+    /// Process faults: a restarted process (`--resume`).
+    pub resumed: Option<&'a Resumed>,
 }
 
 enum Inbox {
@@ -109,6 +114,8 @@ struct Group<'a> {
     work: VecDeque<usize>,
     queued: Vec<bool>,
     reported_done: Vec<bool>,
+    /// Halted members that reported it (process faults: no timeout then).
+    reported_halt: Vec<bool>,
     /// Realtime pacing: the wall clock of step 0.
     pace: Option<Instant>,
     h: f64,
@@ -154,6 +161,28 @@ impl Group<'_> {
                         self.route(m, &mut out).await?;
                     }
                     Status::Waiting => break,
+                    Status::Halted => {
+                        // The down steps' telemetry first, then the report.
+                        self.route(m, &mut out).await?;
+                        if !std::mem::replace(&mut self.reported_halt[m], true) {
+                            let b = &self.bodies[m];
+                            let msg = Ctl::Halted {
+                                body: b.id(),
+                                plant: b.plant_state(),
+                            };
+                            session
+                                .put(
+                                    self.keys.ctl(&format!("report/{}", b.id())),
+                                    encode(&self.keys.run, b.halted_at(), &msg),
+                                )
+                                .congestion_control(CongestionControl::Block)
+                                .await
+                                .map_err(zerr)?;
+                        }
+                        // The coordinator decides when it goes on.
+                        stepped = true;
+                        break;
+                    }
                     Status::Done => {
                         self.route(m, &mut out).await?;
                         if !std::mem::replace(&mut self.reported_done[m], true) {
@@ -177,7 +206,12 @@ impl Group<'_> {
             }
             self.route(m, &mut out).await?;
         }
-        let keep = self.min_step();
+        let keep = self
+            .bodies
+            .iter()
+            .map(|b| b.resend_floor())
+            .min()
+            .unwrap_or(0);
         self.sent.retain(|(s, _, _)| s + 1 >= keep);
         Ok(stepped)
     }
@@ -302,13 +336,18 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         sha,
         timeout,
         process,
+        halt_at,
+        resumed,
     } = spec;
     let run = keys.run.clone();
     let shared = std::sync::Arc::new(model.clone());
-    let bodies: Vec<BodyState> = members
+    let mut bodies: Vec<BodyState> = members
         .iter()
         .map(|&i| BodyState::new(shared.clone(), i))
         .collect();
+    if let Some(k) = halt_at {
+        bodies.iter_mut().for_each(|b| b.crash_at(k));
+    }
     let pos: HashMap<u32, usize> = bodies
         .iter()
         .enumerate()
@@ -389,7 +428,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 .map_err(zerr)?,
         );
     }
-    for what in ["start", "stop", "event"] {
+    for what in ["start", "stop", "event", "resume"] {
         let tx = tx.clone();
         subs.push(
             session
@@ -459,6 +498,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         work: VecDeque::new(),
         queued: vec![false; n],
         reported_done: vec![false; n],
+        reported_halt: vec![false; n],
         pace: None,
         h: model.h,
         not_due: vec![],
@@ -468,6 +508,28 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
     let mut last_progress = Instant::now();
     let mut last_change = Instant::now();
     let mut logged_malformed = false;
+    if let Some(r) = resumed {
+        // A restarted process: no `ctl/start` comes again; go on at once.
+        let mut out = vec![];
+        for m in 0..n {
+            for ev in &r.file.events {
+                g.bodies[m]
+                    .schedule(ev.step, ev.action.clone())
+                    .map_err(|e| anyhow::anyhow!("resume file: {e}"))?;
+            }
+            let plant = r.plant(g.bodies[m].id())?.clone();
+            g.bodies[m].restore(r.step, &plant, &mut out);
+            g.route(m, &mut out).await?;
+            g.enqueue(m);
+        }
+        let behind = Duration::from_secs_f64(r.step as f64 * model.h);
+        g.pace = r.file.realtime.then(|| {
+            Instant::now()
+                .checked_sub(behind)
+                .unwrap_or_else(Instant::now)
+        });
+        started = true;
+    }
     loop {
         if started {
             if g.progress(session).await? {
@@ -504,7 +566,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                     }
                 }
                 let waited = last_progress.elapsed();
-                if g.bodies.iter().any(|b| !b.is_done()) && waited > timeout {
+                let waiting = (0..n).any(|m| !g.bodies[m].is_done() && !g.reported_halt[m]);
+                if waiting && waited > timeout {
                     if !started {
                         bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
                     }
@@ -608,6 +671,19 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                             );
                         }
                         return Ok(());
+                    }
+                    Ok((_, Ctl::Resume { bodies })) => {
+                        let mut out = vec![];
+                        for m in 0..n {
+                            if bodies.contains(&g.bodies[m].id()) && g.reported_halt[m] {
+                                g.bodies[m].rejoin(&mut out);
+                                g.reported_halt[m] = false;
+                                g.route(m, &mut out).await?;
+                                g.enqueue(m);
+                            }
+                        }
+                        last_progress = Instant::now();
+                        Ok(())
                     }
                     Ok((k, Ctl::Event(ev))) => {
                         for b in &mut g.bodies {
