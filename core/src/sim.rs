@@ -431,6 +431,23 @@ impl Simulation {
         }
     }
 
+    /// The controllers as the coming step k leaves them after SPEC §5
+    /// steps 1–2 (frames captured at k with the events set now, every
+    /// `update` at `t_k`), on a copy: nothing here advances. Their signals
+    /// and commands are `x(k)` and `V(k)` exactly as [`Simulation::step`]
+    /// will compute them, for fronts that report the state at `t_k` before
+    /// stepping (the network FMU's outputs at a communication point). At
+    /// the end, or after a divergence, the last evaluation is already held.
+    pub fn evaluate_current_step(&self) -> Vec<Controller> {
+        if self.is_done() {
+            return self.controllers.clone();
+        }
+        let mut s = self.clone();
+        s.capture_all();
+        s.update_all();
+        s.controllers
+    }
+
     /// Run every remaining step; stops at the first divergence.
     pub fn run(&mut self) -> Result<(), SimError> {
         while !self.is_done() {

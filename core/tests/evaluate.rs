@@ -1,0 +1,60 @@
+//! `Simulation::evaluate_current_step` previews exactly what the coming
+//! step computes (the network FMU reports these values at `t_k`).
+
+mod common;
+use common::load;
+use visync_core::law::EdgeSignals;
+use visync_core::se3::Vec6;
+use visync_core::Simulation;
+
+fn signals(cs: &[visync_core::law::Controller]) -> (Vec<EdgeSignals>, Vec<Vec6>) {
+    (
+        cs.iter().flat_map(|c| c.signals().to_vec()).collect(),
+        cs.iter().map(|c| c.command()).collect(),
+    )
+}
+
+fn check(name: &str, steps: u64) {
+    let mut model = load(name);
+    model.steps = steps;
+    let mut sim = Simulation::new(model).unwrap();
+    for k in 0..steps - 1 {
+        // Events change what step k computes: the preview must see them.
+        match k {
+            10 => sim.set_edge_dropped(0, true),
+            20 => sim.set_pixel_std(1e-3),
+            30 => sim.set_leader_velocity(Some(Vec6::new(0.1, 0.0, 0.0, 0.0, 0.0, 0.2))),
+            40 => sim.set_edge_dropped(0, false),
+            _ => {}
+        }
+        let before = sim.fingerprint();
+        let preview = signals(&sim.evaluate_current_step());
+        assert_eq!(
+            sim.fingerprint(),
+            before,
+            "{name}: the preview changed the state"
+        );
+        sim.step().unwrap();
+        // Step k's signals stay in the controllers until step k + 1 (but the
+        // last step re-evaluates x(K), hence `steps - 1`).
+        assert_eq!(preview, signals(sim.controllers()), "{name}: step {k}");
+    }
+    sim.step().unwrap();
+    assert!(sim.is_done());
+    assert_eq!(
+        signals(&sim.evaluate_current_step()),
+        signals(sim.controllers()),
+        "{name}: x(K)"
+    );
+}
+
+#[test]
+fn the_preview_equals_the_step_kinematic_pose_law() {
+    check("ch4_pose.toml", 60);
+}
+
+#[test]
+fn the_preview_equals_the_step_dynamic_law() {
+    // The dynamic law keeps a backward difference across updates.
+    check("ch5_dynamic_pose.toml", 60);
+}
