@@ -8,6 +8,10 @@ mod backend;
 mod engine;
 mod events;
 mod expect;
+#[cfg(unix)]
+mod fmi2;
+#[cfg(unix)]
+mod fmu_master;
 mod junit;
 mod overrides;
 mod plan;

@@ -7,6 +7,7 @@
 
 use anyhow::{bail, Context};
 use std::path::{Path, PathBuf};
+use visync_core::Model;
 use visync_fmu::network::{model_identifier, SCENARIO_RESOURCE};
 use visync_fmu::package::{write_fmu, FmuFiles};
 
@@ -62,6 +63,30 @@ fn library(arg: Option<PathBuf>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
     Ok((path, bytes))
 }
 
+/// Write the network FMU of `model` (validated from `scenario_text`, which
+/// is embedded as its resource) to `out`; returns its GUID. `library`:
+/// `--library`, else next to the running `visync`.
+pub fn write_network(
+    model: &Model,
+    scenario_text: &[u8],
+    library_path: Option<PathBuf>,
+    out: &Path,
+) -> anyhow::Result<String> {
+    let (_, bytes) = library(library_path)?;
+    let (xml, guid) = visync_fmu::network_description(model);
+    write_fmu(
+        out,
+        &FmuFiles {
+            model_identifier: &model_identifier(model),
+            model_description: &xml,
+            library: &bytes,
+            resources: vec![(SCENARIO_RESOURCE.to_string(), scenario_text.to_vec())],
+        },
+    )
+    .with_context(|| format!("cannot write {}", out.display()))?;
+    Ok(guid)
+}
+
 fn report(out: &Path, guid: &str) {
     println!("wrote {} (GUID {guid})", out.display());
 }
@@ -90,20 +115,9 @@ pub fn main(args: FmuArgs) -> anyhow::Result<std::process::ExitCode> {
         } => {
             let model = crate::run::load_model(&scenario)?;
             let text = std::fs::read(&scenario)?;
-            let (_, bytes) = library(lib)?;
-            let (xml, guid) = visync_fmu::network_description(&model);
             let out =
                 out.unwrap_or_else(|| PathBuf::from("dist").join(format!("{}.fmu", model.name)));
-            write_fmu(
-                &out,
-                &FmuFiles {
-                    model_identifier: &model_identifier(&model),
-                    model_description: &xml,
-                    library: &bytes,
-                    resources: vec![(SCENARIO_RESOURCE.to_string(), text)],
-                },
-            )
-            .with_context(|| format!("cannot write {}", out.display()))?;
+            let guid = write_network(&model, &text, lib, &out)?;
             report(&out, &guid);
         }
     }

@@ -501,6 +501,8 @@ malformed! {
         "cases[0].events[0].std", "-1", "≥ 0";
     rule_agent_event_needs_agents_backend: POSE, "[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
         "cases[0].events[0].kind", "kill_agent", "backend = \"agents\"";
+    rule_agent_event_on_the_fmu_backend: POSE, "backend = \"fmu\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
+        "cases[0].events[0].kind", "kill_agent", "the `fmu` backend injects faults through FMU inputs";
     rule_agent_event_unknown_body: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pause_agent\"\nstep = 1\nbody = 9\n",
         "cases[0].events[0].body", "9", "unknown body id";
     rule_processes_need_agents: POSE, "[[cases]]\nname = \"a\"\nprocesses = 2\n",
@@ -571,4 +573,142 @@ fn rule_not_toml() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains(&format!("{}: ", f.display())), "{err}");
     assert!(err.contains("line 2"), "{err}");
+}
+
+// ------------------------------------------------------------- fmu backend
+
+/// The FMU library `visync` packs (next to the binary): built by
+/// `cargo build --release -p visync-fmu`, which `scripts/test` runs first.
+fn require_fmu_library() {
+    let lib = Path::new(bin()).with_file_name("libvisync_fmu.so");
+    assert!(
+        lib.is_file(),
+        "{} is missing: run `cargo build --release -p visync-fmu` before these tests",
+        lib.display()
+    );
+}
+
+fn summary(out: &Path, case: &str) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(out.join(case).join("summary.json")).unwrap()).unwrap()
+}
+
+#[test]
+fn the_fmu_backend_equals_its_inproc_twin_with_every_fault_input() {
+    require_fmu_library();
+    let d = dir("fmu_twin");
+    // Every step recorded, so the recordings can be compared message by message.
+    let script = r#"
+[[cases.events]]
+kind = "drop_edge"
+at = 0.05
+edge = [3, 2]
+[[cases.events]]
+kind = "leader_velocity"
+step = 100
+velocity = [0.2, 0.0, 0.1, 0.0, 0.0, 0.3]
+[[cases.events]]
+kind = "pixel_noise"
+step = 150
+std = 0.002
+[[cases.events]]
+kind = "restore_edge"
+step = 200
+edge = [3, 2]
+[[cases.events]]
+kind = "leader_profile"
+at = 0.3
+"#;
+    let body = format!(
+        "record_every_step = true\nset = {{ duration = 0.5 }}\n\
+         [[cases]]\nname = \"fmu\"\nbackend = \"fmu\"\n{script}\n\
+         [[cases]]\nname = \"inproc\"\nbackend = \"inproc\"\n{script}\n\
+         [[cases]]\nname = \"plain_fmu\"\nbackend = \"fmu\"\n\
+         [[compare]]\nleft = \"fmu\"\nop = \"==\"\nright = \"inproc\"\nmetric = \"final_state_sha256\"\n\
+         [[compare]]\nleft = \"fmu\"\nop = \"!=\"\nright = \"plain_fmu\"\nmetric = \"final_state_sha256\"\n"
+    );
+    let f = campaign(&d, "ch4_pose.toml", &body);
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (fmu, inproc) = (summary(&out, "fmu"), summary(&out, "inproc"));
+    assert_eq!(fmu["front"], "fmu");
+    assert_eq!(inproc["front"], "inproc");
+    assert_eq!(fmu["steps"], 500);
+    assert!(fmu["final_state_sha256"].is_string());
+    assert_eq!(fmu["final_state_sha256"], inproc["final_state_sha256"]);
+    assert_ne!(
+        fmu["final_state_sha256"],
+        summary(&out, "plain_fmu")["final_state_sha256"]
+    );
+    // Not only the fingerprint: every metric, bit for bit (wall time aside).
+    for key in [
+        "edges",
+        "l2_error_norm",
+        "final_error_norm",
+        "min_edge_distance_m",
+        "bodies",
+        "diverged",
+    ] {
+        assert_eq!(fmu[key], inproc[key], "{key}");
+    }
+    // The dropout (steps 50..199 of edge 3→2) reached the FMU.
+    assert_eq!(fmu["edges"][1]["unmeasured_steps"], 150);
+    // The recordings follow the same convention: identical messages.
+    let rec = |case: &str| out.join(case).join("run.mcap");
+    for name in ["/tf", "/metrics", "/edges/2_1", "/edges/3_2"] {
+        let (a, b) = (topic(&rec("fmu"), name), topic(&rec("inproc"), name));
+        assert_eq!(a.len(), 501, "{name}");
+        assert!(a == b, "{name}: the fmu recording differs from inproc");
+    }
+    // The case directory holds the FMU it ran.
+    assert!(out.join("fmu/ch4_pose.fmu").is_file());
+    assert!(out.join("fmu/fmu/modelDescription.xml").is_file());
+}
+
+#[test]
+fn a_failing_expectation_on_the_fmu_backend_is_named_in_junit() {
+    require_fmu_library();
+    let d = dir("fmu_failing");
+    let f = campaign(
+        &d,
+        "ch4_pose.toml",
+        r#"
+set = { duration = 0.05 }
+backend = "fmu"
+[[cases]]
+name = "fmu_strict"
+[[cases.expect]]
+kind = "no_divergence"
+[[cases.expect]]
+kind = "final_rotation_error"
+edge = [2, 1]
+max = 1e-12
+"#,
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(!o.status.success(), "{o:?}");
+    let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    assert!(
+        junit.contains(r#"tests="1" failures="1" errors="0""#),
+        "{junit}"
+    );
+    let failure = junit
+        .split_once(r#"name="fmu_strict""#)
+        .unwrap()
+        .1
+        .split("</failure>")
+        .next()
+        .unwrap();
+    assert!(
+        failure.contains("final_rotation_error (edge 2→1)"),
+        "{failure}"
+    );
+    assert!(failure.contains("cases[0].expect[1]"), "{failure}");
+    assert_eq!(summary(&out, "fmu_strict")["front"], "fmu");
 }

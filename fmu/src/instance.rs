@@ -288,9 +288,13 @@ impl Instance {
     fn refresh_outputs(&mut self) {
         self.outputs_stale = false;
         let s = &mut self.s;
-        match (&self.layout, &s.adapter) {
+        match (&self.layout, &mut s.adapter) {
             (Layout::Agent(l), Adapter::Agent(a)) => a.outputs(l, &mut s.vals),
-            (Layout::Network(l), Adapter::Network(n)) => n.outputs(l, &mut s.vals),
+            (Layout::Network(l), Adapter::Network(n)) => {
+                // Outputs preview the coming step, which sees the inputs.
+                n.apply_inputs(l, &s.vals);
+                n.outputs(l, &mut s.vals)
+            }
             _ => unreachable!("layout and adapter are built together"),
         }
     }
@@ -391,6 +395,9 @@ impl Instance {
         for (&vr, &x) in vrs.iter().zip(values) {
             self.s.vals[vr as usize] = x;
         }
+        // Network outputs depend on the inputs (direct feed-through of the
+        // fault inputs into the step they preview).
+        self.outputs_stale = true;
         Ok(())
     }
 

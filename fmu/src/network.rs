@@ -1,6 +1,14 @@
 //! Network FMUs: the whole closed loop of one scenario (embedded as
 //! `resources/scenario.toml`), run by the core's [`Simulation`]. One
 //! `doStep` of size `n h` is exactly `n` calls of `Simulation::step()`.
+//!
+//! Fault inputs (leader velocity, dropped edges, pixel noise) act from the
+//! `doStep` after they are set, like a campaign event at that step. The
+//! outputs at a communication point `t_k` are the state at k (true poses,
+//! estimates) and what step k computes from it with the inputs set now
+//! (signals, commands: [`Simulation::evaluate_current_step`]), so a master
+//! reading them every step has everything `visync run` folds into its
+//! metrics and fingerprint.
 
 use crate::vars::{twist_unit, Table, VarType};
 use serde::{Deserialize, Serialize};
@@ -21,7 +29,26 @@ pub struct Layout {
     /// `edge[e].theta` then `edge[e].position_error`, per edge.
     pub edges: u32,
     pub step: u32,
+    /// `edge[e].dropped` Boolean inputs, one per edge.
+    pub edge_dropped: u32,
+    /// `noise.pixel_std` Real input.
+    pub pixel_std: u32,
+    /// `body<i>.R[a,b]`: 9 per body, row-major.
+    pub rotations: u32,
+    /// `body<i>.V[1..6]`: the command `V_wi(k)`, 6 per body.
+    pub commands: u32,
+    /// `edge[e].estimate.p[1..3]`, `edge[e].estimate.R[a,b]`: `ḡ(k)` as
+    /// `Pose::to_array` (p then R row-major), 12 per edge.
+    pub estimates: u32,
+    /// `edge[e].e_e[1..6]`, `edge[e].e_c[1..6]`, `edge[e].u[1..6]`: 18 per edge.
+    pub signals: u32,
+    /// `edge[e].measured` Boolean outputs, one per edge.
+    pub measured: u32,
 }
+
+/// Values per edge in [`Layout::estimates`] and [`Layout::signals`].
+pub const ESTIMATE_LEN: usize = 12;
+pub const SIGNALS_LEN: usize = 18;
 
 /// `modelIdentifier` of a scenario: its name as a C identifier.
 pub fn model_identifier(model: &Model) -> String {
@@ -119,6 +146,113 @@ pub fn table(model: &Model) -> (Table, Layout) {
         None,
         "Steps k taken (the state is at t = k h)",
     );
+    // Appended after the first interface so its value references stay.
+    let edge_name = |e: usize| {
+        let ed = &model.edges[e];
+        (model.bodies[ed.observer].id, model.bodies[ed.target].id)
+    };
+    let n_edges = model.edges.len();
+    let edge_dropped = t.vector(n_edges, |t, e| {
+        let (i, j) = edge_name(e - 1);
+        t.input(
+            format!("edge[{e}].dropped"),
+            Boolean,
+            0.0,
+            None,
+            format!("Body {i} sees body {j}: deliver its frames invalid (the observer coasts)"),
+        )
+    });
+    let pixel_std = t.input(
+        "noise.pixel_std",
+        Real,
+        model.noise.pixel_std,
+        None,
+        "Standard deviation of the pixel noise added to every image (image units)",
+    );
+    t.range(Some(0.0), None);
+    let rotations = t.vector(model.bodies.len(), |t, n| {
+        let id = model.bodies[n - 1].id;
+        t.vector(9, |t, c| {
+            let (a, b) = ((c - 1) / 3 + 1, (c - 1) % 3 + 1);
+            t.output(
+                format!("body{id}.R[{a},{b}]"),
+                Real,
+                None,
+                format!("True attitude of body {id}: rotation matrix R_w{id}, row {a}, column {b}"),
+            )
+        })
+    });
+    let commands = t.vector(model.bodies.len(), |t, n| {
+        let id = model.bodies[n - 1].id;
+        t.vector(6, |t, c| {
+            t.output(
+                format!("body{id}.V[{c}]"),
+                Real,
+                Some(twist_unit(c)),
+                format!("Body velocity [v; w] of body {id} commanded for this step, component {c}"),
+            )
+        })
+    });
+    let estimates = t.vector(n_edges, |t, e| {
+        let (i, j) = edge_name(e - 1);
+        let first = t.vector(3, |t, c| {
+            t.output(
+                format!("edge[{e}].estimate.p[{c}]"),
+                Real,
+                Some("m"),
+                format!("Body {i}'s estimate of body {j} (sensor frame): position, component {c}"),
+            )
+        });
+        t.vector(9, |t, c| {
+            let (a, b) = ((c - 1) / 3 + 1, (c - 1) % 3 + 1);
+            t.output(
+                format!("edge[{e}].estimate.R[{a},{b}]"),
+                Real,
+                None,
+                format!(
+                    "Body {i}'s estimate of body {j} (sensor frame): rotation, row {a}, column {b}"
+                ),
+            )
+        });
+        first
+    });
+    let signals = t.vector(n_edges, |t, e| {
+        let (i, j) = edge_name(e - 1);
+        let first = t.vector(6, |t, c| {
+            t.output(
+                format!("edge[{e}].e_e[{c}]"),
+                Real,
+                None,
+                format!("Body {i} sees body {j}: reconstructed estimation error e_e of this step, component {c}"),
+            )
+        });
+        t.vector(6, |t, c| {
+            t.output(
+                format!("edge[{e}].e_c[{c}]"),
+                Real,
+                None,
+                format!("Body {i} sees body {j}: control error e_c of this step, component {c}"),
+            )
+        });
+        t.vector(6, |t, c| {
+            t.output(
+                format!("edge[{e}].u[{c}]"),
+                Real,
+                None,
+                format!("Body {i} sees body {j}: observer input u of this step, component {c}"),
+            )
+        });
+        first
+    });
+    let measured = t.vector(n_edges, |t, e| {
+        let (i, j) = edge_name(e - 1);
+        t.output(
+            format!("edge[{e}].measured"),
+            Boolean,
+            None,
+            format!("Body {i} sees body {j}: a valid frame enters this step"),
+        )
+    });
     (
         t,
         Layout {
@@ -128,6 +262,13 @@ pub fn table(model: &Model) -> (Table, Layout) {
             x_norm,
             edges,
             step,
+            edge_dropped,
+            pixel_std,
+            rotations,
+            commands,
+            estimates,
+            signals,
+            measured,
         },
     )
 }
@@ -145,13 +286,57 @@ impl Network {
         })
     }
 
+    /// Hand the fault inputs to the simulation: they act on the coming
+    /// step (and on the outputs that preview it).
+    pub fn apply_inputs(&mut self, l: &Layout, vals: &[f64]) {
+        let v = if vals[l.leader_override as usize] != 0.0 {
+            let i = l.leader_v as usize;
+            Some(Vec6::from_column_slice(&vals[i..i + 6]))
+        } else {
+            None
+        };
+        self.sim.set_leader_velocity(v);
+        for e in 0..self.sim.model().edges.len() {
+            self.sim
+                .set_edge_dropped(e, vals[l.edge_dropped as usize + e] != 0.0);
+        }
+        self.sim.set_pixel_std(vals[l.pixel_std as usize]);
+    }
+
+    /// Outputs at the current communication point (call after
+    /// [`Network::apply_inputs`], so the preview sees the inputs).
     pub fn outputs(&self, l: &Layout, vals: &mut [f64]) {
         let mut i = l.bodies as usize;
+        let mut rot = l.rotations as usize;
         for g in self.sim.poses() {
             let r = g.rotvec();
             vals[i..i + 3].copy_from_slice(g.p.as_slice());
             vals[i + 3..i + 6].copy_from_slice(r.as_slice());
             i += 6;
+            // `to_array` is p then R row-major: the fingerprint's order.
+            vals[rot..rot + 9].copy_from_slice(&g.to_array()[3..]);
+            rot += 9;
+        }
+        let controllers = self.sim.evaluate_current_step();
+        let (mut cmd, mut est, mut sig, mut meas) = (
+            l.commands as usize,
+            l.estimates as usize,
+            l.signals as usize,
+            l.measured as usize,
+        );
+        for c in &controllers {
+            vals[cmd..cmd + 6].copy_from_slice(c.command().as_slice());
+            cmd += 6;
+            for (g, s) in c.estimates().iter().zip(c.signals()) {
+                vals[est..est + ESTIMATE_LEN].copy_from_slice(&g.to_array());
+                est += ESTIMATE_LEN;
+                vals[sig..sig + 6].copy_from_slice(s.e_e.as_slice());
+                vals[sig + 6..sig + 12].copy_from_slice(s.e_c.as_slice());
+                vals[sig + 12..sig + 18].copy_from_slice(s.u.as_slice());
+                sig += SIGNALS_LEN;
+                vals[meas] = if s.measured { 1.0 } else { 0.0 };
+                meas += 1;
+            }
         }
         vals[l.x_norm as usize] = self.sim.metrics().final_error_norm();
         for (e, err) in self.sim.edge_errors().iter().enumerate() {
@@ -163,13 +348,7 @@ impl Network {
 
     /// `n` simulation steps with the inputs held (outputs are read lazily).
     pub fn step(&mut self, l: &Layout, vals: &[f64], n: u64) -> Result<(), String> {
-        let v = if vals[l.leader_override as usize] != 0.0 {
-            let i = l.leader_v as usize;
-            Some(Vec6::from_column_slice(&vals[i..i + 6]))
-        } else {
-            None
-        };
-        self.sim.set_leader_velocity(v);
+        self.apply_inputs(l, vals);
         let mut result = Ok(());
         for _ in 0..n {
             if let Err(e) = self.sim.step() {

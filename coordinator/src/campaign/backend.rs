@@ -24,11 +24,22 @@ pub fn backend(name: BackendName) -> Result<&'static dyn Backend, String> {
     match name {
         BackendName::Inproc => Ok(&Inproc),
         BackendName::Agents => Ok(&Agents),
-        BackendName::Fmu => Err(
-            "backend `fmu` is not available in this build (the FMU front end is not \
-             wired into campaigns yet)"
-                .into(),
-        ),
+        #[cfg(unix)]
+        BackendName::Fmu => Ok(&Fmu),
+        #[cfg(not(unix))]
+        BackendName::Fmu => Err("backend `fmu` needs a Unix build (dlopen of the FMU)".into()),
+    }
+}
+
+/// The case's network FMU, imported through the FMI 2.0 C ABI
+/// (`fmu_master`): events are FMU inputs set before the step they name.
+#[cfg(unix)]
+pub struct Fmu;
+
+#[cfg(unix)]
+impl Backend for Fmu {
+    fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
+        super::fmu_master::run(case, out, stop)
     }
 }
 

@@ -2,7 +2,7 @@
 //! before step k runs: the frames captured at k, the leader's input at k and
 //! the noise added at k all see it (a front end delivers it with the step).
 
-use super::spec::{EventKind, EventSpec};
+use super::spec::{BackendName, EventKind, EventSpec};
 use visync_core::se3::Vec6;
 use visync_core::Model;
 
@@ -86,7 +86,7 @@ pub fn edge_index(model: &Model, [i, j]: [u32; 2]) -> Result<usize, String> {
 pub fn resolve(
     model: &Model,
     spec: &EventSpec,
-    agents: bool,
+    backend: BackendName,
 ) -> Result<Event, (String, String, String)> {
     let err = |f: &str, v: String, r: String| (f.to_string(), v, r);
     let step = match (spec.at, spec.step) {
@@ -150,59 +150,72 @@ pub fn resolve(
             ));
         }
     }
-    let action = match spec.kind {
-        EventKind::LeaderVelocity => {
-            let v = spec.velocity.expect("checked");
-            if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-                return Err(err("velocity", x.to_string(), "must be finite".into()));
+    let action =
+        match spec.kind {
+            EventKind::LeaderVelocity => {
+                let v = spec.velocity.expect("checked");
+                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
+                    return Err(err("velocity", x.to_string(), "must be finite".into()));
+                }
+                Action::LeaderVelocity(Some(Vec6::from_column_slice(&v)))
             }
-            Action::LeaderVelocity(Some(Vec6::from_column_slice(&v)))
-        }
-        EventKind::LeaderProfile => Action::LeaderVelocity(None),
-        EventKind::DropEdge | EventKind::RestoreEdge => {
-            let e = spec.edge.expect("checked");
-            let edge = edge_index(model, e)
-                .map_err(|r| err("edge", format!("[{}, {}]", e[0], e[1]), r))?;
-            Action::EdgeDropped {
-                edge,
-                dropped: spec.kind == EventKind::DropEdge,
+            EventKind::LeaderProfile => Action::LeaderVelocity(None),
+            EventKind::DropEdge | EventKind::RestoreEdge => {
+                let e = spec.edge.expect("checked");
+                let edge = edge_index(model, e)
+                    .map_err(|r| err("edge", format!("[{}, {}]", e[0], e[1]), r))?;
+                Action::EdgeDropped {
+                    edge,
+                    dropped: spec.kind == EventKind::DropEdge,
+                }
             }
-        }
-        EventKind::PixelNoise => {
-            let s = spec.std.expect("checked");
-            if !(s.is_finite() && s >= 0.0) {
-                return Err(err("std", s.to_string(), "must be finite and ≥ 0".into()));
+            EventKind::PixelNoise => {
+                let s = spec.std.expect("checked");
+                if !(s.is_finite() && s >= 0.0) {
+                    return Err(err("std", s.to_string(), "must be finite and ≥ 0".into()));
+                }
+                Action::PixelStd(s)
             }
-            Action::PixelStd(s)
-        }
-        k => {
-            if !agents {
-                return Err(err(
-                    "kind",
-                    snake(&kind),
-                    "agent process events need `backend = \"agents\"`".into(),
-                ));
+            k => {
+                match backend {
+                    BackendName::Agents => {}
+                    // A co-simulation master reaches the FMU through its inputs only.
+                    BackendName::Fmu => return Err(err(
+                        "kind",
+                        snake(&kind),
+                        "the `fmu` backend injects faults through FMU inputs (leader_velocity, \
+                         leader_profile, drop_edge, restore_edge, pixel_noise); agent process \
+                         events need `backend = \"agents\"`"
+                            .into(),
+                    )),
+                    BackendName::Inproc => {
+                        return Err(err(
+                            "kind",
+                            snake(&kind),
+                            "agent process events need `backend = \"agents\"`".into(),
+                        ))
+                    }
+                }
+                let b = spec.body.expect("checked");
+                if b == 0 || b as usize > model.bodies.len() {
+                    return Err(err(
+                        "body",
+                        b.to_string(),
+                        format!("unknown body id (bodies are 1..{})", model.bodies.len()),
+                    ));
+                }
+                let op = match k {
+                    EventKind::KillAgent => AgentOp::Kill,
+                    EventKind::RestartAgent => AgentOp::Restart,
+                    EventKind::PauseAgent => AgentOp::Pause,
+                    _ => AgentOp::Resume,
+                };
+                Action::Agent {
+                    body: b as usize - 1,
+                    op,
+                }
             }
-            let b = spec.body.expect("checked");
-            if b == 0 || b as usize > model.bodies.len() {
-                return Err(err(
-                    "body",
-                    b.to_string(),
-                    format!("unknown body id (bodies are 1..{})", model.bodies.len()),
-                ));
-            }
-            let op = match k {
-                EventKind::KillAgent => AgentOp::Kill,
-                EventKind::RestartAgent => AgentOp::Restart,
-                EventKind::PauseAgent => AgentOp::Pause,
-                _ => AgentOp::Resume,
-            };
-            Action::Agent {
-                body: b as usize - 1,
-                op,
-            }
-        }
-    };
+        };
     Ok(Event { step, action })
 }
 

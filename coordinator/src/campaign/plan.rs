@@ -529,7 +529,7 @@ fn expand_case(
         })?;
         let mut evs = vec![];
         for (k, ev) in case.events.iter().enumerate() {
-            let r = events::resolve(&model, ev, agents).map_err(|(f, v, r)| {
+            let r = events::resolve(&model, ev, backend).map_err(|(f, v, r)| {
                 let r = if params.is_empty() {
                     r
                 } else {
