@@ -5,11 +5,13 @@ Needs `$VISYNC_TARGET_DIR/release/visync` and `libvisync_fmu.so` (built by
 """
 
 import ctypes
+import hashlib
 import json
 import math
 import os
 import pathlib
 import shutil
+import struct
 import subprocess
 import tomllib
 import zipfile
@@ -433,3 +435,67 @@ def test_errors_are_reported_never_crash(dist, tmp_path):
     with pytest.raises(Exception, match="Failed to instantiate"):
         Slave(dist / "ch4_pose.fmu", tmp_path, "netG", guid=bad)
     assert any("GUID mismatch" in m for _, _, m in Slave.last_messages)
+
+
+def fingerprint(s, spec):
+    """`final_state_sha256` from the network FMU's outputs: true poses, then
+    the estimates (edge order), each as p then R row-major, little-endian f64."""
+    names = []
+    for b in range(1, len(spec["bodies"]) + 1):
+        names += [f"body{b}.p[{c}]" for c in (1, 2, 3)]
+        names += [f"body{b}.R[{r},{c}]" for r in (1, 2, 3) for c in (1, 2, 3)]
+    for e in range(1, len(spec["edges"]) + 1):
+        names += [f"edge[{e}].estimate.p[{c}]" for c in (1, 2, 3)]
+        names += [f"edge[{e}].estimate.R[{r},{c}]" for r in (1, 2, 3) for c in (1, 2, 3)]
+    return hashlib.sha256(struct.pack(f"<{len(names)}d", *s.get(names))).hexdigest()
+
+
+def test_fault_inputs_mid_run_equal_the_campaign_events(dist, summary, tmp_path):
+    """Drop edge 3→2 and raise the pixel noise mid-run through the FMU's
+    inputs: the final state is the one `visync campaign` reaches on the
+    inproc backend with the same events at the same steps."""
+    spec, _ = load_ch4()
+    h = spec["h"]
+    steps = round(spec["duration"] / h)
+    drop, noise = 1000, 2000
+    campaign = tmp_path / "c.toml"
+    campaign.write_text(
+        f'name = "fmu_inputs"\nscenario = "{SCENARIO}"\n'
+        '[[cases]]\nname = "inproc"\nbackend = "inproc"\n'
+        f'[[cases.events]]\nkind = "drop_edge"\nstep = {drop}\nedge = [3, 2]\n'
+        f'[[cases.events]]\nkind = "pixel_noise"\nstep = {noise}\nstd = 0.001\n'
+    )
+    subprocess.run([VISYNC, "campaign", campaign, "--out", tmp_path / "out"], check=True)
+    want = json.loads((tmp_path / "out" / "inproc" / "summary.json").read_text())
+
+    s = Slave(dist / "ch4_pose.fmu", tmp_path, "netF")
+    s.init()
+    # Edge 2 of the FMU (1-based, observer order) is 3 → 2.
+    assert "Body 3 sees body 2" in next(
+        v.description for v in s.md.modelVariables if v.name == "edge[2].dropped"
+    )
+    measured = s.vr["edge[2].measured"]
+    for k in range(steps):
+        if k == drop:
+            assert s.fmu.getBoolean([measured]) == [True]
+            s.set(bools={"edge[2].dropped": True})
+            # The outputs at t_k preview step k: its frame is already invalid.
+            assert s.fmu.getBoolean([measured]) == [False]
+        if k == noise:
+            s.set(reals={"noise.pixel_std": 0.001})
+        s.fmu.doStep(k * h, h)
+    assert s.fmu.getBoolean([measured]) == [False]
+    got = fingerprint(s, spec)
+    assert got == want["final_state_sha256"]
+    # The inputs changed the run: without them it ends where `visync run` does.
+    assert got != summary["final_state_sha256"]
+    assert want["edges"][1]["unmeasured_steps"] == steps - drop
+    assert s.errors() == []
+    s.close()
+
+    plain = Slave(dist / "ch4_pose.fmu", tmp_path, "netP")
+    plain.init()
+    for k in range(steps):
+        plain.fmu.doStep(k * h, h)
+    assert fingerprint(plain, spec) == summary["final_state_sha256"]
+    plain.close()
