@@ -470,6 +470,81 @@ fn load_functions(lib: &Library, label: &str) -> anyhow::Result<Functions> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use visync_core::Model;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("visync-fmi2-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("binaries").join(visync_fmu::package::platform())).unwrap();
+        d
+    }
+
+    fn err(r: anyhow::Result<Slave>) -> String {
+        format!("{:#}", r.err().expect("an error"))
+    }
+
+    #[test]
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))] // borrows the system libm
+    fn a_missing_or_foreign_library_names_the_fmu_and_the_fix() {
+        let d = tmp("foreign");
+        let fmu = Path::new("/cases/x/net.fmu");
+        let e = err(Slave::instantiate(&d, "net", "{g}", "i", fmu));
+        assert!(e.contains("/cases/x/net.fmu: no binary"), "{e}");
+        // A real shared library without the FMI entry points.
+        let so = d
+            .join("binaries")
+            .join(visync_fmu::package::platform())
+            .join("net.so");
+        std::fs::copy("/lib/x86_64-linux-gnu/libm.so.6", &so).unwrap();
+        let e = err(Slave::instantiate(&d, "net", "{g}", "i", fmu));
+        assert!(
+            e.contains("/cases/x/net.fmu: the FMU library has no fmi2Instantiate"),
+            "{e}"
+        );
+        assert!(e.contains("cargo build --release -p visync-fmu"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn non_ok_statuses_name_the_function_and_carry_the_fmu_log() {
+        let lib = std::env::current_exe()
+            .unwrap()
+            .parent()
+            .and_then(Path::parent)
+            .unwrap()
+            .join("libvisync_fmu.so");
+        assert!(
+            lib.is_file(),
+            "{}: run `cargo build --release -p visync-fmu`",
+            lib.display()
+        );
+        let text = include_str!("../../../models/ch4_pose.toml");
+        let model = Model::from_toml(text, "ch4_pose.toml").unwrap();
+        let d = tmp("status");
+        let fmu = d.join("ch4_pose.fmu");
+        let guid = crate::fmu::write_network(&model, text.as_bytes(), Some(lib), &fmu).unwrap();
+        let dir = d.join("unzipped");
+        zip::ZipArchive::new(std::fs::File::open(&fmu).unwrap())
+            .unwrap()
+            .extract(&dir)
+            .unwrap();
+        let e = err(Slave::instantiate(&dir, "ch4_pose", "{0-1-2}", "i", &fmu));
+        assert!(e.contains("ch4_pose.fmu: fmi2Instantiate failed"), "{e}");
+        assert!(e.contains("GUID mismatch"), "{e}");
+        let mut s = Slave::instantiate(&dir, "ch4_pose", &guid, "i", &fmu).unwrap();
+        s.setup_experiment(0.0, None).unwrap();
+        s.enter_initialization_mode().unwrap();
+        s.exit_initialization_mode().unwrap();
+        let e = format!("{:#}", s.do_step(1.0, 1e-3).unwrap_err());
+        assert!(
+            e.contains("ch4_pose.fmu: fmi2DoStep(t = 1, h = 0.001) returned fmi2Error"),
+            "{e}"
+        );
+        assert!(e.contains("the FMU is at t = 0"), "{e}");
+        s.do_step(0.0, 1e-3).unwrap();
+        drop(s);
+        let _ = std::fs::remove_dir_all(&d);
+    }
 
     #[test]
     fn resource_uris_are_percent_encoded() {
