@@ -78,6 +78,10 @@ fn assert_same_run(a: &serde_json::Value, b: &serde_json::Value) {
 }
 
 fn compare_with_run(scenario: &str, processes: &str, name: &str) {
+    compare_with_run_args(scenario, &["--processes", processes], name)
+}
+
+fn compare_with_run_args(scenario: &str, spawn_args: &[&str], name: &str) {
     agent_exists();
     let d = tmp(name);
     let (r, s) = (d.join("run"), d.join("spawn"));
@@ -90,17 +94,9 @@ fn compare_with_run(scenario: &str, processes: &str, name: &str) {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let out = visync(
-        &[
-            "spawn",
-            scenario,
-            "--processes",
-            processes,
-            "--out",
-            s.to_str().unwrap(),
-        ],
-        Duration::from_secs(120),
-    );
+    let mut args = vec!["spawn", scenario, "--out", s.to_str().unwrap()];
+    args.extend_from_slice(spawn_args);
+    let out = visync(&args, Duration::from_secs(120));
     assert!(
         out.status.success(),
         "{}",
@@ -138,6 +134,99 @@ fn spawn_ch3_gain_a_is_bit_identical_to_run() {
 }
 
 /// The ids of the agent processes started by `parent`, with their command lines.
+/// Groups of bodies on one session: in-memory frames inside a process,
+/// Zenoh between them, telemetry in per-process batches.
+#[test]
+fn shared_session_groups_are_bit_identical_to_run() {
+    compare_with_run_args(
+        "models/ch4_pose.toml",
+        &["--processes", "2", "--shared-session"],
+        "shared2",
+    );
+    compare_with_run_args(
+        "models/ch3_attitude_gain_a.toml",
+        &["--partition", "1,3;2,4,5", "--shared-session"],
+        "shared_partition",
+    );
+}
+
+/// Agents started by hand, as on other machines, meeting the coordinator
+/// through a Zenoh router (the README's `zenohd` recipe, with the router
+/// opened by this test: `zenohd` is a Zenoh session in router mode).
+#[test]
+fn agents_started_by_hand_join_through_a_router() {
+    agent_exists();
+    let d = tmp("router");
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let mut cfg = zenoh::Config::default();
+    cfg.insert_json5("mode", "\"router\"").unwrap();
+    cfg.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    cfg.insert_json5("listen/endpoints", &format!("[\"{endpoint}\"]"))
+        .unwrap();
+    let router = rt.block_on(async { zenoh::open(cfg).await }).unwrap();
+    let z = d.join("z.json5");
+    std::fs::write(
+        &z,
+        format!(
+            "{{mode:\"peer\",connect:{{endpoints:[\"{endpoint}\"]}},scouting:{{multicast:{{enabled:false}}}}}}"
+        ),
+    )
+    .unwrap();
+    let scenario = short_ch4(&d, 0.5);
+    let (r, s) = (d.join("run"), d.join("spawn"));
+    let out = visync(
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--out",
+            r.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success());
+    let coordinator = Command::new(VISYNC)
+        .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
+        .args(["--run-id", "byhand", "--zenoh-config", z.to_str().unwrap()])
+        .args(["--out", s.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let agent = Path::new(VISYNC).with_file_name("visync-agent");
+    let hand = |bodies: &str, p: &str| {
+        Command::new(&agent)
+            .args(["--scenario", scenario.to_str().unwrap(), "--run", "byhand"])
+            .args(["--bodies", bodies, "--process", p])
+            .args(["--zenoh-config", z.to_str().unwrap()])
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap()
+    };
+    let agents = [hand("1,2", "0"), hand("3,4,5", "1")];
+    let out = wait_bounded(coordinator, Duration::from_secs(90));
+    for a in agents {
+        let o = wait_bounded(a, Duration::from_secs(20));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_same_run(&summary(&r), &summary(&s));
+    drop(router);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 fn agents_of(parent: u32) -> Vec<(u32, String)> {
     let mut v = vec![];
     for e in std::fs::read_dir("/proc").unwrap().flatten() {
