@@ -36,7 +36,8 @@ struct Cli {
     /// Index of this process in the run (names its ping/pong keys).
     #[arg(long, default_value_t = 0)]
     process: u32,
-    /// One Zenoh session for all hosted bodies instead of one per body.
+    /// One Zenoh session and one task for all hosted bodies instead of one
+    /// per body: poses and frames between them are handed over in memory.
     #[arg(long)]
     shared_session: bool,
     /// Longest wait (s) for the inputs of one step, or for the start.

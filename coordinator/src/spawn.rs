@@ -66,8 +66,9 @@ pub struct SpawnArgs {
     /// agents to join.
     #[arg(long, default_value_t = 10.0)]
     pub timeout: f64,
-    /// One Zenoh session per agent process instead of one per body
-    /// (for large networks).
+    /// One Zenoh session and one task per agent process instead of one per
+    /// body (large networks): co-hosted bodies exchange poses and frames in
+    /// memory, telemetry goes as one batch per process and step.
     #[arg(long)]
     pub shared_session: bool,
     /// Record every n-th step to run.mcap (the summary uses every step).
