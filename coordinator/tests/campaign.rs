@@ -107,6 +107,54 @@ max = 1e-9
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stdout));
 }
 
+/// `l2_gain` without `kappa` takes the κ `visync gains` certifies for the
+/// case's scenario, and judges the measured ratio against it.
+#[test]
+fn l2_gain_without_kappa_uses_the_certified_kappa_of_visync_gains() {
+    let d = dir("kappa");
+    let gains = Command::new(bin())
+        .arg("gains")
+        .arg(models().join(ATT))
+        .arg("--json")
+        .output()
+        .unwrap();
+    assert!(gains.status.success());
+    let g: serde_json::Value = serde_json::from_slice(&gains.stdout).unwrap();
+    let kappa = g["kappa"].as_f64().unwrap();
+    let f = campaign(
+        &d,
+        ATT,
+        "[[cases]]\nname = \"certified\"\n[[cases.expect]]\nkind = \"l2_gain\"\n\
+         [[cases]]\nname = \"given\"\n[[cases.expect]]\nkind = \"l2_gain\"\nkappa = 100.0\n",
+    );
+    let out = d.join("out");
+    let _ = run_campaign(&f, &out);
+    let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
+    let (certified, given) = junit.split_once(r#"name="given""#).unwrap();
+    assert!(
+        certified.contains(&format!("κ = {kappa:.6}")),
+        "{kappa} {certified}"
+    );
+    assert!(
+        certified.contains("certified by `visync gains`"),
+        "{certified}"
+    );
+    // The verdict is the comparison of the measured ratio with that κ.
+    let actual = certified.split("‖x‖_L2/‖w‖_L2 = ").nth(1).unwrap();
+    let ratio: f64 = actual
+        .split(|c: char| c == '<' || c == '"' || c == '\n' || c == ';')
+        .next()
+        .unwrap()
+        .rsplit(" = ")
+        .next()
+        .unwrap()
+        .trim()
+        .parse()
+        .unwrap();
+    assert_eq!(certified.contains("<failure"), ratio > kappa, "{certified}");
+    assert!(!given.contains("<failure"), "{given}");
+}
+
 /// The messages of one topic: time (ns) → JSON.
 fn topic(mcap: &Path, name: &str) -> BTreeMap<u64, serde_json::Value> {
     let buf = std::fs::read(mcap).unwrap();

@@ -5,6 +5,9 @@ use super::spec::{ExpectKind, ExpectSpec};
 use serde::Serialize;
 use visync_core::{Model, Summary};
 
+/// The ε the campaign asks `visync gains` for (its default).
+const GAINS_EPSILON: f64 = 0.5;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct Expectation {
     pub kind: ExpectKind,
@@ -12,6 +15,9 @@ pub struct Expectation {
     pub edge: Option<usize>,
     pub bound: Bound,
     pub kappa: Option<f64>,
+    /// Where κ comes from: the campaign file, or `visync gains` (the
+    /// certified κ of the case's scenario at ε = 0.5) when not given.
+    pub kappa_source: String,
     pub value: bool,
     pub sha256: String,
     /// Where it was written (`cases[2].expect[0]`), for the report.
@@ -207,11 +213,24 @@ pub fn resolve(
         }
         _ => String::new(),
     };
+    // Without a `kappa`, the gains tool certifies one for this very scenario
+    // (docs/gains.md); a network it cannot certify leaves κ unavailable.
+    let (kappa, kappa_source) = match (spec.kind, spec.kappa) {
+        (L2Gain, None) => match visync_core::gains::Network::from_model(model) {
+            Ok(net) => (
+                visync_core::gains::analyse(&net, GAINS_EPSILON).kappa,
+                format!("certified by `visync gains`, ε = {GAINS_EPSILON}"),
+            ),
+            Err(e) => (None, format!("`visync gains` cannot analyse it: {}", e.0)),
+        },
+        (_, k) => (k, "given".into()),
+    };
     Ok(Expectation {
         kind: spec.kind,
         edge,
         bound,
-        kappa: spec.kappa,
+        kappa,
+        kappa_source,
         value: spec.value.unwrap_or(false),
         sha256,
         source: source.to_string(),
@@ -320,17 +339,23 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
             } else {
                 "not available: the disturbance w is zero (‖w‖_L2 = 0)".into()
             };
+            let src = &x.kappa_source;
             match x.kappa {
                 None => (
                     "≤ certified κ".to_string(),
-                    format!(
-                        "{actual}; certified κ not available (no gains tool in this build: \
-                         give `kappa` in the expectation)"
-                    ),
+                    format!("{actual}; no certified κ ({src}; give `kappa` in the expectation)"),
                     Status::NotAvailable,
                 ),
-                Some(k) if w_l2 > 0.0 => (format!("≤ κ = {}", num(k)), actual, pass(measured <= k)),
-                Some(k) => (format!("≤ κ = {}", num(k)), actual, Status::NotAvailable),
+                Some(k) if w_l2 > 0.0 => (
+                    format!("≤ κ = {} ({src})", num(k)),
+                    actual,
+                    pass(measured <= k),
+                ),
+                Some(k) => (
+                    format!("≤ κ = {} ({src})", num(k)),
+                    actual,
+                    Status::NotAvailable,
+                ),
             }
         }
     };

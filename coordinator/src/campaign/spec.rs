@@ -218,7 +218,7 @@ pub struct ExpectSpec {
     /// `approx` within `rel_tol` (default 0.01).
     pub approx: Option<f64>,
     pub rel_tol: Option<f64>,
-    /// Certified κ for `l2_gain` (until the gains tool provides it).
+    /// κ for `l2_gain`; without it, the one `visync gains` certifies.
     pub kappa: Option<f64>,
     /// For `aborted`.
     pub value: Option<bool>,
