@@ -142,7 +142,7 @@ fn l2_gain_without_kappa_uses_the_certified_kappa_of_visync_gains() {
     // The verdict is the comparison of the measured ratio with that κ.
     let actual = certified.split("‖x‖_L2/‖w‖_L2 = ").nth(1).unwrap();
     let ratio: f64 = actual
-        .split(|c: char| c == '<' || c == '"' || c == '\n' || c == ';')
+        .split(['<', '"', '\n', ';'])
         .next()
         .unwrap()
         .rsplit(" = ")
