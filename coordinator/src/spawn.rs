@@ -547,6 +547,9 @@ fn connect_endpoint(listen: &str) -> String {
         .replace("[::]", "127.0.0.1")
 }
 
+/// How long a lost agent may take to explain itself (its `Failed` report).
+const LOSS_GRACE: Duration = Duration::from_millis(300);
+
 enum Event {
     Alive(String, bool),
     Telemetry(Vec<u8>),
@@ -855,6 +858,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     let mut last_telemetry = Instant::now();
     let stall = Duration::from_secs_f64(args.timeout + 5.0);
     let mut aborted: Option<String> = None;
+    let mut lost: Option<(String, Instant)> = None;
     let mut last_child_check = Instant::now();
     while !agg.is_finished() {
         let ev = tokio::time::timeout(Duration::from_millis(100), rx.recv()).await;
@@ -883,10 +887,13 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             },
             Ok(Some(Event::Alive(who, false)))
                 if who.parse().is_ok_and(|b| runner.on_token_lost(b)) => {}
-            Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
-                aborted = Some(format!(
-                    "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
-                    agg.last_step().map_or("none".into(), |k| k.to_string())
+            Ok(Some(Event::Alive(who, false))) if who != "coordinator" && lost.is_none() => {
+                lost = Some((
+                    format!(
+                        "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
+                        agg.last_step().map_or("none".into(), |k| k.to_string())
+                    ),
+                    Instant::now(),
                 ));
             }
             Ok(Some(Event::Report(b))) => match decode::<Ctl>(&b, &run_id) {
@@ -914,16 +921,27 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        if aborted.is_none() && last_child_check.elapsed() > Duration::from_millis(100) {
+        if aborted.is_none()
+            && lost.is_none()
+            && last_child_check.elapsed() > Duration::from_millis(100)
+        {
             last_child_check = Instant::now();
             if let Some((ids, st)) = agents.exited() {
                 // Name the bodies the way the liveliness path does ("body 3").
                 let names: Vec<String> = ids.iter().map(|i| format!("body {i}")).collect();
-                aborted = Some(format!(
-                    "the agent process of {} exited during the run ({st})",
-                    names.join(", ")
+                lost = Some((
+                    format!(
+                        "the agent process of {} exited during the run ({st})",
+                        names.join(", ")
+                    ),
+                    Instant::now(),
                 ));
             }
+        }
+        // A failing agent reports why before it goes: prefer that report
+        // to the bare loss when it arrives within LOSS_GRACE.
+        if aborted.is_none() && lost.as_ref().is_some_and(|(_, t)| t.elapsed() > LOSS_GRACE) {
+            aborted = lost.take().map(|(m, _)| m);
         }
         if aborted.is_none() && last_telemetry.elapsed() > stall {
             aborted = Some(format!(

@@ -251,6 +251,109 @@ fn agents_of(parent: u32) -> Vec<(u32, String)> {
     v
 }
 
+/// Start a realtime ch4_pose spawn and wait until its five agents run.
+// The caller owns the returned child and waits for it.
+#[allow(clippy::zombie_processes)]
+fn realtime_ch4(d: &Path, extra: &[&str]) -> (Child, Vec<(u32, String)>) {
+    let mut child = Command::new(VISYNC)
+        .args([
+            "spawn",
+            "models/ch4_pose.toml",
+            "--processes",
+            "5",
+            "--realtime",
+        ])
+        .args(["--out", d.to_str().unwrap()])
+        .args(extra)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    loop {
+        let a = agents_of(child.id());
+        if a.len() == 5 && t.elapsed() > Duration::from_secs(3) {
+            return (child, a);
+        }
+        if t.elapsed() > Duration::from_secs(30) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("agents did not start");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn signal(pid: u32, sig: &str) {
+    // The process may be gone already (reaped by `visync spawn`).
+    Command::new("kill")
+        .args([sig, &pid.to_string()])
+        .stderr(Stdio::null())
+        .status()
+        .unwrap();
+}
+
+fn alive(pid: u32) -> bool {
+    // A zombie (exited, not yet reaped by its dead parent's init) counts as gone.
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| !s[s.rfind(')').unwrap() + 2..].starts_with('Z'))
+        .unwrap_or(false)
+}
+
+#[test]
+fn agents_exit_when_the_coordinator_disappears() {
+    agent_exists();
+    let d = tmp("orphans");
+    let (mut child, agents) = realtime_ch4(&d, &[]);
+    signal(child.id(), "-9");
+    let _ = child.wait();
+    let t = Instant::now();
+    while agents.iter().any(|(p, _)| alive(*p)) {
+        assert!(
+            t.elapsed() < Duration::from_secs(15),
+            "agents still running 15 s after the coordinator died: {:?}",
+            agents.iter().filter(|(p, _)| alive(*p)).collect::<Vec<_>>()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A frozen agent (SIGSTOP): its neighbours wait longer than `--timeout`
+/// and the run ends naming the inputs they miss.
+#[test]
+fn a_wait_longer_than_the_timeout_names_the_missing_inputs() {
+    agent_exists();
+    let d = tmp("stall");
+    let (child, agents) = realtime_ch4(&d, &["--timeout", "1", "--run-id", "stall"]);
+    let frozen = agents
+        .iter()
+        .find(|(_, c)| c.contains("--bodies 2 "))
+        .unwrap()
+        .0;
+    signal(frozen, "-STOP");
+    let out = wait_bounded(child, Duration::from_secs(60));
+    signal(frozen, "-KILL");
+    assert!(!out.status.success());
+    let s = summary(&d);
+    let reason = s["aborted"].as_str().expect("aborted reason");
+    // Body 2 sees 1 (1 needs world/2) and is seen by 3 and 4 (they need camera/3/2, camera/4/2).
+    assert!(reason.contains("waited"), "{reason}");
+    assert!(
+        [
+            "visync/stall/world/2",
+            "visync/stall/camera/3/2",
+            "visync/stall/camera/4/2"
+        ]
+        .iter()
+        .any(|k| reason.contains(k)),
+        "{reason}"
+    );
+    assert_mcap_readable(&d.join("run.mcap"));
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 #[test]
 fn killing_an_agent_aborts_the_run_naming_the_body() {
     agent_exists();
