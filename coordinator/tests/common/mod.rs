@@ -1,0 +1,43 @@
+//! Helpers shared by the end-to-end tests that start `visync` and its agents.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Output};
+use std::time::{Duration, Instant};
+
+pub const VISYNC: &str = env!("CARGO_BIN_EXE_visync");
+
+/// The workspace root (scenarios are named relative to it).
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .unwrap()
+        .to_path_buf()
+}
+
+pub fn agent_exists() {
+    let a = Path::new(VISYNC).with_file_name("visync-agent");
+    assert!(
+        a.exists(),
+        "{} missing: run `cargo build --release --workspace` first",
+        a.display()
+    );
+}
+
+/// Wait for a child with a deadline (a hang must fail, not block CI).
+pub fn wait_bounded(mut c: Child, limit: Duration) -> Output {
+    let t = Instant::now();
+    loop {
+        if c.try_wait().unwrap().is_some() {
+            return c.wait_with_output().unwrap();
+        }
+        if t.elapsed() > limit {
+            let _ = c.kill();
+            let out = c.wait_with_output().unwrap();
+            panic!(
+                "timed out after {limit:?}; stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
