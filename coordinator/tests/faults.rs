@@ -5,11 +5,11 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::Output;
 use std::time::Duration;
 
 mod common;
-use common::{agent_exists, root, wait_bounded, VISYNC};
+use common::{agent_exists, root, visync};
 
 fn dir(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -20,15 +20,9 @@ fn dir(name: &str) -> PathBuf {
     d
 }
 
-fn visync(args: &[&str]) -> Output {
-    let c = Command::new(VISYNC)
-        .args(args)
-        .current_dir(root())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_bounded(c, Duration::from_secs(180))
+/// Every run here is bounded by three minutes.
+fn run_visync(args: &[&str]) -> Output {
+    visync(args, Duration::from_secs(180))
 }
 
 fn json(path: &Path) -> serde_json::Value {
@@ -146,7 +140,7 @@ fn faulted_agents_end_in_the_state_of_their_inproc_twin_and_the_down_interval_is
     )
     .unwrap();
     let out = d.join("out");
-    let o = visync(&[
+    let o = run_visync(&[
         "campaign",
         f.to_str().unwrap(),
         "--out",
@@ -224,7 +218,7 @@ fn a_kill_without_restart_is_a_crash_that_aborts_the_run_naming_the_body() {
     )
     .unwrap();
     let out = d.join("out");
-    let o = visync(&[
+    let o = run_visync(&[
         "spawn",
         scen.to_str().unwrap(),
         "--events",
@@ -313,7 +307,7 @@ fn malformed_fault_scripts_are_rejected_naming_file_field_and_value() {
             ),
         )
         .unwrap();
-        let o = visync(&["campaign", f.to_str().unwrap(), "--list"]);
+        let o = run_visync(&["campaign", f.to_str().unwrap(), "--list"]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{events}");
         assert!(err.contains(f.to_str().unwrap()), "{err}");
@@ -341,7 +335,7 @@ fn malformed_fault_scripts_are_rejected_naming_file_field_and_value() {
         ),
     ] {
         std::fs::write(&script, events).unwrap();
-        let o = visync(&[
+        let o = run_visync(&[
             "spawn",
             short.to_str().unwrap(),
             "--events",

@@ -2,28 +2,17 @@
 //! Needs `visync-agent` next to `visync` (`cargo build --release --workspace`).
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{agent_exists, root, wait_bounded, VISYNC};
+use common::{agent_exists, root, visync, wait_bounded, VISYNC};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("visync-spawn-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     std::fs::create_dir_all(&d).unwrap();
     d
-}
-
-fn visync(args: &[&str], limit: Duration) -> Output {
-    let c = Command::new(VISYNC)
-        .args(args)
-        .current_dir(root())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    wait_bounded(c, limit)
 }
 
 fn summary(dir: &Path) -> serde_json::Value {

@@ -1,7 +1,7 @@
 //! Helpers shared by the end-to-end tests that start `visync` and its agents.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Output};
+use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 pub const VISYNC: &str = env!("CARGO_BIN_EXE_visync");
@@ -40,4 +40,16 @@ pub fn wait_bounded(mut c: Child, limit: Duration) -> Output {
         }
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Run `visync ARGS` from the workspace root, bounded by `limit`.
+pub fn visync(args: &[&str], limit: Duration) -> Output {
+    let c = Command::new(VISYNC)
+        .args(args)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    wait_bounded(c, limit)
 }
