@@ -219,7 +219,8 @@ impl Group<'_> {
     /// Deliver member m's outputs: in memory to members, Zenoh to the rest.
     async fn route(&mut self, m: usize, out: &mut Vec<Output>) -> anyhow::Result<()> {
         let id = self.bodies[m].id();
-        let run = self.keys.run.clone();
+        let keys = self.keys;
+        let run = &keys.run;
         for o in out.drain(..) {
             match o {
                 Output::World { step, pose } => {
@@ -233,7 +234,7 @@ impl Group<'_> {
                     }
                     if let Some(p) = self.world_out.get(&id) {
                         let b = encode(
-                            &run,
+                            run,
                             step,
                             &WorldPose {
                                 body: id,
@@ -255,7 +256,7 @@ impl Group<'_> {
                         self.enqueue(r);
                     } else if let Some(p) = self.camera_out.get(&(observer, id)) {
                         let b = encode(
-                            &run,
+                            run,
                             step,
                             &CameraFrame {
                                 observer,
