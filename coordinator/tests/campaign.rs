@@ -125,12 +125,19 @@ fn l2_gain_without_kappa_uses_the_certified_kappa_of_visync_gains() {
         &d,
         ATT,
         "[[cases]]\nname = \"certified\"\n[[cases.expect]]\nkind = \"l2_gain\"\n\
-         [[cases]]\nname = \"given\"\n[[cases.expect]]\nkind = \"l2_gain\"\nkappa = 100.0\n",
+         [[cases]]\nname = \"given\"\n[[cases.expect]]\nkind = \"l2_gain\"\nkappa = 100.0\n\
+         [[cases]]\nname = \"in_formation\"\nset = { \"bodies.1.rotation\" = [0.0, 0.0, 0.0], \
+         \"bodies.3.rotation\" = [0.0, 0.0, 0.0], \"bodies.4.rotation\" = [0.0, 0.0, 0.0] }\n\
+         [[cases.expect]]\nkind = \"l2_gain\"\n",
     );
     let out = d.join("out");
     let _ = run_campaign(&f, &out);
     let junit = std::fs::read_to_string(out.join("junit.xml")).unwrap();
-    let (certified, given) = junit.split_once(r#"name="given""#).unwrap();
+    let (certified, rest) = junit.split_once(r#"name="given""#).unwrap();
+    let (given, in_formation) = rest.split_once(r#"name="in_formation""#).unwrap();
+    // From x(0) = 0 only the leader's disturbance drives the errors: the
+    // certificate bounds the measured gain (Theorem 3, L2-gain performance).
+    assert!(!in_formation.contains("<failure"), "{in_formation}");
     assert!(
         certified.contains(&format!("κ = {kappa:.6}")),
         "{kappa} {certified}"
