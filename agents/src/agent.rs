@@ -169,13 +169,14 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
                 .collect();
             if let Err(e) = &r {
                 // Tell the coordinator before going away.
+                let body = model.bodies[members[0]].id;
                 let msg = Ctl::Failed {
-                    body: model.bodies[members[0]].id,
+                    body,
                     reason: format!("{e:#}"),
                 };
                 let _ = session
                     .put(
-                        keys.ctl(&format!("report/{}", msg_body(&msg))),
+                        keys.ctl(&format!("report/{body}")),
                         encode(&keys.run, 0, &msg),
                     )
                     .congestion_control(CongestionControl::Block)
@@ -221,11 +222,4 @@ async fn spawn_pong(session: &Session, keys: &Keys, process: u32) -> anyhow::Res
         }
     });
     Ok(())
-}
-
-fn msg_body(msg: &Ctl) -> u32 {
-    match msg {
-        Ctl::Failed { body, .. } | Ctl::Done { body, .. } => *body,
-        _ => 0,
-    }
 }

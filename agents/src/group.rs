@@ -21,8 +21,9 @@ use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 use visync_core::Model;
-use zenoh::pubsub::Publisher;
+use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
+use zenoh::sample::Sample;
 use zenoh::Session;
 
 /// Re-publish the last outputs after this long without any message: a
@@ -90,6 +91,25 @@ async fn publisher(session: &Session, key: String) -> anyhow::Result<Publisher<'
         .express(EXPRESS)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+/// Put the samples on `key` that `wrap` keeps into the group's inbox.
+async fn subscribe(
+    session: &Session,
+    key: String,
+    tx: &mpsc::UnboundedSender<Inbox>,
+    wrap: impl Fn(&Sample) -> Option<Inbox> + Send + Sync + 'static,
+) -> anyhow::Result<Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            if let Some(m) = wrap(&s) {
+                let _ = tx.send(m);
+            }
+        })
+        .await
+        .map_err(zerr)
 }
 
 fn zerr(e: zenoh::Error) -> anyhow::Error {
@@ -372,16 +392,14 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         .filter(|o| !is_member(o))
         .collect();
     remote_world.sort_unstable();
+    let payload = |s: &Sample| s.payload().to_bytes().into_owned();
+    let camera = move |s: &Sample| Inbox::Camera(s.key_expr().as_str().to_string(), payload(s));
     for o in remote_world {
-        let tx = tx.clone();
         subs.push(
-            session
-                .declare_subscriber(keys.world(o))
-                .callback(move |s| {
-                    let _ = tx.send(Inbox::World(s.payload().to_bytes().into_owned()));
-                })
-                .await
-                .map_err(zerr)?,
+            subscribe(session, keys.world(o), &tx, move |s| {
+                Some(Inbox::World(payload(s)))
+            })
+            .await?,
         );
     }
     for b in &bodies {
@@ -395,50 +413,23 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         // Zenoh caches the route of a key it has a resource for; frames on
         // wildcard-only keys are routed by matching every resource.
         for &t in &remote {
-            let tx = tx.clone();
-            subs.push(
-                session
-                    .declare_subscriber(keys.camera(id, t))
-                    .callback(move |s| {
-                        let _ = tx.send(Inbox::Camera(
-                            s.key_expr().as_str().to_string(),
-                            s.payload().to_bytes().into_owned(),
-                        ));
-                    })
-                    .await
-                    .map_err(zerr)?,
-            );
+            subs.push(subscribe(session, keys.camera(id, t), &tx, move |s| Some(camera(s))).await?);
         }
         // Everything else sent into the member's camera is rejected and
         // counted (frames of co-hosted targets never travel by Zenoh).
-        let tx = tx.clone();
-        subs.push(
-            session
-                .declare_subscriber(keys.camera_into(id))
-                .callback(move |s| {
-                    let key = s.key_expr().as_str();
-                    if camera_key(key).is_some_and(|(_, t)| remote.contains(&t)) {
-                        return;
-                    }
-                    let _ = tx.send(Inbox::Camera(
-                        key.to_string(),
-                        s.payload().to_bytes().into_owned(),
-                    ));
-                })
-                .await
-                .map_err(zerr)?,
-        );
+        let catch_all = move |s: &Sample| {
+            let expected =
+                camera_key(s.key_expr().as_str()).is_some_and(|(_, t)| remote.contains(&t));
+            (!expected).then(|| camera(s))
+        };
+        subs.push(subscribe(session, keys.camera_into(id), &tx, catch_all).await?);
     }
     for what in ["start", "stop", "event", "resume"] {
-        let tx = tx.clone();
         subs.push(
-            session
-                .declare_subscriber(keys.ctl(what))
-                .callback(move |s| {
-                    let _ = tx.send(Inbox::Ctl(s.payload().to_bytes().into_owned()));
-                })
-                .await
-                .map_err(zerr)?,
+            subscribe(session, keys.ctl(what), &tx, move |s| {
+                Some(Inbox::Ctl(payload(s)))
+            })
+            .await?,
         );
     }
     drop(tx);

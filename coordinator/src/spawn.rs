@@ -547,6 +547,23 @@ fn connect_endpoint(listen: &str) -> String {
         .replace("[::]", "127.0.0.1")
 }
 
+/// Forward every sample on `key` to the coordinator's event loop as `wrap(payload)`.
+async fn forward(
+    session: &zenoh::Session,
+    key: String,
+    tx: &mpsc::UnboundedSender<Event>,
+    wrap: fn(Vec<u8>) -> Event,
+) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
+    let tx = tx.clone();
+    session
+        .declare_subscriber(key)
+        .callback(move |s| {
+            let _ = tx.send(wrap(s.payload().to_bytes().into_owned()));
+        })
+        .await
+        .map_err(|e| anyhow::anyhow!("{e}"))
+}
+
 /// How long a lost agent may take to explain itself (its `Failed` report).
 const LOSS_GRACE: Duration = Duration::from_millis(300);
 
@@ -670,64 +687,22 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             .map_err(zerr)?
     };
     // Exact keys: Zenoh caches the route of a key it has a resource for.
-    let mut _tel_subs = vec![];
+    let mut subs = vec![];
     for b in &model.bodies {
-        let tx = tx.clone();
-        _tel_subs.push(
-            session
-                .declare_subscriber(keys.telemetry(b.id))
-                .callback(move |s| {
-                    let _ = tx.send(Event::Telemetry(s.payload().to_bytes().into_owned()));
-                })
-                .await
-                .map_err(zerr)?,
-        );
+        subs.push(forward(&session, keys.telemetry(b.id), &tx, Event::Telemetry).await?);
     }
-    // `--shared-session` agents send one batch per process and step.
-    let batch_keys: Vec<String> = match (&args.partition, args.processes) {
-        _ if !args.shared_session => vec![],
-        (None, Some(0)) => vec![keys.telemetry_batch_all()],
-        (Some(p), _) => (0..p.split(';').count() as u32)
-            .map(|p| keys.telemetry_batch(p))
-            .collect(),
-        (None, n) => (0..n
-            .unwrap_or(model.bodies.len().min(16))
-            .min(model.bodies.len()) as u32)
-            .map(|p| keys.telemetry_batch(p))
-            .collect(),
+    // `--shared-session` agents send one batch per process and step; agents
+    // started by hand may have any process index.
+    let batch_keys: Vec<String> = match (args.shared_session, blocks.len()) {
+        (false, _) => vec![],
+        (true, 0) => vec![keys.telemetry_batch_all()],
+        (true, n) => (0..n as u32).map(|p| keys.telemetry_batch(p)).collect(),
     };
     for k in batch_keys {
-        let tx = tx.clone();
-        _tel_subs.push(
-            session
-                .declare_subscriber(k)
-                .callback(move |s| {
-                    let _ = tx.send(Event::TelemetryBatch(s.payload().to_bytes().into_owned()));
-                })
-                .await
-                .map_err(zerr)?,
-        );
+        subs.push(forward(&session, k, &tx, Event::TelemetryBatch).await?);
     }
-    let _rep_sub = {
-        let tx = tx.clone();
-        session
-            .declare_subscriber(keys.ctl("report/*"))
-            .callback(move |s| {
-                let _ = tx.send(Event::Report(s.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(zerr)?
-    };
-    let _pong_sub = {
-        let tx = tx.clone();
-        session
-            .declare_subscriber(keys.ctl("pong/0"))
-            .callback(move |s| {
-                let _ = tx.send(Event::Pong(s.payload().to_bytes().into_owned()));
-            })
-            .await
-            .map_err(zerr)?
-    };
+    subs.push(forward(&session, keys.ctl("report/*"), &tx, Event::Report).await?);
+    subs.push(forward(&session, keys.ctl("pong/0"), &tx, Event::Pong).await?);
     {
         let tx = tx.clone();
         // A second handler cannot be installed (e.g. in tests): run without one.

@@ -9,7 +9,7 @@ use std::process::Output;
 use std::time::Duration;
 
 mod common;
-use common::{agent_exists, root, visync};
+use common::{agent_exists, root, unmeasured, visync};
 
 fn dir(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -27,15 +27,6 @@ fn run_visync(args: &[&str]) -> Output {
 
 fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-fn unmeasured(s: &serde_json::Value) -> Vec<u64> {
-    s["edges"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .map(|e| e["unmeasured_steps"].as_u64().unwrap())
-        .collect()
 }
 
 /// The `/body<i>/telemetry` messages of a recording, by step.

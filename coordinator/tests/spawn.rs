@@ -6,7 +6,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
-use common::{agent_exists, root, visync, wait_bounded, VISYNC};
+use common::{agent_exists, root, unmeasured, visync, wait_bounded, VISYNC};
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("visync-spawn-{}-{name}", std::process::id()));
@@ -570,14 +570,6 @@ fn an_event_script_changes_the_run_and_a_partition_is_honoured() {
     let (sa, sb) = (summary(&a), summary(&b));
     assert_ne!(sa["final_state_sha256"], sb["final_state_sha256"]);
     // Edge 0 (2 sees 1) dropped from step 10 on: steps 10..49 of 50 unmeasured.
-    let unmeasured = |s: &serde_json::Value| -> Vec<u64> {
-        s["edges"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .map(|e| e["unmeasured_steps"].as_u64().unwrap())
-            .collect()
-    };
     assert_eq!(unmeasured(&sb), [40, 0, 0, 0]);
     assert_eq!(unmeasured(&sa), [0, 0, 0, 0]);
     let report: serde_json::Value =

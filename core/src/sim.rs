@@ -155,6 +155,24 @@ pub fn restart_estimates(model: &Model, i: usize, frames: &[Frame]) -> Vec<Pose>
         .collect()
 }
 
+/// The signals the metrics see, in global edge order: each controller's,
+/// zero and unmeasured for the edges of a down body (its agent reports the same).
+fn step_signals<'a>(
+    controllers: &'a [Controller],
+    down: &'a [bool],
+) -> impl Iterator<Item = &'a EdgeSignals> + Clone {
+    const NONE: &EdgeSignals = &EdgeSignals {
+        e_e: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        e_c: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        u: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+        measured: false,
+    };
+    controllers
+        .iter()
+        .zip(down)
+        .flat_map(|(c, &d)| c.signals().iter().map(move |s| if d { NONE } else { s }))
+}
+
 /// Build body `i`'s controller from the model (measurements only from here on).
 pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Controller {
     let body = &model.bodies[i];
@@ -399,16 +417,8 @@ impl Simulation {
     /// The edge signals of the current step in global edge order, as the
     /// metrics see them: zero and unmeasured for the edges of a down body.
     pub fn edge_signals(&self) -> Vec<EdgeSignals> {
-        let none = EdgeSignals::default();
-        self.controllers
-            .iter()
-            .enumerate()
-            .flat_map(|(i, c)| {
-                let down = self.is_body_down(i);
-                c.signals()
-                    .iter()
-                    .map(move |s| if down { none } else { *s })
-            })
+        step_signals(&self.controllers, &self.down)
+            .copied()
             .collect()
     }
 
@@ -531,13 +541,7 @@ impl Simulation {
             let (gi, gj) = (self.plants[e.observer].pose(), self.plants[e.target].pose());
             self.errors.push(EdgeError::of(gi, gj, &e.bias));
         }
-        // A down body's edges: zero signals, unmeasured (its agent reports the same).
-        let none = &EdgeSignals::default();
-        let down = &self.down;
-        let signals = self.controllers.iter().enumerate().flat_map(|(i, c)| {
-            let d = down[i];
-            c.signals().iter().map(move |s| if d { none } else { s })
-        });
+        let signals = step_signals(&self.controllers, &self.down);
         let x = self.metrics.record_signals(self.k, signals, &self.errors);
         let reason = divergence_reason(
             x,

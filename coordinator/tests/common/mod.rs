@@ -53,3 +53,13 @@ pub fn visync(args: &[&str], limit: Duration) -> Output {
         .unwrap();
     wait_bounded(c, limit)
 }
+
+/// Per-edge `unmeasured_steps` of a `summary.json`, in edge order.
+pub fn unmeasured(s: &serde_json::Value) -> Vec<u64> {
+    s["edges"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["unmeasured_steps"].as_u64().unwrap())
+        .collect()
+}
