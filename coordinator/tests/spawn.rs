@@ -293,13 +293,16 @@ fn a_wait_longer_than_the_timeout_names_the_missing_inputs() {
     assert!(!out.status.success());
     let s = summary(&d);
     let reason = s["aborted"].as_str().expect("aborted reason");
-    // Body 2 sees 1 (1 needs world/2) and is seen by 3 and 4 (they need camera/3/2, camera/4/2).
-    assert!(reason.contains("waited"), "{reason}");
+    // The first body to give up names itself and the keys it waited for:
+    // body 1 needs world/2, 3 and 4 need camera/3/2 and camera/4/2 (2 sees
+    // 1 and is seen by 3 and 4), and 5 then needs camera/5/3.
+    assert!(reason.contains("failed: waited"), "{reason}");
     assert!(
         [
-            "visync/stall/world/2",
-            "visync/stall/camera/3/2",
-            "visync/stall/camera/4/2"
+            "visync/stall/world/2 (step",
+            "visync/stall/camera/3/2 (step",
+            "visync/stall/camera/4/2 (step",
+            "visync/stall/camera/5/3 (step"
         ]
         .iter()
         .any(|k| reason.contains(k)),
