@@ -3,7 +3,7 @@
 //! `visync run` uses, and the final [`Summary`] (same fields, same
 //! `final_state_sha256`).
 
-use crate::protocol::{pose_from_wire, Telemetry};
+use crate::protocol::{pose_from_wire, Cause, Telemetry};
 use std::collections::{BTreeMap, HashMap};
 use visync_core::law::EdgeSignals;
 use visync_core::metrics::{EdgeError, Metrics};
@@ -85,6 +85,29 @@ impl Aggregator {
                 .filter(|(t, _)| t.is_none())
                 .map(|(_, b)| b.id)
                 .collect(),
+        }
+    }
+
+    /// Why [`Aggregator::push`] would reject this message, if it would:
+    /// an unknown body or the wrong edge count (`UnexpectedKey`), a step
+    /// already folded or after the end (`StaleStep`) or beyond the run
+    /// (`FutureStep`), a body's second message for a step (`Duplicate`).
+    pub fn check(&self, step: u64, t: &Telemetry) -> Result<(), Cause> {
+        let Some(&i) = self.index_of.get(&t.body) else {
+            return Err(Cause::UnexpectedKey);
+        };
+        if t.edges.len() != self.edge_counts[i] {
+            return Err(Cause::UnexpectedKey);
+        }
+        if self.finished || step < self.next {
+            return Err(Cause::StaleStep);
+        }
+        if step > self.model.steps {
+            return Err(Cause::FutureStep);
+        }
+        match self.pending.get(&step) {
+            Some((_, slot)) if slot[i].is_some() => Err(Cause::Duplicate),
+            _ => Ok(()),
         }
     }
 

@@ -52,10 +52,11 @@ pub struct GroupSpec<'a> {
     pub resumed: Option<&'a Resumed>,
 }
 
+/// A received sample: its key, then its payload.
 enum Inbox {
-    World(Vec<u8>),
+    World(String, Vec<u8>),
     Camera(String, Vec<u8>),
-    Ctl(Vec<u8>),
+    Ctl(String, Vec<u8>),
 }
 
 /// Where the members' telemetry goes.
@@ -393,11 +394,12 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         .collect();
     remote_world.sort_unstable();
     let payload = |s: &Sample| s.payload().to_bytes().into_owned();
-    let camera = move |s: &Sample| Inbox::Camera(s.key_expr().as_str().to_string(), payload(s));
+    let key = |s: &Sample| s.key_expr().as_str().to_string();
+    let camera = move |s: &Sample| Inbox::Camera(key(s), payload(s));
     for o in remote_world {
         subs.push(
             subscribe(session, keys.world(o), &tx, move |s| {
-                Some(Inbox::World(payload(s)))
+                Some(Inbox::World(key(s), payload(s)))
             })
             .await?,
         );
@@ -427,7 +429,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
     for what in ["start", "stop", "event", "resume"] {
         subs.push(
             subscribe(session, keys.ctl(what), &tx, move |s| {
-                Some(Inbox::Ctl(payload(s)))
+                Some(Inbox::Ctl(key(s), payload(s)))
             })
             .await?,
         );
@@ -500,6 +502,9 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
     let mut last_progress = Instant::now();
     let mut last_change = Instant::now();
     let mut logged_malformed = false;
+    // A start for another scenario file: dropped (a forged one must not end
+    // the run), and named if no valid start comes.
+    let mut rejected_start: Option<String> = None;
     if let Some(r) = resumed {
         // A restarted process: no `ctl/start` comes again; go on at once.
         let mut out = vec![];
@@ -561,7 +566,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 let waiting = (0..n).any(|m| !g.bodies[m].is_done() && !g.reported_halt[m]);
                 if waiting && waited > timeout {
                     if !started {
-                        bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
+                        let why = rejected_start.as_ref().map_or(String::new(), |r| format!(" ({r})"));
+                        bail!("no start from the coordinator within {} s{why}", timeout.as_secs_f64());
                     }
                     bail!(
                         "waited {:.1} s at step {} for: {}",
@@ -583,18 +589,40 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             batch.push(m);
         }
         for msg in batch {
-            let blame = match &msg {
-                Inbox::Camera(key, _) => camera_key(key).and_then(|(o, _)| g.pos.get(&o).copied()),
-                _ => None,
+            // The members a message is for (whose counters it may change):
+            // the owner of a camera key, the receivers of a world pose, else
+            // the first member.
+            let (Inbox::World(key, _) | Inbox::Camera(key, _) | Inbox::Ctl(key, _)) = &msg;
+            let key = key.clone();
+            let mut touched: Vec<usize> = match &msg {
+                Inbox::Camera(..) => camera_key(&key)
+                    .and_then(|(o, _)| g.pos.get(&o).copied())
+                    .into_iter()
+                    .collect(),
+                Inbox::World(..) => Keys::last(&key)
+                    .parse::<u32>()
+                    .ok()
+                    .and_then(|from| g.world_receivers.get(&from).cloned())
+                    .unwrap_or_default(),
+                Inbox::Ctl(..) => vec![],
             };
+            if touched.is_empty() {
+                touched.push(0);
+            }
+            let before: Vec<[u64; 5]> = touched
+                .iter()
+                .map(|&m| g.bodies[m].counters.causes())
+                .collect();
             let r: Result<(), DecodeError> = match msg {
-                Inbox::World(b) => decode::<WorldPose>(&b, &run).map(|(k, w)| {
+                Inbox::World(_, b) => decode::<WorldPose>(&b, &run).map(|(k, w)| {
                     let pose = pose_from_wire(&w.pose);
                     let from_outside = !g.pos.contains_key(&w.body);
+                    // The key names the sender: a pose claiming another body is forged.
+                    let on_its_key = Keys::last(&key) == w.body.to_string();
                     match g
                         .world_receivers
                         .get_mut(&w.body)
-                        .filter(|_| from_outside)
+                        .filter(|_| from_outside && on_its_key)
                         .map(std::mem::take)
                     {
                         Some(rs) => {
@@ -604,10 +632,10 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                             }
                             g.world_receivers.insert(w.body, rs);
                         }
-                        _ => g.bodies[0].counters.unexpected_key += 1,
+                        _ => g.bodies[touched[0]].counters.unexpected_key += 1,
                     }
                 }),
-                Inbox::Camera(key, b) => decode::<CameraFrame>(&b, &run).map(|(k, c)| {
+                Inbox::Camera(_, b) => decode::<CameraFrame>(&b, &run).map(|(k, c)| {
                     let parsed = camera_key(&key);
                     let member = parsed.and_then(|(o, _)| g.pos.get(&o).copied());
                     match (parsed, c.frame.to_frame(), member) {
@@ -621,7 +649,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         _ => {}
                     }
                 }),
-                Inbox::Ctl(b) => match decode::<Ctl>(&b, &run) {
+                Inbox::Ctl(_, b) => match decode::<Ctl>(&b, &run) {
                     Ok((
                         _,
                         Ctl::Start {
@@ -634,13 +662,19 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                             continue;
                         }
                         if scenario_sha256 != sha {
-                            bail!("the coordinator runs another scenario file (SHA-256 {scenario_sha256}, mine {sha})");
+                            let why = format!("a start for another scenario file: SHA-256 {scenario_sha256}, mine {sha}");
+                            eprintln!("visync-agent: rejected {why}");
+                            rejected_start = Some(why);
+                            g.bodies[0].counters.malformed += 1;
+                            for (&m, b) in touched.iter().zip(&before) {
+                                g.bodies[m].counters.attribute(keys.relative(&key), *b);
+                            }
+                            continue;
                         }
                         for b in &mut g.bodies {
                             for ev in &events {
-                                if let Err(e) = b.schedule(ev.step, ev.action.clone()) {
-                                    bail!("start: {e}");
-                                }
+                                b.schedule(ev.step, ev.action.clone())
+                                    .map_err(|e| anyhow::anyhow!("start: {e}"))?;
                             }
                         }
                         started = true;
@@ -693,8 +727,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 },
             };
             if let Err(e) = r {
-                // Counted on the member whose camera key it came on, else the first.
-                let m = blame.unwrap_or(0);
+                // Counted on the member the message was for.
+                let m = touched[0];
                 g.bodies[m].counters.malformed += 1;
                 if !logged_malformed {
                     eprintln!(
@@ -703,6 +737,9 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                     );
                     logged_malformed = true;
                 }
+            }
+            for (&m, b) in touched.iter().zip(&before) {
+                g.bodies[m].counters.attribute(keys.relative(&key), *b);
             }
         }
     }

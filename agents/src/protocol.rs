@@ -13,8 +13,8 @@ use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
 /// Version 2: process faults (`Action::Down`, `Ctl::Halted`, `Ctl::Resume`,
-/// the `--resume` file).
-pub const FORMAT_VERSION: u16 = 2;
+/// the `--resume` file). Version 3: `Counters.dropped` (per key and cause).
+pub const FORMAT_VERSION: u16 = 3;
 
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -233,6 +233,101 @@ pub struct Counters {
     pub duplicates: u64,
     /// Times this body re-published its last outputs while stalled.
     pub resends: u64,
+    /// The messages counted above (all but `resends`), by key (relative to
+    /// `visync/<run>/`) and cause, in key order.
+    pub dropped: Vec<Dropped>,
+}
+
+/// Why a received message was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cause {
+    UnexpectedKey,
+    StaleStep,
+    FutureStep,
+    Malformed,
+    Duplicate,
+}
+
+/// `count` messages on `key` dropped for `cause`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Dropped {
+    pub key: String,
+    pub cause: Cause,
+    pub count: u64,
+}
+
+/// Distinct keys kept per body in [`Counters::dropped`]: the catch-all
+/// camera subscriber admits any last chunk, so a flood of invented keys
+/// must not grow a report without bound. The rest is summed under `*`.
+pub const DROPPED_KEYS: usize = 64;
+
+impl Counters {
+    /// The per-cause counts, in [`Cause`] order.
+    pub fn causes(&self) -> [u64; 5] {
+        [
+            self.unexpected_key,
+            self.stale_step,
+            self.future_step,
+            self.malformed,
+            self.duplicates,
+        ]
+    }
+
+    /// Attribute to `key` what the counters gained since `before` (a
+    /// [`Counters::causes`] snapshot).
+    pub fn attribute(&mut self, key: &str, before: [u64; 5]) {
+        const CAUSES: [Cause; 5] = [
+            Cause::UnexpectedKey,
+            Cause::StaleStep,
+            Cause::FutureStep,
+            Cause::Malformed,
+            Cause::Duplicate,
+        ];
+        for ((cause, now), was) in CAUSES.into_iter().zip(self.causes()).zip(before) {
+            if now > was {
+                self.note(key, cause, now - was);
+            }
+        }
+    }
+
+    /// One more message dropped for `cause` (attributed by [`Counters::attribute`]).
+    pub fn count(&mut self, cause: Cause) {
+        match cause {
+            Cause::UnexpectedKey => self.unexpected_key += 1,
+            Cause::StaleStep => self.stale_step += 1,
+            Cause::FutureStep => self.future_step += 1,
+            Cause::Malformed => self.malformed += 1,
+            Cause::Duplicate => self.duplicates += 1,
+        }
+    }
+
+    fn note(&mut self, key: &str, cause: Cause, n: u64) {
+        let distinct = self
+            .dropped
+            .iter()
+            .map(|d| d.key.as_str())
+            .collect::<std::collections::BTreeSet<_>>();
+        let key = if distinct.contains(key) || distinct.len() < DROPPED_KEYS {
+            key
+        } else {
+            "*"
+        };
+        match self
+            .dropped
+            .binary_search_by(|d| (d.key.as_str(), d.cause).cmp(&(key, cause)))
+        {
+            Ok(i) => self.dropped[i].count += n,
+            Err(i) => self.dropped.insert(
+                i,
+                Dropped {
+                    key: key.into(),
+                    cause,
+                    count: n,
+                },
+            ),
+        }
+    }
 }
 
 /// `visync/<run>/ctl/...`: coordinator commands and agent reports.
@@ -372,6 +467,13 @@ impl Keys {
     pub fn alive_all(&self) -> String {
         format!("visync/{}/alive/*", self.run)
     }
+    /// `key` without the run's `visync/<run>/` prefix.
+    pub fn relative<'k>(&self, key: &'k str) -> &'k str {
+        key.strip_prefix("visync/")
+            .and_then(|k| k.strip_prefix(self.run.as_str()))
+            .and_then(|k| k.strip_prefix('/'))
+            .unwrap_or(key)
+    }
     /// The last chunk of a key (`.../alive/3` → `3`).
     pub fn last(key: &str) -> &str {
         key.rsplit('/').next().unwrap_or("")
@@ -491,6 +593,45 @@ mod tests {
     }
 
     #[test]
+    fn drops_are_attributed_to_their_key_and_cause() {
+        let mut c = Counters::default();
+        let before = c.causes();
+        c.malformed += 2;
+        c.duplicates += 1;
+        c.attribute("camera/2/5", before);
+        let before = c.causes();
+        c.malformed += 1;
+        c.attribute("camera/2/5", before);
+        c.attribute("world/3", c.causes()); // nothing new: nothing noted
+        assert_eq!(
+            c.dropped,
+            [
+                Dropped {
+                    key: "camera/2/5".into(),
+                    cause: Cause::Malformed,
+                    count: 3
+                },
+                Dropped {
+                    key: "camera/2/5".into(),
+                    cause: Cause::Duplicate,
+                    count: 1
+                },
+            ]
+        );
+        // Invented keys beyond DROPPED_KEYS are summed under `*`.
+        for n in 0..DROPPED_KEYS + 10 {
+            let before = c.causes();
+            c.unexpected_key += 1;
+            c.attribute(&format!("camera/2/x{n}"), before);
+        }
+        let keys: std::collections::BTreeSet<&str> =
+            c.dropped.iter().map(|d| d.key.as_str()).collect();
+        assert_eq!(keys.len(), DROPPED_KEYS + 1);
+        let total: u64 = c.dropped.iter().map(|d| d.count).sum();
+        assert_eq!(total, c.causes().iter().sum::<u64>());
+    }
+
+    #[test]
     fn version_mismatch_is_a_clear_error() {
         let mut bytes = encode("r", 0, &Ctl::Ping { seq: 1 });
         bytes[0] = 9; // version varint
@@ -530,7 +671,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[2, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[3, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);

@@ -11,6 +11,7 @@ mod gains;
 mod plots;
 mod record;
 mod run;
+mod secure;
 mod spawn;
 mod spawn_faults;
 mod spawn_record;
@@ -42,6 +43,9 @@ enum Command {
     Campaign(campaign::CampaignArgs),
     /// Gain analysis: gain conditions, margins and the certified L2 gain κ.
     Gains(gains::GainsArgs),
+    /// Print the access-control rules `visync spawn` generates from the
+    /// visibility graph (who may put and read which keys).
+    Acl(secure::AclArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -61,6 +65,7 @@ fn main() -> std::process::ExitCode {
         Command::Fmu(a) => fmu::main(a),
         Command::Campaign(a) => campaign::main(a),
         Command::Gains(a) => gains::main(a),
+        Command::Acl(a) => secure::acl_main(a),
     };
     match result {
         Ok(code) => code,

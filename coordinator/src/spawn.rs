@@ -4,6 +4,7 @@
 //! same `summary.json` as `visync run`, stops and reaps every agent.
 
 use crate::faults::{FaultEvent, FaultOp, ProcessFault};
+use crate::secure;
 use crate::spawn_faults::{Due, FaultRunner};
 use crate::spawn_record::SpawnRecorder;
 use anyhow::{bail, Context};
@@ -53,9 +54,23 @@ pub struct SpawnArgs {
     /// free port on 127.0.0.1). Outside peers or routers may connect to it.
     #[arg(long)]
     pub listen: Vec<String>,
-    /// Zenoh JSON5 configuration file for the coordinator and its agents.
-    #[arg(long)]
+    /// Zenoh JSON5 configuration file for the coordinator and its agents
+    /// (with --insecure only: a secure run generates its own).
+    #[arg(long, requires = "insecure")]
     pub zenoh_config: Option<PathBuf>,
+    /// Plain TCP without authentication or access control (the pre-TLS
+    /// behaviour): any process that reaches the endpoint can read and
+    /// forge every message of the run.
+    #[arg(long)]
+    pub insecure: bool,
+    /// Where the run's CA, certificates, keys and per-process Zenoh
+    /// configurations go (default `<out>/credentials`).
+    #[arg(long, conflicts_with = "insecure")]
+    pub credentials: Option<PathBuf>,
+    /// Write a Zenoh JSON5 configuration for a read-only observer (the
+    /// monitor certificate, the CA, the coordinator's endpoint) to FILE.
+    #[arg(long, conflicts_with = "insecure")]
+    pub monitor_config: Option<PathBuf>,
     /// Pace the steps to the wall clock (step k at k h).
     #[arg(long)]
     pub realtime: bool,
@@ -146,7 +161,7 @@ fn agent_binary(args: &SpawnArgs) -> anyhow::Result<PathBuf> {
     Ok(p)
 }
 
-fn valid_run_id(id: &str) -> bool {
+pub(crate) fn valid_run_id(id: &str) -> bool {
     !id.is_empty()
         && id
             .chars()
@@ -381,13 +396,28 @@ fn pair_faults(
     })
 }
 
+/// The process layout of `--processes N` / `--partition P` (none for 0).
+pub fn layout(
+    model: &Model,
+    processes: Option<usize>,
+    partition_text: Option<&str>,
+) -> anyhow::Result<Vec<Vec<u32>>> {
+    Ok(match (partition_text, processes) {
+        (Some(p), _) => partition(model, p)?,
+        (None, Some(0)) => vec![],
+        (None, Some(n)) => spread(model, n),
+        (None, None) => default_blocks(model),
+    })
+}
+
 /// The default process layout of `visync spawn`: one process per body
 /// (blocks of the visibility order when there are more than 16 bodies).
 pub fn default_blocks(model: &Model) -> Vec<Vec<u32>> {
     spread(model, model.bodies.len().min(16))
 }
 
-/// The command line of the agent process `p` hosting `ids`.
+/// The command line of the agent process `p` hosting `ids`; `config` is
+/// its Zenoh configuration (a secure run's per-process one).
 #[allow(clippy::too_many_arguments)]
 fn agent_command(
     args: &SpawnArgs,
@@ -398,6 +428,7 @@ fn agent_command(
     connect: &str,
     p: usize,
     halt_at: Option<u64>,
+    config: Option<&std::path::Path>,
 ) -> Command {
     let list: Vec<String> = ids.iter().map(u32::to_string).collect();
     let mut cmd = Command::new(bin);
@@ -418,7 +449,7 @@ fn agent_command(
     if args.shared_session {
         cmd.arg("--shared-session");
     }
-    if let Some(c) = &args.zenoh_config {
+    if let Some(c) = config {
         cmd.arg("--zenoh-config").arg(c);
     }
     if let Some(k) = halt_at {
@@ -456,6 +487,8 @@ struct FaultContext<'a> {
     connect: &'a str,
     out: &'a std::path::Path,
     start: &'a Ctl,
+    /// Zenoh configuration of each agent process.
+    configs: &'a [Option<PathBuf>],
 }
 
 /// Carry out one due process fault (docs/protocol.md, "Process faults").
@@ -527,6 +560,7 @@ async fn apply_fault(
                 cx.connect,
                 process,
                 halt,
+                cx.configs[process].as_deref(),
             );
             cmd.arg("--resume").arg(&path);
             let child = cmd
@@ -552,13 +586,14 @@ async fn forward(
     session: &zenoh::Session,
     key: String,
     tx: &mpsc::UnboundedSender<Event>,
-    wrap: fn(Vec<u8>) -> Event,
+    wrap: fn(String, Vec<u8>) -> Event,
 ) -> anyhow::Result<zenoh::pubsub::Subscriber<()>> {
     let tx = tx.clone();
     session
         .declare_subscriber(key)
         .callback(move |s| {
-            let _ = tx.send(wrap(s.payload().to_bytes().into_owned()));
+            let key = s.key_expr().as_str().to_string();
+            let _ = tx.send(wrap(key, s.payload().to_bytes().into_owned()));
         })
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))
@@ -569,10 +604,11 @@ const LOSS_GRACE: Duration = Duration::from_millis(300);
 
 enum Event {
     Alive(String, bool),
-    Telemetry(Vec<u8>),
-    TelemetryBatch(Vec<u8>),
-    Report(Vec<u8>),
-    Pong(Vec<u8>),
+    /// Samples: key, payload.
+    Telemetry(String, Vec<u8>),
+    TelemetryBatch(String, Vec<u8>),
+    Report(String, Vec<u8>),
+    Pong(String, Vec<u8>),
     Interrupt,
 }
 
@@ -604,6 +640,11 @@ struct AgentsReport {
     ping_rtt_mean_us: Option<f64>,
     counters: BTreeMap<u32, Counters>,
     rejected_telemetry: u64,
+    /// Messages the coordinator dropped (undecodable, out-of-step,
+    /// duplicate, on the wrong key), by key and cause.
+    coordinator: Counters,
+    /// Plain TCP, no authentication, no access control (`--insecure`).
+    insecure: bool,
 }
 
 async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
@@ -619,12 +660,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             faults: vec![],
         },
     };
-    let blocks = match (&args.partition, args.processes) {
-        (Some(p), _) => partition(&model, p)?,
-        (None, Some(0)) => vec![],
-        (None, Some(n)) => spread(&model, n),
-        (None, None) => default_blocks(&model),
-    };
+    let blocks = layout(&model, args.processes, args.partition.as_deref())?;
     let faults = match &args.events {
         Some(p) if !script.faults.is_empty() => {
             if blocks.is_empty() {
@@ -659,17 +695,75 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         ),
     };
     let keys = Keys::new(&run_id);
+    let scheme = if args.insecure { "tcp" } else { "tls" };
     let listen = if args.listen.is_empty() {
-        vec![format!("tcp/127.0.0.1:{}", net::free_loopback_port()?)]
+        vec![format!("{scheme}/127.0.0.1:{}", net::free_loopback_port()?)]
     } else {
         args.listen.clone()
     };
-    let session = net::open(net::peer_config(
-        args.zenoh_config.as_deref(),
-        &listen,
-        &[],
-    )?)
-    .await?;
+    let connect = connect_endpoint(&listen[0]);
+    // Agents started by hand (`--processes 0`) get the default layout's
+    // certificates: one per body (blocks of the visibility order beyond 16).
+    let principals = if blocks.is_empty() {
+        default_blocks(&model)
+    } else {
+        blocks.clone()
+    };
+    let (config, agent_configs) = if args.insecure {
+        eprintln!(
+            "warning: --insecure: plain TCP without authentication or access control; any process reaching {} can read and forge every message of the run",
+            listen.join(", ")
+        );
+        (
+            net::peer_config(args.zenoh_config.as_deref(), &listen, &[])?,
+            vec![args.zenoh_config.clone(); principals.len()],
+        )
+    } else {
+        secure::check_tls_endpoints("--listen", &listen)?;
+        let dir = args
+            .credentials
+            .clone()
+            .unwrap_or_else(|| out.join("credentials"));
+        let names: Vec<String> = (0..principals.len())
+            .map(secure::agent_name)
+            .chain([secure::COORDINATOR.into(), secure::MONITOR.into()])
+            .collect();
+        let cred = secure::Credentials::issue(&dir, &names)?;
+        let grants = secure::grants(&model, &keys, &principals);
+        let acl = secure::access_control(&keys, &grants);
+        let own = secure::peer_config(cred.link(secure::COORDINATOR)?, Some(&acl), &listen, &[]);
+        secure::write_config(&cred.config(secure::COORDINATOR), &own)?;
+        let mut files = vec![];
+        for p in 0..principals.len() {
+            let name = secure::agent_name(p);
+            let c = secure::peer_config(
+                cred.link(&name)?,
+                Some(&acl),
+                &["tls/127.0.0.1:0".into()],
+                std::slice::from_ref(&connect),
+            );
+            let f = cred.config(&name);
+            secure::write_config(&f, &c)?;
+            files.push(Some(f));
+        }
+        // The monitor listens too: peers gossip its address and connect to
+        // it directly (a peer does not forward between two other peers).
+        let monitor = secure::peer_config(
+            cred.link(secure::MONITOR)?,
+            None,
+            &["tls/127.0.0.1:0".into()],
+            std::slice::from_ref(&connect),
+        );
+        secure::write_config(&cred.config(secure::MONITOR), &monitor)?;
+        if let Some(m) = &args.monitor_config {
+            secure::write_config(m, &monitor)?;
+        }
+        let text = serde_json::to_string(&own)?;
+        let c = zenoh::Config::from_json5(&text)
+            .map_err(|e| anyhow::anyhow!("generated Zenoh configuration: {e}"))?;
+        (c, files)
+    };
+    let session = net::open(config).await?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
 
     let (tx, mut rx) = mpsc::unbounded_channel::<Event>();
@@ -716,7 +810,6 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         .await
         .map_err(zerr)?;
 
-    let connect = connect_endpoint(&listen[0]);
     let scenario_abs = std::fs::canonicalize(&args.scenario)?;
     let mut agents = Agents {
         procs: vec![],
@@ -728,18 +821,35 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         bin_path = Some(bin.clone());
         for (p, ids) in blocks.iter().enumerate() {
             let halt = runner.crash_step(p);
-            let mut cmd =
-                agent_command(&args, &bin, &scenario_abs, ids, &run_id, &connect, p, halt);
+            let mut cmd = agent_command(
+                &args,
+                &bin,
+                &scenario_abs,
+                ids,
+                &run_id,
+                &connect,
+                p,
+                halt,
+                agent_configs[p].as_deref(),
+            );
             let child = cmd
                 .spawn()
                 .with_context(|| format!("cannot start {}", bin.display()))?;
             agents.procs.push((ids.clone(), child));
         }
     } else {
-        eprintln!(
-            "visync spawn: run id {run_id}; waiting for agents: visync-agent --scenario {} --run {run_id} --connect {connect} --bodies ...",
-            args.scenario.display()
-        );
+        eprintln!("visync spawn: run id {run_id}; waiting for agents:");
+        for (p, ids) in principals.iter().enumerate() {
+            let list: Vec<String> = ids.iter().map(u32::to_string).collect();
+            let config = agent_configs[p].as_ref().map_or(String::new(), |c| {
+                format!(" --zenoh-config {}", c.display())
+            });
+            eprintln!(
+                "  visync-agent --scenario {} --run {run_id} --connect {connect} --process {p} --bodies {}{config}",
+                args.scenario.display(),
+                list.join(",")
+            );
+        }
     }
 
     // Wait for every body's liveliness token.
@@ -792,7 +902,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 .map_err(zerr)?;
             loop {
                 match tokio::time::timeout(Duration::from_secs(2), rx.recv()).await {
-                    Ok(Some(Event::Pong(b))) => {
+                    Ok(Some(Event::Pong(_, b))) => {
                         if let Ok((_, Ctl::Pong { seq: s })) = decode::<Ctl>(&b, &run_id) {
                             if s == seq {
                                 rtts.push(t0.elapsed().as_secs_f64() * 1e6);
@@ -827,9 +937,12 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         connect: &connect,
         out: &out,
         start: &start,
+        configs: &agent_configs,
     };
     let t_run = Instant::now();
     let mut counters = BTreeMap::new();
+    // What the coordinator itself dropped, by key and cause.
+    let mut dropped = Counters::default();
     let mut last_telemetry = Instant::now();
     let stall = Duration::from_secs_f64(args.timeout + 5.0);
     let mut aborted: Option<String> = None;
@@ -838,28 +951,55 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     while !agg.is_finished() {
         let ev = tokio::time::timeout(Duration::from_millis(100), rx.recv()).await;
         match ev {
-            Ok(Some(Event::Telemetry(b))) => match decode::<Telemetry>(&b, &run_id) {
-                Ok((k, t)) => {
-                    last_telemetry = Instant::now();
-                    runner.on_telemetry(t.body, k);
-                    take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
-                }
-                Err(e) => {
-                    aborted = Some(format!("undecodable telemetry: {e}"));
-                }
-            },
-            Ok(Some(Event::TelemetryBatch(b))) => match decode::<TelemetryBatch>(&b, &run_id) {
-                Ok((k, batch)) => {
-                    last_telemetry = Instant::now();
-                    for t in batch {
-                        runner.on_telemetry(t.body, k);
-                        take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+            // No message aborts the run: what cannot be used is dropped
+            // and counted by key and cause (design.md §9).
+            Ok(Some(Event::Telemetry(key, b))) => {
+                let before = dropped.causes();
+                match decode::<Telemetry>(&b, &run_id) {
+                    // The key names the sender.
+                    Ok((_, t)) if Keys::last(&key) != t.body.to_string() => {
+                        dropped.unexpected_key += 1
                     }
+                    Ok((k, t)) => match agg.check(k, &t) {
+                        Ok(()) => {
+                            last_telemetry = Instant::now();
+                            runner.on_telemetry(t.body, k);
+                            take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+                        }
+                        Err(cause) => dropped.count(cause),
+                    },
+                    Err(_) => dropped.malformed += 1,
                 }
-                Err(e) => {
-                    aborted = Some(format!("undecodable telemetry batch: {e}"));
+                dropped.attribute(keys.relative(&key), before);
+            }
+            Ok(Some(Event::TelemetryBatch(key, b))) => {
+                let before = dropped.causes();
+                // Process p's batch carries only p's bodies.
+                let hosted = Keys::last(&key)
+                    .parse::<usize>()
+                    .ok()
+                    .and_then(|p| blocks.get(p));
+                match decode::<TelemetryBatch>(&b, &run_id) {
+                    Ok((k, batch)) => {
+                        for t in batch {
+                            if hosted.is_some_and(|h| !h.contains(&t.body)) {
+                                dropped.unexpected_key += 1;
+                                continue;
+                            }
+                            match agg.check(k, &t) {
+                                Ok(()) => {
+                                    last_telemetry = Instant::now();
+                                    runner.on_telemetry(t.body, k);
+                                    take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+                                }
+                                Err(cause) => dropped.count(cause),
+                            }
+                        }
+                    }
+                    Err(_) => dropped.malformed += 1,
                 }
-            },
+                dropped.attribute(keys.relative(&key), before);
+            }
             Ok(Some(Event::Alive(who, false)))
                 if who.parse().is_ok_and(|b| runner.on_token_lost(b)) => {}
             Ok(Some(Event::Alive(who, false))) if who != "coordinator" && lost.is_none() => {
@@ -871,17 +1011,26 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                     Instant::now(),
                 ));
             }
-            Ok(Some(Event::Report(b))) => match decode::<Ctl>(&b, &run_id) {
-                Ok((_, Ctl::Failed { body, reason })) => {
-                    aborted = Some(format!("body {body} failed: {reason}"));
+            Ok(Some(Event::Report(key, b))) => {
+                let before = dropped.causes();
+                // A report names its body in its key (`ctl/report/<i>`,
+                // which only i's process may put in a secure run).
+                let of_key = |body: &u32| Keys::last(&key) == body.to_string();
+                match decode::<Ctl>(&b, &run_id) {
+                    Ok((_, Ctl::Failed { body, reason })) if of_key(&body) => {
+                        aborted = Some(format!("body {body} failed: {reason}"));
+                    }
+                    Ok((_, Ctl::Done { body, counters: c })) if of_key(&body) => {
+                        counters.insert(body, c);
+                    }
+                    Ok((k, Ctl::Halted { body, plant })) if of_key(&body) => {
+                        runner.on_halted(body, k, plant)
+                    }
+                    Ok(_) => dropped.unexpected_key += 1,
+                    Err(_) => dropped.malformed += 1,
                 }
-                Ok((_, Ctl::Done { body, counters: c })) => {
-                    counters.insert(body, c);
-                }
-                Ok((k, Ctl::Halted { body, plant })) => runner.on_halted(body, k, plant),
-                Ok(_) => {}
-                Err(e) => aborted = Some(format!("undecodable agent report: {e}")),
-            },
+                dropped.attribute(keys.relative(&key), before);
+            }
             Ok(Some(Event::Interrupt)) => aborted = Some("interrupted".into()),
             Ok(Some(_)) => {}
             Ok(None) => aborted = Some("event channel closed".into()),
@@ -942,11 +1091,16 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         && counters.len() < model.bodies.len()
         && t_reports.elapsed().as_secs() < 2
     {
-        if let Ok(Some(Event::Report(b))) =
+        if let Ok(Some(Event::Report(key, b))) =
             tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
         {
-            if let Ok((_, Ctl::Done { body, counters: c })) = decode::<Ctl>(&b, &run_id) {
-                counters.insert(body, c);
+            match decode::<Ctl>(&b, &run_id) {
+                Ok((_, Ctl::Done { body, counters: c }))
+                    if Keys::last(&key) == body.to_string() =>
+                {
+                    counters.insert(body, c);
+                }
+                _ => {}
             }
         }
     }
@@ -967,6 +1121,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         ping_rtt_mean_us: (!rtts.is_empty()).then(|| rtts.iter().sum::<f64>() / rtts.len() as f64),
         counters,
         rejected_telemetry: agg.rejected,
+        coordinator: dropped,
+        insecure: args.insecure,
     };
     std::fs::write(
         out.join("agents.json"),

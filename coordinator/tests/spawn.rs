@@ -148,7 +148,13 @@ fn agents_started_by_hand_join_through_a_router() {
     assert!(out.status.success());
     let coordinator = Command::new(VISYNC)
         .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
-        .args(["--run-id", "byhand", "--zenoh-config", z.to_str().unwrap()])
+        .args([
+            "--run-id",
+            "byhand",
+            "--insecure",
+            "--zenoh-config",
+            z.to_str().unwrap(),
+        ])
         .args(["--out", s.to_str().unwrap()])
         .current_dir(root())
         .stdout(Stdio::piped())
@@ -403,6 +409,9 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                 "mon",
                 "--listen",
                 &endpoint,
+                // A plain peer: the secure default would refuse it
+                // (tests/secure.rs watches a secure run with the monitor).
+                "--insecure",
                 "--out",
                 d.join("out").to_str().unwrap(),
             ])

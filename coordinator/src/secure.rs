@@ -1,0 +1,442 @@
+//! Security of `visync spawn` (design.md §9): a per-run certificate
+//! authority, one certificate per agent process, the coordinator and a
+//! monitor, mutual TLS on every Zenoh link, and a Zenoh access-control
+//! policy generated from the visibility graph.
+//!
+//! Every session (coordinator and agents) loads the same policy. Zenoh
+//! applies it as an interceptor on each of its transports, with the remote
+//! end's certificate common name as the subject: *ingress* rules say what a
+//! remote may put or declare to us, *egress* rules what we may deliver to
+//! it. So a sample on `camera/<i>/<j>` leaves an honest session only towards
+//! the process hosting observer i, whatever that process subscribed: the
+//! network, not the publisher's courtesy, keeps "an image only to the
+//! bodies that see it" ((2.6): body i measures only its neighbours j ∈ N_i).
+
+use anyhow::{bail, Context};
+use rcgen::{
+    BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
+    KeyUsagePurpose,
+};
+use serde_json::{json, Value};
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use visync_agents::protocol::Keys;
+use visync_core::Model;
+
+/// Common name of the coordinator's certificate.
+pub const COORDINATOR: &str = "coordinator";
+/// Common name of the read-only observer's certificate.
+pub const MONITOR: &str = "monitor";
+
+/// Common name of agent process p's certificate.
+pub fn agent_name(p: usize) -> String {
+    format!("agent-p{p}")
+}
+
+/// What one principal may do, as key expressions of the run.
+#[derive(Debug, Clone, PartialEq, serde::Serialize)]
+pub struct Grants {
+    /// Certificate common name.
+    pub name: String,
+    /// Bodies hosted (agents only).
+    pub bodies: Vec<u32>,
+    /// Keys it may put.
+    pub put: Vec<String>,
+    /// Keys it may subscribe to and receive.
+    pub read: Vec<String>,
+    /// Wildcard subscriptions it may declare beyond `read` (receiving
+    /// still needs the exact key in `read`).
+    pub declare: Vec<String>,
+    /// Liveliness tokens it may declare.
+    pub tokens: Vec<String>,
+    /// Liveliness tokens it may watch.
+    pub watch: Vec<String>,
+}
+
+fn sorted(s: BTreeSet<String>) -> Vec<String> {
+    s.into_iter().collect()
+}
+
+/// The grants of every principal of a run: the agent processes (blocks of
+/// body ids, in process order), the coordinator, the monitor.
+pub fn grants(model: &Model, keys: &Keys, blocks: &[Vec<u32>]) -> Vec<Grants> {
+    let id = |i: usize| model.bodies[i].id;
+    let mut out = vec![];
+    for (p, block) in blocks.iter().enumerate() {
+        let (mut put, mut read) = (BTreeSet::new(), BTreeSet::new());
+        let (mut tokens, mut declare) = (BTreeSet::new(), BTreeSet::new());
+        for &j in block {
+            let Some(jx) = model.bodies.iter().position(|b| b.id == j) else {
+                continue;
+            };
+            // (j, i) ∈ E: i sees j. j renders itself into i's camera from
+            // g_wi (its world pose) and publishes camera/<i>/<j>.
+            for e in model.edges.iter().filter(|e| e.target == jx) {
+                put.insert(keys.camera(id(e.observer), j));
+                read.insert(keys.world(id(e.observer)));
+            }
+            // j sees t: j's pose goes to t, t's image comes into j's camera.
+            for e in model.edges.iter().filter(|e| e.observer == jx) {
+                put.insert(keys.world(j));
+                read.insert(keys.camera(j, id(e.target)));
+            }
+            // The catch-all camera subscriber of group.rs.
+            declare.insert(keys.camera_into(j));
+            put.insert(keys.telemetry(j));
+            put.insert(keys.ctl(&format!("report/{j}")));
+            tokens.insert(keys.alive(&j.to_string()));
+        }
+        put.insert(keys.telemetry_batch(p as u32));
+        put.insert(keys.ctl(&format!("pong/{p}")));
+        for what in ["start", "stop", "event", "resume"] {
+            read.insert(keys.ctl(what));
+        }
+        read.insert(keys.ctl(&format!("ping/{p}")));
+        out.push(Grants {
+            name: agent_name(p),
+            bodies: block.clone(),
+            put: sorted(put),
+            read: sorted(read),
+            declare: sorted(declare),
+            tokens: sorted(tokens),
+            watch: vec![keys.alive(COORDINATOR)],
+        });
+    }
+    out.push(Grants {
+        name: COORDINATOR.into(),
+        bodies: vec![],
+        put: ["start", "stop", "event", "resume", "ping/*"]
+            .iter()
+            .map(|w| keys.ctl(w))
+            .collect(),
+        read: vec![
+            keys.telemetry_all(),
+            keys.telemetry_batch_all(),
+            keys.ctl("report/*"),
+            keys.ctl("pong/*"),
+        ],
+        declare: vec![],
+        tokens: vec![keys.alive(COORDINATOR)],
+        watch: vec![keys.alive_all()],
+    });
+    out.push(Grants {
+        name: MONITOR.into(),
+        bodies: vec![],
+        put: vec![],
+        read: vec![format!("visync/{}/**", keys.run)],
+        declare: vec![],
+        tokens: vec![],
+        watch: vec![keys.alive_all()],
+    });
+    out
+}
+
+/// The Zenoh `access_control` section enforcing `grants` (default deny).
+pub fn access_control(keys: &Keys, grants: &[Grants]) -> Value {
+    let mut rules = vec![];
+    let mut subjects = vec![];
+    let mut policies = vec![];
+    let rule = |id: String, messages: &[&str], flow: &str, keys: &[String]| json!({"id": id, "messages": messages, "flows": [flow], "permission": "allow", "key_exprs": keys});
+    for g in grants {
+        let n = &g.name;
+        let mut ids = vec![];
+        let mut add = |suffix: &str, messages: &[&str], flow: &str, k: &[String]| {
+            // Zenoh rejects a rule without key expressions.
+            if !k.is_empty() {
+                let id = format!("{n}-{suffix}");
+                rules.push(rule(id.clone(), messages, flow, k));
+                ids.push(id);
+            }
+        };
+        // What n may send us.
+        add("put", &["put"], "ingress", &g.put);
+        add("token", &["liveliness_token"], "ingress", &g.tokens);
+        // What n may ask for, and what we may deliver to it.
+        let subscribe: Vec<String> = g.read.iter().chain(&g.declare).cloned().collect();
+        add("subscribe", &["declare_subscriber"], "ingress", &subscribe);
+        add("read", &["put"], "egress", &g.read);
+        add(
+            "watch",
+            &["declare_liveliness_subscriber", "liveliness_query"],
+            "ingress",
+            &g.watch,
+        );
+        add("see", &["liveliness_token"], "egress", &g.watch);
+        // Our own declarations reach every member of the run: they carry
+        // interest in keys, never data.
+        add(
+            "declarations",
+            &[
+                "declare_subscriber",
+                "declare_liveliness_subscriber",
+                "liveliness_query",
+            ],
+            "egress",
+            &[format!("visync/{}/**", keys.run)],
+        );
+        subjects.push(json!({"id": n, "cert_common_names": [n]}));
+        policies.push(json!({"id": n, "rules": ids, "subjects": [n]}));
+    }
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    })
+}
+
+/// A per-run certificate authority and the certificates it issued, as
+/// PEM files in one directory (keys readable by their owner only).
+pub struct Credentials {
+    pub dir: PathBuf,
+}
+
+impl Credentials {
+    /// A new CA, and one certificate (client and server use, the peers
+    /// both listen and connect) per name.
+    pub fn issue(dir: &Path, names: &[String]) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let err = |e: rcgen::Error| anyhow::anyhow!("certificate generation: {e}");
+        let mut ca = CertificateParams::new(Vec::<String>::new()).map_err(err)?;
+        ca.is_ca = IsCa::Ca(BasicConstraints::Constrained(0));
+        ca.distinguished_name
+            .push(DnType::CommonName, "visync run CA");
+        ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+        let ca_key = KeyPair::generate().map_err(err)?;
+        let ca_cert = ca.self_signed(&ca_key).map_err(err)?;
+        let me = Credentials { dir: dir.into() };
+        write(&me.ca(), ca_cert.pem().as_bytes(), false)?;
+        let issuer = Issuer::new(ca, ca_key);
+        for n in names {
+            // Loopback names: agents listen on 127.0.0.1; the identity that
+            // counts is the common name, checked by the access control.
+            let mut p = CertificateParams::new(vec![
+                "localhost".to_string(),
+                "127.0.0.1".into(),
+                "::1".into(),
+            ])
+            .map_err(err)?;
+            p.distinguished_name.push(DnType::CommonName, n.as_str());
+            p.use_authority_key_identifier_extension = true;
+            p.key_usages = vec![KeyUsagePurpose::DigitalSignature];
+            p.extended_key_usages = vec![
+                ExtendedKeyUsagePurpose::ServerAuth,
+                ExtendedKeyUsagePurpose::ClientAuth,
+            ];
+            let key = KeyPair::generate().map_err(err)?;
+            let cert = p.signed_by(&key, &issuer).map_err(err)?;
+            write(&me.cert(n), cert.pem().as_bytes(), false)?;
+            write(&me.key(n), key.serialize_pem().as_bytes(), true)?;
+        }
+        Ok(me)
+    }
+
+    pub fn ca(&self) -> PathBuf {
+        self.dir.join("ca.pem")
+    }
+    pub fn cert(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.pem"))
+    }
+    pub fn key(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.key"))
+    }
+    /// The Zenoh configuration file of principal `name`.
+    pub fn config(&self, name: &str) -> PathBuf {
+        self.dir.join(format!("{name}.json5"))
+    }
+
+    /// The `transport/link` section: TLS only, mutual authentication
+    /// against the run's CA, with `name`'s certificate on both sides.
+    pub fn link(&self, name: &str) -> anyhow::Result<Value> {
+        let abs = |p: PathBuf| -> anyhow::Result<String> {
+            Ok(std::fs::canonicalize(&p)
+                .with_context(|| format!("cannot find {}", p.display()))?
+                .display()
+                .to_string())
+        };
+        let (cert, key) = (abs(self.cert(name))?, abs(self.key(name))?);
+        Ok(json!({
+            "protocols": ["tls"],
+            "tls": {
+                "root_ca_certificate": abs(self.ca())?,
+                "listen_certificate": cert,
+                "listen_private_key": key,
+                "connect_certificate": cert,
+                "connect_private_key": key,
+                "enable_mtls": true,
+                // Peers learn each other's addresses by gossip; an address
+                // proves nothing, the CA-signed common name does.
+                "verify_name_on_connect": false,
+            }
+        }))
+    }
+}
+
+fn write(path: &Path, bytes: &[u8], secret: bool) -> anyhow::Result<()> {
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    if secret {
+        use std::os::unix::fs::OpenOptionsExt;
+        o.mode(0o600);
+    }
+    #[cfg(not(unix))]
+    let _ = secret;
+    use std::io::Write;
+    o.open(path)
+        .and_then(|mut f| f.write_all(bytes))
+        .with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// A complete peer configuration (JSON, which JSON5 readers accept).
+pub fn peer_config(
+    link: Value,
+    acl: Option<&Value>,
+    listen: &[String],
+    connect: &[String],
+) -> Value {
+    let mut c = json!({
+        "mode": "peer",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": connect},
+        "scouting": {"multicast": {"enabled": false}},
+        "transport": {"link": link},
+    });
+    if let Some(a) = acl {
+        c["access_control"] = a.clone();
+    }
+    c
+}
+
+/// Write a configuration file.
+pub fn write_config(path: &Path, config: &Value) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(config).expect("JSON values serialise");
+    write(path, text.as_bytes(), false)
+}
+
+/// Endpoints of a secure run must be TLS ones.
+pub fn check_tls_endpoints(flag: &str, endpoints: &[String]) -> anyhow::Result<()> {
+    if let Some(e) = endpoints.iter().find(|e| !e.starts_with("tls/")) {
+        bail!("{flag} = {e}: a secure run listens on tls/HOST:PORT endpoints only (or pass --insecure for plain TCP)");
+    }
+    Ok(())
+}
+
+/// `visync acl`: print the generated access-control rules of a run.
+#[derive(clap::Args, Debug, Clone)]
+pub struct AclArgs {
+    /// Scenario file (TOML).
+    pub scenario: PathBuf,
+    /// Agent processes, as `visync spawn --processes` (0 = the layout
+    /// offered to agents started by hand).
+    #[arg(long, conflicts_with = "partition")]
+    pub processes: Option<usize>,
+    /// Agent processes by their bodies, as `visync spawn --partition`.
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Run id (the rules name the run's keys).
+    #[arg(long, default_value = "visync")]
+    pub run_id: String,
+}
+
+pub fn acl_main(args: AclArgs) -> anyhow::Result<std::process::ExitCode> {
+    if !crate::spawn::valid_run_id(&args.run_id) {
+        bail!(
+            "--run-id = {}: use letters, digits, '-' and '_' only",
+            args.run_id
+        );
+    }
+    let model = crate::run::load_model(&args.scenario)?;
+    let mut blocks = crate::spawn::layout(&model, args.processes, args.partition.as_deref())?;
+    if blocks.is_empty() {
+        blocks = crate::spawn::default_blocks(&model);
+    }
+    let keys = Keys::new(&args.run_id);
+    let g = grants(&model, &keys, &blocks);
+    let out = json!({
+        "principals": g,
+        "access_control": access_control(&keys, &g),
+    });
+    println!(
+        "{}",
+        serde_json::to_string_pretty(&out).expect("JSON values serialise")
+    );
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> Model {
+        let p = concat!(env!("CARGO_MANIFEST_DIR"), "/../models/ch4_pose.toml");
+        let text = std::fs::read_to_string(p).unwrap();
+        Model::from_toml(&text, p).unwrap()
+    }
+
+    #[test]
+    fn grants_follow_the_visibility_graph() {
+        // ch4: 2 sees 1, 3 sees 2, 4 sees 2, 5 sees 3.
+        let keys = Keys::new("r");
+        let blocks: Vec<Vec<u32>> = (1..=5).map(|i| vec![i]).collect();
+        let g = grants(&model(), &keys, &blocks);
+        let of = |b: u32| g.iter().find(|g| g.bodies == [b]).unwrap();
+        let k = |s: &str| format!("visync/r/{s}");
+        // Body 2 is seen by 3 and 4: it sends them its image; it sees 1.
+        let two = of(2);
+        for key in ["camera/3/2", "camera/4/2", "world/2", "telemetry/2"] {
+            assert!(two.put.contains(&k(key)), "{key}");
+        }
+        assert!(!two.put.contains(&k("camera/2/1")));
+        assert!(two.read.contains(&k("camera/2/1")));
+        assert!(two.read.contains(&k("world/3")) && two.read.contains(&k("world/4")));
+        // Body 4 sees only 2: no other camera key reaches it, it puts no image.
+        let four = of(4);
+        let cams: Vec<&String> = four.read.iter().filter(|r| r.contains("camera")).collect();
+        assert_eq!(cams, [&k("camera/4/2")]);
+        assert!(!four.put.iter().any(|p| p.contains("camera")));
+        assert!(!four
+            .put
+            .iter()
+            .any(|p| p.contains("ctl/st") || p.contains("ctl/event")));
+        // The leader 1 sees nobody: no world pose of it is sent.
+        assert!(!of(1).put.contains(&k("world/1")));
+        // Only the coordinator puts ctl/start|stop|event; the monitor nothing.
+        let starters: Vec<&str> = g
+            .iter()
+            .filter(|g| g.put.contains(&k("ctl/start")) || g.put.contains(&k("ctl/stop")))
+            .map(|g| g.name.as_str())
+            .collect();
+        assert_eq!(starters, [COORDINATOR]);
+        assert!(g.iter().find(|g| g.name == MONITOR).unwrap().put.is_empty());
+        let acl = access_control(&keys, &g);
+        assert_eq!(acl["default_permission"], "deny");
+        // Zenoh accepts it as is.
+        let mut c = zenoh::Config::default();
+        c.insert_json5("access_control", &acl.to_string()).unwrap();
+    }
+
+    #[test]
+    fn certificates_carry_the_names() {
+        let d = std::env::temp_dir().join(format!("visync-cred-{}", std::process::id()));
+        let c = Credentials::issue(&d, &["agent-p0".into()]).unwrap();
+        let pem = std::fs::read_to_string(c.cert("agent-p0")).unwrap();
+        assert!(pem.starts_with("-----BEGIN CERTIFICATE-----"));
+        let key = std::fs::read_to_string(c.key("agent-p0")).unwrap();
+        assert!(key.contains("PRIVATE KEY"));
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(c.key("agent-p0"))
+                .unwrap()
+                .permissions()
+                .mode();
+            assert_eq!(mode & 0o077, 0, "private key readable by others");
+        }
+        let link = c.link("agent-p0").unwrap();
+        let mut z = zenoh::Config::default();
+        z.insert_json5("transport/link", &link.to_string()).unwrap();
+        let _ = std::fs::remove_dir_all(&d);
+    }
+}

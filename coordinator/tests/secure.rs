@@ -1,0 +1,502 @@
+//! Attacks on a running `visync spawn` (mutual TLS and the access control
+//! generated from the visibility graph; `--insecure` for the availability
+//! test). Needs `visync-agent` next to `visync`.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+use visync_agents::protocol::{encode, CameraFrame, Ctl, WireFrame};
+
+mod common;
+use common::{agent_exists, root, visync, VISYNC};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("visync-secure-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A copy of ch4_pose (2 sees 1, 3 sees 2, 4 sees 2, 5 sees 3), shortened.
+fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();
+    let text = text.replace("duration = 5.0", &format!("duration = {duration}"));
+    let p = dir.join("short.toml");
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// `final_state_sha256` of `visync run`.
+fn run_digest(scenario: &Path, dir: &Path) -> serde_json::Value {
+    let r = dir.join("run");
+    let out = visync(
+        &[
+            "run",
+            scenario.to_str().unwrap(),
+            "--out",
+            r.to_str().unwrap(),
+        ],
+        Duration::from_secs(60),
+    );
+    assert!(out.status.success());
+    json(&r.join("summary.json"))["final_state_sha256"].clone()
+}
+
+/// `visync spawn scenario --processes 5 --realtime --listen EP --run-id RUN ...`.
+fn spawn(scenario: &Path, out: &Path, endpoint: &str, run: &str, extra: &[&str]) -> Child {
+    Command::new(VISYNC)
+        .args(["spawn", scenario.to_str().unwrap(), "--processes", "5"])
+        .args(["--realtime", "--listen", endpoint, "--run-id", run])
+        .args(["--out", out.to_str().unwrap()])
+        .args(extra)
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+fn free_port() -> u16 {
+    visync_agents::net::free_loopback_port().unwrap()
+}
+
+/// Wait until something accepts TCP connections on the port (the
+/// coordinator's listener), bounded.
+fn wait_listening(port: u16) {
+    let t = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "nobody listens on {port}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Finished child's output; kill it after `limit`.
+fn finish(c: Option<Child>) -> Output {
+    common::wait_bounded(c.expect("child"), Duration::from_secs(60))
+}
+
+type Sub = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+/// A subscriber to samples from other sessions only (not our own puts).
+async fn remote_sub(s: &zenoh::Session, key: &str) -> Sub {
+    s.declare_subscriber(key.to_string())
+        .allowed_origin(zenoh::sample::Locality::Remote)
+        .await
+        .unwrap()
+}
+
+/// While `child` runs (at most 60 s): every 10 ms put what `attack` returns
+/// (key, payload) on every session, and collect the keys of every sample
+/// the subscribers receive. Returns those keys (per subscriber) and the output.
+async fn attack_during(
+    mut child: Child,
+    subs: &[&Sub],
+    sessions: &[&zenoh::Session],
+    mut attack: impl FnMut() -> Vec<(String, Vec<u8>)>,
+) -> (Vec<Vec<String>>, Output) {
+    let mut keys = vec![vec![]; subs.len()];
+    let t = Instant::now();
+    while t.elapsed() < Duration::from_secs(60) {
+        for (k, b) in attack() {
+            for s in sessions {
+                let _ = s.put(k.clone(), b.clone()).await;
+            }
+        }
+        for (n, sub) in subs.iter().enumerate() {
+            while let Ok(Some(s)) = sub.try_recv() {
+                keys[n].push(s.key_expr().as_str().to_string());
+            }
+        }
+        if child.try_wait().unwrap().is_some() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    (keys, finish(Some(child)))
+}
+
+/// A Zenoh config of a TLS peer with a certificate of its own CA (not the run's).
+fn foreign_tls_config(dir: &Path, endpoint: &str) -> zenoh::Config {
+    let key = rcgen::KeyPair::generate().unwrap();
+    let mut p = rcgen::CertificateParams::new(vec!["localhost".to_string()]).unwrap();
+    // The coordinator's name: a self-signed impostor.
+    p.distinguished_name
+        .push(rcgen::DnType::CommonName, "coordinator");
+    let cert = p.self_signed(&key).unwrap();
+    let (c, k) = (dir.join("impostor.pem"), dir.join("impostor.key"));
+    std::fs::write(&c, cert.pem()).unwrap();
+    std::fs::write(&k, key.serialize_pem()).unwrap();
+    let conf = serde_json::json!({
+        "mode": "peer",
+        "connect": {"endpoints": [endpoint]},
+        "listen": {"endpoints": ["tls/127.0.0.1:0"]},
+        "scouting": {"multicast": {"enabled": false}},
+        "transport": {"link": {"tls": {
+            "root_ca_certificate": c, "listen_certificate": c, "listen_private_key": k,
+            "connect_certificate": c, "connect_private_key": k, "enable_mtls": true,
+            "verify_name_on_connect": false,
+        }}},
+    });
+    zenoh::Config::from_json5(&conf.to_string()).unwrap()
+}
+
+/// Every key of run `run` a forger would try (ch4: bodies 1..5).
+fn every_key(run: &str) -> Vec<String> {
+    let mut k = vec![];
+    for i in 1..=5 {
+        k.push(format!("visync/{run}/world/{i}"));
+        k.push(format!("visync/{run}/telemetry/{i}"));
+        k.push(format!("visync/{run}/ctl/report/{i}"));
+        for j in 1..=5 {
+            k.push(format!("visync/{run}/camera/{i}/{j}"));
+        }
+    }
+    for p in 0..5 {
+        k.push(format!("visync/{run}/telemetry/batch/{p}"));
+        k.push(format!("visync/{run}/ctl/ping/{p}"));
+        k.push(format!("visync/{run}/ctl/pong/{p}"));
+    }
+    for c in ["start", "stop", "event", "resume"] {
+        k.push(format!("visync/{run}/ctl/{c}"));
+    }
+    k
+}
+
+#[test]
+fn an_unauthenticated_peer_receives_nothing_and_changes_nothing() {
+    agent_exists();
+    let d = tmp("outsider");
+    let scenario = short_ch4(&d, 1.5);
+    let digest = run_digest(&scenario, &d);
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let child = spawn(&scenario, &d.join("spawn"), &endpoint, "outsider", &[]);
+    wait_listening(port);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (seen, out, puts) = rt.block_on(async {
+        // A plain TCP peer on the TLS port, and a TLS peer whose
+        // certificate the run's CA did not sign.
+        let plain =
+            visync_agents::net::peer_config(None, &[], &[format!("tcp/127.0.0.1:{port}")]).unwrap();
+        let plain = zenoh::open(plain).await.unwrap();
+        let foreign = zenoh::open(foreign_tls_config(&d, &endpoint))
+            .await
+            .unwrap();
+        let sub_plain = remote_sub(&plain, "visync/**").await;
+        let sub_foreign = remote_sub(&foreign, "visync/**").await;
+        let keys = every_key("outsider");
+        // A well-formed stop on every key (an abort if it landed on ctl/stop).
+        let stop = encode(
+            "outsider",
+            0,
+            &Ctl::Stop {
+                reason: "forged".into(),
+            },
+        );
+        let mut puts = 0u64;
+        let (seen, out) = attack_during(
+            child,
+            &[&sub_plain, &sub_foreign],
+            &[&plain, &foreign],
+            || {
+                puts += 2 * keys.len() as u64;
+                keys.iter().map(|k| (k.clone(), stop.clone())).collect()
+            },
+        )
+        .await;
+        (seen.concat(), out, puts)
+    });
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(puts > 0);
+    assert!(seen.is_empty(), "an outsider received {seen:?}");
+    let s = json(&d.join("spawn/summary.json"));
+    assert_eq!(s["final_state_sha256"], digest);
+    let a = json(&d.join("spawn/agents.json"));
+    assert_eq!(a["insecure"], false);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The process hosting `body` in `visync acl ... --processes 5`.
+fn principal_of(scenario: &Path, run: &str, body: u64) -> String {
+    let out = visync(
+        &[
+            "acl",
+            scenario.to_str().unwrap(),
+            "--processes",
+            "5",
+            "--run-id",
+            run,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let p = v["principals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["bodies"].as_array().unwrap().contains(&body.into()))
+        .unwrap();
+    p["name"].as_str().unwrap().to_string()
+}
+
+/// An insider: a peer with the certificate of body 4's process (4 sees 2),
+/// without the access control in its own configuration.
+#[test]
+fn an_agent_certificate_opens_only_its_own_keys() {
+    agent_exists();
+    let d = tmp("insider");
+    let scenario = short_ch4(&d, 1.5);
+    let digest = run_digest(&scenario, &d);
+    let name = principal_of(&scenario, "insider", 4);
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let out_dir = d.join("spawn");
+    let child = spawn(&scenario, &out_dir, &endpoint, "insider", &[]);
+    wait_listening(port);
+    let mut conf = json(&out_dir.join(format!("credentials/{name}.json5")));
+    conf.as_object_mut().unwrap().remove("access_control");
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let (seen, out) = rt.block_on(async {
+        let s = zenoh::open(zenoh::Config::from_json5(&conf.to_string()).unwrap())
+            .await
+            .unwrap();
+        // Its own input (allowed: proves the link works), another edge's
+        // image, and everything.
+        let own = remote_sub(&s, "visync/insider/camera/4/2").await;
+        let other = remote_sub(&s, "visync/insider/camera/2/1").await;
+        let all = remote_sub(&s, "visync/**").await;
+        // Forgeries that change the run if they land: 3's image of 2 for
+        // the coming steps (invalid: 3 would coast), a stop.
+        let mut k = 0u64;
+        let frame = CameraFrame {
+            observer: 3,
+            target: 2,
+            frame: WireFrame::Invalid,
+        };
+        let stop = Ctl::Stop {
+            reason: "forged".into(),
+        };
+        let (seen, out) = attack_during(child, &[&own, &other, &all], &[&s], || {
+            k += 1;
+            let mut v: Vec<(String, Vec<u8>)> = (k..k + 20)
+                .map(|step| {
+                    let b = encode("insider", step, &frame);
+                    ("visync/insider/camera/3/2".to_string(), b)
+                })
+                .collect();
+            v.push((
+                "visync/insider/ctl/stop".into(),
+                encode("insider", 0, &stop),
+            ));
+            v
+        })
+        .await;
+        (seen, out)
+    });
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!seen[0].is_empty(), "the insider's own input never arrived");
+    assert!(seen[1].is_empty(), "the insider read camera/2/1");
+    // What reaches it at all is body 4's input and the coordinator's
+    // commands (the `visync/**` declaration itself is refused; the
+    // samples it sees are those of the exact-key subscriber above).
+    for k in &seen[2] {
+        assert!(
+            k == "visync/insider/camera/4/2" || k.starts_with("visync/insider/ctl/"),
+            "the insider received {k}"
+        );
+    }
+    let s = json(&out_dir.join("summary.json"));
+    assert_eq!(s["final_state_sha256"], digest);
+    assert_eq!(s["aborted"], serde_json::Value::Null);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// `--monitor-config`: a read-only observer that any Zenoh client loads.
+#[test]
+fn the_monitor_config_sees_exactly_the_visibility_edges() {
+    agent_exists();
+    let d = tmp("monitor");
+    let scenario = short_ch4(&d, 1.5);
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let m = d.join("monitor.json5");
+    let m_arg = m.to_str().unwrap().to_string();
+    let child = spawn(
+        &scenario,
+        &d.join("spawn"),
+        &endpoint,
+        "mon",
+        &["--monitor-config", &m_arg],
+    );
+    wait_listening(port);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let t = Instant::now();
+    while !m.exists() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no monitor config");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let (keys, out) = rt.block_on(async {
+        let s = zenoh::open(zenoh::Config::from_file(&m).unwrap())
+            .await
+            .unwrap();
+        let sub = remote_sub(&s, "visync/mon/**").await;
+        let stop = encode(
+            "mon",
+            0,
+            &Ctl::Stop {
+                reason: "monitor".into(),
+            },
+        );
+        // Read-only: its puts reach nobody (the run must finish).
+        let (keys, out) = attack_during(child, &[&sub], &[&s], || {
+            vec![("visync/mon/ctl/stop".into(), stop.clone())]
+        })
+        .await;
+        (keys.concat(), out)
+    });
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let set: BTreeSet<&str> = keys.iter().map(String::as_str).collect();
+    let under = |p: &str| -> BTreeSet<&str> {
+        set.iter()
+            .filter_map(|k| k.strip_prefix(p))
+            .collect::<BTreeSet<_>>()
+    };
+    assert_eq!(
+        under("visync/mon/camera/"),
+        BTreeSet::from(["2/1", "3/2", "4/2", "5/3"])
+    );
+    assert_eq!(
+        under("visync/mon/world/"),
+        BTreeSet::from(["2", "3", "4", "5"])
+    );
+    assert_eq!(
+        under("visync/mon/telemetry/"),
+        BTreeSet::from(["1", "2", "3", "4", "5"])
+    );
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// With `--insecure` garbage reaches everyone: it must be dropped and
+/// counted where it lands, never abort the run or change it.
+#[test]
+fn garbage_on_every_key_is_counted_and_changes_nothing() {
+    agent_exists();
+    let d = tmp("garbage");
+    let scenario = short_ch4(&d, 1.5);
+    let digest = run_digest(&scenario, &d);
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let out_dir = d.join("spawn");
+    let child = spawn(&scenario, &out_dir, &endpoint, "junk", &["--insecure"]);
+    wait_listening(port);
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let keys = every_key("junk");
+    let (sent, out) = rt.block_on(async {
+        let cfg = visync_agents::net::peer_config(
+            None,
+            &["tcp/127.0.0.1:0".to_string()],
+            std::slice::from_ref(&endpoint),
+        )
+        .unwrap();
+        let s = zenoh::open(cfg).await.unwrap();
+        // An overlong varint, a bare version byte, 9 bytes of noise.
+        let junk: [&[u8]; 3] = [&[0xff; 4], &[3], b"\x03\x04junkjunk"];
+        let mut sent: BTreeMap<String, u64> = BTreeMap::new();
+        let (_, out) = attack_during(child, &[], &[&s], || {
+            let mut v = vec![];
+            for k in &keys {
+                for j in junk {
+                    v.push((k.clone(), j.to_vec()));
+                    *sent.entry(k.clone()).or_default() += 1;
+                }
+            }
+            v
+        })
+        .await;
+        (sent, out)
+    });
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    assert!(stderr.contains("--insecure"), "no warning: {stderr}");
+    let s = json(&out_dir.join("summary.json"));
+    assert_eq!(s["final_state_sha256"], digest);
+    let a = json(&out_dir.join("agents.json"));
+    assert_eq!(a["insecure"], true);
+    // Every counted drop is on an attacked key, as malformed; the genuine
+    // re-sent copies (duplicates) are the only other cause.
+    let mut malformed: BTreeMap<String, u64> = BTreeMap::new();
+    let mut reports = vec![a["coordinator"].clone()];
+    reports.extend(a["counters"].as_object().unwrap().values().cloned());
+    for c in &reports {
+        let mut total = 0;
+        for e in c["dropped"].as_array().unwrap() {
+            let (key, cause, n) = (
+                e["key"].as_str().unwrap(),
+                e["cause"].as_str().unwrap(),
+                e["count"].as_u64().unwrap(),
+            );
+            total += n;
+            match cause {
+                "malformed" => *malformed.entry(format!("visync/junk/{key}")).or_default() += n,
+                "duplicate" => {}
+                other => panic!("{key}: a genuine message blamed as {other}: {c}"),
+            }
+        }
+        // The per-key list accounts for every counted drop.
+        let counted: u64 = [
+            "unexpected_key",
+            "stale_step",
+            "future_step",
+            "malformed",
+            "duplicates",
+        ]
+        .iter()
+        .map(|f| c[f].as_u64().unwrap())
+        .sum();
+        assert_eq!(total, counted, "{c}");
+    }
+    // Each key a process subscribes to got garbage and counted it, never
+    // more than was sent times its (at most 5) receivers.
+    for (k, n) in &malformed {
+        let s = sent.get(k).unwrap_or_else(|| panic!("{k}: not attacked"));
+        assert!(*n <= 5 * s, "{k}: {n} counted, {s} sent");
+    }
+    let expect = |k: &str| {
+        assert!(
+            malformed.contains_key(&format!("visync/junk/{k}")),
+            "{k} not counted: {malformed:?}"
+        )
+    };
+    for k in [
+        "telemetry/1",
+        "ctl/report/3",
+        "ctl/stop",
+        "ctl/start",
+        "camera/2/1",
+        "world/2",
+    ] {
+        expect(k);
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
