@@ -608,7 +608,7 @@ enum Event {
     Telemetry(String, Vec<u8>),
     TelemetryBatch(String, Vec<u8>),
     Report(String, Vec<u8>),
-    Pong(String, Vec<u8>),
+    Pong(Vec<u8>),
     Interrupt,
 }
 
@@ -796,7 +796,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         subs.push(forward(&session, k, &tx, Event::TelemetryBatch).await?);
     }
     subs.push(forward(&session, keys.ctl("report/*"), &tx, Event::Report).await?);
-    subs.push(forward(&session, keys.ctl("pong/0"), &tx, Event::Pong).await?);
+    subs.push(forward(&session, keys.ctl("pong/0"), &tx, |_, b| Event::Pong(b)).await?);
     {
         let tx = tx.clone();
         // A second handler cannot be installed (e.g. in tests): run without one.
@@ -902,7 +902,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 .map_err(zerr)?;
             loop {
                 match tokio::time::timeout(Duration::from_secs(2), rx.recv()).await {
-                    Ok(Some(Event::Pong(_, b))) => {
+                    Ok(Some(Event::Pong(b))) => {
                         if let Ok((_, Ctl::Pong { seq: s })) = decode::<Ctl>(&b, &run_id) {
                             if s == seq {
                                 rtts.push(t0.elapsed().as_secs_f64() * 1e6);

@@ -8,6 +8,7 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 use visync_agents::protocol::{encode, CameraFrame, Ctl, WireFrame};
 
+#[allow(dead_code)] // not every helper is needed here
 mod common;
 use common::{agent_exists, root, visync, VISYNC};
 

@@ -234,7 +234,9 @@ fn realtime_ch4(d: &Path, extra: &[&str]) -> (Child, Vec<(u32, String)>) {
     let t = Instant::now();
     loop {
         let a = agents_of(child.id());
-        if a.len() == 5 && t.elapsed() > Duration::from_secs(3) {
+        // run.mcap is created once every body joined (TLS handshakes on a
+        // loaded machine can take longer than the 3 s margin).
+        if a.len() == 5 && t.elapsed() > Duration::from_secs(3) && d.join("run.mcap").exists() {
             return (child, a);
         }
         if t.elapsed() > Duration::from_secs(30) {
