@@ -1,6 +1,6 @@
 //! One body of a distributed run as a pure state machine: no network, no
-//! clock. The async task in [`crate::agent`] feeds it the messages it
-//! receives and publishes what it emits.
+//! clock. The async task of its group ([`crate::group::run_group`]) feeds it
+//! the messages it receives and publishes what it emits.
 //!
 //! Body j holds its plant (the truth) and its controller (measurements
 //! only). Step k of SPEC §5, seen from j:

@@ -1,7 +1,7 @@
 //! A group of bodies that share one Zenoh session, driven by one async task.
 //!
 //! By default every body is a group of its own (its own task and its own
-//! Zenoh session: the "one peer per body"). With `--shared-session`
+//! Zenoh session: one peer per body). With `--shared-session`
 //! all bodies of an agent process form one group: what one member sends to
 //! another is handed over in memory (a function call into the receiver's
 //! [`BodyState`]), and only what crosses processes goes through Zenoh, on

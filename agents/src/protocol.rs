@@ -142,12 +142,6 @@ pub struct Telemetry {
 /// of every body of agent process p at one step, in one message.
 pub type TelemetryBatch = Vec<Telemetry>;
 
-impl Telemetry {
-    pub fn command_vec(&self) -> Vec6 {
-        vec6_from_wire(&self.command)
-    }
-}
-
 pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
     vec6_to_wire(v)
 }
@@ -359,9 +353,6 @@ impl Keys {
     }
     pub fn telemetry_batch_all(&self) -> String {
         format!("visync/{}/telemetry/batch/*", self.run)
-    }
-    pub fn telemetry_all(&self) -> String {
-        format!("visync/{}/telemetry/*", self.run)
     }
     pub fn ctl(&self, what: &str) -> String {
         format!("visync/{}/ctl/{what}", self.run)

@@ -239,10 +239,6 @@ impl Controller {
         &self.estimates
     }
 
-    pub fn set_estimates(&mut self, estimates: &[Pose]) {
-        self.estimates.copy_from_slice(estimates);
-    }
-
     pub fn signals(&self) -> &[EdgeSignals] {
         &self.signals
     }

@@ -1,6 +1,6 @@
 //! Metrics of SPEC §6: ‖x‖_L2, per-edge true errors, settle times.
 
-use crate::law::{Controller, EdgeSignals};
+use crate::law::EdgeSignals;
 use crate::scenario::Model;
 use crate::se3::{rotation_angle, Pose, Vec3};
 
@@ -48,14 +48,10 @@ pub struct Metrics {
     edges: Vec<EdgeTrack>,
 }
 
-/// ‖x(k)‖²: `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`
-/// (both are `[e_c; e_e]` in the controller's signals).
-pub fn x_norm_squared(controllers: &[Controller]) -> f64 {
-    x_norm_squared_of(controllers.iter().flat_map(|c| c.signals()))
-}
-
 /// ‖x(k)‖² from the edge signals in global edge order (body order, then
 /// each body's edges): the same sum, in the same order, for every front.
+/// `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`; both are
+/// `[e_c; e_e]` in the signals (design.md §6).
 pub fn x_norm_squared_of<'a>(signals: impl Iterator<Item = &'a EdgeSignals>) -> f64 {
     signals
         .map(|s| s.e_c.norm_squared() + s.e_e.norm_squared())
@@ -76,14 +72,9 @@ impl Metrics {
         }
     }
 
-    /// Record step k (0..=K); returns ‖x(k)‖. Step K (the final state)
-    /// enters the final values but not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
-    pub fn record(&mut self, k: u64, controllers: &[Controller], errors: &[EdgeError]) -> f64 {
-        self.record_signals(k, controllers.iter().flat_map(|c| c.signals()), errors)
-    }
-
-    /// [`Metrics::record`] from the edge signals (global edge order) instead
-    /// of the controllers: for fronts that receive the signals as telemetry.
+    /// Record step k (0..=K) from the edge signals in global edge order;
+    /// returns ‖x(k)‖. Step K (the final state) enters the final values but
+    /// not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
     pub fn record_signals<'a>(
         &mut self,
         k: u64,

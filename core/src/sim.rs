@@ -257,15 +257,6 @@ pub fn divergence_reason<'a>(
     }
 }
 
-/// What one step produced, for recorders.
-#[derive(Debug, Clone)]
-pub struct StepReport {
-    pub step: u64,
-    pub time: f64,
-    /// ‖x(k)‖.
-    pub x_norm: f64,
-}
-
 /// The monolithic in-process simulator (`visync run`).
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone)]
@@ -409,11 +400,6 @@ impl Simulation {
         }
     }
 
-    /// Whether body `i` is down (see [`Simulation::set_body_down`]).
-    pub fn is_body_down(&self, i: usize) -> bool {
-        self.down.get(i).copied().unwrap_or(false)
-    }
-
     /// The edge signals of the current step in global edge order, as the
     /// metrics see them: zero and unmeasured for the edges of a down body.
     pub fn edge_signals(&self) -> Vec<EdgeSignals> {
@@ -480,19 +466,14 @@ impl Simulation {
     /// One sampled-data step k → k+1 (SPEC §5): capture every frame from
     /// the true poses at k, compute every input from the estimates at k,
     /// then advance observers and plants with the inputs held.
-    pub fn step(&mut self) -> Result<StepReport, SimError> {
+    pub fn step(&mut self) -> Result<(), SimError> {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
         self.capture_all();
         self.restart_cold();
         self.update_all();
-        let x_norm = self.observe()?;
-        let report = StepReport {
-            step: self.k,
-            time: self.model.time(self.k),
-            x_norm,
-        };
+        self.observe()?;
         let h = self.model.h;
         for (i, (c, p)) in self
             .controllers
@@ -515,7 +496,7 @@ impl Simulation {
             self.update_all();
             self.observe()?;
         }
-        Ok(report)
+        Ok(())
     }
 
     /// Cold restarts due at this step: rebuild the controller from the
