@@ -3,7 +3,7 @@
 //! the messages it receives and publishes what it emits.
 //!
 //! Body j holds its plant (the truth) and its controller (measurements
-//! only). Step k of SPEC §5, seen from j:
+//! only). Step k of design.md §5, seen from j:
 //! 1. j publishes its true pose `g_wj(k)` to the bodies j sees; for every
 //!    observer i of j, on receipt of `g_wi(k)`, j renders itself into i's
 //!    camera (`capture`, same noise key as `visync run`) and publishes the frame;
@@ -361,7 +361,7 @@ impl BodyState {
     }
 
     /// Step k begins: a down observer needs no image of me, a down target's
-    /// image is invalid (SPEC §5: coast); my pose goes to the targets up.
+    /// image is invalid (design.md §5: coast); my pose goes to the targets up.
     fn open_step(&mut self, out: &mut Vec<Output>) {
         let k = self.k;
         for p in 0..self.observers.len() {
@@ -504,7 +504,7 @@ impl BodyState {
         }
     }
 
-    /// SPEC §5 steps 2–4 for this body (call when `pump` said `Ready`).
+    /// design.md §5 steps 2–4 for this body (call when `pump` said `Ready`).
     pub fn complete_step(&mut self, out: &mut Vec<Output>) -> Result<(), SimError> {
         let frames: Vec<Frame> = self.frames[0]
             .iter()

@@ -323,7 +323,7 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(u64, T), 
     Ok((env.step, env.payload))
 }
 
-/// The key space of one run (SPEC §9). Bodies are named by their scenario ids.
+/// The key space of one run (design.md §9). Bodies are named by their scenario ids.
 #[derive(Debug, Clone)]
 pub struct Keys {
     pub run: String,

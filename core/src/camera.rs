@@ -28,7 +28,7 @@ pub struct Camera {
     /// `None` = the model's physical limit only.
     pub fov_half_angle: Option<f64>,
     /// Panoramic only: treat points inside the mirror cone
-    /// `a²(x²+y²) ≤ b²z²` as not imaged (SPEC §2's physical limit). Off by
+    /// `a²(x²+y²) ≤ b²z²` as not imaged (design.md §2's physical limit). Off by
     /// default: the thesis' simulation uses (2.8) everywhere it is defined,
     /// and ch4's desired biases sit within a few degrees of the cone.
     pub mirror_cone: bool,
@@ -47,7 +47,7 @@ impl CameraModel {
     }
 
     /// Pose of the sensor frame in the camera frame: identity for pinhole,
-    /// the mirror frame `g_cm = (I, [0,0,2d])` for panoramic (SPEC §2).
+    /// the mirror frame `g_cm = (I, [0,0,2d])` for panoramic (design.md §2).
     pub fn sensor_in_camera(&self) -> Pose {
         match self {
             CameraModel::Pinhole { .. } => Pose::identity(),

@@ -97,7 +97,7 @@ impl Frame {
 }
 
 /// The simulated light path: image of body j's feature points in body i's
-/// camera, from the true poses (SPEC §5 step 1). `Invalid` if any point is
+/// camera, from the true poses (design.md §5 step 1). `Invalid` if any point is
 /// outside what the camera sees.
 pub fn render(camera: &Camera, g_wi: &Pose, g_wj: &Pose, points: &FeaturePoints) -> Frame {
     let g_sj = relative_sensor_pose(camera, g_wi, g_wj);

@@ -34,7 +34,7 @@ pub enum LawKind {
     /// Attitude synchronisation (3.1) with common linear velocity `v`.
     Attitude { v: Vec3 },
     /// Pose synchronisation (4.1)/(4.6) with target velocity `V_d`;
-    /// `feedforward` adds `V_d` to the observer input (SPEC §4).
+    /// `feedforward` adds `V_d` to the observer input (design.md §4).
     Pose { v_d: Vec6, feedforward: bool },
     /// Attitude synchronisation with a linear velocity observer (5.3): the
     /// followers estimate the leader's linear velocity, modelled by (5.1)
@@ -222,7 +222,7 @@ impl Controller {
         self.dynamics.map(|_| self.velocity_error)
     }
 
-    /// `V_wi` the observers use in their prediction (SPEC §5 step 3).
+    /// `V_wi` the observers use in their prediction (design.md §5 step 3).
     pub fn observer_velocity(&self) -> Vec6 {
         self.observer_velocity
     }
@@ -261,7 +261,7 @@ impl Controller {
         &self.sensor
     }
 
-    /// SPEC §5 step 2: reconstruct `e_e` from this step's frames (one per
+    /// design.md §5 step 2: reconstruct `e_e` from this step's frames (one per
     /// edge, in edge order) and compute `V_wi(k)` and `u(k)` from the
     /// estimates at k. Returns the commanded body velocity.
     pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
@@ -440,7 +440,7 @@ impl Controller {
         f
     }
 
-    /// SPEC §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
+    /// design.md §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
     /// with the inputs computed by the last [`Controller::update`].
     pub fn advance_observers(&mut self, h: f64) {
         if self.estimates.is_empty() {

@@ -1,4 +1,4 @@
-//! Metrics of SPEC §6: ‖x‖_L2, per-edge true errors, settle times.
+//! Metrics of design.md §6: ‖x‖_L2, per-edge true errors, settle times.
 
 use crate::law::EdgeSignals;
 use crate::scenario::Model;

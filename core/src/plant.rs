@@ -51,7 +51,7 @@ impl Plant {
         }
     }
 
-    /// SPEC §5 step 4. Kinematic: `g(k+1) = g(k) exp(h V)^`. Newton–Euler:
+    /// design.md §5 step 4. Kinematic: `g(k+1) = g(k) exp(h V)^`. Newton–Euler:
     /// `g(k+1) = g(k) exp(h V(k))^` (the velocity the observers used, held
     /// over the step), then `V(k+1) = V(k) + h M⁻¹ (F − C(ω(k)) V(k))`.
     pub fn advance(&mut self, input: &Vec6, h: f64) {

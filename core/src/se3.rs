@@ -1,8 +1,8 @@
-//! SE(3)/SO(3) toolkit (SPEC §1, thesis Appendix B).
+//! SE(3)/SO(3) toolkit (design.md §1, thesis Appendix B).
 //!
 //! Poses are kept as `(R, p)` rather than 4×4 matrices: composition is a
 //! 3×3 product plus a rotated translation, which is cheaper and keeps the
-//! floating-point operation order fixed (the bit-exactness contract of SPEC §5).
+//! floating-point operation order fixed (the bit-exactness contract of design.md §5).
 
 use nalgebra::{Matrix3, Matrix6, Vector3, Vector6};
 
@@ -209,7 +209,7 @@ pub fn rotation_angle(r: &Mat3) -> f64 {
 }
 
 /// Rotation from an sk-vector `w = ξ sin θ` (|θ| < π/2):
-/// `R = exp((asin‖w‖/‖w‖) ŵ)` (SPEC §1).
+/// `R = exp((asin‖w‖/‖w‖) ŵ)` (design.md §1).
 pub fn rotation_from_sk(w: &Vec3) -> Mat3 {
     let n = w.norm();
     if n < 1e-12 {
@@ -262,7 +262,7 @@ pub fn log_se3(g: &Pose) -> Vec6 {
     Vec6::new(v.x, v.y, v.z, w.x, w.y, w.z)
 }
 
-/// `Ad_g V = [R v + p̂ R ω; R ω]` (SPEC §1).
+/// `Ad_g V = [R v + p̂ R ω; R ω]` (design.md §1).
 pub fn ad_apply(g: &Pose, xi: &Vec6) -> Vec6 {
     let v = Vec3::new(xi[0], xi[1], xi[2]);
     let w = Vec3::new(xi[3], xi[4], xi[5]);

@@ -1,4 +1,4 @@
-//! The sampled-data closed loop (SPEC §5) and the pieces every front end
+//! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::features::{relative_sensor_pose, render, Frame};
@@ -28,7 +28,7 @@ pub enum SimError {
     },
 }
 
-/// SPEC §5 step 1 for one edge: body `target` rendered into body
+/// design.md §5 step 1 for one edge: body `target` rendered into body
 /// `observer`'s camera from the true poses at step k, with the configured
 /// pixel noise (keyed by seed, step and edge so every front adds the same).
 pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> Frame {
@@ -229,7 +229,7 @@ pub fn state_fingerprint<'a>(
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The divergence test of SPEC §6 on one step's state: ‖x(k)‖, every
+/// The divergence test of design.md §6 on one step's state: ‖x(k)‖, every
 /// estimate and every true pose (body order). `None` while all is well.
 pub fn divergence_reason<'a>(
     x: f64,
@@ -381,7 +381,7 @@ impl Simulation {
     /// an agent process fault (docs/protocol.md, "Process faults"). In visync
     /// the process of a body also simulates its light path, so while down
     /// (from the next step on) the body is invisible and blind — every frame
-    /// into or out of it is invalid, its observers' targets coast (SPEC §5) —
+    /// into or out of it is invalid, its observers' targets coast (design.md §5) —
     /// and motionless: its command is zero and its plant is advanced with
     /// zero input (a Newton–Euler body coasts with its velocity). Its
     /// controller is not updated and its observers are not advanced; its
@@ -463,7 +463,7 @@ impl Simulation {
         }
     }
 
-    /// One sampled-data step k → k+1 (SPEC §5): capture every frame from
+    /// One sampled-data step k → k+1 (design.md §5): capture every frame from
     /// the true poses at k, compute every input from the estimates at k,
     /// then advance observers and plants with the inputs held.
     pub fn step(&mut self) -> Result<(), SimError> {
@@ -544,7 +544,7 @@ impl Simulation {
         }
     }
 
-    /// The controllers as the coming step k leaves them after SPEC §5
+    /// The controllers as the coming step k leaves them after design.md §5
     /// steps 1–2 (frames captured at k with the events set now, every
     /// `update` at `t_k`), on a copy: nothing here advances. Their signals
     /// and commands are `x(k)` and `V(k)` exactly as [`Simulation::step`]

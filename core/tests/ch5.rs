@@ -1,4 +1,4 @@
-//! Chapter 5 laws on the scenario files in models/ (SPEC §4, §8).
+//! Chapter 5 laws on the scenario files in models/ (design.md §4, §8).
 
 use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};

@@ -1,4 +1,4 @@
-//! The certified κ against the thesis' figures (SPEC §7).
+//! The certified κ against the thesis' figures (design.md §7).
 
 use visync_core::gains::{analyse, certificate_conditions, certificate_kappa, Network};
 use visync_core::Model;

@@ -54,7 +54,7 @@ fn lemma_2_relative_motion_is_passive_from_v_to_minus_e_ij() {
 
 #[test]
 fn lemma_3_estimation_error_is_passive_from_u_to_minus_e_e() {
-    // Observer step of SPEC §5 with a static target: the left factor cancels
+    // Observer step of design.md §5 with a static target: the left factor cancels
     // in g_ee = ḡ⁻¹ g and ψ̇(g_ee) = −u_eᵀ e_e.
     let mut truth = Pose::from_position_rotvec(Vec3::new(0.5, 0.2, 6.0), Vec3::new(0.1, -0.3, 0.2));
     let mut est = Pose::from_position_rotvec(Vec3::new(0.9, -0.1, 5.5), Vec3::new(0.3, -0.1, 0.0));

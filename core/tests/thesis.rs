@@ -1,4 +1,4 @@
-//! The thesis' simulation results, reproduced (SPEC §8).
+//! The thesis' simulation results, reproduced (design.md §8).
 
 mod common;
 use common::{load, run};
@@ -35,7 +35,7 @@ fn ch4_pose_forms_by_1_5_s_and_aligns_by_2_s() {
 #[test]
 fn ch4_pose_literal_has_the_printed_laws_velocity_bias() {
     // The printed (4.6b) lacks the target-motion term: the estimate lags by
-    // e_e = V_d / k_e in steady state (SPEC §4). Oracle reconstruction
+    // e_e = V_d / k_e in steady state (design.md §4). Oracle reconstruction
     // isolates the law from image effects.
     let mut model = load("ch4_pose_literal.toml");
     model.reconstruction = Reconstruction::Oracle;

@@ -4,7 +4,7 @@
 //!
 //! Causal contract (docs/fmu.md): the master sets the target's image
 //! `f(t_k)` and `measurement_valid` and calls `doStep(t_k, h)`. The step runs
-//! SPEC §5 steps 2–3: `V(k)` and `u(k)` from the estimate at `t_k` and the
+//! design.md §5 steps 2–3: `V(k)` and `u(k)` from the estimate at `t_k` and the
 //! image, then the observer to `t_{k+1}`. After the step, `V` is `V(k)`, the
 //! body velocity the plant must hold over `[t_k, t_k + h]`; `norm_e_e`,
 //! `norm_e_c` are the signals at `t_k`; `estimate.*` is `ḡ(t_{k+1})`.
@@ -523,7 +523,7 @@ impl Agent {
         vals[l.norm_e_c as usize] = e_c;
     }
 
-    /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3).
+    /// One sampled-data step at `t` of size `h` (design.md §5 steps 2–3).
     pub fn step(&mut self, l: &Layout, vals: &[f64], t: f64, h: f64) -> Result<(), String> {
         let n = self.points;
         let c = self

@@ -119,7 +119,7 @@ pub fn table(model: &Model) -> (Table, Layout) {
         "x_norm",
         Real,
         None,
-        "Norm of the stacked error x (x_a or x_p, SPEC §6) of the last evaluated step",
+        "Norm of the stacked error x (x_a or x_p, design.md §6) of the last evaluated step",
     );
     let mut edges = x_norm + 1;
     for (e, ed) in model.edges.iter().enumerate() {

@@ -265,7 +265,7 @@ def test_python_master_with_four_agents_reproduces_visync_run(dist, summary, tmp
 
     for k in range(steps):
         t = k * h
-        # Jacobi over the agents: every image from the poses at t_k (SPEC §5).
+        # Jacobi over the agents: every image from the poses at t_k (design.md §5).
         frames = [image(i, j) for i, j, *_ in agents]
         commands = {0: v_d}
         for (i, j, s, f_vr, v_vr), f in zip(agents, frames):

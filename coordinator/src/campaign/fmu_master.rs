@@ -1,6 +1,6 @@
 //! The `fmu` backend: the case's network FMU (what `visync fmu network`
 //! writes) driven through the FMI 2.0 C ABI as a co-simulation master
-//! would, one `fmi2DoStep` of the scenario's h per step (SPEC §5).
+//! would, one `fmi2DoStep` of the scenario's h per step (design.md §5).
 //!
 //! Per step k: the events of step k become FMU inputs, the outputs at
 //! `t_k` (state at k and what step k computes from it) become one
