@@ -34,7 +34,7 @@ enum Command {
     Schema,
     /// Measure the cost of an edge-step and the scaling with network size.
     Bench(bench::BenchArgs),
-    /// Run a scenario as distributed agents (one Zenoh peer per body).
+    /// Run a scenario as distributed agents (Zenoh peers: one per body, or one per process).
     Spawn(spawn::SpawnArgs),
     /// Build FMI 2.0 Co-Simulation FMUs of the control core.
     Fmu(fmu::FmuArgs),
