@@ -21,8 +21,7 @@ mod spec;
 use anyhow::Context;
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::atomic::Ordering;
 
 #[derive(clap::Args)]
 pub struct CampaignArgs {
@@ -81,15 +80,7 @@ pub fn main(args: CampaignArgs) -> anyhow::Result<ExitCode> {
         .out
         .unwrap_or_else(|| PathBuf::from("out").join("campaigns").join(&plan.name));
     std::fs::create_dir_all(&out).with_context(|| format!("cannot create {}", out.display()))?;
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::Relaxed) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = crate::cancel::on_ctrl_c();
     let results = engine::run_all(&plan, &out, jobs, &stop);
     let compares: Vec<engine::CompareResult> = plan
         .compares
@@ -152,7 +143,10 @@ pub fn main(args: CampaignArgs) -> anyhow::Result<ExitCode> {
         results.len(),
         out.join("report.md").display()
     );
-    Ok(if ok {
+    Ok(if stop.load(Ordering::Relaxed) {
+        eprintln!("interrupted: the results cover the cases run so far");
+        ExitCode::from(crate::cancel::INTERRUPTED)
+    } else if ok {
         ExitCode::SUCCESS
     } else {
         ExitCode::FAILURE

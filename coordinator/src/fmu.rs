@@ -113,8 +113,8 @@ pub fn main(args: FmuArgs) -> anyhow::Result<std::process::ExitCode> {
             out,
             library: lib,
         } => {
-            let model = crate::run::load_model(&scenario)?;
-            let text = std::fs::read(&scenario)?;
+            let (model, text) = crate::run::load_model_text(&scenario)?;
+            let text = text.into_bytes();
             let out =
                 out.unwrap_or_else(|| PathBuf::from("dist").join(format!("{}.fmu", model.name)));
             let guid = write_network(&model, &text, lib, &out)?;

@@ -5,9 +5,11 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod campaign;
+mod cancel;
 mod faults;
 mod fmu;
 mod gains;
+mod input;
 mod plots;
 mod record;
 mod run;

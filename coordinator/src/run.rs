@@ -8,7 +8,6 @@ use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use visync_core::se3::Pose;
 use visync_core::{Model, Simulation, Summary};
 
@@ -29,9 +28,14 @@ pub struct RunArgs {
 
 /// Read and validate a scenario file.
 pub fn load_model(path: &Path) -> anyhow::Result<Model> {
-    let text = std::fs::read_to_string(path)
-        .with_context(|| format!("cannot read scenario {}", path.display()))?;
-    Ok(Model::from_toml(&text, &path.display().to_string())?)
+    load_model_text(path).map(|(m, _)| m)
+}
+
+/// Read and validate a scenario file; the model and the text it came from.
+pub fn load_model_text(path: &Path) -> anyhow::Result<(Model, String)> {
+    let text = crate::input::read_text(path)?;
+    let model = Model::from_toml(&text, &path.display().to_string())?;
+    Ok((model, text))
 }
 
 pub struct RunOptions {
@@ -103,7 +107,8 @@ pub fn simulate(
     .with_context(|| format!("cannot write {}", out.join("summary.json").display()))?;
     loop_result?;
     finished.context("closing run.mcap")?;
-    if opts.plots {
+    // An interrupted run ends now: the recording and summary are written.
+    if opts.plots && !stop.load(Ordering::Relaxed) {
         if let Err(e) = plots::write_all(out, sim.model(), &series) {
             eprintln!("warning: figures not written: {e:#}");
         }
@@ -178,16 +183,7 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("out").join(&model.name));
-    let stop = Arc::new(AtomicBool::new(false));
-    {
-        let stop = stop.clone();
-        // A second Ctrl-C still kills the process the default way.
-        let _ = ctrlc::set_handler(move || {
-            if stop.swap(true, Ordering::Relaxed) {
-                std::process::exit(130);
-            }
-        });
-    }
+    let stop = crate::cancel::on_ctrl_c();
     let opts = RunOptions {
         progress: true,
         plots: !args.no_plots,
@@ -197,7 +193,7 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
     print!("{}", summary_table(&summary));
     println!("  output: {}", out.display());
     Ok(if summary.aborted.is_some() {
-        ExitCode::from(130)
+        ExitCode::from(crate::cancel::INTERRUPTED)
     } else if summary.diverged {
         eprintln!(
             "error: {}",

@@ -273,8 +273,7 @@ struct Script {
 /// (file order within a step).
 fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> {
     let file = path.display();
-    let text =
-        std::fs::read_to_string(path).with_context(|| format!("cannot read events {file}"))?;
+    let text = crate::input::read_text(path)?;
     let script: Vec<ScriptEvent> =
         serde_json::from_str(&text).with_context(|| format!("{file}: not an event script"))?;
     let mut out = vec![];
@@ -608,9 +607,7 @@ struct AgentsReport {
 
 async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     let t_wall = Instant::now();
-    let text = std::fs::read_to_string(&args.scenario)
-        .with_context(|| format!("cannot read scenario {}", args.scenario.display()))?;
-    let model = crate::run::load_model(&args.scenario)?;
+    let (model, text) = crate::run::load_model_text(&args.scenario)?;
     let sha = scenario_sha256(&text);
     let script = match &args.events {
         Some(p) => read_events(p, &model)?,

@@ -52,7 +52,8 @@ pub fn bias_mu(d: &Vec3) -> f64 {
     let mut a = Mat6::identity();
     a.fixed_view_mut::<3, 3>(0, 3).copy_from(&hat(d));
     let m = a.transpose() * a;
-    m.symmetric_eigenvalues().max()
+    // Non-finite or non-converging: an infinite norm fails every condition.
+    crate::se3::symmetric_eigenvalues(m).map_or(f64::INFINITY, |ev| ev.max())
 }
 
 impl Network {

@@ -20,6 +20,7 @@ pub mod reconstruction;
 pub mod scenario;
 pub mod se3;
 pub mod sim;
+pub mod strict;
 pub mod summary;
 pub mod velocity_observer;
 

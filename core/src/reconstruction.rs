@@ -24,7 +24,9 @@ pub fn predict(model: &CameraModel, estimate: &Pose, points: &FeaturePoints) -> 
 
 /// `e_e = J(ḡ)† (f − f̄)` (Appendix A): first-order estimate of
 /// `e(ḡ⁻¹ g_sj)` from the measured image `f`. `None` when the estimate's
-/// predicted points are not imageable (the observer then coasts).
+/// predicted points are not imageable (the observer then coasts). When `J`
+/// or `f − f̄` is not finite the result is [`non_finite`]: the caller's
+/// divergence test names it (an SVD of it would never converge).
 pub fn reconstruct(
     model: &CameraModel,
     estimate: &Pose,
@@ -60,6 +62,10 @@ pub fn reconstruct(
             return Some(x);
         }
     }
+    // Off the hot path: only a failed Cholesky pays for this check.
+    if !(jtj.iter().all(|v| v.is_finite()) && jtr.iter().all(|v| v.is_finite())) {
+        return Some(non_finite());
+    }
     // Rank-deficient J: the Moore–Penrose pseudo-inverse by SVD.
     reconstruct_svd(model, estimate, points, image)
 }
@@ -87,10 +93,30 @@ pub fn reconstruct_svd(
         r[2 * k] = f[2 * k] - uv[0];
         r[2 * k + 1] = f[2 * k + 1] - uv[1];
     }
-    let pinv = j.pseudo_inverse(1e-12).ok()?;
+    if !(j.iter().all(|v| v.is_finite()) && r.iter().all(|v| v.is_finite())) {
+        return Some(non_finite());
+    }
+    // nalgebra's `pseudo_inverse` with an iteration cap: same tolerance
+    // (5 ε), so a converging SVD gives the same bits.
+    let svd = nalgebra::SVD::try_new_unordered(
+        j,
+        true,
+        true,
+        5.0 * f64::EPSILON,
+        crate::se3::MAX_DECOMPOSITION_ITERATIONS,
+    );
+    let Some(pinv) = svd.and_then(|s| s.pseudo_inverse(1e-12).ok()) else {
+        return Some(non_finite());
+    };
     let x = pinv * r;
     let out = Vec6::from_iterator(x.iter().copied());
     out.iter().all(|v| v.is_finite()).then_some(out)
+}
+
+/// The `e_e` of a reconstruction whose inputs were not finite: NaN, so that
+/// the divergence test of the step ends the run naming the edge.
+pub fn non_finite() -> Vec6 {
+    Vec6::repeat(f64::NAN)
 }
 
 /// `e_e` for the oracle mode: the exact `e(ḡ⁻¹ g_sj)`.
@@ -110,6 +136,9 @@ pub fn pose_fit(
     let mut g = *guess;
     for _ in 0..100 {
         let e = reconstruct(model, &g, points, image)?;
+        if !e.iter().all(|v| v.is_finite()) {
+            return None;
+        }
         let mut dp = Vec3::new(e[0], e[1], e[2]);
         let mut dw = Vec3::new(e[3], e[4], e[5]);
         // Trust region: an sk-vector must stay inside the unit ball, and a

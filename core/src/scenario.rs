@@ -8,6 +8,7 @@ use crate::law::{Gains, LawKind};
 use crate::motion::{Harmonic, MotionProfile, Segment, Signal};
 use crate::potentials::Avoidance;
 use crate::se3::{Pose, Vec3, Vec6};
+use crate::strict;
 use crate::velocity_observer::{Frequencies, MAX_FREQUENCIES};
 use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
@@ -15,12 +16,111 @@ use std::fmt;
 
 /// A validation or parse error: `file: field = value: reason`.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
-#[error("{file}: {field} = {value}: {reason}")]
+#[error("{file}: {field} = {value}: {reason}", field = clip(field, MAX_ECHO), value = clip(value, MAX_ECHO), reason = clip(reason, 4 * MAX_ECHO))]
 pub struct ScenarioError {
     pub file: String,
     pub field: String,
     pub value: String,
     pub reason: String,
+}
+
+// ------------------------------------------------------------------ bounds
+// Documented in README ("Scenario files"): numbers beyond them cannot come
+// from a physical set-up and overflow the camera models (2.5)/(2.8)
+// (λ x/z, a²(x²+y²) − b²z²) into non-finite images.
+
+/// Largest magnitude of any number in a scenario (m, s, rad, gains, λ).
+pub const MAX_MAGNITUDE: f64 = 1e6;
+/// Smallest value of a parameter that must be positive (h, gains, λ, a, b).
+pub const MIN_POSITIVE: f64 = 1e-9;
+/// Largest `metrics.divergence_bound`.
+pub const MAX_DIVERGENCE_BOUND: f64 = 1e12;
+/// Most bodies (and most edges) in a scenario.
+pub const MAX_BODIES: usize = 10_000;
+/// Most leader segments, and most harmonic terms of one velocity component.
+pub const MAX_SEGMENTS: usize = 10_000;
+pub const MAX_TERMS: usize = 64;
+/// Longest scenario name (it is a file-name component).
+pub const MAX_NAME_LEN: usize = 100;
+/// Largest scenario or campaign file read (bytes).
+pub const MAX_FILE_BYTES: u64 = 16 << 20;
+/// Echoed values (and field paths) are cut to this many characters.
+pub const MAX_ECHO: usize = 80;
+
+/// `s` cut to `n` characters (then `…`), control characters escaped: an
+/// echoed value must not flood or drive the terminal.
+pub fn clip(s: &str, n: usize) -> String {
+    let mut out = String::new();
+    for (k, c) in s.chars().enumerate() {
+        if k == n {
+            out.push('…');
+            break;
+        }
+        if c.is_control() {
+            out.extend(c.escape_default());
+        } else {
+            out.push(c);
+        }
+    }
+    out
+}
+
+/// Whether `name` can be a file-name component of the output directory:
+/// `[A-Za-z0-9_.-]`, not starting with `.` (so neither `.` nor `..`).
+pub fn is_file_name(name: &str) -> bool {
+    !name.is_empty()
+        && name.len() <= MAX_NAME_LEN
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '_' | '-' | '.'))
+}
+
+/// Line and column (1-based, columns in characters) of byte `pos` of `text`.
+pub fn line_column(text: &str, pos: usize) -> (usize, usize) {
+    let mut pos = pos.min(text.len());
+    while !text.is_char_boundary(pos) {
+        pos -= 1;
+    }
+    let before = &text[..pos];
+    let line = before.matches('\n').count() + 1;
+    let col = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+    (line, col)
+}
+
+/// The text of a file's bytes, or an error naming the line and column of
+/// the first byte that is not UTF-8.
+pub fn decode_utf8<'a>(bytes: &'a [u8], file: &str) -> Result<&'a str, ScenarioError> {
+    std::str::from_utf8(bytes).map_err(|e| {
+        let pos = e.valid_up_to();
+        let valid = std::str::from_utf8(&bytes[..pos]).unwrap_or_default();
+        let (line, col) = line_column(valid, pos);
+        ScenarioError {
+            file: file.into(),
+            field: format!("line {line}, column {col}"),
+            value: format!("byte 0x{:02x}", bytes[pos]),
+            reason: "not UTF-8 text (TOML files are UTF-8)".into(),
+        }
+    })
+}
+
+/// A TOML syntax error: line, column and the offending line's text.
+pub fn toml_syntax_error(text: &str, file: &str, e: &toml::de::Error) -> ScenarioError {
+    let pos = e.span().map_or(0, |s| s.start);
+    let (line, col) = line_column(text, pos);
+    let src = text.lines().nth(line - 1).unwrap_or("").trim();
+    let reason: Vec<&str> = e
+        .message()
+        .lines()
+        .map(str::trim)
+        .filter(|l| !l.is_empty())
+        .collect();
+    ScenarioError {
+        file: file.into(),
+        field: format!("line {line}, column {col}"),
+        value: format!("{:?}", clip(src, MAX_ECHO)),
+        reason: format!("TOML syntax: {}", reason.join("; ")),
+    }
 }
 
 // ---------------------------------------------------------------- file format
@@ -29,13 +129,15 @@ pub struct ScenarioError {
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioFile {
-    /// Scenario name (default output directory `out/<name>/`).
+    /// Scenario name (default output directory `out/<name>/`): a file name of
+    /// letters, digits, `_`, `-`, `.`, not starting with `.`, ≤ 100 characters.
     pub name: String,
     #[serde(default)]
     pub description: String,
-    /// Simulated time (s).
+    /// Simulated time (s), ≤ 1e6, at most 1e10 steps. Every number of a
+    /// scenario is finite with magnitude ≤ 1e6; positive parameters ≥ 1e-9.
     pub duration: f64,
-    /// Sampling period h (s).
+    /// Sampling period h (s), in [1e-9, 1e6].
     #[serde(default = "default_h")]
     pub h: f64,
     pub law: LawSpec,
@@ -48,6 +150,7 @@ pub struct ScenarioFile {
     /// Camera, features, gains shared by every body unless it overrides them.
     #[serde(default)]
     pub defaults: BodyDefaults,
+    /// At most 10 000 bodies (and 10 000 edges).
     pub bodies: Vec<BodySpec>,
     /// Visibility edges: `observer` sees `target` ((target, observer) ∈ E).
     #[serde(default)]
@@ -81,9 +184,11 @@ pub enum LawName {
 #[serde(deny_unknown_fields)]
 pub struct LawSpec {
     pub kind: LawName,
-    /// Common linear body velocity v (attitude law).
+    /// Common linear body velocity v (attitude law); |v_k| ≤ 1e6.
+    #[serde(default, deserialize_with = "strict::opt_array")]
     pub v: Option<[f64; 3]>,
-    /// Target body velocity V_d = [v; ω] (pose law).
+    /// Target body velocity V_d = [v; ω] (pose law); |V_k| ≤ 1e6.
+    #[serde(default, deserialize_with = "strict::opt_array")]
     pub v_d: Option<[f64; 6]>,
     /// Add V_d to the observer input (pose law); false = the law as printed.
     #[serde(default = "default_true")]
@@ -132,6 +237,8 @@ pub struct DynamicsSpec {
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(untagged)]
 pub enum InertiaSpec {
+    // Untagged variants are matched against buffered content, whose
+    // sequences already refuse surplus elements.
     Diagonal([f64; 3]),
     Full([[f64; 3]; 3]),
 }
@@ -187,7 +294,8 @@ pub struct MetricsSpec {
     pub position_threshold: f64,
     #[serde(default = "default_rot_thr")]
     pub rotation_threshold_deg: f64,
-    /// A run whose ‖x‖ or any position exceeds this is declared diverged.
+    /// A run whose ‖x‖ or any position exceeds this is declared diverged
+    /// (in [1e-9, 1e12]).
     #[serde(default = "default_bound")]
     pub divergence_bound: f64,
 }
@@ -223,11 +331,11 @@ pub enum CameraKind {
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
     pub model: CameraKind,
-    /// Focal length λ (default 1 pinhole, 400 panoramic).
+    /// Focal length λ (default 1 pinhole, 400 panoramic), in [1e-9, 1e6].
     pub lambda: Option<f64>,
-    /// Mirror parameter a (panoramic, default 0.0281).
+    /// Mirror parameter a (panoramic, default 0.0281), in [1e-9, 1e6].
     pub a: Option<f64>,
-    /// Mirror parameter b (panoramic, default 0.0234).
+    /// Mirror parameter b (panoramic, default 0.0234), in [1e-9, 1e6].
     pub b: Option<f64>,
     /// Full view angle (deg) around the sensor z axis; absent = unlimited.
     pub fov_deg: Option<f64>,
@@ -243,17 +351,19 @@ pub struct CameraSpec {
 #[derive(Debug, Clone, Default, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct MountSpec {
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::array")]
     pub position: [f64; 3],
     /// Rotation vector ξθ (rad).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::array")]
     pub rotation: [f64; 3],
 }
 
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct GainsSpec {
+    /// Control gain k_c, in [1e-9, 1e6].
     pub k_c: f64,
+    /// Observer gain k_e, in [1e-9, 1e6].
     pub k_e: f64,
 }
 
@@ -261,6 +371,7 @@ pub struct GainsSpec {
 #[serde(deny_unknown_fields)]
 pub struct BodyDefaults {
     pub camera: Option<CameraSpec>,
+    #[serde(default, deserialize_with = "strict::opt_vec_of_arrays")]
     pub features: Option<Vec<[f64; 3]>>,
     pub gains: Option<GainsSpec>,
     pub dynamics: Option<DynamicsSpec>,
@@ -271,13 +382,15 @@ pub struct BodyDefaults {
 pub struct BodySpec {
     /// Body id: bodies are numbered 1..n in file order; 1 is the leader.
     pub id: u32,
-    /// Initial position in the world (m).
+    /// Initial position in the world (m), |p_k| ≤ 1e6.
+    #[serde(deserialize_with = "strict::array")]
     pub position: [f64; 3],
     /// Initial attitude as a rotation vector ξθ (rad).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::array")]
     pub rotation: [f64; 3],
     pub camera: Option<CameraSpec>,
-    /// Feature points in the body frame (m), at least 4.
+    /// Feature points in the body frame (m), 4 to 8, |p_k| ≤ 1e6.
+    #[serde(default, deserialize_with = "strict::opt_vec_of_arrays")]
     pub features: Option<Vec<[f64; 3]>>,
     pub gains: Option<GainsSpec>,
     /// Mass and inertia (dynamic_pose followers).
@@ -292,12 +405,13 @@ pub struct EdgeSpec {
     /// Body j that is seen.
     pub target: u32,
     /// Desired bias d_ij (position of j in i's frame at synchronisation).
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::array")]
     pub d: [f64; 3],
 }
 
-/// One velocity component: a number, or `{ c, sin = [[a, w]...], cos = [[b, w]...] }`.
-#[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
+/// One velocity component: a number, or `{ c, sin = [[a, w]...], cos = [[b, w]...] }`
+/// (a non-empty table: `{}` or `[]` is not a number).
+#[derive(Debug, Clone, Serialize, JsonSchema)]
 #[serde(untagged)]
 pub enum ComponentSpec {
     Constant(f64),
@@ -310,11 +424,58 @@ pub struct ExprSpec {
     #[serde(default)]
     pub c: f64,
     /// Terms `a sin(w t)` as `[a, w]`.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::vec_of_arrays")]
     pub sin: Vec<[f64; 2]>,
     /// Terms `b cos(w t)` as `[b, w]`.
-    #[serde(default)]
+    #[serde(default, deserialize_with = "strict::vec_of_arrays")]
     pub cos: Vec<[f64; 2]>,
+}
+
+impl<'de> Deserialize<'de> for ComponentSpec {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        use serde::de::{self, MapAccess, Visitor};
+        struct V;
+        impl<'de> Visitor<'de> for V {
+            type Value = ComponentSpec;
+            fn expecting(&self, f: &mut fmt::Formatter) -> fmt::Result {
+                f.write_str("a number or a non-empty table { c, sin = [[a, w]], cos = [[b, w]] }")
+            }
+            fn visit_f64<E: de::Error>(self, x: f64) -> Result<Self::Value, E> {
+                Ok(ComponentSpec::Constant(x))
+            }
+            fn visit_i64<E: de::Error>(self, x: i64) -> Result<Self::Value, E> {
+                Ok(ComponentSpec::Constant(x as f64))
+            }
+            fn visit_u64<E: de::Error>(self, x: u64) -> Result<Self::Value, E> {
+                Ok(ComponentSpec::Constant(x as f64))
+            }
+            fn visit_map<A: MapAccess<'de>>(self, map: A) -> Result<Self::Value, A::Error> {
+                #[derive(Deserialize)]
+                #[serde(deny_unknown_fields)]
+                struct Raw {
+                    c: Option<f64>,
+                    sin: Option<Vec<strict::Exact<f64, 2>>>,
+                    cos: Option<Vec<strict::Exact<f64, 2>>>,
+                }
+                let r = Raw::deserialize(de::value::MapAccessDeserializer::new(map))?;
+                // `{}` would silently be the constant 0.
+                if r.c.is_none() && r.sin.is_none() && r.cos.is_none() {
+                    return Err(de::Error::custom(
+                        "an empty table is not a velocity component: give a number, c, sin or cos",
+                    ));
+                }
+                let terms = |v: Option<Vec<strict::Exact<f64, 2>>>| {
+                    v.unwrap_or_default().into_iter().map(|e| e.0).collect()
+                };
+                Ok(ComponentSpec::Expr(ExprSpec {
+                    c: r.c.unwrap_or(0.0),
+                    sin: terms(r.sin),
+                    cos: terms(r.cos),
+                }))
+            }
+        }
+        d.deserialize_any(V)
+    }
 }
 
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
@@ -323,6 +484,7 @@ pub struct SegmentSpec {
     /// Start time (s); the segment lasts until the next one starts.
     pub start: f64,
     /// Body velocity [v_x, v_y, v_z, ω_x, ω_y, ω_z].
+    #[serde(deserialize_with = "strict::array")]
     pub velocity: [ComponentSpec; 6],
 }
 
@@ -435,29 +597,39 @@ pub fn toml_error_parts(
     let spanned = inner
         .span()
         .and_then(|s| text.get(s))
-        .map(|s| s.trim().chars().take(60).collect::<String>())
+        .map(|s| clip(s.trim(), MAX_ECHO))
         .filter(|s| !s.is_empty());
     let value = msg
         .split('`')
         .nth(1)
-        .map(|s| s.to_string())
+        .map(|s| clip(s, MAX_ECHO))
         .or(spanned)
         .unwrap_or_else(|| "?".into());
     let line = inner
         .span()
         .map(|s| {
-            format!(
-                " (line {})",
-                text[..s.start.min(text.len())].lines().count().max(1)
-            )
+            let (l, c) = line_column(text, s.start);
+            format!(" (line {l}, column {c})")
         })
         .unwrap_or_default();
-    let field = if path == "." { "(root)".into() } else { path };
-    (field, value, format!("{}{line}", msg.trim()))
+    let field = if path == "." {
+        "(root)".into()
+    } else {
+        clip(&path, MAX_ECHO)
+    };
+    (
+        field,
+        value,
+        format!("{}{line}", clip(msg.trim(), 4 * MAX_ECHO)),
+    )
 }
 
 /// Parse TOML into the file format; errors carry the key path.
 pub fn parse_toml(text: &str, file: &str) -> Result<ScenarioFile, ScenarioError> {
+    // Syntax first, so that a syntax error is not reported as a field's.
+    if let Err(e) = text.parse::<toml::Table>() {
+        return Err(toml_syntax_error(text, file, &e));
+    }
     serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
         let (field, value, reason) = toml_error_parts(text, e);
         ScenarioError {
@@ -482,26 +654,40 @@ impl Ctx<'_> {
     ) -> ScenarioError {
         ScenarioError {
             file: self.file.into(),
-            field: field.into(),
-            value: value.to_string(),
+            field: clip(&field.into(), MAX_ECHO),
+            value: clip(&value.to_string(), MAX_ECHO),
             reason: reason.into(),
         }
     }
 
+    /// A finite number of magnitude at most [`MAX_MAGNITUDE`].
     fn finite(&self, field: &str, x: f64) -> Result<f64, ScenarioError> {
-        if x.is_finite() {
-            Ok(x)
+        if !x.is_finite() {
+            Err(self.err(field, num(x), "must be a finite number"))
+        } else if x.abs() > MAX_MAGNITUDE {
+            Err(self.err(
+                field,
+                num(x),
+                format!("magnitude above the supported {MAX_MAGNITUDE:e}"),
+            ))
         } else {
-            Err(self.err(field, x, "must be a finite number"))
+            Ok(x)
         }
     }
 
+    /// A number in [[`MIN_POSITIVE`], [`MAX_MAGNITUDE`]].
     fn positive(&self, field: &str, x: f64) -> Result<f64, ScenarioError> {
         self.finite(field, x)?;
-        if x > 0.0 {
-            Ok(x)
+        if x <= 0.0 {
+            Err(self.err(field, num(x), "must be positive"))
+        } else if x < MIN_POSITIVE {
+            Err(self.err(
+                field,
+                num(x),
+                format!("below the supported {MIN_POSITIVE:e}"),
+            ))
         } else {
-            Err(self.err(field, x, "must be positive"))
+            Ok(x)
         }
     }
 
@@ -510,6 +696,16 @@ impl Ctx<'_> {
             self.finite(&format!("{field}[{k}]"), *x)?;
         }
         Ok(Vec3::new(a[0], a[1], a[2]))
+    }
+}
+
+/// A number as the file could have written it (`1e308`, not 309 digits).
+fn num(x: f64) -> String {
+    let plain = format!("{x}");
+    if plain.len() <= 24 {
+        plain
+    } else {
+        format!("{x:e}")
     }
 }
 
@@ -523,6 +719,15 @@ impl ScenarioFile {
         let cx = Ctx { file };
         if self.name.trim().is_empty() {
             return Err(cx.err("name", "\"\"", "must not be empty"));
+        }
+        // The name is the default output directory `out/<name>/`: it must
+        // not reach outside it.
+        if !is_file_name(&self.name) {
+            return Err(cx.err(
+                "name",
+                format!("{:?}", self.name),
+                format!("must be a file name: letters, digits, `_`, `-`, `.`, not starting with `.`, at most {MAX_NAME_LEN} characters"),
+            ));
         }
         let h = cx.positive("h", self.h)?;
         let duration = cx.positive("duration", self.duration)?;
@@ -546,8 +751,7 @@ impl ScenarioFile {
                     self.metrics.rotation_threshold_deg,
                 )?
                 .to_radians(),
-            divergence_bound: cx
-                .positive("metrics.divergence_bound", self.metrics.divergence_bound)?,
+            divergence_bound: self.divergence_bound(&cx)?,
         };
         let pixel_std = cx.finite("noise.pixel_std", self.noise.pixel_std)?;
         if pixel_std < 0.0 {
@@ -557,6 +761,23 @@ impl ScenarioFile {
         if self.bodies.is_empty() {
             return Err(cx.err("bodies", "[]", "at least one body is required"));
         }
+        for (field, n) in [("bodies", self.bodies.len()), ("edges", self.edges.len())] {
+            if n > MAX_BODIES {
+                return Err(cx.err(
+                    field,
+                    format!("{n} entries"),
+                    format!("at most {MAX_BODIES}"),
+                ));
+            }
+        }
+        if self.leader.len() > MAX_SEGMENTS {
+            return Err(cx.err(
+                "leader",
+                format!("{} segments", self.leader.len()),
+                format!("at most {MAX_SEGMENTS}"),
+            ));
+        }
+        self.check_defaults(&cx)?;
         let mut bodies = Vec::with_capacity(self.bodies.len());
         for (idx, b) in self.bodies.iter().enumerate() {
             bodies.push(self.body(&cx, idx, b)?);
@@ -643,6 +864,40 @@ impl ScenarioFile {
             metrics,
             avoidance,
         })
+    }
+
+    fn divergence_bound(&self, cx: &Ctx) -> Result<f64, ScenarioError> {
+        let (f, b) = ("metrics.divergence_bound", self.metrics.divergence_bound);
+        if !b.is_finite() {
+            return Err(cx.err(f, num(b), "must be a finite number"));
+        }
+        if !(MIN_POSITIVE..=MAX_DIVERGENCE_BOUND).contains(&b) {
+            return Err(cx.err(
+                f,
+                num(b),
+                format!("must lie in [{MIN_POSITIVE:e}, {MAX_DIVERGENCE_BOUND:e}]"),
+            ));
+        }
+        Ok(b)
+    }
+
+    /// `[defaults]` entries are checked whether or not a body uses them: a
+    /// NaN gain hidden behind overrides is still a wrong file.
+    fn check_defaults(&self, cx: &Ctx) -> Result<(), ScenarioError> {
+        let d = &self.defaults;
+        if let Some(c) = &d.camera {
+            camera(cx, "defaults.camera", c)?;
+        }
+        if let Some(p) = &d.features {
+            feature_points(cx, "defaults.features", p)?;
+        }
+        if let Some(g) = &d.gains {
+            gains(cx, "defaults.gains", g)?;
+        }
+        if let Some(dy) = &d.dynamics {
+            dynamics(cx, "defaults.dynamics", dy)?;
+        }
+        Ok(())
     }
 
     fn avoidance(&self, cx: &Ctx, law: &LawKind) -> Result<Option<Avoidance>, ScenarioError> {
@@ -921,6 +1176,8 @@ impl ScenarioFile {
     fn edges_checked(&self, cx: &Ctx) -> Result<Vec<EdgeModel>, ScenarioError> {
         let n = self.bodies.len() as u32;
         let mut out: Vec<(usize, EdgeModel)> = vec![];
+        // (observer, target) → file index: duplicates in O(E log E), not O(E²).
+        let mut seen = std::collections::BTreeMap::new();
         for (k, e) in self.edges.iter().enumerate() {
             let f = format!("edges[{k}]");
             for (name, id) in [("observer", e.observer), ("target", e.target)] {
@@ -939,9 +1196,7 @@ impl ScenarioFile {
                     "self-loop: a body cannot observe itself",
                 ));
             }
-            if let Some((j, _)) = out.iter().find(|(_, m)| {
-                m.observer + 1 == e.observer as usize && m.target + 1 == e.target as usize
-            }) {
+            if let Some(j) = seen.insert((e.observer, e.target), k) {
                 return Err(cx.err(
                     f.clone(),
                     format!("{} sees {}", e.observer, e.target),
@@ -992,6 +1247,13 @@ impl ScenarioFile {
                 comps.push(match c {
                     ComponentSpec::Constant(x) => Signal::constant(cx.finite(&cf, *x)?),
                     ComponentSpec::Expr(e) => {
+                        if e.sin.len() + e.cos.len() > MAX_TERMS {
+                            return Err(cx.err(
+                                cf,
+                                format!("{} terms", e.sin.len() + e.cos.len()),
+                                format!("at most {MAX_TERMS} sin and cos terms"),
+                            ));
+                        }
                         let mut terms = vec![];
                         for (t, [a, w]) in e.sin.iter().enumerate() {
                             cx.finite(&format!("{cf}.sin[{t}][0]"), *a)?;
@@ -1111,7 +1373,13 @@ fn feature_points(cx: &Ctx, f: &str, pts: &[[f64; 3]]) -> Result<FeaturePoints, 
     let m = v.iter().fold(nalgebra::Matrix3::zeros(), |s, p| {
         s + (p - c) * (p - c).transpose()
     });
-    let sv = m.symmetric_eigenvalues();
+    let Some(sv) = crate::se3::symmetric_eigenvalues(m) else {
+        return Err(cx.err(
+            f,
+            format!("{} points", pts.len()),
+            "their spread cannot be computed (out of range)",
+        ));
+    };
     let mut ev: Vec<f64> = sv.iter().copied().collect();
     ev.sort_by(|a, b| b.partial_cmp(a).unwrap_or(std::cmp::Ordering::Equal));
     if ev[1] <= 1e-12 * ev[0].max(1e-300) {
@@ -1153,9 +1421,8 @@ fn dynamics(cx: &Ctx, f: &str, d: &DynamicsSpec) -> Result<Dynamics, ScenarioErr
             "an inertia tensor is symmetric",
         ));
     }
-    if j.symmetric_eigenvalues()
-        .iter()
-        .any(|e| *e <= 0.0 || e.is_nan())
+    if crate::se3::symmetric_eigenvalues(j)
+        .map_or(true, |ev| ev.iter().any(|e| *e <= 0.0 || e.is_nan()))
     {
         return Err(cx.err(
             format!("{f}.inertia"),

@@ -11,6 +11,29 @@ pub type Vec6 = Vector6<f64>;
 pub type Mat3 = Matrix3<f64>;
 pub type Mat6 = Matrix6<f64>;
 
+/// Iteration cap of the iterative decompositions (SVD, symmetric eigen):
+/// nalgebra's defaults iterate until convergence, which never comes on a
+/// non-finite matrix. Finite 6×6 problems converge in a few dozen sweeps.
+pub const MAX_DECOMPOSITION_ITERATIONS: usize = 10_000;
+
+/// Eigenvalues of a symmetric matrix, `None` unless every entry is finite
+/// and the iteration converges within [`MAX_DECOMPOSITION_ITERATIONS`].
+pub fn symmetric_eigenvalues<D>(
+    m: nalgebra::OMatrix<f64, D, D>,
+) -> Option<nalgebra::OVector<f64, D>>
+where
+    D: nalgebra::Dim + nalgebra::DimSub<nalgebra::U1>,
+    nalgebra::DefaultAllocator: nalgebra::allocator::Allocator<D, D>
+        + nalgebra::allocator::Allocator<D>
+        + nalgebra::allocator::Allocator<nalgebra::DimDiff<D, nalgebra::U1>>,
+{
+    if !m.iter().all(|x| x.is_finite()) {
+        return None;
+    }
+    nalgebra::SymmetricEigen::try_new(m, f64::EPSILON, MAX_DECOMPOSITION_ITERATIONS)
+        .map(|e| e.eigenvalues)
+}
+
 /// A rigid-body pose `g = (p, R) ∈ SE(3)`.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]

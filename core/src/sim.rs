@@ -548,7 +548,9 @@ impl Simulation {
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
             self.plants.iter().map(|p| p.pose()),
             self.model.metrics.divergence_bound,
-        );
+        )
+        // Name the culprit only once diverged: no cost on the normal path.
+        .map(|r| self.non_finite_quantity().unwrap_or(r));
         match reason {
             Some(reason) => {
                 let err = SimError::Diverged {
@@ -561,6 +563,49 @@ impl Simulation {
             }
             None => Ok(x),
         }
+    }
+
+    /// The first quantity of this step that is not a finite number, named
+    /// with its body (id) and edge: what the divergence is reported as.
+    fn non_finite_quantity(&self) -> Option<String> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let id = |i: usize| self.model.bodies[i].id;
+        for (i, c) in self.controllers.iter().enumerate() {
+            if self.down[i] {
+                continue;
+            }
+            for ((edge, s), est) in c.edges().iter().zip(c.signals()).zip(c.estimates()) {
+                let j = id(edge.target);
+                let bad = [
+                    (
+                        finite(s.e_e.as_slice()),
+                        "e_e (reconstruction J†(f − f̄) from the image)",
+                    ),
+                    (finite(s.e_c.as_slice()), "control error e_c"),
+                    (finite(s.u.as_slice()), "observer input u"),
+                    (est.is_finite(), "estimate ḡ"),
+                ]
+                .into_iter()
+                .find(|(ok, _)| !ok);
+                if let Some((_, what)) = bad {
+                    return Some(format!(
+                        "body {}: {what} of its edge to body {j} is not finite",
+                        id(i)
+                    ));
+                }
+            }
+            if !finite(c.command().as_slice()) {
+                return Some(format!(
+                    "body {}: command V_w{} is not finite",
+                    id(i),
+                    id(i)
+                ));
+            }
+        }
+        self.plants
+            .iter()
+            .position(|p| !p.pose().is_finite())
+            .map(|i| format!("body {}: true pose is not finite", id(i)))
     }
 
     /// The controllers as the coming step k leaves them after SPEC §5

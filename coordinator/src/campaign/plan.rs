@@ -80,8 +80,14 @@ pub struct Compare {
 /// Read, parse and plan a campaign file.
 pub fn load(path: &Path) -> anyhow::Result<Plan> {
     let file = path.display().to_string();
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| CampaignError::new(&file, "(file)", &file, format!("cannot read: {e}")))?;
+    let text = crate::input::read_text(path).map_err(|e| {
+        CampaignError::new(
+            &file,
+            &e.field,
+            &e.value,
+            format!("{} ({})", e.reason, e.file),
+        )
+    })?;
     let spec = spec::parse(&text, &file)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     Ok(plan(&spec, &file, dir)?)
@@ -223,6 +229,10 @@ pub fn plan(spec: &CampaignFile, file: &str, dir: &Path) -> Result<Plan, Campaig
     let mut scenarios: BTreeMap<PathBuf, Value> = BTreeMap::new();
     let mut cases = vec![];
     let mut groups: Vec<&str> = vec![];
+    // Expanded name and output directory → origin: two cases must never
+    // share a directory (their summaries would overwrite each other).
+    let mut names: BTreeMap<String, String> = BTreeMap::new();
+    let mut dirs: BTreeMap<PathBuf, String> = BTreeMap::new();
     for (ci, case) in spec.cases.iter().enumerate() {
         let cf = format!("cases[{ci}]");
         if !valid_name(&case.name) {
@@ -237,6 +247,25 @@ pub fn plan(spec: &CampaignFile, file: &str, dir: &Path) -> Result<Plan, Campaig
         }
         groups.push(&case.name);
         let expanded = expand_case(spec, case, &cf, file, dir, &mut scenarios)?;
+        for (n, c) in expanded.iter().enumerate() {
+            let origin = origin(&cf, n, c);
+            let clash = match names.insert(c.name.clone(), origin.clone()) {
+                Some(first) => Some((first, "name")),
+                None => dirs
+                    .insert(c.dir.clone(), origin.clone())
+                    .map(|first| (first, "output directory")),
+            };
+            if let Some((first, what)) = clash {
+                return Err(e(
+                    &cf,
+                    &c.name,
+                    &format!(
+                        "two cases have the same {what} ({}): {first} and {origin}; make the swept values distinct",
+                        c.dir.display()
+                    ),
+                ));
+            }
+        }
         cases.extend(expanded);
         if cases.len() > MAX_CASES {
             return Err(e(
@@ -314,6 +343,20 @@ pub fn plan(spec: &CampaignFile, file: &str, dir: &Path) -> Result<Plan, Campaig
     })
 }
 
+/// Where an expanded case comes from: its `[[cases]]` entry, its index in
+/// the expansion and every swept value (shown in the name or not).
+fn origin(cf: &str, n: usize, c: &Case) -> String {
+    if c.params.is_empty() {
+        return cf.to_string();
+    }
+    let vals: Vec<String> = c
+        .params
+        .iter()
+        .map(|p| format!("{} = {}", p.path, p.value))
+        .collect();
+    format!("{cf} case #{n} ({})", vals.join(", "))
+}
+
 fn expand_case(
     spec: &CampaignFile,
     case: &CaseSpec,
@@ -338,11 +381,17 @@ fn expand_case(
     };
     let scen_path = dir.join(scen_rel);
     if !scenarios.contains_key(&scen_path) {
-        let text = std::fs::read_to_string(&scen_path).map_err(|err| {
+        let text = crate::input::read_text(&scen_path).map_err(|err| {
             e(
                 scen_field.clone(),
                 scen_rel,
-                &format!("cannot read {}: {err}", scen_path.display()),
+                &format!(
+                    "{}: {} = {}: {}",
+                    scen_path.display(),
+                    err.field,
+                    err.value,
+                    err.reason
+                ),
             )
         })?;
         let v: Value = toml::from_str(&text).map_err(|err| {
@@ -698,11 +747,16 @@ fn validate(tree: Value, file: &str) -> Result<Model, visync_core::ScenarioError
             .nth(1)
             .map(|s| s.to_string())
             .unwrap_or_else(|| "?".into());
+        use visync_core::scenario::{clip, MAX_ECHO};
         visync_core::ScenarioError {
             file: file.into(),
-            field: if path == "." { "(root)".into() } else { path },
-            value,
-            reason: msg.trim().to_string(),
+            field: if path == "." {
+                "(root)".into()
+            } else {
+                clip(&path, MAX_ECHO)
+            },
+            value: clip(&value, MAX_ECHO),
+            reason: clip(msg.trim(), 4 * MAX_ECHO),
         }
     })?;
     sf.validate(file)

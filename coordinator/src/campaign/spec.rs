@@ -22,11 +22,12 @@ impl CampaignError {
         value: impl fmt::Display,
         reason: impl Into<String>,
     ) -> Self {
+        use visync_core::scenario::{clip, MAX_ECHO};
         CampaignError {
             file: file.into(),
-            field: field.into(),
-            value: value.to_string(),
-            reason: reason.into(),
+            field: clip(&field.into(), MAX_ECHO),
+            value: clip(&value.to_string(), MAX_ECHO),
+            reason: clip(&reason.into(), 8 * MAX_ECHO),
         }
     }
 }
@@ -152,8 +153,10 @@ pub struct EventSpec {
     pub at: Option<f64>,
     /// Or the step index directly.
     pub step: Option<u64>,
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub velocity: Option<[f64; 6]>,
     /// `[observer, target]` body ids.
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub edge: Option<[u32; 2]>,
     pub std: Option<f64>,
     pub body: Option<u32>,
@@ -212,6 +215,7 @@ impl ExpectKind {
 pub struct ExpectSpec {
     pub kind: ExpectKind,
     /// `[observer, target]`; absent = every edge (the worst one is reported).
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub edge: Option<[u32; 2]>,
     pub min: Option<f64>,
     pub max: Option<f64>,
@@ -296,6 +300,11 @@ pub struct CompareSpec {
 
 /// Parse the text of a campaign file; errors carry the key path and line.
 pub fn parse(text: &str, file: &str) -> Result<CampaignFile, CampaignError> {
+    // Syntax first, so that a syntax error is not reported as a field's.
+    if let Err(e) = text.parse::<toml::Table>() {
+        let se = visync_core::scenario::toml_syntax_error(text, file, &e);
+        return Err(CampaignError::new(file, se.field, se.value, se.reason));
+    }
     serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
         let (field, value, reason) = visync_core::scenario::toml_error_parts(text, e);
         CampaignError::new(file, field, value, reason)
