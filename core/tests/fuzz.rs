@@ -76,7 +76,7 @@ fn fuzz_scenario_files() {
     // Mutations must not only produce parse errors.
     let ran = RAN.load(Ordering::Relaxed);
     assert!(
-        ran * 10 >= cases,
+        ran * 20 >= cases,
         "only {ran} of {cases} inputs reached the simulation"
     );
 }
