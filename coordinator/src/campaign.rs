@@ -14,9 +14,9 @@ mod fmi2;
 mod fmu_master;
 mod junit;
 mod overrides;
-mod plan;
+pub(crate) mod plan;
 mod report;
-mod spec;
+pub(crate) mod spec;
 
 use anyhow::Context;
 use std::path::PathBuf;

@@ -14,7 +14,7 @@ pub fn read_text(path: &Path) -> Result<String, ScenarioError> {
     let err = |reason: String| ScenarioError {
         file: clip(&file, 4 * MAX_ECHO),
         field: "(file)".into(),
-        value: format!("{:?}", clip(&file, MAX_ECHO)),
+        value: clip(&file, MAX_ECHO),
         reason,
     };
     // Before opening: opening a FIFO blocks until a writer appears.

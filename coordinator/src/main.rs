@@ -8,6 +8,8 @@ mod campaign;
 mod cancel;
 mod faults;
 mod fmu;
+#[cfg(test)]
+mod fuzz;
 mod gains;
 mod input;
 mod plots;

@@ -272,10 +272,16 @@ struct Script {
 /// Read and check an event script; the protocol's events, in step order
 /// (file order within a step).
 fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> {
-    let file = path.display();
     let text = crate::input::read_text(path)?;
+    parse_events(&text, &path.display().to_string(), model)
+}
+
+/// Parse and check the text of an event script (`file` names it in errors).
+fn parse_events(text: &str, file: &str, model: &Model) -> anyhow::Result<Script> {
+    use visync_core::scenario::{clip, MAX_MAGNITUDE};
+    let file = clip(file, 200);
     let script: Vec<ScriptEvent> =
-        serde_json::from_str(&text).with_context(|| format!("{file}: not an event script"))?;
+        serde_json::from_str(text).with_context(|| format!("{file}: not an event script"))?;
     let mut out = vec![];
     let mut faults = vec![];
     for (n, ev) in script.into_iter().enumerate() {
@@ -288,8 +294,12 @@ fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> 
         }
         let action = match ev.action {
             ScriptAction::LeaderVelocity(v) => {
-                if let Some(x) = v.iter().flatten().find(|x| !x.is_finite()) {
-                    bail!("{file}: event {n}: leader_velocity = {x}: must be finite");
+                if let Some(x) = v
+                    .iter()
+                    .flatten()
+                    .find(|x| !(x.is_finite() && x.abs() <= MAX_MAGNITUDE))
+                {
+                    bail!("{file}: event {n}: leader_velocity = {x:e}: must be finite, magnitude ≤ {MAX_MAGNITUDE:e}");
                 }
                 ProtoAction::LeaderVelocity(v)
             }
@@ -307,8 +317,8 @@ fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> 
                 }
             }
             ScriptAction::PixelStd(s) => {
-                if !(s.is_finite() && s >= 0.0) {
-                    bail!("{file}: event {n}: pixel_std = {s}: must be finite and ≥ 0");
+                if !(s.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&s)) {
+                    bail!("{file}: event {n}: pixel_std = {s:e}: must be finite, in [0, {MAX_MAGNITUDE:e}]");
                 }
                 ProtoAction::PixelStd(s)
             }
@@ -378,6 +388,21 @@ fn pair_faults(
             e.reason
         )
     })
+}
+
+/// The event-script reader end to end on a text, for the fuzz tests: parse,
+/// check, pair the process faults over the default layout.
+#[cfg(test)]
+pub fn fuzz_events(text: &str, file: &str, model: &Model) -> Result<(), String> {
+    let script = parse_events(text, file, model).map_err(|e| format!("{e:#}"))?;
+    pair_faults(
+        std::path::Path::new(file),
+        model,
+        &script,
+        &default_blocks(model),
+    )
+    .map(|_| ())
+    .map_err(|e| format!("{e:#}"))
 }
 
 /// The default process layout of `visync spawn`: one process per body

@@ -149,8 +149,13 @@ pub fn resolve(
         match spec.kind {
             EventKind::LeaderVelocity => {
                 let v = spec.velocity.expect("checked");
-                if let Some(x) = v.iter().find(|x| !x.is_finite()) {
-                    return Err(err("velocity", x.to_string(), "must be finite".into()));
+                let max = visync_core::scenario::MAX_MAGNITUDE;
+                if let Some(x) = v.iter().find(|x| !(x.is_finite() && x.abs() <= max)) {
+                    return Err(err(
+                        "velocity",
+                        format!("{x:e}"),
+                        format!("must be finite, magnitude ≤ {max:e}"),
+                    ));
                 }
                 Action::LeaderVelocity(Some(Vec6::from_column_slice(&v)))
             }
@@ -166,8 +171,12 @@ pub fn resolve(
             }
             EventKind::PixelNoise => {
                 let s = spec.std.expect("checked");
-                if !(s.is_finite() && s >= 0.0) {
-                    return Err(err("std", s.to_string(), "must be finite and ≥ 0".into()));
+                if !(s.is_finite() && (0.0..=visync_core::scenario::MAX_MAGNITUDE).contains(&s)) {
+                    return Err(err(
+                        "std",
+                        s.to_string(),
+                        "must be finite, ≥ 0 and ≤ 1e6".into(),
+                    ));
                 }
                 Action::PixelStd(s)
             }

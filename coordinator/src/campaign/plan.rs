@@ -80,14 +80,8 @@ pub struct Compare {
 /// Read, parse and plan a campaign file.
 pub fn load(path: &Path) -> anyhow::Result<Plan> {
     let file = path.display().to_string();
-    let text = crate::input::read_text(path).map_err(|e| {
-        CampaignError::new(
-            &file,
-            &e.field,
-            &e.value,
-            format!("{} ({})", e.reason, e.file),
-        )
-    })?;
+    let text = crate::input::read_text(path)
+        .map_err(|e| CampaignError::new(&file, &e.field, &e.value, e.reason))?;
     let spec = spec::parse(&text, &file)?;
     let dir = path.parent().unwrap_or(Path::new("."));
     Ok(plan(&spec, &file, dir)?)
@@ -382,24 +376,17 @@ fn expand_case(
     let scen_path = dir.join(scen_rel);
     if !scenarios.contains_key(&scen_path) {
         let text = crate::input::read_text(&scen_path).map_err(|err| {
-            e(
-                scen_field.clone(),
-                scen_rel,
-                &format!(
-                    "{}: {} = {}: {}",
-                    scen_path.display(),
-                    err.field,
-                    err.value,
-                    err.reason
-                ),
-            )
+            let why = if err.field == "(file)" {
+                format!("{}: {}", scen_path.display(), err.reason)
+            } else {
+                err.to_string()
+            };
+            e(scen_field.clone(), scen_rel, &why)
         })?;
         let v: Value = toml::from_str(&text).map_err(|err| {
-            e(
-                scen_field.clone(),
-                scen_rel,
-                &format!("not a TOML scenario: {}", err.message()),
-            )
+            let label = scen_path.display().to_string();
+            let se = visync_core::scenario::toml_syntax_error(&text, &label, &err);
+            e(scen_field.clone(), scen_rel, &se.to_string())
         })?;
         scenarios.insert(scen_path.clone(), v);
     }
