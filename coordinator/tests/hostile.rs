@@ -132,7 +132,11 @@ fn a_campaign_override_that_overflows_the_image_is_refused_before_running() {
         assert_eq!(o.status.code(), Some(1), "{backend}: {}", stderr(&o));
         let err = stderr(&o);
         assert!(
-            err.contains("cases[0].set.\"defaults.camera.lambda\" = 1e308"),
+            err.contains("cases[0].set.\"defaults.camera.lambda\" = "),
+            "{backend}: {err}"
+        );
+        assert!(
+            err.contains("defaults.camera.lambda = 1e308: magnitude above"),
             "{backend}: {err}"
         );
         assert!(!out.exists(), "{backend}: something ran");
