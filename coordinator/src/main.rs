@@ -5,9 +5,13 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod campaign;
+mod cancel;
 mod faults;
 mod fmu;
+#[cfg(test)]
+mod fuzz;
 mod gains;
+mod input;
 mod plots;
 mod record;
 mod run;
