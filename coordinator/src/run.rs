@@ -164,6 +164,14 @@ pub fn summary_table(s: &Summary) -> String {
         "  ‖x‖_L2 = {:.6}   final ‖x‖ = {:.3e}   diverged: {}\n  final_state_sha256 = {}\n",
         s.l2_error_norm, s.final_error_norm, s.diverged, s.final_state_sha256
     ));
+    t.push_str(&format!(
+        "  idealised: {}\n",
+        if s.idealised.is_empty() {
+            "none".to_string()
+        } else {
+            s.idealised.join(", ")
+        }
+    ));
     if let Some(d) = &s.divergence {
         t.push_str(&format!("  divergence: {d}\n"));
     }

@@ -71,12 +71,19 @@ fn run_writes_the_summary_contract_recording_and_figures() {
         "final_error_norm",
         "bodies",
         "final_state_sha256",
+        "idealised",
         "diverged",
         "wall_time_s",
     ] {
         assert!(s.get(key).is_some(), "summary.json lacks {key}");
     }
     assert_eq!(s["scenario"], "ch4_pose");
+    // The thesis scenario says what no real sensor does, also in the table.
+    assert_eq!(
+        s["idealised"],
+        serde_json::json!(["unbounded_mirror", "observer_start_truth"])
+    );
+    assert!(stdout.contains("idealised: unbounded_mirror, observer_start_truth"));
     assert_eq!(s["law"], "pose");
     assert_eq!(s["steps"], 5000);
     assert_eq!(s["diverged"], false);

@@ -1,5 +1,7 @@
 //! Camera models: pinhole (2.5) and panoramic (2.8), their analytic
-//! Jacobians `∂f/∂p`, and the validity (field-of-view) test.
+//! Jacobians `∂f/∂p`, and the validity test: what the (finite, physical)
+//! mirror reflects and the field of view. The mirror test is derived in
+//! docs/camera.md.
 
 use crate::se3::{Pose, Vec3};
 use nalgebra::Matrix2x3;
@@ -27,11 +29,35 @@ pub struct Camera {
     /// Half angle (rad) of the cone around the sensor z axis that is seen;
     /// `None` = the model's physical limit only.
     pub fov_half_angle: Option<f64>,
-    /// Panoramic only: treat points inside the mirror cone
-    /// `a²(x²+y²) ≤ b²z²` as not imaged (SPEC §2's physical limit). Off by
-    /// default: the thesis' simulation uses (2.8) everywhere it is defined,
-    /// and ch4's desired biases sit within a few degrees of the cone.
-    pub mirror_cone: bool,
+    /// Panoramic only: which points the mirror images (ignored for pinhole).
+    pub mirror: Mirror,
+}
+
+/// What a panoramic camera's mirror images (docs/camera.md).
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Mirror {
+    /// The real mirror: a point is imaged iff its reflection point `h = c q`
+    /// exists, `c ∈ (0, 1)` (2.8), and lies within the rim, `c ρ ≤ rim_radius`
+    /// (`ρ` the point's distance from the mirror axis).
+    Physical { rim_radius: f64 },
+    /// (2.8) evaluated wherever it is defined, also through the
+    /// hyperboloid's second sheet and beyond the rim: an idealisation
+    /// (the thesis' ch. 4 simulation needs it).
+    Unbounded,
+}
+
+/// Rim radius (m) of the default mirror: a 60 mm mirror for the thesis'
+/// `a = 0.0281, b = 0.0234` (docs/camera.md): it sees up to 16.9° above the
+/// horizon, and its rim fills a 40° lens at the second focus.
+pub const DEFAULT_RIM_RADIUS: f64 = 0.03;
+
+impl Default for Mirror {
+    fn default() -> Self {
+        Mirror::Physical {
+            rim_radius: DEFAULT_RIM_RADIUS,
+        }
+    }
 }
 
 /// Points closer than this to the pinhole's image plane are not imaged.
@@ -57,13 +83,45 @@ impl CameraModel {
         }
     }
 
-    /// Whether `q` lies outside the mirror cone `a²(x²+y²) > b²z²` (always
-    /// true for pinhole).
-    pub fn outside_mirror_cone(&self, q: &Vec3) -> bool {
+    /// The mirror coefficient `c` of `h = c q` (2.8) in the factored form
+    /// `c = b² / (a‖q‖ − d z)` (the denominator of (2.8) is
+    /// `(a‖q‖ − d z)(a‖q‖ + d z)`), which is also defined on the lower cone
+    /// where (2.8)'s fraction is 0/0. `None` for pinhole and on the upper
+    /// cone `a‖q‖ = d z`, where (2.8) is singular.
+    pub fn mirror_c(&self, q: &Vec3) -> Option<f64> {
+        match *self {
+            CameraModel::Pinhole { .. } => None,
+            CameraModel::Panoramic { a, b, .. } => {
+                let k = a * q.norm() - self.mirror_d() * q.z;
+                (k != 0.0).then(|| b * b / k)
+            }
+        }
+    }
+
+    /// Panoramic: elevation (rad, from the horizon of the mirror frame) of
+    /// the rim point `(R, 0, z_R)`, `z_R = −d + a √(1 + R²/b²)` (2.7): the
+    /// highest direction a mirror of rim radius `R` images (docs/camera.md).
+    pub fn rim_elevation(&self, rim_radius: f64) -> Option<f64> {
+        match *self {
+            CameraModel::Pinhole { .. } => None,
+            CameraModel::Panoramic { a, b, .. } => {
+                let z = -self.mirror_d() + a * (1.0 + (rim_radius / b).powi(2)).sqrt();
+                Some(z.atan2(rim_radius))
+            }
+        }
+    }
+
+    /// Whether the real mirror of rim radius `rim_radius` reflects `q` into
+    /// the camera: `c ∈ (0, 1)` and `c ρ ≤ rim_radius` (docs/camera.md),
+    /// written without division, `k = a‖q‖ − d z`: `k > b²` and
+    /// `b² ρ ≤ rim_radius · k`. Always true for pinhole.
+    pub fn mirror_reflects(&self, q: &Vec3, rim_radius: f64) -> bool {
         match *self {
             CameraModel::Pinhole { .. } => true,
             CameraModel::Panoramic { a, b, .. } => {
-                a * a * (q.x * q.x + q.y * q.y) > b * b * q.z * q.z
+                let k = a * q.norm() - self.mirror_d() * q.z;
+                let rho = (q.x * q.x + q.y * q.y).sqrt();
+                k > b * b && b * b * rho <= rim_radius * k
             }
         }
     }
@@ -172,7 +230,7 @@ impl Camera {
             model,
             mount,
             fov_half_angle: None,
-            mirror_cone: false,
+            mirror: Mirror::default(),
         }
     }
 
@@ -181,10 +239,17 @@ impl Camera {
         self.mount.compose(&self.model.sensor_in_camera())
     }
 
-    /// Physical validity and field-of-view test for a sensor-frame point.
+    /// Whether the camera images a sensor-frame point: the model is defined
+    /// there, the mirror reflects it (unless unbounded) and it is in the
+    /// field of view.
     pub fn sees(&self, q: &Vec3) -> bool {
-        if !self.model.is_valid(q) || (self.mirror_cone && !self.model.outside_mirror_cone(q)) {
+        if !self.model.is_valid(q) {
             return false;
+        }
+        if let Mirror::Physical { rim_radius } = self.mirror {
+            if !self.model.mirror_reflects(q, rim_radius) {
+                return false;
+            }
         }
         match self.fov_half_angle {
             None => true,
@@ -272,27 +337,190 @@ mod tests {
         assert!(!m.is_valid(&Vec3::new(1.0, 0.0, -1.0)));
     }
 
+    const THESIS: CameraModel = CameraModel::Panoramic {
+        lambda: 400.0,
+        a: 0.0281,
+        b: 0.0234,
+    };
+
+    fn physical() -> Camera {
+        Camera::new(THESIS, Pose::identity())
+    }
+
+    fn unbounded() -> Camera {
+        Camera {
+            mirror: Mirror::Unbounded,
+            ..physical()
+        }
+    }
+
+    /// A point at `range` m from the focus, `elev` rad above the horizon.
+    fn at(range: f64, elev: f64) -> Vec3 {
+        Vec3::new(range * elev.cos(), 0.0, range * elev.sin())
+    }
+
+    /// The rim point `(R, 0, z)` of the upper sheet of (2.7):
+    /// `z = −d + a √(1 + R²/b²)`.
+    fn rim_point(r: f64) -> Vec3 {
+        let (a, b, d) = (0.0281f64, 0.0234f64, THESIS.mirror_d());
+        Vec3::new(r, 0.0, -d + a * (1.0 + r * r / (b * b)).sqrt())
+    }
+
+    /// (2.8)'s own fraction for c, to check the factored form against.
+    fn c_thesis(q: &Vec3) -> f64 {
+        let (a, b, d) = (0.0281f64, 0.0234f64, THESIS.mirror_d());
+        b * b * (d * q.z + a * q.norm()) / (a * a * (q.x * q.x + q.y * q.y) - b * b * q.z * q.z)
+    }
+
     #[test]
-    fn panoramic_rejects_points_inside_the_mirror_cone_when_asked() {
-        let m = CameraModel::Panoramic {
-            lambda: 400.0,
-            a: 0.0281,
-            b: 0.0234,
-        };
-        let mut cam = Camera::new(m, Pose::identity());
+    fn factored_mirror_coefficient_is_the_thesis_c_and_puts_h_on_the_mirror() {
+        let (a, b, d) = (0.0281f64, 0.0234f64, THESIS.mirror_d());
+        for q in [
+            Vec3::new(5.0, 0.3, -1.0),
+            Vec3::new(-3.0, 4.0, 0.5),
+            Vec3::new(0.1, 0.0, -5.0),
+            Vec3::new(0.1, 0.2, 5.0),
+        ] {
+            let c = THESIS.mirror_c(&q).unwrap();
+            assert!((c - c_thesis(&q)).abs() < 1e-12 * c.abs().max(1.0), "{q}");
+            // h = c q satisfies (2.7).
+            let h = q * c;
+            let lhs = (h.z + d).powi(2) / (a * a) - (h.x * h.x + h.y * h.y) / (b * b);
+            assert!((lhs - 1.0).abs() < 1e-9, "{q}: {lhs}");
+        }
+    }
+
+    #[test]
+    fn upward_blind_cone_is_never_imaged_by_the_physical_mirror() {
+        let (phys, unb) = (physical(), unbounded());
+        // Above the mirror, inside the cone a‖q‖ < d z (within atan(b/a) =
+        // 39.8° of the axis): c < 0, h = c q lies on the second sheet.
+        for q in [
+            Vec3::new(0.1, 0.0, 5.0),
+            at(5.0, 65f64.to_radians()), // the target, 25° off the axis
+            Vec3::new(0.0, 0.0, 5.0),    // on the axis
+        ] {
+            assert!(THESIS.mirror_c(&q).unwrap() < 0.0, "{q}");
+            assert!(!phys.sees(&q), "{q}");
+        }
+        // The unbounded mirror images the off-axis ones (the idealisation).
+        assert!(unb.sees(&Vec3::new(0.1, 0.0, 5.0)));
+        assert!(unb.sees(&at(5.0, 65f64.to_radians())));
+    }
+
+    #[test]
+    fn both_sides_of_the_singular_cone_are_blind() {
+        // The cone a‖q‖ = d z: c → −∞ inside, +∞ outside (c > 1, beyond the
+        // rim): the sign of c changes through its pole, never through 0.
+        let chi = (0.0234f64 / 0.0281).atan(); // half angle around the axis
+        let elev = std::f64::consts::FRAC_PI_2 - chi;
+        let (inside, outside) = (at(5.0, elev + 1e-4), at(5.0, elev - 1e-4));
+        assert!(THESIS.mirror_c(&inside).unwrap() < -1.0);
+        assert!(THESIS.mirror_c(&outside).unwrap() > 1.0);
+        assert!(!physical().sees(&inside) && !physical().sees(&outside));
+    }
+
+    #[test]
+    fn points_below_the_mirror_and_near_the_horizon_are_imaged() {
+        let cam = physical();
+        // Below the mirror, even inside the lower cone a²ρ² < b²z² that
+        // the old `mirror_cone` option wrongly blanked: 0 < c < 1.
         let steep = Vec3::new(0.1, 0.0, -5.0);
-        assert!(
-            !m.is_valid(&Vec3::new(2.34, 0.0, 2.81)),
-            "singular on the cone itself"
-        );
+        let c = THESIS.mirror_c(&steep).unwrap();
+        assert!(0.0 < c && c < 1.0);
         assert!(cam.sees(&steep));
-        cam.mirror_cone = true;
-        assert!(!cam.sees(&steep));
-        assert!(cam.sees(&Vec3::new(5.0, 0.0, 0.0)));
-        assert!(m.is_valid(&Vec3::new(5.0, 0.0, 0.0)));
+        for deg in [-60.0, -20.0, -1.0, 0.0, 1.0, 10.0, 16.0] {
+            for range in [0.5, 5.0, 50.0] {
+                assert!(
+                    cam.sees(&at(range, f64::to_radians(deg))),
+                    "{deg}° {range} m"
+                );
+            }
+        }
+        // On the axis below the mirror h is the vertex, but the image is the
+        // centre, where the camera sees itself: not imaged.
+        let below = Vec3::new(0.0, 0.0, -5.0);
+        assert!(THESIS.mirror_reflects(&below, DEFAULT_RIM_RADIUS));
+        assert!(!cam.sees(&below));
         // Radial symmetry: the image direction is the point's azimuth.
-        let f = m.project(&Vec3::new(3.0, 4.0, 1.0));
+        let f = THESIS.project(&Vec3::new(3.0, 4.0, 1.0));
         assert!((f[1] / f[0] - 4.0 / 3.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_rim_bounds_the_elevation_and_the_image_is_continuous_up_to_it() {
+        let cam = physical();
+        let rim = rim_point(DEFAULT_RIM_RADIUS);
+        let e_rim = rim.z.atan2(rim.x);
+        assert!(
+            (e_rim.to_degrees() - 16.9).abs() < 0.05,
+            "{}",
+            e_rim.to_degrees()
+        );
+        // The rim's own image radius λ R / (2d + z_h) (2.8 with c q = h).
+        let rho_rim = 400.0 * rim.x / (2.0 * THESIS.mirror_d() + rim.z);
+        for range in [1.0, 5.0, 20.0] {
+            // A point of the ray through a rim point at distance `range`.
+            let on = rim * (range / rim.norm());
+            let c = THESIS.mirror_c(&on).unwrap();
+            assert!((c * on.x - DEFAULT_RIM_RADIUS).abs() < 1e-12);
+            for delta in [1e-4, 1e-6] {
+                let inside = at(range, e_rim - delta);
+                let outside = at(range, e_rim + delta);
+                assert!(
+                    cam.sees(&inside) && !cam.sees(&outside),
+                    "{range} m, {delta}"
+                );
+                assert!(unbounded().sees(&outside));
+                // Finite differences across the rim: the image radius of the
+                // last imaged points tends to the rim's image radius, at the
+                // rate of its elevation derivative (continuity up to the rim).
+                let r = |e: f64| THESIS.project(&at(range, e))[0];
+                let slope = (r(e_rim - delta) - r(e_rim - 2.0 * delta)) / delta;
+                assert!(slope > 0.0);
+                let gap = rho_rim - r(e_rim - delta);
+                assert!((gap - slope * delta).abs() < 1e-2 * slope * delta, "{gap}");
+            }
+        }
+        // A larger rim sees higher: the boundary moves with rim_radius.
+        let wide = Camera {
+            mirror: Mirror::Physical { rim_radius: 0.06 },
+            ..cam
+        };
+        assert!(wide.sees(&at(5.0, e_rim + 0.05)));
+    }
+
+    #[test]
+    fn the_mirror_surface_is_the_c_equals_1_boundary() {
+        let cam = physical();
+        // A point of the mirror inside the rim, and points on its ray just
+        // outside the mirror (c = 1/t < 1, imaged) and just inside the
+        // mirror body (c > 1, not imaged).
+        let h = rim_point(0.02);
+        for (t, seen) in [
+            (1.0 + 1e-6, true),
+            (1.5, true),
+            (1.0 - 1e-6, false),
+            (0.5, false),
+        ] {
+            let q = h * t;
+            let c = THESIS.mirror_c(&q).unwrap();
+            assert!((c - 1.0 / t).abs() < 1e-9, "{t}: {c}");
+            assert_eq!(cam.sees(&q), seen, "t = {t}");
+        }
+    }
+
+    #[test]
+    fn the_mirror_test_does_not_apply_to_pinholes() {
+        let cam = Camera::new(CameraModel::Pinhole { lambda: 1.0 }, Pose::identity());
+        assert!(cam.sees(&Vec3::new(0.0, 3.0, 1.0)));
+        assert_eq!(cam.model.mirror_c(&Vec3::new(0.0, 3.0, 1.0)), None);
+    }
+
+    #[test]
+    fn the_singular_cone_itself_is_not_valid() {
+        assert!(!THESIS.is_valid(&Vec3::new(2.34, 0.0, 2.81)));
+        assert!(THESIS.is_valid(&Vec3::new(5.0, 0.0, 0.0)));
     }
 
     #[test]

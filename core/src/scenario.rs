@@ -1,7 +1,7 @@
 //! Scenario files (TOML): the serde format, its JSON Schema, and validation
 //! into a [`Model`]. Every error names the file, the field and the value.
 
-use crate::camera::{Camera, CameraModel};
+use crate::camera::{Camera, CameraModel, Mirror, DEFAULT_RIM_RADIUS};
 use crate::dynamics::Dynamics;
 use crate::features::{FeaturePoints, MAX_FEATURES};
 use crate::law::{Gains, LawKind};
@@ -219,6 +219,13 @@ pub enum CameraKind {
     Panoramic,
 }
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum MirrorKind {
+    Physical,
+    Unbounded,
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize, JsonSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CameraSpec {
@@ -231,10 +238,16 @@ pub struct CameraSpec {
     pub b: Option<f64>,
     /// Full view angle (deg) around the sensor z axis; absent = unlimited.
     pub fov_deg: Option<f64>,
-    /// Panoramic: points inside the mirror cone a²(x²+y²) ≤ b²z² are not
-    /// imaged (physical limit). Default false, as in the thesis' simulation.
-    #[serde(default)]
-    pub mirror_cone: bool,
+    /// Panoramic: "physical" (default) images only what the real mirror
+    /// reflects (c ∈ (0, 1) in (2.8), within the rim); "unbounded"
+    /// evaluates (2.8) wherever it is defined (an idealisation).
+    pub mirror: Option<MirrorKind>,
+    /// Panoramic, physical mirror: rim radius (m), default 0.03.
+    pub rim_radius: Option<f64>,
+    /// Replaced by `mirror`; kept only to refuse it with a clear message.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schemars(skip)]
+    pub mirror_cone: Option<bool>,
     /// Camera mounting pose in the body.
     #[serde(default)]
     pub mount: MountSpec,
@@ -398,6 +411,30 @@ impl Model {
     pub fn from_toml(text: &str, file: &str) -> Result<Model, ScenarioError> {
         let spec = parse_toml(text, file)?;
         spec.validate(file)
+    }
+
+    /// Every idealisation in force, in a fixed order (the `idealised` list
+    /// of `summary.json`; README "Readings and decisions"):
+    /// - `unbounded_mirror`: a panoramic camera images what no real mirror
+    ///   reflects ((2.8) beyond c ∈ (0, 1) or beyond the rim);
+    /// - `oracle_reconstruction`: `e_e` from the true pose, not the image;
+    /// - `observer_start_truth`: observers start at the true relative pose,
+    ///   which a real observer learns only from a converged first-image fit.
+    pub fn idealisations(&self) -> Vec<&'static str> {
+        let mut v = vec![];
+        if self.bodies.iter().any(|b| {
+            matches!(b.camera.model, CameraModel::Panoramic { .. })
+                && b.camera.mirror == Mirror::Unbounded
+        }) {
+            v.push("unbounded_mirror");
+        }
+        if self.reconstruction == Reconstruction::Oracle {
+            v.push("oracle_reconstruction");
+        }
+        if self.observer_start == ObserverStart::Truth {
+            v.push("observer_start_truth");
+        }
+        v
     }
 
     /// Edges whose observer is body `i` (0-based), in order.
@@ -624,6 +661,12 @@ impl ScenarioFile {
             other => other,
         };
         let avoidance = self.avoidance(&cx, &law)?;
+        if let Some(Avoidance {
+            chi_m: Some(chi_m), ..
+        }) = avoidance
+        {
+            check_visibility_potential(&cx, &bodies, &edges, chi_m)?;
+        }
         Ok(Model {
             name: self.name.clone(),
             description: self.description.clone(),
@@ -1061,19 +1104,87 @@ fn camera(cx: &Ctx, f: &str, c: &CameraSpec) -> Result<Camera, ScenarioError> {
             Some(v.to_radians() / 2.0)
         }
     };
-    if c.mirror_cone && c.model == CameraKind::Pinhole {
+    if let Some(v) = c.mirror_cone {
         return Err(cx.err(
             format!("{f}.mirror_cone"),
-            true,
-            "only the panoramic model has a mirror cone",
+            v,
+            "replaced by `mirror = \"physical\"` (the default: only what the real mirror reflects) or `mirror = \"unbounded\"` ((2.8) wherever it is defined)",
         ));
     }
+    let mirror = match (c.model, c.mirror, c.rim_radius) {
+        (CameraKind::Pinhole, Some(m), _) => {
+            return Err(cx.err(
+                format!("{f}.mirror"),
+                format!("{m:?}").to_lowercase(),
+                "only the panoramic model has a mirror",
+            ))
+        }
+        (CameraKind::Pinhole, None, Some(r)) => {
+            return Err(cx.err(
+                format!("{f}.rim_radius"),
+                r,
+                "only the panoramic model has a mirror rim",
+            ))
+        }
+        (_, Some(MirrorKind::Unbounded), Some(r)) => {
+            return Err(cx.err(
+                format!("{f}.rim_radius"),
+                r,
+                "an unbounded mirror has no rim (use mirror = \"physical\")",
+            ))
+        }
+        (_, Some(MirrorKind::Unbounded), None) => Mirror::Unbounded,
+        (_, _, r) => Mirror::Physical {
+            rim_radius: cx.positive(&format!("{f}.rim_radius"), r.unwrap_or(DEFAULT_RIM_RADIUS))?,
+        },
+    };
     Ok(Camera {
         model,
         mount,
         fov_half_angle,
-        mirror_cone: c.mirror_cone,
+        mirror,
     })
+}
+
+/// (5.21) drives the target towards the sensor z axis, where it leaves the
+/// law alone (χ < χ_m). For a physical panoramic mirror that axis is the
+/// mirror axis: the upward blind cone (c < 0 in (2.8)) and everything above
+/// the rim's elevation are never imaged (docs/camera.md), so a potential
+/// whose resting cone holds no imaged direction would steer the target out
+/// of sight: refused.
+fn check_visibility_potential(
+    cx: &Ctx,
+    bodies: &[BodyModel],
+    edges: &[EdgeModel],
+    chi_m: f64,
+) -> Result<(), ScenarioError> {
+    for e in edges {
+        let cam = &bodies[e.observer].camera;
+        let Mirror::Physical { rim_radius } = cam.mirror else {
+            continue;
+        };
+        let Some(elev) = cam.model.rim_elevation(rim_radius) else {
+            continue;
+        };
+        let closest = std::f64::consts::FRAC_PI_2 - elev;
+        if chi_m <= closest {
+            let CameraModel::Panoramic { a, b, .. } = cam.model else {
+                continue;
+            };
+            return Err(cx.err(
+                "law.avoidance.chi_m_deg",
+                chi_m.to_degrees(),
+                format!(
+                    "the visibility potential (5.21) steers body {}'s target to within chi_m of its camera's z axis, the mirror axis of a panoramic camera; its physical mirror images no direction within {:.1}° of that axis (the upward blind cone, c < 0 in (2.8), spans {:.1}°; the rim at {rim_radius} m sees up to {:.1}° above the horizon)",
+                    bodies[e.observer].id,
+                    closest.to_degrees(),
+                    (b / a).atan().to_degrees(),
+                    elev.to_degrees()
+                ),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn feature_points(cx: &Ctx, f: &str, pts: &[[f64; 3]]) -> Result<FeaturePoints, ScenarioError> {

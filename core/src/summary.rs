@@ -41,6 +41,9 @@ pub struct Summary {
     pub min_edge_distance_m: f64,
     pub bodies: Vec<BodySummary>,
     pub final_state_sha256: String,
+    /// Every idealisation in force ([`Model::idealisations`]); empty = none.
+    #[serde(default)]
+    pub idealised: Vec<String>,
     pub diverged: bool,
     /// Why the run diverged, if it did.
     pub divergence: Option<String>,
@@ -122,6 +125,11 @@ impl Summary {
             min_edge_distance_m: m.min_edge_distance(),
             bodies,
             final_state_sha256,
+            idealised: model
+                .idealisations()
+                .into_iter()
+                .map(String::from)
+                .collect(),
             diverged: divergence.is_some(),
             divergence,
             aborted: None,

@@ -40,16 +40,42 @@ fn ch5_2_velocity_estimates_converge_to_the_leaders_and_attitudes_synchronise() 
 fn ring_synchronises_under_theorem_8s_conditions() {
     let mut sim = Simulation::new(model("ch5_ring")).unwrap();
     let mut max_rel = 0.0f64;
+    let (mut max_est, mut max_re) = (0.0f64, 0.0f64);
+    // R > 0 (positive definite symmetric part) ⇔ rotation angle < π/2.
+    let angle = |r: &visync_core::se3::Mat3| ((r.trace() - 1.0) / 2.0).clamp(-1.0, 1.0).acos();
     while !sim.is_done() {
-        // Theorem 8 needs every R_ij > 0 (|θ_ij| < π/2) along the run.
+        // Theorem 8 needs R_ij > 0, R̄_ij > 0 and R_e > 0 along the run.
         for e in sim.edge_errors() {
             max_rel = max_rel.max(e.rotation);
         }
+        let poses: Vec<Pose> = sim.poses().copied().collect();
+        for (e, ed) in sim.model().edges.iter().enumerate() {
+            let c = &sim.controllers()[ed.observer];
+            let k = sim
+                .model()
+                .edges_of(ed.observer)
+                .position(|(idx, _)| idx == e)
+                .unwrap();
+            let est = c.estimates()[k];
+            // R̄_ij: rotation of g_is ḡ; R_e: rotation of ḡ⁻¹ g_sj.
+            max_est = max_est.max(angle(&c.sensor_pose().compose(&est).r));
+            let g_sj = c
+                .sensor_pose()
+                .inv_compose(&poses[ed.observer].inv_compose(&poses[ed.target]));
+            max_re = max_re.max(angle(&est.inv_compose(&g_sj).r));
+        }
         sim.step().unwrap();
     }
-    assert!(
-        max_rel < std::f64::consts::FRAC_PI_2,
-        "max θ_ij = {max_rel}"
+    let half_pi = std::f64::consts::FRAC_PI_2;
+    assert!(max_rel < half_pi, "max θ_ij = {max_rel}");
+    assert!(max_est < half_pi, "max θ̄_ij = {max_est}");
+    assert!(max_re < half_pi, "max θ_e = {max_re}");
+    assert_eq!(
+        (0..sim.metrics().edge_count())
+            .map(|e| sim.metrics().unmeasured_steps(e))
+            .sum::<u64>(),
+        0,
+        "every frame valid with the physical mirror"
     );
     for e in 0..sim.metrics().edge_count() {
         let f = sim.metrics().edge_final(e).unwrap();
@@ -109,6 +135,64 @@ fn fov_limited_camera_loses_and_regains_the_target() {
     assert!(c.signals()[0].measured, "target not re-acquired by the end");
     let f = m.edge_final(0).unwrap();
     assert!(f.position < 0.05 && f.rotation < 1e-2, "{f:?}");
+}
+
+#[test]
+fn visibility_potential_keeps_the_target_in_view_and_is_needed() {
+    // (5.21)/(5.22): the same run with and without the visibility potential.
+    let m = model("ch5_visibility");
+    assert!(m.avoidance.and_then(|a| a.chi_m).is_some());
+    let half_fov = m.bodies[1].camera.fov_half_angle.unwrap();
+    let mut sim = Simulation::new(m.clone()).unwrap();
+    let mut max_chi = 0.0f64;
+    while !sim.is_done() {
+        let poses: Vec<Pose> = sim.poses().copied().collect();
+        let c = &sim.controllers()[1];
+        let truth = c
+            .sensor_pose()
+            .inv_compose(&poses[1].inv_compose(&poses[0]));
+        max_chi = max_chi.max(visync_core::potentials::view_angle(&truth.p));
+        sim.step().unwrap();
+    }
+    assert_eq!(
+        sim.metrics().unmeasured_steps(0),
+        0,
+        "target lost with (5.21)"
+    );
+    assert!(max_chi < half_fov, "max χ = {max_chi} rad");
+    let f = sim.metrics().edge_final(0).unwrap();
+    assert!(f.position < 0.05 && f.rotation < 1e-2, "{f:?}");
+    let mut bare = m;
+    bare.avoidance = None;
+    let without = run(bare);
+    assert!(
+        without.metrics().unmeasured_steps(0) > 1000,
+        "the target never left the view without (5.21)"
+    );
+}
+
+#[test]
+fn visibility_potential_is_refused_where_the_mirror_is_blind() {
+    // (5.21) steers the target to the sensor z axis; for a panoramic camera
+    // that is the mirror axis, which the physical mirror never images.
+    let path = format!(
+        "{}/../models/ch5_visibility.toml",
+        env!("CARGO_MANIFEST_DIR")
+    );
+    let text = std::fs::read_to_string(&path).unwrap().replace(
+        r#"camera = { model = "pinhole", lambda = 1.0, fov_deg = 50.0 }"#,
+        r#"camera = { model = "panoramic" }"#,
+    );
+    let err = Model::from_toml(&text, "vis.toml").unwrap_err();
+    assert_eq!(err.field, "law.avoidance.chi_m_deg", "{err}");
+    assert!(err.reason.contains("blind cone"), "{err}");
+    assert!(err.reason.contains("body 2"), "{err}");
+    // The unbounded (idealised) mirror images the axis region: accepted.
+    let unbounded = text.replace(
+        r#"model = "panoramic" }"#,
+        r#"model = "panoramic", mirror = "unbounded" }"#,
+    );
+    assert!(Model::from_toml(&unbounded, "vis.toml").is_ok());
 }
 
 #[test]

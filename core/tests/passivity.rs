@@ -81,9 +81,11 @@ fn lemma_3_estimation_error_is_passive_from_u_to_minus_e_e() {
 
 #[test]
 fn closed_loop_storage_decreases_for_a_static_leader() {
-    // Pose law with V_d = 0 and oracle reconstruction: the total storage
-    // Σ ψ(g_dij⁻¹ g_ij) + ψ(g_ee) must not increase along the run (Theorem 5's
-    // Lyapunov argument, checked step by step up to O(h²)).
+    // Pose law with V_d = 0 and oracle reconstruction: the thesis' storage
+    // (proof of Theorem 5) Σ ψ(g_c) + ψ(g_ee), with the control error taken,
+    // as in (4.1), on the ESTIMATE, g_c = g_dij⁻¹ g_is ḡ, and
+    // g_ee = ḡ⁻¹ g_sj, must not increase along the run (checked step by
+    // step up to O(h²)).
     let text = std::fs::read_to_string(
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/ch4_pose.toml"),
     )
@@ -103,9 +105,10 @@ fn closed_loop_storage_decreases_for_a_static_leader() {
         let c = &sim.controllers()[1];
         let e = &sim.model().edges[0];
         let g_ij = poses[1].inv_compose(&poses[0]);
-        let g_c_true = Pose::translation(e.bias).inv_compose(&g_ij);
+        let est = c.estimates()[0];
+        let g_c = Pose::translation(e.bias).inv_compose(&c.sensor_pose().compose(&est));
         let g_sj = c.sensor_pose().inv_compose(&g_ij);
-        psi(&g_c_true) + psi(&c.estimates()[0].inv_compose(&g_sj))
+        psi(&g_c) + psi(&est.inv_compose(&g_sj))
     };
     let mut prev = storage(&sim);
     for _ in 0..3000 {

@@ -2,6 +2,7 @@
 
 mod common;
 use common::{load, run};
+use visync_core::camera::Mirror;
 use visync_core::scenario::Reconstruction;
 use visync_core::Summary;
 
@@ -29,6 +30,51 @@ fn ch4_pose_forms_by_1_5_s_and_aligns_by_2_s() {
         assert!(e.final_position_error_m.unwrap() < 1e-6);
         assert!(e.final_rotation_error_rad < 1e-6);
         assert_eq!(e.unmeasured_steps, 0, "every frame is valid");
+    }
+}
+
+#[test]
+fn ch4_pose_is_marked_idealised_and_needs_the_unbounded_mirror() {
+    let m = load("ch4_pose.toml");
+    assert_eq!(
+        m.idealisations(),
+        ["unbounded_mirror", "observer_start_truth"]
+    );
+    // With the physical mirror the thesis' biases are not seen: at t = 0
+    // edge 4→2 has feature points in the upward blind cone.
+    let mut phys = m;
+    for b in &mut phys.bodies {
+        b.camera.mirror = Mirror::default();
+    }
+    let mut sim = visync_core::Simulation::new(phys).unwrap();
+    sim.step().unwrap();
+    // Edges by observer: 2→1, 3→2, 4→2, 5→3; 4→2 is the third.
+    assert_eq!(
+        sim.metrics().unmeasured_steps(2),
+        1,
+        "edge 4→2 imaged at t = 0"
+    );
+}
+
+#[test]
+fn ch4_pose_physical_converges_with_a_real_mirror() {
+    let m = load("ch4_pose_physical.toml");
+    assert!(m
+        .bodies
+        .iter()
+        .all(|b| b.camera.mirror == Mirror::default()));
+    assert_eq!(m.idealisations(), ["observer_start_truth"]);
+    let s = Summary::of(&run(m), "inproc", 0.0);
+    assert!(!s.diverged);
+    assert_eq!(s.edges.len(), 4);
+    for e in &s.edges {
+        // Every frame valid: the physical mirror sees the whole run.
+        assert_eq!(e.unmeasured_steps, 0, "edge {}→{}", e.observer, e.target);
+        // Within the thesis' claims (formation near 1.5 s, orientations near 2 s).
+        assert!(e.position_settle_s.unwrap() <= 1.5, "{e:?}");
+        assert!(e.rotation_settle_s <= 2.0, "{e:?}");
+        assert!(e.final_position_error_m.unwrap() < 1e-6, "{e:?}");
+        assert!(e.final_rotation_error_rad < 1e-6, "{e:?}");
     }
 }
 

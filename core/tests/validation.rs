@@ -250,3 +250,62 @@ fn leader_segments_must_increase() {
     let t = replaced(&attitude_base(), "start = 5.0", "start = 0.0");
     assert_names(&error_of(&t), "leader[1].start", "0");
 }
+
+const THESIS_CAMERA: &str = r#"camera = { model = "panoramic", lambda = 400.0, a = 0.0281, b = 0.0234, mirror = "unbounded" }"#;
+
+#[test]
+fn the_removed_mirror_cone_option_names_its_replacement() {
+    let t = replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "panoramic", mirror_cone = true }"#,
+    );
+    let e = error_of(&t);
+    assert_names(&e, "defaults.camera.mirror_cone", "true");
+    assert!(e.reason.contains(r#"mirror = "physical""#), "{e}");
+    assert!(e.reason.contains(r#"mirror = "unbounded""#), "{e}");
+}
+
+#[test]
+fn mirror_settings_belong_to_a_panoramic_physical_mirror() {
+    let e = error_of(&replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "pinhole", mirror = "physical" }"#,
+    ));
+    assert_names(&e, "defaults.camera.mirror", "physical");
+    let e = error_of(&replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "pinhole", rim_radius = 0.03 }"#,
+    ));
+    assert_names(&e, "defaults.camera.rim_radius", "0.03");
+    let e = error_of(&replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "panoramic", mirror = "unbounded", rim_radius = 0.05 }"#,
+    ));
+    assert_names(&e, "defaults.camera.rim_radius", "0.05");
+    assert!(e.reason.contains("no rim"), "{e}");
+    let e = error_of(&replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "panoramic", rim_radius = -0.01 }"#,
+    ));
+    assert_names(&e, "defaults.camera.rim_radius", "-0.01");
+}
+
+#[test]
+fn the_panoramic_mirror_is_physical_by_default() {
+    let t = replaced(
+        &base(),
+        THESIS_CAMERA,
+        r#"camera = { model = "panoramic" }"#,
+    );
+    let m = Model::from_toml(&t, "ok.toml").unwrap();
+    assert!(m.bodies.iter().all(|b| b.camera.mirror
+        == visync_core::camera::Mirror::Physical {
+            rim_radius: visync_core::camera::DEFAULT_RIM_RADIUS
+        }));
+    assert_eq!(m.idealisations(), ["observer_start_truth"]);
+}

@@ -414,7 +414,9 @@ impl Agent {
             a: panoramic.then(|| vals[l.a as usize]),
             b: panoramic.then(|| vals[l.b as usize]),
             fov_deg: None,
-            mirror_cone: false,
+            mirror: None,
+            rim_radius: None,
+            mirror_cone: None,
             mount: MountSpec {
                 position: arr3(vals, l.mount_p),
                 rotation: arr3(vals, l.mount_r),
