@@ -63,7 +63,9 @@ fn ch4_pose_physical_converges_with_a_real_mirror() {
         .bodies
         .iter()
         .all(|b| b.camera.mirror == Mirror::default()));
-    assert_eq!(m.idealisations(), ["observer_start_truth"]);
+    // Nothing idealised: physical mirror, image reconstruction, observers
+    // started from a pose fit on the first image.
+    assert!(m.idealisations().is_empty(), "{:?}", m.idealisations());
     let s = Summary::of(&run(m), "inproc", 0.0);
     assert!(!s.diverged);
     assert_eq!(s.edges.len(), 4);
