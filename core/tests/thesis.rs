@@ -80,6 +80,52 @@ fn ch4_pose_physical_converges_with_a_real_mirror() {
     }
 }
 
+/// Two bodies, the target static at `q` (m) in the follower's mirror frame,
+/// the bias equal to the initial relative position (nothing moves).
+fn two_bodies_with_target_at(q: [f64; 3]) -> visync_core::Model {
+    let d2 = 2.0 * (0.0281f64.powi(2) + 0.0234f64.powi(2)).sqrt();
+    let p = [q[0], q[1], q[2] + d2];
+    let text = format!(
+        r#"
+name = "blind"
+duration = 1.0
+[law]
+kind = "pose"
+v_d = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+[defaults]
+camera = {{ model = "panoramic" }}
+features = [[0.0, 0.0, 0.1], [0.09428, 0.0, -0.03333], [-0.04714, 0.08165, -0.03333], [-0.04714, -0.08165, -0.03333]]
+gains = {{ k_c = 1.0, k_e = 3.0 }}
+[[bodies]]
+id = 1
+position = [{}, {}, {}]
+[[bodies]]
+id = 2
+position = [0.0, 0.0, 0.0]
+[[edges]]
+observer = 2
+target = 1
+d = [{}, {}, {}]
+"#,
+        p[0], p[1], p[2], p[0], p[1], p[2]
+    );
+    visync_core::Model::from_toml(&text, "blind.toml").unwrap()
+}
+
+#[test]
+fn by_default_the_blind_cone_is_never_imaged_and_the_horizon_always_is() {
+    let (s25, c25) = 25f64.to_radians().sin_cos();
+    // 25° off the mirror axis, 5 m away: every frame invalid, the observer coasts.
+    let blind = run(two_bodies_with_target_at([5.0 * s25, 0.0, 5.0 * c25]));
+    assert_eq!(blind.metrics().unmeasured_steps(0), blind.model().steps);
+    // Near the horizon (5° above and below): every frame valid.
+    for elev in [5f64, -5.0] {
+        let (se, ce) = elev.to_radians().sin_cos();
+        let seen = run(two_bodies_with_target_at([5.0 * ce, 0.0, 5.0 * se]));
+        assert_eq!(seen.metrics().unmeasured_steps(0), 0, "{elev}°");
+    }
+}
+
 #[test]
 fn ch4_pose_literal_has_the_printed_laws_velocity_bias() {
     // The printed (4.6b) lacks the target-motion term: the estimate lags by
