@@ -141,7 +141,6 @@ fn check_message(b: &[u8]) -> Result<(), String> {
         }
     }
     if let Some(t) = roundtrip::<Telemetry>(b)? {
-        let _ = t.command_vec();
         for e in &t.edges {
             let _ = e.signals();
         }
