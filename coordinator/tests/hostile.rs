@@ -379,7 +379,17 @@ fn ctrl_c_stops_a_run_and_keeps_the_recording_readable() {
             .starts_with("interrupted at step"),
         "{s}"
     );
-    assert!(s["steps"].as_u64().unwrap() == 2_000_000);
+    // The summary counts the steps taken: interrupted, so fewer than the
+    // 2e6 planned, and the abort names the same step.
+    let steps = s["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 2_000_000, "{s}");
+    assert!(
+        s["aborted"]
+            .as_str()
+            .unwrap()
+            .starts_with(&format!("interrupted at step {steps} ")),
+        "{s}"
+    );
     assert!(mcap_messages(&out.join("run.mcap")) > 0);
 }
 
