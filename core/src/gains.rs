@@ -34,6 +34,8 @@ pub struct Node {
     /// `μ_i = λ_max(Ad(g_dij)ᵀ Ad(g_dij))` of its own edge (1 for attitude):
     /// `‖V_wi‖ ≤ k_c √μ_i ‖e_c‖` is what its followers see of it.
     pub mu: f64,
+    /// `d_ij` of its edge (zero for attitude): `V_wi = k_c Ad(g_dij) e_c`.
+    pub bias: Vec3,
 }
 
 /// A network of followers (tree under Assumption 1).
@@ -60,6 +62,26 @@ impl Network {
     pub fn from_model(model: &Model) -> Result<Network, GainError> {
         let law = match model.law {
             LawKind::Attitude { .. } => Analysed::Attitude,
+            // Theorem 6 is about (4.1): the leader's velocity V_w1 is the
+            // disturbance and synchronisation an equilibrium of the error
+            // system. With V_d ≠ 0 the loop is (4.6): as printed it has no
+            // equilibrium at synchronisation (bias ‖V_d‖/k_e), and with the
+            // feed-forward the error dynamics gain terms in ad(V_d) that
+            // (4.11) does not have. Certifying (4.1) for it would certify
+            // a different loop than the one that runs.
+            LawKind::Pose { v_d, feedforward } if v_d != crate::se3::Vec6::zeros() => {
+                return Err(GainError(format!(
+                    "law.v_d = [{}]: the gain analysis covers the pose law (4.1) with V_d = 0 \
+                     (Theorem 6, disturbance V_w1); this scenario runs (4.6) {}, whose error \
+                     system is not the one (4.11) bounds, so no κ is certified for it",
+                    v_d.iter().map(|x| format!("{x}")).collect::<Vec<_>>().join(", "),
+                    if feedforward {
+                        "with the V_d feed-forward (extra ad(V_d) terms in the error dynamics)"
+                    } else {
+                        "as printed (no equilibrium at synchronisation: a bias ‖V_d‖/k_e remains)"
+                    }
+                )))
+            }
             LawKind::Pose { .. } => Analysed::Pose,
             other => {
                 return Err(GainError(format!(
@@ -68,23 +90,47 @@ impl Network {
                 )))
             }
         };
+        if model.avoidance.is_some() {
+            return Err(GainError(
+                "law.avoidance: the potentials (5.20)-(5.22) change the error system; \
+                 the gain analysis covers (3.1)/(4.1) without them"
+                    .into(),
+            ));
+        }
+        if model.edges_of(0).next().is_some() {
+            return Err(GainError(format!(
+                "body {} (the leader) sees a body: the gain analysis needs Assumption 1 (N_1 = ∅)",
+                model.bodies[0].id
+            )));
+        }
         let mut nodes = vec![];
         for i in 1..model.bodies.len() {
-            let (_, e) = model
-                .edges_of(i)
+            let mut edges = model.edges_of(i);
+            let (_, e) = edges
                 .next()
-                .ok_or_else(|| GainError(format!("body {} sees no body", i + 1)))?;
+                .ok_or_else(|| GainError(format!("body {} sees no body", model.bodies[i].id)))?;
+            if edges.next().is_some() {
+                return Err(GainError(format!(
+                    "body {} sees more than one body: the gain analysis needs Assumption 1 (|N_i| = 1)",
+                    model.bodies[i].id
+                )));
+            }
             let gains = model.bodies[i]
                 .gains
-                .ok_or_else(|| GainError(format!("body {} has no gains", i + 1)))?;
+                .ok_or_else(|| GainError(format!("body {} has no gains", model.bodies[i].id)))?;
+            let bias = match law {
+                Analysed::Attitude => Vec3::zeros(),
+                Analysed::Pose => e.bias,
+            };
             nodes.push(Node {
                 id: model.bodies[i].id,
                 parent: (e.target != 0).then(|| e.target - 1),
                 gains,
                 mu: match law {
                     Analysed::Attitude => 1.0,
-                    Analysed::Pose => bias_mu(&e.bias),
+                    Analysed::Pose => bias_mu(&bias),
                 },
+                bias,
             });
         }
         Ok(Network { law, nodes })
@@ -556,6 +602,85 @@ pub fn thesis_form(net: &Network, eps: f64) -> ThesisForm {
     }
 }
 
+impl ThesisForm {
+    /// The conditions that fail, as `(follower index, condition)`: why
+    /// `kappa_printed` is `None` (a V_p body without a finite κ_i shows as
+    /// its failing (3.17)/(4.16) line).
+    pub fn violations(&self) -> Vec<(usize, &Condition)> {
+        self.conditions
+            .iter()
+            .enumerate()
+            .flat_map(|(i, cs)| cs.iter().filter(|c| !c.holds()).map(move |c| (i, c)))
+            .collect()
+    }
+}
+
+/// `U_i(0)` per follower: the thesis' storage of its edge at t = 0,
+/// `φ(R̄_ij) + ψ(g_e)` (3.3) for attitude, `ψ(g_c) + ψ(g_e)` (4.4) for pose,
+/// from the scenario's initial poses and its observer start (the estimates
+/// the simulator starts from, `g_e = ḡ⁻¹ g_sj`).
+pub fn initial_storage(model: &Model, net: &Network) -> Result<Vec<f64>, GainError> {
+    use crate::se3::{phi, psi, Pose};
+    let sim = crate::sim::Simulation::new(model.clone())
+        .map_err(|e| GainError(format!("initial state: {e}")))?;
+    let poses: Vec<&Pose> = sim.poses().collect();
+    let mut out = vec![];
+    for i in 1..model.bodies.len() {
+        let (_, ed) = model
+            .edges_of(i)
+            .next()
+            .ok_or_else(|| GainError(format!("body {} sees no body", model.bodies[i].id)))?;
+        let ctl = &sim.controllers()[i];
+        let est = ctl.estimates()[0];
+        let truth = crate::features::relative_sensor_pose(
+            &model.bodies[i].camera,
+            poses[i],
+            poses[ed.target],
+        );
+        let u_e = psi(&est.inv_compose(&truth));
+        let body_est = ctl.sensor_pose().compose(&est);
+        let u_c = match net.law {
+            Analysed::Attitude => phi(&body_est.r),
+            Analysed::Pose => psi(&Pose::translation(ed.bias).inv_compose(&body_est)),
+        };
+        out.push(u_c + u_e);
+    }
+    Ok(out)
+}
+
+/// One certificate's pair `(κ, U(0) = Σ w_i U_i(0))`: by the dissipation
+/// inequality `U̇ ≤ κ²‖d‖² − ‖x‖²`, along the trajectory from that initial
+/// state `‖x‖²_L2 ≤ κ²‖d‖²_L2 + U(0) − U(T) ≤ κ²‖d‖²_L2 + U(0)`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct StorageBound {
+    pub kappa: f64,
+    pub storage: f64,
+}
+
+impl StorageBound {
+    /// `√(κ²‖d‖²_L2 + U(0))`.
+    pub fn bound(&self, d_l2: f64) -> f64 {
+        (self.kappa * self.kappa * d_l2 * d_l2 + self.storage).sqrt()
+    }
+}
+
+/// The bounds of the certificates `analyse` considers (the optimised one and
+/// the thesis' `w_i = q_i/ε` when valid): each holds, so the smallest
+/// `bound(‖d‖)` of the list is the one to check against.
+pub fn storage_bounds(analysis: &Analysis, u0: &[f64]) -> Vec<StorageBound> {
+    let net = &analysis.network;
+    let mut certs: Vec<Certificate> = analysis.certificate.iter().cloned().collect();
+    certs.push(thesis_certificate(net, analysis.epsilon));
+    certs
+        .iter()
+        .filter_map(|c| {
+            let kappa = certificate_kappa(net, c)?;
+            let storage = c.w.iter().zip(u0).map(|(w, u)| w * u).sum();
+            Some(StorageBound { kappa, storage })
+        })
+        .collect()
+}
+
 /// Everything `visync gains` reports.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Analysis {
@@ -643,6 +768,7 @@ mod tests {
                         k_e: ke[i],
                     },
                     mu,
+                    bias: Vec3::zeros(),
                 })
                 .collect(),
         }

@@ -11,6 +11,7 @@ pub mod dynamics;
 pub mod features;
 pub mod gains;
 pub mod law;
+pub mod linearised;
 pub mod metrics;
 pub mod motion;
 pub mod noise;
