@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use visync_core::gains::{
     analyse, synthesize, Analysed, Analysis, Certificate, Condition, Network,
 };
+use visync_core::linearised::{kappa_lower, Peak};
 
 #[derive(clap::Args)]
 pub struct GainsArgs {
@@ -35,7 +36,29 @@ fn cert_json(c: &Certificate) -> serde_json::Value {
     serde_json::json!({ "w": c.w, "alpha": c.alpha, "beta": c.beta })
 }
 
-fn report_json(a: &Analysis) -> serde_json::Value {
+fn violations_json(a: &Analysis) -> Vec<serde_json::Value> {
+    a.thesis
+        .violations()
+        .iter()
+        .map(|(i, c)| {
+            serde_json::json!({
+                "body": a.network.nodes[*i].id, "equation": c.equation, "condition": c.text,
+                "margin": c.margin(),
+            })
+        })
+        .collect()
+}
+
+fn peak_json(p: &Option<Peak>) -> serde_json::Value {
+    match p {
+        Some(p) => serde_json::json!({
+            "omega_rad_s": p.omega, "direction_re": p.dir_re, "direction_im": p.dir_im,
+        }),
+        None => serde_json::Value::Null,
+    }
+}
+
+fn report_json(a: &Analysis, lower: &Option<Peak>) -> serde_json::Value {
     let net = &a.network;
     let certified = a
         .certificate
@@ -62,9 +85,15 @@ fn report_json(a: &Analysis) -> serde_json::Value {
         "law": match net.law { Analysed::Attitude => "attitude", Analysed::Pose => "pose" },
         "epsilon": a.epsilon,
         "bodies": bodies,
-        "kappa_thesis_printed": a.thesis.kappa_printed,
+        // The three figures: the thesis' own conditions (null where they
+        // fail, with why), our best certificate, and the H∞ norm of the
+        // linearised loop that no valid certificate can be below.
+        "kappa_thesis": a.thesis.kappa_printed,
+        "kappa_thesis_violations": violations_json(a),
         "kappa_thesis_with_q": a.thesis.kappa_corrected,
         "kappa": a.kappa,
+        "kappa_lower": lower.as_ref().map(|p| p.gain),
+        "kappa_lower_peak": peak_json(lower),
         "certificate": a.certificate.as_ref().map(cert_json),
     })
 }
@@ -73,7 +102,7 @@ fn fmt_opt(x: Option<f64>) -> String {
     x.map_or("none".into(), |k| format!("{:.4}", (k * 1e4).ceil() / 1e4))
 }
 
-fn print_text(a: &Analysis, name: &str) {
+fn print_text(a: &Analysis, lower: &Option<Peak>, name: &str) {
     let net = &a.network;
     let law = match net.law {
         Analysed::Attitude => "attitude (3.1): disturbance ω_w1, conditions (3.9)/(3.17)",
@@ -120,7 +149,25 @@ fn print_text(a: &Analysis, name: &str) {
         fmt_opt(a.thesis.kappa_printed),
         fmt_opt(a.thesis.kappa_corrected)
     );
+    for (i, c) in a.thesis.violations() {
+        println!(
+            "  thesis form fails: body {} {} {} (margin {:+.4})",
+            net.nodes[i].id,
+            c.equation,
+            c.text,
+            c.margin()
+        );
+    }
     println!("certified κ: {}", fmt_opt(a.kappa));
+    // Rounded down: it is a lower bound.
+    match lower {
+        Some(p) => println!(
+            "κ_lower (H∞ norm of the loop linearised at synchronisation): {:.4} at ω = {:.4} rad/s",
+            (p.gain * 1e4).floor() / 1e4,
+            p.omega
+        ),
+        None => println!("κ_lower: none"),
+    }
 }
 
 pub fn main(args: GainsArgs) -> anyhow::Result<std::process::ExitCode> {
@@ -131,7 +178,8 @@ pub fn main(args: GainsArgs) -> anyhow::Result<std::process::ExitCode> {
     let net = Network::from_model(&model)
         .map_err(|e| anyhow::anyhow!("{}: {e}", args.scenario.display()))?;
     let analysis = analyse(&net, args.epsilon);
-    let mut out = report_json(&analysis);
+    let lower = kappa_lower(&net);
+    let mut out = report_json(&analysis, &lower);
     if args.synthesize {
         let target = args.target_kappa.unwrap_or(f64::NAN);
         if !(target.is_finite() && target > 0.0) {
@@ -149,7 +197,7 @@ pub fn main(args: GainsArgs) -> anyhow::Result<std::process::ExitCode> {
                 "target_kappa": target, "kappa": k2, "gains": gains, "certificate": cert_json(&c2),
             });
         } else {
-            print_text(&analysis, &model.name);
+            print_text(&analysis, &lower, &model.name);
             println!(
                 "\nproposed gains certifying κ = {:.4} ≤ {target}:",
                 (k2 * 1e4).ceil() / 1e4
@@ -166,7 +214,7 @@ pub fn main(args: GainsArgs) -> anyhow::Result<std::process::ExitCode> {
     if args.json {
         println!("{}", serde_json::to_string_pretty(&out)?);
     } else {
-        print_text(&analysis, &model.name);
+        print_text(&analysis, &lower, &model.name);
     }
     Ok(std::process::ExitCode::SUCCESS)
 }

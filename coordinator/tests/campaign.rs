@@ -162,6 +162,78 @@ fn l2_gain_without_kappa_uses_the_certified_kappa_of_visync_gains() {
     assert!(!given.contains("<failure"), "{given}");
 }
 
+/// Pull the number after `prefix` out of a junit excerpt.
+fn number_after(text: &str, prefix: &str) -> f64 {
+    let rest = if prefix.is_empty() {
+        text
+    } else {
+        text.split(prefix)
+            .nth(1)
+            .unwrap_or_else(|| panic!("no `{prefix}` in {text}"))
+    };
+    let end = rest
+        .find(|c: char| !(c.is_ascii_digit() || c == '.' || c == 'e' || c == '-'))
+        .unwrap_or(rest.len());
+    rest[..end].parse().unwrap()
+}
+
+/// `l2_dissipation` from the thesis' initial attitudes, both ch. 3 gains:
+/// `‖x‖_L2 ≤ √(κ²‖w‖²_L2 + U(0))` holds, and the storage term is what makes
+/// it hold (κ‖w‖_L2 alone is below ‖x‖_L2). A V_d ≠ 0 scenario is refused.
+#[test]
+fn l2_dissipation_bounds_both_ch3_gains_from_the_thesis_initial_state() {
+    let d = dir("dissipation");
+    let gain_b = models().join("ch3_attitude_gain_b.toml");
+    let pose = models().join(POSE);
+    let f = campaign(
+        &d,
+        ATT,
+        &format!(
+            "[[cases]]\nname = \"gain_a\"\n[[cases.expect]]\nkind = \"l2_dissipation\"\n\
+             [[cases]]\nname = \"gain_b\"\nscenario = {:?}\n[[cases.expect]]\nkind = \"l2_dissipation\"\n\
+             [[cases]]\nname = \"pose\"\nscenario = {:?}\nset = {{ duration = 0.01 }}\n\
+             [[cases.expect]]\nkind = \"l2_dissipation\"\n",
+            gain_b.display().to_string(),
+            pose.display().to_string()
+        ),
+    );
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(!o.status.success(), "the refused pose case must not pass");
+    let results: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("results.json")).unwrap()).unwrap();
+    let verdict = |n: &str| {
+        results["cases"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|c| c["name"] == n)
+            .unwrap()["verdicts"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|v| v["expectation"] == "l2_dissipation")
+            .unwrap()
+            .clone()
+    };
+    for name in ["gain_a", "gain_b"] {
+        let v = verdict(name);
+        assert_eq!(v["status"], "pass", "{name}: {v}");
+        let expected = v["expected"].as_str().unwrap();
+        // "≤ √(κ²‖w‖²_L2 + U(0)) = √(K² · W² + U) = B (…)", "‖x‖_L2 = X"
+        let k = number_after(expected, "= √(");
+        let w = number_after(expected, "² · ");
+        let u = number_after(expected, "² + ");
+        let bound = number_after(expected.rsplit(") = ").next().map_or("", |t| t), "");
+        let x = number_after(v["actual"].as_str().unwrap(), "‖x‖_L2 = ");
+        assert!(((k * k * w * w + u).sqrt() - bound).abs() < 1e-5 * bound, "{expected}");
+        assert!(x <= bound && x > k * w && u > 0.0, "{name}: {expected}, ‖x‖ = {x}");
+    }
+    let v = verdict("pose");
+    assert_eq!(v["status"], "not_available", "{v}");
+    assert!(v["actual"].as_str().unwrap().contains("law.v_d"), "{v}");
+}
+
 /// The messages of one topic: time (ns) → JSON.
 fn topic(mcap: &Path, name: &str) -> BTreeMap<u64, serde_json::Value> {
     let buf = std::fs::read(mcap).unwrap();

@@ -20,6 +20,9 @@ pub struct Expectation {
     pub kappa_source: String,
     pub value: bool,
     pub sha256: String,
+    /// `l2_dissipation`: `(κ, U(0))` of every certificate found for the
+    /// case's scenario and initial state (empty: none; `kappa_source` says why).
+    pub storage: Vec<visync_core::gains::StorageBound>,
     /// Where it was written (`cases[2].expect[0]`), for the report.
     pub source: String,
 }
@@ -223,7 +226,20 @@ pub fn resolve(
             ),
             Err(e) => (None, format!("`visync gains` cannot analyse it: {}", e.0)),
         },
+        (L2Dissipation, _) => (None, String::new()),
         (_, k) => (k, "given".into()),
+    };
+    // The dissipation inequality needs κ and U(0) of one certificate, so κ
+    // cannot be given: both come from `visync gains` and the initial state.
+    let (storage, kappa_source) = match spec.kind {
+        L2Dissipation => match dissipation_bounds(model) {
+            Ok(b) => (
+                b,
+                format!("certified by `visync gains`, ε = {GAINS_EPSILON}"),
+            ),
+            Err(e) => (vec![], format!("`visync gains` cannot analyse it: {e}")),
+        },
+        _ => (vec![], kappa_source),
     };
     Ok(Expectation {
         kind: spec.kind,
@@ -233,8 +249,23 @@ pub fn resolve(
         kappa_source,
         value: spec.value.unwrap_or(false),
         sha256,
+        storage,
         source: source.to_string(),
     })
+}
+
+/// The `(κ, U(0))` pairs of the certificates found for the scenario (its
+/// initial poses and observer start give U(0)); none found is an error.
+fn dissipation_bounds(model: &Model) -> Result<Vec<visync_core::gains::StorageBound>, String> {
+    use visync_core::gains;
+    let net = gains::Network::from_model(model).map_err(|e| e.0)?;
+    let analysis = gains::analyse(&net, GAINS_EPSILON);
+    let u0 = gains::initial_storage(model, &net).map_err(|e| e.0)?;
+    let b = gains::storage_bounds(&analysis, &u0);
+    if b.is_empty() {
+        return Err("no certificate for these gains".into());
+    }
+    Ok(b)
 }
 
 /// Per-edge value of a per-edge expectation, and its unit.
@@ -327,6 +358,36 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
             s.final_state_sha256.clone(),
             pass(s.final_state_sha256 == x.sha256),
         ),
+        L2Dissipation => {
+            let actual = format!("‖x‖_L2 = {}", num(s.l2_error_norm));
+            // Every pair is a valid bound: the smallest one is checked.
+            let best = x
+                .storage
+                .iter()
+                .min_by(|a, b| a.bound(w_l2).total_cmp(&b.bound(w_l2)));
+            match best {
+                None => (
+                    "≤ √(κ²‖w‖²_L2 + U(0))".to_string(),
+                    format!("{actual}; no certificate ({})", x.kappa_source),
+                    Status::NotAvailable,
+                ),
+                Some(b) => {
+                    let bound = b.bound(w_l2);
+                    (
+                        format!(
+                            "≤ √(κ²‖w‖²_L2 + U(0)) = √({}² · {}² + {}) = {} ({})",
+                            num(b.kappa),
+                            num(w_l2),
+                            num(b.storage),
+                            num(bound),
+                            x.kappa_source
+                        ),
+                        actual,
+                        pass(s.l2_error_norm <= bound),
+                    )
+                }
+            }
+        }
         L2Gain => {
             let measured = s.l2_error_norm / w_l2;
             let actual = if w_l2 > 0.0 {

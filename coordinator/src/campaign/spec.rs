@@ -180,6 +180,9 @@ pub enum ExpectKind {
     MinDistance,
     /// Measured L2 gain ‖x‖_L2 / ‖w‖_L2 ≤ certified κ.
     L2Gain,
+    /// `‖x‖_L2 ≤ √(κ²‖w‖²_L2 + U(0))`: the dissipation inequality from the
+    /// scenario's own initial state (storage U(0) of `visync gains`' certificate).
+    L2Dissipation,
     /// Whether the run was aborted (`value`, default false).
     Aborted,
     /// Steps without a valid frame (count) of an edge or every edge.
@@ -200,6 +203,7 @@ impl ExpectKind {
             ExpectKind::NoDivergence => "no_divergence",
             ExpectKind::MinDistance => "min_distance",
             ExpectKind::L2Gain => "l2_gain",
+            ExpectKind::L2Dissipation => "l2_dissipation",
             ExpectKind::Aborted => "aborted",
             ExpectKind::UnmeasuredSteps => "unmeasured_steps",
             ExpectKind::FinalStateSha256 => "final_state_sha256",
