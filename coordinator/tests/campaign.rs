@@ -226,8 +226,14 @@ fn l2_dissipation_bounds_both_ch3_gains_from_the_thesis_initial_state() {
         let u = number_after(expected, "² + ");
         let bound = number_after(expected.rsplit(") = ").next().map_or("", |t| t), "");
         let x = number_after(v["actual"].as_str().unwrap(), "‖x‖_L2 = ");
-        assert!(((k * k * w * w + u).sqrt() - bound).abs() < 1e-5 * bound, "{expected}");
-        assert!(x <= bound && x > k * w && u > 0.0, "{name}: {expected}, ‖x‖ = {x}");
+        assert!(
+            ((k * k * w * w + u).sqrt() - bound).abs() < 1e-5 * bound,
+            "{expected}"
+        );
+        assert!(
+            x <= bound && x > k * w && u > 0.0,
+            "{name}: {expected}, ‖x‖ = {x}"
+        );
     }
     let v = verdict("pose");
     assert_eq!(v["status"], "not_available", "{v}");

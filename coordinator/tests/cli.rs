@@ -234,3 +234,46 @@ fn schema_is_a_json_schema_of_the_format() {
         "unknown keys are rejected"
     );
 }
+
+/// `visync gains --json` brackets: κ_lower ≤ κ ≤ κ_thesis where defined,
+/// names why the thesis' form fails, and refuses a loop it cannot certify.
+#[test]
+fn gains_reports_the_bracket_and_refuses_a_target_velocity() {
+    let json = |name: &str| -> serde_json::Value {
+        let o = visync()
+            .args(["gains", "--json"])
+            .arg(models().join(name))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        serde_json::from_slice(&o.stdout).unwrap()
+    };
+    let a = json("ch3_attitude_gain_a.toml");
+    let (lower, k, kt) = (
+        a["kappa_lower"].as_f64().unwrap(),
+        a["kappa"].as_f64().unwrap(),
+        a["kappa_thesis"].as_f64().unwrap(),
+    );
+    assert!(lower <= k && k <= kt && kt <= 2.00, "{lower} {k} {kt}");
+    let b = json("ch4_experiment_gain_b.toml");
+    assert!(b["kappa_thesis"].is_null());
+    let bodies: Vec<u64> = b["kappa_thesis_violations"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v["body"].as_u64().unwrap())
+        .collect();
+    assert!(bodies.contains(&3), "{bodies:?}");
+    assert!(b["kappa_lower"].as_f64().unwrap() <= b["kappa"].as_f64().unwrap());
+    let o = visync()
+        .arg("gains")
+        .arg(models().join("ch4_pose.toml"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("ch4_pose.toml") && err.contains("law.v_d = [0.707"),
+        "{err}"
+    );
+}
