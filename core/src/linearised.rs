@@ -163,18 +163,18 @@ impl Linearised {
                 best = Some((g, w));
             }
         };
-        for k in 0..omegas.len() {
-            consider(omegas[k], vals[k]);
+        for (k, (&w, &g)) in omegas.iter().zip(&vals).enumerate() {
+            consider(w, g);
             let left = if k == 0 {
                 f64::NEG_INFINITY
             } else {
                 vals[k - 1]
             };
             let right = vals.get(k + 1).copied().unwrap_or(f64::NEG_INFINITY);
-            if vals[k] >= left && vals[k] >= right && k + 1 < omegas.len() {
+            if g >= left && g >= right && k + 1 < omegas.len() {
                 let (a, b) = (omegas[k.saturating_sub(1)], omegas[k + 1]);
-                let (w, g) = self.golden(a, b, k == 0 || a == 0.0);
-                consider(w, g);
+                let (wg, gg) = self.golden(a, b, k == 0 || a == 0.0);
+                consider(wg, gg);
             }
         }
         let (_, omega) = best?;

@@ -254,8 +254,8 @@ fn the_simulated_loop_driven_at_the_peak_approaches_kappa_lower() {
     let amp = 0.02;
     let mut velocity: [Signal; 6] = std::array::from_fn(|_| Signal::constant(0.0));
     velocity[2] = Signal::constant(1.0);
-    for k in 0..3 {
-        velocity[3 + k] = Signal {
+    for (k, sig) in velocity[3..].iter_mut().enumerate() {
+        *sig = Signal {
             c: 0.0,
             terms: vec![Harmonic {
                 a: -amp * p.dir_im[k],
