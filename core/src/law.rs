@@ -10,7 +10,7 @@ use crate::dynamics::Dynamics;
 use crate::features::{FeaturePoints, Frame};
 use crate::motion::MotionProfile;
 use crate::potentials::{avoidance_gradient, Avoidance};
-use crate::reconstruction::{oracle_error, reconstruct};
+use crate::reconstruction::{oracle_error, reconstruct, reconstruct_fit};
 use crate::se3::{
     ad_apply, ad_rotation_apply, ad_translation_apply, error_vector, exp_se3, rotation_from_sk,
     sk_vee, twist, Pose, Vec3, Vec6,
@@ -115,6 +115,10 @@ pub struct EdgeSignals {
     pub u: Vec6,
     /// Whether a valid measurement entered this step.
     pub measured: bool,
+    /// `pose_fit` reconstruction only: the fit failed this step and `e_e`
+    /// is the first-order one.
+    #[serde(default)]
+    pub fit_fallback: bool,
 }
 
 /// One body's controller: its observers' estimates and its law.
@@ -151,6 +155,9 @@ pub struct Controller {
     velocity_error: Vec6,
     /// (5.20)–(5.22) potentials added to the pose laws.
     avoidance: Option<Avoidance>,
+    /// `e_e` from a pose fit of the image instead of the first-order (2.5)/(2.8) inversion.
+    #[serde(default)]
+    pose_fit: bool,
 }
 
 /// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
@@ -193,7 +200,13 @@ impl Controller {
             last_v_d: None,
             velocity_error: Vec6::zeros(),
             avoidance: None,
+            pose_fit: false,
         }
+    }
+
+    /// Reconstruct `e_e` by the pose fit (`simulation.reconstruction = "pose_fit"`).
+    pub fn set_pose_fit(&mut self, on: bool) {
+        self.pose_fit = on;
     }
 
     /// The body's own mass and inertia (dynamic law).
@@ -292,12 +305,21 @@ impl Controller {
         self.command
     }
 
-    fn reconstruct_edge(&self, e: usize, frame: Option<&Frame>) -> Option<Vec6> {
+    /// `e_e` of edge `e` and whether the pose fit fell back to first order.
+    fn reconstruct_edge(&self, e: usize, frame: Option<&Frame>) -> (Option<Vec6>, bool) {
         let est = &self.estimates[e];
-        match frame? {
-            Frame::Image(img) => reconstruct(&self.model, est, &self.edges[e].points, img),
-            Frame::RelativePose(g) => Some(oracle_error(est, g)),
-            Frame::Invalid => None,
+        let points = &self.edges[e].points;
+        match frame {
+            Some(Frame::Image(img)) if self.pose_fit => {
+                match reconstruct_fit(&self.model, est, points, img) {
+                    Ok(e_e) => (Some(e_e), false),
+                    // No first-order e_e either: unmeasured, not a fallback.
+                    Err(first) => (first, first.is_some()),
+                }
+            }
+            Some(Frame::Image(img)) => (reconstruct(&self.model, est, points, img), false),
+            Some(Frame::RelativePose(g)) => (Some(oracle_error(est, g)), false),
+            Some(Frame::Invalid) | None => (None, false),
         }
     }
 
@@ -316,9 +338,10 @@ impl Controller {
     fn follower_update(&mut self, t: f64, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
         let v_wi: Vec6;
         for e in 0..self.edges.len() {
-            let e_e = self.reconstruct_edge(e, frames.get(e));
+            let (e_e, fallback) = self.reconstruct_edge(e, frames.get(e));
             let s = &mut self.signals[e];
             s.measured = e_e.is_some();
+            s.fit_fallback = fallback;
             s.e_e = e_e.unwrap_or_else(Vec6::zeros);
         }
         match *law {

@@ -32,6 +32,8 @@ struct EdgeTrack {
     last_pos_above: Option<u64>,
     last: Option<EdgeError>,
     unmeasured: u64,
+    #[serde(default)]
+    fit_fallbacks: u64,
 }
 
 /// Accumulates the metrics along a run, step by step.
@@ -95,10 +97,12 @@ impl Metrics {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
-        let measured = signals.map(|s| s.measured);
-        for ((t, e), m) in self.edges.iter_mut().zip(errors).zip(measured) {
-            if !m && k < self.steps {
+        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(signals) {
+            if !s.measured && k < self.steps {
                 t.unmeasured += 1;
+            }
+            if s.fit_fallback && k < self.steps {
+                t.fit_fallbacks += 1;
             }
             // NaN counts as "above": a non-finite error never settles.
             if e.rotation >= self.rot_thr || e.rotation.is_nan() {
@@ -145,6 +149,11 @@ impl Metrics {
     /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
     pub fn unmeasured_steps(&self, e: usize) -> u64 {
         self.edges[e].unmeasured
+    }
+
+    /// Steps at which edge `e`'s pose fit failed and the first-order `e_e` was used.
+    pub fn fit_fallbacks(&self, e: usize) -> u64 {
+        self.edges[e].fit_fallbacks
     }
 
     pub fn position_settle(&self, e: usize) -> f64 {

@@ -98,18 +98,94 @@ pub fn oracle_error(estimate: &Pose, g_sj: &Pose) -> Vec6 {
     error_vector(&estimate.inv_compose(g_sj))
 }
 
+/// Settings of the Gauss–Newton fit [`fit_pose`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitOptions {
+    /// Iteration cap: the cost is bounded and the same in every front.
+    pub max_iterations: u32,
+    /// Converged once a step's `|δp| + |δw|` is below `step_tol · max(|p|, 1)`.
+    pub step_tol: f64,
+    /// Whether reaching the cap without that is a failure (the tracking
+    /// fit) or the residual test alone decides (the start fit).
+    pub require_convergence: bool,
+    /// Accept only a reprojection residual `‖f − f̄‖ ≤ residual_tol · (1 + ‖f‖)`:
+    /// a fit caught in a wrong local minimum does not explain the image.
+    pub residual_tol: f64,
+}
+
+impl FitOptions {
+    /// The observer start from the first image: converge fully on a
+    /// noise-free image, from a guess that may be far off.
+    pub const START: FitOptions = FitOptions {
+        max_iterations: 100,
+        step_tol: 1e-13,
+        require_convergence: false,
+        residual_tol: 1e-8,
+    };
+    /// The per-step `pose_fit` reconstruction: warm-started from the
+    /// current estimate (already close), so a few iterations converge
+    /// (quadratically on a noise-free image); the residual bound admits
+    /// pixel noise and rejects a wrong minimum (its residual is of the
+    /// order of the image itself).
+    pub const TRACK: FitOptions = FitOptions {
+        max_iterations: 8,
+        step_tol: 1e-8,
+        require_convergence: true,
+        residual_tol: 1e-2,
+    };
+}
+
+/// Why [`fit_pose`] gave no pose.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum FitFailure {
+    /// A predicted point left the imageable set, or the image does not match the points.
+    NotImageable,
+    /// The iteration cap was reached before the step became tiny.
+    NotConverged,
+    /// Converged, but the pose does not explain the image (residual above the bound).
+    Residual,
+}
+
+impl FitFailure {
+    pub fn reason(self) -> &'static str {
+        match self {
+            FitFailure::NotImageable => "a predicted feature point is not imageable",
+            FitFailure::NotConverged => "Gauss-Newton did not converge within its iteration cap",
+            FitFailure::Residual => "Gauss-Newton did not converge to a small reprojection error",
+        }
+    }
+}
+
+/// An accepted fit: the pose and the iterations it took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fit {
+    pub pose: Pose,
+    pub iterations: u32,
+}
+
 /// Gauss–Newton fit of `g_sj` to one image, from an initial guess: iterate
-/// `ḡ ← ḡ · (R(e_R), e_p)` with `e = J† (f − f̄)` until the step is tiny.
-/// `None` when it does not converge to a small reprojection error.
-pub fn pose_fit(
+/// `ḡ ← ḡ · (R(e_R), e_p)` with `e = J(ḡ)† (f − f̄)` (the Appendix A
+/// reconstruction at the current iterate) until the step is tiny, with a
+/// trust region on each step. The first step is exactly the first-order
+/// `e_e` at the guess, returned as `first` whenever it exists (the
+/// fallback of the `pose_fit` reconstruction).
+pub fn fit_pose(
     model: &CameraModel,
     points: &FeaturePoints,
     image: &Image,
     guess: &Pose,
-) -> Option<Pose> {
+    opts: &FitOptions,
+) -> (Result<Fit, FitFailure>, Option<Vec6>) {
     let mut g = *guess;
-    for _ in 0..100 {
-        let e = reconstruct(model, &g, points, image)?;
+    let mut first = None;
+    let mut converged = false;
+    let mut iterations = 0;
+    while iterations < opts.max_iterations {
+        iterations += 1;
+        let Some(e) = reconstruct(model, &g, points, image) else {
+            return (Err(FitFailure::NotImageable), first);
+        };
+        first.get_or_insert(e);
         let mut dp = Vec3::new(e[0], e[1], e[2]);
         let mut dw = Vec3::new(e[3], e[4], e[5]);
         // Trust region: an sk-vector must stay inside the unit ball, and a
@@ -122,11 +198,17 @@ pub fn pose_fit(
             dw *= 0.5 / dw.norm();
         }
         g = g.compose(&Pose::new(rotation_from_sk(&dw), dp));
-        if dp.norm() + dw.norm() < 1e-13 * scale {
+        if dp.norm() + dw.norm() < opts.step_tol * scale {
+            converged = true;
             break;
         }
     }
-    let f = predict(model, &g, points)?;
+    if opts.require_convergence && !converged {
+        return (Err(FitFailure::NotConverged), first);
+    }
+    let Some(f) = predict(model, &g, points) else {
+        return (Err(FitFailure::NotImageable), first);
+    };
     let res: f64 = f
         .as_slice()
         .iter()
@@ -135,7 +217,45 @@ pub fn pose_fit(
         .sum::<f64>()
         .sqrt();
     let size: f64 = image.as_slice().iter().map(|v| v * v).sum::<f64>().sqrt();
-    (res <= 1e-8 * (1.0 + size)).then_some(g)
+    if res <= opts.residual_tol * (1.0 + size) {
+        (Ok(Fit { pose: g, iterations }), first)
+    } else {
+        (Err(FitFailure::Residual), first)
+    }
+}
+
+/// The observer start: [`fit_pose`] with [`FitOptions::START`].
+pub fn pose_fit(
+    model: &CameraModel,
+    points: &FeaturePoints,
+    image: &Image,
+    guess: &Pose,
+) -> Option<Pose> {
+    fit_pose(model, points, image, guess, &FitOptions::START)
+        .0
+        .ok()
+        .map(|f| f.pose)
+}
+
+/// The `pose_fit` reconstruction of one edge-step: `e_e = e(ḡ⁻¹ ĝ)` with
+/// `ĝ` the pose that best explains the image, fitted from the estimate `ḡ`
+/// ([`FitOptions::TRACK`]). Its first Gauss–Newton step is the first-order
+/// `J(ḡ)† (f − f̄)`, and the later steps change it only at second order in
+/// the error, so the two agree to first order; beyond, this one is exact on
+/// noise-free images. `Ok` = the fit's `e_e`; `Err(Some(e))` = the fit
+/// failed and `e` is the first-order `e_e` to fall back on; `Err(None)` =
+/// not even that exists (the observer coasts, as with the first-order one).
+pub fn reconstruct_fit(
+    model: &CameraModel,
+    estimate: &Pose,
+    points: &FeaturePoints,
+    image: &Image,
+) -> Result<Vec6, Option<Vec6>> {
+    let (fit, first) = fit_pose(model, points, image, estimate, &FitOptions::TRACK);
+    fit.ok()
+        .map(|f| error_vector(&estimate.inv_compose(&f.pose)))
+        .filter(|e| e.iter().all(|v| v.is_finite()))
+        .ok_or(first)
 }
 
 #[cfg(test)]

@@ -144,6 +144,9 @@ pub enum Reconstruction {
     Image,
     /// Exact `e_e` from the true relative pose (analysis only).
     Oracle,
+    /// `e_e = e(ḡ⁻¹ ĝ)`, `ĝ` the Gauss–Newton fit of the pose to the image,
+    /// warm-started from `ḡ`; the first-order `e_e` when the fit fails.
+    PoseFit,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, JsonSchema)]

@@ -43,7 +43,7 @@ pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> 
                 _ => Frame::RelativePose(relative_sensor_pose(cam, g_wi, g_wj)),
             }
         }
-        Reconstruction::Image => {
+        Reconstruction::Image | Reconstruction::PoseFit => {
             let mut frame = render(cam, g_wi, g_wj, pts);
             if let Frame::Image(img) = &mut frame {
                 let std = model.noise.pixel_std;
@@ -166,6 +166,7 @@ fn step_signals<'a>(
         e_c: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         u: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         measured: false,
+        fit_fallback: false,
     };
     controllers
         .iter()
@@ -194,6 +195,7 @@ pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Contro
         observer_edges(model, i),
         estimates,
     );
+    c.set_pose_fit(model.reconstruction == Reconstruction::PoseFit);
     if follower {
         c.set_dynamics(body.dynamics);
         c.set_avoidance(model.avoidance);
@@ -406,6 +408,24 @@ impl Simulation {
         if let (Some(d), Some(c)) = (self.down.get_mut(i), self.cold.get_mut(i)) {
             *d = down;
             *c = !down && cold_restart;
+        }
+    }
+
+    /// Displace the estimate of edge `e` (index into `model.edges`):
+    /// `ḡ ← ḡ · offset`, from the next step on. A test input (an initial
+    /// estimation error for `visync roa`), never a measurement: the
+    /// controller still sees frames only. Unknown edges are ignored.
+    pub fn displace_estimate(&mut self, e: usize, offset: &Pose) {
+        let Some(ed) = self.model.edges.get(e) else {
+            return;
+        };
+        let i = ed.observer;
+        let n = self.model.edges_of(i).position(|(k, _)| k == e);
+        let c = &mut self.controllers[i];
+        if let Some(n) = n {
+            let mut est = c.estimates().to_vec();
+            est[n] = est[n].compose(offset);
+            c.set_estimates(&est);
         }
     }
 

@@ -17,6 +17,10 @@ pub struct EdgeSummary {
     pub position_settle_s: Option<f64>,
     /// Steps without a valid frame (target out of view, dropped): the observer coasted.
     pub unmeasured_steps: u64,
+    /// `pose_fit` reconstruction: steps whose fit failed and fell back to
+    /// the first-order `e_e` (0 for the other reconstructions).
+    #[serde(default)]
+    pub fit_fallbacks: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -94,6 +98,7 @@ impl Summary {
                     rotation_settle_s: m.rotation_settle(e),
                     position_settle_s: (!attitude).then(|| m.position_settle(e)),
                     unmeasured_steps: m.unmeasured_steps(e),
+                    fit_fallbacks: m.fit_fallbacks(e),
                 }
             })
             .collect();
