@@ -13,8 +13,8 @@ use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
 /// Version 2: process faults (`Action::Down`, `Ctl::Halted`, `Ctl::Resume`,
-/// the `--resume` file).
-pub const FORMAT_VERSION: u16 = 2;
+/// the `--resume` file). Version 3: `EdgeTelemetry::fit_fallback`.
+pub const FORMAT_VERSION: u16 = 3;
 
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -102,6 +102,8 @@ pub struct EdgeTelemetry {
     pub e_c: [f64; 6],
     pub u: [f64; 6],
     pub measured: bool,
+    /// The `pose_fit` reconstruction fell back to the first-order `e_e`.
+    pub fit_fallback: bool,
 }
 
 impl EdgeTelemetry {
@@ -113,6 +115,7 @@ impl EdgeTelemetry {
             e_c: vec6_to_wire(&s.e_c),
             u: vec6_to_wire(&s.u),
             measured: s.measured,
+            fit_fallback: s.fit_fallback,
         }
     }
 
@@ -122,6 +125,7 @@ impl EdgeTelemetry {
             e_c: vec6_from_wire(&self.e_c),
             u: vec6_from_wire(&self.u),
             measured: self.measured,
+            fit_fallback: self.fit_fallback,
         }
     }
 }
@@ -435,6 +439,7 @@ mod tests {
             e_c: Vec6::new(-1.0, 0.5, 0.25, 1e-17, 0.0, -0.0),
             u: Vec6::repeat(0.1),
             measured: true,
+            fit_fallback: true,
         };
         let t = Telemetry {
             body: 2,
@@ -530,7 +535,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[2, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[3, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);

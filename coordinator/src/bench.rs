@@ -1,13 +1,15 @@
 //! `visync bench`: nanoseconds per edge-step (image reconstruction, 4
 //! feature points, pinhole and panoramic) against an SVD-pseudo-inverse
-//! baseline measured in the same run, and the scaling of one step with the
-//! number of bodies on random leader-following trees.
+//! baseline measured in the same run, the same edge-step with the
+//! `pose_fit` reconstruction, and the scaling of one step with the number
+//! of bodies on random leader-following trees.
 
 use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
 use visync_core::camera::CameraModel;
-use visync_core::reconstruction::{reconstruct, reconstruct_svd};
+use visync_core::reconstruction::{reconstruct, reconstruct_fit, reconstruct_svd};
+use visync_core::scenario::Reconstruction;
 use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};
 
@@ -124,8 +126,8 @@ fn fresh(model: &Model, steps: u64) -> Simulation {
 }
 
 /// ns per reconstruction (the image part of an edge-step): normal equations
-/// vs SVD pseudo-inverse, on the same estimate and image.
-fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64) {
+/// vs SVD pseudo-inverse vs the pose fit, on the same estimate and image.
+fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64, f64) {
     let pts = visync_core::features::FeaturePoints::new(&[
         Vec3::new(0.0, 0.0, 1.0),
         Vec3::new(0.9428, 0.0, -0.3333),
@@ -157,7 +159,9 @@ fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64) {
     let fast = measure(&|| reconstruct(black_box(model), black_box(&est), &pts, black_box(&img)));
     let svd =
         measure(&|| reconstruct_svd(black_box(model), black_box(&est), &pts, black_box(&img)));
-    (fast, svd)
+    let fit =
+        measure(&|| reconstruct_fit(black_box(model), black_box(&est), &pts, black_box(&img)).ok());
+    (fast, svd, fit)
 }
 
 pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
@@ -170,7 +174,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         let mut sim = fresh(&model, u64::MAX / 2);
         let per_step = time_steps(&mut sim, args.seconds, args.steps);
         let cm = model.bodies[1].camera.model;
-        let (fast, svd) = reconstruction_ns(&cm, args.seconds);
+        let (fast, svd, fit) = reconstruction_ns(&cm, args.seconds);
         let line = format!(
             "{:.0} ns per edge-step (full closed-loop step / edges, 100 edges); reconstruction alone {:.0} ns (normal equations) vs {:.0} ns (SVD pseudo-inverse baseline, {:.1}×)",
             per_step / edges,
@@ -181,6 +185,24 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         println!("  {camera:<9} {line}");
         rows.push((
             format!("edge-step, {camera}, 4 features, image reconstruction"),
+            line,
+        ));
+        // The same tree with the pose-fit reconstruction (warm-started
+        // Gauss–Newton per edge-step), against the image row just measured.
+        let mut fit_model = model.clone();
+        fit_model.reconstruction = Reconstruction::PoseFit;
+        let mut sim = fresh(&fit_model, u64::MAX / 2);
+        let per_step_fit = time_steps(&mut sim, args.seconds, args.steps);
+        let line = format!(
+            "{:.0} ns per edge-step ({:.2}× image); fit alone {:.0} ns from a 6 cm / 1.6° estimate error ({:.1}× the first-order reconstruction)",
+            per_step_fit / edges,
+            per_step_fit / per_step,
+            fit,
+            fit / fast
+        );
+        println!("  {camera:<9} pose_fit: {line}");
+        rows.push((
+            format!("edge-step, {camera}, 4 features, pose_fit reconstruction"),
             line,
         ));
     }

@@ -16,6 +16,7 @@ mod junit;
 mod overrides;
 mod plan;
 mod report;
+pub mod roa;
 mod spec;
 
 use anyhow::Context;

@@ -42,6 +42,8 @@ enum Command {
     Campaign(campaign::CampaignArgs),
     /// Gain analysis: gain conditions, margins and the certified L2 gain κ.
     Gains(gains::GainsArgs),
+    /// Region of attraction of one edge's observer: a grid of initial estimation errors.
+    Roa(campaign::roa::RoaArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -61,6 +63,7 @@ fn main() -> std::process::ExitCode {
         Command::Fmu(a) => fmu::main(a),
         Command::Campaign(a) => campaign::main(a),
         Command::Gains(a) => gains::main(a),
+        Command::Roa(a) => campaign::roa::main(a),
     };
     match result {
         Ok(code) => code,

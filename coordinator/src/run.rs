@@ -160,6 +160,17 @@ pub fn summary_table(s: &Summary) -> String {
             e.unmeasured_steps
         ));
     }
+    if s.edges.iter().any(|e| e.fit_fallbacks > 0) {
+        let f: Vec<String> = s
+            .edges
+            .iter()
+            .map(|e| format!("{}→{}: {}", e.observer, e.target, e.fit_fallbacks))
+            .collect();
+        t.push_str(&format!(
+            "  pose-fit fallbacks to first order: {}\n",
+            f.join(", ")
+        ));
+    }
     t.push_str(&format!(
         "  ‖x‖_L2 = {:.6}   final ‖x‖ = {:.3e}   diverged: {}\n  final_state_sha256 = {}\n",
         s.l2_error_norm, s.final_error_norm, s.diverged, s.final_state_sha256

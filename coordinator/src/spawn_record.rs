@@ -22,7 +22,7 @@ pub struct SpawnRecorder {
     ids: Vec<u32>,
 }
 
-const TELEMETRY_SCHEMA: &str = r#"{"type":"object","title":"visync.Telemetry","properties":{"step":{"type":"integer"},"time":{"type":"number"},"body":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"rotation_vector":{"type":"array","items":{"type":"number"}},"command":{"type":"array","items":{"type":"number"}},"edges":{"type":"array","items":{"type":"object","properties":{"target":{"type":"integer"},"e_e":{"type":"array","items":{"type":"number"}},"e_c":{"type":"array","items":{"type":"number"}},"u":{"type":"array","items":{"type":"number"}},"measured":{"type":"boolean"}}}}}}"#;
+const TELEMETRY_SCHEMA: &str = r#"{"type":"object","title":"visync.Telemetry","properties":{"step":{"type":"integer"},"time":{"type":"number"},"body":{"type":"integer"},"position":{"type":"array","items":{"type":"number"}},"rotation_vector":{"type":"array","items":{"type":"number"}},"command":{"type":"array","items":{"type":"number"}},"edges":{"type":"array","items":{"type":"object","properties":{"target":{"type":"integer"},"e_e":{"type":"array","items":{"type":"number"}},"e_c":{"type":"array","items":{"type":"number"}},"u":{"type":"array","items":{"type":"number"}},"measured":{"type":"boolean"},"fit_fallback":{"type":"boolean"}}}}}}"#;
 
 const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"title":"foxglove.FrameTransforms","type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer","minimum":0},"nsec":{"type":"integer","minimum":0,"maximum":999999999}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
 
@@ -97,7 +97,7 @@ impl SpawnRecorder {
             .edges
             .iter()
             .map(|e| {
-                json!({"target": e.target, "e_e": e.e_e, "e_c": e.e_c, "u": e.u, "measured": e.measured})
+                json!({"target": e.target, "e_e": e.e_e, "e_c": e.e_c, "u": e.u, "measured": e.measured, "fit_fallback": e.fit_fallback})
             })
             .collect();
         let msg = json!({

@@ -559,6 +559,10 @@ malformed! {
         "cases[0].events[0].kind", "pause_agent", "without a later resume_agent";
     rule_agent_event_on_the_fmu_backend: POSE, "backend = \"fmu\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"kill_agent\"\nstep = 1\nbody = 2\n",
         "cases[0].events[0].kind", "kill_agent", "the `fmu` backend injects faults through FMU inputs";
+    rule_estimate_error_is_inproc_only: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"estimate_error\"\nstep = 0\nedge = [2, 1]\noffset = [0.1, 0.0, 0.0, 0.0, 0.0, 0.0]\n",
+        "cases[0].events[0].kind", "estimate_error", "`backend = \"inproc\"` only";
+    rule_diverged_takes_no_bound: POSE, "[[cases]]\nname = \"a\"\n[[cases.expect]]\nkind = \"diverged\"\nmax = 1.0\n",
+        "cases[0].expect[0].max", "(given)", "takes no `max`";
     rule_agent_event_unknown_body: POSE, "backend = \"agents\"\n[[cases]]\nname = \"a\"\n[[cases.events]]\nkind = \"pause_agent\"\nstep = 1\nbody = 9\n",
         "cases[0].events[0].body", "9", "unknown body id";
     rule_processes_need_agents: POSE, "[[cases]]\nname = \"a\"\nbackend = \"fmu\"\nprocesses = 2\n",
@@ -767,4 +771,92 @@ max = 1e-12
     );
     assert!(failure.contains("cases[0].expect[1]"), "{failure}");
     assert_eq!(summary(&out, "fmu_strict")["front"], "fmu");
+}
+
+#[test]
+fn pose_fit_is_bit_identical_in_run_campaign_agents_and_fmu() {
+    // The pose-fit reconstruction (a fixed-cap Gauss–Newton per edge-step)
+    // under pixel noise large enough that some fits are rejected: the
+    // fallbacks to first order must be the same steps in every front.
+    require_fmu_library();
+    let d = dir("pose_fit_fronts");
+    let set = "set = { duration = 0.1, simulation.reconstruction = \"pose_fit\", \
+               noise.pixel_std = 3.0, noise.seed = 5 }\n";
+    let body = format!(
+        "{set}\
+         [[cases]]\nname = \"inproc\"\nbackend = \"inproc\"\n\
+         [[cases]]\nname = \"agents\"\nbackend = \"agents\"\nprocesses = 2\n\
+         [[cases]]\nname = \"fmu\"\nbackend = \"fmu\"\n\
+         [[cases]]\nname = \"image\"\nbackend = \"inproc\"\nset = {{ simulation.reconstruction = \"image\" }}\n\
+         [[compare]]\nleft = \"inproc\"\nop = \"==\"\nright = \"agents\"\nmetric = \"final_state_sha256\"\n\
+         [[compare]]\nleft = \"inproc\"\nop = \"==\"\nright = \"fmu\"\nmetric = \"final_state_sha256\"\n\
+         [[compare]]\nleft = \"inproc\"\nop = \"!=\"\nright = \"image\"\nmetric = \"final_state_sha256\"\n"
+    );
+    let f = campaign(&d, "ch4_pose.toml", &body);
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let inproc = summary(&out, "inproc");
+    let fallbacks: u64 = inproc["edges"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["fit_fallbacks"].as_u64().unwrap())
+        .sum();
+    assert!(fallbacks > 0, "the noise is meant to reject some fits");
+    for front in ["agents", "fmu"] {
+        let s = summary(&out, front);
+        assert_eq!(s["front"], front);
+        for key in ["final_state_sha256", "edges", "l2_error_norm", "diverged"] {
+            assert_eq!(s[key], inproc[key], "{front}: {key}");
+        }
+    }
+    // `visync run` of the case's scenario: the same fingerprint again.
+    let scen = out.join("agents/scenario.toml");
+    let run_out = d.join("run");
+    let o = Command::new(bin())
+        .args(["run".as_ref(), scen.as_os_str(), "--no-plots".as_ref()])
+        .args(["--out".as_ref(), run_out.as_os_str()])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let s = summary(&run_out, "");
+    assert_eq!(s["final_state_sha256"], inproc["final_state_sha256"]);
+    assert_eq!(s["edges"], inproc["edges"]);
+}
+
+#[test]
+fn the_diverged_expectation_pins_a_divergence_and_estimate_errors_act() {
+    let d = dir("diverged_pin");
+    // h = 10 ms with the first-order reconstruction diverges (measured);
+    // pose_fit from the same start does not.
+    let body = "set = { h = 0.01, duration = 0.5 }\n\
+         [[cases]]\nname = \"image\"\n\
+         [[cases.expect]]\nkind = \"diverged\"\n\
+         [[cases]]\nname = \"pose_fit\"\nset = { simulation.reconstruction = \"pose_fit\" }\n\
+         [[cases.expect]]\nkind = \"diverged\"\nvalue = false\n\
+         [[cases.expect]]\nkind = \"fit_fallbacks\"\nmax = 0\n\
+         [[cases]]\nname = \"offset\"\nset = { simulation.reconstruction = \"pose_fit\" }\n\
+         [[cases.events]]\nkind = \"estimate_error\"\nstep = 0\nedge = [2, 1]\noffset = [0.5, 0.0, 0.0, 0.0, 0.0, 0.3]\n\
+         [[cases.expect]]\nkind = \"final_position_error\"\nmax = 0.01\n";
+    let f = campaign(&d, "ch4_pose.toml", body);
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert_eq!(summary(&out, "image")["diverged"], true);
+    // The offset reached the observer: its run differs from the plain one.
+    assert_ne!(
+        summary(&out, "offset")["l2_error_norm"],
+        summary(&out, "pose_fit")["l2_error_norm"]
+    );
 }

@@ -44,6 +44,8 @@ pub struct Layout {
     pub signals: u32,
     /// `edge[e].measured` Boolean outputs, one per edge.
     pub measured: u32,
+    /// `edge[e].fit_fallback` Boolean outputs, one per edge.
+    pub fit_fallback: u32,
 }
 
 /// Values per edge in [`Layout::estimates`] and [`Layout::signals`].
@@ -253,6 +255,17 @@ pub fn table(model: &Model) -> (Table, Layout) {
             format!("Body {i} sees body {j}: a valid frame enters this step"),
         )
     });
+    let fit_fallback = t.vector(n_edges, |t, e| {
+        let (i, j) = edge_name(e - 1);
+        t.output(
+            format!("edge[{e}].fit_fallback"),
+            Boolean,
+            None,
+            format!(
+                "Body {i} sees body {j}: the pose_fit reconstruction falls back to first order this step"
+            ),
+        )
+    });
     (
         t,
         Layout {
@@ -269,6 +282,7 @@ pub fn table(model: &Model) -> (Table, Layout) {
             estimates,
             signals,
             measured,
+            fit_fallback,
         },
     )
 }
@@ -324,6 +338,7 @@ impl Network {
             l.signals as usize,
             l.measured as usize,
         );
+        let mut fallback = l.fit_fallback as usize;
         for c in &controllers {
             vals[cmd..cmd + 6].copy_from_slice(c.command().as_slice());
             cmd += 6;
@@ -336,6 +351,8 @@ impl Network {
                 sig += SIGNALS_LEN;
                 vals[meas] = if s.measured { 1.0 } else { 0.0 };
                 meas += 1;
+                vals[fallback] = if s.fit_fallback { 1.0 } else { 0.0 };
+                fallback += 1;
             }
         }
         vals[l.x_norm as usize] = self.sim.metrics().final_error_norm();

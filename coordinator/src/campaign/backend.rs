@@ -64,6 +64,7 @@ impl Backend for Inproc {
                     Action::LeaderVelocity(v) => sim.set_leader_velocity(*v),
                     Action::EdgeDropped { edge, dropped } => sim.set_edge_dropped(*edge, *dropped),
                     Action::PixelStd(s) => sim.set_pixel_std(*s),
+                    Action::EstimateError { edge, offset } => sim.displace_estimate(*edge, offset),
                     Action::Agent { body, op } => {
                         let (down, cold) = match op {
                             AgentOp::Kill | AgentOp::Pause => (true, false),
@@ -175,6 +176,10 @@ fn agent_script(case_ids: &[u32], events: &[Event]) -> anyhow::Result<Vec<Script
                     dropped: *dropped,
                 },
                 Action::PixelStd(s) => ScriptAction::PixelStd(*s),
+                // Rejected when the campaign is planned (`events::resolve`).
+                Action::EstimateError { .. } => {
+                    anyhow::bail!("estimate_error events need the `inproc` backend")
+                }
                 Action::Agent { body, op } => {
                     let body = *case_ids
                         .get(*body)

@@ -3,7 +3,7 @@
 //! the noise added at k all see it (a front end delivers it with the step).
 
 use super::spec::{BackendName, EventKind, EventSpec};
-use visync_core::se3::Vec6;
+use visync_core::se3::{Pose, Vec3, Vec6};
 use visync_core::Model;
 
 #[derive(Debug, Clone, PartialEq)]
@@ -21,6 +21,11 @@ pub enum Action {
     Agent {
         body: usize,
         op: AgentOp,
+    },
+    /// The estimate of edge `edge` becomes `ḡ · offset` (`inproc` only).
+    EstimateError {
+        edge: usize,
+        offset: Pose,
     },
 }
 
@@ -113,15 +118,16 @@ pub fn resolve(
         ));
     }
     // Which payload fields this kind takes.
-    let (velocity, edge, std, body) = match spec.kind {
-        EventKind::LeaderVelocity => (true, false, false, false),
-        EventKind::LeaderProfile => (false, false, false, false),
-        EventKind::DropEdge | EventKind::RestoreEdge => (false, true, false, false),
-        EventKind::PixelNoise => (false, false, true, false),
+    let (velocity, edge, std, body, offset) = match spec.kind {
+        EventKind::LeaderVelocity => (true, false, false, false, false),
+        EventKind::LeaderProfile => (false, false, false, false, false),
+        EventKind::DropEdge | EventKind::RestoreEdge => (false, true, false, false, false),
+        EventKind::PixelNoise => (false, false, true, false, false),
         EventKind::KillAgent
         | EventKind::RestartAgent
         | EventKind::PauseAgent
-        | EventKind::ResumeAgent => (false, false, false, true),
+        | EventKind::ResumeAgent => (false, false, false, true, false),
+        EventKind::EstimateError => (false, true, false, false, true),
     };
     let kind = format!("{:?}", spec.kind);
     for (name, takes, given) in [
@@ -129,6 +135,7 @@ pub fn resolve(
         ("edge", edge, spec.edge.is_some()),
         ("std", std, spec.std.is_some()),
         ("body", body, spec.body.is_some()),
+        ("offset", offset, spec.offset.is_some()),
     ] {
         if given && !takes {
             return Err(err(
@@ -163,6 +170,29 @@ pub fn resolve(
                     edge,
                     dropped: spec.kind == EventKind::DropEdge,
                 }
+            }
+            EventKind::EstimateError => {
+                if backend != BackendName::Inproc {
+                    return Err(err(
+                        "kind",
+                        snake(&kind),
+                        "moving an observer's estimate is a test of the in-process \
+                         simulator: `backend = \"inproc\"` only"
+                            .into(),
+                    ));
+                }
+                let e = spec.edge.expect("checked");
+                let edge = edge_index(model, e)
+                    .map_err(|r| err("edge", format!("[{}, {}]", e[0], e[1]), r))?;
+                let o = spec.offset.expect("checked");
+                if let Some(x) = o.iter().find(|x| !x.is_finite()) {
+                    return Err(err("offset", x.to_string(), "must be finite".into()));
+                }
+                let offset = Pose::from_position_rotvec(
+                    Vec3::new(o[0], o[1], o[2]),
+                    Vec3::new(o[3], o[4], o[5]),
+                );
+                Action::EstimateError { edge, offset }
             }
             EventKind::PixelNoise => {
                 let s = spec.std.expect("checked");

@@ -99,7 +99,12 @@ pub fn resolve(
     let err = |f: &str, v: String, r: &str| (f.to_string(), v, r.to_string());
     let per_edge = matches!(
         spec.kind,
-        RotationSettle | PositionSettle | FinalRotationError | FinalPositionError | UnmeasuredSteps
+        RotationSettle
+            | PositionSettle
+            | FinalRotationError
+            | FinalPositionError
+            | UnmeasuredSteps
+            | FitFallbacks
     );
     let bounded = per_edge || matches!(spec.kind, L2Norm | FinalErrorNorm | MinDistance);
     let name = spec.kind.as_str();
@@ -124,7 +129,10 @@ pub fn resolve(
         given(spec.rel_tol.is_some(), "rel_tol")?;
     }
     given(spec.kind != L2Gain && spec.kappa.is_some(), "kappa")?;
-    given(spec.kind != Aborted && spec.value.is_some(), "value")?;
+    given(
+        !matches!(spec.kind, Aborted | Diverged) && spec.value.is_some(),
+        "value",
+    )?;
     given(
         spec.kind != FinalStateSha256 && spec.sha256.is_some(),
         "sha256",
@@ -231,7 +239,7 @@ pub fn resolve(
         bound,
         kappa,
         kappa_source,
-        value: spec.value.unwrap_or(false),
+        value: spec.value.unwrap_or(spec.kind == Diverged),
         sha256,
         source: source.to_string(),
     })
@@ -245,6 +253,7 @@ fn edge_value(kind: ExpectKind, s: &Summary, e: usize) -> f64 {
         ExpectKind::PositionSettle => ed.position_settle_s.unwrap_or(f64::NAN),
         ExpectKind::FinalRotationError => ed.final_rotation_error_rad.to_degrees(),
         ExpectKind::FinalPositionError => ed.final_position_error_m.unwrap_or(f64::NAN),
+        ExpectKind::FitFallbacks => ed.fit_fallbacks as f64,
         _ => ed.unmeasured_steps as f64,
     }
 }
@@ -254,7 +263,7 @@ fn unit(kind: ExpectKind) -> &'static str {
         ExpectKind::RotationSettle | ExpectKind::PositionSettle => " s",
         ExpectKind::FinalRotationError => "°",
         ExpectKind::FinalPositionError | ExpectKind::MinDistance => " m",
-        ExpectKind::UnmeasuredSteps => " steps",
+        ExpectKind::UnmeasuredSteps | ExpectKind::FitFallbacks => " steps",
         _ => "",
     }
 }
@@ -267,7 +276,7 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
     let mut label = x.kind.as_str().to_string();
     let (expected, actual, status) = match x.kind {
         RotationSettle | PositionSettle | FinalRotationError | FinalPositionError
-        | UnmeasuredSteps => {
+        | UnmeasuredSteps | FitFallbacks => {
             let edges: Vec<usize> = match x.edge {
                 Some(e) => vec![e],
                 None => (0..s.edges.len()).collect(),
@@ -313,6 +322,14 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
                 .clone()
                 .unwrap_or_else(|| "no divergence".into()),
             pass(!s.diverged),
+        ),
+        Diverged => (
+            format!("diverged = {}", x.value),
+            match &s.divergence {
+                Some(why) => format!("diverged = true ({why})"),
+                None => "diverged = false".into(),
+            },
+            pass(s.diverged == x.value),
         ),
         Aborted => (
             format!("aborted = {}", x.value),

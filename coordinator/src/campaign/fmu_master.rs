@@ -50,8 +50,11 @@ impl Outputs {
             );
             reals.extend((0..SIGNALS_LEN as u32).map(|c| l.signals + SIGNALS_LEN as u32 * e + c));
         }
-        let booleans: Vec<u32> = (0..model.edges.len() as u32)
+        // `measured` of every edge, then `fit_fallback` of every edge.
+        let n = model.edges.len() as u32;
+        let booleans: Vec<u32> = (0..n)
             .map(|e| l.measured + e)
+            .chain((0..n).map(|e| l.fit_fallback + e))
             .collect();
         Outputs {
             real_vals: vec![0.0; reals.len()],
@@ -93,6 +96,7 @@ impl Outputs {
                             e_c: arr(s + 6),
                             u: arr(s + 12),
                             measured: self.bool_vals[e],
+                            fit_fallback: self.bool_vals[model.edges.len() + e],
                         }
                     })
                     .collect();
@@ -123,6 +127,7 @@ fn apply(fmu: &mut Slave, l: &Layout, ev: &Event) -> anyhow::Result<()> {
         Action::PixelStd(s) => fmu.set_real(&[l.pixel_std], &[*s]),
         // Rejected when the campaign is planned (`events::resolve`).
         Action::Agent { .. } => bail!("agent process events need the `agents` backend"),
+        Action::EstimateError { .. } => bail!("estimate_error events need the `inproc` backend"),
     }
 }
 

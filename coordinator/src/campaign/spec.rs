@@ -142,6 +142,10 @@ pub enum EventKind {
     RestartAgent,
     PauseAgent,
     ResumeAgent,
+    /// Displace the estimate `ḡ` of `edge` by `offset` (`[p; rotation
+    /// vector]`, `ḡ ← ḡ · (exp(r̂), p)`): an initial estimation error when
+    /// at step 0 (`visync roa`). `inproc` backend only.
+    EstimateError,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -157,6 +161,8 @@ pub struct EventSpec {
     pub edge: Option<[u32; 2]>,
     pub std: Option<f64>,
     pub body: Option<u32>,
+    /// `estimate_error`: `[p_x, p_y, p_z, r_x, r_y, r_z]` (m, rotation vector in rad).
+    pub offset: Option<[f64; 6]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -186,6 +192,11 @@ pub enum ExpectKind {
     UnmeasuredSteps,
     /// The final state fingerprint equals `sha256`.
     FinalStateSha256,
+    /// Whether the run diverged (`value`, default true): pins a known
+    /// divergence, so that it becoming stable is noticed too.
+    Diverged,
+    /// Steps whose `pose_fit` reconstruction fell back to first order, of an edge or every edge.
+    FitFallbacks,
 }
 
 impl ExpectKind {
@@ -203,6 +214,8 @@ impl ExpectKind {
             ExpectKind::Aborted => "aborted",
             ExpectKind::UnmeasuredSteps => "unmeasured_steps",
             ExpectKind::FinalStateSha256 => "final_state_sha256",
+            ExpectKind::Diverged => "diverged",
+            ExpectKind::FitFallbacks => "fit_fallbacks",
         }
     }
 }
@@ -220,7 +233,7 @@ pub struct ExpectSpec {
     pub rel_tol: Option<f64>,
     /// κ for `l2_gain`; without it, the one `visync gains` certifies.
     pub kappa: Option<f64>,
-    /// For `aborted`.
+    /// For `aborted` (default false) and `diverged` (default true).
     pub value: Option<bool>,
     /// For `final_state_sha256`.
     pub sha256: Option<String>,
