@@ -124,12 +124,15 @@ impl FitOptions {
     };
     /// The per-step `pose_fit` reconstruction: warm-started from the
     /// current estimate (already close), so a few iterations converge
-    /// (quadratically on a noise-free image); the residual bound admits
-    /// pixel noise and rejects a wrong minimum (its residual is of the
-    /// order of the image itself).
+    /// (quadratically on a noise-free image: a step below 10⁻⁶ leaves an
+    /// error of order 10⁻¹², while the panoramic images of ch. 4, |f| ≈
+    /// 1200, put the rounding floor of a step near 10⁻⁸); the cap lets a
+    /// fit from a far estimate (the desired pose, 10 m off) converge too
+    /// (9–17 iterations measured). The residual bound admits pixel noise and
+    /// rejects a wrong minimum (its residual is of the order of the image).
     pub const TRACK: FitOptions = FitOptions {
-        max_iterations: 8,
-        step_tol: 1e-8,
+        max_iterations: 20,
+        step_tol: 1e-6,
         require_convergence: true,
         residual_tol: 1e-2,
     };
@@ -218,7 +221,13 @@ pub fn fit_pose(
         .sqrt();
     let size: f64 = image.as_slice().iter().map(|v| v * v).sum::<f64>().sqrt();
     if res <= opts.residual_tol * (1.0 + size) {
-        (Ok(Fit { pose: g, iterations }), first)
+        (
+            Ok(Fit {
+                pose: g,
+                iterations,
+            }),
+            first,
+        )
     } else {
         (Err(FitFailure::Residual), first)
     }

@@ -111,7 +111,11 @@ fn final_position_error(s: &Summary) -> f64 {
 fn noise_free_ch4_pose_fit_converges_without_fallbacks() {
     let s = Summary::of(&run(pose_fit(load("ch4_pose.toml"))), "inproc", 0.0);
     assert!(!s.diverged);
-    assert!(final_position_error(&s) < 1e-6, "{}", final_position_error(&s));
+    assert!(
+        final_position_error(&s) < 1e-6,
+        "{}",
+        final_position_error(&s)
+    );
     let f: Vec<u64> = s.edges.iter().map(|e| e.fit_fallbacks).collect();
     assert_eq!(f, [0, 0, 0, 0], "fallbacks per edge");
 }
@@ -143,5 +147,10 @@ fn pose_fit_converges_at_h_10_ms_where_first_order_diverges() {
     assert!(Summary::of(&run(m.clone()), "inproc", 0.0).diverged);
     let s = Summary::of(&run(pose_fit(m)), "inproc", 0.0);
     assert!(!s.diverged, "{:?}", s.divergence);
-    assert!(final_position_error(&s) < 0.01, "{}", final_position_error(&s));
+    assert!(
+        final_position_error(&s) < 0.01,
+        "{}",
+        final_position_error(&s)
+    );
 }
+
