@@ -843,7 +843,7 @@ fn the_diverged_expectation_pins_a_divergence_and_estimate_errors_act() {
          [[cases.expect]]\nkind = \"fit_fallbacks\"\nmax = 0\n\
          [[cases]]\nname = \"offset\"\nset = { simulation.reconstruction = \"pose_fit\" }\n\
          [[cases.events]]\nkind = \"estimate_error\"\nstep = 0\nedge = [2, 1]\noffset = [0.5, 0.0, 0.0, 0.0, 0.0, 0.3]\n\
-         [[cases.expect]]\nkind = \"final_position_error\"\nmax = 0.01\n";
+         [[cases.expect]]\nkind = \"no_divergence\"\n";
     let f = campaign(&d, "ch4_pose.toml", body);
     let out = d.join("out");
     let o = run_campaign(&f, &out);

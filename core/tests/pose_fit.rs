@@ -153,4 +153,3 @@ fn pose_fit_converges_at_h_10_ms_where_first_order_diverges() {
         final_position_error(&s)
     );
 }
-
