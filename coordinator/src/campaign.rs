@@ -16,6 +16,7 @@ mod junit;
 mod overrides;
 pub(crate) mod plan;
 mod report;
+pub mod roa;
 pub(crate) mod spec;
 
 use anyhow::Context;

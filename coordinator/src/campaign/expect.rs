@@ -102,7 +102,12 @@ pub fn resolve(
     let err = |f: &str, v: String, r: &str| (f.to_string(), v, r.to_string());
     let per_edge = matches!(
         spec.kind,
-        RotationSettle | PositionSettle | FinalRotationError | FinalPositionError | UnmeasuredSteps
+        RotationSettle
+            | PositionSettle
+            | FinalRotationError
+            | FinalPositionError
+            | UnmeasuredSteps
+            | FitFallbacks
     );
     let bounded = per_edge || matches!(spec.kind, L2Norm | FinalErrorNorm | MinDistance);
     let name = spec.kind.as_str();
@@ -127,7 +132,10 @@ pub fn resolve(
         given(spec.rel_tol.is_some(), "rel_tol")?;
     }
     given(spec.kind != L2Gain && spec.kappa.is_some(), "kappa")?;
-    given(spec.kind != Aborted && spec.value.is_some(), "value")?;
+    given(
+        !matches!(spec.kind, Aborted | Diverged) && spec.value.is_some(),
+        "value",
+    )?;
     given(
         spec.kind != FinalStateSha256 && spec.sha256.is_some(),
         "sha256",
@@ -247,7 +255,7 @@ pub fn resolve(
         bound,
         kappa,
         kappa_source,
-        value: spec.value.unwrap_or(false),
+        value: spec.value.unwrap_or(spec.kind == Diverged),
         sha256,
         storage,
         source: source.to_string(),
@@ -276,6 +284,7 @@ fn edge_value(kind: ExpectKind, s: &Summary, e: usize) -> f64 {
         ExpectKind::PositionSettle => ed.position_settle_s.unwrap_or(f64::NAN),
         ExpectKind::FinalRotationError => ed.final_rotation_error_rad.to_degrees(),
         ExpectKind::FinalPositionError => ed.final_position_error_m.unwrap_or(f64::NAN),
+        ExpectKind::FitFallbacks => ed.fit_fallbacks as f64,
         _ => ed.unmeasured_steps as f64,
     }
 }
@@ -285,7 +294,7 @@ fn unit(kind: ExpectKind) -> &'static str {
         ExpectKind::RotationSettle | ExpectKind::PositionSettle => " s",
         ExpectKind::FinalRotationError => "°",
         ExpectKind::FinalPositionError | ExpectKind::MinDistance => " m",
-        ExpectKind::UnmeasuredSteps => " steps",
+        ExpectKind::UnmeasuredSteps | ExpectKind::FitFallbacks => " steps",
         _ => "",
     }
 }
@@ -298,7 +307,7 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
     let mut label = x.kind.as_str().to_string();
     let (expected, actual, status) = match x.kind {
         RotationSettle | PositionSettle | FinalRotationError | FinalPositionError
-        | UnmeasuredSteps => {
+        | UnmeasuredSteps | FitFallbacks => {
             let edges: Vec<usize> = match x.edge {
                 Some(e) => vec![e],
                 None => (0..s.edges.len()).collect(),
@@ -344,6 +353,14 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
                 .clone()
                 .unwrap_or_else(|| "no divergence".into()),
             pass(!s.diverged),
+        ),
+        Diverged => (
+            format!("diverged = {}", x.value),
+            match &s.divergence {
+                Some(why) => format!("diverged = true ({why})"),
+                None => "diverged = false".into(),
+            },
+            pass(s.diverged == x.value),
         ),
         Aborted => (
             format!("aborted = {}", x.value),
