@@ -9,6 +9,7 @@
 //! body velocity the plant must hold over `[t_k, t_k + h]`; `norm_e_e`,
 //! `norm_e_c` are the signals at `t_k`; `estimate.*` is `ḡ(t_{k+1})`.
 
+use crate::instance::{Fail, Res};
 use crate::vars::{twist_unit, Table, VarType};
 use serde::{Deserialize, Serialize};
 use visync_core::features::{Frame, Image};
@@ -523,21 +524,31 @@ impl Agent {
         vals[l.norm_e_c as usize] = e_c;
     }
 
-    /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3).
-    pub fn step(&mut self, l: &Layout, vals: &[f64], t: f64, h: f64) -> Result<(), String> {
+    /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3). A step
+    /// that leaves a non-finite estimate or command (a huge `h` overflows
+    /// the exponential of (2.30)) is discarded: the agent keeps its state.
+    pub fn step(&mut self, l: &Layout, vals: &[f64], t: f64, h: f64) -> Res {
         let n = self.points;
-        let c = self
-            .controller
-            .as_mut()
-            .ok_or("the agent is not initialised")?;
+        let Some(c) = self.controller.as_mut() else {
+            return Err(Fail::Failed("the agent is not initialised".into()));
+        };
         let frame = if vals[l.valid as usize] != 0.0 {
             let f = &vals[l.f as usize..l.f as usize + 2 * n];
-            Frame::Image(Image::from_slice(f).ok_or("image size")?)
+            Frame::Image(Image::from_slice(f).ok_or_else(|| Fail::Failed("image size".into()))?)
         } else {
             Frame::Invalid
         };
+        let before = c.clone();
         c.update(t, &[frame]);
         c.advance_observers(h);
+        let finite = c.command().iter().all(|x| x.is_finite())
+            && c.estimates().iter().all(|g| g.is_finite());
+        if !finite {
+            *c = before;
+            return Err(Fail::Discard(format!(
+                "the step from t = {t} of size {h} gives a non-finite estimate or command; the agent keeps its state at t = {t}"
+            )));
+        }
         Ok(())
     }
 }

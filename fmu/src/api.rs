@@ -9,20 +9,85 @@
 use crate::instance::{allowed, is_allowed, Fail, Fsm, Instance, Res, Snapshot, Status};
 use crate::vars::VarType;
 use fmi_sys::fmi2::*;
+use std::collections::BTreeMap;
 use std::ffi::{c_char, CStr, CString};
 use std::panic::{catch_unwind, AssertUnwindSafe};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard, TryLockError};
 
 const OK: fmi2Status = fmi2Status_fmi2OK;
 const WARNING: fmi2Status = fmi2Status_fmi2Warning;
 const DISCARD: fmi2Status = fmi2Status_fmi2Discard;
 const ERROR: fmi2Status = fmi2Status_fmi2Error;
 
+/// Live instances by handle. An `fmi2Component` is an opaque handle from
+/// a counter, never an address, and never reused: a freed (use after free,
+/// double free) or made-up component is not found and is refused instead
+/// of crashing the master.
+static INSTANCES: Mutex<BTreeMap<usize, Arc<Mutex<Component>>>> = Mutex::new(BTreeMap::new());
+/// Live FMU states by handle (same scheme): the owning instance's handle
+/// and the snapshot. Freed with their instance.
+static STATES: Mutex<BTreeMap<usize, (usize, Arc<Snapshot>)>> = Mutex::new(BTreeMap::new());
+static NEXT_HANDLE: AtomicUsize = AtomicUsize::new(1);
+
+fn new_handle() -> usize {
+    // Aligned like a pointer and never 0 (a null component means failure).
+    NEXT_HANDLE.fetch_add(1, Ordering::Relaxed) << 4
+}
+
+/// The registries hold handles and shared boxes only, so a panic elsewhere
+/// cannot leave them inconsistent: a poisoned lock is still usable.
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn component(c: fmi2Component) -> Option<Arc<Mutex<Component>>> {
+    lock(&INSTANCES).get(&(c as usize)).cloned()
+}
+
+/// The snapshot behind a state handle, if instance `c` owns it.
+fn state_of(c: fmi2Component, s: fmi2FMUstate) -> Res<Arc<Snapshot>> {
+    if s.is_null() {
+        return Err(null("FMUstate"));
+    }
+    match lock(&STATES).get(&(s as usize)) {
+        Some((owner, snap)) if *owner == c as usize => Ok(snap.clone()),
+        _ => Err(Fail::Rejected(format!(
+            "FMUstate {s:p} is not a live state of this instance (freed, of another instance, or never returned by this FMU)"
+        ))),
+    }
+}
+
+/// Store `snap` in `*slot`: a new state, or overwrite the one there (it
+/// must be this instance's, FMI 2.0 §2.1.8).
+unsafe fn put_state(c: fmi2Component, slot: *mut fmi2FMUstate, snap: Snapshot) -> Res {
+    if slot.is_null() {
+        return Err(null("FMUstate"));
+    }
+    // SAFETY: a non-null slot is the master's fmi2FMUstate variable.
+    let cur = unsafe { *slot };
+    if cur.is_null() {
+        let h = new_handle();
+        lock(&STATES).insert(h, (c as usize, Arc::new(snap)));
+        unsafe { *slot = h as fmi2FMUstate };
+    } else {
+        state_of(c, cur)?;
+        lock(&STATES).insert(cur as usize, (c as usize, Arc::new(snap)));
+    }
+    Ok(())
+}
+
 /// What `fmi2Component` points to.
 pub struct Component {
     pub inst: Instance,
     cb: fmi2CallbackFunctions,
 }
+
+// SAFETY: the callback struct's pointers (the environment's logger and its
+// opaque `componentEnvironment`) are only handed back to the environment;
+// FMI 2.0 lets a master call an instance from any thread, one call at a time.
+unsafe impl Send for Component {}
 
 fn status_code(s: Status) -> fmi2Status {
     match s {
@@ -94,12 +159,18 @@ unsafe fn with(
     states: u8,
     f: impl FnOnce(&mut Component) -> Res,
 ) -> fmi2Status {
-    if c.is_null() {
+    let Some(cell) = component(c) else {
         return ERROR;
-    }
-    // SAFETY: a non-null component is one this library returned from
-    // fmi2Instantiate and that was not freed (the master's obligation).
-    let comp = unsafe { &mut *(c as *mut Component) };
+    };
+    // A call from inside a callback of a call on the same instance (or two
+    // threads at once, which FMI 2.0 forbids) is refused, not a deadlock.
+    let mut guard = match cell.try_lock() {
+        Ok(g) => g,
+        // A panic is caught inside the frame; the instance stays usable.
+        Err(TryLockError::Poisoned(p)) => p.into_inner(),
+        Err(TryLockError::WouldBlock) => return ERROR,
+    };
+    let comp: &mut Component = &mut guard;
     let r = catch_unwind(AssertUnwindSafe(|| {
         comp.log(Status::Ok, "logCalls", func);
         let fsm = comp.inst.s.fsm;
@@ -249,13 +320,15 @@ pub unsafe extern "C" fn fmi2Instantiate(
         let res = unsafe { string(fmuResourceLocation) }.and_then(|u| resource_dir(&u));
         match Instance::new(cname.clone(), &guid, res, loggingOn != 0) {
             Ok(inst) => {
-                let comp = Box::new(Component { inst, cb });
+                let comp = Component { inst, cb };
                 comp.log(
                     Status::Ok,
                     "logEvents",
                     &format!("fmi2Instantiate: GUID {guid}"),
                 );
-                Box::into_raw(comp) as fmi2Component
+                let h = new_handle();
+                lock(&INSTANCES).insert(h, Arc::new(Mutex::new(comp)));
+                h as fmi2Component
             }
             Err(m) => fail(m),
         }
@@ -265,13 +338,13 @@ pub unsafe extern "C" fn fmi2Instantiate(
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2FreeInstance(c: fmi2Component) {
-    if c.is_null() {
+    // Unknown handles (freed twice, made up) are ignored: there is no
+    // status to report and no logger to tell.
+    let Some(comp) = lock(&INSTANCES).remove(&(c as usize)) else {
         return;
-    }
-    let _ = catch_unwind(AssertUnwindSafe(|| {
-        // SAFETY: c came from fmi2Instantiate (Box::into_raw) and is freed once.
-        drop(unsafe { Box::from_raw(c as *mut Component) });
-    }));
+    };
+    lock(&STATES).retain(|_, (owner, _)| *owner != c as usize);
+    let _ = catch_unwind(AssertUnwindSafe(|| drop(comp)));
 }
 
 #[no_mangle]
@@ -299,12 +372,13 @@ pub unsafe extern "C" fn fmi2SetupExperiment(
     _toleranceDefined: fmi2Boolean,
     _tolerance: fmi2Real,
     startTime: fmi2Real,
-    _stopTimeDefined: fmi2Boolean,
-    _stopTime: fmi2Real,
+    stopTimeDefined: fmi2Boolean,
+    stopTime: fmi2Real,
 ) -> fmi2Status {
     unsafe {
         with(c, "fmi2SetupExperiment", allowed::SETUP, |comp| {
-            comp.inst.setup_experiment(startTime)
+            comp.inst
+                .setup_experiment(startTime, (stopTimeDefined != 0).then_some(stopTime))
         })
     }
 }
@@ -518,17 +592,7 @@ pub unsafe extern "C" fn fmi2GetFMUstate(
 ) -> fmi2Status {
     unsafe {
         with(c, "fmi2GetFMUstate", allowed::FMU_STATE, |comp| {
-            if FMUstate.is_null() {
-                return Err(null("FMUstate"));
-            }
-            let snap = comp.inst.snapshot();
-            if (*FMUstate).is_null() {
-                *FMUstate = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
-            } else {
-                // Overwrite a state this FMU returned before (FMI 2.0 §2.1.8).
-                *((*FMUstate) as *mut Snapshot) = snap;
-            }
-            Ok(())
+            put_state(c, FMUstate, comp.inst.snapshot())
         })
     }
 }
@@ -537,11 +601,8 @@ pub unsafe extern "C" fn fmi2GetFMUstate(
 pub unsafe extern "C" fn fmi2SetFMUstate(c: fmi2Component, FMUstate: fmi2FMUstate) -> fmi2Status {
     unsafe {
         with(c, "fmi2SetFMUstate", allowed::FMU_STATE, |comp| {
-            if FMUstate.is_null() {
-                return Err(null("FMUstate"));
-            }
-            let s = &*(FMUstate as *const Snapshot);
-            comp.inst.restore(s)
+            let s = state_of(c, FMUstate)?;
+            comp.inst.restore(&s)
         })
     }
 }
@@ -556,10 +617,13 @@ pub unsafe extern "C" fn fmi2FreeFMUstate(
             if FMUstate.is_null() {
                 return Err(null("FMUstate"));
             }
-            if !(*FMUstate).is_null() {
-                drop(Box::from_raw((*FMUstate) as *mut Snapshot));
-                *FMUstate = std::ptr::null_mut();
+            let s = *FMUstate;
+            if s.is_null() {
+                return Ok(());
             }
+            state_of(c, s)?;
+            lock(&STATES).remove(&(s as usize));
+            *FMUstate = std::ptr::null_mut();
             Ok(())
         })
     }
@@ -577,10 +641,10 @@ pub unsafe extern "C" fn fmi2SerializedFMUstateSize(
             "fmi2SerializedFMUstateSize",
             allowed::FMU_STATE,
             |comp| {
-                if FMUstate.is_null() || size.is_null() {
-                    return Err(null("FMUstate or size"));
+                if size.is_null() {
+                    return Err(null("size"));
                 }
-                let bytes = comp.inst.serialize(&*(FMUstate as *const Snapshot))?;
+                let bytes = comp.inst.serialize(&*state_of(c, FMUstate)?)?;
                 *size = bytes.len();
                 Ok(())
             },
@@ -597,10 +661,7 @@ pub unsafe extern "C" fn fmi2SerializeFMUstate(
 ) -> fmi2Status {
     unsafe {
         with(c, "fmi2SerializeFMUstate", allowed::FMU_STATE, |comp| {
-            if FMUstate.is_null() {
-                return Err(null("FMUstate"));
-            }
-            let bytes = comp.inst.serialize(&*(FMUstate as *const Snapshot))?;
+            let bytes = comp.inst.serialize(&*state_of(c, FMUstate)?)?;
             if bytes.len() != size {
                 return Err(Fail::Rejected(format!(
                     "size = {size}, but the serialised state has {} bytes (fmi2SerializedFMUstateSize)",
@@ -623,17 +684,9 @@ pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
 ) -> fmi2Status {
     unsafe {
         with(c, "fmi2DeSerializeFMUstate", allowed::FMU_STATE, |comp| {
-            if FMUstate.is_null() {
-                return Err(null("FMUstate"));
-            }
             let bytes = slice(serializedState as *const u8, size, "serializedState")?;
             let snap = comp.inst.deserialize(bytes)?;
-            if (*FMUstate).is_null() {
-                *FMUstate = Box::into_raw(Box::new(snap)) as fmi2FMUstate;
-            } else {
-                *((*FMUstate) as *mut Snapshot) = snap;
-            }
-            Ok(())
+            put_state(c, FMUstate, snap)
         })
     }
 }

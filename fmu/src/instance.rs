@@ -120,8 +120,16 @@ pub enum Status {
     Error,
 }
 
-/// Magic at the head of a serialised state.
-const STATE_MAGIC: &[u8; 8] = b"VSYNCST1";
+/// Magic at the head of a serialised state, then its format version.
+const STATE_MAGIC: &[u8; 8] = b"VSYNCFMS";
+const STATE_VERSION: u32 = 2;
+/// Bytes of the SHA-256 that closes a serialised state.
+const STATE_CHECKSUM: usize = 32;
+
+/// At most this many scenario steps in one `fmi2DoStep` of a network FMU:
+/// a call returns within a bounded time (about a second for a few bodies)
+/// whatever size a master asks for.
+pub const MAX_STEPS_PER_CALL: u64 = 100_000;
 
 pub struct Instance {
     pub name: CString,
@@ -132,6 +140,8 @@ pub struct Instance {
     pub categories: [bool; LOG_CATEGORIES.len()],
     pub s: Snapshot,
     initial: Snapshot,
+    /// `stopTime` of `fmi2SetupExperiment` when defined: no step beyond it.
+    stop_time: Option<f64>,
     /// Outputs are a pure function of the state: computed when read, not
     /// on every step (keeps `fmi2DoStep` at the cost of the core's step).
     outputs_stale: bool,
@@ -236,6 +246,7 @@ impl Instance {
                 adapter: Adapter::Agent(Agent::new()),
                 terminated: false,
             },
+            stop_time: None,
             outputs_stale: true,
         };
         inst.refresh_outputs();
@@ -299,9 +310,16 @@ impl Instance {
         }
     }
 
-    pub fn setup_experiment(&mut self, start: f64) -> Res {
+    pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> Res {
         if !start.is_finite() {
             return rejected(format!("startTime = {start}: must be finite"));
+        }
+        if let Some(stop) = stop {
+            if !(stop.is_finite() && stop >= start) {
+                return rejected(format!(
+                    "stopTime = {stop}: must be finite and not before startTime = {start}"
+                ));
+            }
         }
         if self.is_network() && start != 0.0 {
             return rejected(format!(
@@ -309,6 +327,7 @@ impl Instance {
             ));
         }
         self.s.time = start;
+        self.stop_time = stop;
         Ok(())
     }
 
@@ -334,6 +353,7 @@ impl Instance {
 
     pub fn reset(&mut self) -> Res {
         self.s = self.initial.clone();
+        self.stop_time = None;
         self.outputs_stale = true;
         Ok(())
     }
@@ -415,17 +435,29 @@ impl Instance {
                 "currentCommunicationPoint = {t}, but the FMU is at t = {now}"
             ));
         }
+        if let Some(stop) = self.stop_time {
+            if t + h - stop > 1e-9 * stop.abs().max(1.0) {
+                return rejected(format!(
+                    "communicationStepSize = {h} from t = {t} goes beyond stopTime = {stop} of fmi2SetupExperiment"
+                ));
+            }
+        }
         self.outputs_stale = true;
         let s = &mut self.s;
         match (&self.layout, &mut s.adapter) {
             (Layout::Agent(l), Adapter::Agent(a)) => {
-                a.step(l, &s.vals, t, h).map_err(Fail::Failed)?;
+                a.step(l, &s.vals, t, h)?;
                 s.time = t + h;
                 Ok(())
             }
             (Layout::Network(l), Adapter::Network(n)) => {
                 let hs = n.sim.model().h;
                 let steps = (h / hs).round();
+                if steps > MAX_STEPS_PER_CALL as f64 {
+                    return rejected(format!(
+                        "communicationStepSize = {h} is {steps:e} steps of h = {hs}: at most {MAX_STEPS_PER_CALL} per fmi2DoStep"
+                    ));
+                }
                 if steps < 1.0 || (steps * hs - h).abs() > 1e-6 * hs {
                     return rejected(format!(
                         "communicationStepSize = {h} is not a positive integer multiple of the scenario's h = {hs}"
@@ -458,39 +490,91 @@ impl Instance {
         Ok(())
     }
 
-    /// Serialised state: magic, GUID, then the snapshot (postcard: f64 as
-    /// their 8 bytes, so a round trip is exact).
+    /// Serialised state: magic, format version, GUID, the snapshot's
+    /// length and the snapshot (postcard: f64 as their 8 bytes, so a round
+    /// trip is exact), closed by the SHA-256 of everything before it.
     pub fn serialize(&self, s: &Snapshot) -> Res<Vec<u8>> {
         let mut out = STATE_MAGIC.to_vec();
+        out.extend_from_slice(&STATE_VERSION.to_le_bytes());
         let g = self.guid.as_bytes();
         out.extend_from_slice(&(g.len() as u32).to_le_bytes());
         out.extend_from_slice(g);
         let body = postcard::to_stdvec(s).map_err(|e| Fail::Rejected(format!("serialise: {e}")))?;
+        out.extend_from_slice(&(body.len() as u64).to_le_bytes());
         out.extend_from_slice(&body);
+        let sum = sha2::Sha256::digest(&out);
+        out.extend_from_slice(&sum);
         Ok(out)
     }
 
+    /// The inverse of [`Instance::serialize`]: every field is checked, so a
+    /// truncated, extended or altered state is refused, never half-read.
     pub fn deserialize(&self, bytes: &[u8]) -> Res<Snapshot> {
         let bad = |m: &str| Fail::Rejected(format!("not a serialised state of this FMU: {m}"));
-        if bytes.len() < 12 || &bytes[..8] != STATE_MAGIC {
-            return Err(bad("bad header"));
+        let mut r = Reader(bytes);
+        if r.take(8).ok_or_else(|| bad("too short"))? != STATE_MAGIC {
+            return Err(bad("bad magic"));
         }
-        let n = u32::from_le_bytes(bytes[8..12].try_into().expect("4 bytes")) as usize;
-        let g = bytes.get(12..12 + n).ok_or_else(|| bad("truncated"))?;
+        let version = r.u32().ok_or_else(|| bad("too short"))?;
+        if version != STATE_VERSION {
+            return Err(bad(&format!(
+                "format version {version} (this FMU writes {STATE_VERSION})"
+            )));
+        }
+        let n = r.u32().ok_or_else(|| bad("too short"))? as usize;
+        let g = r.take(n).ok_or_else(|| bad("truncated GUID"))?;
         if g != self.guid.as_bytes() {
             return Err(bad(&format!(
                 "GUID {} (this FMU: {})",
-                String::from_utf8_lossy(g),
+                String::from_utf8_lossy(&g[..g.len().min(80)]),
                 self.guid
             )));
         }
-        let s: Snapshot =
-            postcard::from_bytes(&bytes[12 + n..]).map_err(|e| bad(&format!("{e}")))?;
+        let len = r.u64().ok_or_else(|| bad("too short"))?;
+        let expect = ((bytes.len() - r.0.len()) as u64)
+            .checked_add(len)
+            .and_then(|n| n.checked_add(STATE_CHECKSUM as u64));
+        if expect != Some(bytes.len() as u64) {
+            return Err(bad(&format!(
+                "{} bytes, the header announces a snapshot of {len}",
+                bytes.len()
+            )));
+        }
+        let (signed, sum) = bytes.split_at(bytes.len() - STATE_CHECKSUM);
+        if sha2::Sha256::digest(signed).as_slice() != sum {
+            return Err(bad("checksum mismatch (the state was altered)"));
+        }
+        let body = &signed[signed.len() - len as usize..];
+        let (s, rest): (Snapshot, _) =
+            postcard::take_from_bytes(body).map_err(|e| bad(&format!("{e}")))?;
+        if !rest.is_empty() {
+            return Err(bad("trailing bytes in the snapshot"));
+        }
         if s.vals.len() != self.s.vals.len()
             || std::mem::discriminant(&s.adapter) != std::mem::discriminant(&self.s.adapter)
         {
             return Err(bad("another model"));
         }
         Ok(s)
+    }
+}
+
+/// A cursor over a serialised state.
+struct Reader<'a>(&'a [u8]);
+
+impl<'a> Reader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        if self.0.len() < n {
+            return None;
+        }
+        let (a, b) = self.0.split_at(n);
+        self.0 = b;
+        Some(a)
+    }
+    fn u32(&mut self) -> Option<u32> {
+        Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
     }
 }
