@@ -10,7 +10,9 @@
 //! `norm_e_c` are the signals at `t_k`; `estimate.*` is `ḡ(t_{k+1})`.
 
 use crate::instance::{Fail, Res};
+use crate::model::{FmuModel, Kind, Opened};
 use crate::vars::{twist_unit, Table, VarType};
+use crate::xml::{self, Description};
 use serde::{Deserialize, Serialize};
 use visync_core::features::{Frame, Image};
 use visync_core::law::Controller;
@@ -32,8 +34,34 @@ const TETRAHEDRON: [[f64; 3]; 4] = [
     [-0.4714, -0.8165, -0.3333],
 ];
 
+/// The registry entry: the agent's GUID is fixed (no resources).
+pub const KIND: Kind = Kind {
+    name: MODEL_NAME,
+    open: |guid, _| {
+        (guid == description().1).then(|| {
+            let (table, layout) = table();
+            Ok(Opened {
+                table,
+                model: Box::new(Agent::new(layout)),
+            })
+        })
+    },
+};
+
+/// The agent FMU's description and GUID (the same for every agent).
+pub fn description() -> (String, String) {
+    let (t, _) = table();
+    xml::model_description(&Description {
+        model_name: MODEL_NAME,
+        model_identifier: MODEL_NAME,
+        description: "visync agent: one body's visual motion observer and synchronisation law (Ibuki 2013) with one visible target",
+        table: &t,
+        experiment: (0.0, None, 1e-3),
+    })
+}
+
 /// Value references of the agent's variables.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Layout {
     pub law: u32,
     pub camera_model: u32,
@@ -371,6 +399,7 @@ fn arr3(vals: &[f64], vr: u32) -> [f64; 3] {
 /// The agent's run-time state: the controller exists after initialisation.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Agent {
+    layout: Layout,
     controller: Option<Controller>,
     points: usize,
 }
@@ -389,17 +418,21 @@ fn rename_field(field: &str) -> String {
 }
 
 impl Agent {
-    pub fn new() -> Self {
+    pub fn new(layout: Layout) -> Self {
         Agent {
+            layout,
             controller: None,
             points: 0,
         }
     }
+}
 
+impl FmuModel for Agent {
     /// `fmi2ExitInitializationMode`: validate the parameters as a two-body
     /// scenario (target = body 1, this agent = body 2) with the core's
     /// validation, and build the controller with the core's `build_controller`.
-    pub fn initialize(&mut self, l: &Layout, vals: &[f64]) -> Result<(), String> {
+    fn initialize(&mut self, vals: &[f64]) -> Res {
+        let l = &self.layout;
         let n = vals[l.n_points as usize] as usize;
         let points: Vec<[f64; 3]> = (0..n)
             .map(|k| arr3(vals, l.points + 3 * k as u32))
@@ -478,16 +511,21 @@ impl Agent {
             leader: vec![],
         };
         let model = spec.validate(MODEL_NAME).map_err(|e| {
-            format!(
+            Fail::Failed(format!(
                 "invalid parameters: {} = {}: {}",
                 rename_field(&e.field),
                 e.value,
                 e.reason
-            )
+            ))
         })?;
         let p = arr3(vals, l.est0_p);
         let r = arr3(vals, l.est0_r);
         let est = Pose::from_position_rotvec(Vec3::from(p), Vec3::from(r));
+        if !(est.is_finite() && est.rotvec().iter().all(|x| x.is_finite())) {
+            return Err(Fail::Failed(format!(
+                "invalid parameters: estimate0.r = {r:?}: not a usable rotation vector (its exponential is not finite)"
+            )));
+        }
         self.controller = Some(build_controller(&model, 1, vec![est]));
         self.points = n;
         Ok(())
@@ -495,7 +533,8 @@ impl Agent {
 
     /// Outputs from the current controller state (before the first step:
     /// the initial estimate, a zero command).
-    pub fn outputs(&self, l: &Layout, vals: &mut [f64]) {
+    fn outputs(&mut self, vals: &mut [f64]) {
+        let l = &self.layout;
         let (est, v, e_e, e_c) = match &self.controller {
             Some(c) => {
                 let s = c.signals()[0];
@@ -527,7 +566,8 @@ impl Agent {
     /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3). A step
     /// that leaves a non-finite estimate or command (a huge `h` overflows
     /// the exponential of (2.30)) is discarded: the agent keeps its state.
-    pub fn step(&mut self, l: &Layout, vals: &[f64], t: f64, h: f64) -> Res {
+    fn step(&mut self, vals: &[f64], t: f64, h: f64) -> Res {
+        let l = &self.layout;
         let n = self.points;
         let Some(c) = self.controller.as_mut() else {
             return Err(Fail::Failed("the agent is not initialised".into()));
@@ -541,20 +581,21 @@ impl Agent {
         let before = c.clone();
         c.update(t, &[frame]);
         c.advance_observers(h);
+        // Every output must stay finite (norms too: finite components can
+        // overflow the norm).
         let finite = c.command().iter().all(|x| x.is_finite())
-            && c.estimates().iter().all(|g| g.is_finite());
+            && c.estimates()
+                .iter()
+                .all(|g| g.is_finite() && g.rotvec().norm().is_finite())
+            && c.signals()
+                .iter()
+                .all(|s| s.e_e.norm().is_finite() && s.e_c.norm().is_finite());
         if !finite {
             *c = before;
             return Err(Fail::Discard(format!(
-                "the step from t = {t} of size {h} gives a non-finite estimate or command; the agent keeps its state at t = {t}"
+                "the step from t = {t} of size {h} gives a non-finite estimate, command or error; the agent keeps its state at t = {t}"
             )));
         }
         Ok(())
-    }
-}
-
-impl Default for Agent {
-    fn default() -> Self {
-        Self::new()
     }
 }

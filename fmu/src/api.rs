@@ -137,7 +137,7 @@ impl Component {
                 self.log(Status::Error, "logStatusError", &format!("{func}: {m}"));
                 ERROR
             }
-            Fail::Discard(m) => {
+            Fail::Discard(m) | Fail::Stopped(m) => {
                 self.log(Status::Discard, "logStatusDiscard", &format!("{func}: {m}"));
                 DISCARD
             }

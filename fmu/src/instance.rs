@@ -3,14 +3,12 @@
 //! checked against the variable table, FMU states, logging. Safe Rust; the
 //! C entry points in [`crate::api`] only translate pointers.
 
-use crate::agent::{self, Agent};
-use crate::network::{self, Network};
+use crate::model::DynModel;
 use crate::vars::{Causality, Table, VarType};
-use crate::xml::{self, Description, LOG_CATEGORIES};
+use crate::xml::LOG_CATEGORIES;
 use serde::{Deserialize, Serialize};
 use sha2::Digest;
 use std::ffi::CString;
-use visync_core::Model;
 
 /// Instance states of FMI 2.0 CS (§4.2.4); `stepInProgress`/`stepCanceled`
 /// never occur (no asynchronous steps).
@@ -75,6 +73,9 @@ pub enum Fail {
     Failed(String),
     /// `fmi2Discard`: a value or step was not accepted; still usable.
     Discard(String),
+    /// `fmi2Discard`: the model cannot go on (a network diverged): the
+    /// instance enters StepFailed and reports fmi2Terminated.
+    Stopped(String),
 }
 
 pub type Res<T = ()> = Result<T, Fail>;
@@ -83,28 +84,25 @@ fn rejected<T>(m: impl Into<String>) -> Res<T> {
     Err(Fail::Rejected(m.into()))
 }
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
-#[allow(clippy::large_enum_variant)]
-pub enum Adapter {
-    Agent(Agent),
-    Network(Network),
-}
-
-#[derive(Clone, Debug)]
-pub enum Layout {
-    Agent(agent::Layout),
-    Network(network::Layout),
-}
-
 /// Everything `fmi2GetFMUstate` captures (and `fmi2Reset` restores from the
 /// instantiation-time copy).
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone)]
 pub struct Snapshot {
     pub fsm: Fsm,
     pub time: f64,
     pub vals: Vec<f64>,
-    pub adapter: Adapter,
+    pub model: Box<dyn DynModel>,
     pub terminated: bool,
+}
+
+/// The layer's part of a serialised snapshot (the model's bytes follow).
+#[derive(Serialize, Deserialize)]
+struct SnapshotHead {
+    fsm: Fsm,
+    time: f64,
+    vals: Vec<f64>,
+    terminated: bool,
+    model: Vec<u8>,
 }
 
 /// Message sink: the environment's logger callback, wrapped by the API.
@@ -126,16 +124,10 @@ const STATE_VERSION: u32 = 2;
 /// Bytes of the SHA-256 that closes a serialised state.
 const STATE_CHECKSUM: usize = 32;
 
-/// At most this many scenario steps in one `fmi2DoStep` of a network FMU:
-/// a call returns within a bounded time (about a second for a few bodies)
-/// whatever size a master asks for.
-pub const MAX_STEPS_PER_CALL: u64 = 100_000;
-
 pub struct Instance {
     pub name: CString,
     pub guid: String,
     pub table: Table,
-    pub layout: Layout,
     pub logging_on: bool,
     pub categories: [bool; LOG_CATEGORIES.len()],
     pub s: Snapshot,
@@ -147,43 +139,6 @@ pub struct Instance {
     outputs_stale: bool,
 }
 
-/// The agent FMU's description (the same for every agent).
-pub fn agent_description() -> (String, String) {
-    let (t, _) = agent::table();
-    xml::model_description(&Description {
-        model_name: agent::MODEL_NAME,
-        model_identifier: agent::MODEL_NAME,
-        description: "visync agent: one body's visual motion observer and synchronisation law (Ibuki 2013) with one visible target",
-        table: &t,
-        experiment: (0.0, None, 1e-3),
-    })
-}
-
-/// A network FMU's description for a validated scenario.
-pub fn network_description(model: &Model) -> (String, String) {
-    let (t, _) = network::table(model);
-    let id = network::model_identifier(model);
-    // The model's own digest enters the description, so the GUID changes
-    // with any change of the embedded scenario, not only of the interface.
-    let digest = sha2::Sha256::digest(format!("{model:?}").as_bytes());
-    let digest: String = digest[..8].iter().map(|b| format!("{b:02x}")).collect();
-    let desc = format!(
-        "visync network {}: the closed loop of scenario '{}' ({} law, {} bodies, h = {} s; model digest {digest})",
-        id,
-        model.name,
-        model.law.name(),
-        model.bodies.len(),
-        model.h
-    );
-    xml::model_description(&Description {
-        model_name: &model.name,
-        model_identifier: &id,
-        description: &desc,
-        table: &t,
-        experiment: (0.0, Some(model.time(model.steps)), model.h),
-    })
-}
-
 impl Instance {
     /// `fmi2Instantiate` after the pointer checks. `resources` is the
     /// resource directory (network FMUs read their scenario there).
@@ -193,69 +148,29 @@ impl Instance {
         resources: Option<std::path::PathBuf>,
         logging_on: bool,
     ) -> Result<Instance, String> {
-        let (_, agent_guid) = agent_description();
-        let (table, layout, adapter) = if guid == agent_guid {
-            let (t, l) = agent::table();
-            (t, Layout::Agent(l), Adapter::Agent(Agent::new()))
-        } else {
-            let dir = resources.ok_or_else(|| {
-                format!("GUID {guid} is not VisyncAgent's ({agent_guid}) and no resource location was given to find a network scenario")
-            })?;
-            let path = dir.join(network::SCENARIO_RESOURCE);
-            let text = std::fs::read_to_string(&path).map_err(|e| {
-                format!(
-                    "GUID {guid} is not VisyncAgent's ({agent_guid}); cannot read the network scenario {}: {e}",
-                    path.display()
-                )
-            })?;
-            let model = Model::from_toml(&text, &path.display().to_string())
-                .map_err(|e| format!("embedded scenario: {e}"))?;
-            let (_, net_guid) = network_description(&model);
-            if net_guid != guid {
-                return Err(format!(
-                    "GUID mismatch: the instance was asked for {guid}, the FMU's scenario '{}' has {net_guid} (and VisyncAgent has {agent_guid})",
-                    model.name
-                ));
-            }
-            let (t, l) = network::table(&model);
-            (
-                t,
-                Layout::Network(l),
-                Adapter::Network(Network::new(model)?),
-            )
-        };
+        let crate::model::Opened { table, model } = crate::model::open(guid, resources.as_deref())?;
         let vals = table.start_values();
+        let s = Snapshot {
+            fsm: Fsm::Instantiated,
+            time: 0.0,
+            vals,
+            model,
+            terminated: false,
+        };
         let mut inst = Instance {
             name,
             guid: guid.to_string(),
             table,
-            layout,
             logging_on,
             categories: [true; LOG_CATEGORIES.len()],
-            s: Snapshot {
-                fsm: Fsm::Instantiated,
-                time: 0.0,
-                vals,
-                adapter,
-                terminated: false,
-            },
-            initial: Snapshot {
-                fsm: Fsm::Instantiated,
-                time: 0.0,
-                vals: vec![],
-                adapter: Adapter::Agent(Agent::new()),
-                terminated: false,
-            },
+            initial: s.clone(),
+            s,
             stop_time: None,
             outputs_stale: true,
         };
         inst.refresh_outputs();
         inst.initial = inst.s.clone();
         Ok(inst)
-    }
-
-    pub fn is_network(&self) -> bool {
-        matches!(self.layout, Layout::Network(_))
     }
 
     /// Whether a message of this category passes the debug-logging filter.
@@ -299,15 +214,7 @@ impl Instance {
     fn refresh_outputs(&mut self) {
         self.outputs_stale = false;
         let s = &mut self.s;
-        match (&self.layout, &mut s.adapter) {
-            (Layout::Agent(l), Adapter::Agent(a)) => a.outputs(l, &mut s.vals),
-            (Layout::Network(l), Adapter::Network(n)) => {
-                // Outputs preview the coming step, which sees the inputs.
-                n.apply_inputs(l, &s.vals);
-                n.outputs(l, &mut s.vals)
-            }
-            _ => unreachable!("layout and adapter are built together"),
-        }
+        s.model.outputs(&mut s.vals);
     }
 
     pub fn setup_experiment(&mut self, start: f64, stop: Option<f64>) -> Res {
@@ -321,11 +228,7 @@ impl Instance {
                 ));
             }
         }
-        if self.is_network() && start != 0.0 {
-            return rejected(format!(
-                "startTime = {start}: a network FMU runs its scenario from t = 0"
-            ));
-        }
+        self.s.model.setup(start)?;
         self.s.time = start;
         self.stop_time = stop;
         Ok(())
@@ -338,9 +241,7 @@ impl Instance {
 
     pub fn exit_initialization_mode(&mut self) -> Res {
         let s = &mut self.s;
-        if let (Layout::Agent(l), Adapter::Agent(a)) = (&self.layout, &mut s.adapter) {
-            a.initialize(l, &s.vals).map_err(Fail::Failed)?;
-        }
+        s.model.initialize(&s.vals)?;
         self.refresh_outputs();
         self.s.fsm = Fsm::StepComplete;
         Ok(())
@@ -421,12 +322,12 @@ impl Instance {
         Ok(())
     }
 
-    /// `fmi2DoStep(t, h)`: the agent takes one sampled-data step of size h;
-    /// a network FMU takes h / h_scenario steps of its simulation.
+    /// `fmi2DoStep(t, h)`: the layer checks the time and the stop time, the
+    /// model takes the step.
     pub fn do_step(&mut self, t: f64, h: f64) -> Res {
-        if !(t.is_finite() && h.is_finite() && h > 0.0) {
+        if !(t.is_finite() && h > 0.0 && (t + h).is_finite()) {
             return rejected(format!(
-                "currentCommunicationPoint = {t}, communicationStepSize = {h}: need finite t and h > 0"
+                "currentCommunicationPoint = {t}, communicationStepSize = {h}: need finite t, h > 0 and a finite t + h"
             ));
         }
         let now = self.s.time;
@@ -444,34 +345,19 @@ impl Instance {
         }
         self.outputs_stale = true;
         let s = &mut self.s;
-        match (&self.layout, &mut s.adapter) {
-            (Layout::Agent(l), Adapter::Agent(a)) => {
-                a.step(l, &s.vals, t, h)?;
-                s.time = t + h;
+        let r = s.model.step(&s.vals, t, h);
+        match r {
+            Ok(()) => {
+                s.time = s.model.time().unwrap_or(t + h);
                 Ok(())
             }
-            (Layout::Network(l), Adapter::Network(n)) => {
-                let hs = n.sim.model().h;
-                let steps = (h / hs).round();
-                if steps > MAX_STEPS_PER_CALL as f64 {
-                    return rejected(format!(
-                        "communicationStepSize = {h} is {steps:e} steps of h = {hs}: at most {MAX_STEPS_PER_CALL} per fmi2DoStep"
-                    ));
-                }
-                if steps < 1.0 || (steps * hs - h).abs() > 1e-6 * hs {
-                    return rejected(format!(
-                        "communicationStepSize = {h} is not a positive integer multiple of the scenario's h = {hs}"
-                    ));
-                }
-                let r = n.step(l, &s.vals, steps as u64);
-                s.time = n.sim.time();
-                r.map_err(|m| {
-                    s.fsm = Fsm::StepFailed;
-                    s.terminated = true;
-                    Fail::Discard(format!("the simulation stopped: {m}"))
-                })
+            Err(Fail::Stopped(m)) => {
+                s.time = s.model.time().unwrap_or(t);
+                s.fsm = Fsm::StepFailed;
+                s.terminated = true;
+                Err(Fail::Stopped(m))
             }
-            _ => unreachable!("layout and adapter are built together"),
+            Err(f) => Err(f),
         }
     }
 
@@ -480,9 +366,9 @@ impl Instance {
     }
 
     pub fn restore(&mut self, s: &Snapshot) -> Res {
-        if s.vals.len() != self.s.vals.len()
-            || std::mem::discriminant(&s.adapter) != std::mem::discriminant(&self.s.adapter)
-        {
+        // The registry gives each instance its own states; a state of
+        // another instance of the same FMU has the same shape.
+        if s.vals.len() != self.s.vals.len() {
             return rejected("the FMU state belongs to another FMU");
         }
         self.s = s.clone();
@@ -499,7 +385,15 @@ impl Instance {
         let g = self.guid.as_bytes();
         out.extend_from_slice(&(g.len() as u32).to_le_bytes());
         out.extend_from_slice(g);
-        let body = postcard::to_stdvec(s).map_err(|e| Fail::Rejected(format!("serialise: {e}")))?;
+        let fail = |e: String| Fail::Rejected(format!("serialise: {e}"));
+        let head = SnapshotHead {
+            fsm: s.fsm,
+            time: s.time,
+            vals: s.vals.clone(),
+            terminated: s.terminated,
+            model: s.model.encode().map_err(fail)?,
+        };
+        let body = postcard::to_stdvec(&head).map_err(|e| fail(e.to_string()))?;
         out.extend_from_slice(&(body.len() as u64).to_le_bytes());
         out.extend_from_slice(&body);
         let sum = sha2::Sha256::digest(&out);
@@ -545,17 +439,26 @@ impl Instance {
             return Err(bad("checksum mismatch (the state was altered)"));
         }
         let body = &signed[signed.len() - len as usize..];
-        let (s, rest): (Snapshot, _) =
+        let (h, rest): (SnapshotHead, _) =
             postcard::take_from_bytes(body).map_err(|e| bad(&format!("{e}")))?;
         if !rest.is_empty() {
             return Err(bad("trailing bytes in the snapshot"));
         }
-        if s.vals.len() != self.s.vals.len()
-            || std::mem::discriminant(&s.adapter) != std::mem::discriminant(&self.s.adapter)
-        {
+        if h.vals.len() != self.s.vals.len() {
             return Err(bad("another model"));
         }
-        Ok(s)
+        let model = self
+            .s
+            .model
+            .decode(&h.model)
+            .map_err(|e| bad(&format!("model state: {e}")))?;
+        Ok(Snapshot {
+            fsm: h.fsm,
+            time: h.time,
+            vals: h.vals,
+            model,
+            terminated: h.terminated,
+        })
     }
 }
 

@@ -10,16 +10,83 @@
 //! reading them every step has everything `visync run` folds into its
 //! metrics and fingerprint.
 
+use crate::instance::{Fail, Res};
+use crate::model::{read_scenario, rejected, FmuModel, Kind, Opened};
 use crate::vars::{twist_unit, Table, VarType};
+use crate::xml::{self, Description};
 use serde::{Deserialize, Serialize};
+use sha2::Digest;
 use visync_core::se3::Vec6;
 use visync_core::{Model, Simulation};
 
 /// File name of the embedded scenario inside `resources/`.
 pub const SCENARIO_RESOURCE: &str = "scenario.toml";
 
+/// At most this many scenario steps in one `fmi2DoStep`: a call returns
+/// within a bounded time (about a second for a few bodies) whatever size a
+/// master asks for.
+pub const MAX_STEPS_PER_CALL: u64 = 100_000;
+
+/// The registry entry: any GUID with a scenario in the resources (and no
+/// `body.txt`, see [`crate::body`]); the GUID must be the scenario's.
+pub const KIND: Kind = Kind {
+    name: "network",
+    open: |guid, res| {
+        let dir = res?;
+        if !dir.join(SCENARIO_RESOURCE).is_file() {
+            return None;
+        }
+        Some((|| {
+            let model = read_scenario(dir)?;
+            let (_, want) = description(&model);
+            if want != guid {
+                return Err(format!(
+                    "GUID mismatch: the instance was asked for {guid}, the FMU's scenario '{}' has {want}",
+                    model.name
+                ));
+            }
+            let (table, layout) = table(&model);
+            Ok(Opened {
+                table,
+                model: Box::new(Network::new(model, layout)?),
+            })
+        })())
+    },
+};
+
+/// A digest of the validated scenario for descriptions: any change of the
+/// embedded scenario changes the GUID, not only a change of the interface.
+/// Its postcard encoding (f64 as their bytes), not a type's `Debug` text.
+pub fn model_digest(model: &Model) -> String {
+    let bytes = postcard::to_stdvec(model).unwrap_or_default();
+    let digest = sha2::Sha256::digest(&bytes);
+    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// A network FMU's description and GUID for a validated scenario.
+pub fn description(model: &Model) -> (String, String) {
+    let (t, _) = table(model);
+    let id = model_identifier(model);
+    let desc = format!(
+        "visync network {}: the closed loop of scenario '{}' ({} law, {} bodies, h = {} s; model digest {})",
+        id,
+        model.name,
+        model.law.name(),
+        model.bodies.len(),
+        model.h,
+        model_digest(model)
+    );
+    xml::model_description(&Description {
+        model_name: &model.name,
+        model_identifier: &id,
+        description: &desc,
+        table: &t,
+        experiment: (0.0, Some(model.time(model.steps)), model.h),
+    })
+}
+
 /// Value references of a network FMU's variables.
-#[derive(Clone, Debug)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Layout {
     pub leader_v: u32,
     pub leader_override: u32,
@@ -276,12 +343,14 @@ pub fn table(model: &Model) -> (Table, Layout) {
 /// The run-time state: the simulator itself.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct Network {
+    layout: Layout,
     pub sim: Simulation,
 }
 
 impl Network {
-    pub fn new(model: Model) -> Result<Self, String> {
+    pub fn new(model: Model, layout: Layout) -> Result<Self, String> {
         Ok(Network {
+            layout,
             sim: Simulation::new(model).map_err(|e| e.to_string())?,
         })
     }
@@ -345,17 +414,50 @@ impl Network {
         }
         vals[l.step as usize] = self.sim.step_index() as f64;
     }
+}
 
-    /// `n` simulation steps with the inputs held (outputs are read lazily).
-    pub fn step(&mut self, l: &Layout, vals: &[f64], n: u64) -> Result<(), String> {
-        self.apply_inputs(l, vals);
-        let mut result = Ok(());
-        for _ in 0..n {
+impl FmuModel for Network {
+    fn setup(&mut self, start: f64) -> Res {
+        if start != 0.0 {
+            return rejected(format!(
+                "startTime = {start}: a network FMU runs its scenario from t = 0"
+            ));
+        }
+        Ok(())
+    }
+
+    fn outputs(&mut self, vals: &mut [f64]) {
+        // Outputs preview the coming step, which sees the inputs.
+        let l = self.layout.clone();
+        self.apply_inputs(&l, vals);
+        Network::outputs(self, &l, vals)
+    }
+
+    /// `h / h_scenario` simulation steps with the inputs held.
+    fn step(&mut self, vals: &[f64], _t: f64, h: f64) -> Res {
+        let hs = self.sim.model().h;
+        let steps = (h / hs).round();
+        if steps > MAX_STEPS_PER_CALL as f64 {
+            return rejected(format!(
+                "communicationStepSize = {h} is {steps:e} steps of h = {hs}: at most {MAX_STEPS_PER_CALL} per fmi2DoStep"
+            ));
+        }
+        if steps < 1.0 || (steps * hs - h).abs() > 1e-6 * hs {
+            return rejected(format!(
+                "communicationStepSize = {h} is not a positive integer multiple of the scenario's h = {hs}"
+            ));
+        }
+        let l = self.layout.clone();
+        self.apply_inputs(&l, vals);
+        for _ in 0..steps as u64 {
             if let Err(e) = self.sim.step() {
-                result = Err(e.to_string());
-                break;
+                return Err(Fail::Stopped(format!("the simulation stopped: {e}")));
             }
         }
-        result
+        Ok(())
+    }
+
+    fn time(&self) -> Option<f64> {
+        Some(self.sim.time())
     }
 }

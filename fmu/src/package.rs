@@ -1,7 +1,7 @@
 //! Writing `.fmu` archives: `modelDescription.xml`, the shared library as
 //! `binaries/linux64/<modelIdentifier>.so`, and `resources/`.
 
-use std::io::Write;
+use std::io::{Seek, Write};
 use std::path::Path;
 
 /// What goes into one `.fmu`.
@@ -27,13 +27,26 @@ pub fn platform() -> &'static str {
 }
 
 pub fn write_fmu(out: &Path, f: &FmuFiles) -> std::io::Result<()> {
-    if let Some(dir) = out.parent() {
-        if !dir.as_os_str().is_empty() {
-            std::fs::create_dir_all(dir)?;
-        }
+    create_parent(out)?;
+    write_fmu_to(std::fs::File::create(out)?, f)
+}
+
+/// The `.fmu` as bytes (an SSP archive holds its FMUs as files).
+pub fn fmu_bytes(f: &FmuFiles) -> std::io::Result<Vec<u8>> {
+    let mut buf = std::io::Cursor::new(Vec::new());
+    write_fmu_to(&mut buf, f)?;
+    Ok(buf.into_inner())
+}
+
+pub fn create_parent(out: &Path) -> std::io::Result<()> {
+    match out.parent() {
+        Some(dir) if !dir.as_os_str().is_empty() => std::fs::create_dir_all(dir),
+        _ => Ok(()),
     }
-    let file = std::fs::File::create(out)?;
-    let mut zip = zip::ZipWriter::new(file);
+}
+
+fn write_fmu_to(w: impl Write + Seek, f: &FmuFiles) -> std::io::Result<()> {
+    let mut zip = zip::ZipWriter::new(w);
     let opts = zip::write::SimpleFileOptions::default()
         .compression_method(zip::CompressionMethod::Deflated)
         .unix_permissions(0o644);

@@ -40,7 +40,7 @@ fn network_do_step_refuses_steps_beyond_the_stop_time_and_the_per_call_cap() {
     let (c, _dir) = network("hard_cap");
     initialise(c, None);
     let h = ch4_model().h;
-    let too_many = (visync_fmu::instance::MAX_STEPS_PER_CALL + 1) as f64 * h;
+    let too_many = (visync_fmu::network::MAX_STEPS_PER_CALL + 1) as f64 * h;
     assert_eq!(unsafe { fmi2DoStep(c, 0.0, too_many, 1) }, ERROR);
     assert_eq!(unsafe { fmi2DoStep(c, 0.0, 1e300, 1) }, ERROR);
     assert_eq!(time(c), 0.0);
