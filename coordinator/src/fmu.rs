@@ -2,7 +2,9 @@
 //!
 //! `visync fmu agent` packs `VisyncAgent` (one body's observer and law);
 //! `visync fmu network <scenario>` packs a scenario's whole closed loop with
-//! the scenario embedded in `resources/`. Both use the one shared library
+//! the scenario embedded in `resources/`; `visync fmu body <scenario> --body
+//! I` packs one body of it, `visync fmu ssp <scenario>` every body as an SSP
+//! wired by the visibility graph. All use the one shared library
 //! `libvisync_fmu.so` (crate `visync-fmu`), found next to this executable.
 
 use anyhow::{bail, Context};
@@ -33,6 +35,32 @@ pub enum FmuKind {
         /// Scenario file (TOML).
         scenario: PathBuf,
         /// Output file (default `dist/<scenario name>.fmu`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The visync-fmu shared library (default: next to this executable).
+        #[arg(long)]
+        library: Option<PathBuf>,
+    },
+    /// One body of a scenario (plant, cameras, observers, law) as an FMU.
+    Body {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// The body's id in the scenario.
+        #[arg(long)]
+        body: u32,
+        /// Output file (default `dist/<scenario name>_body<id>.fmu`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// The visync-fmu shared library (default: next to this executable).
+        #[arg(long)]
+        library: Option<PathBuf>,
+    },
+    /// The scenario as an SSP 1.0 archive: one body FMU per body, wired by
+    /// the visibility graph.
+    Ssp {
+        /// Scenario file (TOML).
+        scenario: PathBuf,
+        /// Output file (default `dist/<scenario name>.ssp`).
         #[arg(long)]
         out: Option<PathBuf>,
         /// The visync-fmu shared library (default: next to this executable).
@@ -119,6 +147,48 @@ pub fn main(args: FmuArgs) -> anyhow::Result<std::process::ExitCode> {
                 out.unwrap_or_else(|| PathBuf::from("dist").join(format!("{}.fmu", model.name)));
             let guid = write_network(&model, &text, lib, &out)?;
             report(&out, &guid);
+        }
+        FmuKind::Body {
+            scenario,
+            body,
+            out,
+            library: lib,
+        } => {
+            let model = crate::run::load_model(&scenario)?;
+            let text = std::fs::read(&scenario)?;
+            let i = visync_fmu::body::body_index(&model, body)
+                .map_err(|m| anyhow::anyhow!("{}: --body {body}: {m}", scenario.display()))?;
+            let (_, bytes) = library(lib)?;
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("dist").join(format!(
+                    "{}.fmu",
+                    visync_fmu::body::body_identifier(&model, i)
+                ))
+            });
+            let fmu = visync_fmu::ssp::body_fmu(&model, i, &text, &bytes)?;
+            visync_fmu::package::create_parent(&out)
+                .and_then(|_| std::fs::write(&out, fmu))
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            report(&out, &visync_fmu::body::description(&model, i).1);
+        }
+        FmuKind::Ssp {
+            scenario,
+            out,
+            library: lib,
+        } => {
+            let model = crate::run::load_model(&scenario)?;
+            let text = std::fs::read(&scenario)?;
+            let (_, bytes) = library(lib)?;
+            let out =
+                out.unwrap_or_else(|| PathBuf::from("dist").join(format!("{}.ssp", model.name)));
+            visync_fmu::ssp::write_ssp(&out, &model, &text, &bytes)
+                .with_context(|| format!("cannot write {}", out.display()))?;
+            println!(
+                "wrote {} ({} body FMUs, {} connections)",
+                out.display(),
+                model.bodies.len(),
+                12 * model.edges.len()
+            );
         }
     }
     Ok(std::process::ExitCode::SUCCESS)

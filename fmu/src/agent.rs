@@ -563,7 +563,7 @@ impl FmuModel for Agent {
         vals[l.norm_e_c as usize] = e_c;
     }
 
-    /// One sampled-data step at `t` of size `h` (SPEC §5 steps 2–3). A step
+    /// One sampled-data step at `t` of size `h` (design.md §5 steps 2–3). A step
     /// that leaves a non-finite estimate or command (a huge `h` overflows
     /// the exponential of (2.30)) is discarded: the agent keeps its state.
     fn step(&mut self, vals: &[f64], t: f64, h: f64) -> Res {

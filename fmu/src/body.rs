@@ -377,7 +377,7 @@ impl FmuModel for Body {
         vals[l.step as usize] = self.k as f64;
     }
 
-    /// SPEC §5 for one body: frames at `t_k` from the inputs, `update`
+    /// design.md §5 for one body: frames at `t_k` from the inputs, `update`
     /// (the law's `V(k)`, the observers' `u(k)`), then observers and plant
     /// over the step. A non-finite result is discarded, the state kept.
     fn step(&mut self, vals: &[f64], _t: f64, h: f64) -> Res {
