@@ -29,6 +29,7 @@ fn seeds() -> &'static [&'static [u8]] {
             e_c: [0.2; 6],
             u: [0.3; 6],
             measured: true,
+            fit_fallback: false,
         };
         let tel = Telemetry {
             body: 2,

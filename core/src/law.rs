@@ -252,6 +252,11 @@ impl Controller {
         &self.estimates
     }
 
+    /// Replace the observers' estimates (campaign `estimate_error` events).
+    pub fn set_estimates(&mut self, estimates: &[Pose]) {
+        self.estimates.copy_from_slice(estimates);
+    }
+
     pub fn signals(&self) -> &[EdgeSignals] {
         &self.signals
     }
