@@ -510,7 +510,7 @@ fn bad_event_scripts_and_partitions_are_rejected_naming_the_value() {
         (
             r#"[{"step": 1, "action": {"pixel_std": -1.0}}]"#,
             None,
-            "pixel_std = -1: must be finite and ≥ 0",
+            "pixel_std = -1e0: must be finite, in [0, 1e6]",
         ),
         (
             r#"[{"step": 1, "action": {"teleport": 1}}]"#,

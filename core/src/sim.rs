@@ -614,7 +614,7 @@ impl Simulation {
             .map(|i| format!("body {}: true pose is not finite", id(i)))
     }
 
-    /// The controllers as the coming step k leaves them after SPEC §5
+    /// The controllers as the coming step k leaves them after design.md §5
     /// steps 1–2 (frames captured at k with the events set now, every
     /// `update` at `t_k`), on a copy: nothing here advances. Their signals
     /// and commands are `x(k)` and `V(k)` exactly as [`Simulation::step`]

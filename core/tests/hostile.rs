@@ -16,6 +16,14 @@ fn replaced(text: &str, from: &str, to: &str) -> String {
     text.replacen(from, to, 1)
 }
 
+/// 1-based line of the `duration = ` key in a scenario text.
+fn duration_line(text: &str) -> usize {
+    1 + text
+        .lines()
+        .position(|l| l.starts_with("duration = "))
+        .unwrap()
+}
+
 fn error_of(text: &str) -> ScenarioError {
     Model::from_toml(text, "bad.toml").expect_err("scenario must be rejected")
 }
@@ -125,7 +133,12 @@ fn magnitudes_beyond_the_documented_bounds_are_refused() {
         ("k_c = 15.0", "k_c = 1e7", "defaults.gains.k_c", "10000000"),
         ("h = 0.001", "h = 1e-12", "h", "0.000000000001"),
         ("duration = 5.0", "duration = 1e7", "duration", "10000000"),
-        ("a = 0.0281", "a = 1e300", "defaults.camera.a", "1e300"),
+        (
+            "lambda = 400.0, a = 0.0281",
+            "lambda = 400.0, a = 1e300",
+            "defaults.camera.a",
+            "1e300",
+        ),
         (
             "position = [10.0, 0.0, 10.0]",
             "position = [1e9, 0.0, 10.0]",
@@ -226,7 +239,8 @@ fn a_syntax_error_names_line_column_and_the_offending_text() {
         "duration = NaN",
     );
     let e = error_of(&t);
-    assert_eq!(e.field, "line 8, column 12", "{e}");
+    let line = duration_line(&t);
+    assert_eq!(e.field, format!("line {line}, column 12"), "{e}");
     assert!(e.value.contains("duration = NaN"), "{e}");
     assert!(e.reason.starts_with("TOML syntax"), "{e}");
 }
@@ -237,7 +251,8 @@ fn invalid_utf8_names_line_and_column() {
     let at = bytes.windows(8).position(|w| w == b"duration").unwrap();
     bytes.insert(at + 2, 0xc3); // a lone lead byte inside "duration"
     let e = decode_utf8(&bytes, "bad.toml").unwrap_err();
-    assert_eq!(e.field, "line 8, column 3", "{e}");
+    let line = duration_line(&model_text("ch4_pose.toml"));
+    assert_eq!(e.field, format!("line {line}, column 3"), "{e}");
     assert_eq!(e.value, "byte 0xc3", "{e}");
 }
 

@@ -37,7 +37,8 @@ pub struct Param {
     pub label: String,
     pub path: String,
     pub value: Value,
-    /// Part of the case's name (the first path of a zipped sweep only).
+    /// Part of the case's name (of a zipped sweep: the first path, or every
+    /// path when the first repeats a value).
     pub shown: bool,
 }
 
@@ -484,10 +485,22 @@ fn expand_case(
             ));
         }
     }
-    // A zipped dimension is labelled by its first path only.
-    let shown: Vec<bool> = (0..sweep.len())
-        .map(|k| k == 0 || dims[k] != dims[k - 1])
-        .collect();
+    // A zipped dimension is labelled by its first path only, unless that
+    // path repeats a value (seeds zipped with a noise level): then every
+    // path of the dimension is part of the name, so names stay unique.
+    let repeats = |k: usize| {
+        let vals: Vec<String> = sweep[k].2.iter().map(toml_str).collect();
+        (1..vals.len()).any(|i| vals[..i].contains(&vals[i]))
+    };
+    let mut shown: Vec<bool> = vec![true; sweep.len()];
+    let mut first = 0;
+    for k in 1..sweep.len() {
+        if dims[k] != dims[k - 1] {
+            first = k;
+        } else {
+            shown[k] = repeats(first);
+        }
+    }
     let labels = labels(&sweep, &shown);
     let n_dims = dims.iter().max().map_or(0, |d| d + 1);
     let mut dim_len = vec![1usize; n_dims];
