@@ -13,7 +13,8 @@ use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
 /// Version 2: process faults (`Action::Down`, `Ctl::Halted`, `Ctl::Resume`,
-/// the `--resume` file). Version 3: `Counters.dropped` (per key and cause).
+/// the `--resume` file). Version 3: `EdgeTelemetry::fit_fallback` and
+/// `Counters.dropped` (per key and cause).
 pub const FORMAT_VERSION: u16 = 3;
 
 /// The common head of every message, then its payload.
@@ -102,6 +103,8 @@ pub struct EdgeTelemetry {
     pub e_c: [f64; 6],
     pub u: [f64; 6],
     pub measured: bool,
+    /// The `pose_fit` reconstruction fell back to the first-order `e_e`.
+    pub fit_fallback: bool,
 }
 
 impl EdgeTelemetry {
@@ -113,6 +116,7 @@ impl EdgeTelemetry {
             e_c: vec6_to_wire(&s.e_c),
             u: vec6_to_wire(&s.u),
             measured: s.measured,
+            fit_fallback: s.fit_fallback,
         }
     }
 
@@ -122,6 +126,7 @@ impl EdgeTelemetry {
             e_c: vec6_from_wire(&self.e_c),
             u: vec6_from_wire(&self.u),
             measured: self.measured,
+            fit_fallback: self.fit_fallback,
         }
     }
 }
@@ -141,12 +146,6 @@ pub struct Telemetry {
 /// `visync/<run>/telemetry/batch/<p>` (`--shared-session`): the telemetry
 /// of every body of agent process p at one step, in one message.
 pub type TelemetryBatch = Vec<Telemetry>;
-
-impl Telemetry {
-    pub fn command_vec(&self) -> Vec6 {
-        vec6_from_wire(&self.command)
-    }
-}
 
 pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
     vec6_to_wire(v)
@@ -424,7 +423,7 @@ pub fn decode<T: DeserializeOwned>(bytes: &[u8], run: &str) -> Result<(u64, T), 
     Ok((env.step, env.payload))
 }
 
-/// The key space of one run (SPEC §9). Bodies are named by their scenario ids.
+/// The key space of one run (design.md §9). Bodies are named by their scenario ids.
 #[derive(Debug, Clone)]
 pub struct Keys {
     pub run: String,
@@ -454,9 +453,6 @@ impl Keys {
     }
     pub fn telemetry_batch_all(&self) -> String {
         format!("visync/{}/telemetry/batch/*", self.run)
-    }
-    pub fn telemetry_all(&self) -> String {
-        format!("visync/{}/telemetry/*", self.run)
     }
     pub fn ctl(&self, what: &str) -> String {
         format!("visync/{}/ctl/{what}", self.run)
@@ -537,6 +533,7 @@ mod tests {
             e_c: Vec6::new(-1.0, 0.5, 0.25, 1e-17, 0.0, -0.0),
             u: Vec6::repeat(0.1),
             measured: true,
+            fit_fallback: true,
         };
         let t = Telemetry {
             body: 2,

@@ -5,9 +5,13 @@ use clap::{Parser, Subcommand};
 
 mod bench;
 mod campaign;
+mod cancel;
 mod faults;
 mod fmu;
+#[cfg(test)]
+mod fuzz;
 mod gains;
+mod input;
 mod plots;
 mod record;
 mod run;
@@ -35,7 +39,7 @@ enum Command {
     Schema,
     /// Measure the cost of an edge-step and the scaling with network size.
     Bench(bench::BenchArgs),
-    /// Run a scenario as distributed agents (one Zenoh peer per body).
+    /// Run a scenario as distributed agents (Zenoh peers: one per body, or one per process).
     Spawn(spawn::SpawnArgs),
     /// Build FMI 2.0 Co-Simulation FMUs of the control core.
     Fmu(fmu::FmuArgs),
@@ -46,6 +50,8 @@ enum Command {
     /// Print the access-control rules `visync spawn` generates from the
     /// visibility graph (who may put and read which keys).
     Acl(secure::AclArgs),
+    /// Region of attraction of one edge's observer: a grid of initial estimation errors.
+    Roa(campaign::roa::RoaArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -66,6 +72,7 @@ fn main() -> std::process::ExitCode {
         Command::Campaign(a) => campaign::main(a),
         Command::Gains(a) => gains::main(a),
         Command::Acl(a) => secure::acl_main(a),
+        Command::Roa(a) => campaign::roa::main(a),
     };
     match result {
         Ok(code) => code,

@@ -10,7 +10,7 @@ use crate::dynamics::Dynamics;
 use crate::features::{FeaturePoints, Frame};
 use crate::motion::MotionProfile;
 use crate::potentials::{avoidance_gradient, Avoidance};
-use crate::reconstruction::{oracle_error, reconstruct};
+use crate::reconstruction::{oracle_error, reconstruct, reconstruct_fit};
 use crate::se3::{
     ad_apply, ad_rotation_apply, ad_translation_apply, error_vector, exp_se3, rotation_from_sk,
     sk_vee, twist, Pose, Vec3, Vec6,
@@ -34,7 +34,7 @@ pub enum LawKind {
     /// Attitude synchronisation (3.1) with common linear velocity `v`.
     Attitude { v: Vec3 },
     /// Pose synchronisation (4.1)/(4.6) with target velocity `V_d`;
-    /// `feedforward` adds `V_d` to the observer input (SPEC §4).
+    /// `feedforward` adds `V_d` to the observer input (design.md §4).
     Pose { v_d: Vec6, feedforward: bool },
     /// Attitude synchronisation with a linear velocity observer (5.3): the
     /// followers estimate the leader's linear velocity, modelled by (5.1)
@@ -115,6 +115,10 @@ pub struct EdgeSignals {
     pub u: Vec6,
     /// Whether a valid measurement entered this step.
     pub measured: bool,
+    /// `pose_fit` reconstruction only: the fit failed this step and `e_e`
+    /// is the first-order one.
+    #[serde(default)]
+    pub fit_fallback: bool,
 }
 
 /// One body's controller: its observers' estimates and its law.
@@ -151,6 +155,9 @@ pub struct Controller {
     velocity_error: Vec6,
     /// (5.20)–(5.22) potentials added to the pose laws.
     avoidance: Option<Avoidance>,
+    /// `e_e` from a pose fit of the image instead of the first-order (2.5)/(2.8) inversion.
+    #[serde(default)]
+    pose_fit: bool,
 }
 
 /// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
@@ -193,7 +200,13 @@ impl Controller {
             last_v_d: None,
             velocity_error: Vec6::zeros(),
             avoidance: None,
+            pose_fit: false,
         }
+    }
+
+    /// Reconstruct `e_e` by the pose fit (`simulation.reconstruction = "pose_fit"`).
+    pub fn set_pose_fit(&mut self, on: bool) {
+        self.pose_fit = on;
     }
 
     /// The body's own mass and inertia (dynamic law).
@@ -222,7 +235,7 @@ impl Controller {
         self.dynamics.map(|_| self.velocity_error)
     }
 
-    /// `V_wi` the observers use in their prediction (SPEC §5 step 3).
+    /// `V_wi` the observers use in their prediction (design.md §5 step 3).
     pub fn observer_velocity(&self) -> Vec6 {
         self.observer_velocity
     }
@@ -239,6 +252,7 @@ impl Controller {
         &self.estimates
     }
 
+    /// Replace the observers' estimates (campaign `estimate_error` events).
     pub fn set_estimates(&mut self, estimates: &[Pose]) {
         self.estimates.copy_from_slice(estimates);
     }
@@ -265,7 +279,7 @@ impl Controller {
         &self.sensor
     }
 
-    /// SPEC §5 step 2: reconstruct `e_e` from this step's frames (one per
+    /// design.md §5 step 2: reconstruct `e_e` from this step's frames (one per
     /// edge, in edge order) and compute `V_wi(k)` and `u(k)` from the
     /// estimates at k. Returns the commanded body velocity.
     pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
@@ -292,12 +306,21 @@ impl Controller {
         self.command
     }
 
-    fn reconstruct_edge(&self, e: usize, frame: Option<&Frame>) -> Option<Vec6> {
+    /// `e_e` of edge `e` and whether the pose fit fell back to first order.
+    fn reconstruct_edge(&self, e: usize, frame: Option<&Frame>) -> (Option<Vec6>, bool) {
         let est = &self.estimates[e];
-        match frame? {
-            Frame::Image(img) => reconstruct(&self.model, est, &self.edges[e].points, img),
-            Frame::RelativePose(g) => Some(oracle_error(est, g)),
-            Frame::Invalid => None,
+        let points = &self.edges[e].points;
+        match frame {
+            Some(Frame::Image(img)) if self.pose_fit => {
+                match reconstruct_fit(&self.model, est, points, img) {
+                    Ok(e_e) => (Some(e_e), false),
+                    // No first-order e_e either: unmeasured, not a fallback.
+                    Err(first) => (first, first.is_some()),
+                }
+            }
+            Some(Frame::Image(img)) => (reconstruct(&self.model, est, points, img), false),
+            Some(Frame::RelativePose(g)) => (Some(oracle_error(est, g)), false),
+            Some(Frame::Invalid) | None => (None, false),
         }
     }
 
@@ -316,9 +339,10 @@ impl Controller {
     fn follower_update(&mut self, t: f64, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
         let v_wi: Vec6;
         for e in 0..self.edges.len() {
-            let e_e = self.reconstruct_edge(e, frames.get(e));
+            let (e_e, fallback) = self.reconstruct_edge(e, frames.get(e));
             let s = &mut self.signals[e];
             s.measured = e_e.is_some();
+            s.fit_fallback = fallback;
             s.e_e = e_e.unwrap_or_else(Vec6::zeros);
         }
         match *law {
@@ -444,7 +468,7 @@ impl Controller {
         f
     }
 
-    /// SPEC §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
+    /// design.md §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
     /// with the inputs computed by the last [`Controller::update`].
     pub fn advance_observers(&mut self, h: f64) {
         if self.estimates.is_empty() {

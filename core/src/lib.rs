@@ -11,6 +11,7 @@ pub mod dynamics;
 pub mod features;
 pub mod gains;
 pub mod law;
+pub mod linearised;
 pub mod metrics;
 pub mod motion;
 pub mod noise;
@@ -20,6 +21,7 @@ pub mod reconstruction;
 pub mod scenario;
 pub mod se3;
 pub mod sim;
+pub mod strict;
 pub mod summary;
 pub mod velocity_observer;
 

@@ -1,6 +1,6 @@
-//! Metrics of SPEC §6: ‖x‖_L2, per-edge true errors, settle times.
+//! Metrics of design.md §6: ‖x‖_L2, per-edge true errors, settle times.
 
-use crate::law::{Controller, EdgeSignals};
+use crate::law::EdgeSignals;
 use crate::scenario::Model;
 use crate::se3::{rotation_angle, Pose, Vec3};
 
@@ -32,6 +32,8 @@ struct EdgeTrack {
     last_pos_above: Option<u64>,
     last: Option<EdgeError>,
     unmeasured: u64,
+    #[serde(default)]
+    fit_fallbacks: u64,
 }
 
 /// Accumulates the metrics along a run, step by step.
@@ -48,14 +50,10 @@ pub struct Metrics {
     edges: Vec<EdgeTrack>,
 }
 
-/// ‖x(k)‖²: `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`
-/// (both are `[e_c; e_e]` in the controller's signals).
-pub fn x_norm_squared(controllers: &[Controller]) -> f64 {
-    x_norm_squared_of(controllers.iter().flat_map(|c| c.signals()))
-}
-
 /// ‖x(k)‖² from the edge signals in global edge order (body order, then
 /// each body's edges): the same sum, in the same order, for every front.
+/// `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`; both are
+/// `[e_c; e_e]` in the signals (design.md §6).
 pub fn x_norm_squared_of<'a>(signals: impl Iterator<Item = &'a EdgeSignals>) -> f64 {
     signals
         .map(|s| s.e_c.norm_squared() + s.e_e.norm_squared())
@@ -76,14 +74,9 @@ impl Metrics {
         }
     }
 
-    /// Record step k (0..=K); returns ‖x(k)‖. Step K (the final state)
-    /// enters the final values but not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
-    pub fn record(&mut self, k: u64, controllers: &[Controller], errors: &[EdgeError]) -> f64 {
-        self.record_signals(k, controllers.iter().flat_map(|c| c.signals()), errors)
-    }
-
-    /// [`Metrics::record`] from the edge signals (global edge order) instead
-    /// of the controllers: for fronts that receive the signals as telemetry.
+    /// Record step k (0..=K) from the edge signals in global edge order;
+    /// returns ‖x(k)‖. Step K (the final state) enters the final values but
+    /// not the L2 sum `Σ_{k<K} ‖x(k)‖² h`.
     pub fn record_signals<'a>(
         &mut self,
         k: u64,
@@ -95,10 +88,12 @@ impl Metrics {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
-        let measured = signals.map(|s| s.measured);
-        for ((t, e), m) in self.edges.iter_mut().zip(errors).zip(measured) {
-            if !m && k < self.steps {
+        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(signals) {
+            if !s.measured && k < self.steps {
                 t.unmeasured += 1;
+            }
+            if s.fit_fallback && k < self.steps {
+                t.fit_fallbacks += 1;
             }
             // NaN counts as "above": a non-finite error never settles.
             if e.rotation >= self.rot_thr || e.rotation.is_nan() {
@@ -145,6 +140,11 @@ impl Metrics {
     /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
     pub fn unmeasured_steps(&self, e: usize) -> u64 {
         self.edges[e].unmeasured
+    }
+
+    /// Steps at which edge `e`'s pose fit failed and the first-order `e_e` was used.
+    pub fn fit_fallbacks(&self, e: usize) -> u64 {
+        self.edges[e].fit_fallbacks
     }
 
     pub fn position_settle(&self, e: usize) -> f64 {

@@ -1,4 +1,4 @@
-//! The sampled-data closed loop (SPEC §5) and the pieces every front end
+//! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::features::{relative_sensor_pose, render, Frame};
@@ -28,7 +28,7 @@ pub enum SimError {
     },
 }
 
-/// SPEC §5 step 1 for one edge: body `target` rendered into body
+/// design.md §5 step 1 for one edge: body `target` rendered into body
 /// `observer`'s camera from the true poses at step k, with the configured
 /// pixel noise (keyed by seed, step and edge so every front adds the same).
 pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> Frame {
@@ -43,7 +43,7 @@ pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> 
                 _ => Frame::RelativePose(relative_sensor_pose(cam, g_wi, g_wj)),
             }
         }
-        Reconstruction::Image => {
+        Reconstruction::Image | Reconstruction::PoseFit => {
             let mut frame = render(cam, g_wi, g_wj, pts);
             if let Frame::Image(img) = &mut frame {
                 let std = model.noise.pixel_std;
@@ -166,6 +166,7 @@ fn step_signals<'a>(
         e_c: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         u: crate::se3::Vec6::new(0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
         measured: false,
+        fit_fallback: false,
     };
     controllers
         .iter()
@@ -194,6 +195,7 @@ pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Contro
         observer_edges(model, i),
         estimates,
     );
+    c.set_pose_fit(model.reconstruction == Reconstruction::PoseFit);
     if follower {
         c.set_dynamics(body.dynamics);
         c.set_avoidance(model.avoidance);
@@ -229,7 +231,7 @@ pub fn state_fingerprint<'a>(
     h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
-/// The divergence test of SPEC §6 on one step's state: ‖x(k)‖, every
+/// The divergence test of design.md §6 on one step's state: ‖x(k)‖, every
 /// estimate and every true pose (body order). `None` while all is well.
 pub fn divergence_reason<'a>(
     x: f64,
@@ -255,15 +257,6 @@ pub fn divergence_reason<'a>(
                 )
             })
     }
-}
-
-/// What one step produced, for recorders.
-#[derive(Debug, Clone)]
-pub struct StepReport {
-    pub step: u64,
-    pub time: f64,
-    /// ‖x(k)‖.
-    pub x_norm: f64,
 }
 
 /// The monolithic in-process simulator (`visync run`).
@@ -390,7 +383,7 @@ impl Simulation {
     /// an agent process fault (docs/protocol.md, "Process faults"). In visync
     /// the process of a body also simulates its light path, so while down
     /// (from the next step on) the body is invisible and blind — every frame
-    /// into or out of it is invalid, its observers' targets coast (SPEC §5) —
+    /// into or out of it is invalid, its observers' targets coast (design.md §5) —
     /// and motionless: its command is zero and its plant is advanced with
     /// zero input (a Newton–Euler body coasts with its velocity). Its
     /// controller is not updated and its observers are not advanced; its
@@ -406,6 +399,24 @@ impl Simulation {
         if let (Some(d), Some(c)) = (self.down.get_mut(i), self.cold.get_mut(i)) {
             *d = down;
             *c = !down && cold_restart;
+        }
+    }
+
+    /// Displace the estimate of edge `e` (index into `model.edges`):
+    /// `ḡ ← ḡ · offset`, from the next step on. A test input (an initial
+    /// estimation error for `visync roa`), never a measurement: the
+    /// controller still sees frames only. Unknown edges are ignored.
+    pub fn displace_estimate(&mut self, e: usize, offset: &Pose) {
+        let Some(ed) = self.model.edges.get(e) else {
+            return;
+        };
+        let i = ed.observer;
+        let n = self.model.edges_of(i).position(|(k, _)| k == e);
+        let c = &mut self.controllers[i];
+        if let Some(n) = n {
+            let mut est = c.estimates().to_vec();
+            est[n] = est[n].compose(offset);
+            c.set_estimates(&est);
         }
     }
 
@@ -477,22 +488,17 @@ impl Simulation {
         }
     }
 
-    /// One sampled-data step k → k+1 (SPEC §5): capture every frame from
+    /// One sampled-data step k → k+1 (design.md §5): capture every frame from
     /// the true poses at k, compute every input from the estimates at k,
     /// then advance observers and plants with the inputs held.
-    pub fn step(&mut self) -> Result<StepReport, SimError> {
+    pub fn step(&mut self) -> Result<(), SimError> {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
         self.capture_all();
         self.restart_cold();
         self.update_all();
-        let x_norm = self.observe()?;
-        let report = StepReport {
-            step: self.k,
-            time: self.model.time(self.k),
-            x_norm,
-        };
+        self.observe()?;
         let h = self.model.h;
         for (i, (c, p)) in self
             .controllers
@@ -515,7 +521,7 @@ impl Simulation {
             self.update_all();
             self.observe()?;
         }
-        Ok(report)
+        Ok(())
     }
 
     /// Cold restarts due at this step: rebuild the controller from the
@@ -548,7 +554,9 @@ impl Simulation {
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
             self.plants.iter().map(|p| p.pose()),
             self.model.metrics.divergence_bound,
-        );
+        )
+        // Name the culprit only once diverged: no cost on the normal path.
+        .map(|r| self.non_finite_quantity().unwrap_or(r));
         match reason {
             Some(reason) => {
                 let err = SimError::Diverged {
@@ -563,7 +571,50 @@ impl Simulation {
         }
     }
 
-    /// The controllers as the coming step k leaves them after SPEC §5
+    /// The first quantity of this step that is not a finite number, named
+    /// with its body (id) and edge: what the divergence is reported as.
+    fn non_finite_quantity(&self) -> Option<String> {
+        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+        let id = |i: usize| self.model.bodies[i].id;
+        for (i, c) in self.controllers.iter().enumerate() {
+            if self.down[i] {
+                continue;
+            }
+            for ((edge, s), est) in c.edges().iter().zip(c.signals()).zip(c.estimates()) {
+                let j = id(edge.target);
+                let bad = [
+                    (
+                        finite(s.e_e.as_slice()),
+                        "e_e (reconstruction J†(f − f̄) from the image)",
+                    ),
+                    (finite(s.e_c.as_slice()), "control error e_c"),
+                    (finite(s.u.as_slice()), "observer input u"),
+                    (est.is_finite(), "estimate ḡ"),
+                ]
+                .into_iter()
+                .find(|(ok, _)| !ok);
+                if let Some((_, what)) = bad {
+                    return Some(format!(
+                        "body {}: {what} of its edge to body {j} is not finite",
+                        id(i)
+                    ));
+                }
+            }
+            if !finite(c.command().as_slice()) {
+                return Some(format!(
+                    "body {}: command V_w{} is not finite",
+                    id(i),
+                    id(i)
+                ));
+            }
+        }
+        self.plants
+            .iter()
+            .position(|p| !p.pose().is_finite())
+            .map(|i| format!("body {}: true pose is not finite", id(i)))
+    }
+
+    /// The controllers as the coming step k leaves them after design.md §5
     /// steps 1–2 (frames captured at k with the events set now, every
     /// `update` at `t_k`), on a copy: nothing here advances. Their signals
     /// and commands are `x(k)` and `V(k)` exactly as [`Simulation::step`]

@@ -1,7 +1,8 @@
-//! The thesis' simulation results, reproduced (SPEC §8).
+//! The thesis' simulation results, reproduced (design.md §8).
 
 mod common;
 use common::{load, run};
+use visync_core::camera::Mirror;
 use visync_core::scenario::Reconstruction;
 use visync_core::Summary;
 
@@ -33,9 +34,102 @@ fn ch4_pose_forms_by_1_5_s_and_aligns_by_2_s() {
 }
 
 #[test]
+fn ch4_pose_is_marked_idealised_and_needs_the_unbounded_mirror() {
+    let m = load("ch4_pose.toml");
+    assert_eq!(
+        m.idealisations(),
+        ["unbounded_mirror", "observer_start_truth"]
+    );
+    // With the physical mirror the thesis' biases are not seen: at t = 0
+    // edge 4→2 has feature points in the upward blind cone.
+    let mut phys = m;
+    for b in &mut phys.bodies {
+        b.camera.mirror = Mirror::default();
+    }
+    let mut sim = visync_core::Simulation::new(phys).unwrap();
+    sim.step().unwrap();
+    // Edges by observer: 2→1, 3→2, 4→2, 5→3; 4→2 is the third.
+    assert_eq!(
+        sim.metrics().unmeasured_steps(2),
+        1,
+        "edge 4→2 imaged at t = 0"
+    );
+}
+
+#[test]
+fn ch4_pose_physical_converges_with_a_real_mirror() {
+    let m = load("ch4_pose_physical.toml");
+    assert!(m
+        .bodies
+        .iter()
+        .all(|b| b.camera.mirror == Mirror::default()));
+    // Nothing idealised: physical mirror, image reconstruction, observers
+    // started from a pose fit on the first image.
+    assert!(m.idealisations().is_empty(), "{:?}", m.idealisations());
+    let s = Summary::of(&run(m), "inproc", 0.0);
+    assert!(!s.diverged);
+    assert_eq!(s.edges.len(), 4);
+    for e in &s.edges {
+        // Every frame valid: the physical mirror sees the whole run.
+        assert_eq!(e.unmeasured_steps, 0, "edge {}→{}", e.observer, e.target);
+        // Within the thesis' claims (formation near 1.5 s, orientations near 2 s).
+        assert!(e.position_settle_s.unwrap() <= 1.5, "{e:?}");
+        assert!(e.rotation_settle_s <= 2.0, "{e:?}");
+        assert!(e.final_position_error_m.unwrap() < 1e-6, "{e:?}");
+        assert!(e.final_rotation_error_rad < 1e-6, "{e:?}");
+    }
+}
+
+/// Two bodies, the target static at `q` (m) in the follower's mirror frame,
+/// the bias equal to the initial relative position (nothing moves).
+fn two_bodies_with_target_at(q: [f64; 3]) -> visync_core::Model {
+    let d2 = 2.0 * (0.0281f64.powi(2) + 0.0234f64.powi(2)).sqrt();
+    let p = [q[0], q[1], q[2] + d2];
+    let text = format!(
+        r#"
+name = "blind"
+duration = 1.0
+[law]
+kind = "pose"
+v_d = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+[defaults]
+camera = {{ model = "panoramic" }}
+features = [[0.0, 0.0, 0.1], [0.09428, 0.0, -0.03333], [-0.04714, 0.08165, -0.03333], [-0.04714, -0.08165, -0.03333]]
+gains = {{ k_c = 1.0, k_e = 3.0 }}
+[[bodies]]
+id = 1
+position = [{}, {}, {}]
+[[bodies]]
+id = 2
+position = [0.0, 0.0, 0.0]
+[[edges]]
+observer = 2
+target = 1
+d = [{}, {}, {}]
+"#,
+        p[0], p[1], p[2], p[0], p[1], p[2]
+    );
+    visync_core::Model::from_toml(&text, "blind.toml").unwrap()
+}
+
+#[test]
+fn by_default_the_blind_cone_is_never_imaged_and_the_horizon_always_is() {
+    let (s25, c25) = 25f64.to_radians().sin_cos();
+    // 25° off the mirror axis, 5 m away: every frame invalid, the observer coasts.
+    let blind = run(two_bodies_with_target_at([5.0 * s25, 0.0, 5.0 * c25]));
+    assert_eq!(blind.metrics().unmeasured_steps(0), blind.model().steps);
+    // Near the horizon (5° above and below): every frame valid.
+    for elev in [5f64, -5.0] {
+        let (se, ce) = elev.to_radians().sin_cos();
+        let seen = run(two_bodies_with_target_at([5.0 * ce, 0.0, 5.0 * se]));
+        assert_eq!(seen.metrics().unmeasured_steps(0), 0, "{elev}°");
+    }
+}
+
+#[test]
 fn ch4_pose_literal_has_the_printed_laws_velocity_bias() {
     // The printed (4.6b) lacks the target-motion term: the estimate lags by
-    // e_e = V_d / k_e in steady state (SPEC §4). Oracle reconstruction
+    // e_e = V_d / k_e in steady state (design.md §4). Oracle reconstruction
     // isolates the law from image effects.
     let mut model = load("ch4_pose_literal.toml");
     model.reconstruction = Reconstruction::Oracle;

@@ -20,6 +20,9 @@ pub struct Expectation {
     pub kappa_source: String,
     pub value: bool,
     pub sha256: String,
+    /// `l2_dissipation`: `(κ, U(0))` of every certificate found for the
+    /// case's scenario and initial state (empty: none; `kappa_source` says why).
+    pub storage: Vec<visync_core::gains::StorageBound>,
     /// Where it was written (`cases[2].expect[0]`), for the report.
     pub source: String,
 }
@@ -99,7 +102,12 @@ pub fn resolve(
     let err = |f: &str, v: String, r: &str| (f.to_string(), v, r.to_string());
     let per_edge = matches!(
         spec.kind,
-        RotationSettle | PositionSettle | FinalRotationError | FinalPositionError | UnmeasuredSteps
+        RotationSettle
+            | PositionSettle
+            | FinalRotationError
+            | FinalPositionError
+            | UnmeasuredSteps
+            | FitFallbacks
     );
     let bounded = per_edge || matches!(spec.kind, L2Norm | FinalErrorNorm | MinDistance);
     let name = spec.kind.as_str();
@@ -124,7 +132,10 @@ pub fn resolve(
         given(spec.rel_tol.is_some(), "rel_tol")?;
     }
     given(spec.kind != L2Gain && spec.kappa.is_some(), "kappa")?;
-    given(spec.kind != Aborted && spec.value.is_some(), "value")?;
+    given(
+        !matches!(spec.kind, Aborted | Diverged) && spec.value.is_some(),
+        "value",
+    )?;
     given(
         spec.kind != FinalStateSha256 && spec.sha256.is_some(),
         "sha256",
@@ -223,7 +234,20 @@ pub fn resolve(
             ),
             Err(e) => (None, format!("`visync gains` cannot analyse it: {}", e.0)),
         },
+        (L2Dissipation, _) => (None, String::new()),
         (_, k) => (k, "given".into()),
+    };
+    // The dissipation inequality needs κ and U(0) of one certificate, so κ
+    // cannot be given: both come from `visync gains` and the initial state.
+    let (storage, kappa_source) = match spec.kind {
+        L2Dissipation => match dissipation_bounds(model) {
+            Ok(b) => (
+                b,
+                format!("certified by `visync gains`, ε = {GAINS_EPSILON}"),
+            ),
+            Err(e) => (vec![], format!("`visync gains` cannot analyse it: {e}")),
+        },
+        _ => (vec![], kappa_source),
     };
     Ok(Expectation {
         kind: spec.kind,
@@ -231,10 +255,25 @@ pub fn resolve(
         bound,
         kappa,
         kappa_source,
-        value: spec.value.unwrap_or(false),
+        value: spec.value.unwrap_or(spec.kind == Diverged),
         sha256,
+        storage,
         source: source.to_string(),
     })
+}
+
+/// The `(κ, U(0))` pairs of the certificates found for the scenario (its
+/// initial poses and observer start give U(0)); none found is an error.
+fn dissipation_bounds(model: &Model) -> Result<Vec<visync_core::gains::StorageBound>, String> {
+    use visync_core::gains;
+    let net = gains::Network::from_model(model).map_err(|e| e.0)?;
+    let analysis = gains::analyse(&net, GAINS_EPSILON);
+    let u0 = gains::initial_storage(model, &net).map_err(|e| e.0)?;
+    let b = gains::storage_bounds(&analysis, &u0);
+    if b.is_empty() {
+        return Err("no certificate for these gains".into());
+    }
+    Ok(b)
 }
 
 /// Per-edge value of a per-edge expectation, and its unit.
@@ -245,6 +284,7 @@ fn edge_value(kind: ExpectKind, s: &Summary, e: usize) -> f64 {
         ExpectKind::PositionSettle => ed.position_settle_s.unwrap_or(f64::NAN),
         ExpectKind::FinalRotationError => ed.final_rotation_error_rad.to_degrees(),
         ExpectKind::FinalPositionError => ed.final_position_error_m.unwrap_or(f64::NAN),
+        ExpectKind::FitFallbacks => ed.fit_fallbacks as f64,
         _ => ed.unmeasured_steps as f64,
     }
 }
@@ -254,7 +294,7 @@ fn unit(kind: ExpectKind) -> &'static str {
         ExpectKind::RotationSettle | ExpectKind::PositionSettle => " s",
         ExpectKind::FinalRotationError => "°",
         ExpectKind::FinalPositionError | ExpectKind::MinDistance => " m",
-        ExpectKind::UnmeasuredSteps => " steps",
+        ExpectKind::UnmeasuredSteps | ExpectKind::FitFallbacks => " steps",
         _ => "",
     }
 }
@@ -267,7 +307,7 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
     let mut label = x.kind.as_str().to_string();
     let (expected, actual, status) = match x.kind {
         RotationSettle | PositionSettle | FinalRotationError | FinalPositionError
-        | UnmeasuredSteps => {
+        | UnmeasuredSteps | FitFallbacks => {
             let edges: Vec<usize> = match x.edge {
                 Some(e) => vec![e],
                 None => (0..s.edges.len()).collect(),
@@ -314,6 +354,14 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
                 .unwrap_or_else(|| "no divergence".into()),
             pass(!s.diverged),
         ),
+        Diverged => (
+            format!("diverged = {}", x.value),
+            match &s.divergence {
+                Some(why) => format!("diverged = true ({why})"),
+                None => "diverged = false".into(),
+            },
+            pass(s.diverged == x.value),
+        ),
         Aborted => (
             format!("aborted = {}", x.value),
             match &s.aborted {
@@ -327,6 +375,36 @@ pub fn evaluate(x: &Expectation, s: &Summary, w_l2: f64) -> Verdict {
             s.final_state_sha256.clone(),
             pass(s.final_state_sha256 == x.sha256),
         ),
+        L2Dissipation => {
+            let actual = format!("‖x‖_L2 = {}", num(s.l2_error_norm));
+            // Every pair is a valid bound: the smallest one is checked.
+            let best = x
+                .storage
+                .iter()
+                .min_by(|a, b| a.bound(w_l2).total_cmp(&b.bound(w_l2)));
+            match best {
+                None => (
+                    "≤ √(κ²‖w‖²_L2 + U(0))".to_string(),
+                    format!("{actual}; no certificate ({})", x.kappa_source),
+                    Status::NotAvailable,
+                ),
+                Some(b) => {
+                    let bound = b.bound(w_l2);
+                    (
+                        format!(
+                            "≤ √(κ²‖w‖²_L2 + U(0)) = √({}² · {}² + {}) = {} ({})",
+                            num(b.kappa),
+                            num(w_l2),
+                            num(b.storage),
+                            num(bound),
+                            x.kappa_source
+                        ),
+                        actual,
+                        pass(s.l2_error_norm <= bound),
+                    )
+                }
+            }
+        }
         L2Gain => {
             let measured = s.l2_error_norm / w_l2;
             let actual = if w_l2 > 0.0 {

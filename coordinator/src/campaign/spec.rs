@@ -22,11 +22,12 @@ impl CampaignError {
         value: impl fmt::Display,
         reason: impl Into<String>,
     ) -> Self {
+        use visync_core::scenario::{clip, MAX_ECHO};
         CampaignError {
             file: file.into(),
-            field: field.into(),
-            value: value.to_string(),
-            reason: reason.into(),
+            field: clip(&field.into(), MAX_ECHO),
+            value: clip(&value.to_string(), MAX_ECHO),
+            reason: clip(&reason.into(), 8 * MAX_ECHO),
         }
     }
 }
@@ -142,6 +143,10 @@ pub enum EventKind {
     RestartAgent,
     PauseAgent,
     ResumeAgent,
+    /// Displace the estimate `ḡ` of `edge` by `offset` (`[p; rotation
+    /// vector]`, `ḡ ← ḡ · (exp(r̂), p)`): an initial estimation error when
+    /// at step 0 (`visync roa`). `inproc` backend only.
+    EstimateError,
 }
 
 #[derive(Debug, Clone, Deserialize)]
@@ -152,11 +157,15 @@ pub struct EventSpec {
     pub at: Option<f64>,
     /// Or the step index directly.
     pub step: Option<u64>,
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub velocity: Option<[f64; 6]>,
     /// `[observer, target]` body ids.
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub edge: Option<[u32; 2]>,
     pub std: Option<f64>,
     pub body: Option<u32>,
+    /// `estimate_error`: `[p_x, p_y, p_z, r_x, r_y, r_z]` (m, rotation vector in rad).
+    pub offset: Option<[f64; 6]>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
@@ -180,12 +189,20 @@ pub enum ExpectKind {
     MinDistance,
     /// Measured L2 gain ‖x‖_L2 / ‖w‖_L2 ≤ certified κ.
     L2Gain,
+    /// `‖x‖_L2 ≤ √(κ²‖w‖²_L2 + U(0))`: the dissipation inequality from the
+    /// scenario's own initial state (storage U(0) of `visync gains`' certificate).
+    L2Dissipation,
     /// Whether the run was aborted (`value`, default false).
     Aborted,
     /// Steps without a valid frame (count) of an edge or every edge.
     UnmeasuredSteps,
     /// The final state fingerprint equals `sha256`.
     FinalStateSha256,
+    /// Whether the run diverged (`value`, default true): pins a known
+    /// divergence, so that it becoming stable is noticed too.
+    Diverged,
+    /// Steps whose `pose_fit` reconstruction fell back to first order, of an edge or every edge.
+    FitFallbacks,
 }
 
 impl ExpectKind {
@@ -200,9 +217,12 @@ impl ExpectKind {
             ExpectKind::NoDivergence => "no_divergence",
             ExpectKind::MinDistance => "min_distance",
             ExpectKind::L2Gain => "l2_gain",
+            ExpectKind::L2Dissipation => "l2_dissipation",
             ExpectKind::Aborted => "aborted",
             ExpectKind::UnmeasuredSteps => "unmeasured_steps",
             ExpectKind::FinalStateSha256 => "final_state_sha256",
+            ExpectKind::Diverged => "diverged",
+            ExpectKind::FitFallbacks => "fit_fallbacks",
         }
     }
 }
@@ -212,6 +232,7 @@ impl ExpectKind {
 pub struct ExpectSpec {
     pub kind: ExpectKind,
     /// `[observer, target]`; absent = every edge (the worst one is reported).
+    #[serde(default, deserialize_with = "visync_core::strict::opt_array")]
     pub edge: Option<[u32; 2]>,
     pub min: Option<f64>,
     pub max: Option<f64>,
@@ -220,7 +241,7 @@ pub struct ExpectSpec {
     pub rel_tol: Option<f64>,
     /// κ for `l2_gain`; without it, the one `visync gains` certifies.
     pub kappa: Option<f64>,
-    /// For `aborted`.
+    /// For `aborted` (default false) and `diverged` (default true).
     pub value: Option<bool>,
     /// For `final_state_sha256`.
     pub sha256: Option<String>,
@@ -296,6 +317,11 @@ pub struct CompareSpec {
 
 /// Parse the text of a campaign file; errors carry the key path and line.
 pub fn parse(text: &str, file: &str) -> Result<CampaignFile, CampaignError> {
+    // Syntax first, so that a syntax error is not reported as a field's.
+    if let Err(e) = text.parse::<toml::Table>() {
+        let se = visync_core::scenario::toml_syntax_error(text, file, &e);
+        return Err(CampaignError::new(file, se.field, se.value, se.reason));
+    }
     serde_path_to_error::deserialize(toml::Deserializer::new(text)).map_err(|e| {
         let (field, value, reason) = visync_core::scenario::toml_error_parts(text, e);
         CampaignError::new(file, field, value, reason)
