@@ -454,6 +454,10 @@ impl Keys {
     pub fn telemetry_batch_all(&self) -> String {
         format!("visync/{}/telemetry/batch/*", self.run)
     }
+    /// Every body's telemetry key (the access-control rules grant it).
+    pub fn telemetry_all(&self) -> String {
+        format!("visync/{}/telemetry/*", self.run)
+    }
     pub fn ctl(&self, what: &str) -> String {
         format!("visync/{}/ctl/{what}", self.run)
     }
