@@ -8,7 +8,7 @@ import time
 
 import pytest
 
-zenoh = pytest.importorskip("zenoh")
+import zenoh  # tests/requirements.txt installs it: the test must run, not skip
 
 
 def free_port():
