@@ -1536,7 +1536,7 @@ fn dynamics(cx: &Ctx, f: &str, d: &DynamicsSpec) -> Result<Dynamics, ScenarioErr
         ));
     }
     if crate::se3::symmetric_eigenvalues(j)
-        .map_or(true, |ev| ev.iter().any(|e| *e <= 0.0 || e.is_nan()))
+        .is_none_or(|ev| ev.iter().any(|e| *e <= 0.0 || e.is_nan()))
     {
         return Err(cx.err(
             format!("{f}.inertia"),
