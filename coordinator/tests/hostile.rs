@@ -307,10 +307,11 @@ fn duplicate_case_names_after_expansion_are_refused_naming_both_origins() {
 /// Topics of an MCAP file, which must be readable to its summary section.
 fn mcap_messages(path: &Path) -> usize {
     let bytes = std::fs::read(path).unwrap();
-    let n = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .count();
+    let mut n = 0;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        m.unwrap(); // every message decodes: the recording was closed cleanly
+        n += 1;
+    }
     assert!(
         mcap::Summary::read(&bytes).unwrap().is_some(),
         "{} not finished",
