@@ -129,15 +129,15 @@ fn check_message(b: &[u8]) -> Result<(), String> {
     if let Some(c) = roundtrip::<CameraFrame>(b)? {
         // A body turns the wire frame into a core frame: odd or long
         // feature vectors are refused, not truncated.
-        if let (WireFrame::Image(v), Some(f)) = (&c.frame, c.frame.to_frame()) {
-            if let visync_core::features::Frame::Image(img) = f {
-                if img.as_slice() != v.as_slice() {
-                    return Err(format!(
-                        "{} features became {}",
-                        v.len(),
-                        img.as_slice().len()
-                    ));
-                }
+        if let (WireFrame::Image(v), Some(visync_core::features::Frame::Image(img))) =
+            (&c.frame, c.frame.to_frame())
+        {
+            if img.as_slice() != v.as_slice() {
+                return Err(format!(
+                    "{} features became {}",
+                    v.len(),
+                    img.as_slice().len()
+                ));
             }
         }
     }
