@@ -8,8 +8,6 @@ import ctypes
 import hashlib
 import json
 import math
-import os
-import pathlib
 import shutil
 import struct
 import subprocess
@@ -29,10 +27,9 @@ from fmpy.fmi2 import (
 )
 from fmpy.validation import validate_fmu
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-TARGET = pathlib.Path(os.environ.get("VISYNC_TARGET_DIR", ROOT / "target"))
-if not TARGET.is_absolute():
-    TARGET = ROOT / TARGET
+from conftest import ROOT, target_dir
+
+TARGET = target_dir()
 VISYNC = TARGET / "release" / "visync"
 LIBRARY = TARGET / "release" / "libvisync_fmu.so"
 SCENARIO = ROOT / "models" / "ch4_pose.toml"

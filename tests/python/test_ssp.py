@@ -9,7 +9,6 @@ docs/fmu.md, must give `visync run`'s `final_state_sha256` bit for bit.
 
 import hashlib
 import json
-import os
 import pathlib
 import re
 import struct
@@ -23,10 +22,9 @@ from fmpy.ssp.simulation import simulate_ssp
 from fmpy.ssp.ssd import read_ssd
 from fmpy.validation import validate_fmu
 
-ROOT = pathlib.Path(__file__).resolve().parents[2]
-TARGET = pathlib.Path(os.environ.get("VISYNC_TARGET_DIR", ROOT / "target"))
-if not TARGET.is_absolute():
-    TARGET = ROOT / TARGET
+from conftest import ROOT, target_dir
+
+TARGET = target_dir()
 VISYNC = TARGET / "release" / "visync"
 LIBRARY = TARGET / "release" / "libvisync_fmu.so"
 
