@@ -14,6 +14,7 @@ mod gains;
 mod input;
 mod plots;
 mod record;
+mod router;
 mod run;
 mod secure;
 mod spawn;
@@ -50,6 +51,8 @@ enum Command {
     /// Print the access-control rules `visync spawn` generates from the
     /// visibility graph (who may put and read which keys).
     Acl(secure::AclArgs),
+    /// A Zenoh router for `visync spawn --router` (loads its router.json5).
+    Router(router::RouterArgs),
     /// Region of attraction of one edge's observer: a grid of initial estimation errors.
     Roa(campaign::roa::RoaArgs),
 }
@@ -72,6 +75,7 @@ fn main() -> std::process::ExitCode {
         Command::Campaign(a) => campaign::main(a),
         Command::Gains(a) => gains::main(a),
         Command::Acl(a) => secure::acl_main(a),
+        Command::Router(a) => router::main(a),
         Command::Roa(a) => campaign::roa::main(a),
     };
     match result {

@@ -27,6 +27,11 @@ use visync_core::Model;
 pub const COORDINATOR: &str = "coordinator";
 /// Common name of the read-only observer's certificate.
 pub const MONITOR: &str = "monitor";
+/// Common name of the router's certificate (`visync spawn --router`).
+pub const ROUTER: &str = "router";
+/// How long a client waits for the router when its session opens: the
+/// README recipe starts the coordinator first, then `zenohd`.
+const ROUTER_WAIT_MS: i64 = 60_000;
 
 /// Common name of agent process p's certificate.
 pub fn agent_name(p: usize) -> String {
@@ -307,6 +312,120 @@ pub fn peer_config(
         c["access_control"] = a.clone();
     }
     c
+}
+
+/// A client configuration: every link goes to the router, which enforces
+/// the access control (the client carries none: its only remote is the
+/// router, which no rule names).
+pub fn client_config(link: Value, router: &str) -> Value {
+    json!({
+        "mode": "client",
+        "connect": {
+            "endpoints": [router],
+            "timeout_ms": ROUTER_WAIT_MS,
+            "exit_on_failure": true,
+        },
+        "scouting": {"multicast": {"enabled": false}},
+        "transport": {"link": link},
+    })
+}
+
+/// The router's configuration: TLS with the router's certificate and the
+/// run's access control, enforced on every client's link.
+pub fn router_config(link: Value, acl: &Value, listen: &str) -> Value {
+    json!({
+        "mode": "router",
+        "listen": {"endpoints": [listen]},
+        "scouting": {"multicast": {"enabled": false}},
+        "transport": {"link": link},
+        "access_control": acl,
+        // zenohd's plugins stay off: the router only routes.
+        "plugins_loading": {"enabled": false},
+    })
+}
+
+/// Where the sessions of a secure run meet.
+#[derive(Clone, Copy)]
+pub enum Topology<'a> {
+    /// The coordinator listens on `listen`; agents are peers that connect
+    /// to `connect` and then to each other (each enforcing the rules).
+    Peers {
+        listen: &'a [String],
+        connect: &'a str,
+    },
+    /// Everyone is a client of the router at this endpoint.
+    Router(&'a str),
+}
+
+/// Issue a run's credentials into `dir` and write the Zenoh configuration
+/// of every principal there (`<name>.json5`, and `router.json5` for a
+/// router topology; the monitor's also to `monitor_out`). Returns the
+/// coordinator's configuration and each agent process's file.
+pub fn configure(
+    dir: &Path,
+    model: &Model,
+    keys: &Keys,
+    principals: &[Vec<u32>],
+    topology: Topology<'_>,
+    monitor_out: Option<&Path>,
+) -> anyhow::Result<(zenoh::Config, Vec<Option<PathBuf>>)> {
+    let mut names: Vec<String> = (0..principals.len())
+        .map(agent_name)
+        .chain([COORDINATOR.into(), MONITOR.into()])
+        .collect();
+    if let Topology::Router(r) = topology {
+        check_tls_endpoints("--router", &[r.to_string()])?;
+        names.push(ROUTER.into());
+    }
+    let cred = Credentials::issue(dir, &names)?;
+    let grants = grants(model, keys, principals);
+    let acl = access_control(keys, &grants);
+    let config_of = |name: &str| -> anyhow::Result<Value> {
+        let link = cred.link(name)?;
+        Ok(match topology {
+            Topology::Router(r) => client_config(link, r),
+            // The coordinator listens; the others listen on a free port
+            // too: peers gossip addresses and connect directly (a peer
+            // does not forward between two other peers).
+            Topology::Peers { listen, .. } if name == COORDINATOR => {
+                peer_config(link, Some(&acl), listen, &[])
+            }
+            Topology::Peers { connect, .. } => peer_config(
+                link,
+                // The monitor is read-only by the others' rules.
+                (name != MONITOR).then_some(&acl),
+                &["tls/127.0.0.1:0".into()],
+                &[connect.to_string()],
+            ),
+        })
+    };
+    if let Topology::Router(r) = topology {
+        // The router listens where everyone connects.
+        let path = cred.config(ROUTER);
+        write_config(&path, &router_config(cred.link(ROUTER)?, &acl, r))?;
+        eprintln!(
+            "visync spawn: waiting for the router at {r}: zenohd -c {}",
+            path.display()
+        );
+    }
+    let own = config_of(COORDINATOR)?;
+    write_config(&cred.config(COORDINATOR), &own)?;
+    let mut files = vec![];
+    for p in 0..principals.len() {
+        let name = agent_name(p);
+        let f = cred.config(&name);
+        write_config(&f, &config_of(&name)?)?;
+        files.push(Some(f));
+    }
+    let monitor = config_of(MONITOR)?;
+    write_config(&cred.config(MONITOR), &monitor)?;
+    if let Some(m) = monitor_out {
+        write_config(m, &monitor)?;
+    }
+    let text = serde_json::to_string(&own)?;
+    let c = zenoh::Config::from_json5(&text)
+        .map_err(|e| anyhow::anyhow!("generated Zenoh configuration: {e}"))?;
+    Ok((c, files))
 }
 
 /// Write a configuration file.

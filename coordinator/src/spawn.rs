@@ -71,6 +71,12 @@ pub struct SpawnArgs {
     /// monitor certificate, the CA, the coordinator's endpoint) to FILE.
     #[arg(long, conflicts_with = "insecure")]
     pub monitor_config: Option<PathBuf>,
+    /// Meet the agents through a Zenoh router at this TLS endpoint instead
+    /// of listening: every session, the coordinator's too, is a client of
+    /// it, and the router enforces the access control. Writes the router's
+    /// configuration to `<credentials>/router.json5` (`zenohd -c` it).
+    #[arg(long, conflicts_with = "insecure")]
+    pub router: Option<String>,
     /// Pace the steps to the wall clock (step k at k h).
     #[arg(long)]
     pub realtime: bool,
@@ -723,7 +729,11 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     } else {
         args.listen.clone()
     };
-    let connect = connect_endpoint(&listen[0]);
+    // Agents connect to the router if there is one, else to the coordinator.
+    let connect = args
+        .router
+        .clone()
+        .unwrap_or_else(|| connect_endpoint(&listen[0]));
     // Agents started by hand (`--processes 0`) get the default layout's
     // certificates: one per body (blocks of the visibility order beyond 16).
     let principals = if blocks.is_empty() {
@@ -746,44 +756,21 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             .credentials
             .clone()
             .unwrap_or_else(|| out.join("credentials"));
-        let names: Vec<String> = (0..principals.len())
-            .map(secure::agent_name)
-            .chain([secure::COORDINATOR.into(), secure::MONITOR.into()])
-            .collect();
-        let cred = secure::Credentials::issue(&dir, &names)?;
-        let grants = secure::grants(&model, &keys, &principals);
-        let acl = secure::access_control(&keys, &grants);
-        let own = secure::peer_config(cred.link(secure::COORDINATOR)?, Some(&acl), &listen, &[]);
-        secure::write_config(&cred.config(secure::COORDINATOR), &own)?;
-        let mut files = vec![];
-        for p in 0..principals.len() {
-            let name = secure::agent_name(p);
-            let c = secure::peer_config(
-                cred.link(&name)?,
-                Some(&acl),
-                &["tls/127.0.0.1:0".into()],
-                std::slice::from_ref(&connect),
-            );
-            let f = cred.config(&name);
-            secure::write_config(&f, &c)?;
-            files.push(Some(f));
-        }
-        // The monitor listens too: peers gossip its address and connect to
-        // it directly (a peer does not forward between two other peers).
-        let monitor = secure::peer_config(
-            cred.link(secure::MONITOR)?,
-            None,
-            &["tls/127.0.0.1:0".into()],
-            std::slice::from_ref(&connect),
-        );
-        secure::write_config(&cred.config(secure::MONITOR), &monitor)?;
-        if let Some(m) = &args.monitor_config {
-            secure::write_config(m, &monitor)?;
-        }
-        let text = serde_json::to_string(&own)?;
-        let c = zenoh::Config::from_json5(&text)
-            .map_err(|e| anyhow::anyhow!("generated Zenoh configuration: {e}"))?;
-        (c, files)
+        let topology = match &args.router {
+            Some(r) => secure::Topology::Router(r),
+            None => secure::Topology::Peers {
+                listen: &listen,
+                connect: &connect,
+            },
+        };
+        secure::configure(
+            &dir,
+            &model,
+            &keys,
+            &principals,
+            topology,
+            args.monitor_config.as_deref(),
+        )?
     };
     let session = net::open(config).await?;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
