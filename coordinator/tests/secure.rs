@@ -501,3 +501,173 @@ fn garbage_on_every_key_is_counted_and_changes_nothing() {
     }
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// A child process killed when the test ends, passed or failed.
+struct KillOnDrop(Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// The body blocks of the processes `visync acl` names (agent-p0, ...).
+fn hand_layout(scenario: &Path, run: &str) -> Vec<(String, Vec<u64>)> {
+    let out = visync(
+        &[
+            "acl",
+            scenario.to_str().unwrap(),
+            "--processes",
+            "0",
+            "--run-id",
+            run,
+        ],
+        Duration::from_secs(30),
+    );
+    assert!(out.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    v["principals"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|p| p["name"].as_str().unwrap().starts_with("agent-p"))
+        .map(|p| {
+            let ids = p["bodies"].as_array().unwrap();
+            let ids = ids.iter().map(|b| b.as_u64().unwrap()).collect();
+            (p["name"].as_str().unwrap().to_string(), ids)
+        })
+        .collect()
+}
+
+/// The README recipe across machines, on loopback: `visync spawn
+/// --processes 0 --router EP` writes the router's configuration (TLS and
+/// the access control) and one per agent process; the router (`visync
+/// router`, loading that file as `zenohd -c` does) and the agents started
+/// by hand then run the scenario bit-identical to `visync run`. Every session is a client of the router, so the router alone
+/// enforces the rules: a client holding body 4's certificate gets its own
+/// input but not another edge's image, and its forged image and stop
+/// change nothing.
+#[test]
+fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
+    agent_exists();
+    let d = tmp("router");
+    let scenario = short_ch4(&d, 1.0);
+    let digest = run_digest(&scenario, &d);
+    let run = "viarouter";
+    let layout = hand_layout(&scenario, run);
+    let endpoint = format!("tls/127.0.0.1:{}", free_port());
+    let (cred, out_dir) = (d.join("cred"), d.join("spawn"));
+    let coordinator = Command::new(VISYNC)
+        .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
+        .args(["--router", &endpoint, "--run-id", run])
+        .args(["--credentials", cred.to_str().unwrap()])
+        .args(["--out", out_dir.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let router_conf = cred.join("router.json5");
+    let t = Instant::now();
+    while !(router_conf.exists() && cred.join("monitor.json5").exists()) {
+        assert!(t.elapsed() < Duration::from_secs(30), "no router.json5");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The router as its own process: `visync router router.json5`, or a
+    // stock `zenohd -c router.json5` when VISYNC_ZENOHD names one
+    // (scripts/install-zenohd puts it in .tools/bin).
+    let mut cmd = match std::env::var_os("VISYNC_ZENOHD") {
+        Some(z) => {
+            let mut c = Command::new(z);
+            c.arg("-c");
+            c
+        }
+        None => {
+            let mut c = Command::new(VISYNC);
+            c.arg("router");
+            c
+        }
+    };
+    let mut router = KillOnDrop(
+        cmd.arg(&router_conf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let rt = tokio::runtime::Runtime::new().unwrap();
+    let agent = Path::new(VISYNC).with_file_name("visync-agent");
+    let agents: Vec<Child> = layout
+        .iter()
+        .enumerate()
+        .map(|(p, (name, ids))| {
+            let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
+            Command::new(&agent)
+                .args(["--scenario", scenario.to_str().unwrap(), "--run", run])
+                .args(["--process", &p.to_string(), "--bodies", &ids.join(",")])
+                .arg("--zenoh-config")
+                .arg(cred.join(format!("{name}.json5")))
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    let insider = &layout.iter().find(|(_, ids)| ids == &[4]).unwrap().0;
+    let conf = cred.join(format!("{insider}.json5"));
+    let (seen, out) = rt.block_on(async {
+        let s = zenoh::open(zenoh::Config::from_file(&conf).unwrap())
+            .await
+            .unwrap();
+        let own = remote_sub(&s, "visync/viarouter/camera/4/2").await;
+        let other = remote_sub(&s, "visync/viarouter/camera/2/1").await;
+        let frame = CameraFrame {
+            observer: 3,
+            target: 2,
+            frame: WireFrame::Invalid,
+        };
+        let stop = Ctl::Stop {
+            reason: "forged".into(),
+        };
+        let mut k = 0u64;
+        attack_during(coordinator, &[&own, &other], &[&s], || {
+            k += 1;
+            let mut v: Vec<(String, Vec<u8>)> = (k..k + 20)
+                .map(|step| {
+                    let b = encode(run, step, &frame);
+                    ("visync/viarouter/camera/3/2".to_string(), b)
+                })
+                .collect();
+            v.push(("visync/viarouter/ctl/stop".into(), encode(run, 0, &stop)));
+            v
+        })
+        .await
+    });
+    for a in agents {
+        let o = common::wait_bounded(a, Duration::from_secs(20));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(!seen[0].is_empty(), "the insider's own input never arrived");
+    assert!(
+        seen[1].is_empty(),
+        "the router let camera/2/1 out to body 4"
+    );
+    let s = json(&out_dir.join("summary.json"));
+    assert_eq!(s["final_state_sha256"], digest);
+    assert_eq!(s["aborted"], serde_json::Value::Null);
+    // The router's configuration is what `zenohd -c` loads: TLS only,
+    // the rules enforced with everything else denied.
+    let rc = json(&router_conf);
+    assert_eq!(rc["mode"], "router");
+    assert_eq!(rc["access_control"]["default_permission"], "deny");
+    assert_eq!(rc["transport"]["link"]["protocols"][0], "tls");
+    assert!(router.0.try_wait().unwrap().is_none(), "the router exited");
+    drop(router);
+    let _ = std::fs::remove_dir_all(&d);
+}
