@@ -10,6 +10,7 @@ use visync_agents::protocol::{encode, CameraFrame, Ctl, WireFrame};
 
 #[allow(dead_code)] // not every helper is needed here
 mod common;
+mod relay;
 use common::{agent_exists, root, visync, VISYNC};
 
 fn tmp(name: &str) -> PathBuf {
@@ -669,5 +670,99 @@ fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
     assert_eq!(rc["transport"]["link"]["protocols"][0], "tls");
     assert!(router.0.try_wait().unwrap().is_none(), "the router exited");
     drop(router);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Issue 11's network faults, first part: a one-way delay of 1 ms and of
+/// 5 ms on every agent's link to the router (a relay in front of it) leaves
+/// the run bit-identical to `visync run`: the lockstep waits, it never
+/// guesses (design.md §5). And the lockstep bound holds: body 2's step k
+/// needs 1's image of 2 at step k, which 1 renders from 2's pose after
+/// step k − 1 (bodies in separate processes): two messages in a row per
+/// step, each through the relay twice (agent → router → agent), so a step
+/// takes at least 4 d.
+#[test]
+fn delayed_links_to_the_router_change_nothing() {
+    agent_exists();
+    let d = tmp("delay");
+    let scenario = short_ch4(&d, 0.2);
+    let digest = run_digest(&scenario, &d);
+    for (n, ms) in [1u64, 5].into_iter().enumerate() {
+        let run = format!("delay{n}");
+        let layout = hand_layout(&scenario, &run);
+        let port = free_port();
+        let endpoint = format!("tls/127.0.0.1:{port}");
+        let (cred, out_dir) = (d.join(format!("cred{n}")), d.join(format!("spawn{n}")));
+        let coordinator = Command::new(VISYNC)
+            .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
+            .args(["--router", &endpoint, "--run-id", &run])
+            .args(["--credentials", cred.to_str().unwrap()])
+            .args(["--out", out_dir.to_str().unwrap()])
+            .current_dir(root())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let router_conf = cred.join("router.json5");
+        let t = Instant::now();
+        while !cred.join("monitor.json5").exists() {
+            assert!(t.elapsed() < Duration::from_secs(30), "no configurations");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _router = KillOnDrop(
+            Command::new(VISYNC)
+                .arg("router")
+                .arg(&router_conf)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap(),
+        );
+        let delay = Duration::from_millis(ms);
+        let relay = relay::start(([127, 0, 0, 1], port).into(), delay);
+        let agent = Path::new(VISYNC).with_file_name("visync-agent");
+        let agents: Vec<Child> = layout
+            .iter()
+            .enumerate()
+            .map(|(p, (name, ids))| {
+                // The agent's configuration, connecting through the relay.
+                let f = cred.join(format!("{name}.json5"));
+                let mut c = json(&f);
+                c["connect"]["endpoints"] =
+                    serde_json::json!([format!("tls/127.0.0.1:{}", relay.port)]);
+                std::fs::write(&f, c.to_string()).unwrap();
+                let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
+                Command::new(&agent)
+                    .args(["--scenario", scenario.to_str().unwrap(), "--run", &run])
+                    .args(["--process", &p.to_string(), "--bodies", &ids.join(",")])
+                    .arg("--zenoh-config")
+                    .arg(&f)
+                    .stdout(Stdio::null())
+                    .stderr(Stdio::piped())
+                    .spawn()
+                    .unwrap()
+            })
+            .collect();
+        let out = common::wait_bounded(coordinator, Duration::from_secs(90));
+        for a in agents {
+            let o = common::wait_bounded(a, Duration::from_secs(20));
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        }
+        assert!(
+            out.status.success(),
+            "{ms} ms: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let s = json(&out_dir.join("summary.json"));
+        assert_eq!(s["final_state_sha256"], digest, "{ms} ms");
+        assert_eq!(s["aborted"], serde_json::Value::Null);
+        let a = json(&out_dir.join("agents.json"));
+        let sps = a["steps_per_second"].as_f64().unwrap();
+        assert!(
+            sps < 1.0 / (4.0 * delay.as_secs_f64()),
+            "{ms} ms: {sps} steps/s above the lockstep bound"
+        );
+        eprintln!("one-way delay {ms} ms: {sps:.0} steps/s");
+    }
     let _ = std::fs::remove_dir_all(&d);
 }
