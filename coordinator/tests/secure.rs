@@ -673,6 +673,113 @@ fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A run through `visync router` with agents started by hand, one per
+/// process of the default layout, each agent's link to the router through
+/// a relay delaying it by `delay` (none: direct).
+struct HandRun {
+    coordinator: Child,
+    router: KillOnDrop,
+    agents: Vec<Child>,
+    out: PathBuf,
+    /// Accepts the agents' connections while the run lasts.
+    _relay: Option<relay::Relay>,
+}
+
+fn hand_run(
+    d: &Path,
+    run: &str,
+    scenario: &Path,
+    extra: &[&str],
+    delay: Option<Duration>,
+) -> HandRun {
+    let layout = hand_layout(scenario, run);
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let (cred, out) = (
+        d.join(format!("cred-{run}")),
+        d.join(format!("spawn-{run}")),
+    );
+    let coordinator = Command::new(VISYNC)
+        .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
+        .args(["--router", &endpoint, "--run-id", run])
+        .args(["--credentials", cred.to_str().unwrap()])
+        .args(["--out", out.to_str().unwrap()])
+        .args(extra)
+        .current_dir(root())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t = Instant::now();
+    while !cred.join("monitor.json5").exists() {
+        assert!(t.elapsed() < Duration::from_secs(30), "no configurations");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let router = KillOnDrop(
+        Command::new(VISYNC)
+            .arg("router")
+            .arg(cred.join("router.json5"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let relay = delay.map(|dl| relay::start(([127, 0, 0, 1], port).into(), dl));
+    let agent = Path::new(VISYNC).with_file_name("visync-agent");
+    let agents = layout
+        .iter()
+        .enumerate()
+        .map(|(p, (name, ids))| {
+            let f = cred.join(format!("{name}.json5"));
+            if let Some(r) = &relay {
+                // The agent's configuration, connecting through the relay.
+                let mut c = json(&f);
+                c["connect"]["endpoints"] =
+                    serde_json::json!([format!("tls/127.0.0.1:{}", r.port)]);
+                std::fs::write(&f, c.to_string()).unwrap();
+            }
+            let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
+            Command::new(&agent)
+                .args(["--scenario", scenario.to_str().unwrap(), "--run", run])
+                .args(["--process", &p.to_string(), "--bodies", &ids.join(",")])
+                .arg("--zenoh-config")
+                .arg(&f)
+                .stdout(Stdio::null())
+                .stderr(Stdio::piped())
+                .spawn()
+                .unwrap()
+        })
+        .collect();
+    HandRun {
+        coordinator,
+        router,
+        agents,
+        out,
+        _relay: relay,
+    }
+}
+
+impl HandRun {
+    /// Wait for everyone (bounded); the run's summary and agents.json.
+    fn finish(self) -> (serde_json::Value, serde_json::Value) {
+        let out = common::wait_bounded(self.coordinator, Duration::from_secs(90));
+        for a in self.agents {
+            let o = common::wait_bounded(a, Duration::from_secs(20));
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        }
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        drop(self.router);
+        (
+            json(&self.out.join("summary.json")),
+            json(&self.out.join("agents.json")),
+        )
+    }
+}
+
 /// Issue 11's network faults, first part: a one-way delay of 1 ms and of
 /// 5 ms on every agent's link to the router (a relay in front of it) leaves
 /// the run bit-identical to `visync run`: the lockstep waits, it never
@@ -687,76 +794,11 @@ fn delayed_links_to_the_router_change_nothing() {
     let d = tmp("delay");
     let scenario = short_ch4(&d, 0.2);
     let digest = run_digest(&scenario, &d);
-    for (n, ms) in [1u64, 5].into_iter().enumerate() {
-        let run = format!("delay{n}");
-        let layout = hand_layout(&scenario, &run);
-        let port = free_port();
-        let endpoint = format!("tls/127.0.0.1:{port}");
-        let (cred, out_dir) = (d.join(format!("cred{n}")), d.join(format!("spawn{n}")));
-        let coordinator = Command::new(VISYNC)
-            .args(["spawn", scenario.to_str().unwrap(), "--processes", "0"])
-            .args(["--router", &endpoint, "--run-id", &run])
-            .args(["--credentials", cred.to_str().unwrap()])
-            .args(["--out", out_dir.to_str().unwrap()])
-            .current_dir(root())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped())
-            .spawn()
-            .unwrap();
-        let router_conf = cred.join("router.json5");
-        let t = Instant::now();
-        while !cred.join("monitor.json5").exists() {
-            assert!(t.elapsed() < Duration::from_secs(30), "no configurations");
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        let _router = KillOnDrop(
-            Command::new(VISYNC)
-                .arg("router")
-                .arg(&router_conf)
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .spawn()
-                .unwrap(),
-        );
+    for ms in [1u64, 5] {
         let delay = Duration::from_millis(ms);
-        let relay = relay::start(([127, 0, 0, 1], port).into(), delay);
-        let agent = Path::new(VISYNC).with_file_name("visync-agent");
-        let agents: Vec<Child> = layout
-            .iter()
-            .enumerate()
-            .map(|(p, (name, ids))| {
-                // The agent's configuration, connecting through the relay.
-                let f = cred.join(format!("{name}.json5"));
-                let mut c = json(&f);
-                c["connect"]["endpoints"] =
-                    serde_json::json!([format!("tls/127.0.0.1:{}", relay.port)]);
-                std::fs::write(&f, c.to_string()).unwrap();
-                let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
-                Command::new(&agent)
-                    .args(["--scenario", scenario.to_str().unwrap(), "--run", &run])
-                    .args(["--process", &p.to_string(), "--bodies", &ids.join(",")])
-                    .arg("--zenoh-config")
-                    .arg(&f)
-                    .stdout(Stdio::null())
-                    .stderr(Stdio::piped())
-                    .spawn()
-                    .unwrap()
-            })
-            .collect();
-        let out = common::wait_bounded(coordinator, Duration::from_secs(90));
-        for a in agents {
-            let o = common::wait_bounded(a, Duration::from_secs(20));
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        }
-        assert!(
-            out.status.success(),
-            "{ms} ms: {}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let s = json(&out_dir.join("summary.json"));
+        let (s, a) = hand_run(&d, &format!("delay{ms}"), &scenario, &[], Some(delay)).finish();
         assert_eq!(s["final_state_sha256"], digest, "{ms} ms");
         assert_eq!(s["aborted"], serde_json::Value::Null);
-        let a = json(&out_dir.join("agents.json"));
         let sps = a["steps_per_second"].as_f64().unwrap();
         assert!(
             sps < 1.0 / (4.0 * delay.as_secs_f64()),
@@ -764,5 +806,38 @@ fn delayed_links_to_the_router_change_nothing() {
         );
         eprintln!("one-way delay {ms} ms: {sps:.0} steps/s");
     }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A partition shorter than `--timeout`: the router SIGSTOPped for 2 s in
+/// the middle of a realtime run. Every link stalls, nothing is lost
+/// (reliable links, blocking puts), the bodies re-send while they wait, and
+/// the run resumes and ends bit-identical to `visync run`.
+#[test]
+fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
+    agent_exists();
+    let d = tmp("partition");
+    let scenario = short_ch4(&d, 3.0);
+    let digest = run_digest(&scenario, &d);
+    let run = hand_run(&d, "partition", &scenario, &["--realtime"], None);
+    // Agents connect and the run starts within about a second; it lasts 3.
+    std::thread::sleep(Duration::from_millis(1500));
+    let pid = run.router.0.id().to_string();
+    let stop = Command::new("kill").args(["-STOP", &pid]).status().unwrap();
+    assert!(stop.success());
+    std::thread::sleep(Duration::from_secs(2));
+    let cont = Command::new("kill").args(["-CONT", &pid]).status().unwrap();
+    assert!(cont.success());
+    let (s, a) = run.finish();
+    assert_eq!(s["final_state_sha256"], digest);
+    assert_eq!(s["aborted"], serde_json::Value::Null);
+    // The stall happened during the run: the bodies re-sent while waiting.
+    let resends: u64 = a["counters"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["resends"].as_u64().unwrap())
+        .sum();
+    assert!(resends > 0, "no body waited: the pause missed the run");
     let _ = std::fs::remove_dir_all(&d);
 }
