@@ -537,6 +537,47 @@ mod tests {
     }
 
     #[test]
+    fn a_router_topology_puts_the_rules_on_the_router_only() {
+        let d = std::env::temp_dir().join(format!("visync-router-{}", std::process::id()));
+        let keys = Keys::new("r");
+        let blocks: Vec<Vec<u32>> = vec![vec![1, 2], vec![3, 4, 5]];
+        let ep = "tls/127.0.0.1:7447";
+        let (own, files) =
+            configure(&d, &model(), &keys, &blocks, Topology::Router(ep), None).unwrap();
+        assert_eq!(files.len(), 2);
+        let read = |p: &Path| -> Value {
+            serde_json::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let router = read(&d.join("router.json5"));
+        assert_eq!(router["mode"], "router");
+        assert_eq!(router["listen"]["endpoints"], json!([ep]));
+        let rules = access_control(&keys, &grants(&model(), &keys, &blocks));
+        assert_eq!(router["access_control"], rules);
+        // Zenoh (hence zenohd -c) loads it as is.
+        zenoh::Config::from_file(d.join("router.json5")).unwrap();
+        for f in files.iter().flatten().chain([&d.join("coordinator.json5")]) {
+            let c = read(f);
+            assert_eq!(c["mode"], "client", "{}", f.display());
+            assert_eq!(c["connect"]["endpoints"], json!([ep]));
+            assert!(c.get("access_control").is_none(), "{}", f.display());
+            assert!(c.get("listen").is_none(), "{}", f.display());
+        }
+        assert_eq!(own.get_json("mode").unwrap(), "\"client\"");
+        // Peers: every agent and the coordinator carry the rules, no router file.
+        let p = d.join("peers");
+        let peers = Topology::Peers {
+            listen: &[ep.to_string()],
+            connect: ep,
+        };
+        let (_, files) = configure(&p, &model(), &keys, &blocks, peers, None).unwrap();
+        assert!(!p.join("router.json5").exists());
+        for f in files.iter().flatten() {
+            assert_eq!(read(f)["access_control"], rules);
+        }
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
     fn certificates_carry_the_names() {
         let d = std::env::temp_dir().join(format!("visync-cred-{}", std::process::id()));
         let c = Credentials::issue(&d, &["agent-p0".into()]).unwrap();
