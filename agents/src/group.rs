@@ -544,6 +544,9 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             .min()
             .map_or(resend_at, |d| d.min(resend_at));
         let msg = tokio::select! {
+            // Messages first: a `stop` already received wins over the
+            // coordinator's token going.
+            biased;
             m = rx.recv() => m,
             _ = tokio::time::sleep_until(wake.into()) => {
                 let now = Instant::now();
@@ -578,7 +581,15 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 }
                 continue;
             }
-            _ = gone.changed() => bail!("the coordinator disappeared"),
+            _ = gone.changed() => {
+                // After the last step nothing is lost: the coordinator's
+                // `stop` can be overtaken by the deletion of its token
+                // (declarations travel at a higher priority than data).
+                if g.bodies.iter().all(|b| b.is_done()) {
+                    return Ok(());
+                }
+                bail!("the coordinator disappeared")
+            }
         };
         let Some(msg) = msg else {
             bail!("inbox closed")

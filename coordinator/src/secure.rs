@@ -428,6 +428,18 @@ pub fn configure(
     Ok((c, files))
 }
 
+/// Through a router every liveliness token goes with it: when tokens are
+/// lost and the coordinator's own link to the router is gone too, the
+/// router is what was lost, not the agent whose token went first.
+pub async fn router_lost(session: &zenoh::Session, router: Option<&str>) -> Option<String> {
+    let r = router?;
+    let mut routers = session.info().routers_zid().await;
+    routers
+        .next()
+        .is_none()
+        .then(|| format!("lost the router at {r} (every link of the run goes through it)"))
+}
+
 /// Write a configuration file.
 pub fn write_config(path: &Path, config: &Value) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(config).expect("JSON values serialise");

@@ -1075,6 +1075,12 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         // to the bare loss when it arrives within LOSS_GRACE.
         if aborted.is_none() && lost.as_ref().is_some_and(|(_, t)| t.elapsed() > LOSS_GRACE) {
             aborted = lost.take().map(|(m, _)| m);
+            if let Some(why) = secure::router_lost(&session, args.router.as_deref()).await {
+                aborted = Some(format!(
+                    "{why} after step {}",
+                    agg.last_step().map_or("none".into(), |k| k.to_string())
+                ));
+            }
         }
         if aborted.is_none() && last_telemetry.elapsed() > stall {
             aborted = Some(format!(

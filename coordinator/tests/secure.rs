@@ -763,15 +763,19 @@ impl HandRun {
     /// Wait for everyone (bounded); the run's summary and agents.json.
     fn finish(self) -> (serde_json::Value, serde_json::Value) {
         let out = common::wait_bounded(self.coordinator, Duration::from_secs(90));
-        for a in self.agents {
-            let o = common::wait_bounded(a, Duration::from_secs(20));
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-        }
+        let agents: Vec<Output> = self
+            .agents
+            .into_iter()
+            .map(|a| common::wait_bounded(a, Duration::from_secs(20)))
+            .collect();
         assert!(
             out.status.success(),
             "{}",
             String::from_utf8_lossy(&out.stderr)
         );
+        for o in agents {
+            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        }
         drop(self.router);
         (
             json(&self.out.join("summary.json")),
@@ -839,5 +843,26 @@ fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
         .map(|c| c["resends"].as_u64().unwrap())
         .sum();
     assert!(resends > 0, "no body waited: the pause missed the run");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The router killed mid-run: the run aborts naming the router (not the
+/// agent whose liveliness token happened to go first), and every agent
+/// exits.
+#[test]
+fn a_killed_router_is_named() {
+    agent_exists();
+    let d = tmp("killed");
+    let scenario = short_ch4(&d, 3.0);
+    let mut run = hand_run(&d, "killed", &scenario, &["--realtime"], None);
+    std::thread::sleep(Duration::from_millis(1500));
+    run.router.0.kill().unwrap();
+    let out = common::wait_bounded(run.coordinator, Duration::from_secs(30));
+    for a in run.agents {
+        common::wait_bounded(a, Duration::from_secs(30));
+    }
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("lost the router at tls/127.0.0.1:"), "{err}");
     let _ = std::fs::remove_dir_all(&d);
 }
