@@ -83,9 +83,19 @@ where
     };
     let mut runner =
         TestRunner::new_with_rng(config, TestRng::from_seed(RngAlgorithm::ChaCha, &key));
+    // Under `scripts/fuzz` the input being checked is also on disk, so an
+    // input that kills the process (an allocation abort, a stack overflow)
+    // is not lost: the script moves it into the corpus.
+    let inflight = std::env::var_os("VISYNC_FUZZ_SAVE").map(|_| inflight_path(target));
     let result = runner.run(&strategy, |v| {
+        if let Some(p) = &inflight {
+            let _ = std::fs::write(p, &v);
+        }
         guarded(&check, &v).map_err(TestCaseError::fail)
     });
+    if let Some(p) = &inflight {
+        let _ = std::fs::remove_file(p);
+    }
     eprintln!("fuzz {target}: {cases} inputs, seed {seed}");
     match result {
         Ok(()) => {}
@@ -99,6 +109,11 @@ where
         Err(TestError::Abort(why)) => panic!("fuzz {target}: aborted: {why}"),
     }
     cases as usize
+}
+
+/// Where the input under check is kept while `scripts/fuzz` runs `target`.
+pub fn inflight_path(target: &str) -> PathBuf {
+    corpus_dir(target).with_file_name(format!(".inflight-{target}"))
 }
 
 fn save(target: &str, input: &[u8]) -> String {

@@ -434,3 +434,32 @@ fn ctrl_c_stops_a_campaign_and_keeps_its_results_readable() {
     );
     assert!(mcap_messages(&out.join("long").join("run.mcap")) > 0);
 }
+
+/// Found by `scripts/fuzz` (campaign target): a seed count of 2³² was
+/// collected into a list before the case limit was checked, aborting the
+/// process on a 32 GiB allocation.
+#[test]
+fn a_huge_seed_count_is_refused_before_it_is_allocated() {
+    let d = dir("seedcount");
+    let scen = models().join("ch4_pose.toml").display().to_string();
+    let c = write(
+        &d,
+        "c.toml",
+        &format!(
+            "name = \"t\"\nscenario = {scen:?}\n[[cases]]\nname = \"a\"\nseeds = 4294967296\n"
+        ),
+    );
+    let o = visync(
+        &["campaign".as_ref(), c.as_os_str(), "--list".as_ref()],
+        &d,
+        "seeds",
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    let err = stderr(&o);
+    assert!(
+        err.contains("cases[0].seeds")
+            && err.contains("4294967296")
+            && err.contains("at most 10000 seeds"),
+        "{err}"
+    );
+}

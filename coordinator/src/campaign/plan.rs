@@ -462,6 +462,15 @@ fn expand_case(
         let f = format!("{cf}.seeds");
         let list: Vec<u64> = match seeds {
             SeedsSpec::Count(0) => return Err(e(f, &0, "at least one seed")),
+            // Checked before collecting: `seeds = 4294967296` must be refused,
+            // not allocated.
+            SeedsSpec::Count(n) if *n > MAX_CASES as u64 => {
+                return Err(e(
+                    f,
+                    n,
+                    &format!("at most {MAX_CASES} seeds (the campaign's case limit)"),
+                ))
+            }
             SeedsSpec::Count(n) => (0..*n).collect(),
             SeedsSpec::List(l) if l.is_empty() => return Err(e(f, &"[]", "at least one seed")),
             SeedsSpec::List(l) => l.clone(),
