@@ -78,8 +78,8 @@ pub fn scenario_sha256(text: &str) -> String {
 }
 
 pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
-    let text = std::fs::read_to_string(&opts.scenario)
-        .with_context(|| format!("cannot read scenario {}", opts.scenario.display()))?;
+    // The same checks as `visync run` (regular file, size cap, UTF-8).
+    let text = visync_files::read_text(&opts.scenario)?;
     let model = Model::from_toml(&text, &opts.scenario.display().to_string())?;
     let sha = scenario_sha256(&text);
     let indices: Vec<usize> = match &opts.bodies {

@@ -11,7 +11,7 @@ mod fmu;
 #[cfg(test)]
 mod fuzz;
 mod gains;
-mod input;
+use visync_files as input;
 mod plots;
 mod record;
 mod run;

@@ -243,6 +243,28 @@ fn devices_and_oversized_files_are_refused_without_reading_them() {
         "{}",
         stderr(&o)
     );
+    // The agent binary reads its scenario with the same checks.
+    let agent = Path::new(bin()).with_file_name("visync-agent");
+    for (f, why) in [
+        (
+            Path::new("/dev/zero"),
+            "not a regular file (a character device)",
+        ),
+        (big.as_path(), "larger than the 16777216 bytes"),
+    ] {
+        let child = Command::new(&agent)
+            .args(["--scenario".as_ref(), f.as_os_str()])
+            .args(["--run", "x", "--connect", "tcp/127.0.0.1:9"])
+            .current_dir(&d)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let o = wait_bounded(child, "visync-agent on a hostile file");
+        assert!(!o.status.success());
+        assert!(stderr(&o).contains(why), "{}", stderr(&o));
+    }
 }
 
 // ------------------------------------------------ 5. messages
@@ -433,6 +455,44 @@ fn ctrl_c_stops_a_campaign_and_keeps_its_results_readable() {
         "{r}"
     );
     assert!(mcap_messages(&out.join("long").join("run.mcap")) > 0);
+}
+
+#[test]
+fn ctrl_c_stops_a_region_of_attraction_sweep() {
+    let d = dir("ctrlc_roa");
+    let text = model_text("ch4_pose.toml").replace("duration = 5.0", "duration = 2000.0");
+    let f = write(&d, "long.toml", &text);
+    let out = d.join("out");
+    let (o, took) = interrupt_when(
+        &[
+            "roa".as_ref(),
+            f.as_os_str(),
+            "--edge".as_ref(),
+            "2,1".as_ref(),
+            "--angles".as_ref(),
+            "0,10".as_ref(),
+            "--distances".as_ref(),
+            "0".as_ref(),
+            "--reconstruction".as_ref(),
+            "image".as_ref(),
+            "--directions".as_ref(),
+            "1".as_ref(),
+            "--jobs".as_ref(),
+            "1".as_ref(),
+            "--out".as_ref(),
+            out.as_os_str(),
+        ],
+        &d,
+        &out.join("cases"),
+    );
+    eprintln!(
+        "visync roa: exit {:?} {took:?} after SIGINT",
+        o.status.code()
+    );
+    assert_eq!(o.status.code(), Some(130), "{}", stderr(&o));
+    assert!(stderr(&o).contains("interrupted"), "{}", stderr(&o));
+    // No region is claimed from a partial sweep.
+    assert!(!out.join("roa.json").exists());
 }
 
 /// Found by `scripts/fuzz` (campaign target): a seed count of 2³² was

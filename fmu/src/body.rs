@@ -40,8 +40,7 @@ pub const KIND: Kind = Kind {
             return None;
         }
         Some((|| {
-            let text = std::fs::read_to_string(&id_path)
-                .map_err(|e| format!("cannot read {}: {e}", id_path.display()))?;
+            let text = visync_files::read_text(&id_path).map_err(|e| e.to_string())?;
             let id: u32 = text.trim().parse().map_err(|_| {
                 format!(
                     "{}: '{}' is not a body id",

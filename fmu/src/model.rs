@@ -122,8 +122,9 @@ pub fn open(guid: &str, resources: Option<&Path>) -> Result<Opened, String> {
 /// Read a scenario resource (network and body FMUs).
 pub fn read_scenario(dir: &Path) -> Result<visync_core::Model, String> {
     let path = dir.join(crate::network::SCENARIO_RESOURCE);
-    let text = std::fs::read_to_string(&path)
-        .map_err(|e| format!("cannot read the scenario {}: {e}", path.display()))?;
+    // A master may hand us a tampered resource directory: the same checks
+    // as `visync run` (regular file, size cap, UTF-8).
+    let text = visync_files::read_text(&path).map_err(|e| format!("embedded scenario: {e}"))?;
     visync_core::Model::from_toml(&text, &path.display().to_string())
         .map_err(|e| format!("embedded scenario: {e}"))
 }

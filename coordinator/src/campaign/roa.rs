@@ -17,7 +17,6 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::sync::atomic::AtomicBool;
 
 #[derive(clap::Args)]
 pub struct RoaArgs {
@@ -434,9 +433,18 @@ pub fn main(args: RoaArgs) -> anyhow::Result<ExitCode> {
             std::thread::available_parallelism().map_or(1, std::num::NonZeroUsize::get)
         })
         .max(1);
-    let stop = AtomicBool::new(false);
+    // Ctrl-C stops the sweep within one step of every running case; the
+    // cases' recordings are closed and no region is claimed from a part.
+    let stop = crate::cancel::on_ctrl_c();
     let t0 = std::time::Instant::now();
     let results = engine::run_all(&plan, &out.join("cases"), jobs, &stop);
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        eprintln!(
+            "interrupted: no region of attraction from a partial sweep (the cases run so far are in {})",
+            out.join("cases").display()
+        );
+        return Ok(ExitCode::from(crate::cancel::INTERRUPTED));
+    }
     if let Some(r) = results.iter().find(|r| r.error.is_some()) {
         anyhow::bail!(
             "case {} did not run: {}",
