@@ -4,7 +4,9 @@
 
 use crate::group::{run_group, GroupSpec};
 use crate::net;
-use crate::protocol::{decode, encode, Ctl, Keys, PlantState, ResumeFile};
+use crate::protocol::{
+    decode, encode, AgentToCoordinator, CoordinatorToAgent, Keys, PlantState, ResumeFile,
+};
 use anyhow::{bail, Context};
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
@@ -170,7 +172,7 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
             if let Err(e) = &r {
                 // Tell the coordinator before going away.
                 let body = model.bodies[members[0]].id;
-                let msg = Ctl::Failed {
+                let msg = AgentToCoordinator::Failed {
                     body,
                     reason: format!("{e:#}"),
                 };
@@ -216,8 +218,12 @@ async fn spawn_pong(session: &Session, keys: &Keys, process: u32) -> anyhow::Res
     let run = keys.run.clone();
     tokio::spawn(async move {
         while let Ok(s) = sub.recv_async().await {
-            if let Ok((_, Ctl::Ping { seq })) = decode::<Ctl>(&s.payload().to_bytes(), &run) {
-                let _ = publ.put(encode(&run, 0, &Ctl::Pong { seq })).await;
+            if let Ok((_, CoordinatorToAgent::Ping { seq })) =
+                decode::<CoordinatorToAgent>(&s.payload().to_bytes(), &run)
+            {
+                let _ = publ
+                    .put(encode(&run, 0, &AgentToCoordinator::Pong { seq }))
+                    .await;
             }
         }
     });

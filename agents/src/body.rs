@@ -30,6 +30,7 @@ use crate::protocol::{
     command_to_wire, pose_to_wire, Action, Counters, EdgeTelemetry, PlantState, Telemetry,
 };
 use std::sync::Arc;
+use visync_core::events::Action as RunAction;
 use visync_core::features::Frame;
 use visync_core::law::{Controller, EdgeSignals};
 use visync_core::plant::Plant;
@@ -184,14 +185,26 @@ impl BodyState {
                 self.k
             ));
         }
-        if let Action::EdgeDropped {
-            observer, target, ..
-        } = &action
-        {
-            if self.edge_index(*observer, *target).is_none() {
-                return Err(format!(
-                    "no edge: body {observer} does not see body {target}"
-                ));
+        if let Action::Event(a) = &action {
+            match a {
+                RunAction::EdgeDropped { edge, .. } if *edge >= self.model.edges.len() => {
+                    return Err(format!(
+                        "no edge {edge}: the scenario has {} edges",
+                        self.model.edges.len()
+                    ));
+                }
+                RunAction::EdgeDropped { .. }
+                | RunAction::LeaderVelocity(_)
+                | RunAction::PixelStd(_) => {}
+                // Process faults arrive as `Down` intervals; moving an
+                // estimate is a test of the in-process simulator.
+                RunAction::KillAgent { .. }
+                | RunAction::RestartAgent { .. }
+                | RunAction::PauseAgent { .. }
+                | RunAction::ResumeAgent { .. }
+                | RunAction::EstimateError { .. } => {
+                    return Err(format!("`{}` is not an agent event", a.name()));
+                }
             }
         }
         if let Action::Down { bodies, until } = &action {
@@ -204,9 +217,7 @@ impl BodyState {
             for id in bodies {
                 let b = self
                     .model
-                    .bodies
-                    .iter()
-                    .position(|b| b.id == *id)
+                    .body_index(*id)
                     .ok_or_else(|| format!("down interval of unknown body {id}"))?;
                 self.outages[b].push((step, *until));
             }
@@ -215,15 +226,6 @@ impl BodyState {
         self.events.push(Pending { step, action });
         self.events.sort_by_key(|e| e.step);
         Ok(())
-    }
-
-    fn edge_index(&self, observer: u32, target: u32) -> Option<usize> {
-        let index = |id: u32| self.model.bodies.iter().position(|b| b.id == id);
-        let (o, t) = (index(observer)?, index(target)?);
-        self.model
-            .edges
-            .iter()
-            .position(|e| e.observer == o && e.target == t)
     }
 
     /// Step 0: apply the step-0 events and publish the initial pose.
@@ -385,21 +387,28 @@ impl BodyState {
     fn apply_events(&mut self) {
         while self.events.first().is_some_and(|e| e.step <= self.k) {
             let ev = self.events.remove(0);
-            match ev.action {
-                Action::LeaderVelocity(v) => {
+            // The twin of `Simulation::apply` on the part of the run this
+            // body holds; `schedule` let only these actions in.
+            let Action::Event(a) = ev.action else {
+                continue; // `Down`: bookkeeping, see `schedule`
+            };
+            match a {
+                RunAction::LeaderVelocity(v) => {
                     self.velocity_override = v.map(|a| Vec6::from_column_slice(&a))
                 }
-                Action::EdgeDropped {
-                    observer,
-                    target,
-                    dropped,
-                } => {
-                    if let Some(e) = self.edge_index(observer, target) {
-                        self.dropped[e] = dropped;
+                RunAction::EdgeDropped { edge, dropped } => {
+                    if let Some(d) = self.dropped.get_mut(edge) {
+                        *d = dropped;
                     }
                 }
-                Action::PixelStd(s) => Arc::make_mut(&mut self.model).noise.pixel_std = s.max(0.0),
-                Action::Down { .. } => {} // bookkeeping, see `schedule`
+                RunAction::PixelStd(s) => {
+                    Arc::make_mut(&mut self.model).noise.pixel_std = s.max(0.0)
+                }
+                RunAction::KillAgent { .. }
+                | RunAction::RestartAgent { .. }
+                | RunAction::PauseAgent { .. }
+                | RunAction::ResumeAgent { .. }
+                | RunAction::EstimateError { .. } => {}
             }
         }
     }

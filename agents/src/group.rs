@@ -13,8 +13,8 @@
 use crate::agent::Resumed;
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
-    decode, encode, pose_from_wire, CameraFrame, Ctl, DecodeError, Keys, Telemetry, TelemetryBatch,
-    WorldPose,
+    decode, encode, pose_from_wire, AgentToCoordinator, CameraFrame, CoordinatorToAgent,
+    DecodeError, Keys, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -186,7 +186,7 @@ impl Group<'_> {
                         self.route(m, &mut out).await?;
                         if !std::mem::replace(&mut self.reported_halt[m], true) {
                             let b = &self.bodies[m];
-                            let msg = Ctl::Halted {
+                            let msg = AgentToCoordinator::Halted {
                                 body: b.id(),
                                 plant: b.plant_state(),
                             };
@@ -207,7 +207,7 @@ impl Group<'_> {
                         self.route(m, &mut out).await?;
                         if !std::mem::replace(&mut self.reported_done[m], true) {
                             let b = &self.bodies[m];
-                            let msg = Ctl::Done {
+                            let msg = AgentToCoordinator::Done {
                                 body: b.id(),
                                 counters: b.counters.clone(),
                             };
@@ -621,10 +621,10 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         _ => {}
                     }
                 }),
-                Inbox::Ctl(b) => match decode::<Ctl>(&b, &run) {
+                Inbox::Ctl(b) => match decode::<CoordinatorToAgent>(&b, &run) {
                     Ok((
                         _,
-                        Ctl::Start {
+                        CoordinatorToAgent::Start {
                             scenario_sha256,
                             realtime,
                             events,
@@ -654,7 +654,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         }
                         Ok(())
                     }
-                    Ok((_, Ctl::Stop { reason })) => {
+                    Ok((_, CoordinatorToAgent::Stop { reason })) => {
                         if g.bodies.iter().any(|b| !b.is_done()) && !reason.is_empty() {
                             eprintln!(
                                 "visync-agent: bodies {:?} stopped at step {}: {reason}",
@@ -664,7 +664,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         }
                         return Ok(());
                     }
-                    Ok((_, Ctl::Resume { bodies })) => {
+                    Ok((_, CoordinatorToAgent::Resume { bodies })) => {
                         let mut out = vec![];
                         for m in 0..n {
                             if bodies.contains(&g.bodies[m].id()) && g.reported_halt[m] {
@@ -677,7 +677,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         last_progress = Instant::now();
                         Ok(())
                     }
-                    Ok((k, Ctl::Event(ev))) => {
+                    Ok((k, CoordinatorToAgent::Event(ev))) => {
                         for b in &mut g.bodies {
                             if let Err(e) = b.schedule(ev.step.max(k), ev.action.clone()) {
                                 eprintln!(
@@ -688,7 +688,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                         }
                         Ok(())
                     }
-                    Ok(_) => Ok(()),
+                    // Pings go to the process's `ctl/ping/<p>` subscriber.
+                    Ok((_, CoordinatorToAgent::Ping { .. })) => Ok(()),
                     Err(e) => Err(e),
                 },
             };

@@ -12,9 +12,12 @@ use visync_core::law::EdgeSignals;
 use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
-/// Version 2: process faults (`Action::Down`, `Ctl::Halted`, `Ctl::Resume`,
+/// Version 2: process faults (`Action::Down`, `Halted`, `Resume`,
 /// the `--resume` file). Version 3: `EdgeTelemetry::fit_fallback`.
-pub const FORMAT_VERSION: u16 = 3;
+/// Version 4: run events are the core's `events::Action` (`Action::Event`;
+/// a dropped edge is named by its index into the scenario's edges); `Ctl`
+/// split by direction (`CoordinatorToAgent`, `AgentToCoordinator`).
+pub const FORMAT_VERSION: u16 = 4;
 
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -150,19 +153,12 @@ pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
     vec6_to_wire(v)
 }
 
-/// An event that acts at the step carried in its envelope (campaigns).
+/// What the coordinator schedules on the agents for a step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum Action {
-    /// Replace the leader's velocity profile (`None` restores it).
-    LeaderVelocity(Option<[f64; 6]>),
-    /// Drop (frames sent invalid) or restore the edge `observer` sees `target`.
-    EdgeDropped {
-        observer: u32,
-        target: u32,
-        dropped: bool,
-    },
-    /// New pixel noise standard deviation.
-    PixelStd(f64),
+    /// A run event, the core's type (`visync_core::events`). Process faults
+    /// never travel as such: the coordinator pairs them into `Down`.
+    Event(visync_core::events::Action),
     /// Process fault: the agent process hosting `bodies` is down over the
     /// steps `step..until` (killed then restarted, or paused then resumed).
     /// Its bodies are motionless and invisible: every frame into or out of
@@ -233,9 +229,9 @@ pub struct Counters {
     pub resends: u64,
 }
 
-/// `visync/<run>/ctl/...`: coordinator commands and agent reports.
+/// `visync/<run>/ctl/...` from the coordinator to the agents.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Ctl {
+pub enum CoordinatorToAgent {
     /// `ctl/start`: begin at step 0. The agents check the scenario hash.
     Start {
         scenario_sha256: String,
@@ -243,39 +239,28 @@ pub enum Ctl {
         events: Vec<Event>,
     },
     /// `ctl/stop`: end the run (after completion or on abort).
-    Stop {
-        reason: String,
-    },
+    Stop { reason: String },
     /// `ctl/event`: a late event; rejected if its step has passed.
     Event(Event),
+    /// `ctl/ping/<p>`: raw round trip with agent process p.
+    Ping { seq: u64 },
+    /// `ctl/resume`: the halted (paused) `bodies` go on at the envelope's step.
+    Resume { bodies: Vec<u32> },
+}
+
+/// `visync/<run>/ctl/...` from an agent to the coordinator.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum AgentToCoordinator {
     /// `ctl/report/<i>`: body i finished all steps.
-    Done {
-        body: u32,
-        counters: Counters,
-    },
+    Done { body: u32, counters: Counters },
     /// `ctl/report/<i>`: body i cannot go on.
-    Failed {
-        body: u32,
-        reason: String,
-    },
-    /// `ctl/ping/<p>` and `ctl/pong/<p>`: raw round trip with agent process p.
-    Ping {
-        seq: u64,
-    },
-    Pong {
-        seq: u64,
-    },
+    Failed { body: u32, reason: String },
+    /// `ctl/pong/<p>`: the answer to `Ping { seq }`.
+    Pong { seq: u64 },
     /// `ctl/report/<i>`: body i halted at the envelope's step (the start of a
     /// down interval, or an unannounced crash), after publishing its down
     /// steps' telemetry; `plant` is its state at the rejoin step.
-    Halted {
-        body: u32,
-        plant: PlantState,
-    },
-    /// `ctl/resume`: the halted (paused) `bodies` go on at the envelope's step.
-    Resume {
-        bodies: Vec<u32>,
-    },
+    Halted { body: u32, plant: PlantState },
 }
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -442,34 +427,32 @@ mod tests {
         let (_, back): (u64, Telemetry) = decode(&encode("r", 1, &t), "r").unwrap();
         assert_eq!(back, t);
         assert_eq!(back.edges[0].signals(), s);
-        let c = Ctl::Start {
+        let c = CoordinatorToAgent::Start {
             scenario_sha256: "ab".into(),
             realtime: false,
             events: vec![Event {
                 step: 10,
-                action: Action::EdgeDropped {
-                    observer: 2,
-                    target: 1,
+                action: Action::Event(visync_core::events::Action::EdgeDropped {
+                    edge: 1,
                     dropped: true,
-                },
+                }),
             }],
         };
-        let (_, back): (u64, Ctl) = decode(&encode("r", 0, &c), "r").unwrap();
+        let (_, back): (u64, CoordinatorToAgent) = decode(&encode("r", 0, &c), "r").unwrap();
         assert_eq!(back, c);
         let plant = PlantState {
             pose: pose_to_wire(&sample_pose()),
             velocity: Some([0.5, -1.0, 0.0, 1e-300, 2.0, 3.0]),
         };
-        for c in [
-            Ctl::Halted {
-                body: 3,
-                plant: plant.clone(),
-            },
-            Ctl::Resume { bodies: vec![3, 4] },
-        ] {
-            let (k, back): (u64, Ctl) = decode(&encode("r", 7, &c), "r").unwrap();
-            assert_eq!((k, back), (7, c));
-        }
+        let c = AgentToCoordinator::Halted {
+            body: 3,
+            plant: plant.clone(),
+        };
+        let (k, back): (u64, AgentToCoordinator) = decode(&encode("r", 7, &c), "r").unwrap();
+        assert_eq!((k, back), (7, c));
+        let c = CoordinatorToAgent::Resume { bodies: vec![3, 4] };
+        let (k, back): (u64, CoordinatorToAgent) = decode(&encode("r", 7, &c), "r").unwrap();
+        assert_eq!((k, back), (7, c));
         let f = ResumeFile {
             scenario_sha256: "ab".into(),
             realtime: false,
@@ -488,9 +471,9 @@ mod tests {
 
     #[test]
     fn version_mismatch_is_a_clear_error() {
-        let mut bytes = encode("r", 0, &Ctl::Ping { seq: 1 });
+        let mut bytes = encode("r", 0, &CoordinatorToAgent::Ping { seq: 1 });
         bytes[0] = 9; // version varint
-        let err = decode::<Ctl>(&bytes, "r").unwrap_err();
+        let err = decode::<CoordinatorToAgent>(&bytes, "r").unwrap_err();
         assert_eq!(
             err,
             DecodeError::Version {
@@ -503,13 +486,13 @@ mod tests {
 
     #[test]
     fn wrong_run_and_garbage_are_rejected() {
-        let bytes = encode("a", 0, &Ctl::Ping { seq: 1 });
+        let bytes = encode("a", 0, &CoordinatorToAgent::Ping { seq: 1 });
         assert!(matches!(
-            decode::<Ctl>(&bytes, "b"),
+            decode::<CoordinatorToAgent>(&bytes, "b"),
             Err(DecodeError::Run { .. })
         ));
         assert!(matches!(
-            decode::<Ctl>(&bytes[..3], "a"),
+            decode::<CoordinatorToAgent>(&bytes[..3], "a"),
             Err(DecodeError::Malformed(_))
         ));
     }
@@ -526,7 +509,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[3, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[4, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);

@@ -70,17 +70,17 @@ fn seeds() -> &'static [&'static [u8]] {
             encode(
                 RUN,
                 0,
-                &Ctl::Start {
+                &CoordinatorToAgent::Start {
                     scenario_sha256: "ab".repeat(32),
                     realtime: false,
                     events: vec![ev.clone()],
                 },
             ),
-            encode(RUN, 4, &Ctl::Event(ev)),
+            encode(RUN, 4, &CoordinatorToAgent::Event(ev)),
             encode(
                 RUN,
                 4,
-                &Ctl::Halted {
+                &AgentToCoordinator::Halted {
                     body: 3,
                     plant: PlantState {
                         pose,
@@ -147,7 +147,8 @@ fn check_message(b: &[u8]) -> Result<(), String> {
         }
     }
     roundtrip::<TelemetryBatch>(b)?;
-    roundtrip::<Ctl>(b)?;
+    roundtrip::<CoordinatorToAgent>(b)?;
+    roundtrip::<AgentToCoordinator>(b)?;
     roundtrip::<ResumeFile>(b)?;
     Ok(())
 }

@@ -8,26 +8,7 @@
 //! restart. `pause` at k then `resume` at k2 > k: down over k..k2, warm.
 //! `kill` with no later `restart`: an unannounced crash (the run aborts).
 
-/// What a fault event does to the process of its body.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum FaultOp {
-    Kill,
-    Restart,
-    Pause,
-    Resume,
-}
-
-impl FaultOp {
-    /// The event's name in campaign files and event scripts.
-    pub fn name(self) -> &'static str {
-        match self {
-            FaultOp::Kill => "kill_agent",
-            FaultOp::Restart => "restart_agent",
-            FaultOp::Pause => "pause_agent",
-            FaultOp::Resume => "resume_agent",
-        }
-    }
-}
+pub use visync_core::events::FaultOp;
 
 /// One fault event: `op` at `step` on the process hosting body `body` (0-based).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -3,7 +3,7 @@
 //! token, starts the run, records the telemetry to `run.mcap`, writes the
 //! same `summary.json` as `visync run`, stops and reaps every agent.
 
-use crate::faults::{FaultEvent, FaultOp, ProcessFault};
+use crate::faults::{FaultEvent, ProcessFault};
 use crate::spawn_faults::{Due, FaultRunner};
 use crate::spawn_record::SpawnRecorder;
 use anyhow::{bail, Context};
@@ -16,9 +16,11 @@ use visync_agents::agent::scenario_sha256;
 use visync_agents::aggregate::Aggregator;
 use visync_agents::net;
 use visync_agents::protocol::{
-    decode, encode, Action as ProtoAction, Counters, Ctl, Event as ProtoEvent, Keys, ResumeFile,
-    Telemetry, TelemetryBatch,
+    decode, encode, Action as ProtoAction, AgentToCoordinator as FromAgent,
+    CoordinatorToAgent as ToAgent, Counters, Event as ProtoEvent, Keys, ResumeFile, Telemetry,
+    TelemetryBatch,
 };
+use visync_core::events::{Action, Event as RunEvent};
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::SampleKind;
@@ -229,39 +231,6 @@ fn partition(model: &Model, text: &str) -> anyhow::Result<Vec<Vec<u32>>> {
     Ok(out)
 }
 
-/// One entry of the `--events` file.
-#[derive(serde::Serialize, serde::Deserialize, Debug, Clone, PartialEq)]
-pub struct ScriptEvent {
-    pub step: u64,
-    pub action: ScriptAction,
-}
-
-#[derive(serde::Serialize, serde::Deserialize, Debug, Clone, PartialEq)]
-#[serde(rename_all = "snake_case", deny_unknown_fields)]
-pub enum ScriptAction {
-    /// `Some(v)`: the leader moves with `v`; `None`: its scenario profile again.
-    LeaderVelocity(Option<[f64; 6]>),
-    /// Frames of edge `edge` (index into the scenario's edges) invalid or valid again.
-    EdgeDropped {
-        edge: usize,
-        dropped: bool,
-    },
-    PixelStd(f64),
-    /// Process faults on the agent process hosting body `body` (scenario id).
-    KillAgent {
-        body: u32,
-    },
-    RestartAgent {
-        body: u32,
-    },
-    PauseAgent {
-        body: u32,
-    },
-    ResumeAgent {
-        body: u32,
-    },
-}
-
 /// An event script: the protocol's events, and the process faults (still
 /// to be paired per process) with their position in the script.
 struct Script {
@@ -278,9 +247,8 @@ fn read_events(path: &std::path::Path, model: &Model) -> anyhow::Result<Script> 
 
 /// Parse and check the text of an event script (`file` names it in errors).
 fn parse_events(text: &str, file: &str, model: &Model) -> anyhow::Result<Script> {
-    use visync_core::scenario::{clip, MAX_MAGNITUDE};
-    let file = clip(file, 200);
-    let script: Vec<ScriptEvent> =
+    let file = visync_core::scenario::clip(file, 200);
+    let script: Vec<RunEvent> =
         serde_json::from_str(text).with_context(|| format!("{file}: not an event script"))?;
     let mut out = vec![];
     let mut faults = vec![];
@@ -292,70 +260,30 @@ fn parse_events(text: &str, file: &str, model: &Model) -> anyhow::Result<Script>
                 model.steps
             );
         }
-        let action = match ev.action {
-            ScriptAction::LeaderVelocity(v) => {
-                if let Some(x) = v
-                    .iter()
-                    .flatten()
-                    .find(|x| !(x.is_finite() && x.abs() <= MAX_MAGNITUDE))
-                {
-                    bail!("{file}: event {n}: leader_velocity = {x:e}: must be finite, magnitude ≤ {MAX_MAGNITUDE:e}");
-                }
-                ProtoAction::LeaderVelocity(v)
-            }
-            ScriptAction::EdgeDropped { edge, dropped } => {
-                let e = model.edges.get(edge).with_context(|| {
-                    format!(
-                        "{file}: event {n}: edge = {edge}: the scenario has {} edges",
-                        model.edges.len()
-                    )
-                })?;
-                ProtoAction::EdgeDropped {
-                    observer: model.bodies[e.observer].id,
-                    target: model.bodies[e.target].id,
-                    dropped,
-                }
-            }
-            ScriptAction::PixelStd(s) => {
-                if !(s.is_finite() && (0.0..=MAX_MAGNITUDE).contains(&s)) {
-                    bail!("{file}: event {n}: pixel_std = {s:e}: must be finite, in [0, {MAX_MAGNITUDE:e}]");
-                }
-                ProtoAction::PixelStd(s)
-            }
-            ScriptAction::KillAgent { body }
-            | ScriptAction::RestartAgent { body }
-            | ScriptAction::PauseAgent { body }
-            | ScriptAction::ResumeAgent { body } => {
-                let op = match ev.action {
-                    ScriptAction::KillAgent { .. } => FaultOp::Kill,
-                    ScriptAction::RestartAgent { .. } => FaultOp::Restart,
-                    ScriptAction::PauseAgent { .. } => FaultOp::Pause,
-                    _ => FaultOp::Resume,
-                };
-                let i = model
-                    .bodies
-                    .iter()
-                    .position(|b| b.id == body)
-                    .with_context(|| {
-                        format!(
-                            "{file}: event {n}: {}.body = {body}: the scenario has no such body",
-                            op.name()
-                        )
-                    })?;
-                faults.push((
-                    n,
-                    FaultEvent {
-                        step: ev.step,
-                        body: i,
-                        op,
-                    },
-                ));
-                continue;
-            }
-        };
+        if let Err(e) = ev.action.check(model) {
+            bail!("{file}: event {n}: {e}");
+        }
+        if let Some((body, op)) = ev.action.fault() {
+            let i = model.body_index(body).unwrap_or(0); // checked above
+            faults.push((
+                n,
+                FaultEvent {
+                    step: ev.step,
+                    body: i,
+                    op,
+                },
+            ));
+            continue;
+        }
+        if let Action::EstimateError { .. } = ev.action {
+            bail!(
+                "{file}: event {n}: estimate_error: moving an observer's estimate is a test \
+                 of the in-process simulator (`visync campaign`, backend \"inproc\")"
+            );
+        }
         out.push(ProtoEvent {
             step: ev.step,
-            action,
+            action: ProtoAction::Event(ev.action),
         });
     }
     out.sort_by_key(|e| e.step);
@@ -372,7 +300,7 @@ fn pair_faults(
     script: &Script,
     blocks: &[Vec<u32>],
 ) -> anyhow::Result<Vec<ProcessFault>> {
-    let index = |id: &u32| model.bodies.iter().position(|b| b.id == *id).unwrap_or(0);
+    let index = |id: &u32| model.body_index(*id).unwrap_or(0);
     let layout: Vec<Vec<usize>> = blocks
         .iter()
         .map(|g| g.iter().map(index).collect())
@@ -479,7 +407,7 @@ struct FaultContext<'a> {
     run_id: &'a str,
     connect: &'a str,
     out: &'a std::path::Path,
-    start: &'a Ctl,
+    start: &'a ToAgent,
 }
 
 /// Carry out one due process fault (docs/protocol.md, "Process faults").
@@ -510,7 +438,7 @@ async fn apply_fault(
             session
                 .put(
                     keys.ctl("resume"),
-                    encode(cx.run_id, step, &Ctl::Resume { bodies }),
+                    encode(cx.run_id, step, &ToAgent::Resume { bodies }),
                 )
                 .congestion_control(zenoh::qos::CongestionControl::Block)
                 .await
@@ -521,7 +449,7 @@ async fn apply_fault(
             step,
             plants,
         } => {
-            let Ctl::Start {
+            let ToAgent::Start {
                 scenario_sha256,
                 realtime,
                 events,
@@ -809,13 +737,15 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         }
         for seq in 0..args.ping as u64 {
             let t0 = Instant::now();
-            publ.put(encode(&run_id, 0, &Ctl::Ping { seq }))
+            publ.put(encode(&run_id, 0, &ToAgent::Ping { seq }))
                 .await
                 .map_err(zerr)?;
             loop {
                 match tokio::time::timeout(Duration::from_secs(2), rx.recv()).await {
                     Ok(Some(Event::Pong(b))) => {
-                        if let Ok((_, Ctl::Pong { seq: s })) = decode::<Ctl>(&b, &run_id) {
+                        if let Ok((_, FromAgent::Pong { seq: s })) =
+                            decode::<FromAgent>(&b, &run_id)
+                        {
                             if s == seq {
                                 rtts.push(t0.elapsed().as_secs_f64() * 1e6);
                                 break;
@@ -831,7 +761,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
 
     let mut recorder = SpawnRecorder::create(&out.join("run.mcap"), &model)?;
     let mut agg = Aggregator::new(model.clone());
-    let start = Ctl::Start {
+    let start = ToAgent::Start {
         scenario_sha256: sha,
         realtime: args.realtime,
         events,
@@ -893,15 +823,16 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                     Instant::now(),
                 ));
             }
-            Ok(Some(Event::Report(b))) => match decode::<Ctl>(&b, &run_id) {
-                Ok((_, Ctl::Failed { body, reason })) => {
+            Ok(Some(Event::Report(b))) => match decode::<FromAgent>(&b, &run_id) {
+                Ok((_, FromAgent::Failed { body, reason })) => {
                     aborted = Some(format!("body {body} failed: {reason}"));
                 }
-                Ok((_, Ctl::Done { body, counters: c })) => {
+                Ok((_, FromAgent::Done { body, counters: c })) => {
                     counters.insert(body, c);
                 }
-                Ok((k, Ctl::Halted { body, plant })) => runner.on_halted(body, k, plant),
-                Ok(_) => {}
+                Ok((k, FromAgent::Halted { body, plant })) => runner.on_halted(body, k, plant),
+                // Pongs come on `ctl/pong/<p>`, before the run.
+                Ok((_, FromAgent::Pong { .. })) => {}
                 Err(e) => aborted = Some(format!("undecodable agent report: {e}")),
             },
             Ok(Some(Event::Interrupt)) => aborted = Some("interrupted".into()),
@@ -955,7 +886,10 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     let run_wall = t_run.elapsed().as_secs_f64();
     let reason = aborted.clone().unwrap_or_default();
     let _ = session
-        .put(keys.ctl("stop"), encode(&run_id, 0, &Ctl::Stop { reason }))
+        .put(
+            keys.ctl("stop"),
+            encode(&run_id, 0, &ToAgent::Stop { reason }),
+        )
         .congestion_control(CongestionControl::Block)
         .await;
     // Collect the last reports while the agents wind down.
@@ -967,7 +901,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         if let Ok(Some(Event::Report(b))) =
             tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
         {
-            if let Ok((_, Ctl::Done { body, counters: c })) = decode::<Ctl>(&b, &run_id) {
+            if let Ok((_, FromAgent::Done { body, counters: c })) = decode::<FromAgent>(&b, &run_id)
+            {
                 counters.insert(body, c);
             }
         }

@@ -8,6 +8,7 @@
 
 pub mod camera;
 pub mod dynamics;
+pub mod events;
 pub mod features;
 pub mod gains;
 pub mod law;

@@ -1,6 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
+use crate::events::Action;
 use crate::features::{relative_sensor_pose, render, Frame};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
@@ -358,6 +359,33 @@ impl Simulation {
 
     pub fn divergence(&self) -> Option<&SimError> {
         self.diverged.as_ref()
+    }
+
+    /// Apply an event (design.md §5): from the current step on, before it
+    /// runs. The one place an [`Action`] gets its meaning in the simulator;
+    /// a process fault acts on its body alone (a front end with a process
+    /// layout applies it to every body of the process). Unknown edges and
+    /// bodies are ignored ([`Action::check`] rejects them up front).
+    pub fn apply(&mut self, action: &Action) {
+        match action {
+            Action::LeaderVelocity(v) => {
+                self.set_leader_velocity(v.map(|a| crate::se3::Vec6::from_column_slice(&a)))
+            }
+            Action::EdgeDropped { edge, dropped } => self.set_edge_dropped(*edge, *dropped),
+            Action::PixelStd(s) => self.set_pixel_std(*s),
+            Action::EstimateError { edge, offset } => {
+                self.displace_estimate(*edge, &Action::offset_pose(offset))
+            }
+            Action::KillAgent { body }
+            | Action::RestartAgent { body }
+            | Action::PauseAgent { body }
+            | Action::ResumeAgent { body } => {
+                if let (Some(i), Some((_, op))) = (self.model.body_index(*body), action.fault()) {
+                    let (down, cold) = op.down_cold();
+                    self.set_body_down(i, down, cold);
+                }
+            }
+        }
     }
 
     /// Events (campaigns, FMU inputs). They act from the next step on.

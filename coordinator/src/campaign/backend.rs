@@ -2,11 +2,10 @@
 //! events at the same steps and writes `summary.json` + `run.mcap` into the
 //! case's directory; the campaign only reads the summary.
 
-use super::events::{Action, AgentOp, Event};
+use super::events::{Action, Event};
 use super::plan::Case;
 use super::spec::BackendName;
 use crate::run::{self, RunOptions};
-use crate::spawn::{ScriptAction, ScriptEvent};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::process::{Command, Stdio};
@@ -60,22 +59,20 @@ impl Backend for Inproc {
         run::simulate(case.model.clone(), out, &opts, stop, &mut |sim| {
             let k = sim.step_index();
             while next < events.len() && events[next].step <= k {
-                match &events[next].action {
-                    Action::LeaderVelocity(v) => sim.set_leader_velocity(*v),
-                    Action::EdgeDropped { edge, dropped } => sim.set_edge_dropped(*edge, *dropped),
-                    Action::PixelStd(s) => sim.set_pixel_std(*s),
-                    Action::EstimateError { edge, offset } => sim.displace_estimate(*edge, offset),
-                    Action::Agent { body, op } => {
-                        let (down, cold) = match op {
-                            AgentOp::Kill | AgentOp::Pause => (true, false),
-                            AgentOp::Restart => (false, true),
-                            AgentOp::Resume => (false, false),
-                        };
-                        let group = case.layout.iter().find(|g| g.contains(body));
+                let action = &events[next].action;
+                match action.fault() {
+                    // A process fault takes every body of its process (the case's layout).
+                    Some((id, op)) => {
+                        let i = case.model.body_index(id);
+                        let group = case
+                            .layout
+                            .iter()
+                            .find(|g| i.is_some_and(|i| g.contains(&i)));
                         for &b in group.into_iter().flatten() {
-                            sim.set_body_down(b, down, cold);
+                            sim.apply(&op.on(case.model.bodies[b].id));
                         }
                     }
+                    None => sim.apply(action),
                 }
                 next += 1;
             }
@@ -92,14 +89,20 @@ pub struct Agents;
 
 impl Backend for Agents {
     fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
-        let ids: Vec<u32> = case.model.bodies.iter().map(|b| b.id).collect();
-        let script = agent_script(&ids, &case.events)?;
+        // Rejected when the campaign is planned (`events::resolve`).
+        if let Some(e) = case
+            .events
+            .iter()
+            .find(|e| matches!(e.action, Action::EstimateError { .. }))
+        {
+            bail!("{} events need the `inproc` backend", e.action.name());
+        }
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         let scenario = out.join("scenario.toml");
         std::fs::write(&scenario, &case.scenario_toml)
             .with_context(|| format!("cannot write {}", scenario.display()))?;
         let events = out.join("events.json");
-        std::fs::write(&events, serde_json::to_string_pretty(&script)?)
+        std::fs::write(&events, serde_json::to_string_pretty(&case.events)?)
             .with_context(|| format!("cannot write {}", events.display()))?;
         let summary_path = out.join("summary.json");
         let _ = std::fs::remove_file(&summary_path);
@@ -160,46 +163,6 @@ impl Backend for Agents {
     }
 }
 
-/// The case's events as a `visync spawn --events` script (bodies by id).
-fn agent_script(case_ids: &[u32], events: &[Event]) -> anyhow::Result<Vec<ScriptEvent>> {
-    events
-        .iter()
-        .map(|ev| {
-            let action = match &ev.action {
-                Action::LeaderVelocity(v) => ScriptAction::LeaderVelocity(v.map(|v| {
-                    let mut a = [0.0; 6];
-                    a.copy_from_slice(v.as_slice());
-                    a
-                })),
-                Action::EdgeDropped { edge, dropped } => ScriptAction::EdgeDropped {
-                    edge: *edge,
-                    dropped: *dropped,
-                },
-                Action::PixelStd(s) => ScriptAction::PixelStd(*s),
-                // Rejected when the campaign is planned (`events::resolve`).
-                Action::EstimateError { .. } => {
-                    anyhow::bail!("estimate_error events need the `inproc` backend")
-                }
-                Action::Agent { body, op } => {
-                    let body = *case_ids
-                        .get(*body)
-                        .with_context(|| format!("no body with index {body}"))?;
-                    match op {
-                        AgentOp::Kill => ScriptAction::KillAgent { body },
-                        AgentOp::Restart => ScriptAction::RestartAgent { body },
-                        AgentOp::Pause => ScriptAction::PauseAgent { body },
-                        AgentOp::Resume => ScriptAction::ResumeAgent { body },
-                    }
-                }
-            };
-            Ok(ScriptEvent {
-                step: ev.step,
-                action,
-            })
-        })
-        .collect()
-}
-
 /// `--partition` text: body ids, groups separated by `;`.
 fn partition_arg(case: &Case, groups: &[Vec<usize>]) -> String {
     groups
@@ -236,69 +199,5 @@ fn tail(log: &str) -> String {
         "no output".into()
     } else {
         t
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use visync_core::se3::Vec6;
-
-    #[test]
-    fn campaign_events_become_the_spawn_script_in_order() {
-        let evs = [
-            Event {
-                step: 0,
-                action: Action::LeaderVelocity(Some(Vec6::new(1.0, 2.0, 3.0, 4.0, 5.0, 6.0))),
-            },
-            Event {
-                step: 4,
-                action: Action::EdgeDropped {
-                    edge: 2,
-                    dropped: true,
-                },
-            },
-            Event {
-                step: 4,
-                action: Action::LeaderVelocity(None),
-            },
-            Event {
-                step: 7,
-                action: Action::PixelStd(0.5),
-            },
-        ];
-        let script = agent_script(&[1, 2, 3, 4, 5], &evs).unwrap();
-        assert_eq!(
-            serde_json::to_value(&script).unwrap(),
-            serde_json::json!([
-                {"step": 0, "action": {"leader_velocity": [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]}},
-                {"step": 4, "action": {"edge_dropped": {"edge": 2, "dropped": true}}},
-                {"step": 4, "action": {"leader_velocity": null}},
-                {"step": 7, "action": {"pixel_std": 0.5}},
-            ])
-        );
-        let faults: Vec<Event> = [
-            AgentOp::Kill,
-            AgentOp::Restart,
-            AgentOp::Pause,
-            AgentOp::Resume,
-        ]
-        .into_iter()
-        .enumerate()
-        .map(|(n, op)| Event {
-            step: 9 + n as u64,
-            action: Action::Agent { body: 2, op },
-        })
-        .collect();
-        let script = agent_script(&[1, 2, 3, 4, 5], &faults).unwrap();
-        assert_eq!(
-            serde_json::to_value(&script).unwrap(),
-            serde_json::json!([
-                {"step": 9, "action": {"kill_agent": {"body": 3}}},
-                {"step": 10, "action": {"restart_agent": {"body": 3}}},
-                {"step": 11, "action": {"pause_agent": {"body": 3}}},
-                {"step": 12, "action": {"resume_agent": {"body": 3}}},
-            ])
-        );
     }
 }

@@ -1,41 +1,12 @@
-//! Timed events, resolved to exact step indices. An event at step k acts
-//! before step k runs: the frames captured at k, the leader's input at k and
-//! the noise added at k all see it (a front end delivers it with the step).
+//! Campaign events (`[[cases.events]]`), resolved to the core's
+//! [`Event`] at exact step indices (`visync_core::events`: an event at
+//! step k acts before step k runs).
 
 use super::spec::{BackendName, EventKind, EventSpec};
-use visync_core::se3::{Pose, Vec3, Vec6};
+use visync_core::se3::Vec6;
 use visync_core::Model;
 
-#[derive(Debug, Clone, PartialEq)]
-pub enum Action {
-    /// `Some(v)`: the leader moves with `v`; `None`: its scenario profile again.
-    LeaderVelocity(Option<Vec6>),
-    /// Frames of edge `edge` (index into `model.edges`) invalid or valid again.
-    EdgeDropped {
-        edge: usize,
-        dropped: bool,
-    },
-    PixelStd(f64),
-    /// A process fault on the agent process hosting `body` (0-based
-    /// index); `inproc` runs its twin (`Simulation::set_body_down`).
-    Agent {
-        body: usize,
-        op: AgentOp,
-    },
-    /// The estimate of edge `edge` becomes `ḡ · offset` (`inproc` only).
-    EstimateError {
-        edge: usize,
-        offset: Pose,
-    },
-}
-
-pub use crate::faults::FaultOp as AgentOp;
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct Event {
-    pub step: u64,
-    pub action: Action,
-}
+pub use visync_core::events::{Action, Event, FaultOp as AgentOp};
 
 /// Relative tolerance of "`at` is a multiple of h".
 const MULTIPLE_TOL: f64 = 1e-9;
@@ -164,7 +135,7 @@ pub fn resolve(
                         format!("must be finite, magnitude ≤ {max:e}"),
                     ));
                 }
-                Action::LeaderVelocity(Some(Vec6::from_column_slice(&v)))
+                Action::LeaderVelocity(Some(v))
             }
             EventKind::LeaderProfile => Action::LeaderVelocity(None),
             EventKind::DropEdge | EventKind::RestoreEdge => {
@@ -193,11 +164,7 @@ pub fn resolve(
                 if let Some(x) = o.iter().find(|x| !x.is_finite()) {
                     return Err(err("offset", x.to_string(), "must be finite".into()));
                 }
-                let offset = Pose::from_position_rotvec(
-                    Vec3::new(o[0], o[1], o[2]),
-                    Vec3::new(o[3], o[4], o[5]),
-                );
-                Action::EstimateError { edge, offset }
+                Action::EstimateError { edge, offset: o }
             }
             EventKind::PixelNoise => {
                 let s = spec.std.expect("checked");
@@ -239,10 +206,7 @@ pub fn resolve(
                     EventKind::PauseAgent => AgentOp::Pause,
                     _ => AgentOp::Resume,
                 };
-                Action::Agent {
-                    body: b as usize - 1,
-                    op,
-                }
+                op.on(model.bodies[b as usize - 1].id)
             }
         };
     Ok(Event { step, action })
@@ -283,7 +247,7 @@ pub fn disturbance_l2(model: &Model, events: &[Event]) -> f64 {
     for k in 0..model.steps {
         while next < events.len() && events[next].step == k {
             if let Action::LeaderVelocity(v) = &events[next].action {
-                overridden = *v;
+                overridden = v.map(|a| Vec6::from_column_slice(&a));
             }
             next += 1;
         }

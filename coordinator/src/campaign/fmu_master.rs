@@ -117,7 +117,7 @@ fn apply(fmu: &mut Slave, l: &Layout, ev: &Event) -> anyhow::Result<()> {
     match &ev.action {
         Action::LeaderVelocity(Some(v)) => {
             let vrs: Vec<u32> = (0..6).map(|c| l.leader_v + c).collect();
-            fmu.set_real(&vrs, v.as_slice())?;
+            fmu.set_real(&vrs, v)?;
             fmu.set_boolean(&[l.leader_override], &[true])
         }
         Action::LeaderVelocity(None) => fmu.set_boolean(&[l.leader_override], &[false]),
@@ -125,9 +125,9 @@ fn apply(fmu: &mut Slave, l: &Layout, ev: &Event) -> anyhow::Result<()> {
             fmu.set_boolean(&[l.edge_dropped + *edge as u32], &[*dropped])
         }
         Action::PixelStd(s) => fmu.set_real(&[l.pixel_std], &[*s]),
-        // Rejected when the campaign is planned (`events::resolve`).
-        Action::Agent { .. } => bail!("agent process events need the `agents` backend"),
-        Action::EstimateError { .. } => bail!("estimate_error events need the `inproc` backend"),
+        // An FMU is reached through its inputs only: the other events are
+        // rejected when the campaign is planned (`events::resolve`).
+        other => bail!("the fmu backend has no input for `{}` events", other.name()),
     }
 }
 

@@ -599,13 +599,13 @@ fn expand_case(
             None => None,
         };
         let layout = processes.clone().unwrap_or_else(|| {
-            let index = |id: &u32| model.bodies.iter().position(|b| b.id == *id).unwrap_or(0);
+            let index = |id: &u32| model.body_index(*id).unwrap_or(0);
             crate::spawn::default_blocks(&model)
                 .iter()
                 .map(|g| g.iter().map(index).collect())
                 .collect()
         });
-        check_faults(&evs, &layout, agents).map_err(|(k, v, r)| {
+        check_faults(&model, &evs, &layout, agents).map_err(|(k, v, r)| {
             let r = if params.is_empty() {
                 r
             } else {
@@ -667,6 +667,7 @@ fn expand_case(
 /// layout; `Err((event index, kind, reason))`. An unannounced crash (a
 /// kill without a restart) has no in-process twin: the run aborts.
 fn check_faults(
+    model: &Model,
     evs: &[Event],
     layout: &[Vec<usize>],
     agents: bool,
@@ -674,16 +675,17 @@ fn check_faults(
     let faults: Vec<(usize, FaultEvent)> = evs
         .iter()
         .enumerate()
-        .filter_map(|(k, ev)| match ev.action {
-            events::Action::Agent { body, op } => Some((
+        .filter_map(|(k, ev)| {
+            let (id, op) = ev.action.fault()?;
+            let body = model.body_index(id)?;
+            Some((
                 k,
                 FaultEvent {
                     step: ev.step,
                     body,
                     op,
                 },
-            )),
-            _ => None,
+            ))
         })
         .collect();
     let list: Vec<FaultEvent> = faults.iter().map(|(_, f)| *f).collect();
