@@ -4,10 +4,8 @@
 
 use crate::group::{run_group, GroupSpec};
 use crate::net;
-use crate::protocol::{
-    decode, encode, AgentToCoordinator, CoordinatorToAgent, Keys, PlantState, ResumeFile,
-};
-use anyhow::{bail, Context};
+use crate::protocol::{decode, encode, AgentToCoordinator, CoordinatorToAgent, Keys, Resumed};
+use anyhow::Context;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -38,45 +36,10 @@ pub struct AgentOptions {
     pub halt_at: Option<u64>,
 }
 
-/// What a restarted process knows when it starts (its `--resume` file).
-#[derive(Debug, Clone)]
-pub struct Resumed {
-    pub step: u64,
-    pub file: ResumeFile,
-}
-
-impl Resumed {
-    fn read(path: &std::path::Path, run: &str, sha: &str) -> anyhow::Result<Self> {
-        let bytes = std::fs::read(path)
-            .with_context(|| format!("cannot read the resume file {}", path.display()))?;
-        let (step, file): (u64, ResumeFile) =
-            decode(&bytes, run).with_context(|| format!("resume file {}", path.display()))?;
-        if file.scenario_sha256 != sha {
-            bail!(
-                "resume file {}: written for another scenario file",
-                path.display()
-            );
-        }
-        Ok(Resumed { step, file })
-    }
-
-    pub fn plant(&self, id: u32) -> anyhow::Result<&PlantState> {
-        self.file
-            .bodies
-            .iter()
-            .find(|(b, _)| *b == id)
-            .map(|(_, p)| p)
-            .with_context(|| format!("the resume file has no state for body {id}"))
-    }
-}
-
 /// SHA-256 of the scenario text: the coordinator's `start` carries it so
 /// an agent started by hand with another file refuses to run.
 pub fn scenario_sha256(text: &str) -> String {
-    Sha256::digest(text.as_bytes())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    visync_core::summary::hex(&Sha256::digest(text.as_bytes()))
 }
 
 pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
@@ -89,16 +52,12 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         Some(ids) => ids
             .iter()
             .map(|id| {
-                model
-                    .bodies
-                    .iter()
-                    .position(|b| b.id == *id)
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "--bodies: scenario {} has no body with id {id}",
-                            opts.scenario.display()
-                        )
-                    })
+                model.body_index(*id).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "--bodies: scenario {} has no body with id {id}",
+                        opts.scenario.display()
+                    )
+                })
             })
             .collect::<anyhow::Result<_>>()?,
     };

@@ -29,6 +29,8 @@ struct State {
 
 pub struct Aggregator {
     model: Model,
+    /// The `front` of the summary (`agents`, `fmu`).
+    front: &'static str,
     metrics: Metrics,
     index_of: HashMap<u32, usize>,
     /// Edges each body observes (its telemetry's edge count).
@@ -44,8 +46,10 @@ pub struct Aggregator {
 }
 
 impl Aggregator {
-    pub fn new(model: Model) -> Self {
+    /// The aggregator of a run of `model` on the front end `front`.
+    pub fn new(model: Model, front: &'static str) -> Self {
         Aggregator {
+            front,
             metrics: Metrics::new(&model),
             index_of: model
                 .bodies
@@ -195,7 +199,7 @@ impl Aggregator {
             state_fingerprint(&poses, &estimates),
             steps,
             self.divergence.clone(),
-            "agents",
+            self.front,
             wall_time_s,
         );
         s.aborted = aborted;

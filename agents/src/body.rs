@@ -1,6 +1,7 @@
 //! One body of a distributed run as a pure state machine: no network, no
-//! clock. The async task of its group ([`crate::group::run_group`]) feeds it
-//! the messages it receives and publishes what it emits.
+//! clock. The async task of its group ([`crate::group`]) feeds it the
+//! messages it receives and publishes the [`Output`]s it returns; events
+//! act on it as `Simulation::apply` acts on the simulator.
 //!
 //! Body j holds its plant (the truth) and its controller (measurements
 //! only). Step k of design.md §5, seen from j:
@@ -624,7 +625,7 @@ mod tests {
         let mut bodies: Vec<BodyState> = (0..m.bodies.len())
             .map(|i| BodyState::new(m.clone(), i))
             .collect();
-        let mut agg = crate::aggregate::Aggregator::new(m.clone());
+        let mut agg = crate::aggregate::Aggregator::new(m.clone(), "agents");
         let mut queue: Vec<(usize, Output)> = vec![];
         let mut sent: Vec<(usize, Output)> = vec![];
         for (i, b) in bodies.iter_mut().enumerate() {

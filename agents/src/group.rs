@@ -1,7 +1,8 @@
 //! A group of bodies that share one Zenoh session, driven by one async task.
 //!
 //! By default every body is a group of its own (its own task and its own
-//! Zenoh session: one peer per body). With `--shared-session`
+//! Zenoh session, besides the process's session that watches the
+//! coordinator and answers pings). With `--shared-session`
 //! all bodies of an agent process form one group: what one member sends to
 //! another is handed over in memory (a function call into the receiver's
 //! [`BodyState`]), and only what crosses processes goes through Zenoh, on
@@ -10,11 +11,10 @@
 //! network run in a few processes: per message, Zenoh routing costs microseconds,
 //! a member's step costs about one.
 
-use crate::agent::Resumed;
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
     decode, encode, pose_from_wire, AgentToCoordinator, CameraFrame, CoordinatorToAgent,
-    DecodeError, Keys, Telemetry, TelemetryBatch, WorldPose,
+    DecodeError, Keys, Resumed, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -143,9 +143,172 @@ struct Group<'a> {
     not_due: Vec<(Instant, usize)>,
     /// Something was sent since the last check (postpones re-sends).
     sent_any: bool,
+    /// `ctl/start` (or the resume file) arrived.
+    started: bool,
+    /// The last time a member completed a step (or the run started).
+    last_progress: Instant,
+    /// The scenario hash `ctl/start` must carry.
+    sha: String,
+}
+
+/// What the group does after a coordinator message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Flow {
+    Go,
+    Stop,
 }
 
 impl Group<'_> {
+    /// A restarted process (`--resume`): no `ctl/start` comes again; go on at once.
+    async fn on_resumed(&mut self, r: &Resumed) -> anyhow::Result<()> {
+        let mut out = vec![];
+        for m in 0..self.bodies.len() {
+            for ev in &r.file.events {
+                self.bodies[m]
+                    .schedule(ev.step, ev.action.clone())
+                    .map_err(|e| anyhow::anyhow!("resume file: {e}"))?;
+            }
+            let plant = r.plant(self.bodies[m].id())?.clone();
+            self.bodies[m].restore(r.step, &plant, &mut out);
+            self.route(m, &mut out).await?;
+            self.enqueue(m);
+        }
+        let behind = Duration::from_secs_f64(r.step as f64 * self.h);
+        self.pace = r.file.realtime.then(|| {
+            Instant::now()
+                .checked_sub(behind)
+                .unwrap_or_else(Instant::now)
+        });
+        self.started = true;
+        Ok(())
+    }
+
+    /// `world/<i>` from another process: to the members that see body i.
+    fn on_world(&mut self, k: u64, w: WorldPose) {
+        let pose = pose_from_wire(&w.pose);
+        let from_outside = !self.pos.contains_key(&w.body);
+        match self
+            .world_receivers
+            .get_mut(&w.body)
+            .filter(|_| from_outside)
+            .map(std::mem::take)
+        {
+            Some(rs) => {
+                for &r in &rs {
+                    self.bodies[r].on_world(w.body, k, pose);
+                    self.enqueue(r);
+                }
+                self.world_receivers.insert(w.body, rs);
+            }
+            _ => self.bodies[0].counters.unexpected_key += 1,
+        }
+    }
+
+    /// `camera/<o>/<t>` from another process: to member o if it sees t.
+    fn on_camera(&mut self, key: &str, k: u64, c: CameraFrame) {
+        let parsed = camera_key(key);
+        let member = parsed.and_then(|(o, _)| self.pos.get(&o).copied());
+        match (parsed, c.frame.to_frame(), member) {
+            (Some((o, t)), Some(f), Some(r))
+                if o == c.observer && t == c.target && !self.pos.contains_key(&t) =>
+            {
+                self.bodies[r].on_camera(o, t, k, f);
+                self.enqueue(r);
+            }
+            (_, _, Some(r)) => self.bodies[r].counters.unexpected_key += 1,
+            _ => {}
+        }
+    }
+
+    /// A coordinator message of step `k`.
+    async fn on_ctl(&mut self, k: u64, msg: CoordinatorToAgent) -> anyhow::Result<Flow> {
+        match msg {
+            CoordinatorToAgent::Start {
+                scenario_sha256,
+                realtime,
+                events,
+            } => self.on_start(&scenario_sha256, realtime, &events).await?,
+            CoordinatorToAgent::Stop { reason } => {
+                self.on_stop(&reason);
+                return Ok(Flow::Stop);
+            }
+            CoordinatorToAgent::Resume { bodies } => self.on_resume(&bodies).await?,
+            CoordinatorToAgent::Event(ev) => self.on_event(k, &ev),
+            // Pings go to the process's `ctl/ping/<p>` subscriber.
+            CoordinatorToAgent::Ping { .. } => {}
+        }
+        Ok(Flow::Go)
+    }
+
+    /// `ctl/start`: schedule the run's events and begin step 0 (once).
+    async fn on_start(
+        &mut self,
+        scenario_sha256: &str,
+        realtime: bool,
+        events: &[crate::protocol::Event],
+    ) -> anyhow::Result<()> {
+        if self.started {
+            return Ok(());
+        }
+        if scenario_sha256 != self.sha {
+            bail!(
+                "the coordinator runs another scenario file (SHA-256 {scenario_sha256}, mine {})",
+                self.sha
+            );
+        }
+        for b in &mut self.bodies {
+            for ev in events {
+                if let Err(e) = b.schedule(ev.step, ev.action.clone()) {
+                    bail!("start: {e}");
+                }
+            }
+        }
+        self.started = true;
+        self.last_progress = Instant::now();
+        self.pace = realtime.then(Instant::now);
+        let mut out = vec![];
+        for m in 0..self.bodies.len() {
+            self.bodies[m].start(&mut out);
+            self.route(m, &mut out).await?;
+            self.enqueue(m);
+        }
+        Ok(())
+    }
+
+    /// `ctl/stop`: the run ends (an abort if members are not done).
+    fn on_stop(&self, reason: &str) {
+        if self.bodies.iter().any(|b| !b.is_done()) && !reason.is_empty() {
+            eprintln!(
+                "visync-agent: bodies {:?} stopped at step {}: {reason}",
+                self.pos.keys().collect::<std::collections::BTreeSet<_>>(),
+                self.min_step()
+            );
+        }
+    }
+
+    /// `ctl/resume`: the halted (paused) members among `bodies` go on.
+    async fn on_resume(&mut self, bodies: &[u32]) -> anyhow::Result<()> {
+        let mut out = vec![];
+        for m in 0..self.bodies.len() {
+            if bodies.contains(&self.bodies[m].id()) && self.reported_halt[m] {
+                self.bodies[m].rejoin(&mut out);
+                self.reported_halt[m] = false;
+                self.route(m, &mut out).await?;
+                self.enqueue(m);
+            }
+        }
+        self.last_progress = Instant::now();
+        Ok(())
+    }
+
+    /// `ctl/event` of step `k`: a late event, for every member.
+    fn on_event(&mut self, k: u64, ev: &crate::protocol::Event) {
+        for b in &mut self.bodies {
+            if let Err(e) = b.schedule(ev.step.max(k), ev.action.clone()) {
+                eprintln!("visync-agent: body {}: late event rejected: {e}", b.id());
+            }
+        }
+    }
     fn enqueue(&mut self, m: usize) {
         if !std::mem::replace(&mut self.queued[m], true) {
             self.work.push_back(m);
@@ -495,37 +658,19 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         h: model.h,
         not_due: vec![],
         sent_any: false,
+        started: false,
+        last_progress: Instant::now(),
+        sha: sha.to_string(),
     };
-    let mut started = false;
-    let mut last_progress = Instant::now();
     let mut last_change = Instant::now();
     let mut logged_malformed = false;
     if let Some(r) = resumed {
-        // A restarted process: no `ctl/start` comes again; go on at once.
-        let mut out = vec![];
-        for m in 0..n {
-            for ev in &r.file.events {
-                g.bodies[m]
-                    .schedule(ev.step, ev.action.clone())
-                    .map_err(|e| anyhow::anyhow!("resume file: {e}"))?;
-            }
-            let plant = r.plant(g.bodies[m].id())?.clone();
-            g.bodies[m].restore(r.step, &plant, &mut out);
-            g.route(m, &mut out).await?;
-            g.enqueue(m);
-        }
-        let behind = Duration::from_secs_f64(r.step as f64 * model.h);
-        g.pace = r.file.realtime.then(|| {
-            Instant::now()
-                .checked_sub(behind)
-                .unwrap_or_else(Instant::now)
-        });
-        started = true;
+        g.on_resumed(r).await?;
     }
     loop {
-        if started {
+        if g.started {
             if g.progress(session).await? {
-                last_progress = Instant::now();
+                g.last_progress = Instant::now();
             }
             if std::mem::take(&mut g.sent_any) {
                 last_change = Instant::now();
@@ -551,16 +696,16 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 // Re-send after RESEND_AFTER without anything new from us (the
                 // duplicates others re-send must not postpone ours).
                 last_change = now;
-                if started {
+                if g.started {
                     g.resend().await?;
                     for b in &mut g.bodies {
                         b.counters.resends += 1;
                     }
                 }
-                let waited = last_progress.elapsed();
+                let waited = g.last_progress.elapsed();
                 let waiting = (0..n).any(|m| !g.bodies[m].is_done() && !g.reported_halt[m]);
                 if waiting && waited > timeout {
-                    if !started {
+                    if !g.started {
                         bail!("no start from the coordinator within {} s", timeout.as_secs_f64());
                     }
                     bail!(
@@ -588,108 +733,17 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 _ => None,
             };
             let r: Result<(), DecodeError> = match msg {
-                Inbox::World(b) => decode::<WorldPose>(&b, &run).map(|(k, w)| {
-                    let pose = pose_from_wire(&w.pose);
-                    let from_outside = !g.pos.contains_key(&w.body);
-                    match g
-                        .world_receivers
-                        .get_mut(&w.body)
-                        .filter(|_| from_outside)
-                        .map(std::mem::take)
-                    {
-                        Some(rs) => {
-                            for &r in &rs {
-                                g.bodies[r].on_world(w.body, k, pose);
-                                g.enqueue(r);
-                            }
-                            g.world_receivers.insert(w.body, rs);
-                        }
-                        _ => g.bodies[0].counters.unexpected_key += 1,
-                    }
-                }),
-                Inbox::Camera(key, b) => decode::<CameraFrame>(&b, &run).map(|(k, c)| {
-                    let parsed = camera_key(&key);
-                    let member = parsed.and_then(|(o, _)| g.pos.get(&o).copied());
-                    match (parsed, c.frame.to_frame(), member) {
-                        (Some((o, t)), Some(f), Some(r))
-                            if o == c.observer && t == c.target && !g.pos.contains_key(&t) =>
-                        {
-                            g.bodies[r].on_camera(o, t, k, f);
-                            g.enqueue(r);
-                        }
-                        (_, _, Some(r)) => g.bodies[r].counters.unexpected_key += 1,
-                        _ => {}
-                    }
-                }),
+                Inbox::World(b) => decode::<WorldPose>(&b, &run).map(|(k, w)| g.on_world(k, w)),
+                Inbox::Camera(key, b) => {
+                    decode::<CameraFrame>(&b, &run).map(|(k, c)| g.on_camera(&key, k, c))
+                }
                 Inbox::Ctl(b) => match decode::<CoordinatorToAgent>(&b, &run) {
-                    Ok((
-                        _,
-                        CoordinatorToAgent::Start {
-                            scenario_sha256,
-                            realtime,
-                            events,
-                        },
-                    )) => {
-                        if started {
-                            continue;
-                        }
-                        if scenario_sha256 != sha {
-                            bail!("the coordinator runs another scenario file (SHA-256 {scenario_sha256}, mine {sha})");
-                        }
-                        for b in &mut g.bodies {
-                            for ev in &events {
-                                if let Err(e) = b.schedule(ev.step, ev.action.clone()) {
-                                    bail!("start: {e}");
-                                }
-                            }
-                        }
-                        started = true;
-                        last_progress = Instant::now();
-                        g.pace = realtime.then(Instant::now);
-                        let mut out = vec![];
-                        for m in 0..n {
-                            g.bodies[m].start(&mut out);
-                            g.route(m, &mut out).await?;
-                            g.enqueue(m);
+                    Ok((k, msg)) => {
+                        if g.on_ctl(k, msg).await? == Flow::Stop {
+                            return Ok(());
                         }
                         Ok(())
                     }
-                    Ok((_, CoordinatorToAgent::Stop { reason })) => {
-                        if g.bodies.iter().any(|b| !b.is_done()) && !reason.is_empty() {
-                            eprintln!(
-                                "visync-agent: bodies {:?} stopped at step {}: {reason}",
-                                g.pos.keys().collect::<std::collections::BTreeSet<_>>(),
-                                g.min_step()
-                            );
-                        }
-                        return Ok(());
-                    }
-                    Ok((_, CoordinatorToAgent::Resume { bodies })) => {
-                        let mut out = vec![];
-                        for m in 0..n {
-                            if bodies.contains(&g.bodies[m].id()) && g.reported_halt[m] {
-                                g.bodies[m].rejoin(&mut out);
-                                g.reported_halt[m] = false;
-                                g.route(m, &mut out).await?;
-                                g.enqueue(m);
-                            }
-                        }
-                        last_progress = Instant::now();
-                        Ok(())
-                    }
-                    Ok((k, CoordinatorToAgent::Event(ev))) => {
-                        for b in &mut g.bodies {
-                            if let Err(e) = b.schedule(ev.step.max(k), ev.action.clone()) {
-                                eprintln!(
-                                    "visync-agent: body {}: late event rejected: {e}",
-                                    b.id()
-                                );
-                            }
-                        }
-                        Ok(())
-                    }
-                    // Pings go to the process's `ctl/ping/<p>` subscriber.
-                    Ok((_, CoordinatorToAgent::Ping { .. })) => Ok(()),
                     Err(e) => Err(e),
                 },
             };

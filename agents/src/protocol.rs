@@ -6,6 +6,7 @@
 //! the other side is the very value the sender computed: the distributed run
 //! stays bit-identical to `visync run`.
 
+use anyhow::Context;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use visync_core::features::{Frame, Image};
 use visync_core::law::EdgeSignals;
@@ -210,6 +211,38 @@ pub struct ResumeFile {
     pub realtime: bool,
     pub events: Vec<Event>,
     pub bodies: Vec<(u32, PlantState)>,
+}
+
+/// What a restarted process knows when it starts (its `--resume` file).
+#[derive(Debug, Clone)]
+pub struct Resumed {
+    pub step: u64,
+    pub file: ResumeFile,
+}
+
+impl Resumed {
+    pub fn read(path: &std::path::Path, run: &str, sha: &str) -> anyhow::Result<Self> {
+        let bytes = std::fs::read(path)
+            .with_context(|| format!("cannot read the resume file {}", path.display()))?;
+        let (step, file): (u64, ResumeFile) =
+            decode(&bytes, run).with_context(|| format!("resume file {}", path.display()))?;
+        if file.scenario_sha256 != sha {
+            anyhow::bail!(
+                "resume file {}: written for another scenario file",
+                path.display()
+            );
+        }
+        Ok(Resumed { step, file })
+    }
+
+    pub fn plant(&self, id: u32) -> anyhow::Result<&PlantState> {
+        self.file
+            .bodies
+            .iter()
+            .find(|(b, _)| *b == id)
+            .map(|(_, p)| p)
+            .with_context(|| format!("the resume file has no state for body {id}"))
+    }
 }
 
 /// Counters of rejected or redundant messages, per body.

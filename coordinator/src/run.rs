@@ -61,7 +61,11 @@ pub fn simulate(
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
     let stride = (steps / opts.samples.max(1) as u64).max(1);
-    let bar = progress_bar(steps, opts.progress);
+    let bar = progress_bar(
+        steps,
+        opts.progress,
+        "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta})",
+    );
 
     let mut aborted = None;
     let loop_result = (|| -> anyhow::Result<()> {
@@ -129,17 +133,14 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
     recorder.record(&snap)
 }
 
-fn progress_bar(steps: u64, enabled: bool) -> ProgressBar {
+/// The progress bar of every command: `len` units drawn on stderr with
+/// `template` (indicatif's), hidden when disabled or stderr is no terminal.
+pub fn progress_bar(len: u64, enabled: bool, template: &str) -> ProgressBar {
     if !enabled || !std::io::stderr().is_terminal() {
-        return ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::hidden());
+        return ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden());
     }
-    let bar = ProgressBar::new(steps);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta})",
-        )
-        .expect("valid template"),
-    );
+    let bar = ProgressBar::new(len);
+    bar.set_style(ProgressStyle::with_template(template).expect("valid template"));
     bar
 }
 

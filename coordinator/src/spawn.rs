@@ -760,7 +760,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     }
 
     let mut recorder = SpawnRecorder::create(&out.join("run.mcap"), &model)?;
-    let mut agg = Aggregator::new(model.clone());
+    let mut agg = Aggregator::new(model.clone(), "agents");
     let start = ToAgent::Start {
         scenario_sha256: sha,
         realtime: args.realtime,

@@ -121,7 +121,10 @@ impl Action {
             Action::EdgeDropped { .. } => "edge_dropped",
             Action::PixelStd(_) => "pixel_std",
             Action::EstimateError { .. } => "estimate_error",
-            a => a.fault().map_or("", |(_, op)| op.name()),
+            Action::KillAgent { .. } => FaultOp::Kill.name(),
+            Action::RestartAgent { .. } => FaultOp::Restart.name(),
+            Action::PauseAgent { .. } => FaultOp::Pause.name(),
+            Action::ResumeAgent { .. } => FaultOp::Resume.name(),
         }
     }
 
@@ -190,11 +193,13 @@ impl Action {
                     ));
                 }
             }
-            a => {
-                let (body, op) = a.fault().unwrap_or((0, FaultOp::Kill));
-                if model.body_index(body).is_none() {
+            Action::KillAgent { body }
+            | Action::RestartAgent { body }
+            | Action::PauseAgent { body }
+            | Action::ResumeAgent { body } => {
+                if model.body_index(*body).is_none() {
                     return Err(err(
-                        &format!("{}.body", op.name()),
+                        &format!("{}.body", self.name()),
                         body.to_string(),
                         "the scenario has no such body".into(),
                     ));

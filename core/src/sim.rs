@@ -229,7 +229,7 @@ pub fn state_fingerprint<'a>(
             h.update(x.to_le_bytes());
         }
     }
-    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
+    crate::summary::hex(&h.finalize())
 }
 
 /// The divergence test of design.md §6 on one step's state: ‖x(k)‖, every
@@ -446,11 +446,6 @@ impl Simulation {
             est[n] = est[n].compose(offset);
             c.set_estimates(&est);
         }
-    }
-
-    /// Whether body `i` is down (see [`Simulation::set_body_down`]).
-    pub fn is_body_down(&self, i: usize) -> bool {
-        self.down.get(i).copied().unwrap_or(false)
     }
 
     /// The edge signals of the current step in global edge order, as the

@@ -6,6 +6,12 @@ use crate::se3::Pose;
 use crate::sim::Simulation;
 use serde::{Deserialize, Serialize};
 
+/// Lower-case hexadecimal of `bytes`: the text of every digest visync
+/// writes (`final_state_sha256`, scenario hashes, FMU GUIDs).
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EdgeSummary {
     pub observer: u32,

@@ -69,7 +69,7 @@ pub const KIND: Kind = Kind {
 
 /// 0-based index of the body with scenario id `id`.
 pub fn body_index(model: &Model, id: u32) -> Result<usize, String> {
-    model.bodies.iter().position(|b| b.id == id).ok_or_else(|| {
+    model.body_index(id).ok_or_else(|| {
         format!(
             "scenario '{}' has no body {id} (ids: {})",
             model.name,

@@ -60,7 +60,7 @@ pub const KIND: Kind = Kind {
 pub fn model_digest(model: &Model) -> String {
     let bytes = postcard::to_stdvec(model).unwrap_or_default();
     let digest = sha2::Sha256::digest(&bytes);
-    digest[..8].iter().map(|b| format!("{b:02x}")).collect()
+    visync_core::summary::hex(&digest[..8])
 }
 
 /// A network FMU's description and GUID for a validated scenario.

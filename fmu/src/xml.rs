@@ -148,7 +148,7 @@ fn fmt_value(ty: crate::vars::VarType, v: f64) -> String {
 /// formatted as a UUID. Same table ⇒ same GUID; any change ⇒ a new one.
 pub fn guid(d: &Description) -> String {
     let digest = Sha256::digest(render(d, GUID_PLACEHOLDER).as_bytes());
-    let h: String = digest[..16].iter().map(|b| format!("{b:02x}")).collect();
+    let h = visync_core::summary::hex(&digest[..16]);
     format!(
         "{{{}-{}-{}-{}-{}}}",
         &h[..8],

@@ -6,9 +6,7 @@ use super::events::disturbance_l2;
 use super::expect::{self, num, Status, Verdict};
 use super::plan::{Case, Compare, Plan};
 use super::spec::{CompareMetric, CompareOp};
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use serde::Serialize;
-use std::io::IsTerminal;
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Mutex;
@@ -37,7 +35,14 @@ impl CaseResult {
 
 pub fn run_all(plan: &Plan, out: &Path, jobs: usize, stop: &AtomicBool) -> Vec<CaseResult> {
     let n = plan.cases.len();
-    let bar = progress(n as u64);
+    let bar = crate::run::progress_bar(
+        n as u64,
+        true,
+        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
+    );
+    if !bar.is_hidden() {
+        bar.enable_steady_tick(std::time::Duration::from_millis(200));
+    }
     let next = AtomicUsize::new(0);
     let results: Mutex<Vec<Option<CaseResult>>> = Mutex::new(vec![None; n]);
     std::thread::scope(|scope| {
@@ -106,21 +111,6 @@ fn run_case(case: &Case, out: &Path, stop: &AtomicBool) -> CaseResult {
         Err(e) => r.error = Some(format!("{e:#}")),
     }
     r
-}
-
-fn progress(n: u64) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::with_draw_target(Some(n), ProgressDrawTarget::hidden());
-    }
-    let bar = ProgressBar::new(n);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
-        )
-        .expect("valid template"),
-    );
-    bar.enable_steady_tick(std::time::Duration::from_millis(200));
-    bar
 }
 
 /// A metric of a summary for comparisons: a number, or the fingerprint.

@@ -88,8 +88,30 @@ pub fn resolve(
             ),
         ));
     }
+    let kind = match (spec.kind, &spec.action) {
+        (Some(k), None) => k,
+        (None, Some(a)) => {
+            return resolve_action(model, spec, a, backend).map(|action| Event { step, action })
+        }
+        (Some(k), Some(_)) => {
+            return Err(err(
+                "action",
+                "(given)".into(),
+                format!(
+                    "give either `kind` ({}) or `action`, not both",
+                    snake(&format!("{k:?}"))
+                ),
+            ))
+        }
+        (None, None) => return Err(err(
+            "kind",
+            "(missing)".into(),
+            "an event needs `kind` (a campaign event name) or `action` (an event script action)"
+                .into(),
+        )),
+    };
     // Which payload fields this kind takes.
-    let (velocity, edge, std, body, offset) = match spec.kind {
+    let (velocity, edge, std, body, offset) = match kind {
         EventKind::LeaderVelocity => (true, false, false, false, false),
         EventKind::LeaderProfile => (false, false, false, false, false),
         EventKind::DropEdge | EventKind::RestoreEdge => (false, true, false, false, false),
@@ -100,7 +122,7 @@ pub fn resolve(
         | EventKind::ResumeAgent => (false, false, false, true, false),
         EventKind::EstimateError => (false, true, false, false, true),
     };
-    let kind = format!("{:?}", spec.kind);
+    let kind_name = format!("{kind:?}");
     for (name, takes, given) in [
         ("velocity", velocity, spec.velocity.is_some()),
         ("edge", edge, spec.edge.is_some()),
@@ -112,19 +134,19 @@ pub fn resolve(
             return Err(err(
                 name,
                 "(given)".into(),
-                format!("a `{}` event takes no `{name}`", snake(&kind)),
+                format!("a `{}` event takes no `{name}`", snake(&kind_name)),
             ));
         }
         if takes && !given {
             return Err(err(
                 name,
                 "(missing)".into(),
-                format!("a `{}` event needs `{name}`", snake(&kind)),
+                format!("a `{}` event needs `{name}`", snake(&kind_name)),
             ));
         }
     }
     let action =
-        match spec.kind {
+        match kind {
             EventKind::LeaderVelocity => {
                 let v = spec.velocity.expect("checked");
                 let max = visync_core::scenario::MAX_MAGNITUDE;
@@ -144,14 +166,14 @@ pub fn resolve(
                     .map_err(|r| err("edge", format!("[{}, {}]", e[0], e[1]), r))?;
                 Action::EdgeDropped {
                     edge,
-                    dropped: spec.kind == EventKind::DropEdge,
+                    dropped: kind == EventKind::DropEdge,
                 }
             }
             EventKind::EstimateError => {
                 if backend != BackendName::Inproc {
                     return Err(err(
                         "kind",
-                        snake(&kind),
+                        snake(&kind_name),
                         "moving an observer's estimate is a test of the in-process \
                          simulator: `backend = \"inproc\"` only"
                             .into(),
@@ -185,7 +207,7 @@ pub fn resolve(
                     // A co-simulation master reaches the FMU through its inputs only.
                     BackendName::Fmu => return Err(err(
                         "kind",
-                        snake(&kind),
+                        snake(&kind_name),
                         "the `fmu` backend injects faults through FMU inputs (leader_velocity, \
                          leader_profile, drop_edge, restore_edge, pixel_noise); agent process \
                          events need `backend = \"agents\"`"
@@ -210,6 +232,54 @@ pub fn resolve(
             }
         };
     Ok(Event { step, action })
+}
+
+/// The `action = {..}` form: the core's own check, then what the backend can deliver.
+fn resolve_action(
+    model: &Model,
+    spec: &EventSpec,
+    action: &Action,
+    backend: BackendName,
+) -> Result<Action, (String, String, String)> {
+    for (name, given) in [
+        ("velocity", spec.velocity.is_some()),
+        ("edge", spec.edge.is_some()),
+        ("std", spec.std.is_some()),
+        ("body", spec.body.is_some()),
+        ("offset", spec.offset.is_some()),
+    ] {
+        if given {
+            return Err((
+                name.into(),
+                "(given)".into(),
+                format!("an `action` event carries its payload in the action, not in `{name}`"),
+            ));
+        }
+    }
+    action
+        .check(model)
+        .map_err(|e| (format!("action.{}", e.field), e.value, e.reason))?;
+    let delivered = match backend {
+        BackendName::Inproc => true,
+        // The agents get every run event but the in-process test input.
+        BackendName::Agents => !matches!(action, Action::EstimateError { .. }),
+        // A co-simulation master reaches the FMU through its inputs only.
+        BackendName::Fmu => matches!(
+            action,
+            Action::LeaderVelocity(_) | Action::EdgeDropped { .. } | Action::PixelStd(_)
+        ),
+    };
+    if !delivered {
+        return Err((
+            "action".into(),
+            action.name().into(),
+            format!(
+                "the `{}` backend cannot deliver this event",
+                backend.as_str()
+            ),
+        ));
+    }
+    Ok(action.clone())
 }
 
 fn snake(camel: &str) -> String {
@@ -275,5 +345,50 @@ mod tests {
         assert!(step_of(0.0015, 1e-3).unwrap_err().contains("steps 1 and 2"));
         assert!(step_of(-1.0, 1e-3).is_err());
         assert_eq!(snake("KillAgent"), "kill_agent");
+    }
+
+    #[test]
+    fn an_action_event_is_the_core_event_and_the_backend_decides_what_it_takes() {
+        let text = include_str!("../../../models/ch4_pose.toml");
+        let model = Model::from_toml(text, "ch4_pose.toml").unwrap();
+        let spec = |t: &str| -> EventSpec { toml::from_str(t).unwrap() };
+        let inproc = BackendName::Inproc;
+        let legacy = resolve(
+            &model,
+            &spec("kind = \"pixel_noise\"\nstep = 3\nstd = 0.5"),
+            inproc,
+        );
+        let action = resolve(
+            &model,
+            &spec("action = { pixel_std = 0.5 }\nstep = 3"),
+            inproc,
+        );
+        assert_eq!(legacy, action);
+        assert_eq!(
+            action.unwrap(),
+            Event {
+                step: 3,
+                action: Action::PixelStd(0.5)
+            }
+        );
+        let drop = "at = 0.002\naction = { edge_dropped = { edge = 1, dropped = true } }";
+        let legacy = "at = 0.002\nkind = \"drop_edge\"\nedge = [3, 2]";
+        assert_eq!(
+            resolve(&model, &spec(drop), BackendName::Fmu),
+            resolve(&model, &spec(legacy), BackendName::Fmu)
+        );
+        for (t, backend, field, why) in [
+            ("step = 1\naction = { kill_agent = { body = 2 } }", BackendName::Fmu, "action", "cannot deliver"),
+            ("step = 0\naction = { estimate_error = { edge = 0, offset = [0.1, 0, 0, 0, 0, 0] } }", BackendName::Agents, "action", "cannot deliver"),
+            ("step = 1\naction = { kill_agent = { body = 9 } }", inproc, "action.kill_agent.body", "no such body"),
+            ("step = 1\naction = { edge_dropped = { edge = 4, dropped = true } }", inproc, "action.edge", "has 4 edges"),
+            ("step = 1\naction = { pixel_std = 0.1 }\nstd = 0.1", inproc, "std", "not in `std`"),
+            ("step = 1\naction = { pixel_std = 0.1 }\nkind = \"pixel_noise\"", inproc, "action", "not both"),
+            ("step = 1", inproc, "kind", "needs `kind`"),
+        ] {
+            let (f, _, r) = resolve(&model, &spec(t), backend).unwrap_err();
+            assert_eq!(f, field, "{t}: {r}");
+            assert!(r.contains(why), "{t}: {r}");
+        }
     }
 }

@@ -195,7 +195,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     let mut series = Series::new(model);
     let stride = (model.steps / case.samples.max(1) as u64).max(1);
     let mut outputs = Outputs::new(model, &layout);
-    let mut agg = Aggregator::new(model.clone());
+    let mut agg = Aggregator::new(model.clone(), "fmu");
     let mut aborted = None;
     let mut next = 0;
     // The previous step's telemetry and ‖x‖ (for the recording).
@@ -257,8 +257,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     if let Err(e) = &result {
         aborted = Some(format!("{e:#}"));
     }
-    let mut summary = agg.summary(t0.elapsed().as_secs_f64(), aborted);
-    summary.front = "fmu".into();
+    let summary = agg.summary(t0.elapsed().as_secs_f64(), aborted);
     let path = out.join("summary.json");
     std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
         .with_context(|| format!("cannot write {}", path.display()))?;

@@ -208,7 +208,8 @@ fn campaign(args: &RoaArgs, scenario: &Path, name: &str) -> CampaignFile {
                         zip: toml::Table::new(),
                         seeds: None,
                         events: vec![EventSpec {
-                            kind: EventKind::EstimateError,
+                            kind: Some(EventKind::EstimateError),
+                            action: None,
                             at: None,
                             step: Some(0),
                             velocity: None,

@@ -152,7 +152,13 @@ pub enum EventKind {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EventSpec {
-    pub kind: EventKind,
+    /// The campaign's name of the event, with its payload fields below; or
+    /// `action` instead.
+    pub kind: Option<EventKind>,
+    /// Any event of the core (`visync_core::events::Action`) in the event
+    /// script's shape, e.g. `action = { pixel_std = 0.1 }`: every event
+    /// type, with no campaign-specific name.
+    pub action: Option<visync_core::events::Action>,
     /// Time (s); must be a multiple of the scenario's h.
     pub at: Option<f64>,
     /// Or the step index directly.
