@@ -4,8 +4,8 @@
 
 use crate::group::{run_group, GroupSpec};
 use crate::net;
-use crate::protocol::{decode, encode, Ctl, Keys, PlantState, ResumeFile};
-use anyhow::{bail, Context};
+use crate::protocol::{decode, encode, AgentToCoordinator, CoordinatorToAgent, Keys, Resumed};
+use anyhow::Context;
 use sha2::{Digest, Sha256};
 use std::path::PathBuf;
 use std::time::Duration;
@@ -36,45 +36,10 @@ pub struct AgentOptions {
     pub halt_at: Option<u64>,
 }
 
-/// What a restarted process knows when it starts (its `--resume` file).
-#[derive(Debug, Clone)]
-pub struct Resumed {
-    pub step: u64,
-    pub file: ResumeFile,
-}
-
-impl Resumed {
-    fn read(path: &std::path::Path, run: &str, sha: &str) -> anyhow::Result<Self> {
-        let bytes = std::fs::read(path)
-            .with_context(|| format!("cannot read the resume file {}", path.display()))?;
-        let (step, file): (u64, ResumeFile) =
-            decode(&bytes, run).with_context(|| format!("resume file {}", path.display()))?;
-        if file.scenario_sha256 != sha {
-            bail!(
-                "resume file {}: written for another scenario file",
-                path.display()
-            );
-        }
-        Ok(Resumed { step, file })
-    }
-
-    pub fn plant(&self, id: u32) -> anyhow::Result<&PlantState> {
-        self.file
-            .bodies
-            .iter()
-            .find(|(b, _)| *b == id)
-            .map(|(_, p)| p)
-            .with_context(|| format!("the resume file has no state for body {id}"))
-    }
-}
-
 /// SHA-256 of the scenario text: the coordinator's `start` carries it so
 /// an agent started by hand with another file refuses to run.
 pub fn scenario_sha256(text: &str) -> String {
-    Sha256::digest(text.as_bytes())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect()
+    visync_core::summary::hex(&Sha256::digest(text.as_bytes()))
 }
 
 pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
@@ -87,16 +52,12 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         Some(ids) => ids
             .iter()
             .map(|id| {
-                model
-                    .bodies
-                    .iter()
-                    .position(|b| b.id == *id)
-                    .ok_or_else(|| {
-                        anyhow::anyhow!(
-                            "--bodies: scenario {} has no body with id {id}",
-                            opts.scenario.display()
-                        )
-                    })
+                model.body_index(*id).ok_or_else(|| {
+                    anyhow::anyhow!(
+                        "--bodies: scenario {} has no body with id {id}",
+                        opts.scenario.display()
+                    )
+                })
             })
             .collect::<anyhow::Result<_>>()?,
     };
@@ -170,7 +131,7 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
             if let Err(e) = &r {
                 // Tell the coordinator before going away.
                 let body = model.bodies[members[0]].id;
-                let msg = Ctl::Failed {
+                let msg = AgentToCoordinator::Failed {
                     body,
                     reason: format!("{e:#}"),
                 };
@@ -216,8 +177,12 @@ async fn spawn_pong(session: &Session, keys: &Keys, process: u32) -> anyhow::Res
     let run = keys.run.clone();
     tokio::spawn(async move {
         while let Ok(s) = sub.recv_async().await {
-            if let Ok((_, Ctl::Ping { seq })) = decode::<Ctl>(&s.payload().to_bytes(), &run) {
-                let _ = publ.put(encode(&run, 0, &Ctl::Pong { seq })).await;
+            if let Ok((_, CoordinatorToAgent::Ping { seq })) =
+                decode::<CoordinatorToAgent>(&s.payload().to_bytes(), &run)
+            {
+                let _ = publ
+                    .put(encode(&run, 0, &AgentToCoordinator::Pong { seq }))
+                    .await;
             }
         }
     });
