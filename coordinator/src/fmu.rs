@@ -72,7 +72,7 @@ pub enum FmuKind {
 const LIB_NAME: &str = "libvisync_fmu.so";
 
 /// The shared library: `--library`, else next to the running `visync`.
-fn library(arg: Option<PathBuf>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
+pub(crate) fn library(arg: Option<PathBuf>) -> anyhow::Result<(PathBuf, Vec<u8>)> {
     let path = match arg {
         Some(p) => p,
         None => std::env::current_exe()

@@ -8,12 +8,15 @@
 //! scenario's whole closed loop; [`body`]: one body of a scenario, wired to
 //! the others by the visibility graph). The variable tables ([`vars`]) are
 //! the single source of `modelDescription.xml` ([`xml`]) and of the
-//! runtime checks. The C types come from `fmi-sys`.
+//! runtime checks. The C types come from `fmi-sys`, for the exporter and the importer
+//! ([`import`], feature `import`) alike.
 
 pub mod agent;
 #[cfg(feature = "ffi")]
 pub mod api;
 pub mod body;
+#[cfg(feature = "import")]
+pub mod import;
 pub mod instance;
 pub mod model;
 pub mod network;

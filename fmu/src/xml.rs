@@ -44,9 +44,17 @@ pub fn escape(s: &str) -> String {
     o
 }
 
-/// Shortest text that parses back to the same f64.
+/// Shortest text that parses back to the same f64: `Display` (documented
+/// as the shortest round-trip digits, never an exponent), with `.0` on
+/// integers so an xs:double reads as one. Not `Debug`, whose text is no
+/// contract, since the GUID is a digest of this rendering.
 fn num(x: f64) -> String {
-    format!("{x:?}")
+    let s = x.to_string();
+    if s.bytes().all(|b| b.is_ascii_digit() || b == b'-') {
+        s + ".0"
+    } else {
+        s
+    }
 }
 
 fn render(d: &Description, guid: &str) -> String {
@@ -173,6 +181,25 @@ mod tests {
     fn ch4() -> Model {
         let text = include_str!("../../models/ch4_pose.toml");
         Model::from_toml(text, "ch4_pose.toml").expect("valid")
+    }
+
+    #[test]
+    fn numbers_render_by_display_and_round_trip() {
+        use super::num;
+        assert_eq!(num(5.0), "5.0");
+        assert_eq!(num(-2.0), "-2.0");
+        assert_eq!(num(0.001), "0.001");
+        // Debug would write 1e-7: the rendering names no exponent.
+        assert_eq!(num(1e-7), "0.0000001");
+        for x in [
+            0.1 + 0.2,
+            std::f64::consts::FRAC_1_SQRT_2,
+            -1e-12,
+            123456.789,
+            1e6,
+        ] {
+            assert_eq!(num(x).parse::<f64>().unwrap().to_bits(), x.to_bits(), "{x}");
+        }
     }
 
     #[test]

@@ -6,9 +6,12 @@
 //! `t_k` (state at k and what step k computes from it) become one
 //! `Telemetry` record per body, folded by the agents' `Aggregator` into
 //! the same metrics and fingerprint as `visync run`; then `fmi2DoStep(t_k, h)`.
+//!
+//! Like any importer it takes the GUID, the `modelIdentifier` and every
+//! value reference from the FMU's `modelDescription.xml`, by the variable
+//! names docs/fmu.md documents (`body<i>.p[c]`, `edge[e].estimate.R[a,b]`…).
 
 use super::events::{Action, Event};
-use super::fmi2::Slave;
 use super::plan::Case;
 use crate::plots::{self, Series};
 use crate::record::{EdgeSample, Recorder, Snapshot};
@@ -20,7 +23,8 @@ use visync_agents::protocol::{pose_from_wire, EdgeTelemetry, Telemetry, WirePose
 use visync_core::metrics::EdgeError;
 use visync_core::se3::Pose;
 use visync_core::{Model, Summary};
-use visync_fmu::network::{self, Layout, ESTIMATE_LEN, SIGNALS_LEN};
+use visync_fmu::import::{self, ModelDescription, Slave, VarKind};
+use visync_fmu::network;
 
 /// Value references read at every communication point, in the order
 /// [`Outputs::telemetry`] takes them apart.
@@ -36,37 +40,85 @@ const BODY_REALS: usize = 12 + 6;
 /// Reals per edge: the estimate then `e_e`, `e_c`, `u`.
 const EDGE_REALS: usize = ESTIMATE_LEN + SIGNALS_LEN;
 
+/// Values per edge: the estimate `p[1..3]`, `R[a,b]`.
+const ESTIMATE_LEN: usize = 12;
+/// Signals per edge: `e_e[1..6]`, `e_c[1..6]`, `u[1..6]`.
+const SIGNALS_LEN: usize = 18;
+
+/// `<prefix>p[1..3]` then `<prefix>R[a,b]` row-major: a [`WirePose`].
+pub fn pose_names(prefix: &str) -> Vec<String> {
+    let mut n: Vec<String> = (1..=3).map(|c| format!("{prefix}p[{c}]")).collect();
+    for a in 1..=3 {
+        n.extend((1..=3).map(|b| format!("{prefix}R[{a},{b}]")));
+    }
+    n
+}
+
+/// `<prefix><what>[1..6]`.
+pub fn vec6_names(prefix: &str, what: &str) -> Vec<String> {
+    (1..=6).map(|c| format!("{prefix}{what}[{c}]")).collect()
+}
+
+/// The network FMU's inputs, by name.
+struct Inputs {
+    leader_v: Vec<u32>,
+    leader_override: u32,
+    /// `edge[e].dropped`, in `model.edges` order.
+    edge_dropped: Vec<u32>,
+    pixel_std: u32,
+}
+
+impl Inputs {
+    fn new(model: &Model, md: &ModelDescription) -> import::Result<Inputs> {
+        Ok(Inputs {
+            leader_v: md.vrs(vec6_names("leader.", "V"), VarKind::Real)?,
+            leader_override: md.vr("leader.override", VarKind::Boolean)?,
+            edge_dropped: md.vrs(
+                (1..=model.edges.len()).map(|e| format!("edge[{e}].dropped")),
+                VarKind::Boolean,
+            )?,
+            pixel_std: md.vr("noise.pixel_std", VarKind::Real)?,
+        })
+    }
+}
+
 impl Outputs {
-    fn new(model: &Model, l: &Layout) -> Outputs {
-        let mut reals = vec![];
-        for i in 0..model.bodies.len() as u32 {
-            reals.extend((0..3).map(|c| l.bodies + 6 * i + c));
-            reals.extend((0..9).map(|c| l.rotations + 9 * i + c));
-            reals.extend((0..6).map(|c| l.commands + 6 * i + c));
+    /// Edges are numbered `edge[1..]` in `model.edges` order (sorted by
+    /// observer, docs/fmu.md).
+    fn new(model: &Model, md: &ModelDescription) -> import::Result<Outputs> {
+        let mut names = vec![];
+        for b in &model.bodies {
+            let p = format!("body{}.", b.id);
+            names.extend(pose_names(&p));
+            names.extend(vec6_names(&p, "V"));
         }
-        for e in 0..model.edges.len() as u32 {
-            reals.extend(
-                (0..ESTIMATE_LEN as u32).map(|c| l.estimates + ESTIMATE_LEN as u32 * e + c),
-            );
-            reals.extend((0..SIGNALS_LEN as u32).map(|c| l.signals + SIGNALS_LEN as u32 * e + c));
+        for e in 1..=model.edges.len() {
+            let p = format!("edge[{e}].");
+            names.extend(pose_names(&format!("{p}estimate.")));
+            for s in ["e_e", "e_c", "u"] {
+                names.extend(vec6_names(&p, s));
+            }
         }
+        let reals = md.vrs(names, VarKind::Real)?;
         // `measured` of every edge, then `fit_fallback` of every edge.
-        let n = model.edges.len() as u32;
-        let booleans: Vec<u32> = (0..n)
-            .map(|e| l.measured + e)
-            .chain((0..n).map(|e| l.fit_fallback + e))
-            .collect();
-        Outputs {
+        let n = model.edges.len();
+        let booleans = md.vrs(
+            (1..=n)
+                .map(|e| format!("edge[{e}].measured"))
+                .chain((1..=n).map(|e| format!("edge[{e}].fit_fallback"))),
+            VarKind::Boolean,
+        )?;
+        Ok(Outputs {
             real_vals: vec![0.0; reals.len()],
             bool_vals: vec![false; booleans.len()],
             reals,
             booleans,
-        }
+        })
     }
 
     fn read(&mut self, fmu: &mut Slave) -> anyhow::Result<()> {
         fmu.get_real(&self.reals, &mut self.real_vals)?;
-        fmu.get_boolean(&self.booleans, &mut self.bool_vals)
+        Ok(fmu.get_boolean(&self.booleans, &mut self.bool_vals)?)
     }
 
     /// The values read as the telemetry each body would publish at step k.
@@ -113,28 +165,27 @@ impl Outputs {
 }
 
 /// Set the FMU inputs of one event (they act on the next `fmi2DoStep`).
-fn apply(fmu: &mut Slave, l: &Layout, ev: &Event) -> anyhow::Result<()> {
-    match &ev.action {
+fn apply(fmu: &mut Slave, l: &Inputs, ev: &Event) -> anyhow::Result<()> {
+    Ok(match &ev.action {
         Action::LeaderVelocity(Some(v)) => {
-            let vrs: Vec<u32> = (0..6).map(|c| l.leader_v + c).collect();
-            fmu.set_real(&vrs, v.as_slice())?;
-            fmu.set_boolean(&[l.leader_override], &[true])
+            fmu.set_real(&l.leader_v, v.as_slice())?;
+            fmu.set_boolean(&[l.leader_override], &[true])?
         }
-        Action::LeaderVelocity(None) => fmu.set_boolean(&[l.leader_override], &[false]),
+        Action::LeaderVelocity(None) => fmu.set_boolean(&[l.leader_override], &[false])?,
         Action::EdgeDropped { edge, dropped } => {
-            fmu.set_boolean(&[l.edge_dropped + *edge as u32], &[*dropped])
+            fmu.set_boolean(&[l.edge_dropped[*edge]], &[*dropped])?
         }
-        Action::PixelStd(s) => fmu.set_real(&[l.pixel_std], &[*s]),
+        Action::PixelStd(s) => fmu.set_real(&[l.pixel_std], &[*s])?,
         // Rejected when the campaign is planned (`events::resolve`).
         Action::Agent { .. } => bail!("agent process events need the `agents` backend"),
         Action::EstimateError { .. } => bail!("estimate_error events need the `inproc` backend"),
-    }
+    })
 }
 
 /// Edge samples of one recorded instant: true errors, estimates of `now`
 /// (the state at t_k), signals of `sig` (the step whose signals are held
 /// at t_k).
-fn edge_samples(
+pub(super) fn edge_samples(
     model: &Model,
     now: &[Telemetry],
     sig: &[Telemetry],
@@ -168,25 +219,21 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     let fmu_file = out.join(format!("{id}.fmu"));
     let guid = crate::fmu::write_network(model, case.scenario_toml.as_bytes(), None, &fmu_file)?;
     let dir = out.join("fmu");
-    let _ = std::fs::remove_dir_all(&dir);
-    let archive = std::fs::File::open(&fmu_file)
-        .with_context(|| format!("cannot open {}", fmu_file.display()))?;
-    zip::ZipArchive::new(archive)
-        .and_then(|mut z| z.extract(&dir))
-        .with_context(|| format!("cannot unzip {} into {}", fmu_file.display(), dir.display()))?;
-    // A master takes the GUID from the description it ships with.
-    let md = std::fs::read_to_string(dir.join("modelDescription.xml"))
-        .with_context(|| format!("{}: no modelDescription.xml", fmu_file.display()))?;
-    if !md.contains(&format!("guid=\"{guid}\"")) {
+    // A master takes the GUID and the value references from the
+    // description it ships with.
+    let md = import::unpack(&fmu_file, &dir)?;
+    if md.guid != guid {
         bail!(
-            "{}: modelDescription.xml does not carry GUID {guid}",
-            fmu_file.display()
+            "{}: modelDescription.xml carries GUID {}, the exporter wrote {guid}",
+            fmu_file.display(),
+            md.guid
         );
     }
-    let (_, layout) = network::table(model);
+    let inputs = Inputs::new(model, &md)?;
+    let mut outputs = Outputs::new(model, &md)?;
 
     let t0 = std::time::Instant::now();
-    let mut fmu = Slave::instantiate(&dir, &id, &guid, &case.name, &fmu_file)?;
+    let mut fmu = Slave::open(&dir, &md, &case.name)?;
     fmu.setup_experiment(0.0, Some(model.time(model.steps)))?;
     fmu.enter_initialization_mode()?;
     fmu.exit_initialization_mode()?;
@@ -194,7 +241,6 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     let mut recorder = Recorder::create(&out.join("run.mcap"), model)?;
     let mut series = Series::new(model);
     let stride = (model.steps / case.samples.max(1) as u64).max(1);
-    let mut outputs = Outputs::new(model, &layout);
     let mut agg = Aggregator::new(model.clone());
     let mut aborted = None;
     let mut next = 0;
@@ -212,7 +258,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
             // An event at step k acts before step k: set before the outputs
             // at t_k (which preview step k) and before its doStep.
             while next < case.events.len() && case.events[next].step <= k {
-                apply(&mut fmu, &layout, &case.events[next])?;
+                apply(&mut fmu, &inputs, &case.events[next])?;
                 next += 1;
             }
             outputs.read(&mut fmu)?;
@@ -251,7 +297,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
             }
             fmu.do_step(model.time(k), model.h)?;
         }
-        fmu.terminate()
+        Ok(fmu.terminate()?)
     })();
     let finished = recorder.finish();
     if let Err(e) = &result {
@@ -270,4 +316,86 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
         }
     }
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::path::PathBuf;
+
+    fn tmp(name: &str) -> PathBuf {
+        let d = std::env::temp_dir().join(format!("visync-import-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&d);
+        std::fs::create_dir_all(d.join("binaries").join(visync_fmu::package::platform())).unwrap();
+        d
+    }
+
+    fn err(r: import::Result<Slave>) -> String {
+        r.err().expect("an error").to_string()
+    }
+
+    #[test]
+    #[cfg(all(target_os = "linux", target_arch = "x86_64"))] // borrows the system libm
+    fn a_missing_or_foreign_library_names_the_fmu_and_the_fix() {
+        let d = tmp("foreign");
+        let fmu = Path::new("/cases/x/net.fmu");
+        let e = err(Slave::instantiate(&d, "net", "{g}", "i", fmu));
+        assert!(e.contains("/cases/x/net.fmu: no binary"), "{e}");
+        // A real shared library without the FMI entry points.
+        let so = d
+            .join("binaries")
+            .join(visync_fmu::package::platform())
+            .join("net.so");
+        std::fs::copy("/lib/x86_64-linux-gnu/libm.so.6", &so).unwrap();
+        let e = err(Slave::instantiate(&d, "net", "{g}", "i", fmu));
+        assert!(
+            e.contains("/cases/x/net.fmu: the FMU library has no fmi2Instantiate"),
+            "{e}"
+        );
+        assert!(e.contains("cargo build --release -p visync-fmu"), "{e}");
+        let _ = std::fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn non_ok_statuses_name_the_function_and_carry_the_fmu_log() {
+        let lib = std::env::current_exe()
+            .unwrap()
+            .parent()
+            .and_then(Path::parent)
+            .unwrap()
+            .join("libvisync_fmu.so");
+        assert!(
+            lib.is_file(),
+            "{}: run `cargo build --release -p visync-fmu`",
+            lib.display()
+        );
+        let text = include_str!("../../../models/ch4_pose.toml");
+        let model = Model::from_toml(text, "ch4_pose.toml").unwrap();
+        let d = tmp("status");
+        let fmu = d.join("ch4_pose.fmu");
+        let guid = crate::fmu::write_network(&model, text.as_bytes(), Some(lib), &fmu).unwrap();
+        let dir = d.join("unzipped");
+        let md = import::unpack(&fmu, &dir).unwrap();
+        assert_eq!(md.guid, guid);
+        assert_eq!(md.model_identifier, "ch4_pose");
+        // Every name the master reads is in the description.
+        Outputs::new(&model, &md).unwrap();
+        Inputs::new(&model, &md).unwrap();
+        let e = err(Slave::instantiate(&dir, "ch4_pose", "{0-1-2}", "i", &fmu));
+        assert!(e.contains("ch4_pose.fmu: fmi2Instantiate failed"), "{e}");
+        assert!(e.contains("GUID mismatch"), "{e}");
+        let mut s = Slave::open(&dir, &md, "i").unwrap();
+        s.setup_experiment(0.0, None).unwrap();
+        s.enter_initialization_mode().unwrap();
+        s.exit_initialization_mode().unwrap();
+        let e = s.do_step(1.0, 1e-3).unwrap_err().to_string();
+        assert!(
+            e.contains("ch4_pose.fmu: fmi2DoStep(t = 1, h = 0.001) returned fmi2Error"),
+            "{e}"
+        );
+        assert!(e.contains("the FMU is at t = 0"), "{e}");
+        s.do_step(0.0, 1e-3).unwrap();
+        drop(s);
+        let _ = std::fs::remove_dir_all(&d);
+    }
 }
