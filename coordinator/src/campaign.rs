@@ -9,8 +9,6 @@ mod engine;
 mod events;
 mod expect;
 #[cfg(unix)]
-mod fmi2;
-#[cfg(unix)]
 mod fmu_master;
 mod junit;
 mod overrides;
@@ -18,6 +16,8 @@ pub(crate) mod plan;
 mod report;
 pub mod roa;
 pub(crate) mod spec;
+#[cfg(unix)]
+mod ssp_master;
 
 use anyhow::Context;
 use std::path::PathBuf;

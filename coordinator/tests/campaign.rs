@@ -938,3 +938,155 @@ fn the_diverged_expectation_pins_a_divergence_and_estimate_errors_act() {
         summary(&out, "pose_fit")["l2_error_norm"]
     );
 }
+
+// ------------------------------------------------------------- ssp backend
+
+/// Every metric of `summary.json` but the wall time and the front.
+const SAME_METRICS: [&str; 9] = [
+    "final_state_sha256",
+    "steps",
+    "edges",
+    "l2_error_norm",
+    "final_error_norm",
+    "min_edge_distance_m",
+    "bodies",
+    "diverged",
+    "divergence",
+];
+
+#[test]
+fn the_ssp_backend_equals_inproc_on_ch4_pose_and_ch3_gain_a() {
+    // The exported SSP (one body FMU per body, wired by its SSD's
+    // connections) under the Jacobi master is `visync run`'s lockstep:
+    // the same fingerprint and metrics, bit for bit, on both thesis runs.
+    require_fmu_library();
+    let d = dir("ssp_thesis");
+    let ch3 = models().join("ch3_attitude_gain_a.toml");
+    let ch3 = format!("scenario = {:?}", ch3.display().to_string());
+    let body = format!(
+        "[[cases]]\nname = \"ch4_ssp\"\nbackend = \"ssp\"\n\
+         [[cases]]\nname = \"ch4_inproc\"\nbackend = \"inproc\"\n\
+         [[cases]]\nname = \"ch3a_ssp\"\nbackend = \"ssp\"\n{ch3}\n\
+         [[cases]]\nname = \"ch3a_inproc\"\nbackend = \"inproc\"\n{ch3}\n\
+         [[compare]]\nleft = \"ch4_ssp\"\nop = \"==\"\nright = \"ch4_inproc\"\nmetric = \"final_state_sha256\"\n\
+         [[compare]]\nleft = \"ch3a_ssp\"\nop = \"==\"\nright = \"ch3a_inproc\"\nmetric = \"final_state_sha256\"\n"
+    );
+    let f = campaign(&d, "ch4_pose.toml", &body);
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    for (case, steps) in [("ch4", 5000), ("ch3a", 30000)] {
+        let ssp = summary(&out, &format!("{case}_ssp"));
+        let inproc = summary(&out, &format!("{case}_inproc"));
+        assert_eq!(ssp["front"], "ssp");
+        assert_eq!(ssp["steps"], steps, "{case}");
+        assert!(ssp["final_state_sha256"].is_string());
+        for key in SAME_METRICS {
+            assert_eq!(ssp[key], inproc[key], "{case}: {key}");
+        }
+        // The same samples recorded, message for message.
+        let rec = |c: &str| out.join(format!("{case}_{c}")).join("run.mcap");
+        for name in ["/tf", "/metrics"] {
+            let (a, b) = (topic(&rec("ssp"), name), topic(&rec("inproc"), name));
+            assert!(a.len() > 1000, "{case} {name}");
+            assert!(
+                a == b,
+                "{case} {name}: the ssp recording differs from inproc"
+            );
+        }
+    }
+    // The case directory holds the SSP it ran and its unpacked FMUs.
+    assert!(out.join("ch4_ssp/ch4_pose.ssp").is_file());
+    assert!(out.join("ch4_ssp/ssp/body3/modelDescription.xml").is_file());
+}
+
+#[test]
+fn the_ssp_backend_takes_edge_events_as_body_fmu_inputs() {
+    require_fmu_library();
+    let d = dir("ssp_events");
+    let script = "[[cases.events]]\nkind = \"drop_edge\"\nat = 0.05\nedge = [3, 2]\n\
+                  [[cases.events]]\nkind = \"restore_edge\"\nstep = 200\nedge = [3, 2]\n";
+    let body = format!(
+        "record_every_step = true\nset = {{ duration = 0.5 }}\n\
+         [[cases]]\nname = \"ssp\"\nbackend = \"ssp\"\n{script}\
+         [[cases]]\nname = \"inproc\"\nbackend = \"inproc\"\n{script}\
+         [[cases]]\nname = \"plain_ssp\"\nbackend = \"ssp\"\n"
+    );
+    let f = campaign(&d, "ch4_pose.toml", &body);
+    let out = d.join("out");
+    let o = run_campaign(&f, &out);
+    assert!(
+        o.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    let (ssp, inproc) = (summary(&out, "ssp"), summary(&out, "inproc"));
+    for key in SAME_METRICS {
+        assert_eq!(ssp[key], inproc[key], "{key}");
+    }
+    // The dropout (steps 50..199 of edge 3→2) reached body 3's FMU.
+    assert_eq!(ssp["edges"][1]["unmeasured_steps"], 150);
+    // Observer 3 coasted 150 steps: back on the image, the first-order
+    // reconstruction runs away (design.md §3) and both fronts diverge at
+    // the same step in the same state.
+    assert_eq!(ssp["diverged"], true);
+    assert_eq!(ssp["steps"], 313);
+    let plain = summary(&out, "plain_ssp");
+    assert_eq!(
+        (&plain["diverged"], &plain["steps"]),
+        (&false.into(), &500.into())
+    );
+    assert_ne!(ssp["final_state_sha256"], plain["final_state_sha256"]);
+    // Every recorded instant 0..=313 the same (by time: `inproc` writes the
+    // diverged instant twice, first with the held signals).
+    let rec = |case: &str| out.join(case).join("run.mcap");
+    for name in ["/tf", "/metrics", "/edges/2_1", "/edges/3_2"] {
+        let (a, b) = (topic(&rec("ssp"), name), topic(&rec("inproc"), name));
+        assert_eq!(a.len(), 314, "{name}");
+        assert!(a == b, "{name}: the ssp recording differs from inproc");
+    }
+}
+
+#[test]
+fn the_ssp_backend_refuses_events_no_body_fmu_input_carries() {
+    require_fmu_library();
+    let d = dir("ssp_refused");
+    for (kind, extra, why) in [
+        (
+            "leader_velocity",
+            "velocity = [0.2, 0.0, 0.1, 0.0, 0.0, 0.3]",
+            "leader_velocity/leader_profile: a body FMU has no leader velocity input",
+        ),
+        (
+            "pixel_noise",
+            "std = 0.002",
+            "pixel_noise: a body FMU has no pixel noise input",
+        ),
+    ] {
+        let body = format!(
+            "set = {{ duration = 0.1 }}\n[[cases]]\nname = \"a\"\nbackend = \"ssp\"\n\
+             [[cases.events]]\nkind = \"drop_edge\"\nstep = 2\nedge = [3, 2]\n\
+             [[cases.events]]\nkind = \"{kind}\"\nstep = 10\n{extra}\n"
+        );
+        let f = campaign(&d, "ch4_pose.toml", &body);
+        let out = d.join(kind);
+        let o = run_campaign(&f, &out);
+        assert!(!o.status.success(), "{kind}");
+        let text = format!(
+            "{}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let want =
+            format!("case a: event 2 (step 10, t = 0.01 s) cannot run on the `ssp` backend: {why}");
+        assert!(text.contains(&want), "{kind}: {text}");
+        // Refused before anything ran.
+        assert!(!out.join("a/ch4_pose.ssp").exists(), "{kind}");
+    }
+}

@@ -112,6 +112,8 @@ pub fn description(model: &Model, i: usize) -> (String, String) {
 /// Values per seen body in [`Layout::targets`] and [`Layout::estimates`]:
 /// a pose as `Pose::to_array` (p then R row-major).
 pub const POSE_LEN: usize = 12;
+/// Values per seen body in [`Layout::signals`]: `e_e`, `e_c`, `u`.
+pub const SIGNALS_LEN: usize = 18;
 
 /// Value references of a body FMU's variables.
 #[derive(Clone, Debug, Serialize, Deserialize)]
@@ -127,10 +129,13 @@ pub struct Layout {
     pub command: u32,
     /// `target[j].estimate.p[1..3]`, `.R[a,b]`: 12 per seen body.
     pub estimates: u32,
-    /// `target[j].e_e[1..6]`, `target[j].e_c[1..6]`: 12 per seen body.
+    /// `target[j].e_e[1..6]`, `target[j].e_c[1..6]`, `target[j].u[1..6]`:
+    /// [`SIGNALS_LEN`] per seen body.
     pub signals: u32,
     /// `target[j].measured` Boolean outputs.
     pub measured: u32,
+    /// `target[j].fit_fallback` Boolean outputs.
+    pub fit_fallback: u32,
     /// `step` Integer output.
     pub step: u32,
 }
@@ -237,6 +242,14 @@ pub fn table(model: &Model, i: usize) -> (Table, Layout) {
                 None,
                 format!("Body {me} sees body {j}: control error e_c of the step that ended at t_k, component {c}"),
             )
+        });
+        t.vector(6, |t, c| {
+            t.output(
+                format!("target[{j}].u[{c}]"),
+                Real,
+                None,
+                format!("Body {me} sees body {j}: observer input u of the step that ended at t_k, component {c}"),
+            )
         })
     });
     let measured = t.vector(seen.len(), |t, n| {
@@ -246,6 +259,15 @@ pub fn table(model: &Model, i: usize) -> (Table, Layout) {
             Boolean,
             None,
             format!("Body {me} sees body {j}: a valid frame entered the step that ended at t_k"),
+        )
+    });
+    let fit_fallback = t.vector(seen.len(), |t, n| {
+        let j = id(seen[n - 1]);
+        t.output(
+            format!("target[{j}].fit_fallback"),
+            Boolean,
+            None,
+            format!("Body {me} sees body {j}: the pose_fit reconstruction of the step that ended at t_k fell back to first order"),
         )
     });
     let step = t.output(
@@ -265,6 +287,7 @@ pub fn table(model: &Model, i: usize) -> (Table, Layout) {
             estimates,
             signals,
             measured,
+            fit_fallback,
             step,
         },
     )
@@ -369,10 +392,13 @@ impl FmuModel for Body {
         for (n, (g, s)) in c.estimates().iter().zip(c.signals()).enumerate() {
             let e = l.estimates as usize + POSE_LEN * n;
             vals[e..e + POSE_LEN].copy_from_slice(&g.to_array());
-            let q = l.signals as usize + 12 * n;
+            let q = l.signals as usize + SIGNALS_LEN * n;
             vals[q..q + 6].copy_from_slice(s.e_e.as_slice());
             vals[q + 6..q + 12].copy_from_slice(s.e_c.as_slice());
-            vals[l.measured as usize + n] = if s.measured && self.k > 0 { 1.0 } else { 0.0 };
+            vals[q + 12..q + 18].copy_from_slice(s.u.as_slice());
+            let after_a_step = |b: bool| if b && self.k > 0 { 1.0 } else { 0.0 };
+            vals[l.measured as usize + n] = after_a_step(s.measured);
+            vals[l.fit_fallback as usize + n] = after_a_step(s.fit_fallback);
         }
         vals[l.step as usize] = self.k as f64;
     }

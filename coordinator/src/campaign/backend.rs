@@ -28,6 +28,10 @@ pub fn backend(name: BackendName) -> Result<&'static dyn Backend, String> {
         BackendName::Fmu => Ok(&Fmu),
         #[cfg(not(unix))]
         BackendName::Fmu => Err("backend `fmu` needs a Unix build (dlopen of the FMU)".into()),
+        #[cfg(unix)]
+        BackendName::Ssp => Ok(&Ssp),
+        #[cfg(not(unix))]
+        BackendName::Ssp => Err("backend `ssp` needs a Unix build (dlopen of the FMUs)".into()),
     }
 }
 
@@ -40,6 +44,18 @@ pub struct Fmu;
 impl Backend for Fmu {
     fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
         super::fmu_master::run(case, out, stop)
+    }
+}
+
+/// The case's SSP of body FMUs under a Jacobi master (`ssp_master`):
+/// drop_edge/restore_edge events are the body FMUs' `target[j].dropped`.
+#[cfg(unix)]
+pub struct Ssp;
+
+#[cfg(unix)]
+impl Backend for Ssp {
+    fn run(&self, case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
+        super::ssp_master::run(case, out, stop)
     }
 }
 

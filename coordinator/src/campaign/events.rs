@@ -216,7 +216,7 @@ pub fn resolve(
                     // (the crash case is rejected in plan.rs).
                     BackendName::Agents | BackendName::Inproc => {}
                     // A co-simulation master reaches the FMU through its inputs only.
-                    BackendName::Fmu => return Err(err(
+                    BackendName::Fmu | BackendName::Ssp => return Err(err(
                         "kind",
                         snake(&kind),
                         "the `fmu` backend injects faults through FMU inputs (leader_velocity, \

@@ -71,6 +71,7 @@ pub enum BackendName {
     Inproc,
     Agents,
     Fmu,
+    Ssp,
 }
 
 impl BackendName {
@@ -79,6 +80,7 @@ impl BackendName {
             BackendName::Inproc => "inproc",
             BackendName::Agents => "agents",
             BackendName::Fmu => "fmu",
+            BackendName::Ssp => "ssp",
         }
     }
 }
