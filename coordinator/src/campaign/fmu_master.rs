@@ -166,20 +166,21 @@ impl Outputs {
 
 /// Set the FMU inputs of one event (they act on the next `fmi2DoStep`).
 fn apply(fmu: &mut Slave, l: &Inputs, ev: &Event) -> anyhow::Result<()> {
-    Ok(match &ev.action {
+    match &ev.action {
         Action::LeaderVelocity(Some(v)) => {
             fmu.set_real(&l.leader_v, v.as_slice())?;
-            fmu.set_boolean(&[l.leader_override], &[true])?
+            fmu.set_boolean(&[l.leader_override], &[true])?;
         }
         Action::LeaderVelocity(None) => fmu.set_boolean(&[l.leader_override], &[false])?,
         Action::EdgeDropped { edge, dropped } => {
-            fmu.set_boolean(&[l.edge_dropped[*edge]], &[*dropped])?
+            fmu.set_boolean(&[l.edge_dropped[*edge]], &[*dropped])?;
         }
         Action::PixelStd(s) => fmu.set_real(&[l.pixel_std], &[*s])?,
         // Rejected when the campaign is planned (`events::resolve`).
         Action::Agent { .. } => bail!("agent process events need the `agents` backend"),
         Action::EstimateError { .. } => bail!("estimate_error events need the `inproc` backend"),
-    })
+    }
+    Ok(())
 }
 
 /// Edge samples of one recorded instant: true errors, estimates of `now`
