@@ -268,6 +268,8 @@ fn resolve_action(
             action,
             Action::LeaderVelocity(_) | Action::EdgeDropped { .. } | Action::PixelStd(_)
         ),
+        // The body FMUs expose edge dropouts only (`target[j].dropped`).
+        BackendName::Ssp => matches!(action, Action::EdgeDropped { .. }),
     };
     if !delivered {
         return Err((

@@ -62,7 +62,10 @@ fn unsupported(a: &Action) -> Option<&'static str> {
         Action::PixelStd(_) => {
             Some("pixel_noise: a body FMU has no pixel noise input (the scenario's is embedded)")
         }
-        Action::Agent { .. } => Some("agent process events need `backend = \"agents\"`"),
+        Action::KillAgent { .. }
+        | Action::RestartAgent { .. }
+        | Action::PauseAgent { .. }
+        | Action::ResumeAgent { .. } => Some("agent process events need `backend = \"agents\"`"),
         Action::EstimateError { .. } => Some("estimate_error needs `backend = \"inproc\"`"),
     }
 }
