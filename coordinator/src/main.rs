@@ -1,23 +1,8 @@
-//! `visync`: the coordinator. Each subcommand lives in its own module and
-//! only wires the pure core (`visync-core`) to files, terminals and processes.
+//! `visync`: the coordinator's command line. It only parses arguments; each
+//! subcommand lives in its own module of the `visync` library.
 
 use clap::{Parser, Subcommand};
-
-mod bench;
-mod campaign;
-mod cancel;
-mod faults;
-mod fmu;
-#[cfg(test)]
-mod fuzz;
-mod gains;
-mod input;
-mod plots;
-mod record;
-mod run;
-mod spawn;
-mod spawn_faults;
-mod spawn_record;
+use visync::{bench, campaign, fmu, gains, run, spawn};
 
 #[derive(Parser)]
 #[command(

@@ -1,0 +1,19 @@
+//! The visync coordinator as a library: each subcommand of the `visync`
+//! binary lives in its own module and only wires the pure core
+//! (`visync-core`) to files, terminals and processes.
+
+pub mod bench;
+pub mod campaign;
+pub mod cancel;
+pub mod faults;
+pub mod fmu;
+#[cfg(test)]
+mod fuzz;
+pub mod gains;
+pub mod input;
+pub mod plots;
+pub mod record;
+pub mod run;
+pub mod spawn;
+pub mod spawn_faults;
+pub mod spawn_record;
