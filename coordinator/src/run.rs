@@ -24,6 +24,25 @@ pub struct RunArgs {
     /// Samples kept for the recording and figures (evenly spaced steps).
     #[arg(long, default_value_t = 1000)]
     pub samples: usize,
+    /// Threads that share each step's per-body work (bit-identical results
+    /// for every count). Default: every core for networks of at least
+    /// `AUTO_THREADS_MIN_EDGES` edges, 1 below.
+    #[arg(long)]
+    pub threads: Option<usize>,
+}
+
+/// Smallest network (edges) that `visync run` splits over every core by
+/// default: below it, starting the workers of a step costs more than they
+/// save (measured with `visync bench --threads`, BENCHMARKS.md).
+pub const AUTO_THREADS_MIN_EDGES: usize = 200;
+
+/// The default thread count of a run (see [`RunArgs::threads`]).
+pub fn default_threads(edges: usize) -> usize {
+    if edges >= AUTO_THREADS_MIN_EDGES {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        1
+    }
 }
 
 /// Read and validate a scenario file.
@@ -42,6 +61,8 @@ pub struct RunOptions {
     pub progress: bool,
     pub plots: bool,
     pub samples: usize,
+    /// Threads per step (`None`: [`default_threads`]).
+    pub threads: Option<usize>,
 }
 
 /// Run a model to its end (or divergence, or `stop`), writing `run.mcap`,
@@ -56,7 +77,11 @@ pub fn simulate(
 ) -> anyhow::Result<Summary> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let t0 = std::time::Instant::now();
+    let threads = opts
+        .threads
+        .unwrap_or_else(|| default_threads(model.edges.len()));
     let mut sim = Simulation::new(model)?;
+    sim.set_threads(threads);
     let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model())?;
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
@@ -207,6 +232,7 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
         progress: true,
         plots: !args.no_plots,
         samples: args.samples,
+        threads: args.threads,
     };
     let summary = simulate(model, &out, &opts, &stop, &mut |_| Ok(()))?;
     print!("{}", summary_table(&summary));

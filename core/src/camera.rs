@@ -174,6 +174,31 @@ impl CameraModel {
         }
     }
 
+    /// `f(q)` and `∂f/∂q` of a point, `None` where [`Self::is_valid`] is
+    /// false: validity, projection and Jacobian fused for the
+    /// reconstruction's hot path (one `‖q‖`, one `c` and one `2d + c z` per
+    /// point instead of two). The same operations in the same order as
+    /// `is_valid` then [`Self::project_with_jacobian`]: bit-identical.
+    #[inline]
+    pub fn valid_projection_jacobian(&self, q: &Vec3) -> Option<([f64; 2], PointJacobian)> {
+        if !(q.x.is_finite() && q.y.is_finite() && q.z.is_finite()) {
+            return None;
+        }
+        match *self {
+            CameraModel::Pinhole { .. } => {
+                if q.z > PINHOLE_MIN_DEPTH {
+                    Some(self.project_with_jacobian(q))
+                } else {
+                    None
+                }
+            }
+            CameraModel::Panoramic { lambda, a, b } => {
+                let m = Panoramic::at(a, b, q)?;
+                Some(m.project_with_jacobian(lambda, a, b, q))
+            }
+        }
+    }
+
     /// Analytic `∂f/∂q` at a point of the sensor frame.
     pub fn jacobian(&self, q: &Vec3) -> PointJacobian {
         self.project_with_jacobian(q).1
@@ -194,33 +219,95 @@ impl CameraModel {
                 )
             }
             CameraModel::Panoramic { lambda, a, b } => {
-                let d = (a * a + b * b).sqrt();
-                let n = q.norm();
-                let num = b * b * (d * q.z + a * n);
-                let den = a * a * (q.x * q.x + q.y * q.y) - b * b * q.z * q.z;
-                let c = num / den;
-                // ∇c = (∇N·D − N·∇D)/D².
-                let dnum = Vec3::new(a * q.x / n, a * q.y / n, d + a * q.z / n) * (b * b);
-                let dden = Vec3::new(2.0 * a * a * q.x, 2.0 * a * a * q.y, -2.0 * b * b * q.z);
-                let dc = (dnum * den - dden * num) / (den * den);
-                // f = λ s [x, y] with s = c / (2d + c z).
-                let w = 2.0 * d + c * q.z;
-                let s = c / w;
-                let dw = dc * q.z + Vec3::new(0.0, 0.0, c);
-                let ds = (dc * w - dw * c) / (w * w);
-                let sf = lambda * c / (2.0 * d + c * q.z);
-                let f = [sf * q.x, sf * q.y];
-                let j = PointJacobian::new(
-                    lambda * (q.x * ds.x + s),
-                    lambda * q.x * ds.y,
-                    lambda * q.x * ds.z,
-                    lambda * q.y * ds.x,
-                    lambda * (q.y * ds.y + s),
-                    lambda * q.y * ds.z,
-                );
-                (f, j)
+                Panoramic::terms(a, b, q).project_with_jacobian(lambda, a, b, q)
             }
         }
+    }
+}
+
+/// The shared terms of (2.8) at one point: `d = √(a² + b²)`, `‖q‖`, the
+/// numerator and denominator of `c`, `c` and `w = 2d + c z`, each computed
+/// once and exactly as [`CameraModel::is_valid`], [`CameraModel::project`]
+/// and [`Camera::sees`] compute them (so fused callers are bit-identical).
+#[derive(Clone, Copy)]
+struct Panoramic {
+    d: f64,
+    n: f64,
+    num: f64,
+    den: f64,
+    c: f64,
+    w: f64,
+}
+
+impl Panoramic {
+    #[inline]
+    fn terms(a: f64, b: f64, q: &Vec3) -> Self {
+        let d = (a * a + b * b).sqrt();
+        let n = q.norm();
+        let num = b * b * (d * q.z + a * n);
+        let den = a * a * (q.x * q.x + q.y * q.y) - b * b * q.z * q.z;
+        let c = num / den;
+        let w = 2.0 * d + c * q.z;
+        Panoramic {
+            d,
+            n,
+            num,
+            den,
+            c,
+            w,
+        }
+    }
+
+    /// The terms at a finite `q`, `None` where `is_valid` is false.
+    #[inline]
+    fn at(a: f64, b: f64, q: &Vec3) -> Option<Self> {
+        let ns = q.norm_squared();
+        let r2 = q.x * q.x + q.y * q.y;
+        let t = Panoramic::terms(a, b, q);
+        (r2 > 1e-18 * ns && t.den.abs() > 1e-9 * (a * a + b * b) * ns && t.w.abs() > 1e-12)
+            .then_some(t)
+    }
+
+    #[inline]
+    fn project(&self, lambda: f64, q: &Vec3) -> [f64; 2] {
+        let sf = lambda * self.c / self.w;
+        [sf * q.x, sf * q.y]
+    }
+
+    #[inline]
+    fn project_with_jacobian(
+        &self,
+        lambda: f64,
+        a: f64,
+        b: f64,
+        q: &Vec3,
+    ) -> ([f64; 2], PointJacobian) {
+        let Panoramic {
+            d,
+            n,
+            num,
+            den,
+            c,
+            w,
+        } = *self;
+        // ∇c = (∇N·D − N·∇D)/D².
+        let dnum = Vec3::new(a * q.x / n, a * q.y / n, d + a * q.z / n) * (b * b);
+        let dden = Vec3::new(2.0 * a * a * q.x, 2.0 * a * a * q.y, -2.0 * b * b * q.z);
+        let dc = (dnum * den - dden * num) / (den * den);
+        // f = λ s [x, y] with s = c / (2d + c z).
+        let s = c / w;
+        let dw = dc * q.z + Vec3::new(0.0, 0.0, c);
+        let ds = (dc * w - dw * c) / (w * w);
+        let f = self.project(lambda, q);
+        let j = PointJacobian::new(
+            lambda * (q.x * ds.x + s),
+            lambda * q.x * ds.y,
+            lambda * q.x * ds.z,
+            lambda * q.y * ds.x,
+            lambda * (q.y * ds.y + s),
+            lambda * q.y * ds.z,
+        );
+        (f, j)
     }
 }
 
@@ -237,6 +324,35 @@ impl Camera {
     /// `g_is = g_ic g_cs`: the sensor frame in the body frame.
     pub fn sensor_pose(&self) -> Pose {
         self.mount.compose(&self.model.sensor_in_camera())
+    }
+
+    /// The image `f(q)` of a sensor-frame point, `None` unless the camera
+    /// [`sees`](Self::sees) it: the render's test and projection fused, the
+    /// terms of (2.8) computed once. Bit-identical to `sees` then `project`.
+    #[inline]
+    pub fn image_of(&self, q: &Vec3) -> Option<[f64; 2]> {
+        let CameraModel::Panoramic { lambda, a, b } = self.model else {
+            return self.sees(q).then(|| self.model.project(q));
+        };
+        if !(q.x.is_finite() && q.y.is_finite() && q.z.is_finite()) {
+            return None;
+        }
+        let t = Panoramic::at(a, b, q)?;
+        if let Mirror::Physical { rim_radius } = self.mirror {
+            // `mirror_reflects` with the shared ‖q‖ and d.
+            let k = a * t.n - t.d * q.z;
+            let rho = (q.x * q.x + q.y * q.y).sqrt();
+            if !(k > b * b && b * b * rho <= rim_radius * k) {
+                return None;
+            }
+        }
+        if let Some(half) = self.fov_half_angle {
+            let n = t.n;
+            if !(n > 0.0 && (q.z / n).clamp(-1.0, 1.0).acos() <= half) {
+                return None;
+            }
+        }
+        Some(t.project(lambda, q))
     }
 
     /// Whether the camera images a sensor-frame point: the model is defined

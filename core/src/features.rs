@@ -100,14 +100,25 @@ impl Frame {
 /// camera, from the true poses (design.md §5 step 1). `Invalid` if any point is
 /// outside what the camera sees.
 pub fn render(camera: &Camera, g_wi: &Pose, g_wj: &Pose, points: &FeaturePoints) -> Frame {
-    let g_sj = relative_sensor_pose(camera, g_wi, g_wj);
+    render_from(camera, &camera.sensor_pose(), g_wi, g_wj, points)
+}
+
+/// [`render`] with the sensor pose `g_is` of `camera` given (computed once
+/// per body rather than once per frame: the same value, the same bits).
+pub fn render_from(
+    camera: &Camera,
+    g_is: &Pose,
+    g_wi: &Pose,
+    g_wj: &Pose,
+    points: &FeaturePoints,
+) -> Frame {
+    let g_sj = g_is.inv_compose(&g_wi.inv_compose(g_wj));
     let mut f = [0.0; 2 * MAX_FEATURES];
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = g_sj.act(p);
-        if !camera.sees(&q) {
+        let Some(uv) = camera.image_of(&q) else {
             return Frame::Invalid;
-        }
-        let uv = camera.model.project(&q);
+        };
         f[2 * k] = uv[0];
         f[2 * k + 1] = uv[1];
     }

@@ -23,6 +23,7 @@ pub mod se3;
 pub mod sim;
 pub mod strict;
 pub mod summary;
+pub mod tree;
 pub mod velocity_observer;
 
 pub use scenario::{Model, ScenarioError};

@@ -6,7 +6,7 @@ use crate::se3::{rotation_angle, Pose, Vec3};
 
 /// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EdgeError {
     pub rotation: f64,
     pub position: f64,

@@ -36,25 +36,39 @@ pub fn reconstruct(
     if image.points() != points.len() {
         return None;
     }
-    // Normal equations JᵀJ x = Jᵀ r accumulated point by point: no allocation.
+    // Normal equations JᵀJ x = Jᵀ r accumulated point by point, without
+    // forming J or allocating. Each point's 2×6 block of J is
+    // `[a, b] = ∂f/∂q · R̄ · [I, −p̂_k]`; only the lower triangle of JᵀJ is
+    // built (the Cholesky factorisation reads no other entry). Every entry
+    // is the sum nalgebra's `blkᵀ blk` forms, in its order: bit-identical.
     let mut jtj = Matrix6::<f64>::zeros();
     let mut jtr = Vec6::zeros();
     let f = image.as_slice();
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = estimate.act(p);
-        if !model.is_valid(&q) {
-            return None;
-        }
-        let (uv, jac) = model.project_with_jacobian(&q);
-        // Block = ∂f/∂q · R̄ · [I, −p̂_k].
+        let (uv, jac) = model.valid_projection_jacobian(&q)?;
         let a = jac * estimate.r;
-        let b = -(a * hat(p));
-        let mut blk = nalgebra::Matrix2x6::<f64>::zeros();
-        blk.fixed_view_mut::<2, 3>(0, 0).copy_from(&a);
-        blk.fixed_view_mut::<2, 3>(0, 3).copy_from(&b);
-        let r = nalgebra::Vector2::new(f[2 * k] - uv[0], f[2 * k + 1] - uv[1]);
-        jtj += blk.transpose() * blk;
-        jtr += blk.transpose() * r;
+        // b = −a p̂ with p̂'s zeros skipped: p̂ = [[0, −z, y], [z, 0, −x], [−y, x, 0]].
+        let mut blk = [[0.0f64; 6]; 2];
+        for (row, out) in blk.iter_mut().enumerate() {
+            let (a0, a1, a2) = (a[(row, 0)], a[(row, 1)], a[(row, 2)]);
+            *out = [
+                a0,
+                a1,
+                a2,
+                -(a1 * p.z + a2 * -p.y),
+                -(a0 * -p.z + a2 * p.x),
+                -(a0 * p.y + a1 * -p.x),
+            ];
+        }
+        let r = [f[2 * k] - uv[0], f[2 * k + 1] - uv[1]];
+        for i in 0..6 {
+            let (u0, u1) = (blk[0][i], blk[1][i]);
+            for j in 0..=i {
+                jtj[(i, j)] += u0 * blk[0][j] + u1 * blk[1][j];
+            }
+            jtr[i] += u0 * r[0] + u1 * r[1];
+        }
     }
     if let Some(ch) = jtj.cholesky() {
         let x = ch.solve(&jtr);

@@ -281,7 +281,103 @@ pub struct Simulation {
     /// Bodies whose controller restarts cold from the next step's frames.
     #[serde(default)]
     cold: Vec<bool>,
+    /// Worker threads of a step (0 or 1: the calling thread only). Each
+    /// body's update reads only the state at k, so the split changes no bit.
+    #[serde(skip)]
+    threads: usize,
+    /// `edge_start[i]`: index of body `i`'s first edge (edges are stored by
+    /// observer); `edge_start[n]` = the number of edges.
+    #[serde(skip)]
+    edge_start: Vec<usize>,
 }
+
+/// What every body's update reads of the state at step k (shared by the
+/// workers of a step; nothing here is written during it).
+#[derive(Clone, Copy)]
+struct StepInput<'a> {
+    model: &'a Model,
+    plants: &'a [Plant],
+    down: &'a [bool],
+    dropped: &'a [bool],
+    k: u64,
+    capture: bool,
+    restart: bool,
+}
+
+/// The bodies `first..first + controllers.len()` of one worker, and their
+/// edges (`frames`, `errors`) from `edge0` on.
+struct BodyChunk<'a> {
+    first: usize,
+    edge0: usize,
+    controllers: &'a mut [Controller],
+    cold: &'a mut [bool],
+    frames: &'a mut [Frame],
+    errors: &'a mut [EdgeError],
+}
+
+impl StepInput<'_> {
+    /// design.md §5 steps 1–2 for a run of bodies: capture their frames
+    /// from the true poses at k, rebuild the controllers due for a cold
+    /// restart from them, update every controller, and record the true
+    /// errors of their edges at k. Body by body, in the serial order.
+    fn sense(&self, chunk: BodyChunk<'_>) {
+        let BodyChunk {
+            first,
+            edge0,
+            controllers,
+            cold,
+            frames,
+            errors,
+        } = chunk;
+        let model = self.model;
+        let t = model.time(self.k);
+        let mut e = edge0;
+        for (n, c) in controllers.iter_mut().enumerate() {
+            let i = first + n;
+            let m = c.edges().len();
+            let (fr, er) = (
+                &mut frames[e - edge0..e - edge0 + m],
+                &mut errors[e - edge0..e - edge0 + m],
+            );
+            for (x, (f, err)) in fr.iter_mut().zip(er.iter_mut()).enumerate() {
+                let ed = &model.edges[e + x];
+                debug_assert_eq!(ed.observer, i);
+                let (gi, gj) = (
+                    self.plants[ed.observer].pose(),
+                    self.plants[ed.target].pose(),
+                );
+                if self.capture {
+                    let down = self.down[ed.observer] || self.down[ed.target];
+                    *f = if self.dropped[e + x] || down {
+                        Frame::Invalid
+                    } else {
+                        capture(model, e + x, gi, gj, self.k)
+                    };
+                }
+                *err = EdgeError::of(gi, gj, &ed.bias);
+            }
+            if self.restart && std::mem::take(&mut cold[n]) {
+                // Cold restart: rebuilt from the frames just captured (the
+                // agent builds it from the same frames).
+                let est = restart_estimates(model, i, fr);
+                let mut fresh = build_controller(model, i, est);
+                fresh.set_velocity_override(c.velocity_override());
+                *c = fresh;
+            }
+            if !self.down[i] {
+                // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+                if let Some(v) = self.plants[i].velocity() {
+                    c.measure_own_velocity(v);
+                }
+                c.update(t, fr);
+            }
+            e += m;
+        }
+    }
+}
+
+/// Largest worker count of a step.
+pub const MAX_THREADS: usize = 64;
 
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
@@ -304,11 +400,14 @@ impl Simulation {
         let metrics = Metrics::new(&model);
         let dropped = vec![false; model.edges.len()];
         let n = model.bodies.len();
+        let edges = model.edges.len();
         let mut sim = Simulation {
             dropped,
             down: vec![false; n],
             cold: vec![false; n],
-            errors: Vec::new(),
+            errors: vec![EdgeError::default(); edges],
+            threads: 1,
+            edge_start: Vec::new(),
             model,
             plants,
             controllers,
@@ -318,8 +417,21 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.update_all();
+        sim.sense(false, false);
         Ok(sim)
+    }
+
+    /// Split each step's per-body work over `n` threads (at most
+    /// [`MAX_THREADS`]; 0 and 1 mean the calling thread only). The result
+    /// is bit-identical for every `n`: a body's update reads only the state
+    /// at k and writes only its own controller, frames and plant; the sums
+    /// over bodies (the metrics) stay serial, in body order.
+    pub fn set_threads(&mut self, n: usize) {
+        self.threads = n.clamp(1, MAX_THREADS);
+    }
+
+    pub fn threads(&self) -> usize {
+        self.threads.max(1)
     }
 
     pub fn model(&self) -> &Model {
@@ -448,44 +560,138 @@ impl Simulation {
             .collect()
     }
 
-    fn capture_all(&mut self) {
-        let k = self.k;
-        for e in 0..self.model.edges.len() {
-            let ed = self.model.edges[e];
-            let down = self.down[ed.observer] || self.down[ed.target];
-            self.frames[e] = if self.dropped[e] || down {
-                Frame::Invalid
-            } else {
-                capture(
-                    &self.model,
-                    e,
-                    self.plants[ed.observer].pose(),
-                    self.plants[ed.target].pose(),
-                    k,
-                )
-            };
+    /// Body `i`'s first edge, for every `i` and one past the last body.
+    fn edge_starts(&mut self) -> &[usize] {
+        let n = self.controllers.len();
+        if self.edge_start.len() != n + 1 {
+            self.edge_start.clear();
+            self.edge_start.push(0);
+            let mut e = 0;
+            for c in &self.controllers {
+                e += c.edges().len();
+                self.edge_start.push(e);
+            }
         }
+        if self.errors.len() != self.model.edges.len() {
+            // A state restored from before the errors were kept per edge.
+            self.errors
+                .resize(self.model.edges.len(), EdgeError::default());
+        }
+        &self.edge_start
     }
 
-    fn update_all(&mut self) {
-        let t = self.model.time(self.k);
-        let mut first = 0;
-        for (i, c) in self.controllers.iter_mut().enumerate() {
-            let n = c.edges().len();
-            if self.down[i] {
-                first += n;
-                continue;
+    /// Body boundaries of the workers: `threads` runs of about equal edge
+    /// counts (into `out`; returns how many runs).
+    fn partition(&mut self, out: &mut [usize; MAX_THREADS + 1]) -> usize {
+        let threads = self.threads();
+        let starts = self.edge_starts();
+        let n = starts.len() - 1;
+        let total = starts[n];
+        let runs = threads.min(n.max(1));
+        out[0] = 0;
+        let mut b = 0;
+        for (r, slot) in out.iter_mut().enumerate().take(runs).skip(1) {
+            let goal = total * r / runs;
+            while b < n && starts[b] < goal {
+                b += 1;
             }
-            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-            if let Some(v) = self.plants[i].velocity() {
-                c.measure_own_velocity(v);
-            }
-            c.update(t, &self.frames[first..first + n]);
-            debug_assert!(self.model.edges[first..first + n]
-                .iter()
-                .all(|e| e.observer == i));
-            first += n;
+            *slot = b;
         }
+        out[runs] = n;
+        runs
+    }
+
+    /// design.md §5 steps 1–2 for every body (see [`StepInput::sense`]),
+    /// the bodies split over the step's threads.
+    fn sense(&mut self, capture: bool, restart: bool) {
+        let mut bounds = [0usize; MAX_THREADS + 1];
+        let runs = self.partition(&mut bounds);
+        let input = StepInput {
+            model: &self.model,
+            plants: &self.plants,
+            down: &self.down,
+            dropped: &self.dropped,
+            k: self.k,
+            capture,
+            restart,
+        };
+        let starts = &self.edge_start;
+        let mut controllers = &mut self.controllers[..];
+        let mut cold = &mut self.cold[..];
+        let mut frames = &mut self.frames[..];
+        let mut errors = &mut self.errors[..];
+        let mut chunks = (0..runs).map(|r| {
+            let (b0, b1) = (bounds[r], bounds[r + 1]);
+            let (e0, e1) = (starts[b0], starts[b1]);
+            let (c, rest) = std::mem::take(&mut controllers).split_at_mut(b1 - b0);
+            controllers = rest;
+            let (cd, rest) = std::mem::take(&mut cold).split_at_mut(b1 - b0);
+            cold = rest;
+            let (f, rest) = std::mem::take(&mut frames).split_at_mut(e1 - e0);
+            frames = rest;
+            let (er, rest) = std::mem::take(&mut errors).split_at_mut(e1 - e0);
+            errors = rest;
+            BodyChunk {
+                first: b0,
+                edge0: e0,
+                controllers: c,
+                cold: cd,
+                frames: f,
+                errors: er,
+            }
+        });
+        if runs <= 1 {
+            chunks.for_each(|c| input.sense(c));
+            return;
+        }
+        let own = chunks.next();
+        std::thread::scope(|s| {
+            for c in chunks {
+                s.spawn(move || input.sense(c));
+            }
+            if let Some(c) = own {
+                input.sense(c);
+            }
+        });
+    }
+
+    /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
+    /// observers and plants advance with the inputs held.
+    fn advance(&mut self) {
+        let mut bounds = [0usize; MAX_THREADS + 1];
+        let runs = self.partition(&mut bounds);
+        let h = self.model.h;
+        let down = &self.down[..];
+        let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant]| {
+            for (n, (c, p)) in cs.iter_mut().zip(ps.iter_mut()).enumerate() {
+                if down[first + n] {
+                    p.advance(&crate::se3::Vec6::zeros(), h);
+                } else {
+                    c.advance_observers(h);
+                    p.advance(&c.command(), h);
+                }
+            }
+        };
+        if runs <= 1 {
+            work(0, &mut self.controllers, &mut self.plants);
+            return;
+        }
+        let mut controllers = &mut self.controllers[..];
+        let mut plants = &mut self.plants[..];
+        std::thread::scope(|s| {
+            for r in 0..runs {
+                let (b0, b1) = (bounds[r], bounds[r + 1]);
+                let (c, rest) = std::mem::take(&mut controllers).split_at_mut(b1 - b0);
+                controllers = rest;
+                let (p, rest) = std::mem::take(&mut plants).split_at_mut(b1 - b0);
+                plants = rest;
+                if r + 1 == runs {
+                    work(b0, c, p);
+                } else {
+                    s.spawn(move || work(b0, c, p));
+                }
+            }
+        });
     }
 
     /// One sampled-data step k → k+1 (design.md §5): capture every frame from
@@ -495,58 +701,21 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        self.capture_all();
-        self.restart_cold();
-        self.update_all();
+        self.sense(true, true);
         self.observe()?;
-        let h = self.model.h;
-        for (i, (c, p)) in self
-            .controllers
-            .iter_mut()
-            .zip(self.plants.iter_mut())
-            .enumerate()
-        {
-            if self.down[i] {
-                p.advance(&crate::se3::Vec6::zeros(), h);
-            } else {
-                c.advance_observers(h);
-                p.advance(&c.command(), h);
-            }
-        }
+        self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            self.capture_all();
-            self.restart_cold();
-            self.update_all();
+            self.sense(true, true);
             self.observe()?;
         }
         Ok(())
     }
 
-    /// Cold restarts due at this step: rebuild the controller from the
-    /// frames just captured (the agent builds it from the same frames).
-    fn restart_cold(&mut self) {
-        let mut first = 0;
-        for i in 0..self.controllers.len() {
-            let n = self.controllers[i].edges().len();
-            if std::mem::take(&mut self.cold[i]) {
-                let est = restart_estimates(&self.model, i, &self.frames[first..first + n]);
-                let mut c = build_controller(&self.model, i, est);
-                c.set_velocity_override(self.controllers[i].velocity_override());
-                self.controllers[i] = c;
-            }
-            first += n;
-        }
-    }
-
     /// Metrics of the current step; divergence check.
     fn observe(&mut self) -> Result<f64, SimError> {
-        self.errors.clear();
-        for e in &self.model.edges {
-            let (gi, gj) = (self.plants[e.observer].pose(), self.plants[e.target].pose());
-            self.errors.push(EdgeError::of(gi, gj, &e.bias));
-        }
+        // The true errors at k were recorded by `sense`.
         let signals = step_signals(&self.controllers, &self.down);
         let x = self.metrics.record_signals(self.k, signals, &self.errors);
         let reason = divergence_reason(
@@ -626,8 +795,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.capture_all();
-        s.update_all();
+        s.sense(true, false);
         s.controllers
     }
 

@@ -54,6 +54,8 @@ impl Backend for Inproc {
             progress: false,
             plots: case.figures,
             samples: case.samples,
+            // Campaign cases run side by side: one thread each.
+            threads: Some(1),
         };
         let mut next = 0;
         let events: &[Event] = &case.events;

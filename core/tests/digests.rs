@@ -1,0 +1,120 @@
+//! Bit-identical results: the final-state digest of every shipped model is
+//! pinned (a change of any operation's order changes it), and the thread
+//! count of a step changes no bit (design.md §5).
+
+mod common;
+use common::{load, models_dir};
+use visync_core::{Model, Simulation};
+
+/// `final_state_sha256` of every model in models/, as of the commit that
+/// introduced the fused reconstruction (which had to leave them unchanged).
+const PINNED: [(&str, &str); 14] = [
+    (
+        "ch3_attitude_gain_a.toml",
+        "6c664cabe05d2881af06f32f8458a10fbd40624cbc81d13c4ff758e8318d4a80",
+    ),
+    (
+        "ch3_attitude_gain_b.toml",
+        "b92a7821ec8ad303eaf4bf233f0fc860fa07db57916ac785a66b830704db88a7",
+    ),
+    (
+        "ch3_experiment.toml",
+        "28ff53a0bb16517136c40d1bf684b348de365d4976e8637402a1f9ac709aca14",
+    ),
+    (
+        "ch4_experiment_gain_a.toml",
+        "1a1867ffbb303d263bf0aac0802583ca5839e2ce46c106b0fb43f673f1c71cfe",
+    ),
+    (
+        "ch4_experiment_gain_b.toml",
+        "97e6b2466329a6e13b4b8da71532c5d829dc21edf286cc4dafccd07f0a9171e3",
+    ),
+    (
+        "ch4_pose.toml",
+        "66581173a0c8b8c8ef75667ce4057f9481118a3edb973f4cfa91e38532bb6cea",
+    ),
+    (
+        "ch4_pose_literal.toml",
+        "e9e16c89153f20371e3ff307fd2d14ad24f2484df6956fd963f602c454125379",
+    ),
+    (
+        "ch4_pose_physical.toml",
+        "48325252d272412bfa258ffea50a6af203ba3daacda95bfd42cc434000a534a6",
+    ),
+    (
+        "ch5_collision.toml",
+        "96be9a9b4073270a0221085a0b33db27cfe72c12ff4cf8b3afe4d871775d839f",
+    ),
+    (
+        "ch5_dynamic_pose.toml",
+        "bd6fd885f40175cf38e8773f6a94b0793807f6068ee1a3177a3e37c1c47740d7",
+    ),
+    (
+        "ch5_fov_switching.toml",
+        "3229b09d04c141819bbbcad594e73d49f24cabd1e0a34bc5627cd46b71a4f62b",
+    ),
+    (
+        "ch5_ring.toml",
+        "3d2db479c04476a1333f00245f2345665c8f90f1c8da0deb80e4c630ddfa53aa",
+    ),
+    (
+        "ch5_velocity_observer.toml",
+        "02ffb62d3f3f878b793dd65d349a92ef2bae38799831c0688c8513da5cc265ef",
+    ),
+    (
+        "ch5_visibility.toml",
+        "1fb40c73a642c4a7049889d4302436f062a4f7cfd26fb0f802388b892ae11aba",
+    ),
+];
+
+fn run_with(model: Model, threads: usize) -> String {
+    let mut sim = Simulation::new(model).unwrap();
+    sim.set_threads(threads);
+    // A divergence is part of the result too: the digest is of the state it stopped in.
+    let _ = sim.run();
+    sim.fingerprint()
+}
+
+#[test]
+fn every_model_is_pinned() {
+    let mut files: Vec<String> = std::fs::read_dir(models_dir())
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".toml"))
+        .collect();
+    files.sort();
+    let pinned: Vec<&str> = PINNED.iter().map(|(n, _)| *n).collect();
+    assert_eq!(files, pinned, "a model without a pinned digest");
+}
+
+#[test]
+fn every_model_keeps_its_digest_on_1_and_2_threads() {
+    for (name, digest) in PINNED {
+        for threads in [1, 2] {
+            assert_eq!(
+                run_with(load(name), threads),
+                digest,
+                "{name} on {threads} thread(s)"
+            );
+        }
+    }
+}
+
+#[test]
+fn a_1000_body_tree_is_bit_identical_on_every_thread_count() {
+    for camera in ["pinhole", "panoramic"] {
+        let mut model = visync_core::tree::random_tree(1000, camera, 3);
+        model.steps = 30;
+        let one = run_with(model.clone(), 1);
+        for threads in [2, 3, 4, 7, 64] {
+            assert_eq!(
+                run_with(model.clone(), threads),
+                one,
+                "{camera}, {threads} threads"
+            );
+        }
+        // The digest sees the state: one step more changes it.
+        model.steps = 31;
+        assert_ne!(run_with(model, 1), one);
+    }
+}
