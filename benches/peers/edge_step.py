@@ -104,7 +104,7 @@ def make_numba():
             p_out[i] = acc
 
     @njit(cache=False)
-    def step(R, P, ER, EP, parent, d, pts, V, U, ee, ec, scratch, out):
+    def step(R, P, ER, EP, parent, d, pts, V, U, ee, ec, scratch, out, m33, v3):
         n = R.shape[0]
         x2 = 0.0
         # Leader: the profile V_d.
@@ -113,13 +113,10 @@ def make_numba():
         jtj = scratch[0:36].reshape(6, 6)
         jtr = scratch[36:42]
         blk = scratch[42:54].reshape(2, 6)
-        rel_r = np.empty((3, 3))
-        rel_p = np.empty(3)
-        xr = np.empty((3, 3))
-        xp = np.empty(3)
-        tr = np.empty((3, 3))
-        tp = np.empty(3)
-        xi = np.empty(6)
+        # Preallocated scratch: no allocation inside the step.
+        rel_r, xr, tr = m33[0], m33[1], m33[2]
+        rel_p, xp, tp = v3[0], v3[1], v3[2]
+        xi = scratch[54:60]
         for i in range(1, n):
             j = parent[i]
             # g_ij = g_i⁻¹ g_j (sensor = body frame: identity mount).
@@ -302,12 +299,13 @@ def bench_numba(n, seconds):
     ec = np.zeros((n, 6))
     scratch = np.zeros(64)
     out = np.zeros((n, 3))
-    first = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out)  # compiles
+    m33, v3 = np.zeros((3, 3, 3)), np.zeros((3, 3))
+    first = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)  # compiles
     steps = 0
     t0 = time.perf_counter()
     while time.perf_counter() - t0 < seconds:
         for _ in range(100):
-            x2 = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out)
+            x2 = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)
         steps += 100
     dt = time.perf_counter() - t0
     assert x2 < first, "the peer's loop does not converge"
@@ -440,7 +438,7 @@ def main():
         b = [x.copy() for x in a[:4]]
         V, U, ee, ec = (np.zeros((n, 6)) for _ in range(4))
         for _ in range(200):
-            step_nb(*a[:4], a[4], a[5], TETRA, V, U, ee, ec, np.zeros(64), np.zeros((n, 3)))
+            step_nb(*a[:4], a[4], a[5], TETRA, V, U, ee, ec, np.zeros(64), np.zeros((n, 3)), np.zeros((3, 3, 3)), np.zeros((3, 3)))
         step_np = make_numpy_step(a[4], a[5])
         for _ in range(200):
             step_np(*b)

@@ -4,6 +4,7 @@
 //! `pose_fit` reconstruction, and the scaling of one step with the number
 //! of bodies on random leader-following trees.
 
+use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
 use visync_core::camera::CameraModel;
@@ -27,6 +28,18 @@ pub struct BenchArgs {
     /// Print the results as a Markdown table.
     #[arg(long)]
     pub markdown: bool,
+    /// Threads of the scaling run's second measurement (speedup against
+    /// one thread); default: every core.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Also run the Python peers (benches/peers/edge_step.py: numba and
+    /// batched numpy) in this invocation and report the ratios.
+    #[arg(long)]
+    pub peers: bool,
+    /// Python interpreter of the peers (default: `.venv/bin/python` if it
+    /// exists, else `python3`).
+    #[arg(long)]
+    pub python: Option<std::path::PathBuf>,
 }
 
 pub use visync_core::tree::random_tree;
@@ -107,6 +120,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let machine = machine_line();
     let mut rows: Vec<(String, String)> = vec![];
     println!("visync bench — {machine}");
+    let mut pinhole_ns = f64::NAN;
     for camera in ["pinhole", "panoramic"] {
         let model = random_tree(101, camera, 1);
         let edges = model.edges.len() as f64;
@@ -121,6 +135,9 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             svd,
             svd / fast
         );
+        if camera == "pinhole" {
+            pinhole_ns = per_step / edges;
+        }
         println!("  {camera:<9} {line}");
         rows.push((
             format!("edge-step, {camera}, 4 features, image reconstruction"),
@@ -145,26 +162,84 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             line,
         ));
     }
-    println!("  scaling, random leader-following trees (pinhole):");
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .max(1);
+    println!("  scaling, random leader-following trees (pinhole), 1 and {threads} threads:");
     let mut n = 100;
     let mut first: Option<f64> = None;
     while n <= args.max_bodies {
         let model = random_tree(n, "pinhole", 7);
         let edges = (n - 1) as f64;
+        let rss0 = resident_bytes();
         let mut sim = fresh(&model, u64::MAX / 2);
+        let per_body = (resident_bytes().saturating_sub(rss0)) as f64 / n as f64;
         let per_step = time_steps(&mut sim, args.seconds, args.steps);
+        drop(sim);
         let per_edge = per_step / edges;
         let base = *first.get_or_insert(per_edge);
-        let line = format!(
-            "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree)",
+        let mut line = format!(
+            "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree), {:.1} kB per body",
             n,
             per_step / 1e6,
             per_edge,
-            per_edge / base
+            per_edge / base,
+            per_body / 1e3
         );
+        if threads > 1 {
+            let mut sim = fresh(&model, u64::MAX / 2);
+            sim.set_threads(threads);
+            let par = time_steps(&mut sim, args.seconds, args.steps);
+            let _ = write!(
+                line,
+                "; {threads} threads: {:.3} ms per step ({:.2}× speedup)",
+                par / 1e6,
+                per_step / par
+            );
+        }
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
         n *= 10;
+    }
+    if threads > 1 {
+        // Where splitting a step starts to pay: the default of `visync run`.
+        println!("  small trees, 1 vs {threads} threads (the `--threads` default's threshold):");
+        for n in [10, 30, 100, 300, 1000] {
+            let model = random_tree(n, "pinhole", 7);
+            let mut sim = fresh(&model, u64::MAX / 2);
+            let one = time_steps(&mut sim, args.seconds / 4.0, args.steps);
+            let mut sim = fresh(&model, u64::MAX / 2);
+            sim.set_threads(threads);
+            let par = time_steps(&mut sim, args.seconds / 4.0, args.steps);
+            let line = format!(
+                "{:>8} bodies: {:.1} µs per step on 1 thread, {:.1} µs on {threads} ({:.2}×)",
+                n,
+                one / 1e3,
+                par / 1e3,
+                one / par
+            );
+            println!("    {line}");
+            rows.push((format!("tree of {n} bodies, {threads} threads"), line));
+        }
+    }
+    if args.peers {
+        match run_peers(args.python.as_deref(), args.seconds) {
+            Ok(p) => {
+                for (name, ns) in p {
+                    let line = format!(
+                        "{ns:.0} ns per edge-step; visync (pinhole, this run) {pinhole_ns:.0} ns is {:.2}× faster",
+                        ns / pinhole_ns
+                    );
+                    println!("  peer {name:<6} {line}");
+                    rows.push((format!("peer: {name}, pinhole, 100 edges"), line));
+                }
+            }
+            Err(e) => {
+                eprintln!("error: the peers did not run: {e:#}");
+                return Ok(std::process::ExitCode::FAILURE);
+            }
+        }
     }
     if args.markdown {
         println!("\n| case | result |\n|---|---|");
@@ -173,6 +248,64 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         }
     }
     Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Resident set size of this process (bytes; 0 where /proc is missing).
+fn resident_bytes() -> usize {
+    std::fs::read_to_string("/proc/self/statm")
+        .ok()
+        .and_then(|s| s.split_whitespace().nth(1)?.parse::<usize>().ok())
+        .map_or(0, |pages| pages * 4096)
+}
+
+/// Run benches/peers/edge_step.py on the same 100-edge pinhole tree;
+/// `(peer, ns per edge-step)`.
+fn run_peers(python: Option<&std::path::Path>, seconds: f64) -> anyhow::Result<Vec<(String, f64)>> {
+    use anyhow::Context as _;
+    let script = [
+        "benches/peers/edge_step.py",
+        concat!(env!("CARGO_MANIFEST_DIR"), "/../benches/peers/edge_step.py"),
+    ]
+    .into_iter()
+    .map(std::path::PathBuf::from)
+    .find(|p| p.exists())
+    .context("benches/peers/edge_step.py not found (run from the repository)")?;
+    let python = python.map(|p| p.to_path_buf()).unwrap_or_else(|| {
+        let venv = std::path::PathBuf::from(".venv/bin/python");
+        if venv.exists() {
+            venv
+        } else {
+            "python3".into()
+        }
+    });
+    let out = std::process::Command::new(&python)
+        .arg(&script)
+        .args(["--bodies", "101", "--seconds", &seconds.to_string()])
+        .output()
+        .with_context(|| format!("cannot start {}", python.display()))?;
+    anyhow::ensure!(
+        out.status.success(),
+        "{} {} failed: {}",
+        python.display(),
+        script.display(),
+        String::from_utf8_lossy(&out.stderr).trim()
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
+        .with_context(|| format!("{}: output is not JSON", script.display()))?;
+    ["numba", "numpy"]
+        .into_iter()
+        .map(|k| {
+            let ns = v[format!("{k}_ns_per_edge_step")]
+                .as_f64()
+                .with_context(|| {
+                    format!(
+                        "{}: no `{k}_ns_per_edge_step` in its output",
+                        script.display()
+                    )
+                })?;
+            Ok((k.to_string(), ns))
+        })
+        .collect()
 }
 
 fn machine_line() -> String {
@@ -187,5 +320,5 @@ fn machine_line() -> String {
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    format!("{cpu}, {cores} cores, one core used")
+    format!("{cpu}, {cores} cores")
 }

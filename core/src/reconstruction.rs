@@ -62,12 +62,21 @@ pub fn reconstruct(
             ];
         }
         let r = [f[2 * k] - uv[0], f[2 * k + 1] - uv[1]];
-        for i in 0..6 {
-            let (u0, u1) = (blk[0][i], blk[1][i]);
-            for j in 0..=i {
-                jtj[(i, j)] += u0 * blk[0][j] + u1 * blk[1][j];
-            }
-            jtr[i] += u0 * r[0] + u1 * r[1];
+        let [b0, b1] = blk;
+        // Unrolled by hand (indices known at compile time: no bounds checks).
+        macro_rules! acc {
+            ($($i:literal: $($j:literal)*;)*) => {$(
+                $(jtj[($i, $j)] += b0[$i] * b0[$j] + b1[$i] * b1[$j];)*
+                jtr[$i] += b0[$i] * r[0] + b1[$i] * r[1];
+            )*};
+        }
+        acc! {
+            0: 0;
+            1: 0 1;
+            2: 0 1 2;
+            3: 0 1 2 3;
+            4: 0 1 2 3 4;
+            5: 0 1 2 3 4 5;
         }
     }
     if let Some(ch) = jtj.cholesky() {
