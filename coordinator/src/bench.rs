@@ -228,7 +228,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             Ok(p) => {
                 for (name, ns) in p {
                     let line = format!(
-                        "{ns:.0} ns per edge-step; visync (pinhole, this run) {pinhole_ns:.0} ns is {:.2}× faster",
+                        "{ns:.0} ns per edge-step; visync's pinhole edge-step of this run ({pinhole_ns:.0} ns) runs at {:.2}× its speed",
                         ns / pinhole_ns
                     );
                     println!("  peer {name:<6} {line}");

@@ -34,7 +34,7 @@ pub struct RunArgs {
 /// Smallest network (edges) that `visync run` splits over every core by
 /// default: below it, starting the workers of a step costs more than they
 /// save (measured with `visync bench --threads`, BENCHMARKS.md).
-pub const AUTO_THREADS_MIN_EDGES: usize = 200;
+pub const AUTO_THREADS_MIN_EDGES: usize = 1000;
 
 /// The default thread count of a run (see [`RunArgs::threads`]).
 pub fn default_threads(edges: usize) -> usize {
