@@ -112,20 +112,38 @@ pub fn render_from(
     g_wj: &Pose,
     points: &FeaturePoints,
 ) -> Frame {
-    let g_sj = g_is.inv_compose(&g_wi.inv_compose(g_wj));
-    let mut f = [0.0; 2 * MAX_FEATURES];
+    let mut out = Frame::Invalid;
+    render_into(
+        camera,
+        &g_is.inv_compose(&g_wi.inv_compose(g_wj)),
+        points,
+        &mut out,
+    );
+    out
+}
+
+/// [`render`] from `g_sj` (body j in i's sensor frame), written in place:
+/// the simulator's frames are overwritten each step, not copied.
+pub fn render_into(camera: &Camera, g_sj: &Pose, points: &FeaturePoints, out: &mut Frame) {
+    if !matches!(out, Frame::Image(_)) {
+        *out = Frame::Image(Image {
+            f: [0.0; 2 * MAX_FEATURES],
+            len: 0,
+        });
+    }
+    let Frame::Image(img) = out else {
+        return;
+    };
+    img.len = 2 * points.len();
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = g_sj.act(p);
         let Some(uv) = camera.image_of(&q) else {
-            return Frame::Invalid;
+            *out = Frame::Invalid;
+            return;
         };
-        f[2 * k] = uv[0];
-        f[2 * k + 1] = uv[1];
+        img.f[2 * k] = uv[0];
+        img.f[2 * k + 1] = uv[1];
     }
-    Frame::Image(Image {
-        f,
-        len: 2 * points.len(),
-    })
 }
 
 /// `g_sj = g_is⁻¹ g_wi⁻¹ g_wj`: body j seen from i's sensor frame.

@@ -16,7 +16,11 @@ pub struct EdgeError {
 
 impl EdgeError {
     pub fn of(g_wi: &Pose, g_wj: &Pose, bias: &Vec3) -> Self {
-        let g_ij = g_wi.inv_compose(g_wj);
+        Self::of_relative(&g_wi.inv_compose(g_wj), bias)
+    }
+
+    /// The same from `g_ij = g_wi⁻¹ g_wj`.
+    pub fn of_relative(g_ij: &Pose, bias: &Vec3) -> Self {
         EdgeError {
             rotation: rotation_angle(&g_ij.r),
             position: (g_ij.p - bias).norm(),

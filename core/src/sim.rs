@@ -1,7 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
-use crate::features::{relative_sensor_pose, render, Frame};
+use crate::features::{relative_sensor_pose, render_into, Frame};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
 use crate::noise::gaussian;
@@ -33,19 +33,30 @@ pub enum SimError {
 /// pixel noise (keyed by seed, step and edge so every front adds the same).
 pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> Frame {
     let e = &model.edges[edge];
+    let g_is = model.bodies[e.observer].camera.sensor_pose();
+    let mut frame = Frame::Invalid;
+    capture_into(model, edge, &g_is, &g_wi.inv_compose(g_wj), k, &mut frame);
+    frame
+}
+
+/// [`capture`] from the observer's sensor pose `g_is` and the relative
+/// pose `g_ij = g_wi⁻¹ g_wj` (both shared with the step's other uses of
+/// them: the same values, the same bits), written into `out`.
+pub fn capture_into(model: &Model, edge: usize, g_is: &Pose, g_ij: &Pose, k: u64, out: &mut Frame) {
+    let e = &model.edges[edge];
     let cam = &model.bodies[e.observer].camera;
     let pts = &model.bodies[e.target].points;
+    let g_sj = g_is.inv_compose(g_ij);
+    render_into(cam, &g_sj, pts, out);
     match model.reconstruction {
         Reconstruction::Oracle => {
             // The ideal sensor still needs the target in view.
-            match render(cam, g_wi, g_wj, pts) {
-                Frame::Invalid => Frame::Invalid,
-                _ => Frame::RelativePose(relative_sensor_pose(cam, g_wi, g_wj)),
+            if out.is_valid() {
+                *out = Frame::RelativePose(g_sj);
             }
         }
         Reconstruction::Image | Reconstruction::PoseFit => {
-            let mut frame = render(cam, g_wi, g_wj, pts);
-            if let Frame::Image(img) = &mut frame {
+            if let Frame::Image(img) = out {
                 let std = model.noise.pixel_std;
                 if std > 0.0 {
                     for (c, f) in img.as_mut_slice().iter_mut().enumerate() {
@@ -60,7 +71,6 @@ pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> 
                     }
                 }
             }
-            frame
         }
     }
 }
@@ -335,6 +345,7 @@ impl StepInput<'_> {
         for (n, c) in controllers.iter_mut().enumerate() {
             let i = first + n;
             let m = c.edges().len();
+            let g_is = model.bodies[i].camera.sensor_pose();
             let (fr, er) = (
                 &mut frames[e - edge0..e - edge0 + m],
                 &mut errors[e - edge0..e - edge0 + m],
@@ -346,15 +357,16 @@ impl StepInput<'_> {
                     self.plants[ed.observer].pose(),
                     self.plants[ed.target].pose(),
                 );
+                let g_ij = gi.inv_compose(gj);
                 if self.capture {
                     let down = self.down[ed.observer] || self.down[ed.target];
-                    *f = if self.dropped[e + x] || down {
-                        Frame::Invalid
+                    if self.dropped[e + x] || down {
+                        *f = Frame::Invalid;
                     } else {
-                        capture(model, e + x, gi, gj, self.k)
-                    };
+                        capture_into(model, e + x, &g_is, &g_ij, self.k, f);
+                    }
                 }
-                *err = EdgeError::of(gi, gj, &ed.bias);
+                *err = EdgeError::of_relative(&g_ij, &ed.bias);
             }
             if self.restart && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
