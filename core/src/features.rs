@@ -100,21 +100,50 @@ impl Frame {
 /// camera, from the true poses (design.md §5 step 1). `Invalid` if any point is
 /// outside what the camera sees.
 pub fn render(camera: &Camera, g_wi: &Pose, g_wj: &Pose, points: &FeaturePoints) -> Frame {
-    let g_sj = relative_sensor_pose(camera, g_wi, g_wj);
-    let mut f = [0.0; 2 * MAX_FEATURES];
+    render_from(camera, &camera.sensor_pose(), g_wi, g_wj, points)
+}
+
+/// [`render`] with the sensor pose `g_is` of `camera` given (computed once
+/// per body rather than once per frame: the same value, the same bits).
+pub fn render_from(
+    camera: &Camera,
+    g_is: &Pose,
+    g_wi: &Pose,
+    g_wj: &Pose,
+    points: &FeaturePoints,
+) -> Frame {
+    let mut out = Frame::Invalid;
+    render_into(
+        camera,
+        &g_is.inv_compose(&g_wi.inv_compose(g_wj)),
+        points,
+        &mut out,
+    );
+    out
+}
+
+/// [`render`] from `g_sj` (body j in i's sensor frame), written in place:
+/// the simulator's frames are overwritten each step, not copied.
+pub fn render_into(camera: &Camera, g_sj: &Pose, points: &FeaturePoints, out: &mut Frame) {
+    if !matches!(out, Frame::Image(_)) {
+        *out = Frame::Image(Image {
+            f: [0.0; 2 * MAX_FEATURES],
+            len: 0,
+        });
+    }
+    let Frame::Image(img) = out else {
+        return;
+    };
+    img.len = 2 * points.len();
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = g_sj.act(p);
-        if !camera.sees(&q) {
-            return Frame::Invalid;
-        }
-        let uv = camera.model.project(&q);
-        f[2 * k] = uv[0];
-        f[2 * k + 1] = uv[1];
+        let Some(uv) = camera.image_of(&q) else {
+            *out = Frame::Invalid;
+            return;
+        };
+        img.f[2 * k] = uv[0];
+        img.f[2 * k + 1] = uv[1];
     }
-    Frame::Image(Image {
-        f,
-        len: 2 * points.len(),
-    })
 }
 
 /// `g_sj = g_is⁻¹ g_wi⁻¹ g_wj`: body j seen from i's sensor frame.

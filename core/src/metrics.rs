@@ -6,7 +6,7 @@ use crate::se3::{rotation_angle, Pose, Vec3};
 
 /// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EdgeError {
     pub rotation: f64,
     pub position: f64,
@@ -16,7 +16,11 @@ pub struct EdgeError {
 
 impl EdgeError {
     pub fn of(g_wi: &Pose, g_wj: &Pose, bias: &Vec3) -> Self {
-        let g_ij = g_wi.inv_compose(g_wj);
+        Self::of_relative(&g_wi.inv_compose(g_wj), bias)
+    }
+
+    /// The same from `g_ij = g_wi⁻¹ g_wj`.
+    pub fn of_relative(g_ij: &Pose, bias: &Vec3) -> Self {
         EdgeError {
             rotation: rotation_angle(&g_ij.r),
             position: (g_ij.p - bias).norm(),
