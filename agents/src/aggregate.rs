@@ -18,6 +18,8 @@ pub struct StepRecord {
     pub time: f64,
     pub x_norm: f64,
     pub poses: Vec<Pose>,
+    /// Every body's telemetry of the step, in body order.
+    pub telemetry: Vec<Telemetry>,
 }
 
 #[derive(Debug, Clone)]
@@ -120,7 +122,7 @@ impl Aggregator {
                 .into_iter()
                 .map(|t| t.expect("counted"))
                 .collect();
-            done.push(self.process(k, &ts));
+            done.push(self.process(k, ts));
             self.next += 1;
         }
         done
@@ -128,7 +130,7 @@ impl Aggregator {
 
     /// Step k of every body: the metrics and divergence test of
     /// `Simulation::observe`, on the same values in the same order.
-    fn process(&mut self, k: u64, ts: &[Telemetry]) -> StepRecord {
+    fn process(&mut self, k: u64, ts: Vec<Telemetry>) -> StepRecord {
         let poses: Vec<Pose> = ts.iter().map(|t| pose_from_wire(&t.pose)).collect();
         let signals: Vec<EdgeSignals> = ts
             .iter()
@@ -175,6 +177,7 @@ impl Aggregator {
             time,
             x_norm: x,
             poses,
+            telemetry: ts,
         }
     }
 

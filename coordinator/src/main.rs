@@ -17,7 +17,6 @@ mod record;
 mod run;
 mod spawn;
 mod spawn_faults;
-mod spawn_record;
 
 #[derive(Parser)]
 #[command(

@@ -1,7 +1,7 @@
 //! `visync run`: the in-process simulator front end (the embedded default).
 
 use crate::plots::{self, Series};
-use crate::record::{Recorder, Snapshot};
+use crate::record::{RecordOptions, Recorder, Snapshot};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -24,6 +24,8 @@ pub struct RunArgs {
     /// Samples kept for the recording and figures (evenly spaced steps).
     #[arg(long, default_value_t = 1000)]
     pub samples: usize,
+    #[command(flatten)]
+    pub live: crate::record::LiveArgs,
 }
 
 /// Read and validate a scenario file.
@@ -42,6 +44,7 @@ pub struct RunOptions {
     pub progress: bool,
     pub plots: bool,
     pub samples: usize,
+    pub record: RecordOptions,
 }
 
 /// Run a model to its end (or divergence, or `stop`), writing `run.mcap`,
@@ -57,7 +60,7 @@ pub fn simulate(
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let t0 = std::time::Instant::now();
     let mut sim = Simulation::new(model)?;
-    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model())?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model(), &opts.record)?;
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
     let stride = (steps / opts.samples.max(1) as u64).max(1);
@@ -120,6 +123,7 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
     let poses: Vec<Pose> = sim.poses().copied().collect();
     let edges = Snapshot::edge_samples(sim);
     let snap = Snapshot {
+        step: sim.step_index(),
         time: sim.time(),
         poses: &poses,
         edges: &edges,
@@ -207,6 +211,7 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
         progress: true,
         plots: !args.no_plots,
         samples: args.samples,
+        record: args.live.options(),
     };
     let summary = simulate(model, &out, &opts, &stop, &mut |_| Ok(()))?;
     print!("{}", summary_table(&summary));

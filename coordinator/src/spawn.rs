@@ -4,8 +4,8 @@
 //! same `summary.json` as `visync run`, stops and reaps every agent.
 
 use crate::faults::{FaultEvent, FaultOp, ProcessFault};
+use crate::record::{Recorder, TelemetryFeed};
 use crate::spawn_faults::{Due, FaultRunner};
-use crate::spawn_record::SpawnRecorder;
 use anyhow::{bail, Context};
 use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
@@ -74,6 +74,8 @@ pub struct SpawnArgs {
     /// Record every n-th step to run.mcap (the summary uses every step).
     #[arg(long, default_value_t = 1)]
     pub record_every: u64,
+    #[command(flatten)]
+    pub live: crate::record::LiveArgs,
     /// Measure the raw Zenoh round trip with agent process 0 this many
     /// times before the run (written to agents.json).
     #[arg(long, default_value_t = 0)]
@@ -829,7 +831,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         }
     }
 
-    let mut recorder = SpawnRecorder::create(&out.join("run.mcap"), &model)?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), &model, &args.live.options())?;
+    let mut feed = TelemetryFeed::default();
     let mut agg = Aggregator::new(model.clone());
     let start = Ctl::Start {
         scenario_sha256: sha,
@@ -864,7 +867,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 Ok((k, t)) => {
                     last_telemetry = Instant::now();
                     runner.on_telemetry(t.body, k);
-                    take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+                    take_telemetry(k, t, &args, &model, (&mut recorder, &mut feed), &mut agg)?;
                 }
                 Err(e) => {
                     aborted = Some(format!("undecodable telemetry: {e}"));
@@ -875,7 +878,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                     last_telemetry = Instant::now();
                     for t in batch {
                         runner.on_telemetry(t.body, k);
-                        take_telemetry(k, t, &args, &model, &mut recorder, &mut agg)?;
+                        take_telemetry(k, t, &args, &model, (&mut recorder, &mut feed), &mut agg)?;
                     }
                 }
                 Err(e) => {
@@ -1016,22 +1019,23 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     }
 }
 
-/// Record one body's telemetry of step k and fold it into the summary.
+/// Fold one body's telemetry of step k into the summary; record the steps
+/// it completes.
 fn take_telemetry(
     k: u64,
     t: Telemetry,
     args: &SpawnArgs,
     model: &Model,
-    recorder: &mut SpawnRecorder,
+    (recorder, feed): (&mut Recorder, &mut TelemetryFeed),
     agg: &mut Aggregator,
 ) -> anyhow::Result<()> {
-    if k.is_multiple_of(args.record_every) || k == model.steps {
-        recorder.telemetry(k, &t)?;
-    }
-    for rec in agg.push(k, t) {
-        if rec.step.is_multiple_of(args.record_every) || rec.step == model.steps {
-            recorder.transforms(&rec)?;
-        }
+    let done = agg.push(k, t);
+    let n = done.len();
+    for (m, rec) in done.into_iter().enumerate() {
+        // Only the last step a push completes can have finished the run.
+        let last = m + 1 == n && agg.is_finished();
+        let keep = rec.step.is_multiple_of(args.record_every) || rec.step == model.steps || last;
+        feed.push(model, rec, last, keep, |s| recorder.record(s))?;
     }
     Ok(())
 }

@@ -5,6 +5,8 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
+mod recording;
+
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_visync")
 }
@@ -240,15 +242,9 @@ fn l2_dissipation_bounds_both_ch3_gains_from_the_thesis_initial_state() {
     assert!(v["actual"].as_str().unwrap().contains("law.v_d"), "{v}");
 }
 
-/// The messages of one topic: time (ns) → JSON.
+/// The messages of one topic: time (ns) → JSON view of the decoded message.
 fn topic(mcap: &Path, name: &str) -> BTreeMap<u64, serde_json::Value> {
-    let buf = std::fs::read(mcap).unwrap();
-    mcap::MessageStream::new(&buf)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == name)
-        .map(|m| (m.log_time, serde_json::from_slice(&m.data).unwrap()))
-        .collect()
+    recording::topic(mcap, name)
 }
 
 fn leader_position(v: &serde_json::Value) -> [f64; 3] {

@@ -4,6 +4,8 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+mod recording;
+
 fn visync() -> Command {
     Command::new(env!("CARGO_BIN_EXE_visync"))
 }
@@ -23,22 +25,10 @@ fn summary(dir: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap()
 }
 
-/// Topics and message counts of an MCAP file (fails if it is not readable to the end).
+/// Topics and message counts of an MCAP file (fails if it is not readable
+/// to the end, not finished, or a message does not decode as its schema).
 fn mcap_topics(path: &Path) -> std::collections::BTreeMap<String, usize> {
-    let bytes = std::fs::read(path).unwrap();
-    let mut out = std::collections::BTreeMap::new();
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        serde_json::from_slice::<serde_json::Value>(&m.data).expect("JSON message");
-        *out.entry(m.channel.topic.clone()).or_insert(0) += 1;
-    }
-    // The summary section is there: the file was finished, not just flushed.
-    assert!(
-        mcap::Summary::read(&bytes).unwrap().is_some(),
-        "{} has no summary section",
-        path.display()
-    );
-    out
+    recording::topics(path)
 }
 
 #[test]
@@ -106,6 +96,9 @@ fn run_writes_the_summary_contract_recording_and_figures() {
         "/edges/3_2",
         "/edges/4_2",
         "/edges/5_3",
+        "/visibility",
+        "/camera/2_1",
+        "/camera/2_1/image",
     ] {
         assert!(
             topics.get(t).copied().unwrap_or(0) > 0,

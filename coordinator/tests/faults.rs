@@ -9,6 +9,7 @@ use std::process::Output;
 use std::time::Duration;
 
 mod common;
+mod recording;
 use common::{agent_exists, root, unmeasured, visync};
 
 fn dir(name: &str) -> PathBuf {
@@ -29,17 +30,28 @@ fn json(path: &Path) -> serde_json::Value {
     serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
-/// The `/body<i>/telemetry` messages of a recording, by step.
-fn telemetry(mcap: &Path, body: u32) -> BTreeMap<u64, serde_json::Value> {
-    let buf = std::fs::read(mcap).unwrap();
-    let topic = format!("/body{body}/telemetry");
-    mcap::MessageStream::new(&buf)
-        .unwrap()
-        .map(|m| m.unwrap())
-        .filter(|m| m.channel.topic == topic)
-        .map(|m| {
-            let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
-            (v["step"].as_u64().unwrap(), v)
+/// A recorded topic by step (h = 1 ms: the log time in ms).
+fn by_step(mcap: &Path, topic: &str) -> BTreeMap<u64, serde_json::Value> {
+    recording::topic(mcap, topic)
+        .into_iter()
+        .map(|(ns, v)| (ns / 1_000_000, v))
+        .collect()
+}
+
+/// Body `b`'s true position by step (its `world→body<b>` transform).
+fn positions(mcap: &Path, b: u32) -> BTreeMap<u64, serde_json::Value> {
+    let frame = format!("body{b}");
+    by_step(mcap, "/tf")
+        .into_iter()
+        .map(|(k, v)| {
+            let t = v["transforms"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|t| t["child_frame_id"] == frame.as_str())
+                .unwrap()
+                .clone();
+            (k, t["translation"].clone())
         })
         .collect()
 }
@@ -166,31 +178,28 @@ fn faulted_agents_end_in_the_state_of_their_inproc_twin_and_the_down_interval_is
     assert_eq!(unmeasured(&kill_i), [0, 200, 0, 200]);
     // Bodies 1 and 2 down: 2→1 is unmeasured, and so are 3→2 and 4→2.
     assert_eq!(unmeasured(&pause_a), [200, 200, 200, 0]);
-    // The recording says the same step by step: body 3's edge and body 5's
-    // edge (which looks at 3) unmeasured at steps 300..500 only, body 3
-    // motionless (kinematic) and commanding nothing there.
+    // The recording says the same step by step: body 3's edge (3→2) and
+    // body 5's edge (5→3, which looks at 3) unmeasured over the down steps
+    // 300..500 only (a message at t_{k+1} carries the signals of step k),
+    // body 3 motionless (kinematic) there.
     let mcap = out.join("kill_agents").join("run.mcap");
-    let b3 = telemetry(&mcap, 3);
-    let b5 = telemetry(&mcap, 5);
-    assert_eq!(b3.len(), 1001);
+    let e3 = by_step(&mcap, "/edges/3_2");
+    let e5 = by_step(&mcap, "/edges/5_3");
+    assert_eq!(e3.len(), 1001);
     let blind = |t: &BTreeMap<u64, serde_json::Value>| -> Vec<u64> {
         t.iter()
-            .filter(|(_, v)| v["edges"][0]["measured"] == false)
+            .filter(|(_, v)| v["measured"] == false)
             .map(|(k, _)| *k)
             .collect()
     };
-    let down: Vec<u64> = (300..500).collect();
-    assert_eq!(blind(&b3), down);
-    assert_eq!(blind(&b5), down);
+    let down: Vec<u64> = (301..=500).collect();
+    assert_eq!(blind(&e3), down);
+    assert_eq!(blind(&e5), down);
+    let p3 = positions(&mcap, 3);
     for k in 300..500 {
-        assert_eq!(b3[&k]["position"], b3[&300]["position"], "step {k}");
-        assert_eq!(
-            b3[&k]["command"],
-            serde_json::json!([0.0, 0.0, 0.0, 0.0, 0.0, 0.0]),
-            "step {k}"
-        );
+        assert_eq!(p3[&k], p3[&300], "step {k}");
     }
-    assert_ne!(b3[&500]["position"], b3[&501]["position"], "moving again");
+    assert_ne!(p3[&500], p3[&501], "moving again");
     // The restarted process was started with its plant state.
     assert!(out.join("kill_agents").join("resume-p2-500.bin").is_file());
 }
@@ -225,14 +234,11 @@ fn a_kill_without_restart_is_a_crash_that_aborts_the_run_naming_the_body() {
     assert!(reason.contains("body 3"), "{reason}");
     // Killed at the start of step 300: step 299 is the last complete one.
     assert_eq!(s["steps"], 299);
-    let buf = std::fs::read(out.join("run.mcap")).unwrap();
-    let mut n = 0;
-    for m in mcap::MessageStream::new(&buf).unwrap() {
-        serde_json::from_slice::<serde_json::Value>(&m.unwrap().data).unwrap();
-        n += 1;
-    }
+    // Readable to its summary section, every message decodes, not empty;
+    // the last recorded state is that of step 299.
+    let n: usize = recording::topics(&out.join("run.mcap")).values().sum();
     assert!(n > 0, "readable, not empty");
-    assert!(telemetry(&out.join("run.mcap"), 3).keys().max() == Some(&299));
+    assert!(positions(&out.join("run.mcap"), 3).keys().max() == Some(&299));
 }
 
 #[test]

@@ -6,6 +6,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
+mod recording;
 use common::{agent_exists, root, unmeasured, visync, wait_bounded, VISYNC};
 
 fn tmp(name: &str) -> PathBuf {
@@ -67,13 +68,7 @@ fn compare_with_run_args(scenario: &str, spawn_args: &[&str], name: &str) {
 }
 
 fn assert_mcap_readable(path: &Path) -> usize {
-    let bytes = std::fs::read(path).unwrap();
-    let mut n = 0;
-    for m in mcap::MessageStream::new(&bytes).unwrap() {
-        let m = m.unwrap();
-        serde_json::from_slice::<serde_json::Value>(&m.data).unwrap();
-        n += 1;
-    }
+    let n = recording::topics(path).values().sum();
     assert!(n > 0, "empty MCAP");
     n
 }

@@ -54,6 +54,7 @@ impl Backend for Inproc {
             progress: false,
             plots: case.figures,
             samples: case.samples,
+            record: crate::record::RecordOptions::default(),
         };
         let mut next = 0;
         let events: &[Event] = &case.events;

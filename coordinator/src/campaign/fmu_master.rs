@@ -11,14 +11,12 @@ use super::events::{Action, Event};
 use super::fmi2::Slave;
 use super::plan::Case;
 use crate::plots::{self, Series};
-use crate::record::{EdgeSample, Recorder, Snapshot};
+use crate::record::{RecordOptions, Recorder, TelemetryFeed};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use visync_agents::aggregate::Aggregator;
-use visync_agents::protocol::{pose_from_wire, EdgeTelemetry, Telemetry, WirePose};
-use visync_core::metrics::EdgeError;
-use visync_core::se3::Pose;
+use visync_agents::protocol::{EdgeTelemetry, Telemetry, WirePose};
 use visync_core::{Model, Summary};
 use visync_fmu::network::{self, Layout, ESTIMATE_LEN, SIGNALS_LEN};
 
@@ -131,35 +129,6 @@ fn apply(fmu: &mut Slave, l: &Layout, ev: &Event) -> anyhow::Result<()> {
     }
 }
 
-/// Edge samples of one recorded instant: true errors, estimates of `now`
-/// (the state at t_k), signals of `sig` (the step whose signals are held
-/// at t_k).
-fn edge_samples(
-    model: &Model,
-    now: &[Telemetry],
-    sig: &[Telemetry],
-    poses: &[Pose],
-) -> Vec<EdgeSample> {
-    let mut edges = vec![];
-    for (i, (t, ts)) in now.iter().zip(sig).enumerate() {
-        let sensor = model.bodies[i].camera.sensor_pose();
-        for ((et, es), (_, ed)) in t.edges.iter().zip(&ts.edges).zip(model.edges_of(i)) {
-            let err = EdgeError::of(&poses[ed.observer], &poses[ed.target], &ed.bias);
-            let s = es.signals();
-            let est: Pose = pose_from_wire(&et.estimate);
-            edges.push(EdgeSample {
-                rotation_error: err.rotation,
-                position_error: err.position,
-                e_e_norm: s.e_e.norm(),
-                e_c_norm: s.e_c.norm(),
-                measured: s.measured,
-                estimate_in_body: sensor.compose(&est),
-            });
-        }
-    }
-    edges
-}
-
 /// Write, unzip, instantiate and run the case's network FMU into `out`.
 pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary> {
     let model = &case.model;
@@ -191,15 +160,14 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     fmu.enter_initialization_mode()?;
     fmu.exit_initialization_mode()?;
 
-    let mut recorder = Recorder::create(&out.join("run.mcap"), model)?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), model, &RecordOptions::default())?;
     let mut series = Series::new(model);
     let stride = (model.steps / case.samples.max(1) as u64).max(1);
     let mut outputs = Outputs::new(model, &layout);
     let mut agg = Aggregator::new(model.clone());
     let mut aborted = None;
     let mut next = 0;
-    // The previous step's telemetry and ‖x‖ (for the recording).
-    let mut prev: Option<(Vec<Telemetry>, f64)> = None;
+    let mut feed = TelemetryFeed::default();
     let result = (|| -> anyhow::Result<()> {
         for k in 0..=model.steps {
             if stop.load(Ordering::Relaxed) {
@@ -218,33 +186,18 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
             outputs.read(&mut fmu)?;
             let ts = outputs.telemetry(model, k);
             let mut done = vec![];
-            for t in &ts {
-                done.extend(agg.push(k, t.clone()));
+            for t in ts {
+                done.extend(agg.push(k, t));
             }
-            let [rec] = &done[..] else {
+            let Ok([rec]) = <[_; 1]>::try_from(done) else {
                 bail!("step {k}: the FMU outputs did not complete one step record");
             };
-            // The recording convention of `visync run` (README): the poses
-            // at t_k with the signals of step k − 1 held over it, except at
-            // t = 0 and at the last evaluated state (x(K), a divergence).
-            let held = k > 0 && !agg.is_finished();
-            let (sig, x_norm) = match &prev {
-                Some((p, x)) if held => (p, *x),
-                _ => (&ts, rec.x_norm),
-            };
-            if k.is_multiple_of(stride) || k == model.steps || agg.is_finished() {
-                let edges = edge_samples(model, &ts, sig, &rec.poses);
-                let snap = Snapshot {
-                    time: rec.time,
-                    poses: &rec.poses,
-                    edges: &edges,
-                    x_norm,
-                };
-                series.push(&snap);
-                recorder.record(&snap)?;
-            }
-            let x = rec.x_norm;
-            prev = Some((ts, x));
+            let last = agg.is_finished();
+            let keep = k.is_multiple_of(stride) || k == model.steps || last;
+            feed.push(model, rec, last, keep, |snap| {
+                series.push(snap);
+                recorder.record(snap)
+            })?;
             // The end, or a divergence at k (the FMU would refuse the step).
             if agg.is_finished() {
                 break;

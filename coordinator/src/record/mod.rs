@@ -1,0 +1,336 @@
+//! The one recorder of every front (`visync run`, `visync spawn`, the
+//! campaign backends): `run.mcap` through the Foxglove SDK, protobuf-encoded
+//! with the SDK's well-known schemas, so a run opens as a 3-D scene with
+//! camera views and plots in Foxglove (layout: docs/foxglove-layout.json).
+//!
+//! Channels (the same set from every front for the same scenario):
+//! - `/tf` `foxglove.FrameTransforms`: world→`body<i>` (truth) and
+//!   `body<i>`→`body<i>/estimate/<j>` (the observer's estimate of j);
+//! - `/edges/<i>_<j>` `visync.EdgeError` and `/metrics` `visync.Metrics`
+//!   (flat numbers, so they plot);
+//! - every [`HEAVY_EVERY`] records: `/scene` `foxglove.SceneUpdate` (bodies,
+//!   feature points, estimated feature points), `/visibility` (the
+//!   visibility graph, grey while an edge is unmeasured) and the camera
+//!   views `/camera/<i>_<j>` (`foxglove.ImageAnnotations`: the image `f`
+//!   and the image `f̄` the estimate predicts, design.md §3) over a blank
+//!   `/camera/<i>_<j>/image`.
+//!
+//! A message stamped `t_k` carries the poses and estimates at `t_k` and the
+//! signals held over the step before (README, "Recording convention").
+//! With `--live` the same channels also go to the SDK's WebSocket server.
+//! The file is finished on every path: by [`Recorder::finish`], and by the
+//! SDK's handle when an error unwinds past it.
+
+mod live;
+mod scene;
+mod schema;
+mod telemetry;
+
+pub use schema::{EdgeError, Metrics};
+pub use telemetry::TelemetryFeed;
+
+use anyhow::Context as _;
+use foxglove::messages::{
+    CompressedImage, FrameTransform, FrameTransforms, ImageAnnotations, Quaternion, SceneUpdate,
+    Timestamp, Vector3,
+};
+use foxglove::{Channel, Context, McapWriteOptions, McapWriterHandle};
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+use std::sync::Arc;
+use visync_core::se3::Pose;
+use visync_core::{Model, Simulation};
+
+/// One edge's data at one instant.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeSample {
+    pub rotation_error: f64,
+    pub position_error: f64,
+    pub e_e_norm: f64,
+    pub e_c_norm: f64,
+    pub measured: bool,
+    /// The observer's estimate `ḡ_sj` of the target in its sensor frame.
+    pub estimate: Pose,
+}
+
+/// What the recorder needs of one instant, whatever front produced it.
+pub struct Snapshot<'a> {
+    pub step: u64,
+    pub time: f64,
+    pub poses: &'a [Pose],
+    /// In `model.edges` order.
+    pub edges: &'a [EdgeSample],
+    pub x_norm: f64,
+}
+
+impl Snapshot<'_> {
+    /// Samples of a simulation's current state.
+    pub fn edge_samples(sim: &Simulation) -> Vec<EdgeSample> {
+        let errs = sim.edge_errors();
+        // The metrics' view of the signals (a down body's edges: zero, unmeasured).
+        let signals = sim.edge_signals();
+        let mut out = Vec::with_capacity(errs.len());
+        for c in sim.controllers() {
+            for est in c.estimates() {
+                let sig = signals[out.len()];
+                let e = errs[out.len()];
+                out.push(EdgeSample {
+                    rotation_error: e.rotation,
+                    position_error: e.position,
+                    e_e_norm: sig.e_e.norm(),
+                    e_c_norm: sig.e_c.norm(),
+                    measured: sig.measured,
+                    estimate: *est,
+                });
+            }
+        }
+        out
+    }
+}
+
+/// Scene, visibility and camera views per recorded sample: they are heavy
+/// and change slowly (bodies are frame-locked, `/tf` moves them between).
+pub const HEAVY_EVERY: u64 = 10;
+
+/// How a recording is served besides the file.
+#[derive(Debug, Clone, Default)]
+pub struct RecordOptions {
+    /// Serve the channels live over the Foxglove WebSocket protocol.
+    pub live: Option<LiveOptions>,
+}
+
+/// `--live [--live-host H] [--live-port P]`.
+#[derive(Debug, Clone)]
+pub struct LiveOptions {
+    pub host: String,
+    pub port: u16,
+}
+
+/// The `--live` options of `visync run` and `visync spawn`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct LiveArgs {
+    /// Also serve the recording's channels live to the Foxglove app
+    /// (WebSocket, Foxglove protocol) while the run goes.
+    #[arg(long)]
+    pub live: bool,
+    /// Address the live server binds (loopback by default: anyone who can
+    /// reach it sees the run).
+    #[arg(long, default_value = "127.0.0.1", requires = "live")]
+    pub live_host: String,
+    /// Port of the live server (0: a free one, printed at the start).
+    #[arg(long, default_value_t = 8765, requires = "live")]
+    pub live_port: u16,
+}
+
+impl LiveArgs {
+    pub fn options(&self) -> RecordOptions {
+        RecordOptions {
+            live: self.live.then(|| LiveOptions {
+                host: self.live_host.clone(),
+                port: self.live_port,
+            }),
+        }
+    }
+}
+
+/// Stamp of a simulated time (the log time of every message).
+pub fn nanos(t: f64) -> u64 {
+    (t.max(0.0) * 1e9).round() as u64
+}
+
+fn timestamp(ns: u64) -> Timestamp {
+    Timestamp::new((ns / 1_000_000_000) as u32, (ns % 1_000_000_000) as u32)
+}
+
+/// Unit quaternion of a pose's rotation (the one conversion of the recorder).
+pub fn quaternion(g: &Pose) -> Quaternion {
+    let rot = nalgebra::Rotation3::from_matrix_unchecked(g.r);
+    let q = nalgebra::UnitQuaternion::from_rotation_matrix(&rot);
+    Quaternion {
+        x: q.i,
+        y: q.j,
+        z: q.k,
+        w: q.w,
+    }
+}
+
+fn vector3(g: &Pose) -> Vector3 {
+    Vector3 {
+        x: g.p.x,
+        y: g.p.y,
+        z: g.p.z,
+    }
+}
+
+pub struct Recorder {
+    // Channels first: they are closed before the context and the sinks.
+    tf: Channel<FrameTransforms>,
+    metrics: Channel<Metrics>,
+    edges: Vec<Channel<EdgeError>>,
+    scene: Channel<SceneUpdate>,
+    visibility: Channel<SceneUpdate>,
+    cameras: Vec<Channel<ImageAnnotations>>,
+    images: Vec<Channel<CompressedImage>>,
+    mcap: Option<McapWriterHandle<BufWriter<File>>>,
+    live: Option<live::Live>,
+    _ctx: Arc<Context>,
+    /// Message reused every record: frame ids are written once.
+    tf_msg: FrameTransforms,
+    views: scene::Views,
+    /// (observer, target) body indices of every edge, ids for the messages.
+    edge_ids: Vec<(u32, u32)>,
+    edge_bodies: Vec<(usize, usize)>,
+    attitude: bool,
+    records: u64,
+    model: Model,
+}
+
+impl Recorder {
+    pub fn create(path: &Path, model: &Model, opts: &RecordOptions) -> anyhow::Result<Recorder> {
+        let ctx = Context::new();
+        let file =
+            File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+        // No compression: the recorder must keep up with 1 000 bodies a step.
+        let options = McapWriteOptions::default().compression(None);
+        let mcap = ctx
+            .mcap_writer_with_options(options)
+            .create(BufWriter::with_capacity(1 << 20, file))
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let mut meta = BTreeMap::new();
+        meta.insert("scenario".to_string(), model.name.clone());
+        meta.insert("law".to_string(), model.law.name().to_string());
+        meta.insert("h".to_string(), model.h.to_string());
+        meta.insert("steps".to_string(), model.steps.to_string());
+        mcap.write_metadata("visync.run", meta)
+            .with_context(|| format!("cannot write {}", path.display()))?;
+        let live = match &opts.live {
+            Some(l) => Some(live::Live::start(&ctx, l, &model.name)?),
+            None => None,
+        };
+        let mut edges = vec![];
+        let mut cameras = vec![];
+        let mut images = vec![];
+        let mut edge_ids = vec![];
+        for e in &model.edges {
+            let (i, j) = (model.bodies[e.observer].id, model.bodies[e.target].id);
+            let pair = |b: foxglove::ChannelBuilder| {
+                b.add_metadata("observer", &i.to_string())
+                    .add_metadata("target", &j.to_string())
+            };
+            edges.push(pair(ctx.channel_builder(format!("/edges/{i}_{j}"))).build());
+            cameras.push(pair(ctx.channel_builder(format!("/camera/{i}_{j}"))).build());
+            images.push(pair(ctx.channel_builder(format!("/camera/{i}_{j}/image"))).build());
+            edge_ids.push((i, j));
+        }
+        let edge_bodies: Vec<(usize, usize)> =
+            model.edges.iter().map(|e| (e.observer, e.target)).collect();
+        let mut transforms = vec![];
+        let frame = |b: usize| format!("body{}", b + 1);
+        for b in 0..model.bodies.len() {
+            transforms.push(FrameTransform {
+                parent_frame_id: "world".into(),
+                child_frame_id: frame(b),
+                ..Default::default()
+            });
+        }
+        for &(i, j) in &edge_bodies {
+            transforms.push(FrameTransform {
+                parent_frame_id: frame(i),
+                child_frame_id: format!("body{}/estimate/{}", i + 1, j + 1),
+                ..Default::default()
+            });
+        }
+        Ok(Recorder {
+            tf: ctx.channel_builder("/tf").build(),
+            metrics: ctx.channel_builder("/metrics").build(),
+            scene: ctx.channel_builder("/scene").build(),
+            visibility: ctx.channel_builder("/visibility").build(),
+            edges,
+            cameras,
+            images,
+            mcap: Some(mcap),
+            live,
+            _ctx: ctx,
+            tf_msg: FrameTransforms { transforms },
+            views: scene::Views::new(model),
+            edge_ids,
+            edge_bodies,
+            attitude: model.law.is_attitude(),
+            records: 0,
+            model: model.clone(),
+        })
+    }
+
+    pub fn record(&mut self, s: &Snapshot) -> anyhow::Result<()> {
+        let ns = nanos(s.time);
+        let ts = timestamp(ns);
+        let n = s.poses.len();
+        for (t, g) in self.tf_msg.transforms.iter_mut().zip(s.poses) {
+            t.timestamp = Some(ts);
+            t.translation = Some(vector3(g));
+            t.rotation = Some(quaternion(g));
+        }
+        for ((t, e), &(i, _)) in self.tf_msg.transforms[n..]
+            .iter_mut()
+            .zip(s.edges)
+            .zip(&self.edge_bodies)
+        {
+            // The estimate in the observer's body frame, `g_is ḡ_sj`.
+            let g = self.model.bodies[i]
+                .camera
+                .sensor_pose()
+                .compose(&e.estimate);
+            t.timestamp = Some(ts);
+            t.translation = Some(vector3(&g));
+            t.rotation = Some(quaternion(&g));
+        }
+        self.tf.log_with_time(&self.tf_msg, ns);
+        self.metrics.log_with_time(
+            &Metrics {
+                step: s.step,
+                x_norm: s.x_norm,
+            },
+            ns,
+        );
+        for ((ch, e), &(observer, target)) in self.edges.iter().zip(s.edges).zip(&self.edge_ids) {
+            let msg = EdgeError {
+                observer,
+                target,
+                step: s.step,
+                rotation_error_deg: e.rotation_error.to_degrees(),
+                position_error_m: (!self.attitude).then_some(e.position_error),
+                e_e_norm: e.e_e_norm,
+                e_c_norm: e.e_c_norm,
+                measured: e.measured,
+            };
+            ch.log_with_time(&msg, ns);
+        }
+        if self.records.is_multiple_of(HEAVY_EVERY) {
+            self.views.stamp(ts);
+            self.scene.log_with_time(self.views.scene(), ns);
+            self.visibility
+                .log_with_time(&self.views.visibility(s, &self.edge_bodies), ns);
+            for (e, (cam, img)) in self.cameras.iter().zip(&self.images).enumerate() {
+                let view = self.views.camera(&self.model, e, s, ts);
+                cam.log_with_time(&view, ns);
+                img.log_with_time(self.views.blank(ts), ns);
+            }
+        }
+        self.records += 1;
+        Ok(())
+    }
+
+    /// Write the summary section (the file is complete and indexed) and
+    /// stop the live server.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        if let Some(l) = self.live.take() {
+            l.stop();
+        }
+        match self.mcap.take() {
+            Some(m) => m.close().map(|_| ()).context("finishing run.mcap"),
+            None => Ok(()),
+        }
+    }
+}
