@@ -8,12 +8,14 @@
 //!   `body<i>`→`body<i>/estimate/<j>` (the observer's estimate of j);
 //! - `/edges/<i>_<j>` `visync.EdgeError` and `/metrics` `visync.Metrics`
 //!   (flat numbers, so they plot);
-//! - every [`HEAVY_EVERY`] records: `/scene` `foxglove.SceneUpdate` (bodies,
-//!   feature points, estimated feature points), `/visibility` (the
-//!   visibility graph, grey while an edge is unmeasured) and the camera
-//!   views `/camera/<i>_<j>` (`foxglove.ImageAnnotations`: the image `f`
-//!   and the image `f̄` the estimate predicts, design.md §3) over a blank
-//!   `/camera/<i>_<j>/image`.
+//! - every [`HEAVY_EVERY`] records: `/visibility` (the visibility graph,
+//!   grey while an edge is unmeasured) and the camera views
+//!   `/camera/<i>_<j>` (`foxglove.ImageAnnotations`: the image `f` and the
+//!   image `f̄` the estimate predicts, design.md §3);
+//! - every [`HEAVY_EVERY`]·[`FIXED_EVERY`] records, and first: `/scene`
+//!   `foxglove.SceneUpdate` (bodies, feature points, estimated feature
+//!   points, frame-locked) and the blank `/camera/<i>_<j>/image` the views
+//!   are drawn on.
 //!
 //! A message stamped `t_k` carries the poses and estimates at `t_k` and the
 //! signals held over the step before (README, "Recording convention").
@@ -93,6 +95,10 @@ impl Snapshot<'_> {
 /// Scene, visibility and camera views per recorded sample: they are heavy
 /// and change slowly (bodies are frame-locked, `/tf` moves them between).
 pub const HEAVY_EVERY: u64 = 10;
+
+/// The fixed messages (bodies, camera backgrounds) every this many heavy
+/// records.
+pub const FIXED_EVERY: u64 = 10;
 
 /// How a recording is served besides the file.
 #[derive(Debug, Clone, Default)]
@@ -308,14 +314,22 @@ impl Recorder {
             ch.log_with_time(&msg, ns);
         }
         if self.records.is_multiple_of(HEAVY_EVERY) {
+            // The scene and the blank backgrounds never change: Foxglove
+            // keeps the latest, so they are repeated only for a viewer
+            // that joins a live run late.
+            let fixed = self.records.is_multiple_of(HEAVY_EVERY * FIXED_EVERY);
             self.views.stamp(ts);
-            self.scene.log_with_time(self.views.scene(), ns);
+            if fixed {
+                self.scene.log_with_time(self.views.scene(), ns);
+            }
             self.visibility
                 .log_with_time(&self.views.visibility(s, &self.edge_bodies), ns);
             for (e, (cam, img)) in self.cameras.iter().zip(&self.images).enumerate() {
                 let view = self.views.camera(&self.model, e, s, ts);
                 cam.log_with_time(&view, ns);
-                img.log_with_time(self.views.blank(ts), ns);
+                if fixed {
+                    img.log_with_time(self.views.blank(ts), ns);
+                }
             }
         }
         self.records += 1;

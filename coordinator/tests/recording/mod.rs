@@ -59,8 +59,16 @@ pub fn read(path: &Path) -> Vec<Recorded> {
     let mut out = vec![];
     for m in mcap::MessageStream::new(&bytes).unwrap() {
         let m = m.unwrap();
-        assert_eq!(m.channel.message_encoding, "protobuf", "{}", m.channel.topic);
-        let schema = m.channel.schema.as_ref().expect("every channel has a schema");
+        assert_eq!(
+            m.channel.message_encoding, "protobuf",
+            "{}",
+            m.channel.topic
+        );
+        let schema = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
         assert_eq!(schema.encoding, "protobuf");
         out.push(Recorded {
             topic: m.channel.topic.clone(),
