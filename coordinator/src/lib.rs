@@ -16,4 +16,3 @@ pub mod record;
 pub mod run;
 pub mod spawn;
 pub mod spawn_faults;
-pub mod spawn_record;

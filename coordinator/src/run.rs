@@ -1,7 +1,7 @@
 //! `visync run`: the in-process simulator front end (the embedded default).
 
 use crate::plots::{self, Series};
-use crate::record::{Recorder, Snapshot};
+use crate::record::{RecordOptions, Recorder, Snapshot};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -29,6 +29,8 @@ pub struct RunArgs {
     /// `AUTO_THREADS_MIN_EDGES` edges, 1 below.
     #[arg(long)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub live: crate::record::LiveArgs,
 }
 
 /// Smallest network (edges) that `visync run` splits over every core by
@@ -63,6 +65,7 @@ pub struct RunOptions {
     pub samples: usize,
     /// Threads per step (`None`: [`default_threads`]).
     pub threads: Option<usize>,
+    pub record: RecordOptions,
 }
 
 /// Run a model to its end (or divergence, or `stop`), writing `run.mcap`,
@@ -82,7 +85,7 @@ pub fn simulate(
         .unwrap_or_else(|| default_threads(model.edges.len()));
     let mut sim = Simulation::new(model)?;
     sim.set_threads(threads);
-    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model())?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model(), &opts.record)?;
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
     let stride = (steps / opts.samples.max(1) as u64).max(1);
@@ -149,6 +152,7 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
     let poses: Vec<Pose> = sim.poses().copied().collect();
     let edges = Snapshot::edge_samples(sim);
     let snap = Snapshot {
+        step: sim.step_index(),
         time: sim.time(),
         poses: &poses,
         edges: &edges,
@@ -234,6 +238,7 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
         plots: !args.no_plots,
         samples: args.samples,
         threads: args.threads,
+        record: args.live.options(),
     };
     let summary = simulate(model, &out, &opts, &stop, &mut |_| Ok(()))?;
     print!("{}", summary_table(&summary));

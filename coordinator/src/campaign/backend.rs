@@ -71,6 +71,7 @@ impl Backend for Inproc {
             samples: case.samples,
             // Campaign cases run side by side: one thread each.
             threads: Some(1),
+            record: crate::record::RecordOptions::default(),
         };
         let mut next = 0;
         let events: &[Event] = &case.events;

@@ -17,10 +17,10 @@
 //! `visync run`'s final evaluation does), so the experiment has no stop time.
 
 use super::events::{Action, Event};
-use super::fmu_master::{edge_samples, pose_names, vec6_names};
+use super::fmu_master::{pose_names, vec6_names};
 use super::plan::Case;
 use crate::plots::{self, Series};
-use crate::record::{Recorder, Snapshot};
+use crate::record::{RecordOptions, Recorder, TelemetryFeed};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -296,13 +296,13 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     // As `fmu_master`: the run, not the export and unzip.
     let t0 = std::time::Instant::now();
 
-    let mut recorder = Recorder::create(&out.join("run.mcap"), model)?;
+    let mut recorder = Recorder::create(&out.join("run.mcap"), model, &RecordOptions::default())?;
     let mut series = Series::new(model);
     let stride = (model.steps / case.samples.max(1) as u64).max(1);
     let mut agg = Aggregator::new(model.clone(), "ssp");
     let mut aborted = None;
     let mut next = 0;
-    let mut prev: Option<(Vec<Telemetry>, f64)> = None;
+    let mut feed = TelemetryFeed::default();
     let result = (|| -> anyhow::Result<()> {
         for k in 0..=model.steps {
             if stop.load(Ordering::Relaxed) {
@@ -322,31 +322,19 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
             step(&mut bodies, model.time(k), model.h)?;
             let ts = telemetry(model, &bodies, k);
             let mut done = vec![];
-            for t in &ts {
-                done.extend(agg.push(k, t.clone()));
+            for t in ts {
+                done.extend(agg.push(k, t));
             }
-            let [rec] = &done[..] else {
+            let Ok([rec]) = <[_; 1]>::try_from(done) else {
                 bail!("step {k}: the body FMUs' outputs did not complete one step record");
             };
             // `visync run`'s recording convention (as in `fmu_master`).
-            let held = k > 0 && !agg.is_finished();
-            let (sig, x_norm) = match &prev {
-                Some((p, x)) if held => (p, *x),
-                _ => (&ts, rec.x_norm),
-            };
-            if k.is_multiple_of(stride) || k == model.steps || agg.is_finished() {
-                let edges = edge_samples(model, &ts, sig, &rec.poses);
-                let snap = Snapshot {
-                    time: rec.time,
-                    poses: &rec.poses,
-                    edges: &edges,
-                    x_norm,
-                };
-                series.push(&snap);
-                recorder.record(&snap)?;
-            }
-            let x = rec.x_norm;
-            prev = Some((ts, x));
+            let last = agg.is_finished();
+            let keep = k.is_multiple_of(stride) || k == model.steps || last;
+            feed.push(model, rec, last, keep, |snap| {
+                series.push(snap);
+                recorder.record(snap)
+            })?;
             if agg.is_finished() {
                 break;
             }
