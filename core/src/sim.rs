@@ -2,7 +2,7 @@
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::events::Action;
-use crate::features::{relative_sensor_pose, render, render_into, Frame};
+use crate::features::{relative_sensor_pose, render_into, Frame};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, Metrics};
 use crate::noise::gaussian;
