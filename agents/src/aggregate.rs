@@ -18,6 +18,8 @@ pub struct StepRecord {
     pub time: f64,
     pub x_norm: f64,
     pub poses: Vec<Pose>,
+    /// Every body's telemetry of the step, in body order.
+    pub telemetry: Vec<Telemetry>,
 }
 
 #[derive(Debug, Clone)]
@@ -29,6 +31,8 @@ struct State {
 
 pub struct Aggregator {
     model: Model,
+    /// The `front` of the summary (`agents`, `fmu`).
+    front: &'static str,
     metrics: Metrics,
     index_of: HashMap<u32, usize>,
     /// Edges each body observes (its telemetry's edge count).
@@ -44,8 +48,10 @@ pub struct Aggregator {
 }
 
 impl Aggregator {
-    pub fn new(model: Model) -> Self {
+    /// The aggregator of a run of `model` on the front end `front`.
+    pub fn new(model: Model, front: &'static str) -> Self {
         Aggregator {
+            front,
             metrics: Metrics::new(&model),
             index_of: model
                 .bodies
@@ -143,7 +149,7 @@ impl Aggregator {
                 .into_iter()
                 .map(|t| t.expect("counted"))
                 .collect();
-            done.push(self.process(k, &ts));
+            done.push(self.process(k, ts));
             self.next += 1;
         }
         done
@@ -151,7 +157,7 @@ impl Aggregator {
 
     /// Step k of every body: the metrics and divergence test of
     /// `Simulation::observe`, on the same values in the same order.
-    fn process(&mut self, k: u64, ts: &[Telemetry]) -> StepRecord {
+    fn process(&mut self, k: u64, ts: Vec<Telemetry>) -> StepRecord {
         let poses: Vec<Pose> = ts.iter().map(|t| pose_from_wire(&t.pose)).collect();
         let signals: Vec<EdgeSignals> = ts
             .iter()
@@ -198,6 +204,7 @@ impl Aggregator {
             time,
             x_norm: x,
             poses,
+            telemetry: ts,
         }
     }
 
@@ -218,7 +225,7 @@ impl Aggregator {
             state_fingerprint(&poses, &estimates),
             steps,
             self.divergence.clone(),
-            "agents",
+            self.front,
             wall_time_s,
         );
         s.aborted = aborted;

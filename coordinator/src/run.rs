@@ -1,7 +1,7 @@
 //! `visync run`: the in-process simulator front end (the embedded default).
 
 use crate::plots::{self, Series};
-use crate::record::{Recorder, Snapshot};
+use crate::record::{RecordOptions, Recorder, Snapshot};
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use std::io::IsTerminal;
@@ -24,6 +24,27 @@ pub struct RunArgs {
     /// Samples kept for the recording and figures (evenly spaced steps).
     #[arg(long, default_value_t = 1000)]
     pub samples: usize,
+    /// Threads that share each step's per-body work (bit-identical results
+    /// for every count). Default: every core for networks of at least
+    /// `AUTO_THREADS_MIN_EDGES` edges, 1 below.
+    #[arg(long)]
+    pub threads: Option<usize>,
+    #[command(flatten)]
+    pub live: crate::record::LiveArgs,
+}
+
+/// Smallest network (edges) that `visync run` splits over every core by
+/// default: below it, starting the workers of a step costs more than they
+/// save (measured with `visync bench --threads`, BENCHMARKS.md).
+pub const AUTO_THREADS_MIN_EDGES: usize = 1000;
+
+/// The default thread count of a run (see [`RunArgs::threads`]).
+pub fn default_threads(edges: usize) -> usize {
+    if edges >= AUTO_THREADS_MIN_EDGES {
+        std::thread::available_parallelism().map_or(1, |n| n.get())
+    } else {
+        1
+    }
 }
 
 /// Read and validate a scenario file.
@@ -42,6 +63,9 @@ pub struct RunOptions {
     pub progress: bool,
     pub plots: bool,
     pub samples: usize,
+    /// Threads per step (`None`: [`default_threads`]).
+    pub threads: Option<usize>,
+    pub record: RecordOptions,
 }
 
 /// Run a model to its end (or divergence, or `stop`), writing `run.mcap`,
@@ -56,12 +80,20 @@ pub fn simulate(
 ) -> anyhow::Result<Summary> {
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let t0 = std::time::Instant::now();
+    let threads = opts
+        .threads
+        .unwrap_or_else(|| default_threads(model.edges.len()));
     let mut sim = Simulation::new(model)?;
-    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model())?;
+    sim.set_threads(threads);
+    let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model(), &opts.record)?;
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
     let stride = (steps / opts.samples.max(1) as u64).max(1);
-    let bar = progress_bar(steps, opts.progress);
+    let bar = progress_bar(
+        steps,
+        opts.progress,
+        "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta})",
+    );
 
     let mut aborted = None;
     let loop_result = (|| -> anyhow::Result<()> {
@@ -120,6 +152,7 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
     let poses: Vec<Pose> = sim.poses().copied().collect();
     let edges = Snapshot::edge_samples(sim);
     let snap = Snapshot {
+        step: sim.step_index(),
         time: sim.time(),
         poses: &poses,
         edges: &edges,
@@ -129,17 +162,14 @@ fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> any
     recorder.record(&snap)
 }
 
-fn progress_bar(steps: u64, enabled: bool) -> ProgressBar {
+/// The progress bar of every command: `len` units drawn on stderr with
+/// `template` (indicatif's), hidden when disabled or stderr is no terminal.
+pub fn progress_bar(len: u64, enabled: bool, template: &str) -> ProgressBar {
     if !enabled || !std::io::stderr().is_terminal() {
-        return ProgressBar::with_draw_target(Some(steps), ProgressDrawTarget::hidden());
+        return ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::hidden());
     }
-    let bar = ProgressBar::new(steps);
-    bar.set_style(
-        ProgressStyle::with_template(
-            "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} steps ({eta})",
-        )
-        .expect("valid template"),
-    );
+    let bar = ProgressBar::new(len);
+    bar.set_style(ProgressStyle::with_template(template).expect("valid template"));
     bar
 }
 
@@ -207,6 +237,8 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
         progress: true,
         plots: !args.no_plots,
         samples: args.samples,
+        threads: args.threads,
+        record: args.live.options(),
     };
     let summary = simulate(model, &out, &opts, &stop, &mut |_| Ok(()))?;
     print!("{}", summary_table(&summary));

@@ -6,7 +6,7 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
-use visync_agents::protocol::{encode, CameraFrame, Ctl, WireFrame};
+use visync_agents::protocol::{encode, CameraFrame, CoordinatorToAgent, WireFrame};
 
 #[allow(dead_code)] // not every helper is needed here
 mod common;
@@ -199,7 +199,7 @@ fn an_unauthenticated_peer_receives_nothing_and_changes_nothing() {
         let stop = encode(
             "outsider",
             0,
-            &Ctl::Stop {
+            &CoordinatorToAgent::Stop {
                 reason: "forged".into(),
             },
         );
@@ -288,7 +288,7 @@ fn an_agent_certificate_opens_only_its_own_keys() {
             target: 2,
             frame: WireFrame::Invalid,
         };
-        let stop = Ctl::Stop {
+        let stop = CoordinatorToAgent::Stop {
             reason: "forged".into(),
         };
         let (seen, out) = attack_during(child, &[&own, &other, &all], &[&s], || {
@@ -362,7 +362,7 @@ fn the_monitor_config_sees_exactly_the_visibility_edges() {
         let stop = encode(
             "mon",
             0,
-            &Ctl::Stop {
+            &CoordinatorToAgent::Stop {
                 reason: "monitor".into(),
             },
         );
@@ -628,7 +628,7 @@ fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
             target: 2,
             frame: WireFrame::Invalid,
         };
-        let stop = Ctl::Stop {
+        let stop = CoordinatorToAgent::Stop {
             reason: "forged".into(),
         };
         let mut k = 0u64;

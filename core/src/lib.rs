@@ -8,6 +8,7 @@
 
 pub mod camera;
 pub mod dynamics;
+pub mod events;
 pub mod features;
 pub mod gains;
 pub mod law;
@@ -23,6 +24,7 @@ pub mod se3;
 pub mod sim;
 pub mod strict;
 pub mod summary;
+pub mod tree;
 pub mod velocity_observer;
 
 pub use scenario::{Model, ScenarioError};

@@ -71,6 +71,7 @@ pub enum BackendName {
     Inproc,
     Agents,
     Fmu,
+    Ssp,
 }
 
 impl BackendName {
@@ -79,6 +80,7 @@ impl BackendName {
             BackendName::Inproc => "inproc",
             BackendName::Agents => "agents",
             BackendName::Fmu => "fmu",
+            BackendName::Ssp => "ssp",
         }
     }
 }
@@ -152,7 +154,13 @@ pub enum EventKind {
 #[derive(Debug, Clone, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EventSpec {
-    pub kind: EventKind,
+    /// The campaign's name of the event, with its payload fields below; or
+    /// `action` instead.
+    pub kind: Option<EventKind>,
+    /// Any event of the core (`visync_core::events::Action`) in the event
+    /// script's shape, e.g. `action = { pixel_std = 0.1 }`: every event
+    /// type, with no campaign-specific name.
+    pub action: Option<visync_core::events::Action>,
     /// Time (s); must be a multiple of the scenario's h.
     pub at: Option<f64>,
     /// Or the step index directly.
