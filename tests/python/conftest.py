@@ -22,3 +22,13 @@ def visync_bin() -> pathlib.Path:
 @pytest.fixture(scope="session")
 def models() -> pathlib.Path:
     return ROOT / "models"
+
+
+@pytest.fixture(scope="session")
+def fmu_binaries():
+    """`visync` and the FMU library: a missing one fails the tests that
+    use this fixture (never a silent skip)."""
+    release = target_dir() / "release"
+    missing = [str(p) for p in (release / "visync", release / "libvisync_fmu.so") if not p.exists()]
+    if missing:
+        pytest.fail(f"{', '.join(missing)} missing: run `cargo build --release --workspace` first")

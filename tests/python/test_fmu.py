@@ -34,10 +34,8 @@ VISYNC = TARGET / "release" / "visync"
 LIBRARY = TARGET / "release" / "libvisync_fmu.so"
 SCENARIO = ROOT / "models" / "ch4_pose.toml"
 
-pytestmark = pytest.mark.skipif(
-    not (VISYNC.exists() and LIBRARY.exists()),
-    reason=f"build first: cargo build --release --workspace ({VISYNC}, {LIBRARY})",
-)
+# A missing binary fails every test of this file (conftest's fixture).
+pytestmark = pytest.mark.usefixtures("fmu_binaries")
 
 DISCARD, ERROR = 2, 3
 

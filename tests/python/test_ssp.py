@@ -29,14 +29,8 @@ TARGET = target_dir()
 VISYNC = TARGET / "release" / "visync"
 LIBRARY = TARGET / "release" / "libvisync_fmu.so"
 
-
-
-@pytest.fixture(autouse=True, scope="module")
-def binaries():
-    """A missing binary fails every test of this file (never a silent skip)."""
-    missing = [str(p) for p in (VISYNC, LIBRARY) if not p.exists()]
-    if missing:
-        pytest.fail(f"{', '.join(missing)} missing: run `cargo build --release --workspace` first")
+# A missing binary fails every test of this file (conftest's fixture).
+pytestmark = pytest.mark.usefixtures("fmu_binaries")
 
 POSE = [f"p[{c}]" for c in (1, 2, 3)] + [f"R[{a},{b}]" for a in (1, 2, 3) for b in (1, 2, 3)]
 
