@@ -11,6 +11,7 @@ mod expect;
 #[cfg(unix)]
 mod fmu_master;
 mod junit;
+mod master;
 mod overrides;
 pub(crate) mod plan;
 mod report;

@@ -12,13 +12,11 @@
 //! names docs/fmu.md documents (`body<i>.p[c]`, `edge[e].estimate.R[a,b]`…).
 
 use super::events::{Action, Event};
+use super::master::{interrupted, Fold};
 use super::plan::Case;
-use crate::plots::{self, Series};
-use crate::record::{RecordOptions, Recorder, TelemetryFeed};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use visync_agents::aggregate::Aggregator;
 use visync_agents::protocol::{EdgeTelemetry, Telemetry, WirePose};
 use visync_core::{Model, Summary};
 use visync_fmu::import::{self, ModelDescription, Slave, VarKind};
@@ -202,26 +200,18 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     let inputs = Inputs::new(model, &md)?;
     let mut outputs = Outputs::new(model, &md)?;
 
-    let t0 = std::time::Instant::now();
+    let mut fold = Fold::new(case, out, "fmu")?;
     let mut fmu = Slave::open(&dir, &md, &case.name)?;
     fmu.setup_experiment(0.0, Some(model.time(model.steps)))?;
     fmu.enter_initialization_mode()?;
     fmu.exit_initialization_mode()?;
 
-    let mut recorder = Recorder::create(&out.join("run.mcap"), model, &RecordOptions::default())?;
-    let mut series = Series::new(model);
-    let stride = (model.steps / case.samples.max(1) as u64).max(1);
-    let mut agg = Aggregator::new(model.clone(), "fmu");
     let mut aborted = None;
     let mut next = 0;
-    let mut feed = TelemetryFeed::default();
     let result = (|| -> anyhow::Result<()> {
         for k in 0..=model.steps {
             if stop.load(Ordering::Relaxed) {
-                aborted = Some(format!(
-                    "interrupted at step {k} (t = {:.3} s)",
-                    model.time(k)
-                ));
+                aborted = Some(interrupted(case, k));
                 break;
             }
             // An event at step k acts before step k: set before the outputs
@@ -231,44 +221,15 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
                 next += 1;
             }
             outputs.read(&mut fmu)?;
-            let ts = outputs.telemetry(model, k);
-            let mut done = vec![];
-            for t in ts {
-                done.extend(agg.push(k, t));
-            }
-            let Ok([rec]) = <[_; 1]>::try_from(done) else {
-                bail!("step {k}: the FMU outputs did not complete one step record");
-            };
-            let last = agg.is_finished();
-            let keep = k.is_multiple_of(stride) || k == model.steps || last;
-            feed.push(model, rec, last, keep, |snap| {
-                series.push(snap);
-                recorder.record(snap)
-            })?;
             // The end, or a divergence at k (the FMU would refuse the step).
-            if agg.is_finished() {
+            if fold.push(case, k, outputs.telemetry(model, k))? {
                 break;
             }
             fmu.do_step(model.time(k), model.h)?;
         }
         Ok(fmu.terminate()?)
     })();
-    let finished = recorder.finish();
-    if let Err(e) = &result {
-        aborted = Some(format!("{e:#}"));
-    }
-    let summary = agg.summary(t0.elapsed().as_secs_f64(), aborted);
-    let path = out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    result?;
-    finished.context("closing run.mcap")?;
-    if case.figures {
-        if let Err(e) = plots::write_all(out, model, &series) {
-            eprintln!("warning: figures not written: {e:#}");
-        }
-    }
-    Ok(summary)
+    fold.finish(case, out, aborted, result)
 }
 
 #[cfg(test)]

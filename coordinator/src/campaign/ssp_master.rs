@@ -18,13 +18,11 @@
 
 use super::events::{Action, Event};
 use super::fmu_master::{pose_names, vec6_names};
+use super::master::{interrupted, Fold};
 use super::plan::Case;
-use crate::plots::{self, Series};
-use crate::record::{RecordOptions, Recorder, TelemetryFeed};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
-use visync_agents::aggregate::Aggregator;
 use visync_agents::protocol::{EdgeTelemetry, Telemetry, WirePose};
 use visync_core::{Model, Summary};
 use visync_fmu::import::{self, Ssd, VarKind};
@@ -294,22 +292,13 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut bodies = open(case, out)?;
     // As `fmu_master`: the run, not the export and unzip.
-    let t0 = std::time::Instant::now();
-
-    let mut recorder = Recorder::create(&out.join("run.mcap"), model, &RecordOptions::default())?;
-    let mut series = Series::new(model);
-    let stride = (model.steps / case.samples.max(1) as u64).max(1);
-    let mut agg = Aggregator::new(model.clone(), "ssp");
+    let mut fold = Fold::new(case, out, "ssp")?;
     let mut aborted = None;
     let mut next = 0;
-    let mut feed = TelemetryFeed::default();
     let result = (|| -> anyhow::Result<()> {
         for k in 0..=model.steps {
             if stop.load(Ordering::Relaxed) {
-                aborted = Some(format!(
-                    "interrupted at step {k} (t = {:.3} s)",
-                    model.time(k)
-                ));
+                aborted = Some(interrupted(case, k));
                 break;
             }
             for b in bodies.iter_mut() {
@@ -320,22 +309,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
                 next += 1;
             }
             step(&mut bodies, model.time(k), model.h)?;
-            let ts = telemetry(model, &bodies, k);
-            let mut done = vec![];
-            for t in ts {
-                done.extend(agg.push(k, t));
-            }
-            let Ok([rec]) = <[_; 1]>::try_from(done) else {
-                bail!("step {k}: the body FMUs' outputs did not complete one step record");
-            };
-            // `visync run`'s recording convention (as in `fmu_master`).
-            let last = agg.is_finished();
-            let keep = k.is_multiple_of(stride) || k == model.steps || last;
-            feed.push(model, rec, last, keep, |snap| {
-                series.push(snap);
-                recorder.record(snap)
-            })?;
-            if agg.is_finished() {
+            if fold.push(case, k, telemetry(model, &bodies, k))? {
                 break;
             }
         }
@@ -344,21 +318,5 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
         }
         Ok(())
     })();
-    let finished = recorder.finish();
-    if let Err(e) = &result {
-        aborted = Some(format!("{e:#}"));
-    }
-    let mut summary = agg.summary(t0.elapsed().as_secs_f64(), aborted);
-    summary.front = "ssp".into();
-    let path = out.join("summary.json");
-    std::fs::write(&path, serde_json::to_string_pretty(&summary)?)
-        .with_context(|| format!("cannot write {}", path.display()))?;
-    result?;
-    finished.context("closing run.mcap")?;
-    if case.figures {
-        if let Err(e) = plots::write_all(out, model, &series) {
-            eprintln!("warning: figures not written: {e:#}");
-        }
-    }
-    Ok(summary)
+    fold.finish(case, out, aborted, result)
 }
