@@ -121,191 +121,198 @@ pub struct EdgeSignals {
     pub fit_fallback: bool,
 }
 
-/// One body's controller: its observers' estimates and its law.
+/// A per-law setting given to a body whose law has no use for it (e.g.
+/// dynamics to an attitude follower): refused, nothing changes.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct NotThisLaw {
+    /// The setting (`dynamics`, `avoidance`).
+    pub setting: &'static str,
+    /// The body's law ([`LawKind::name`], or `leader`).
+    pub law: &'static str,
+}
+
+impl std::fmt::Display for NotThisLaw {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "{} does not apply to a body running the {} law",
+            self.setting, self.law
+        )
+    }
+}
+
+impl std::error::Error for NotThisLaw {}
+
+/// The pose law (4.1)/(4.6), alone or as the desired velocity of (5.16).
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Debug, PartialEq)]
-pub struct Controller {
-    role: Role,
-    model: CameraModel,
-    /// `g_is`: sensor frame in the body.
-    sensor: Pose,
-    planar: bool,
-    edges: Vec<ObserverEdge>,
-    /// Estimates `ḡ_sj`, one per edge.
-    estimates: Vec<Pose>,
-    signals: Vec<EdgeSignals>,
-    /// Last commanded body velocity `V_wi` (held over the step).
-    command: Vec6,
-    /// Leader only: a velocity that replaces the profile (FMU input,
-    /// campaign event "set the leader's velocity").
-    velocity_override: Option<Vec6>,
-    /// `V_wi` in the observer's prediction (3.1c)/(4.1b): the command for
-    /// kinematic laws, the measured own velocity for the dynamic law.
-    observer_velocity: Vec6,
-    /// (5.3c–d): `x̄_v` and the input `u_v = k_v p_e` held over the step.
-    velocity_observer: Option<VelocityObserver>,
-    u_v: Vec3,
-    /// Dynamic law: own mass/inertia (known to the body) and own velocity
-    /// (proprioceptive measurement, never a pose).
+struct PoseLaw {
+    v_d: Vec6,
+    feedforward: bool,
+    gains: Gains,
+    /// (5.20)–(5.22) potentials added to the pose laws.
+    avoidance: Option<Avoidance>,
+}
+
+/// The dynamic pose law (5.12)–(5.17) and its memory.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Clone, Debug, PartialEq)]
+struct DynamicPoseLaw {
+    /// `V_d,i` of (5.16) is the pose law (4.6a).
+    pose: PoseLaw,
+    k_a: f64,
+    /// Own mass/inertia (known to the body).
     dynamics: Option<Dynamics>,
+    /// Own velocity `V_wi(k)` (proprioceptive measurement, never a pose).
     own_velocity: Vec6,
     /// `(t, V_d)` of the last update, for the backward difference `V̇_d`.
     last_v_d: Option<(f64, Vec6)>,
     /// `r_i = V_wi − V_di` (5.15) of the last update.
     velocity_error: Vec6,
-    /// (5.20)–(5.22) potentials added to the pose laws.
-    avoidance: Option<Avoidance>,
+}
+
+/// What one body's law needs, one variant per law: its parameters and the
+/// memory it carries between steps, nothing of the other laws'.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Clone, Debug, PartialEq)]
+enum LawState {
+    /// The leader's profile `V_w1(t)` and the velocity that replaces it
+    /// (FMU input, campaign event "set the leader's velocity").
+    Leader {
+        profile: MotionProfile,
+        velocity_override: Option<Vec6>,
+    },
+    /// (3.1) with common linear velocity `v`.
+    Attitude { v: Vec3, gains: Gains },
+    /// (4.1)/(4.6).
+    Pose(PoseLaw),
+    /// (5.3): `x̄_v` and the input `u_v = k_v p_e` held over the step.
+    VelocityObserver {
+        k_v: f64,
+        gains: Gains,
+        observer: VelocityObserver,
+        u_v: Vec3,
+    },
+    /// (5.11) with common linear velocity `v`.
+    RingAttitude { v: Vec3, gains: Gains },
+    /// (5.12)–(5.17).
+    DynamicPose(DynamicPoseLaw),
+}
+
+impl LawState {
+    fn new(role: Role) -> Self {
+        let (law, gains) = match role {
+            Role::Leader(profile) => {
+                return LawState::Leader {
+                    profile,
+                    velocity_override: None,
+                }
+            }
+            Role::Follower { law, gains } => (law, gains),
+        };
+        let pose = |v_d, feedforward| PoseLaw {
+            v_d,
+            feedforward,
+            gains,
+            avoidance: None,
+        };
+        match law {
+            LawKind::Attitude { v } => LawState::Attitude { v, gains },
+            LawKind::Pose { v_d, feedforward } => LawState::Pose(pose(v_d, feedforward)),
+            LawKind::VelocityObserver { k_v, freqs } => LawState::VelocityObserver {
+                k_v,
+                gains,
+                observer: VelocityObserver::new(freqs),
+                u_v: Vec3::zeros(),
+            },
+            LawKind::RingAttitude { v } => LawState::RingAttitude { v, gains },
+            LawKind::DynamicPose {
+                v_d,
+                feedforward,
+                k_a,
+            } => LawState::DynamicPose(DynamicPoseLaw {
+                pose: pose(v_d, feedforward),
+                k_a,
+                dynamics: None,
+                own_velocity: Vec6::zeros(),
+                last_v_d: None,
+                velocity_error: Vec6::zeros(),
+            }),
+        }
+    }
+
+    fn role(&self) -> Role {
+        let (law, gains) = match self {
+            LawState::Leader { profile, .. } => return Role::Leader(profile.clone()),
+            LawState::Attitude { v, gains } => (LawKind::Attitude { v: *v }, *gains),
+            LawState::Pose(p) => (
+                LawKind::Pose {
+                    v_d: p.v_d,
+                    feedforward: p.feedforward,
+                },
+                p.gains,
+            ),
+            LawState::VelocityObserver {
+                k_v,
+                gains,
+                observer,
+                ..
+            } => (
+                LawKind::VelocityObserver {
+                    k_v: *k_v,
+                    freqs: observer.frequencies(),
+                },
+                *gains,
+            ),
+            LawState::RingAttitude { v, gains } => (LawKind::RingAttitude { v: *v }, *gains),
+            LawState::DynamicPose(d) => (
+                LawKind::DynamicPose {
+                    v_d: d.pose.v_d,
+                    feedforward: d.pose.feedforward,
+                    k_a: d.k_a,
+                },
+                d.pose.gains,
+            ),
+        };
+        Role::Follower { law, gains }
+    }
+
+    fn name(&self) -> &'static str {
+        match self {
+            LawState::Leader { .. } => "leader",
+            LawState::Attitude { .. } => "attitude",
+            LawState::Pose(_) => "pose",
+            LawState::VelocityObserver { .. } => "velocity_observer",
+            LawState::RingAttitude { .. } => "ring_attitude",
+            LawState::DynamicPose(_) => "dynamic_pose",
+        }
+    }
+
+    fn not_this_law(&self, setting: &'static str) -> NotThisLaw {
+        NotThisLaw {
+            setting,
+            law: self.name(),
+        }
+    }
+}
+
+/// The observers of one body, one per edge: what every law reads and writes.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Clone, Debug, PartialEq)]
+struct Observers {
+    model: CameraModel,
+    /// `g_is`: sensor frame in the body.
+    sensor: Pose,
+    edges: Vec<ObserverEdge>,
+    /// Estimates `ḡ_sj`, one per edge.
+    estimates: Vec<Pose>,
+    signals: Vec<EdgeSignals>,
     /// `e_e` from a pose fit of the image instead of the first-order (2.5)/(2.8) inversion.
     #[serde(default)]
     pose_fit: bool,
 }
 
-/// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
-pub fn project_planar(v: &Vec6) -> Vec6 {
-    Vec6::new(v[0], v[1], 0.0, 0.0, 0.0, v[5])
-}
-
-impl Controller {
-    pub fn new(
-        role: Role,
-        model: CameraModel,
-        sensor: Pose,
-        planar: bool,
-        edges: Vec<ObserverEdge>,
-        initial_estimates: Vec<Pose>,
-    ) -> Self {
-        let n = edges.len();
-        let velocity_observer = match role {
-            Role::Follower {
-                law: LawKind::VelocityObserver { freqs, .. },
-                ..
-            } => Some(VelocityObserver::new(freqs)),
-            _ => None,
-        };
-        Controller {
-            role,
-            model,
-            sensor,
-            planar,
-            edges,
-            estimates: initial_estimates,
-            signals: vec![EdgeSignals::default(); n],
-            command: Vec6::zeros(),
-            velocity_override: None,
-            observer_velocity: Vec6::zeros(),
-            velocity_observer,
-            u_v: Vec3::zeros(),
-            dynamics: None,
-            own_velocity: Vec6::zeros(),
-            last_v_d: None,
-            velocity_error: Vec6::zeros(),
-            avoidance: None,
-            pose_fit: false,
-        }
-    }
-
-    /// Reconstruct `e_e` by the pose fit (`simulation.reconstruction = "pose_fit"`).
-    pub fn set_pose_fit(&mut self, on: bool) {
-        self.pose_fit = on;
-    }
-
-    /// The body's own mass and inertia (dynamic law).
-    pub fn set_dynamics(&mut self, d: Option<Dynamics>) {
-        self.dynamics = d;
-    }
-
-    /// Collision avoidance / visibility maintenance (5.22) on the pose laws.
-    pub fn set_avoidance(&mut self, a: Option<Avoidance>) {
-        self.avoidance = a;
-    }
-
-    /// Proprioceptive measurement of the body's own velocity `V_wi(k)`,
-    /// given before [`Controller::update`] (dynamic law only; ignored otherwise).
-    pub fn measure_own_velocity(&mut self, v: Vec6) {
-        self.own_velocity = v;
-    }
-
-    /// Linear velocity estimate `v̄_i` of (5.3c), if this body runs the observer.
-    pub fn velocity_estimate(&self) -> Option<Vec3> {
-        self.velocity_observer.as_ref().map(|o| o.estimate())
-    }
-
-    /// Velocity error `r_i = V_wi − V_di` of the dynamic law at the last update.
-    pub fn velocity_error(&self) -> Option<Vec6> {
-        self.dynamics.map(|_| self.velocity_error)
-    }
-
-    /// `V_wi` the observers use in their prediction (design.md §5 step 3).
-    pub fn observer_velocity(&self) -> Vec6 {
-        self.observer_velocity
-    }
-
-    pub fn role(&self) -> &Role {
-        &self.role
-    }
-
-    pub fn edges(&self) -> &[ObserverEdge] {
-        &self.edges
-    }
-
-    pub fn estimates(&self) -> &[Pose] {
-        &self.estimates
-    }
-
-    /// Replace the observers' estimates (campaign `estimate_error` events).
-    pub fn set_estimates(&mut self, estimates: &[Pose]) {
-        self.estimates.copy_from_slice(estimates);
-    }
-
-    pub fn signals(&self) -> &[EdgeSignals] {
-        &self.signals
-    }
-
-    pub fn command(&self) -> Vec6 {
-        self.command
-    }
-
-    /// Replace the leader's profile by a fixed body velocity (`None` = back
-    /// to the profile). No effect on followers.
-    pub fn set_velocity_override(&mut self, v: Option<Vec6>) {
-        self.velocity_override = v;
-    }
-
-    pub fn velocity_override(&self) -> Option<Vec6> {
-        self.velocity_override
-    }
-
-    pub fn sensor_pose(&self) -> &Pose {
-        &self.sensor
-    }
-
-    /// design.md §5 step 2: reconstruct `e_e` from this step's frames (one per
-    /// edge, in edge order) and compute `V_wi(k)` and `u(k)` from the
-    /// estimates at k. Returns the commanded body velocity.
-    pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
-        let v = match &self.role {
-            Role::Leader(profile) => self.velocity_override.unwrap_or_else(|| profile.at(t)),
-            Role::Follower { law, gains } => {
-                let (law, gains) = (*law, *gains);
-                self.follower_update(t, &law, &gains, frames)
-            }
-        };
-        self.command = if self.planar { project_planar(&v) } else { v };
-        let dynamic = matches!(
-            self.role,
-            Role::Follower {
-                law: LawKind::DynamicPose { .. },
-                ..
-            }
-        );
-        self.observer_velocity = if dynamic {
-            self.own_velocity
-        } else {
-            self.command
-        };
-        self.command
-    }
-
+impl Observers {
     /// `e_e` of edge `e` and whether the pose fit fell back to first order.
     fn reconstruct_edge(&self, e: usize, frame: Option<&Frame>) -> (Option<Vec6>, bool) {
         let est = &self.estimates[e];
@@ -324,6 +331,17 @@ impl Controller {
         }
     }
 
+    /// `e_e` of every edge from this step's frames (one per edge, in edge order).
+    fn reconstruct(&mut self, frames: &[Frame]) {
+        for e in 0..self.edges.len() {
+            let (e_e, fallback) = self.reconstruct_edge(e, frames.get(e));
+            let s = &mut self.signals[e];
+            s.measured = e_e.is_some();
+            s.fit_fallback = fallback;
+            s.e_e = e_e.unwrap_or_else(Vec6::zeros);
+        }
+    }
+
     /// `ω = k_c Σ sk(R̄_ij)∨` with `R̄_ij` the rotation of `g_is ḡ` (3.1b,
     /// 5.3b, 5.11b); stores `e_c = [0; sk(R̄_ij)∨]` per edge.
     fn attitude_control_error(&mut self, k_c: f64) -> Vec3 {
@@ -335,151 +353,454 @@ impl Controller {
         }
         w
     }
+}
 
-    fn follower_update(&mut self, t: f64, law: &LawKind, gains: &Gains, frames: &[Frame]) -> Vec6 {
-        let v_wi: Vec6;
-        for e in 0..self.edges.len() {
-            let (e_e, fallback) = self.reconstruct_edge(e, frames.get(e));
-            let s = &mut self.signals[e];
-            s.measured = e_e.is_some();
-            s.fit_fallback = fallback;
-            s.e_e = e_e.unwrap_or_else(Vec6::zeros);
+/// Attitude synchronisation (3.1): `v_wi = v`, `ω_wi = k_c Σ sk(R̄_ij)∨`
+/// (3.1a–b), `u = k_e (e_e − [0; sk(R̄_ij)∨]) + [R_e v; 0]` (3.1c).
+fn attitude_3_1(obs: &mut Observers, v: &Vec3, gains: &Gains) -> Vec6 {
+    let w = obs.attitude_control_error(gains.k_c);
+    let v_wi = twist(v, &w);
+    for sig in obs.signals.iter_mut() {
+        let r_e = rotation_from_sk(&Vec3::new(sig.e_e[3], sig.e_e[4], sig.e_e[5]));
+        sig.u = (sig.e_e - sig.e_c) * gains.k_e + twist(&(r_e * v), &Vec3::zeros());
+    }
+    v_wi
+}
+
+/// Pose synchronisation (4.1)/(4.6): `V_wi = k_c Σ Ad(g_dij) e_c +
+/// Ad(g_dij) V_d` (4.1a), the observer inputs (4.6b), and the (5.22)
+/// potential terms when configured.
+fn pose_4_1(obs: &mut Observers, law: &PoseLaw) -> Vec6 {
+    let (v_d, gains) = (law.v_d, &law.gains);
+    let mut v_wi = Vec6::zeros();
+    for e in 0..obs.edges.len() {
+        // (4.1): g_c = g_dij⁻¹ g_is ḡ, e_c = e(g_c).
+        let d = obs.edges[e].bias;
+        let g_c = Pose::translation(d).inv_compose(&obs.sensor.compose(&obs.estimates[e]));
+        let e_c = error_vector(&g_c);
+        // (5.22) folds the potentials' gradient G into the control error:
+        // V_wi = k_c Ad(g_d)(e_c − Ad(g_d⁻¹) G) and the observer's
+        // cross term uses the same corrected error, so the observer is
+        // not biased at the potentials' equilibrium (docs/gains.md).
+        let e_u = match law.avoidance {
+            None => e_c,
+            Some(a) => {
+                let grad = avoidance_gradient(&a, &obs.sensor, &obs.estimates[e]);
+                e_c - ad_translation_apply(&(-d), &grad)
+            }
+        };
+        // (4.1a): V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d.
+        v_wi += ad_translation_apply(&d, &e_u) * gains.k_c;
+        if e == 0 {
+            v_wi += ad_translation_apply(&d, &v_d);
         }
-        match *law {
-            LawKind::Attitude { v } => {
-                // (3.1a–b): ω_wi = k_c Σ sk(R̄_ij)∨ with R̄_ij the rotation of g_is ḡ.
-                let w = self.attitude_control_error(gains.k_c);
-                v_wi = twist(&v, &w);
-                // (3.1c): u = k_e (e_e − [0; sk(R̄_ij)∨]) + [R_e v; 0].
-                for sig in self.signals.iter_mut() {
-                    let r_e = rotation_from_sk(&Vec3::new(sig.e_e[3], sig.e_e[4], sig.e_e[5]));
-                    sig.u = (sig.e_e - sig.e_c) * gains.k_e + twist(&(r_e * v), &Vec3::zeros());
-                }
-            }
-            LawKind::Pose { v_d, feedforward } => {
-                v_wi = self.pose_velocity(&v_d, feedforward, gains);
-            }
-            LawKind::VelocityObserver { k_v, .. } => {
-                // (5.3a–b): v_wi = v̄_i, ω_wi = k_c Σ sk(R̄_ij)∨.
-                let vbar = self.velocity_estimate().unwrap_or_else(Vec3::zeros);
-                let w = self.attitude_control_error(gains.k_c);
-                let mut p_e = Vec3::zeros();
-                for sig in &self.signals {
-                    p_e += Vec3::new(sig.e_e[0], sig.e_e[1], sig.e_e[2]);
-                }
-                v_wi = twist(&vbar, &w);
-                // (5.3e–f): observer input k_e (e_e − [0; sk(R̄_ij)∨]) plus the
-                // target-motion term [v̄; 0]; (5.3d): u_v = k_v p_e.
-                for sig in self.signals.iter_mut() {
-                    sig.u = (sig.e_e - sig.e_c) * gains.k_e + twist(&vbar, &Vec3::zeros());
-                }
-                self.u_v = p_e * k_v;
-            }
-            LawKind::RingAttitude { v } => {
-                // (5.11a–b): ω_wi = k Σ sk(R̄_ij)∨ (k = k_c).
-                let w = self.attitude_control_error(gains.k_c);
-                v_wi = twist(&v, &w);
-                // (5.11d): u = k e_e + [R_e v; 0] (k = k_e), no −sk(R̄) term.
-                for sig in self.signals.iter_mut() {
-                    let r_e = rotation_from_sk(&Vec3::new(sig.e_e[3], sig.e_e[4], sig.e_e[5]));
-                    sig.u = sig.e_e * gains.k_e + twist(&(r_e * v), &Vec3::zeros());
-                }
-            }
-            LawKind::DynamicPose {
-                v_d,
-                feedforward,
-                k_a,
-            } => {
-                v_wi = self.dynamic_wrench(t, &v_d, feedforward, k_a, gains);
-            }
+        // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
+        let sig = &mut obs.signals[e];
+        sig.e_c = e_c;
+        let mut u = (sig.e_e - ad_rotation_apply(&g_c.r.transpose(), &e_u)) * gains.k_e;
+        if law.feedforward {
+            u += v_d;
         }
-        v_wi
+        sig.u = u;
+    }
+    v_wi
+}
+
+/// Attitude synchronisation with the linear velocity observer (5.3):
+/// `v_wi = v̄_i`, `ω_wi = k_c Σ sk(R̄_ij)∨` (5.3a–b), the observer input
+/// `k_e (e_e − [0; sk(R̄_ij)∨]) + [v̄; 0]` (5.3e–f) and `u_v = k_v p_e` (5.3d).
+fn velocity_observer_5_3(
+    obs: &mut Observers,
+    k_v: f64,
+    gains: &Gains,
+    observer: &VelocityObserver,
+    u_v: &mut Vec3,
+) -> Vec6 {
+    let vbar = observer.estimate();
+    let w = obs.attitude_control_error(gains.k_c);
+    let mut p_e = Vec3::zeros();
+    for sig in &obs.signals {
+        p_e += Vec3::new(sig.e_e[0], sig.e_e[1], sig.e_e[2]);
+    }
+    let v_wi = twist(&vbar, &w);
+    for sig in obs.signals.iter_mut() {
+        sig.u = (sig.e_e - sig.e_c) * gains.k_e + twist(&vbar, &Vec3::zeros());
+    }
+    *u_v = p_e * k_v;
+    v_wi
+}
+
+/// Leaderless attitude synchronisation under ring visibility (5.11):
+/// `ω_wi = k Σ sk(R̄_ij)∨` (5.11a–b, `k = k_c`), `u = k e_e + [R_e v; 0]`
+/// (5.11d, `k = k_e`), no `−sk(R̄)` term.
+fn ring_5_11(obs: &mut Observers, v: &Vec3, gains: &Gains) -> Vec6 {
+    let w = obs.attitude_control_error(gains.k_c);
+    let v_wi = twist(v, &w);
+    for sig in obs.signals.iter_mut() {
+        let r_e = rotation_from_sk(&Vec3::new(sig.e_e[3], sig.e_e[4], sig.e_e[5]));
+        sig.u = sig.e_e * gains.k_e + twist(&(r_e * v), &Vec3::zeros());
+    }
+    v_wi
+}
+
+/// Dynamic pose synchronisation (5.17a): `F = M V̇_d + C(ω) V_d +
+/// Σ Ad(g_dij⁻¹)ᵀ e_c − k_a (V − V_d)` with `V_d` the pose law (4.6a)
+/// (5.16). `V̇_d` is a backward difference (as the thesis does); the
+/// coupling `Ad(g_d⁻¹)ᵀ e_c` is what cancels the cross term of `U_dij`
+/// (5.19) (it is `e_c` for `d = 0`; docs/gains.md). No dynamics known: no wrench.
+fn dynamic_pose_5_17(t: f64, obs: &mut Observers, law: &mut DynamicPoseLaw) -> Vec6 {
+    let vd = pose_4_1(obs, &law.pose);
+    let vd_dot = match law.last_v_d {
+        Some((t0, v0)) if t > t0 => (vd - v0) / (t - t0),
+        _ => Vec6::zeros(),
+    };
+    law.last_v_d = Some((t, vd));
+    let Some(dyn_) = law.dynamics else {
+        return Vec6::zeros();
+    };
+    let v = law.own_velocity;
+    let r = v - vd;
+    law.velocity_error = r;
+    let mut f = dyn_.m_apply(&vd_dot) + dyn_.c_apply(&v, &vd) - r * law.k_a;
+    for (edge, sig) in obs.edges.iter().zip(&obs.signals) {
+        let d = edge.bias;
+        let ep = Vec3::new(sig.e_c[0], sig.e_c[1], sig.e_c[2]);
+        let er = Vec3::new(sig.e_c[3], sig.e_c[4], sig.e_c[5]);
+        f += twist(&ep, &(d.cross(&ep) + er));
+    }
+    f
+}
+
+/// One body's controller: its observers' estimates and its law.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Clone, Debug, PartialEq)]
+pub struct Controller {
+    law: LawState,
+    obs: Observers,
+    planar: bool,
+    /// Last commanded body velocity `V_wi` (held over the step).
+    command: Vec6,
+    /// `V_wi` in the observer's prediction (3.1c)/(4.1b): the command for
+    /// kinematic laws, the measured own velocity for the dynamic law.
+    observer_velocity: Vec6,
+}
+
+/// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
+pub fn project_planar(v: &Vec6) -> Vec6 {
+    Vec6::new(v[0], v[1], 0.0, 0.0, 0.0, v[5])
+}
+
+impl Controller {
+    pub fn new(
+        role: Role,
+        model: CameraModel,
+        sensor: Pose,
+        planar: bool,
+        edges: Vec<ObserverEdge>,
+        initial_estimates: Vec<Pose>,
+    ) -> Self {
+        let n = edges.len();
+        Controller {
+            law: LawState::new(role),
+            obs: Observers {
+                model,
+                sensor,
+                edges,
+                estimates: initial_estimates,
+                signals: vec![EdgeSignals::default(); n],
+                pose_fit: false,
+            },
+            planar,
+            command: Vec6::zeros(),
+            observer_velocity: Vec6::zeros(),
+        }
     }
 
-    /// (4.1a)/(4.6): `V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d`, the observer
-    /// inputs, and the (5.22) potential terms when configured.
-    fn pose_velocity(&mut self, v_d: &Vec6, feedforward: bool, gains: &Gains) -> Vec6 {
-        let v_d = *v_d;
-        let mut v_wi = Vec6::zeros();
-        for e in 0..self.edges.len() {
-            // (4.1): g_c = g_dij⁻¹ g_is ḡ, e_c = e(g_c).
-            let d = self.edges[e].bias;
-            let g_c = Pose::translation(d).inv_compose(&self.sensor.compose(&self.estimates[e]));
-            let e_c = error_vector(&g_c);
-            // (5.22) folds the potentials' gradient G into the control error:
-            // V_wi = k_c Ad(g_d)(e_c − Ad(g_d⁻¹) G) and the observer's
-            // cross term uses the same corrected error, so the observer is
-            // not biased at the potentials' equilibrium (docs/gains.md).
-            let e_u = match self.avoidance {
-                None => e_c,
-                Some(a) => {
-                    let grad = avoidance_gradient(&a, &self.sensor, &self.estimates[e]);
-                    e_c - ad_translation_apply(&(-d), &grad)
-                }
-            };
-            // (4.1a): V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d.
-            v_wi += ad_translation_apply(&d, &e_u) * gains.k_c;
-            if e == 0 {
-                v_wi += ad_translation_apply(&d, &v_d);
-            }
-            // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
-            let sig = &mut self.signals[e];
-            sig.e_c = e_c;
-            let mut u = (sig.e_e - ad_rotation_apply(&g_c.r.transpose(), &e_u)) * gains.k_e;
-            if feedforward {
-                u += v_d;
-            }
-            sig.u = u;
-        }
-        v_wi
+    /// Reconstruct `e_e` by the pose fit (`simulation.reconstruction = "pose_fit"`).
+    pub fn set_pose_fit(&mut self, on: bool) {
+        self.obs.pose_fit = on;
     }
 
-    /// (5.17a): `F = M V̇_d + C(ω) V_d + Σ Ad(g_dij⁻¹)ᵀ e_c − k_a (V − V_d)`.
-    /// `V̇_d` is a backward difference (as the thesis does); the coupling
-    /// `Ad(g_d⁻¹)ᵀ e_c` is what cancels the cross term of `U_dij` (5.19)
-    /// (it is `e_c` for `d = 0`; docs/gains.md).
-    fn dynamic_wrench(
-        &mut self,
-        t: f64,
-        v_d: &Vec6,
-        feedforward: bool,
-        k_a: f64,
-        gains: &Gains,
-    ) -> Vec6 {
-        let vd = self.pose_velocity(v_d, feedforward, gains);
-        let vd_dot = match self.last_v_d {
-            Some((t0, v0)) if t > t0 => (vd - v0) / (t - t0),
-            _ => Vec6::zeros(),
-        };
-        self.last_v_d = Some((t, vd));
-        let Some(dyn_) = self.dynamics else {
-            return Vec6::zeros();
-        };
-        let v = self.own_velocity;
-        let r = v - vd;
-        self.velocity_error = r;
-        let mut f = dyn_.m_apply(&vd_dot) + dyn_.c_apply(&v, &vd) - r * k_a;
-        for (edge, sig) in self.edges.iter().zip(&self.signals) {
-            let d = edge.bias;
-            let ep = Vec3::new(sig.e_c[0], sig.e_c[1], sig.e_c[2]);
-            let er = Vec3::new(sig.e_c[3], sig.e_c[4], sig.e_c[5]);
-            f += twist(&ep, &(d.cross(&ep) + er));
+    /// The body's own mass and inertia (dynamic law (5.17) only). `None`
+    /// is accepted by every law; `Some` on another law is refused.
+    pub fn set_dynamics(&mut self, d: Option<Dynamics>) -> Result<(), NotThisLaw> {
+        match (&mut self.law, d) {
+            (LawState::DynamicPose(law), d) => law.dynamics = d,
+            (_, None) => {}
+            (law, Some(_)) => return Err(law.not_this_law("dynamics")),
         }
-        f
+        Ok(())
+    }
+
+    /// Collision avoidance / visibility maintenance (5.22) on the pose laws
+    /// (4.1), (5.17) only. `None` is accepted by every law; `Some` on
+    /// another law is refused.
+    pub fn set_avoidance(&mut self, a: Option<Avoidance>) -> Result<(), NotThisLaw> {
+        match (&mut self.law, a) {
+            (LawState::Pose(law), a)
+            | (LawState::DynamicPose(DynamicPoseLaw { pose: law, .. }), a) => law.avoidance = a,
+            (_, None) => {}
+            (law, Some(_)) => return Err(law.not_this_law("avoidance")),
+        }
+        Ok(())
+    }
+
+    /// Proprioceptive measurement of the body's own velocity `V_wi(k)`,
+    /// given before [`Controller::update`] (dynamic law (5.17) only; the
+    /// kinematic laws command their velocity and ignore it).
+    pub fn measure_own_velocity(&mut self, v: Vec6) {
+        if let LawState::DynamicPose(law) = &mut self.law {
+            law.own_velocity = v;
+        }
+    }
+
+    /// Linear velocity estimate `v̄_i` of (5.3c), if this body runs the observer.
+    pub fn velocity_estimate(&self) -> Option<Vec3> {
+        match &self.law {
+            LawState::VelocityObserver { observer, .. } => Some(observer.estimate()),
+            _ => None,
+        }
+    }
+
+    /// Velocity error `r_i = V_wi − V_di` (5.15) at the last update, if
+    /// this body runs the dynamic law with known dynamics.
+    pub fn velocity_error(&self) -> Option<Vec6> {
+        match &self.law {
+            LawState::DynamicPose(law) => law.dynamics.map(|_| law.velocity_error),
+            _ => None,
+        }
+    }
+
+    /// `V_wi` the observers use in their prediction (design.md §5 step 3).
+    pub fn observer_velocity(&self) -> Vec6 {
+        self.observer_velocity
+    }
+
+    /// The body's role: the leader's profile, or the follower's law and gains.
+    pub fn role(&self) -> Role {
+        self.law.role()
+    }
+
+    pub fn edges(&self) -> &[ObserverEdge] {
+        &self.obs.edges
+    }
+
+    pub fn estimates(&self) -> &[Pose] {
+        &self.obs.estimates
+    }
+
+    /// Replace the observers' estimates (campaign `estimate_error` events).
+    pub fn set_estimates(&mut self, estimates: &[Pose]) {
+        self.obs.estimates.copy_from_slice(estimates);
+    }
+
+    pub fn signals(&self) -> &[EdgeSignals] {
+        &self.obs.signals
+    }
+
+    pub fn command(&self) -> Vec6 {
+        self.command
+    }
+
+    /// Replace the leader's profile by a fixed body velocity (`None` = back
+    /// to the profile). Followers have no profile: ignored.
+    pub fn set_velocity_override(&mut self, v: Option<Vec6>) {
+        if let LawState::Leader {
+            velocity_override, ..
+        } = &mut self.law
+        {
+            *velocity_override = v;
+        }
+    }
+
+    /// The leader's velocity override (`None` for followers).
+    pub fn velocity_override(&self) -> Option<Vec6> {
+        match &self.law {
+            LawState::Leader {
+                velocity_override, ..
+            } => *velocity_override,
+            _ => None,
+        }
+    }
+
+    pub fn sensor_pose(&self) -> &Pose {
+        &self.obs.sensor
+    }
+
+    /// design.md §5 step 2: reconstruct `e_e` from this step's frames (one per
+    /// edge, in edge order) and compute `V_wi(k)` and `u(k)` from the
+    /// estimates at k. Returns the commanded body velocity.
+    pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
+        // The leader follows its profile and measures nothing.
+        if !matches!(self.law, LawState::Leader { .. }) {
+            self.obs.reconstruct(frames);
+        }
+        let obs = &mut self.obs;
+        let v = match &mut self.law {
+            LawState::Leader {
+                profile,
+                velocity_override,
+            } => velocity_override.unwrap_or_else(|| profile.at(t)),
+            LawState::Attitude { v, gains } => attitude_3_1(obs, v, gains),
+            LawState::Pose(law) => pose_4_1(obs, law),
+            LawState::VelocityObserver {
+                k_v,
+                gains,
+                observer,
+                u_v,
+            } => velocity_observer_5_3(obs, *k_v, gains, observer, u_v),
+            LawState::RingAttitude { v, gains } => ring_5_11(obs, v, gains),
+            LawState::DynamicPose(law) => dynamic_pose_5_17(t, obs, law),
+        };
+        self.command = if self.planar { project_planar(&v) } else { v };
+        self.observer_velocity = match &self.law {
+            LawState::DynamicPose(law) => law.own_velocity,
+            _ => self.command,
+        };
+        self.command
     }
 
     /// design.md §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
     /// with the inputs computed by the last [`Controller::update`].
     pub fn advance_observers(&mut self, h: f64) {
-        if self.estimates.is_empty() {
+        if self.obs.estimates.is_empty() {
             return;
         }
-        if let Some(o) = &mut self.velocity_observer {
-            o.advance(&self.u_v, h);
+        if let LawState::VelocityObserver { observer, u_v, .. } = &mut self.law {
+            // (5.3c): x̄_v with u_v held over the step.
+            observer.advance(u_v, h);
         }
-        let left = exp_se3(&(ad_apply(&self.sensor.inverse(), &self.observer_velocity) * -h));
-        for (est, sig) in self.estimates.iter_mut().zip(&self.signals) {
+        let obs = &mut self.obs;
+        let left = exp_se3(&(ad_apply(&obs.sensor.inverse(), &self.observer_velocity) * -h));
+        for (est, sig) in obs.estimates.iter_mut().zip(&obs.signals) {
             *est = left.compose(est).compose(&exp_se3(&(sig.u * h)));
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Model;
+
+    fn model(text: &str) -> Model {
+        Model::from_toml(text, "models/test.toml").expect("valid scenario")
+    }
+
+    /// Body 1 (a follower) of each law's scenario, with its estimates at the truth.
+    fn follower(text: &str) -> (Model, Controller) {
+        let m = model(text);
+        let est = m
+            .edges_of(1)
+            .map(|(_, ed)| {
+                m.bodies[1]
+                    .initial
+                    .inv_compose(&m.bodies[ed.target].initial)
+            })
+            .collect();
+        let c = crate::sim::build_controller(&m, 1, est);
+        (m, c)
+    }
+
+    const ATTITUDE: &str = include_str!("../../models/ch3_attitude_gain_a.toml");
+    const POSE: &str = include_str!("../../models/ch4_pose.toml");
+    const OBSERVER: &str = include_str!("../../models/ch5_velocity_observer.toml");
+    const RING: &str = include_str!("../../models/ch5_ring.toml");
+    const DYNAMIC: &str = include_str!("../../models/ch5_dynamic_pose.toml");
+
+    #[test]
+    fn each_law_keeps_its_own_state_and_reports_its_role() {
+        for (text, name) in [
+            (ATTITUDE, "attitude"),
+            (POSE, "pose"),
+            (OBSERVER, "velocity_observer"),
+            (RING, "ring_attitude"),
+            (DYNAMIC, "dynamic_pose"),
+        ] {
+            let (m, c) = follower(text);
+            assert_eq!(c.law.name(), name);
+            let Role::Follower { law, gains } = c.role() else {
+                panic!("{name}: body 1 is a follower");
+            };
+            // The role rebuilt from the state is the one it was built from.
+            assert_eq!(law, m.law, "{name}");
+            assert_eq!(Some(gains), m.bodies[1].gains, "{name}");
+            assert_eq!(
+                c.velocity_estimate().is_some(),
+                name == "velocity_observer",
+                "{name}"
+            );
+            assert_eq!(
+                c.velocity_error().is_some(),
+                name == "dynamic_pose",
+                "{name}"
+            );
+        }
+        let m = model(POSE);
+        let leader = crate::sim::build_controller(&m, 0, vec![]);
+        assert_eq!(leader.role(), Role::Leader(m.leader.clone()));
+    }
+
+    #[test]
+    fn settings_of_another_law_are_refused_and_change_nothing() {
+        let d = Dynamics {
+            mass: 1.0,
+            inertia: crate::se3::Mat3::identity(),
+        };
+        let a = Avoidance {
+            r_c: 0.1,
+            big_r_c: 0.5,
+            chi_m: None,
+            chi_big_m: std::f64::consts::FRAC_PI_2,
+            gain: 1.0,
+        };
+        let (_, mut c) = follower(ATTITUDE);
+        let before = c.clone();
+        let e = c.set_dynamics(Some(d)).unwrap_err();
+        assert_eq!(
+            e.to_string(),
+            "dynamics does not apply to a body running the attitude law"
+        );
+        let e = c.set_avoidance(Some(a)).unwrap_err();
+        assert_eq!(e.setting, "avoidance");
+        assert_eq!(
+            (c.set_dynamics(None), c.set_avoidance(None)),
+            (Ok(()), Ok(()))
+        );
+        c.measure_own_velocity(Vec6::repeat(1.0));
+        c.set_velocity_override(Some(Vec6::repeat(2.0)));
+        assert_eq!(
+            c, before,
+            "a follower has no override, a kinematic law no own velocity"
+        );
+        assert_eq!(c.velocity_override(), None);
+
+        let (_, mut p) = follower(POSE);
+        assert_eq!(p.set_avoidance(Some(a)), Ok(()));
+        assert!(p.set_dynamics(Some(d)).is_err());
+        let (_, mut dy) = follower(DYNAMIC);
+        assert_eq!(
+            (dy.set_avoidance(Some(a)), dy.set_dynamics(Some(d))),
+            (Ok(()), Ok(()))
+        );
+        let m = model(POSE);
+        let mut leader = crate::sim::build_controller(&m, 0, vec![]);
+        assert_eq!(leader.set_dynamics(Some(d)).unwrap_err().law, "leader");
+        leader.set_velocity_override(Some(Vec6::repeat(2.0)));
+        assert_eq!(leader.velocity_override(), Some(Vec6::repeat(2.0)));
+        assert_eq!(leader.update(0.0, &[]), Vec6::repeat(2.0));
+    }
+
+    #[test]
+    fn the_dynamic_law_predicts_with_the_measured_velocity_the_others_with_the_command() {
+        for text in [ATTITUDE, POSE, OBSERVER, RING, DYNAMIC] {
+            let (m, mut c) = follower(text);
+            let frames: Vec<Frame> = vec![Frame::Invalid; c.edges().len()];
+            let own = Vec6::new(0.1, 0.2, 0.3, 0.4, 0.5, 0.6);
+            c.measure_own_velocity(own);
+            let v = c.update(m.time(0), &frames);
+            let expect = if m.law.is_dynamic() { own } else { v };
+            assert_eq!(c.observer_velocity(), expect, "{}", m.law.name());
         }
     }
 }

@@ -208,8 +208,11 @@ pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Contro
     );
     c.set_pose_fit(model.reconstruction == Reconstruction::PoseFit);
     if follower {
-        c.set_dynamics(body.dynamics);
-        c.set_avoidance(model.avoidance);
+        // Validation admits dynamics only under (5.17) and avoidance only
+        // under the pose laws; what a hand-built model gives another law is
+        // refused by the controller and has no effect.
+        let _ = c.set_dynamics(body.dynamics);
+        let _ = c.set_avoidance(model.avoidance);
     }
     c
 }

@@ -55,6 +55,11 @@ impl VelocityObserver {
         }
     }
 
+    /// The frequencies `w_l` it was built for.
+    pub fn frequencies(&self) -> Frequencies {
+        self.freqs
+    }
+
     /// `v̄ = C_v x̄_v = z_0 + Σ_l z_l` (5.2b).
     pub fn estimate(&self) -> Vec3 {
         self.z.iter().fold(self.z0, |s, z| s + z)
