@@ -112,6 +112,26 @@ pub struct BodyState {
     done: bool,
 }
 
+/// An agent's body holds the run inputs it uses (`Simulation::apply`'s
+/// twin, [`RunAction::apply_to`]): process faults reach it as `Down`
+/// intervals in advance and an estimate error is a test input of the
+/// in-process simulator (`schedule` refuses both).
+impl visync_core::events::EventTarget for BodyState {
+    fn leader_velocity(&mut self, v: Option<Vec6>) {
+        self.velocity_override = v;
+    }
+    fn edge_dropped(&mut self, e: usize, dropped: bool) {
+        if let Some(d) = self.dropped.get_mut(e) {
+            *d = dropped;
+        }
+    }
+    fn pixel_std(&mut self, std: f64) {
+        Arc::make_mut(&mut self.model).noise.pixel_std = std;
+    }
+    fn body_down(&mut self, _body: u32, _down: bool, _cold: bool) {}
+    fn displace_estimate(&mut self, _e: usize, _offset: &Pose) {}
+}
+
 impl BodyState {
     /// Body with 0-based index `i` of `model`.
     pub fn new(model: impl Into<Arc<Model>>, i: usize) -> Self {
@@ -388,29 +408,11 @@ impl BodyState {
     fn apply_events(&mut self) {
         while self.events.first().is_some_and(|e| e.step <= self.k) {
             let ev = self.events.remove(0);
-            // The twin of `Simulation::apply` on the part of the run this
-            // body holds; `schedule` let only these actions in.
+            // `schedule` let only the actions this body holds in.
             let Action::Event(a) = ev.action else {
                 continue; // `Down`: bookkeeping, see `schedule`
             };
-            match a {
-                RunAction::LeaderVelocity(v) => {
-                    self.velocity_override = v.map(|a| Vec6::from_column_slice(&a))
-                }
-                RunAction::EdgeDropped { edge, dropped } => {
-                    if let Some(d) = self.dropped.get_mut(edge) {
-                        *d = dropped;
-                    }
-                }
-                RunAction::PixelStd(s) => {
-                    Arc::make_mut(&mut self.model).noise.pixel_std = s.max(0.0)
-                }
-                RunAction::KillAgent { .. }
-                | RunAction::RestartAgent { .. }
-                | RunAction::PauseAgent { .. }
-                | RunAction::ResumeAgent { .. }
-                | RunAction::EstimateError { .. } => {}
-            }
+            a.apply_to(self);
         }
     }
 

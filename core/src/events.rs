@@ -7,7 +7,7 @@
 //! leader's input at k and the noise added at k all see it. Bodies are named
 //! by their scenario ids, edges by their index into `model.edges`.
 
-use crate::se3::{Pose, Vec3};
+use crate::se3::{Pose, Vec3, Vec6};
 use crate::Model;
 use serde::{Deserialize, Serialize};
 
@@ -113,7 +113,47 @@ impl std::fmt::Display for ActionError {
     }
 }
 
+/// What an action changes, as a front holds it for the bodies it runs (the
+/// simulator: every body; an agent: its own). [`Action::apply_to`] gives
+/// every action its meaning once; a front implements these on its storage
+/// and ignores what it does not hold.
+pub trait EventTarget {
+    /// The leader moves with `v` (`None`: its scenario profile again).
+    fn leader_velocity(&mut self, v: Option<Vec6>);
+    /// Frames of edge `e` (index into `model.edges`) invalid or valid again.
+    fn edge_dropped(&mut self, e: usize, dropped: bool);
+    /// New pixel noise standard deviation (≥ 0).
+    fn pixel_std(&mut self, std: f64);
+    /// The process of body `body` (id) down or up again, `cold`: without memory.
+    fn body_down(&mut self, body: u32, down: bool, cold: bool);
+    /// `ḡ ← ḡ · offset` on edge `e`.
+    fn displace_estimate(&mut self, e: usize, offset: &Pose);
+}
+
 impl Action {
+    /// Apply the action (design.md §5): the one place it gets its meaning.
+    pub fn apply_to(&self, target: &mut impl EventTarget) {
+        match self {
+            Action::LeaderVelocity(v) => {
+                target.leader_velocity(v.map(|a| Vec6::from_column_slice(&a)))
+            }
+            Action::EdgeDropped { edge, dropped } => target.edge_dropped(*edge, *dropped),
+            Action::PixelStd(s) => target.pixel_std(s.max(0.0)),
+            Action::EstimateError { edge, offset } => {
+                target.displace_estimate(*edge, &Action::offset_pose(offset))
+            }
+            Action::KillAgent { body }
+            | Action::RestartAgent { body }
+            | Action::PauseAgent { body }
+            | Action::ResumeAgent { body } => {
+                if let Some((_, op)) = self.fault() {
+                    let (down, cold) = op.down_cold();
+                    target.body_down(*body, down, cold);
+                }
+            }
+        }
+    }
+
     /// The action's name in event scripts (its serde tag).
     pub fn name(&self) -> &'static str {
         match self {
@@ -226,6 +266,66 @@ impl Model {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Records what an action asks of its target.
+    #[derive(Default)]
+    struct Log(Vec<String>);
+
+    impl EventTarget for Log {
+        fn leader_velocity(&mut self, v: Option<Vec6>) {
+            self.0.push(format!("leader {:?}", v.map(|v| v[5])));
+        }
+        fn edge_dropped(&mut self, e: usize, dropped: bool) {
+            self.0.push(format!("edge {e} {dropped}"));
+        }
+        fn pixel_std(&mut self, std: f64) {
+            self.0.push(format!("std {std}"));
+        }
+        fn body_down(&mut self, body: u32, down: bool, cold: bool) {
+            self.0.push(format!("body {body} {down} {cold}"));
+        }
+        fn displace_estimate(&mut self, e: usize, offset: &Pose) {
+            self.0.push(format!("estimate {e} {}", offset.p.x));
+        }
+    }
+
+    #[test]
+    fn every_action_asks_its_target_for_one_operation() {
+        let mut log = Log::default();
+        for a in [
+            Action::LeaderVelocity(Some([0.0, 0.0, 0.0, 0.0, 0.0, 6.0])),
+            Action::LeaderVelocity(None),
+            Action::EdgeDropped {
+                edge: 2,
+                dropped: true,
+            },
+            Action::PixelStd(-1.0),
+            FaultOp::Kill.on(3),
+            FaultOp::Restart.on(3),
+            FaultOp::Pause.on(3),
+            FaultOp::Resume.on(3),
+            Action::EstimateError {
+                edge: 1,
+                offset: [0.5, 0.0, 0.0, 0.0, 0.0, 0.0],
+            },
+        ] {
+            a.apply_to(&mut log);
+        }
+        assert_eq!(
+            log.0,
+            [
+                "leader Some(6.0)",
+                "leader None",
+                "edge 2 true",
+                "std 0", // a negative deviation is none
+                "body 3 true false",
+                "body 3 false true", // a restart comes up without memory
+                "body 3 true false",
+                "body 3 false false",
+                "estimate 1 0.5",
+            ]
+        );
+    }
 
     #[test]
     fn the_script_format_is_the_serde_shape_of_the_event() {

@@ -489,32 +489,37 @@ impl Simulation {
     }
 
     /// Apply an event (design.md §5): from the current step on, before it
-    /// runs. The one place an [`Action`] gets its meaning in the simulator;
+    /// runs, as [`Action::apply_to`] says (shared with the agents' bodies);
     /// a process fault acts on its body alone (a front end with a process
     /// layout applies it to every body of the process). Unknown edges and
     /// bodies are ignored ([`Action::check`] rejects them up front).
     pub fn apply(&mut self, action: &Action) {
-        match action {
-            Action::LeaderVelocity(v) => {
-                self.set_leader_velocity(v.map(|a| crate::se3::Vec6::from_column_slice(&a)))
-            }
-            Action::EdgeDropped { edge, dropped } => self.set_edge_dropped(*edge, *dropped),
-            Action::PixelStd(s) => self.set_pixel_std(*s),
-            Action::EstimateError { edge, offset } => {
-                self.displace_estimate(*edge, &Action::offset_pose(offset))
-            }
-            Action::KillAgent { body }
-            | Action::RestartAgent { body }
-            | Action::PauseAgent { body }
-            | Action::ResumeAgent { body } => {
-                if let (Some(i), Some((_, op))) = (self.model.body_index(*body), action.fault()) {
-                    let (down, cold) = op.down_cold();
-                    self.set_body_down(i, down, cold);
-                }
-            }
+        action.apply_to(self);
+    }
+}
+
+/// The simulator holds every body: every action acts.
+impl crate::events::EventTarget for Simulation {
+    fn leader_velocity(&mut self, v: Option<crate::se3::Vec6>) {
+        self.set_leader_velocity(v);
+    }
+    fn edge_dropped(&mut self, e: usize, dropped: bool) {
+        self.set_edge_dropped(e, dropped);
+    }
+    fn pixel_std(&mut self, std: f64) {
+        self.set_pixel_std(std);
+    }
+    fn body_down(&mut self, body: u32, down: bool, cold: bool) {
+        if let Some(i) = self.model.body_index(body) {
+            self.set_body_down(i, down, cold);
         }
     }
+    fn displace_estimate(&mut self, e: usize, offset: &Pose) {
+        Simulation::displace_estimate(self, e, offset);
+    }
+}
 
+impl Simulation {
     /// Events (campaigns, FMU inputs). They act from the next step on.
     ///
     /// Replace the leader's velocity profile (`None` restores it).
