@@ -479,9 +479,9 @@ pub fn acl_main(args: AclArgs) -> anyhow::Result<std::process::ExitCode> {
         );
     }
     let model = crate::run::load_model(&args.scenario)?;
-    let mut blocks = crate::spawn::layout(&model, args.processes, args.partition.as_deref())?;
+    let mut blocks = crate::layout::layout(&model, args.processes, args.partition.as_deref())?;
     if blocks.is_empty() {
-        blocks = crate::spawn::default_blocks(&model);
+        blocks = crate::layout::default_blocks(&model);
     }
     let keys = Keys::new(&args.run_id);
     let g = grants(&model, &keys, &blocks);

@@ -609,7 +609,7 @@ fn expand_case(
         };
         let layout = processes.clone().unwrap_or_else(|| {
             let index = |id: &u32| model.body_index(*id).unwrap_or(0);
-            crate::spawn::default_blocks(&model)
+            crate::layout::default_blocks(&model)
                 .iter()
                 .map(|g| g.iter().map(index).collect())
                 .collect()

@@ -1,7 +1,9 @@
 //! The coordinator's side of agent process faults (docs/protocol.md,
-//! "Process faults"): when to kill, freeze, continue or restart an agent
-//! process so that it happens at an exact step. `visync spawn` feeds it
-//! what it receives and carries out the [`Due`] actions it returns.
+//! "Process faults"): a script's faults paired with the processes
+//! ([`pair_faults`]), when to kill, freeze, continue or restart an agent
+//! process so that it happens at an exact step ([`FaultRunner`]), and
+//! carrying the [`Due`] actions out ([`apply_fault`]). The run loop feeds
+//! the runner what it receives.
 //!
 //! A process halts by itself at the start of its fault step k (each body
 //! reports `Halted` after publishing its down steps' telemetry). The OS
@@ -13,10 +15,17 @@
 //! for the old process's liveliness tokens to vanish (that loss is
 //! expected and not a failure).
 
-use crate::faults::{FaultKind, ProcessFault};
+use super::processes::{agent_command, freeze, Agents};
+use super::script::Script;
+use super::SpawnArgs;
+use crate::faults::{FaultEvent, FaultKind, ProcessFault};
+use anyhow::{bail, Context};
 use std::collections::{HashMap, HashSet};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
-use visync_agents::protocol::{Action, Event, PlantState};
+use visync_agents::protocol::{
+    encode, Action, CoordinatorToAgent as ToAgent, Event, Keys, PlantState, ResumeFile,
+};
 use visync_core::Model;
 
 /// Longest wait for a killed process's liveliness tokens to vanish.
@@ -24,7 +33,7 @@ const TOKEN_LOSS_WAIT: Duration = Duration::from_secs(5);
 
 /// An OS-level action due now on agent process `process`.
 #[derive(Debug, Clone, PartialEq)]
-pub enum Due {
+pub(super) enum Due {
     /// SIGKILL (a kill to be restarted, or an unannounced crash).
     Kill { process: usize },
     /// SIGSTOP.
@@ -54,7 +63,7 @@ enum State {
     Finished,
 }
 
-pub struct FaultRunner {
+pub(super) struct FaultRunner {
     faults: Vec<(ProcessFault, State)>,
     /// Body ids per process.
     blocks: Vec<Vec<u32>>,
@@ -235,6 +244,148 @@ impl FaultRunner {
     }
 }
 
+/// The process faults of the `--events` script at `path` (none without
+/// one), paired over the process layout `blocks`.
+pub(super) fn script_faults(
+    path: Option<&std::path::Path>,
+    model: &Model,
+    script: &Script,
+    blocks: &[Vec<u32>],
+) -> anyhow::Result<Vec<ProcessFault>> {
+    Ok(match path {
+        Some(p) if !script.faults.is_empty() => {
+            if blocks.is_empty() {
+                bail!(
+                    "{}: process faults need the agent processes started by visync spawn (not --processes 0)",
+                    p.display()
+                );
+            }
+            pair_faults(p, model, script, blocks)?
+        }
+        _ => vec![],
+    })
+}
+
+/// Pair a script's process faults over the process layout (body ids).
+pub(super) fn pair_faults(
+    path: &std::path::Path,
+    model: &Model,
+    script: &Script,
+    blocks: &[Vec<u32>],
+) -> anyhow::Result<Vec<ProcessFault>> {
+    let index = |id: &u32| model.body_index(*id).unwrap_or(0);
+    let layout: Vec<Vec<usize>> = blocks
+        .iter()
+        .map(|g| g.iter().map(index).collect())
+        .collect();
+    let evs: Vec<FaultEvent> = script.faults.iter().map(|(_, e)| *e).collect();
+    crate::faults::pair(&evs, &layout).map_err(|e| {
+        let (n, ev) = script.faults[e.event];
+        anyhow::anyhow!(
+            "{}: event {n}: {}.body = {}: {}",
+            path.display(),
+            ev.op.name(),
+            model.bodies[ev.body].id,
+            e.reason
+        )
+    })
+}
+
+/// What carrying out a process fault needs from the run.
+pub(super) struct FaultContext<'a> {
+    pub(super) args: &'a SpawnArgs,
+    pub(super) bin: Option<PathBuf>,
+    pub(super) scenario: &'a std::path::Path,
+    pub(super) run_id: &'a str,
+    pub(super) connect: &'a str,
+    pub(super) out: &'a std::path::Path,
+    pub(super) start: &'a ToAgent,
+    /// Zenoh configuration of each agent process.
+    pub(super) configs: &'a [Option<PathBuf>],
+}
+
+/// Carry out one due process fault (docs/protocol.md, "Process faults").
+pub(super) async fn apply_fault(
+    due: Due,
+    agents: &mut Agents,
+    runner: &FaultRunner,
+    session: &zenoh::Session,
+    keys: &Keys,
+    cx: &FaultContext<'_>,
+) -> anyhow::Result<()> {
+    match due {
+        Due::Kill { process } => {
+            let c = &mut agents.procs[process].1;
+            let _ = c.kill(); // SIGKILL on Unix
+            let _ = c.wait();
+            if runner.is_killed(process) {
+                agents.killed.insert(process);
+            }
+        }
+        Due::Stop { process } => freeze(&agents.procs[process].1, true)?,
+        Due::Continue {
+            process,
+            step,
+            bodies,
+        } => {
+            freeze(&agents.procs[process].1, false)?;
+            session
+                .put(
+                    keys.ctl("resume"),
+                    encode(cx.run_id, step, &ToAgent::Resume { bodies }),
+                )
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .await
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }
+        Due::Restart {
+            process,
+            step,
+            plants,
+        } => {
+            let ToAgent::Start {
+                scenario_sha256,
+                realtime,
+                events,
+            } = cx.start
+            else {
+                bail!("internal: no start message to resume from");
+            };
+            let file = ResumeFile {
+                scenario_sha256: scenario_sha256.clone(),
+                realtime: *realtime,
+                events: events.clone(),
+                bodies: plants,
+            };
+            let path = cx.out.join(format!("resume-p{process}-{step}.bin"));
+            std::fs::write(&path, encode(cx.run_id, step, &file))
+                .with_context(|| format!("cannot write {}", path.display()))?;
+            let bin = cx.bin.as_ref().context("no agent executable")?;
+            let ids = agents.procs[process].0.clone();
+            // A later crash of the restarted process is its own `--halt-at`.
+            let halt = runner.crash_step(process).filter(|&k| k > step);
+            let mut cmd = agent_command(
+                cx.args,
+                bin,
+                cx.scenario,
+                &ids,
+                cx.run_id,
+                cx.connect,
+                process,
+                halt,
+                cx.configs[process].as_deref(),
+            );
+            cmd.arg("--resume").arg(&path);
+            let child = cmd
+                .spawn()
+                .with_context(|| format!("cannot restart {}", bin.display()))?;
+            agents.procs[process].1 = child;
+            agents.killed.remove(&process);
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -248,7 +399,7 @@ mod tests {
 
     #[test]
     fn actions_wait_for_the_halt_the_others_and_the_token_loss() {
-        let text = include_str!("../../models/ch4_pose.toml");
+        let text = include_str!("../../../models/ch4_pose.toml");
         let model = Model::from_toml(text, "ch4_pose.toml").unwrap();
         let blocks = vec![vec![1], vec![2], vec![3], vec![4], vec![5]];
         let faults = [ProcessFault {

@@ -1,0 +1,384 @@
+//! The run itself: a state struct ([`RunLoop`]) whose loop takes one
+//! event at a time from the session's channel and hands it to the
+//! handler of its kind (`on_*`), then checks what is due: process faults,
+//! agent processes that exited, a lost agent, a stalled run. Then the
+//! stop, the last reports, and the run's outputs (`summary.json`,
+//! `agents.json`).
+
+use super::faults::{apply_fault, FaultContext, FaultRunner};
+use super::processes::Agents;
+use super::session::Event;
+use super::SpawnArgs;
+use crate::record::{Recorder, TelemetryFeed};
+use crate::secure;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::time::{Duration, Instant};
+use tokio::sync::mpsc;
+use visync_agents::aggregate::Aggregator;
+use visync_agents::protocol::{
+    decode, encode, AgentToCoordinator as FromAgent, CoordinatorToAgent as ToAgent, Counters, Keys,
+    Telemetry, TelemetryBatch,
+};
+use visync_core::Model;
+use zenoh::qos::CongestionControl;
+
+/// How long a lost agent may take to explain itself (its `Failed` report).
+const LOSS_GRACE: Duration = Duration::from_millis(300);
+
+/// Everything the run loop knows: the run's fixed context, and what it
+/// has received and decided so far.
+pub(super) struct RunLoop<'a> {
+    pub(super) args: &'a SpawnArgs,
+    pub(super) model: &'a Model,
+    pub(super) run_id: &'a str,
+    pub(super) keys: &'a Keys,
+    pub(super) session: &'a zenoh::Session,
+    /// Body ids per agent process.
+    pub(super) blocks: &'a [Vec<u32>],
+    pub(super) agents: &'a mut Agents,
+    pub(super) fault_cx: FaultContext<'a>,
+    pub(super) runner: FaultRunner,
+    pub(super) recorder: Recorder,
+    pub(super) feed: TelemetryFeed,
+    pub(super) agg: Aggregator,
+    /// Each body's final counters (its `Done` report).
+    pub(super) counters: BTreeMap<u32, Counters>,
+    /// What the coordinator itself dropped, by key and cause.
+    pub(super) dropped: Counters,
+    pub(super) last_telemetry: Instant,
+    /// No telemetry for this long aborts the run.
+    pub(super) stall: Duration,
+    pub(super) aborted: Option<String>,
+    /// An agent lost (why, when): the run aborts after [`LOSS_GRACE`]
+    /// unless a `Failed` report explains it first.
+    pub(super) lost: Option<(String, Instant)>,
+    pub(super) last_child_check: Instant,
+}
+
+/// What `visync spawn` reports of the run when it is over.
+pub(super) struct Outcome {
+    pub(super) aborted: Option<String>,
+    pub(super) steps: u64,
+    pub(super) steps_per_second: f64,
+    pub(super) ping_rtt_median_us: Option<f64>,
+}
+
+#[derive(serde::Serialize)]
+struct AgentsReport {
+    run_id: String,
+    processes: Vec<Vec<u32>>,
+    steps_per_second: f64,
+    run_wall_time_s: f64,
+    ping_round_trips: usize,
+    ping_rtt_median_us: Option<f64>,
+    ping_rtt_mean_us: Option<f64>,
+    counters: BTreeMap<u32, Counters>,
+    rejected_telemetry: u64,
+    /// Messages the coordinator dropped (undecodable, out-of-step,
+    /// duplicate, on the wrong key), by key and cause.
+    coordinator: Counters,
+    /// Plain TCP, no authentication, no access control (`--insecure`).
+    insecure: bool,
+}
+
+impl RunLoop<'_> {
+    /// Until the last step is complete or the run aborts.
+    pub(super) async fn run(
+        &mut self,
+        rx: &mut mpsc::UnboundedReceiver<Event>,
+    ) -> anyhow::Result<()> {
+        while !self.agg.is_finished() {
+            match tokio::time::timeout(Duration::from_millis(100), rx.recv()).await {
+                Ok(Some(ev)) => self.on_event(ev)?,
+                Ok(None) => self.aborted = Some("event channel closed".into()),
+                Err(_) => {}
+            }
+            self.on_due_faults().await;
+            self.check_children();
+            self.on_lost_grace_over().await;
+            self.check_stall();
+            if self.aborted.is_some() {
+                break;
+            }
+        }
+        Ok(())
+    }
+
+    /// No message aborts the run: what cannot be used is dropped and
+    /// counted by key and cause (design.md §9).
+    fn on_event(&mut self, ev: Event) -> anyhow::Result<()> {
+        match ev {
+            Event::Telemetry(key, b) => self.on_telemetry(&key, &b)?,
+            Event::TelemetryBatch(key, b) => self.on_telemetry_batch(&key, &b)?,
+            Event::Alive(who, false) => self.on_token_lost(who),
+            Event::Report(key, b) => self.on_report(&key, &b),
+            Event::Interrupt => self.aborted = Some("interrupted".into()),
+            Event::Alive(_, true) | Event::Pong(_) => {}
+        }
+        Ok(())
+    }
+
+    /// One body's telemetry (`telemetry/<i>`).
+    fn on_telemetry(&mut self, key: &str, b: &[u8]) -> anyhow::Result<()> {
+        let before = self.dropped.causes();
+        match decode::<Telemetry>(b, self.run_id) {
+            // The key names the sender.
+            Ok((_, t)) if Keys::last(key) != t.body.to_string() => self.dropped.unexpected_key += 1,
+            Ok((k, t)) => match self.agg.check(k, &t) {
+                Ok(()) => {
+                    self.last_telemetry = Instant::now();
+                    self.runner.on_telemetry(t.body, k);
+                    self.take_telemetry(k, t)?;
+                }
+                Err(cause) => self.dropped.count(cause),
+            },
+            Err(_) => self.dropped.malformed += 1,
+        }
+        self.dropped.attribute(self.keys.relative(key), before);
+        Ok(())
+    }
+
+    /// One process's telemetry of a step (`telemetry/batch/<p>`).
+    fn on_telemetry_batch(&mut self, key: &str, b: &[u8]) -> anyhow::Result<()> {
+        let before = self.dropped.causes();
+        // Process p's batch carries only p's bodies.
+        let hosted = Keys::last(key)
+            .parse::<usize>()
+            .ok()
+            .and_then(|p| self.blocks.get(p));
+        match decode::<TelemetryBatch>(b, self.run_id) {
+            Ok((k, batch)) => {
+                for t in batch {
+                    if hosted.is_some_and(|h| !h.contains(&t.body)) {
+                        self.dropped.unexpected_key += 1;
+                        continue;
+                    }
+                    match self.agg.check(k, &t) {
+                        Ok(()) => {
+                            self.last_telemetry = Instant::now();
+                            self.runner.on_telemetry(t.body, k);
+                            self.take_telemetry(k, t)?;
+                        }
+                        Err(cause) => self.dropped.count(cause),
+                    }
+                }
+            }
+            Err(_) => self.dropped.malformed += 1,
+        }
+        self.dropped.attribute(self.keys.relative(key), before);
+        Ok(())
+    }
+
+    /// A liveliness token vanished: expected for a process killed to be
+    /// restarted, else the first loss starts [`LOSS_GRACE`].
+    fn on_token_lost(&mut self, who: String) {
+        if who.parse().is_ok_and(|b| self.runner.on_token_lost(b)) {
+            return;
+        }
+        if who != "coordinator" && self.lost.is_none() {
+            self.lost = Some((
+                format!(
+                    "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
+                    self.agg.last_step().map_or("none".into(), |k| k.to_string())
+                ),
+                Instant::now(),
+            ));
+        }
+    }
+
+    /// A body's report (`ctl/report/<i>`).
+    fn on_report(&mut self, key: &str, b: &[u8]) {
+        let before = self.dropped.causes();
+        // A report names its body in its key (`ctl/report/<i>`,
+        // which only i's process may put in a secure run); pongs
+        // come on `ctl/pong/<p>`, before the run.
+        let of_key = |body: &u32| Keys::last(key) == body.to_string();
+        match decode::<FromAgent>(b, self.run_id) {
+            Ok((_, FromAgent::Failed { body, reason })) if of_key(&body) => {
+                self.aborted = Some(format!("body {body} failed: {reason}"));
+            }
+            Ok((_, FromAgent::Done { body, counters: c })) if of_key(&body) => {
+                self.counters.insert(body, c);
+            }
+            Ok((k, FromAgent::Halted { body, plant })) if of_key(&body) => {
+                self.runner.on_halted(body, k, plant)
+            }
+            Ok(_) => self.dropped.unexpected_key += 1,
+            Err(_) => self.dropped.malformed += 1,
+        }
+        self.dropped.attribute(self.keys.relative(key), before);
+    }
+
+    /// Carry out the process faults due now.
+    async fn on_due_faults(&mut self) {
+        if self.aborted.is_some() {
+            return;
+        }
+        for due in self.runner.poll(Instant::now()) {
+            if let Err(e) = apply_fault(
+                due,
+                self.agents,
+                &self.runner,
+                self.session,
+                self.keys,
+                &self.fault_cx,
+            )
+            .await
+            {
+                self.aborted = Some(format!("process fault: {e:#}"));
+            }
+        }
+    }
+
+    /// An agent process that exited during the run is lost (checked every 100 ms).
+    fn check_children(&mut self) {
+        if self.aborted.is_none()
+            && self.lost.is_none()
+            && self.last_child_check.elapsed() > Duration::from_millis(100)
+        {
+            self.last_child_check = Instant::now();
+            if let Some((ids, st)) = self.agents.exited() {
+                // Name the bodies the way the liveliness path does ("body 3").
+                let names: Vec<String> = ids.iter().map(|i| format!("body {i}")).collect();
+                self.lost = Some((
+                    format!(
+                        "the agent process of {} exited during the run ({st})",
+                        names.join(", ")
+                    ),
+                    Instant::now(),
+                ));
+            }
+        }
+    }
+
+    /// A failing agent reports why before it goes: prefer that report
+    /// to the bare loss when it arrives within LOSS_GRACE.
+    async fn on_lost_grace_over(&mut self) {
+        if self.aborted.is_none()
+            && self
+                .lost
+                .as_ref()
+                .is_some_and(|(_, t)| t.elapsed() > LOSS_GRACE)
+        {
+            self.aborted = self.lost.take().map(|(m, _)| m);
+            if let Some(why) = secure::router_lost(self.session, self.args.router.as_deref()).await
+            {
+                self.aborted = Some(format!(
+                    "{why} after step {}",
+                    self.agg
+                        .last_step()
+                        .map_or("none".into(), |k| k.to_string())
+                ));
+            }
+        }
+    }
+
+    /// No telemetry for `stall`: the run is stuck.
+    fn check_stall(&mut self) {
+        if self.aborted.is_none() && self.last_telemetry.elapsed() > self.stall {
+            self.aborted = Some(format!(
+                "no telemetry for {:.0} s; step {} still lacks bodies {:?}",
+                self.stall.as_secs_f64(),
+                self.agg.last_step().map_or(0, |k| k + 1),
+                self.agg.waiting_for()
+            ));
+        }
+    }
+
+    /// Fold one body's telemetry of step k into the summary; record the steps
+    /// it completes.
+    fn take_telemetry(&mut self, k: u64, t: Telemetry) -> anyhow::Result<()> {
+        let done = self.agg.push(k, t);
+        let n = done.len();
+        let (model, recorder) = (self.model, &mut self.recorder);
+        for (m, rec) in done.into_iter().enumerate() {
+            // Only the last step a push completes can have finished the run.
+            let last = m + 1 == n && self.agg.is_finished();
+            let keep =
+                rec.step.is_multiple_of(self.args.record_every) || rec.step == model.steps || last;
+            self.feed
+                .push(model, rec, last, keep, |s| recorder.record(s))?;
+        }
+        Ok(())
+    }
+
+    /// Stop the agents, collect their last reports, and write the run's
+    /// outputs into `out`: `run.mcap` closed, `summary.json`, `agents.json`.
+    pub(super) async fn finish(
+        mut self,
+        rx: &mut mpsc::UnboundedReceiver<Event>,
+        out: &Path,
+        wall_time_s: impl Fn() -> f64,
+        run_wall: f64,
+        mut rtts: Vec<f64>,
+    ) -> anyhow::Result<Outcome> {
+        let reason = self.aborted.clone().unwrap_or_default();
+        let _ = self
+            .session
+            .put(
+                self.keys.ctl("stop"),
+                encode(self.run_id, 0, &ToAgent::Stop { reason }),
+            )
+            .congestion_control(CongestionControl::Block)
+            .await;
+        // Collect the last reports while the agents wind down.
+        let t_reports = Instant::now();
+        while self.aborted.is_none()
+            && self.counters.len() < self.model.bodies.len()
+            && t_reports.elapsed().as_secs() < 2
+        {
+            if let Ok(Some(Event::Report(key, b))) =
+                tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
+            {
+                match decode::<FromAgent>(&b, self.run_id) {
+                    Ok((_, FromAgent::Done { body, counters: c }))
+                        if Keys::last(&key) == body.to_string() =>
+                    {
+                        self.counters.insert(body, c);
+                    }
+                    _ => {}
+                }
+            }
+        }
+        self.recorder.finish()?;
+        let summary = self.agg.summary(wall_time_s(), self.aborted.clone());
+        std::fs::write(
+            out.join("summary.json"),
+            serde_json::to_string_pretty(&summary)?,
+        )?;
+        let steps = self.agg.last_step().map_or(0, |k| k + 1);
+        let report = AgentsReport {
+            run_id: self.run_id.to_string(),
+            processes: self.blocks.to_vec(),
+            steps_per_second: steps as f64 / run_wall,
+            run_wall_time_s: run_wall,
+            ping_round_trips: rtts.len(),
+            ping_rtt_median_us: median(&mut rtts),
+            ping_rtt_mean_us: (!rtts.is_empty())
+                .then(|| rtts.iter().sum::<f64>() / rtts.len() as f64),
+            counters: self.counters,
+            rejected_telemetry: self.agg.rejected,
+            coordinator: self.dropped,
+            insecure: self.args.insecure,
+        };
+        std::fs::write(
+            out.join("agents.json"),
+            serde_json::to_string_pretty(&report)?,
+        )?;
+        Ok(Outcome {
+            aborted: self.aborted,
+            steps,
+            steps_per_second: report.steps_per_second,
+            ping_rtt_median_us: report.ping_rtt_median_us,
+        })
+    }
+}
+
+fn median(v: &mut [f64]) -> Option<f64> {
+    if v.is_empty() {
+        return None;
+    }
+    v.sort_by(f64::total_cmp);
+    Some(v[v.len() / 2])
+}
