@@ -625,7 +625,7 @@ mod tests {
         let mut bodies: Vec<BodyState> = (0..m.bodies.len())
             .map(|i| BodyState::new(m.clone(), i))
             .collect();
-        let mut agg = crate::aggregate::Aggregator::new(m.clone(), "agents");
+        let mut agg = visync_core::aggregate::Aggregator::new(m.clone(), "agents");
         let mut queue: Vec<(usize, Output)> = vec![];
         let mut sent: Vec<(usize, Output)> = vec![];
         for (i, b) in bodies.iter_mut().enumerate() {

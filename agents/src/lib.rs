@@ -7,7 +7,6 @@
 //! run` (design.md §9; the wire format is docs/protocol.md).
 
 pub mod agent;
-pub mod aggregate;
 pub mod body;
 pub mod group;
 pub mod net;

@@ -9,7 +9,6 @@
 use anyhow::Context;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use visync_core::features::{Frame, Image};
-use visync_core::law::EdgeSignals;
 use visync_core::se3::{Pose, Vec6};
 
 /// Bumped on every incompatible change of a message layout.
@@ -21,6 +20,10 @@ use visync_core::se3::{Pose, Vec6};
 /// Version 5: `Counters.dropped`, the dropped messages per key and cause.
 pub const FORMAT_VERSION: u16 = 5;
 
+/// The telemetry records and the drop causes are the core's
+/// (`visync_core::aggregate`): the coordinator's fold of them is pure.
+pub use visync_core::aggregate::{Cause, EdgeTelemetry, Telemetry, WirePose};
+
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Envelope<T> {
@@ -29,9 +32,6 @@ pub struct Envelope<T> {
     pub step: u64,
     pub payload: T,
 }
-
-/// A pose as `p` then `R` row-major (the core's `Pose::to_array`).
-pub type WirePose = [f64; 12];
 
 pub fn pose_to_wire(g: &Pose) -> WirePose {
     g.to_array()
@@ -95,56 +95,6 @@ pub struct CameraFrame {
     pub observer: u32,
     pub target: u32,
     pub frame: WireFrame,
-}
-
-/// Signals of one observer edge of the publishing body at the step.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EdgeTelemetry {
-    pub target: u32,
-    /// Estimate `ḡ_sj(k)` the step's inputs were computed from.
-    pub estimate: WirePose,
-    pub e_e: [f64; 6],
-    pub e_c: [f64; 6],
-    pub u: [f64; 6],
-    pub measured: bool,
-    /// The `pose_fit` reconstruction fell back to the first-order `e_e`.
-    pub fit_fallback: bool,
-}
-
-impl EdgeTelemetry {
-    pub fn new(target: u32, estimate: &Pose, s: &EdgeSignals) -> Self {
-        EdgeTelemetry {
-            target,
-            estimate: pose_to_wire(estimate),
-            e_e: vec6_to_wire(&s.e_e),
-            e_c: vec6_to_wire(&s.e_c),
-            u: vec6_to_wire(&s.u),
-            measured: s.measured,
-            fit_fallback: s.fit_fallback,
-        }
-    }
-
-    pub fn signals(&self) -> EdgeSignals {
-        EdgeSignals {
-            e_e: vec6_from_wire(&self.e_e),
-            e_c: vec6_from_wire(&self.e_c),
-            u: vec6_from_wire(&self.u),
-            measured: self.measured,
-            fit_fallback: self.fit_fallback,
-        }
-    }
-}
-
-/// `visync/<run>/telemetry/<i>`: what body i did at step k.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct Telemetry {
-    pub body: u32,
-    pub time: f64,
-    /// True pose `g_wi(k)` (before the step's advance).
-    pub pose: WirePose,
-    /// Commanded body velocity `V_wi(k)`.
-    pub command: [f64; 6],
-    pub edges: Vec<EdgeTelemetry>,
 }
 
 /// `visync/<run>/telemetry/batch/<p>` (`--shared-session`): the telemetry
@@ -264,17 +214,6 @@ pub struct Counters {
     /// The messages counted above (all but `resends`), by key (relative to
     /// `visync/<run>/`) and cause, in key order.
     pub dropped: Vec<Dropped>,
-}
-
-/// Why a received message was not used.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Cause {
-    UnexpectedKey,
-    StaleStep,
-    FutureStep,
-    Malformed,
-    Duplicate,
 }
 
 /// `count` messages on `key` dropped for `cause`.
@@ -501,6 +440,7 @@ impl Keys {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use visync_core::law::EdgeSignals;
 
     fn sample_pose() -> Pose {
         use visync_core::se3::{exp_se3, Vec6};

@@ -6,6 +6,7 @@
 //! function every front end (in-process, distributed agents, FMU) runs.
 //! No I/O, no async, no global state.
 
+pub mod aggregate;
 pub mod camera;
 pub mod dynamics;
 pub mod events;

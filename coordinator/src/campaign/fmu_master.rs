@@ -4,7 +4,7 @@
 //!
 //! Per step k: the events of step k become FMU inputs, the outputs at
 //! `t_k` (state at k and what step k computes from it) become one
-//! `Telemetry` record per body, folded by the agents' `Aggregator` into
+//! `Telemetry` record per body, folded by the core's `Aggregator` into
 //! the same metrics and fingerprint as `visync run`; then `fmi2DoStep(t_k, h)`.
 //!
 //! Like any importer it takes the GUID, the `modelIdentifier` and every

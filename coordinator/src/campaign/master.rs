@@ -1,5 +1,5 @@
 //! What the co-simulation masters (`fmu_master`, `ssp_master`) share once
-//! they have one step's telemetry: fold it into the agents' `Aggregator`
+//! they have one step's telemetry: fold it into the core's `Aggregator`
 //! (the same metrics and fingerprint as `visync run`), record it with
 //! `visync run`'s convention, and at the end write `summary.json`, close
 //! `run.mcap` and draw the figures.
@@ -10,8 +10,8 @@ use crate::record::{RecordOptions, Recorder, TelemetryFeed};
 use anyhow::{bail, Context};
 use std::path::Path;
 use std::time::Instant;
-use visync_agents::aggregate::Aggregator;
 use visync_agents::protocol::Telemetry;
+use visync_core::aggregate::Aggregator;
 use visync_core::Summary;
 
 pub(super) struct Fold {

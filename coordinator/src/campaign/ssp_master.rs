@@ -12,7 +12,7 @@
 //! inputs of step k's events, then `fmi2DoStep(t_k, h)` on every body
 //! (Jacobi: all from the values of t_k); after the step each body's
 //! outputs carry step k's signals (`V(k)`, `e_e`, `e_c`, `measured`), which
-//! complete step k's telemetry for the agents' `Aggregator`. The last
+//! complete step k's telemetry for the core's `Aggregator`. The last
 //! state K is evaluated by one more step (its signals give x(K), as
 //! `visync run`'s final evaluation does), so the experiment has no stop time.
 

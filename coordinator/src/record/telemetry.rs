@@ -4,8 +4,8 @@
 //! the signals of step k − 1 over `t_k`. This feed keeps the step before.
 
 use super::{EdgeSample, Snapshot};
-use visync_agents::aggregate::StepRecord;
 use visync_agents::protocol::{pose_from_wire, Telemetry};
+use visync_core::aggregate::StepRecord;
 use visync_core::metrics::EdgeError;
 use visync_core::Model;
 

@@ -29,8 +29,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 use visync_agents::agent::scenario_sha256;
-use visync_agents::aggregate::Aggregator;
 use visync_agents::protocol::{encode, CoordinatorToAgent as ToAgent, Counters, Keys};
+use visync_core::aggregate::Aggregator;
 use zenoh::qos::CongestionControl;
 
 #[derive(clap::Args, Debug, Clone)]

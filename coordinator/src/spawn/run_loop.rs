@@ -15,11 +15,11 @@ use std::collections::BTreeMap;
 use std::path::Path;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
-use visync_agents::aggregate::Aggregator;
 use visync_agents::protocol::{
     decode, encode, AgentToCoordinator as FromAgent, CoordinatorToAgent as ToAgent, Counters, Keys,
     Telemetry, TelemetryBatch,
 };
+use visync_core::aggregate::Aggregator;
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
 

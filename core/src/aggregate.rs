@@ -1,15 +1,84 @@
-//! The coordinator's view of a distributed run: telemetry of every body,
-//! step by step, folded into the core's [`Metrics`] in the order
-//! `visync run` uses, and the final [`Summary`] (same fields, same
-//! `final_state_sha256`).
+//! The coordinator's view of a distributed run: the telemetry each body
+//! publishes per step ([`Telemetry`]), folded step by step into the
+//! core's [`Metrics`] in the order `visync run` uses, and the final
+//! [`Summary`] (same fields, same `final_state_sha256`, design.md §9).
+//! Pure: the agents' wire protocol and the FMU masters feed it records.
 
-use crate::protocol::{pose_from_wire, Cause, Telemetry};
+use crate::law::EdgeSignals;
+use crate::metrics::{EdgeError, Metrics};
+use crate::se3::{Pose, Vec6};
+use crate::sim::{divergence_reason, state_fingerprint, SimError};
+use crate::{Model, Summary};
+use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
-use visync_core::law::EdgeSignals;
-use visync_core::metrics::{EdgeError, Metrics};
-use visync_core::se3::Pose;
-use visync_core::sim::{divergence_reason, state_fingerprint, SimError};
-use visync_core::{Model, Summary};
+
+/// A pose as `p` then `R` row-major (the core's `Pose::to_array`).
+pub type WirePose = [f64; 12];
+
+fn vec6_to_array(v: &Vec6) -> [f64; 6] {
+    [v[0], v[1], v[2], v[3], v[4], v[5]]
+}
+
+/// Signals of one observer edge of the publishing body at the step.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EdgeTelemetry {
+    pub target: u32,
+    /// Estimate `ḡ_sj(k)` the step's inputs were computed from.
+    pub estimate: WirePose,
+    pub e_e: [f64; 6],
+    pub e_c: [f64; 6],
+    pub u: [f64; 6],
+    pub measured: bool,
+    /// The `pose_fit` reconstruction fell back to the first-order `e_e`.
+    pub fit_fallback: bool,
+}
+
+impl EdgeTelemetry {
+    pub fn new(target: u32, estimate: &Pose, s: &EdgeSignals) -> Self {
+        EdgeTelemetry {
+            target,
+            estimate: estimate.to_array(),
+            e_e: vec6_to_array(&s.e_e),
+            e_c: vec6_to_array(&s.e_c),
+            u: vec6_to_array(&s.u),
+            measured: s.measured,
+            fit_fallback: s.fit_fallback,
+        }
+    }
+
+    pub fn signals(&self) -> EdgeSignals {
+        EdgeSignals {
+            e_e: Vec6::from_column_slice(&self.e_e),
+            e_c: Vec6::from_column_slice(&self.e_c),
+            u: Vec6::from_column_slice(&self.u),
+            measured: self.measured,
+            fit_fallback: self.fit_fallback,
+        }
+    }
+}
+
+/// `visync/<run>/telemetry/<i>`: what body i did at step k.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Telemetry {
+    pub body: u32,
+    pub time: f64,
+    /// True pose `g_wi(k)` (before the step's advance).
+    pub pose: WirePose,
+    /// Commanded body velocity `V_wi(k)`.
+    pub command: [f64; 6],
+    pub edges: Vec<EdgeTelemetry>,
+}
+
+/// Why a received message was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Cause {
+    UnexpectedKey,
+    StaleStep,
+    FutureStep,
+    Malformed,
+    Duplicate,
+}
 
 /// One completed step, for recorders.
 #[derive(Debug, Clone)]
@@ -158,14 +227,14 @@ impl Aggregator {
     /// Step k of every body: the metrics and divergence test of
     /// `Simulation::observe`, on the same values in the same order.
     fn process(&mut self, k: u64, ts: Vec<Telemetry>) -> StepRecord {
-        let poses: Vec<Pose> = ts.iter().map(|t| pose_from_wire(&t.pose)).collect();
+        let poses: Vec<Pose> = ts.iter().map(|t| Pose::from_array(&t.pose)).collect();
         let signals: Vec<EdgeSignals> = ts
             .iter()
             .flat_map(|t| t.edges.iter().map(|e| e.signals()))
             .collect();
         let estimates: Vec<Pose> = ts
             .iter()
-            .flat_map(|t| t.edges.iter().map(|e| pose_from_wire(&e.estimate)))
+            .flat_map(|t| t.edges.iter().map(|e| Pose::from_array(&e.estimate)))
             .collect();
         let errors: Vec<EdgeError> = self
             .model
@@ -230,5 +299,89 @@ impl Aggregator {
         );
         s.aborted = aborted;
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn model() -> Model {
+        let text = include_str!("../../models/ch4_pose.toml");
+        let mut m = Model::from_toml(text, "ch4_pose.toml").unwrap();
+        m.steps = 3;
+        m
+    }
+
+    /// Body `n`'s (index) telemetry of a step: its true initial pose, its
+    /// edges at rest.
+    fn telemetry(m: &Model, n: usize) -> Telemetry {
+        let edges = m
+            .edges_of(n)
+            .map(|(_, e)| EdgeTelemetry {
+                target: m.bodies[e.target].id,
+                estimate: Pose::identity().to_array(),
+                e_e: [0.0; 6],
+                e_c: [0.0; 6],
+                u: [0.0; 6],
+                measured: true,
+                fit_fallback: false,
+            })
+            .collect();
+        Telemetry {
+            body: m.bodies[n].id,
+            time: 0.0,
+            pose: m.bodies[n].initial.to_array(),
+            command: [0.0; 6],
+            edges,
+        }
+    }
+
+    #[test]
+    fn steps_complete_in_order_once_every_body_reported_and_bad_records_are_named() {
+        let m = model();
+        let n = m.bodies.len();
+        let mut agg = Aggregator::new(m.clone(), "agents");
+        // Step 1 arrives complete before step 0: nothing completes yet.
+        for i in 0..n {
+            assert_eq!(agg.check(1, &telemetry(&m, i)), Ok(()));
+            assert!(agg.push(1, telemetry(&m, i)).is_empty());
+        }
+        assert_eq!(agg.last_step(), None);
+        for i in 0..n - 1 {
+            assert!(agg.push(0, telemetry(&m, i)).is_empty());
+        }
+        assert_eq!(agg.waiting_for(), vec![m.bodies[n - 1].id]);
+        assert_eq!(
+            agg.check(0, &telemetry(&m, 0)),
+            Err(Cause::Duplicate),
+            "a body's second record of a step"
+        );
+        // The last record of step 0 completes steps 0 and 1, in order.
+        let done = agg.push(0, telemetry(&m, n - 1));
+        assert_eq!(done.iter().map(|r| r.step).collect::<Vec<_>>(), [0, 1]);
+        assert!(done.iter().all(|r| r.telemetry.len() == n));
+        assert_eq!(agg.last_step(), Some(1));
+        assert_eq!(agg.check(0, &telemetry(&m, 0)), Err(Cause::StaleStep));
+        assert_eq!(
+            agg.check(m.steps + 1, &telemetry(&m, 0)),
+            Err(Cause::FutureStep)
+        );
+        let mut stranger = telemetry(&m, 0);
+        stranger.body = 99;
+        assert_eq!(agg.check(2, &stranger), Err(Cause::UnexpectedKey));
+        let mut wrong_edges = telemetry(&m, 1);
+        wrong_edges.edges.clear();
+        assert_eq!(agg.check(2, &wrong_edges), Err(Cause::UnexpectedKey));
+        assert!(agg.push(2, stranger).is_empty());
+        assert_eq!(agg.rejected, 1);
+        // Through the last step: the run is finished.
+        for k in 2..=m.steps {
+            for i in 0..n {
+                agg.push(k, telemetry(&m, i));
+            }
+        }
+        assert!(agg.is_finished());
+        assert_eq!(agg.summary(0.0, None).steps, m.steps);
     }
 }
