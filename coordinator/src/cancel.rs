@@ -2,6 +2,9 @@
 //! the campaign engine before every case and its backends before every
 //! step, so whatever runs on the engine (campaigns, and later sweeps such
 //! as `visync roa`) stops within one step and still closes its recordings.
+//! `visync spawn` polls it in its join wait and its run loop (every
+//! 100 ms), stops the agents and writes its outputs. It is the process's
+//! only Ctrl-C handler.
 //! A second Ctrl-C, or a first one left unanswered for `GRACE`, ends the
 //! process with status 130.
 

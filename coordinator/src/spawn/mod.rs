@@ -239,6 +239,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         aborted: None,
         lost: None,
         last_child_check: Instant::now(),
+        interrupted: net.interrupted.clone(),
     };
     let t_run = Instant::now();
     run.run(&mut net.rx).await?;

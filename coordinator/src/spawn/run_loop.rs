@@ -13,6 +13,8 @@ use crate::record::{Recorder, TelemetryFeed};
 use crate::secure;
 use std::collections::BTreeMap;
 use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use visync_agents::protocol::{
@@ -54,6 +56,8 @@ pub(super) struct RunLoop<'a> {
     /// unless a `Failed` report explains it first.
     pub(super) lost: Option<(String, Instant)>,
     pub(super) last_child_check: Instant,
+    /// Set by Ctrl-C ([`crate::cancel`]).
+    pub(super) interrupted: Arc<AtomicBool>,
 }
 
 /// What `visync spawn` reports of the run when it is over.
@@ -94,6 +98,7 @@ impl RunLoop<'_> {
                 Ok(None) => self.aborted = Some("event channel closed".into()),
                 Err(_) => {}
             }
+            self.on_interrupt();
             self.on_due_faults().await;
             self.check_children();
             self.on_lost_grace_over().await;
@@ -113,7 +118,6 @@ impl RunLoop<'_> {
             Event::TelemetryBatch(key, b) => self.on_telemetry_batch(&key, &b)?,
             Event::Alive(who, false) => self.on_token_lost(who),
             Event::Report(key, b) => self.on_report(&key, &b),
-            Event::Interrupt => self.aborted = Some("interrupted".into()),
             Event::Alive(_, true) | Event::Pong(_) => {}
         }
         Ok(())
@@ -208,6 +212,13 @@ impl RunLoop<'_> {
             Err(_) => self.dropped.malformed += 1,
         }
         self.dropped.attribute(self.keys.relative(key), before);
+    }
+
+    /// Ctrl-C: the run stops, its outputs are still written.
+    fn on_interrupt(&mut self) {
+        if self.aborted.is_none() && self.interrupted.load(Ordering::Relaxed) {
+            self.aborted = Some("interrupted".into());
+        }
     }
 
     /// Carry out the process faults due now.

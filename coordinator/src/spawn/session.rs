@@ -10,6 +10,8 @@ use crate::secure;
 use anyhow::bail;
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use visync_agents::net;
@@ -28,7 +30,6 @@ pub(super) enum Event {
     TelemetryBatch(String, Vec<u8>),
     Report(String, Vec<u8>),
     Pong(Vec<u8>),
-    Interrupt,
 }
 
 /// The open session and what keeps its subscriptions alive.
@@ -42,6 +43,8 @@ pub(super) struct Net {
     pub(super) principals: Vec<Vec<u32>>,
     /// Zenoh configuration of each agent process.
     pub(super) agent_configs: Vec<Option<PathBuf>>,
+    /// Set by Ctrl-C (the process's one handler, [`crate::cancel`]).
+    pub(super) interrupted: Arc<AtomicBool>,
     _alive_sub: zenoh::pubsub::Subscriber<()>,
     _subs: Vec<zenoh::pubsub::Subscriber<()>>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -170,13 +173,6 @@ pub(super) async fn open(
     }
     subs.push(forward(&session, keys.ctl("report/*"), &tx, Event::Report).await?);
     subs.push(forward(&session, keys.ctl("pong/0"), &tx, |_, b| Event::Pong(b)).await?);
-    {
-        let tx = tx.clone();
-        // A second handler cannot be installed (e.g. in tests): run without one.
-        let _ = ctrlc::set_handler(move || {
-            let _ = tx.send(Event::Interrupt);
-        });
-    }
     let token = session
         .liveliness()
         .declare_token(keys.alive("coordinator"))
@@ -188,6 +184,7 @@ pub(super) async fn open(
         connect,
         principals,
         agent_configs,
+        interrupted: crate::cancel::on_ctrl_c(),
         _alive_sub: alive_sub,
         _subs: subs,
         _token: token,
@@ -224,8 +221,10 @@ impl Net {
                 Ok(Some(Event::Alive(who, false))) => {
                     alive.remove(&who);
                 }
-                Ok(Some(Event::Interrupt)) => bail!("interrupted"),
                 _ => {}
+            }
+            if self.interrupted.load(Ordering::Relaxed) {
+                bail!("interrupted");
             }
         }
         Ok(())
