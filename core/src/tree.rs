@@ -9,7 +9,15 @@ const TETRA: &str = "[[0.0, 0.0, 1.0], [0.9428, 0.0, -0.3333], [-0.4714, 0.8165,
 /// A random leader-following tree: body i sees a random earlier body,
 /// placed 5 m behind it along the target's viewing direction, so the target
 /// is in view (pinhole looks along z; panoramic sees it sideways).
+/// Duration 1 s.
 pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
+    Model::from_toml(&random_tree_toml(n, camera, seed, 1.0), "<random tree>")
+        .expect("generated tree is valid")
+}
+
+/// The scenario text of [`random_tree`] lasting `duration` seconds (what
+/// `gen_tree` prints for the benchmarks).
+pub fn random_tree_toml(n: usize, camera: &str, seed: u64, duration: f64) -> String {
     let mut s = seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1;
     let mut rnd = move || {
         s ^= s << 13;
@@ -24,7 +32,7 @@ pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
     let mut t = String::with_capacity(n * 160);
     let _ = write!(
         t,
-        "name = \"tree_{n}_{camera}\"\nduration = 1.0\nh = 0.001\n[law]\nkind = \"pose\"\nv_d = [0.1, 0.0, 0.2, 0.0, 0.0, 0.0]\n\
+        "name = \"tree_{n}_{camera}\"\nduration = {duration:?}\nh = 0.001\n[law]\nkind = \"pose\"\nv_d = [0.1, 0.0, 0.2, 0.0, 0.0, 0.0]\n\
          [defaults]\ncamera = {cam}\nfeatures = {TETRA}\ngains = {{ k_c = 2.0, k_e = 5.0 }}\n"
     );
     let mut pos = vec![[0.0f64; 3]; n];
@@ -63,5 +71,5 @@ pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
         );
     }
     t.push_str(&edges);
-    Model::from_toml(&t, "<random tree>").expect("generated tree is valid")
+    t
 }
