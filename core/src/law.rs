@@ -253,7 +253,7 @@ impl Controller {
     }
 
     /// Replace the observers' estimates (campaign `estimate_error` events).
-    pub fn set_estimates(&mut self, estimates: &[Pose]) {
+    pub(crate) fn set_estimates(&mut self, estimates: &[Pose]) {
         self.estimates.copy_from_slice(estimates);
     }
 
