@@ -590,7 +590,7 @@ impl Controller {
     }
 
     /// Replace the observers' estimates (campaign `estimate_error` events).
-    pub fn set_estimates(&mut self, estimates: &[Pose]) {
+    pub(crate) fn set_estimates(&mut self, estimates: &[Pose]) {
         self.obs.estimates.copy_from_slice(estimates);
     }
 
