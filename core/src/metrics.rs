@@ -59,9 +59,28 @@ pub struct Metrics {
 /// `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`; both are
 /// `[e_c; e_e]` in the signals (design.md §6).
 pub fn x_norm_squared_of<'a>(signals: impl Iterator<Item = &'a EdgeSignals>) -> f64 {
-    signals
-        .map(|s| s.e_c.norm_squared() + s.e_e.norm_squared())
-        .sum()
+    signals.map(|s| EdgeTerm::of(s).x2).sum()
+}
+
+/// What the metrics read of one edge's signals: its term of ‖x(k)‖²
+/// and its flags. Computed where the signals are (a step's workers, in
+/// parallel), summed serially in edge order by [`Metrics::record_terms`]:
+/// the same terms and the same sum as from the signals, bit for bit.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EdgeTerm {
+    pub x2: f64,
+    pub measured: bool,
+    pub fit_fallback: bool,
+}
+
+impl EdgeTerm {
+    pub fn of(s: &EdgeSignals) -> Self {
+        EdgeTerm {
+            x2: s.e_c.norm_squared() + s.e_e.norm_squared(),
+            measured: s.measured,
+            fit_fallback: s.fit_fallback,
+        }
+    }
 }
 
 impl Metrics {
@@ -87,12 +106,22 @@ impl Metrics {
         signals: impl Iterator<Item = &'a EdgeSignals> + Clone,
         errors: &[EdgeError],
     ) -> f64 {
-        let x2 = x_norm_squared_of(signals.clone());
+        self.record_terms(k, signals.map(EdgeTerm::of), errors)
+    }
+
+    /// [`Metrics::record_signals`] from each edge's [`EdgeTerm`].
+    pub fn record_terms(
+        &mut self,
+        k: u64,
+        terms: impl Iterator<Item = EdgeTerm> + Clone,
+        errors: &[EdgeError],
+    ) -> f64 {
+        let x2: f64 = terms.clone().map(|t| t.x2).sum();
         if k < self.steps {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
-        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(signals) {
+        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(terms) {
             if !s.measured && k < self.steps {
                 t.unmeasured += 1;
             }

@@ -4,7 +4,7 @@
 use crate::camera::CameraModel;
 use crate::features::{FeaturePoints, Image, MAX_FEATURES};
 use crate::se3::{error_vector, hat, rotation_from_sk, Pose, Vec3, Vec6};
-use nalgebra::{DMatrix, DVector, Matrix6};
+use nalgebra::{DMatrix, DVector};
 
 /// Predicted image `f̄` of the feature points at the estimate `ḡ`; `None`
 /// when a predicted point is not imageable.
@@ -41,8 +41,8 @@ pub fn reconstruct(
     // `[a, b] = ∂f/∂q · R̄ · [I, −p̂_k]`; only the lower triangle of JᵀJ is
     // built (the Cholesky factorisation reads no other entry). Every entry
     // is the sum nalgebra's `blkᵀ blk` forms, in its order: bit-identical.
-    let mut jtj = Matrix6::<f64>::zeros();
-    let mut jtr = Vec6::zeros();
+    let mut jtj = [[0.0f64; 6]; 6];
+    let mut jtr = [0.0f64; 6];
     let f = image.as_slice();
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = estimate.act(p);
@@ -66,7 +66,7 @@ pub fn reconstruct(
         // Unrolled by hand (indices known at compile time: no bounds checks).
         macro_rules! acc {
             ($($i:literal: $($j:literal)*;)*) => {$(
-                $(jtj[($i, $j)] += b0[$i] * b0[$j] + b1[$i] * b1[$j];)*
+                $(jtj[$i][$j] += b0[$i] * b0[$j] + b1[$i] * b1[$j];)*
                 jtr[$i] += b0[$i] * r[0] + b1[$i] * r[1];
             )*};
         }
@@ -79,18 +79,62 @@ pub fn reconstruct(
             5: 0 1 2 3 4 5;
         }
     }
-    if let Some(ch) = jtj.cholesky() {
-        let x = ch.solve(&jtr);
+    if let Some(x) = cholesky_solve6(jtj, jtr) {
         if x.iter().all(|v| v.is_finite()) {
-            return Some(x);
+            return Some(Vec6::from(x));
         }
     }
     // Off the hot path: only a failed Cholesky pays for this check.
-    if !(jtj.iter().all(|v| v.is_finite()) && jtr.iter().all(|v| v.is_finite())) {
+    if !(jtj.iter().flatten().all(|v| v.is_finite()) && jtr.iter().all(|v| v.is_finite())) {
         return Some(non_finite());
     }
     // Rank-deficient J: the Moore–Penrose pseudo-inverse by SVD.
     reconstruct_svd(model, estimate, points, image)
+}
+
+/// Solve `M x = b` for a symmetric 6×6 `M` given by its lower triangle
+/// (`m[row][col]`, `row ≥ col`) by Cholesky factorisation; `None` when a
+/// pivot is zero, negative or NaN. Every operation is the one nalgebra's
+/// `Matrix6::cholesky().solve()` performs, in its order (its `axpy`
+/// `y ← (−l)·x·1 + 1·y` is `y − l·x` exactly; its dot products start at
+/// +0.0), so the result is bit-identical to it, without the generic
+/// views, strides and the copy of the matrix (design.md §5 digests).
+#[inline]
+fn cholesky_solve6(mut m: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    for j in 0..6 {
+        for k in 0..j {
+            let f = m[j][k];
+            for r in j..6 {
+                m[r][j] -= f * m[r][k];
+            }
+        }
+        let d = m[j][j];
+        // nalgebra's `sqrt_denom`: zero is refused, `try_sqrt` refuses < 0 and NaN.
+        if d == 0.0 || !(d >= 0.0) {
+            return None;
+        }
+        let d = d.sqrt();
+        m[j][j] = d;
+        for row in m.iter_mut().skip(j + 1) {
+            row[j] /= d;
+        }
+    }
+    // L y = b, then Lᵀ x = y.
+    for i in 0..6 {
+        let c = b[i] / m[i][i];
+        b[i] = c;
+        for r in i + 1..6 {
+            b[r] -= c * m[r][i];
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = 0.0;
+        for k in i + 1..6 {
+            dot += m[k][i] * b[k];
+        }
+        b[i] = (b[i] - dot) / m[i][i];
+    }
+    Some(b)
 }
 
 /// The same `e_e` through an explicit SVD pseudo-inverse of the stacked
@@ -400,5 +444,52 @@ mod tests {
         let g = pose_fit(&model, &tetrahedron(), &image_of(&model, &truth), &guess).unwrap();
         assert!((g.p - truth.p).norm() < 1e-8);
         assert!((g.r - truth.r).norm() < 1e-8);
+    }
+
+    /// nalgebra's `cholesky().solve()` on the same lower triangle, the
+    /// reference the hand-written factorisation must equal bit for bit.
+    fn nalgebra_solve(m: &[[f64; 6]; 6], b: &[f64; 6]) -> Option<[f64; 6]> {
+        let mut a = nalgebra::Matrix6::<f64>::zeros();
+        for r in 0..6 {
+            for c in 0..=r {
+                a[(r, c)] = m[r][c];
+            }
+        }
+        let x = a.cholesky()?.solve(&Vec6::from(*b));
+        Some(x.into())
+    }
+
+    fn bits(x: Option<[f64; 6]>) -> Option<[u64; 6]> {
+        x.map(|v| v.map(f64::to_bits))
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+        /// SPD matrices `AᵀA + δI` (the normal equations' shape, including
+        /// near-singular ones), and arbitrary symmetric ones (failed
+        /// pivots, signed zeros): the same `Some`/`None` and the same bits.
+        #[test]
+        fn cholesky_solve6_is_nalgebras_bit_for_bit(
+            a in proptest::collection::vec(-3.0f64..3.0, 48),
+            b in proptest::array::uniform6(-10.0f64..10.0),
+            delta in proptest::prop_oneof![proptest::strategy::Just(0.0), 0.0f64..1e-3],
+            raw in proptest::bool::ANY,
+            zero in 0usize..36,
+        ) {
+            let mut m = [[0.0f64; 6]; 6];
+            for r in 0..6 {
+                for c in 0..=r {
+                    m[r][c] = if raw {
+                        a[(r * 6 + c) % 48]
+                    } else {
+                        (0..8).map(|k| a[k * 6 + r] * a[k * 6 + c]).sum::<f64>()
+                            + if r == c { delta } else { 0.0 }
+                    };
+                }
+            }
+            // A zero entry (an unobservable direction, a ±0 product).
+            m[zero / 6][(zero % 6).min(zero / 6)] = if raw { -0.0 } else { m[zero / 6][(zero % 6).min(zero / 6)] };
+            proptest::prop_assert_eq!(bits(cholesky_solve6(m, b)), bits(nalgebra_solve(&m, &b)));
+        }
     }
 }

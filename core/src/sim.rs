@@ -4,7 +4,7 @@
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, Frame};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
-use crate::metrics::{EdgeError, Metrics};
+use crate::metrics::{EdgeError, EdgeTerm, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
 use crate::reconstruction::pose_fit;
@@ -285,6 +285,10 @@ pub struct Simulation {
     dropped: Vec<bool>,
     /// Scratch for the per-step true edge errors (no allocation per step).
     errors: Vec<EdgeError>,
+    /// Scratch for the per-step metric terms of every edge, filled by the
+    /// step's workers (the serial part only sums them).
+    #[serde(skip)]
+    terms: Vec<EdgeTerm>,
     /// Bodies that are down (their agent process killed or paused):
     /// motionless, invisible, their controller not updated.
     #[serde(default)]
@@ -313,6 +317,28 @@ struct StepInput<'a> {
     k: u64,
     capture: bool,
     restart: bool,
+    bound: f64,
+}
+
+/// What a worker found of the divergence test (design.md §6) on its bodies
+/// at step k: the serial part builds the message only when one fails.
+#[derive(Clone, Copy)]
+struct Health {
+    estimates_finite: bool,
+    poses_ok: bool,
+}
+
+impl Health {
+    const OK: Health = Health {
+        estimates_finite: true,
+        poses_ok: true,
+    };
+    fn and(self, o: Health) -> Health {
+        Health {
+            estimates_finite: self.estimates_finite && o.estimates_finite,
+            poses_ok: self.poses_ok && o.poses_ok,
+        }
+    }
 }
 
 /// The bodies `first..first + controllers.len()` of one worker, and their
@@ -324,6 +350,7 @@ struct BodyChunk<'a> {
     cold: &'a mut [bool],
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
+    terms: &'a mut [EdgeTerm],
 }
 
 impl StepInput<'_> {
@@ -331,7 +358,9 @@ impl StepInput<'_> {
     /// from the true poses at k, rebuild the controllers due for a cold
     /// restart from them, update every controller, and record the true
     /// errors of their edges at k. Body by body, in the serial order.
-    fn sense(&self, chunk: BodyChunk<'_>) {
+    /// Then the per-edge metric terms and the divergence test of these
+    /// bodies (while their data is in this core's cache).
+    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -339,6 +368,7 @@ impl StepInput<'_> {
             cold,
             frames,
             errors,
+            terms,
         } = chunk;
         let model = self.model;
         let t = model.time(self.k);
@@ -386,6 +416,23 @@ impl StepInput<'_> {
             }
             e += m;
         }
+        let mut health = Health::OK;
+        let mut out = terms.iter_mut();
+        for (n, c) in controllers.iter().enumerate() {
+            let i = first + n;
+            let down = self.down[i];
+            for (s, term) in c.signals().iter().zip(out.by_ref()) {
+                *term = if down {
+                    EdgeTerm::of(&EdgeSignals::default())
+                } else {
+                    EdgeTerm::of(s)
+                };
+            }
+            health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
+            let p = self.plants[i].pose();
+            health.poses_ok &= p.is_finite() && !(p.p.norm() > self.bound);
+        }
+        health
     }
 }
 
@@ -419,6 +466,7 @@ impl Simulation {
             down: vec![false; n],
             cold: vec![false; n],
             errors: vec![EdgeError::default(); edges],
+            terms: vec![EdgeTerm::default(); edges],
             threads: 1,
             edge_start: Vec::new(),
             model,
@@ -612,6 +660,11 @@ impl Simulation {
             self.errors
                 .resize(self.model.edges.len(), EdgeError::default());
         }
+        if self.terms.len() != self.model.edges.len() {
+            // Not serialised: rebuilt after a state restore.
+            self.terms
+                .resize(self.model.edges.len(), EdgeTerm::default());
+        }
         &self.edge_start
     }
 
@@ -637,8 +690,10 @@ impl Simulation {
     }
 
     /// design.md §5 steps 1–2 for every body (see [`StepInput::sense`]),
-    /// the bodies split over the step's threads.
-    fn sense(&mut self, capture: bool, restart: bool) {
+    /// the bodies split over the step's threads. The calling thread takes
+    /// the first run here and in [`Self::advance`]: each run's data stays
+    /// in the cache of the core that works on it.
+    fn sense(&mut self, capture: bool, restart: bool) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
@@ -649,12 +704,14 @@ impl Simulation {
             k: self.k,
             capture,
             restart,
+            bound: self.model.metrics.divergence_bound,
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
         let mut cold = &mut self.cold[..];
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
+        let mut terms = &mut self.terms[..];
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
@@ -666,6 +723,8 @@ impl Simulation {
             frames = rest;
             let (er, rest) = std::mem::take(&mut errors).split_at_mut(e1 - e0);
             errors = rest;
+            let (tm, rest) = std::mem::take(&mut terms).split_at_mut(e1 - e0);
+            terms = rest;
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -673,21 +732,23 @@ impl Simulation {
                 cold: cd,
                 frames: f,
                 errors: er,
+                terms: tm,
             }
         });
         if runs <= 1 {
-            chunks.for_each(|c| input.sense(c));
-            return;
+            return chunks.fold(Health::OK, |h, c| h.and(input.sense(c)));
         }
         let own = chunks.next();
         std::thread::scope(|s| {
-            for c in chunks {
-                s.spawn(move || input.sense(c));
+            let others: [_; MAX_THREADS] =
+                std::array::from_fn(|_| chunks.next().map(|c| s.spawn(move || input.sense(c))));
+            let mut health = own.map_or(Health::OK, |c| input.sense(c));
+            for h in others.into_iter().flatten() {
+                // A worker's panic is a bug of the core: pass it on.
+                health = health.and(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
             }
-            if let Some(c) = own {
-                input.sense(c);
-            }
-        });
+            health
+        })
     }
 
     /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
@@ -714,17 +775,22 @@ impl Simulation {
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
         std::thread::scope(|s| {
+            let mut own = None;
             for r in 0..runs {
                 let (b0, b1) = (bounds[r], bounds[r + 1]);
                 let (c, rest) = std::mem::take(&mut controllers).split_at_mut(b1 - b0);
                 controllers = rest;
                 let (p, rest) = std::mem::take(&mut plants).split_at_mut(b1 - b0);
                 plants = rest;
-                if r + 1 == runs {
-                    work(b0, c, p);
+                if r == 0 {
+                    // The run this thread sensed (see `sense`), after spawning the others.
+                    own = Some((c, p));
                 } else {
                     s.spawn(move || work(b0, c, p));
                 }
+            }
+            if let Some((c, p)) = own {
+                work(0, c, p);
             }
         });
     }
@@ -736,31 +802,40 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        self.sense(true, true);
-        self.observe()?;
+        let health = self.sense(true, true);
+        self.observe(health)?;
         self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            self.sense(true, true);
-            self.observe()?;
+            let health = self.sense(true, true);
+            self.observe(health)?;
         }
         Ok(())
     }
 
     /// Metrics of the current step; divergence check.
-    fn observe(&mut self) -> Result<f64, SimError> {
-        // The true errors at k were recorded by `sense`.
-        let signals = step_signals(&self.controllers, &self.down);
-        let x = self.metrics.record_signals(self.k, signals, &self.errors);
-        let reason = divergence_reason(
-            x,
-            self.controllers.iter().flat_map(|c| c.estimates().iter()),
-            self.plants.iter().map(|p| p.pose()),
-            self.model.metrics.divergence_bound,
-        )
-        // Name the culprit only once diverged: no cost on the normal path.
-        .map(|r| self.non_finite_quantity().unwrap_or(r));
+    fn observe(&mut self, health: Health) -> Result<f64, SimError> {
+        // The true errors and the metric terms at k were recorded by `sense`.
+        let x = self
+            .metrics
+            .record_terms(self.k, self.terms.iter().copied(), &self.errors);
+        let bound = self.model.metrics.divergence_bound;
+        // `sense` ran the per-body part of `divergence_reason`; the test
+        // below is the same, and only a failure pays for the message.
+        let failed = !x.is_finite() || !health.estimates_finite || x > bound || !health.poses_ok;
+        let reason = failed
+            .then(|| {
+                divergence_reason(
+                    x,
+                    self.controllers.iter().flat_map(|c| c.estimates().iter()),
+                    self.plants.iter().map(|p| p.pose()),
+                    bound,
+                )
+            })
+            .flatten()
+            // Name the culprit only once diverged: no cost on the normal path.
+            .map(|r| self.non_finite_quantity().unwrap_or(r));
         match reason {
             Some(reason) => {
                 let err = SimError::Diverged {
