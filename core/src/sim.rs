@@ -44,9 +44,25 @@ pub fn capture(model: &Model, edge: usize, g_wi: &Pose, g_wj: &Pose, k: u64) -> 
 /// pose `g_ij = g_wi⁻¹ g_wj` (both shared with the step's other uses of
 /// them: the same values, the same bits), written into `out`.
 pub fn capture_into(model: &Model, edge: usize, g_is: &Pose, g_ij: &Pose, k: u64, out: &mut Frame) {
+    let pts = &model.bodies[model.edges[edge].target].points;
+    capture_points_into(model, edge, pts, g_is, g_ij, k, out);
+}
+
+/// [`capture_into`] with the target's feature points `pts` given (a copy
+/// of `model.bodies[target].points`: the simulator passes the one its
+/// observer holds, next in memory to the rest of the edge's data, instead
+/// of a random access into the bodies of a large network).
+pub fn capture_points_into(
+    model: &Model,
+    edge: usize,
+    pts: &crate::features::FeaturePoints,
+    g_is: &Pose,
+    g_ij: &Pose,
+    k: u64,
+    out: &mut Frame,
+) {
     let e = &model.edges[edge];
     let cam = &model.bodies[e.observer].camera;
-    let pts = &model.bodies[e.target].points;
     let g_sj = g_is.inv_compose(g_ij);
     render_into(cam, &g_sj, pts, out);
     match model.reconstruction {
@@ -285,6 +301,11 @@ pub struct Simulation {
     dropped: Vec<bool>,
     /// Scratch for the per-step true edge errors (no allocation per step).
     errors: Vec<EdgeError>,
+    /// The plants' poses, contiguous (96 bytes a body instead of a whole
+    /// [`Plant`]): what every edge reads of its target, at random in a
+    /// large tree. Refreshed by [`Self::advance`].
+    #[serde(skip)]
+    poses: Vec<Pose>,
     /// Scratch for the per-step metric terms of every edge, filled by the
     /// step's workers (the serial part only sums them).
     #[serde(skip)]
@@ -312,6 +333,7 @@ pub struct Simulation {
 struct StepInput<'a> {
     model: &'a Model,
     plants: &'a [Plant],
+    poses: &'a [Pose],
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
@@ -376,7 +398,9 @@ impl StepInput<'_> {
         for (n, c) in controllers.iter_mut().enumerate() {
             let i = first + n;
             let m = c.edges().len();
-            let g_is = model.bodies[i].camera.sensor_pose();
+            // `g_is` as the controller was built with: the same bits as
+            // `camera.sensor_pose()`, without recomputing it.
+            let g_is = *c.sensor_pose();
             let (fr, er) = (
                 &mut frames[e - edge0..e - edge0 + m],
                 &mut errors[e - edge0..e - edge0 + m],
@@ -384,17 +408,15 @@ impl StepInput<'_> {
             for (x, (f, err)) in fr.iter_mut().zip(er.iter_mut()).enumerate() {
                 let ed = &model.edges[e + x];
                 debug_assert_eq!(ed.observer, i);
-                let (gi, gj) = (
-                    self.plants[ed.observer].pose(),
-                    self.plants[ed.target].pose(),
-                );
+                let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
                 if self.capture {
                     let down = self.down[ed.observer] || self.down[ed.target];
                     if self.dropped[e + x] || down {
                         *f = Frame::Invalid;
                     } else {
-                        capture_into(model, e + x, &g_is, &g_ij, self.k, f);
+                        let pts = &c.edges()[x].points;
+                        capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                     }
                 }
                 *err = EdgeError::of_relative(&g_ij, &ed.bias);
@@ -429,7 +451,7 @@ impl StepInput<'_> {
                 };
             }
             health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
-            let p = self.plants[i].pose();
+            let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && !(p.p.norm() > self.bound);
         }
         health
@@ -467,6 +489,7 @@ impl Simulation {
             cold: vec![false; n],
             errors: vec![EdgeError::default(); edges],
             terms: vec![EdgeTerm::default(); edges],
+            poses: Vec::new(),
             threads: 1,
             edge_start: Vec::new(),
             model,
@@ -660,6 +683,9 @@ impl Simulation {
             self.errors
                 .resize(self.model.edges.len(), EdgeError::default());
         }
+        if self.poses.len() != self.plants.len() {
+            self.poses = self.plants.iter().map(|p| *p.pose()).collect();
+        }
         if self.terms.len() != self.model.edges.len() {
             // Not serialised: rebuilt after a state restore.
             self.terms
@@ -699,6 +725,7 @@ impl Simulation {
         let input = StepInput {
             model: &self.model,
             plants: &self.plants,
+            poses: &self.poses,
             down: &self.down,
             dropped: &self.dropped,
             k: self.k,
@@ -758,22 +785,24 @@ impl Simulation {
         let runs = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
-        let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant]| {
-            for (n, (c, p)) in cs.iter_mut().zip(ps.iter_mut()).enumerate() {
+        let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
+            for (n, ((c, p), g)) in cs.iter_mut().zip(ps.iter_mut()).zip(gs).enumerate() {
                 if down[first + n] {
                     p.advance(&crate::se3::Vec6::zeros(), h);
                 } else {
                     c.advance_observers(h);
                     p.advance(&c.command(), h);
                 }
+                *g = *p.pose();
             }
         };
         if runs <= 1 {
-            work(0, &mut self.controllers, &mut self.plants);
+            work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
             return;
         }
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
+        let mut poses = &mut self.poses[..];
         std::thread::scope(|s| {
             let mut own = None;
             for r in 0..runs {
@@ -782,15 +811,17 @@ impl Simulation {
                 controllers = rest;
                 let (p, rest) = std::mem::take(&mut plants).split_at_mut(b1 - b0);
                 plants = rest;
+                let (g, rest) = std::mem::take(&mut poses).split_at_mut(b1 - b0);
+                poses = rest;
                 if r == 0 {
                     // The run this thread sensed (see `sense`), after spawning the others.
-                    own = Some((c, p));
+                    own = Some((c, p, g));
                 } else {
-                    s.spawn(move || work(b0, c, p));
+                    s.spawn(move || work(b0, c, p, g));
                 }
             }
-            if let Some((c, p)) = own {
-                work(0, c, p);
+            if let Some((c, p, g)) = own {
+                work(0, c, p, g);
             }
         });
     }
