@@ -118,3 +118,42 @@ fn a_1000_body_tree_is_bit_identical_on_every_thread_count() {
         assert_ne!(run_with(model, 1), one);
     }
 }
+
+/// The divergence test runs per worker (design.md §6): a run that
+/// diverges stops at the same step with the same message on every
+/// thread count, whether a pose leaves the bound or an estimate goes
+/// non-finite, and a healthy run does not stop.
+#[test]
+fn a_divergence_is_the_same_on_every_thread_count() {
+    let first_error = |model: &Model, threads: usize, nan_edge: Option<usize>| {
+        let mut sim = Simulation::new(model.clone()).unwrap();
+        sim.set_threads(threads);
+        if let Some(e) = nan_edge {
+            let bad = visync_core::se3::Pose::translation(visync_core::se3::Vec3::new(
+                f64::NAN,
+                0.0,
+                0.0,
+            ));
+            sim.displace_estimate(e, &bad);
+        }
+        sim.run().err()
+    };
+    let mut model = visync_core::tree::random_tree(1000, "pinhole", 3);
+    model.steps = 5;
+    assert_eq!(first_error(&model, 2, None), None);
+    // A late edge (the second worker's bodies) goes non-finite.
+    let nan = first_error(&model, 1, Some(900)).expect("a NaN estimate diverges");
+    assert!(nan.to_string().contains("not finite"), "{nan}");
+    // Bodies of the tree lie tens of metres from the leader.
+    let mut far = model.clone();
+    far.metrics.divergence_bound = 10.0;
+    let bound = first_error(&far, 1, None).expect("a pose beyond the bound diverges");
+    assert!(
+        bound.to_string().contains("exceeds the divergence bound"),
+        "{bound}"
+    );
+    for threads in [2, 3, 64] {
+        assert_eq!(first_error(&model, threads, Some(900)).as_ref(), Some(&nan));
+        assert_eq!(first_error(&far, threads, None).as_ref(), Some(&bound));
+    }
+}
