@@ -104,13 +104,13 @@ pub fn cholesky_solve6(mut m: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]
     for j in 0..6 {
         for k in 0..j {
             let f = m[j][k];
-            for r in j..6 {
-                m[r][j] -= f * m[r][k];
+            for row in m.iter_mut().skip(j) {
+                row[j] -= f * row[k];
             }
         }
         let d = m[j][j];
         // nalgebra's `sqrt_denom`: zero is refused, `try_sqrt` refuses < 0 and NaN.
-        if d == 0.0 || !(d >= 0.0) {
+        if d == 0.0 || d.is_nan() || d < 0.0 {
             return None;
         }
         let d = d.sqrt();

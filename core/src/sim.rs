@@ -452,7 +452,7 @@ impl StepInput<'_> {
             }
             health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             let p = &self.poses[i];
-            health.poses_ok &= p.is_finite() && !(p.p.norm() > self.bound);
+            health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
         health
     }
