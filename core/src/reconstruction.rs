@@ -104,8 +104,10 @@ pub fn cholesky_solve6(mut m: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]
     for j in 0..6 {
         for k in 0..j {
             let f = m[j][k];
-            for row in m.iter_mut().skip(j) {
-                row[j] -= f * row[k];
+            // Indexed (not `iter_mut`): the constant bounds unroll this loop.
+            #[allow(clippy::needless_range_loop)]
+            for r in j..6 {
+                m[r][j] -= f * m[r][k];
             }
         }
         let d = m[j][j];
