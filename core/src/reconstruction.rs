@@ -4,7 +4,7 @@
 use crate::camera::CameraModel;
 use crate::features::{FeaturePoints, Image, MAX_FEATURES};
 use crate::se3::{error_vector, hat, rotation_from_sk, Pose, Vec3, Vec6};
-use nalgebra::{DMatrix, DVector, Matrix6};
+use nalgebra::{DMatrix, DVector};
 
 /// Predicted image `f̄` of the feature points at the estimate `ḡ`; `None`
 /// when a predicted point is not imageable.
@@ -41,8 +41,8 @@ pub fn reconstruct(
     // `[a, b] = ∂f/∂q · R̄ · [I, −p̂_k]`; only the lower triangle of JᵀJ is
     // built (the Cholesky factorisation reads no other entry). Every entry
     // is the sum nalgebra's `blkᵀ blk` forms, in its order: bit-identical.
-    let mut jtj = Matrix6::<f64>::zeros();
-    let mut jtr = Vec6::zeros();
+    let mut jtj = [[0.0f64; 6]; 6];
+    let mut jtr = [0.0f64; 6];
     let f = image.as_slice();
     for (k, p) in points.as_slice().iter().enumerate() {
         let q = estimate.act(p);
@@ -66,7 +66,7 @@ pub fn reconstruct(
         // Unrolled by hand (indices known at compile time: no bounds checks).
         macro_rules! acc {
             ($($i:literal: $($j:literal)*;)*) => {$(
-                $(jtj[($i, $j)] += b0[$i] * b0[$j] + b1[$i] * b1[$j];)*
+                $(jtj[$i][$j] += b0[$i] * b0[$j] + b1[$i] * b1[$j];)*
                 jtr[$i] += b0[$i] * r[0] + b1[$i] * r[1];
             )*};
         }
@@ -79,18 +79,64 @@ pub fn reconstruct(
             5: 0 1 2 3 4 5;
         }
     }
-    if let Some(ch) = jtj.cholesky() {
-        let x = ch.solve(&jtr);
+    if let Some(x) = cholesky_solve6(jtj, jtr) {
         if x.iter().all(|v| v.is_finite()) {
-            return Some(x);
+            return Some(Vec6::from(x));
         }
     }
     // Off the hot path: only a failed Cholesky pays for this check.
-    if !(jtj.iter().all(|v| v.is_finite()) && jtr.iter().all(|v| v.is_finite())) {
+    if !(jtj.iter().flatten().all(|v| v.is_finite()) && jtr.iter().all(|v| v.is_finite())) {
         return Some(non_finite());
     }
     // Rank-deficient J: the Moore–Penrose pseudo-inverse by SVD.
     reconstruct_svd(model, estimate, points, image)
+}
+
+/// Solve `M x = b` for a symmetric 6×6 `M` given by its lower triangle
+/// (`m[row][col]`, `row ≥ col`) by Cholesky factorisation; `None` when a
+/// pivot is zero, negative or NaN. Every operation is the one nalgebra's
+/// `Matrix6::cholesky().solve()` performs, in its order (its `axpy`
+/// `y ← (−l)·x·1 + 1·y` is `y − l·x` exactly; its dot products start at
+/// +0.0), so the result is bit-identical to it, without the generic
+/// views, strides and the copy of the matrix (design.md §5 digests).
+#[inline]
+pub fn cholesky_solve6(mut m: [[f64; 6]; 6], mut b: [f64; 6]) -> Option<[f64; 6]> {
+    for j in 0..6 {
+        for k in 0..j {
+            let f = m[j][k];
+            // Indexed (not `iter_mut`): the constant bounds unroll this loop.
+            #[allow(clippy::needless_range_loop)]
+            for r in j..6 {
+                m[r][j] -= f * m[r][k];
+            }
+        }
+        let d = m[j][j];
+        // nalgebra's `sqrt_denom`: zero is refused, `try_sqrt` refuses < 0 and NaN.
+        if d == 0.0 || d.is_nan() || d < 0.0 {
+            return None;
+        }
+        let d = d.sqrt();
+        m[j][j] = d;
+        for row in m.iter_mut().skip(j + 1) {
+            row[j] /= d;
+        }
+    }
+    // L y = b, then Lᵀ x = y.
+    for i in 0..6 {
+        let c = b[i] / m[i][i];
+        b[i] = c;
+        for r in i + 1..6 {
+            b[r] -= c * m[r][i];
+        }
+    }
+    for i in (0..6).rev() {
+        let mut dot = 0.0;
+        for k in i + 1..6 {
+            dot += m[k][i] * b[k];
+        }
+        b[i] = (b[i] - dot) / m[i][i];
+    }
+    Some(b)
 }
 
 /// The same `e_e` through an explicit SVD pseudo-inverse of the stacked
