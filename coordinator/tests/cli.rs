@@ -185,6 +185,29 @@ fn a_bad_scenario_names_file_field_and_value() {
     assert!(String::from_utf8_lossy(&o.stderr).contains("/nonexistent/x.toml"));
 }
 
+/// `--live` on a port another server holds: a clear error naming the
+/// flags and the value, not a panic, and no run.
+#[test]
+fn live_on_a_taken_port_names_host_and_port() {
+    let dir = tmp("live-taken");
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port().to_string();
+    let o = visync()
+        .args(["run", models().join("ch4_pose.toml").to_str().unwrap()])
+        .args(["--no-plots", "--live", "--live-port", &port, "--out"])
+        .arg(dir.join("o"))
+        .output()
+        .unwrap();
+    assert_eq!(o.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("--live-host 127.0.0.1") && err.contains(&format!("--live-port {port}")),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(!dir.join("o/summary.json").exists());
+}
+
 #[test]
 fn a_diverging_run_fails_but_closes_its_recording() {
     let dir = tmp("div");

@@ -20,8 +20,10 @@
 //! A message stamped `t_k` carries the poses and estimates at `t_k` and the
 //! signals held over the step before (README, "Recording convention").
 //! With `--live` the same channels also go to the SDK's WebSocket server.
-//! The file is finished on every path: by [`Recorder::finish`], and by the
-//! SDK's handle when an error unwinds past it.
+//! Encoding and writing run on the recorder's own thread (the front only
+//! copies each snapshot). The file is finished on every path: by
+//! [`Recorder::finish`], and by the recorder's drop when an error unwinds
+//! past it.
 
 mod live;
 mod scene;
@@ -36,10 +38,14 @@ use foxglove::messages::{
     CompressedImage, FrameTransform, FrameTransforms, ImageAnnotations, Quaternion, SceneUpdate,
     Timestamp, Vector3,
 };
-use foxglove::{Channel, Context, McapWriteOptions, McapWriterHandle};
+use foxglove::{
+    ChannelBuilder, Context, Encode, McapWriteOptions, McapWriterHandle, PartialMetadata,
+    RawChannel,
+};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::BufWriter;
+use std::marker::PhantomData;
 use std::path::Path;
 use std::sync::Arc;
 use visync_core::se3::Pose;
@@ -170,15 +176,55 @@ fn vector3(g: &Pose) -> Vector3 {
     }
 }
 
-pub struct Recorder {
+/// A channel of `T` messages, encoded into the recorder's one buffer. The
+/// SDK's typed `Channel::log` encodes every message into a fresh small
+/// vector whose growth checks per field cost more than the encoding itself
+/// (callgrind: 17% of the recorder in `SmallVec::try_reserve`, BENCHMARKS.md);
+/// a reused `Vec` costs one capacity check per write.
+struct Out<T> {
+    raw: Arc<RawChannel>,
+    _msg: PhantomData<fn(&T)>,
+}
+
+impl<T: Encode> Out<T> {
+    fn new(b: ChannelBuilder) -> Out<T> {
+        Out {
+            raw: b.build::<T>().into_inner(),
+            _msg: PhantomData,
+        }
+    }
+
+    /// Whether a sink takes this channel (the file takes every channel; the
+    /// live server only those a client subscribed to).
+    fn wanted(&self) -> bool {
+        self.raw.has_sinks()
+    }
+
+    fn log(&self, buf: &mut Vec<u8>, msg: &T, ns: u64) {
+        if !self.wanted() {
+            return;
+        }
+        buf.clear();
+        // Encoding into a growing `Vec` cannot run out of room.
+        if msg.encode(buf).is_ok() {
+            self.raw
+                .log_with_meta(buf, PartialMetadata::with_log_time(ns));
+        }
+    }
+}
+
+/// The recording itself, on the recorder's thread.
+struct Writer {
     // Channels first: they are closed before the context and the sinks.
-    tf: Channel<FrameTransforms>,
-    metrics: Channel<Metrics>,
-    edges: Vec<Channel<EdgeError>>,
-    scene: Channel<SceneUpdate>,
-    visibility: Channel<SceneUpdate>,
-    cameras: Vec<Channel<ImageAnnotations>>,
-    images: Vec<Channel<CompressedImage>>,
+    tf: Out<FrameTransforms>,
+    metrics: Out<Metrics>,
+    edges: Vec<Out<EdgeError>>,
+    scene: Out<SceneUpdate>,
+    visibility: Out<SceneUpdate>,
+    cameras: Vec<Out<ImageAnnotations>>,
+    images: Vec<Out<CompressedImage>>,
+    /// The one encoding buffer of every message.
+    buf: Vec<u8>,
     mcap: Option<McapWriterHandle<BufWriter<File>>>,
     live: Option<live::Live>,
     _ctx: Arc<Context>,
@@ -193,13 +239,18 @@ pub struct Recorder {
     model: Model,
 }
 
-impl Recorder {
-    pub fn create(path: &Path, model: &Model, opts: &RecordOptions) -> anyhow::Result<Recorder> {
+impl Writer {
+    fn create(path: &Path, model: &Model, opts: &RecordOptions) -> anyhow::Result<Writer> {
         let ctx = Context::new();
         let file =
             File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
         // No compression: the recorder must keep up with 1 000 bodies a step.
-        let options = McapWriteOptions::default().compression(None);
+        // No chunk or data-section CRCs either (readers skip a zero CRC): they
+        // hash every byte twice more.
+        let options = McapWriteOptions::default()
+            .compression(None)
+            .calculate_chunk_crcs(false)
+            .calculate_data_section_crc(false);
         let mcap = ctx
             .mcap_writer_with_options(options)
             .create(BufWriter::with_capacity(1 << 20, file))
@@ -225,9 +276,15 @@ impl Recorder {
                 b.add_metadata("observer", &i.to_string())
                     .add_metadata("target", &j.to_string())
             };
-            edges.push(pair(ctx.channel_builder(format!("/edges/{i}_{j}"))).build());
-            cameras.push(pair(ctx.channel_builder(format!("/camera/{i}_{j}"))).build());
-            images.push(pair(ctx.channel_builder(format!("/camera/{i}_{j}/image"))).build());
+            edges.push(Out::new(pair(
+                ctx.channel_builder(format!("/edges/{i}_{j}")),
+            )));
+            cameras.push(Out::new(pair(
+                ctx.channel_builder(format!("/camera/{i}_{j}")),
+            )));
+            images.push(Out::new(pair(
+                ctx.channel_builder(format!("/camera/{i}_{j}/image")),
+            )));
             edge_ids.push((i, j));
         }
         let edge_bodies: Vec<(usize, usize)> =
@@ -248,14 +305,15 @@ impl Recorder {
                 ..Default::default()
             });
         }
-        Ok(Recorder {
-            tf: ctx.channel_builder("/tf").build(),
-            metrics: ctx.channel_builder("/metrics").build(),
-            scene: ctx.channel_builder("/scene").build(),
-            visibility: ctx.channel_builder("/visibility").build(),
+        Ok(Writer {
+            tf: Out::new(ctx.channel_builder("/tf")),
+            metrics: Out::new(ctx.channel_builder("/metrics")),
+            scene: Out::new(ctx.channel_builder("/scene")),
+            visibility: Out::new(ctx.channel_builder("/visibility")),
             edges,
             cameras,
             images,
+            buf: Vec::with_capacity(1 << 18),
             mcap: Some(mcap),
             live,
             _ctx: ctx,
@@ -269,7 +327,7 @@ impl Recorder {
         })
     }
 
-    pub fn record(&mut self, s: &Snapshot) -> anyhow::Result<()> {
+    fn record(&mut self, s: &Snapshot) {
         let ns = nanos(s.time);
         let ts = timestamp(ns);
         let n = s.poses.len();
@@ -292,8 +350,10 @@ impl Recorder {
             t.translation = Some(vector3(&g));
             t.rotation = Some(quaternion(&g));
         }
-        self.tf.log_with_time(&self.tf_msg, ns);
-        self.metrics.log_with_time(
+        let buf = &mut self.buf;
+        self.tf.log(buf, &self.tf_msg, ns);
+        self.metrics.log(
+            buf,
             &Metrics {
                 step: s.step,
                 x_norm: s.x_norm,
@@ -311,7 +371,7 @@ impl Recorder {
                 e_c_norm: e.e_c_norm,
                 measured: e.measured,
             };
-            ch.log_with_time(&msg, ns);
+            ch.log(buf, &msg, ns);
         }
         if self.records.is_multiple_of(HEAVY_EVERY) {
             // The scene and the blank backgrounds never change: Foxglove
@@ -320,25 +380,29 @@ impl Recorder {
             let fixed = self.records.is_multiple_of(HEAVY_EVERY * FIXED_EVERY);
             self.views.stamp(ts);
             if fixed {
-                self.scene.log_with_time(self.views.scene(), ns);
+                self.scene.log(buf, self.views.scene(), ns);
             }
-            self.visibility
-                .log_with_time(&self.views.visibility(s, &self.edge_bodies), ns);
+            if self.visibility.wanted() {
+                let graph = self.views.visibility(s, &self.edge_bodies);
+                self.visibility.log(buf, &graph, ns);
+            }
             for (e, (cam, img)) in self.cameras.iter().zip(&self.images).enumerate() {
-                let view = self.views.camera(&self.model, e, s, ts);
-                cam.log_with_time(&view, ns);
+                // A view is computed only for a sink that takes it.
+                if cam.wanted() {
+                    let view = self.views.camera(&self.model, e, s, ts);
+                    cam.log(buf, &view, ns);
+                }
                 if fixed {
-                    img.log_with_time(self.views.blank(ts), ns);
+                    img.log(buf, self.views.blank(ts), ns);
                 }
             }
         }
         self.records += 1;
-        Ok(())
     }
 
     /// Write the summary section (the file is complete and indexed) and
     /// stop the live server.
-    pub fn finish(mut self) -> anyhow::Result<()> {
+    fn finish(mut self) -> anyhow::Result<()> {
         if let Some(l) = self.live.take() {
             l.stop();
         }
@@ -346,5 +410,92 @@ impl Recorder {
             Some(m) => m.close().map(|_| ()).context("finishing run.mcap"),
             None => Ok(()),
         }
+    }
+}
+
+/// A snapshot the recorder's thread owns.
+struct Owned {
+    step: u64,
+    time: f64,
+    poses: Vec<Pose>,
+    edges: Vec<EdgeSample>,
+    x_norm: f64,
+}
+
+/// Snapshots queued for the recorder's thread at most: the front blocks
+/// beyond (a bound on memory, ≈ 0.2 MB a snapshot of 1 000 bodies).
+const QUEUE: usize = 16;
+
+/// The recorder: encoding and writing run on a thread of their own, so a
+/// front (`visync spawn`'s event loop above all) only copies the snapshot.
+/// Messages are written in the order recorded, so the file is the same as
+/// written inline.
+pub struct Recorder {
+    tx: Option<std::sync::mpsc::SyncSender<Owned>>,
+    worker: Option<std::thread::JoinHandle<anyhow::Result<()>>>,
+}
+
+impl Recorder {
+    pub fn create(path: &Path, model: &Model, opts: &RecordOptions) -> anyhow::Result<Recorder> {
+        let mut writer = Writer::create(path, model, opts)?;
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Owned>(QUEUE);
+        let worker = std::thread::Builder::new()
+            .name("recorder".into())
+            .spawn(move || {
+                for o in rx {
+                    writer.record(&Snapshot {
+                        step: o.step,
+                        time: o.time,
+                        poses: &o.poses,
+                        edges: &o.edges,
+                        x_norm: o.x_norm,
+                    });
+                }
+                writer.finish()
+            })
+            .context("cannot start the recorder thread")?;
+        Ok(Recorder {
+            tx: Some(tx),
+            worker: Some(worker),
+        })
+    }
+
+    pub fn record(&mut self, s: &Snapshot) -> anyhow::Result<()> {
+        let o = Owned {
+            step: s.step,
+            time: s.time,
+            poses: s.poses.to_vec(),
+            edges: s.edges.to_vec(),
+            x_norm: s.x_norm,
+        };
+        match &self.tx {
+            Some(tx) if tx.send(o).is_ok() => Ok(()),
+            // The thread ended early: `finish` says why.
+            _ => anyhow::bail!("the recorder thread stopped"),
+        }
+    }
+
+    /// Write what is queued and the summary section (the file is complete
+    /// and indexed), and stop the live server.
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        self.close()
+    }
+
+    fn close(&mut self) -> anyhow::Result<()> {
+        drop(self.tx.take());
+        match self.worker.take() {
+            Some(w) => w
+                .join()
+                .map_err(|_| anyhow::anyhow!("the recorder thread panicked"))?,
+            None => Ok(()),
+        }
+    }
+}
+
+impl Drop for Recorder {
+    /// An error unwinding past the recorder still finishes the file before
+    /// the process exits.
+    fn drop(&mut self) {
+        let _ = self.close();
     }
 }
