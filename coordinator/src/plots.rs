@@ -2,7 +2,9 @@
 //! rotation-angle error, per-edge position error, ‖x‖ over time.
 
 use anyhow::Context;
+use plotters::coord::Shift;
 use plotters::prelude::*;
+use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use visync_core::Model;
 
@@ -98,6 +100,32 @@ pub(crate) fn range(values: impl Iterator<Item = f64>) -> (f64, f64) {
 
 type Curves<'a> = Vec<(String, &'a [f64])>;
 
+/// Draw a `w`×`h` figure on an RGB buffer and write it as PNG with the
+/// `png` crate: plotters' own file encoder would build the `image` crate
+/// (with JPEG and BMP codecs) for nothing.
+pub(crate) fn png_figure(
+    path: &Path,
+    (w, h): (u32, u32),
+    draw: impl FnOnce(&DrawingArea<BitMapBackend<'_>, Shift>) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let mut rgb = vec![0u8; 3 * w as usize * h as usize];
+    {
+        let root = BitMapBackend::with_buffer(&mut rgb, (w, h)).into_drawing_area();
+        draw(&root)?;
+        root.present()?;
+    }
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let mut enc = png::Encoder::new(BufWriter::new(file), w, h);
+    enc.set_color(png::ColorType::Rgb);
+    enc.set_depth(png::BitDepth::Eight);
+    // Per-row filter choice, as plotters' encoder (`image`) did: the files
+    // are byte for byte the same, a third of the size without it.
+    enc.set_adaptive_filter(png::AdaptiveFilterType::Adaptive);
+    enc.write_header()?.write_image_data(&rgb)?;
+    Ok(())
+}
+
 fn time_plot(
     path: &Path,
     title: &str,
@@ -106,95 +134,99 @@ fn time_plot(
     curves: Curves,
     scale: f64,
 ) -> anyhow::Result<()> {
-    let root = BitMapBackend::new(path, (900, 560)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let t_end = t.last().copied().unwrap_or(1.0).max(1e-9);
-    let (_, hi) = range(curves.iter().flat_map(|(_, v)| v.iter().map(|x| x * scale)));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 24))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(0.0..t_end, 0.0..hi.max(1e-9))?;
-    chart
-        .configure_mesh()
-        .x_desc("time [s]")
-        .y_desc(ylabel)
-        .label_style(("sans-serif", 15))
-        .draw()?;
-    for (k, (name, v)) in curves.iter().enumerate() {
-        let c = palette(k);
+    png_figure(path, (900, 560), |root| {
+        root.fill(&WHITE)?;
+        let t_end = t.last().copied().unwrap_or(1.0).max(1e-9);
+        let (_, hi) = range(curves.iter().flat_map(|(_, v)| v.iter().map(|x| x * scale)));
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 24))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(0.0..t_end, 0.0..hi.max(1e-9))?;
         chart
-            .draw_series(LineSeries::new(
-                t.iter().zip(v.iter()).map(|(a, b)| (*a, b * scale)),
-                c.stroke_width(2),
-            ))?
-            .label(name.clone())
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()?;
-    root.present()?;
-    Ok(())
+            .configure_mesh()
+            .x_desc("time [s]")
+            .y_desc(ylabel)
+            .label_style(("sans-serif", 15))
+            .draw()?;
+        for (k, (name, v)) in curves.iter().enumerate() {
+            let c = palette(k);
+            chart
+                .draw_series(LineSeries::new(
+                    t.iter().zip(v.iter()).map(|(a, b)| (*a, b * scale)),
+                    c.stroke_width(2),
+                ))?
+                .label(name.clone())
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()?;
+        Ok(())
+    })
 }
 
 fn trajectories(path: &Path, model: &Model, s: &Series) -> anyhow::Result<()> {
-    let root = BitMapBackend::new(path, (900, 800)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let all = || s.positions.iter().flat_map(|b| b.iter());
-    let (x0, x1) = range(all().map(|p| p[0]));
-    let (y0, y1) = range(all().map(|p| p[1]));
-    let (z0, z1) = range(all().map(|p| p[2]));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(format!("{}: trajectories", model.name), ("sans-serif", 24))
-        .margin(20)
-        .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
-    chart.with_projection(|mut p| {
-        p.pitch = 0.45;
-        p.yaw = 0.6;
-        p.scale = 0.85;
-        p.into_matrix()
-    });
-    chart
-        .configure_axes()
-        .label_style(("sans-serif", 13))
-        .max_light_lines(3)
-        .draw()?;
-    for (b, pts) in s.positions.iter().enumerate() {
-        let c = palette(b);
+    png_figure(path, (900, 800), |root| {
+        root.fill(&WHITE)?;
+        let all = || s.positions.iter().flat_map(|b| b.iter());
+        let (x0, x1) = range(all().map(|p| p[0]));
+        let (y0, y1) = range(all().map(|p| p[1]));
+        let (z0, z1) = range(all().map(|p| p[2]));
+        let mut chart = ChartBuilder::on(root)
+            .caption(format!("{}: trajectories", model.name), ("sans-serif", 24))
+            .margin(20)
+            .build_cartesian_3d(x0..x1, z0..z1, y0..y1)?;
+        chart.with_projection(|mut p| {
+            p.pitch = 0.45;
+            p.yaw = 0.6;
+            p.scale = 0.85;
+            p.into_matrix()
+        });
         chart
-            .draw_series(LineSeries::new(
-                pts.iter().map(|p| (p[0], p[2], p[1])),
-                c.stroke_width(2),
-            ))?
-            .label(format!("body {}", model.bodies[b].id))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        if let (Some(first), Some(last)) = (pts.first(), pts.last()) {
-            chart.draw_series([Circle::new(
-                (first[0], first[2], first[1]),
-                4,
-                c.stroke_width(2),
-            )])?;
-            chart.draw_series([Circle::new((last[0], last[2], last[1]), 5, c.filled())])?;
+            .configure_axes()
+            .label_style(("sans-serif", 13))
+            .max_light_lines(3)
+            .draw()?;
+        for (b, pts) in s.positions.iter().enumerate() {
+            let c = palette(b);
+            chart
+                .draw_series(LineSeries::new(
+                    pts.iter().map(|p| (p[0], p[2], p[1])),
+                    c.stroke_width(2),
+                ))?
+                .label(format!("body {}", model.bodies[b].id))
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            if let (Some(first), Some(last)) = (pts.first(), pts.last()) {
+                chart.draw_series([Circle::new(
+                    (first[0], first[2], first[1]),
+                    4,
+                    c.stroke_width(2),
+                )])?;
+                chart.draw_series([Circle::new((last[0], last[2], last[1]), 5, c.filled())])?;
+            }
         }
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 15))
-        .draw()?;
-    root.draw(&Text::new(
-        "axes: x, z (vertical), y; o start, ● end",
-        (20, 770),
-        ("sans-serif", 14),
-    ))?;
-    root.present()?;
-    Ok(())
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 15))
+            .draw()?;
+        root.draw(&Text::new(
+            "axes: x, z (vertical), y; o start, ● end",
+            (20, 770),
+            ("sans-serif", 14),
+        ))?;
+        Ok(())
+    })
 }
 
 /// Write the run's figures into `dir`; returns the files written.

@@ -256,56 +256,58 @@ fn plot(
     curves: &Curve,
 ) -> anyhow::Result<()> {
     ensure_font()?;
-    let root = BitMapBackend::new(path, (800, 500)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let all = || curves.values().flat_map(|v| v.iter());
-    let (x0, x1) = range(all().map(|p| p.0));
-    let (y0, y1) = range(all().map(|p| p.1));
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 20))
-        .margin(12)
-        .x_label_area_size(45)
-        .y_label_area_size(70)
-        .build_cartesian_2d(x0..x1, y0.min(0.0)..y1)?;
-    chart
-        .configure_mesh()
-        .x_desc(xlabel)
-        .y_desc(ylabel)
-        .label_style(("sans-serif", 14))
-        .draw()?;
-    for (n, (name, pts)) in curves.iter().enumerate() {
-        let c = palette(n);
-        // Mean over repeated x (Monte Carlo seeds), every sample as a dot.
-        let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
-        for &(x, y) in pts.iter().filter(|p| p.1.is_finite()) {
-            let e = by_x.entry(x.to_bits()).or_insert((x, 0.0, 0));
-            e.1 += y;
-            e.2 += 1;
-        }
-        let mut mean: Vec<(f64, f64)> =
-            by_x.values().map(|(x, s, k)| (*x, s / *k as f64)).collect();
-        mean.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let label = if name.is_empty() {
-            "mean".to_string()
-        } else {
-            name.clone()
-        };
+    crate::plots::png_figure(path, (800, 500), |root| {
+        root.fill(&WHITE)?;
+        let all = || curves.values().flat_map(|v| v.iter());
+        let (x0, x1) = range(all().map(|p| p.0));
+        let (y0, y1) = range(all().map(|p| p.1));
+        let mut chart = ChartBuilder::on(root)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(45)
+            .y_label_area_size(70)
+            .build_cartesian_2d(x0..x1, y0.min(0.0)..y1)?;
         chart
-            .draw_series(LineSeries::new(mean, c.stroke_width(2)))?
-            .label(label)
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2)));
-        chart.draw_series(
-            pts.iter()
-                .filter(|p| p.1.is_finite())
-                .map(|&(x, y)| Circle::new((x, y), 3, c.filled())),
-        )?;
-    }
-    chart
-        .configure_series_labels()
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .label_font(("sans-serif", 13))
-        .draw()?;
-    root.present()?;
-    Ok(())
+            .configure_mesh()
+            .x_desc(xlabel)
+            .y_desc(ylabel)
+            .label_style(("sans-serif", 14))
+            .draw()?;
+        for (n, (name, pts)) in curves.iter().enumerate() {
+            let c = palette(n);
+            // Mean over repeated x (Monte Carlo seeds), every sample as a dot.
+            let mut by_x: BTreeMap<u64, (f64, f64, usize)> = BTreeMap::new();
+            for &(x, y) in pts.iter().filter(|p| p.1.is_finite()) {
+                let e = by_x.entry(x.to_bits()).or_insert((x, 0.0, 0));
+                e.1 += y;
+                e.2 += 1;
+            }
+            let mut mean: Vec<(f64, f64)> =
+                by_x.values().map(|(x, s, k)| (*x, s / *k as f64)).collect();
+            mean.sort_by(|a, b| a.0.total_cmp(&b.0));
+            let label = if name.is_empty() {
+                "mean".to_string()
+            } else {
+                name.clone()
+            };
+            chart
+                .draw_series(LineSeries::new(mean, c.stroke_width(2)))?
+                .label(label)
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], c.stroke_width(2))
+                });
+            chart.draw_series(
+                pts.iter()
+                    .filter(|p| p.1.is_finite())
+                    .map(|&(x, y)| Circle::new((x, y), 3, c.filled())),
+            )?;
+        }
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .label_font(("sans-serif", 13))
+            .draw()?;
+        Ok(())
+    })
 }

@@ -329,89 +329,89 @@ fn figure(
 ) -> anyhow::Result<()> {
     ensure_font()?;
     let n = args.reconstruction.len();
-    let root = BitMapBackend::new(path, (560 * n as u32, 560)).into_drawing_area();
-    root.fill(&WHITE)?;
-    let root = root.titled(title, ("sans-serif", 22))?;
-    let panels = root.split_evenly((1, n));
-    let (na, nd) = (args.angles.len(), args.distances.len());
-    for ((panel, recon), r) in panels.iter().zip(&args.reconstruction).zip(radii) {
-        let caption = format!(
-            "{recon}: θ* {}, r* {}",
-            interval(r.rotation_deg, r.rotation_fails_deg, "°"),
-            interval(r.position_m, r.position_fails_m, " m"),
-        );
-        let mut chart = ChartBuilder::on(panel)
-            .caption(caption, ("sans-serif", 18))
-            .margin(12)
-            .x_label_area_size(45)
-            .y_label_area_size(60)
-            .build_cartesian_2d(
-                (0..nd as i32 - 1).into_segmented(),
-                (0..na as i32 - 1).into_segmented(),
-            )?;
-        let label = |v: &SegmentValue<i32>, values: &[f64]| match v {
-            SegmentValue::CenterOf(i) => values
-                .get(*i as usize)
-                .map_or(String::new(), |x| format!("{x}")),
-            _ => String::new(),
-        };
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .x_labels(nd + 1)
-            .y_labels(na + 1)
-            .x_label_formatter(&|v| label(v, &args.distances))
-            .y_label_formatter(&|v| label(v, &args.angles))
-            .x_desc("initial position error r [m]")
-            .y_desc("initial rotation error θ [deg]")
-            .label_style(("sans-serif", 14))
-            .draw()?;
-        for c in cells.iter().filter(|c| &c.reconstruction == recon) {
-            let i = args
-                .distances
-                .iter()
-                .position(|&d| d == c.distance_m)
-                .unwrap_or(0) as i32;
-            let j = args
-                .angles
-                .iter()
-                .position(|&a| a == c.angle_deg)
-                .unwrap_or(0) as i32;
-            // Red (never) → amber → green (always).
-            let f = c.fraction;
-            let colour = if f >= 1.0 {
-                RGBColor(40, 160, 60)
-            } else if f <= 0.0 {
-                RGBColor(200, 50, 45)
-            } else {
-                RGBColor(230, (120.0 + 60.0 * f) as u8, 40)
+    crate::plots::png_figure(path, (560 * n as u32, 560), |root| {
+        root.fill(&WHITE)?;
+        let root = root.titled(title, ("sans-serif", 22))?;
+        let panels = root.split_evenly((1, n));
+        let (na, nd) = (args.angles.len(), args.distances.len());
+        for ((panel, recon), r) in panels.iter().zip(&args.reconstruction).zip(radii) {
+            let caption = format!(
+                "{recon}: θ* {}, r* {}",
+                interval(r.rotation_deg, r.rotation_fails_deg, "°"),
+                interval(r.position_m, r.position_fails_m, " m"),
+            );
+            let mut chart = ChartBuilder::on(panel)
+                .caption(caption, ("sans-serif", 18))
+                .margin(12)
+                .x_label_area_size(45)
+                .y_label_area_size(60)
+                .build_cartesian_2d(
+                    (0..nd as i32 - 1).into_segmented(),
+                    (0..na as i32 - 1).into_segmented(),
+                )?;
+            let label = |v: &SegmentValue<i32>, values: &[f64]| match v {
+                SegmentValue::CenterOf(i) => values
+                    .get(*i as usize)
+                    .map_or(String::new(), |x| format!("{x}")),
+                _ => String::new(),
             };
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [
-                    (SegmentValue::Exact(i), SegmentValue::Exact(j)),
-                    (SegmentValue::Exact(i + 1), SegmentValue::Exact(j + 1)),
-                ],
-                colour.filled(),
-            )))?;
-            chart.draw_series(std::iter::once(Rectangle::new(
-                [
-                    (SegmentValue::Exact(i), SegmentValue::Exact(j)),
-                    (SegmentValue::Exact(i + 1), SegmentValue::Exact(j + 1)),
-                ],
-                WHITE.stroke_width(2),
-            )))?;
-            chart.draw_series(std::iter::once(Text::new(
-                format!("{}/{}", c.converged, c.runs),
-                (SegmentValue::CenterOf(i), SegmentValue::CenterOf(j)),
-                ("sans-serif", 15)
-                    .into_font()
-                    .color(&WHITE)
-                    .pos(Pos::new(HPos::Center, VPos::Center)),
-            )))?;
+            chart
+                .configure_mesh()
+                .disable_mesh()
+                .x_labels(nd + 1)
+                .y_labels(na + 1)
+                .x_label_formatter(&|v| label(v, &args.distances))
+                .y_label_formatter(&|v| label(v, &args.angles))
+                .x_desc("initial position error r [m]")
+                .y_desc("initial rotation error θ [deg]")
+                .label_style(("sans-serif", 14))
+                .draw()?;
+            for c in cells.iter().filter(|c| &c.reconstruction == recon) {
+                let i = args
+                    .distances
+                    .iter()
+                    .position(|&d| d == c.distance_m)
+                    .unwrap_or(0) as i32;
+                let j = args
+                    .angles
+                    .iter()
+                    .position(|&a| a == c.angle_deg)
+                    .unwrap_or(0) as i32;
+                // Red (never) → amber → green (always).
+                let f = c.fraction;
+                let colour = if f >= 1.0 {
+                    RGBColor(40, 160, 60)
+                } else if f <= 0.0 {
+                    RGBColor(200, 50, 45)
+                } else {
+                    RGBColor(230, (120.0 + 60.0 * f) as u8, 40)
+                };
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [
+                        (SegmentValue::Exact(i), SegmentValue::Exact(j)),
+                        (SegmentValue::Exact(i + 1), SegmentValue::Exact(j + 1)),
+                    ],
+                    colour.filled(),
+                )))?;
+                chart.draw_series(std::iter::once(Rectangle::new(
+                    [
+                        (SegmentValue::Exact(i), SegmentValue::Exact(j)),
+                        (SegmentValue::Exact(i + 1), SegmentValue::Exact(j + 1)),
+                    ],
+                    WHITE.stroke_width(2),
+                )))?;
+                chart.draw_series(std::iter::once(Text::new(
+                    format!("{}/{}", c.converged, c.runs),
+                    (SegmentValue::CenterOf(i), SegmentValue::CenterOf(j)),
+                    ("sans-serif", 15)
+                        .into_font()
+                        .color(&WHITE)
+                        .pos(Pos::new(HPos::Center, VPos::Center)),
+                )))?;
+            }
         }
-    }
-    root.present()?;
-    Ok(())
+        Ok(())
+    })
 }
 
 pub fn main(args: RoaArgs) -> anyhow::Result<ExitCode> {
