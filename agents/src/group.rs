@@ -752,6 +752,12 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 if g.bodies.iter().all(|b| b.is_done()) {
                     return Ok(());
                 }
+                // A client whose router link broke loses every token at
+                // once: name the link, not the coordinator.
+                let info = session.info();
+                if info.routers_zid().await.next().is_none() && info.peers_zid().await.next().is_none() {
+                    bail!("lost every Zenoh link (the coordinator's token went with them)")
+                }
                 bail!("the coordinator disappeared")
             }
         };

@@ -18,3 +18,4 @@ pub mod run;
 pub mod secure;
 pub mod spawn;
 pub mod spawn_faults;
+pub mod spawn_losses;

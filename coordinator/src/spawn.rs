@@ -7,6 +7,7 @@ use crate::faults::{FaultEvent, ProcessFault};
 use crate::record::{Recorder, TelemetryFeed};
 use crate::secure;
 use crate::spawn_faults::{Due, FaultRunner};
+use crate::spawn_losses::Losses;
 use anyhow::{bail, Context};
 use std::collections::{BTreeMap, HashSet};
 use std::path::PathBuf;
@@ -605,6 +606,9 @@ struct AgentsReport {
     coordinator: Counters,
     /// Plain TCP, no authentication, no access control (`--insecure`).
     insecure: bool,
+    /// Bodies whose agent process exited or whose liveliness token went
+    /// during the run (empty unless the run aborted for it).
+    lost_bodies: Vec<u32>,
 }
 
 async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
@@ -888,7 +892,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
     let mut last_telemetry = Instant::now();
     let stall = Duration::from_secs_f64(args.timeout + 5.0);
     let mut aborted: Option<String> = None;
-    let mut lost: Option<(String, Instant)> = None;
+    let mut lost = Losses::default();
+    let mut router_gone: Option<String> = None;
     let mut last_child_check = Instant::now();
     while !agg.is_finished() {
         let ev = tokio::time::timeout(Duration::from_millis(100), rx.recv()).await;
@@ -958,14 +963,15 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             }
             Ok(Some(Event::Alive(who, false)))
                 if who.parse().is_ok_and(|b| runner.on_token_lost(b)) => {}
-            Ok(Some(Event::Alive(who, false))) if who != "coordinator" && lost.is_none() => {
-                lost = Some((
-                    format!(
-                        "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
-                        agg.last_step().map_or("none".into(), |k| k.to_string())
-                    ),
-                    Instant::now(),
-                ));
+            Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
+                if let Ok(b) = who.parse() {
+                    lost.token_lost(b);
+                }
+                // Asked now, not at the end of the grace: a router
+                // restarted meanwhile would hide that it went.
+                if router_gone.is_none() {
+                    router_gone = secure::router_lost(&session, args.router.as_deref()).await;
+                }
             }
             Ok(Some(Event::Report(key, b))) => {
                 let before = dropped.causes();
@@ -1002,33 +1008,24 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
                 }
             }
         }
-        if aborted.is_none()
-            && lost.is_none()
-            && last_child_check.elapsed() > Duration::from_millis(100)
-        {
+        if aborted.is_none() && last_child_check.elapsed() > Duration::from_millis(100) {
             last_child_check = Instant::now();
             if let Some((ids, st)) = agents.exited() {
-                // Name the bodies the way the liveliness path does ("body 3").
-                let names: Vec<String> = ids.iter().map(|i| format!("body {i}")).collect();
-                lost = Some((
-                    format!(
-                        "the agent process of {} exited during the run ({st})",
-                        names.join(", ")
-                    ),
-                    Instant::now(),
-                ));
+                lost.process_exited(ids, st);
             }
         }
         // A failing agent reports why before it goes: prefer that report
-        // to the bare loss when it arrives within LOSS_GRACE.
-        if aborted.is_none() && lost.as_ref().is_some_and(|(_, t)| t.elapsed() > LOSS_GRACE) {
-            aborted = lost.take().map(|(m, _)| m);
-            if let Some(why) = secure::router_lost(&session, args.router.as_deref()).await {
-                aborted = Some(format!(
-                    "{why} after step {}",
-                    agg.last_step().map_or("none".into(), |k| k.to_string())
-                ));
+        // to the bare loss when it arrives within LOSS_GRACE; what went in
+        // that time is named together.
+        if aborted.is_none() && lost.due(LOSS_GRACE) {
+            let step = agg.last_step().map_or("none".into(), |k| k.to_string());
+            if router_gone.is_none() {
+                router_gone = secure::router_lost(&session, args.router.as_deref()).await;
             }
+            aborted = Some(match &router_gone {
+                Some(why) => format!("{why} after step {step}"),
+                None => lost.describe(&blocks, &step),
+            });
         }
         if aborted.is_none() && last_telemetry.elapsed() > stall {
             aborted = Some(format!(
@@ -1089,6 +1086,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         rejected_telemetry: agg.rejected,
         coordinator: dropped,
         insecure: args.insecure,
+        lost_bodies: lost.bodies(),
     };
     std::fs::write(
         out.join("agents.json"),

@@ -675,14 +675,16 @@ fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
 
 /// A run through `visync router` with agents started by hand, one per
 /// process of the default layout, each agent's link to the router through
-/// a relay delaying it by `delay` (none: direct).
+/// a relay injecting `faults` (none: direct).
 struct HandRun {
     coordinator: Child,
     router: KillOnDrop,
     agents: Vec<Child>,
     out: PathBuf,
     /// Accepts the agents' connections while the run lasts.
-    _relay: Option<relay::Relay>,
+    relay: Option<relay::Relay>,
+    /// The router's configuration (to start it again).
+    router_conf: PathBuf,
 }
 
 fn hand_run(
@@ -690,7 +692,7 @@ fn hand_run(
     run: &str,
     scenario: &Path,
     extra: &[&str],
-    delay: Option<Duration>,
+    faults: Option<relay::Faults>,
 ) -> HandRun {
     let layout = hand_layout(scenario, run);
     let port = free_port();
@@ -715,16 +717,9 @@ fn hand_run(
         assert!(t.elapsed() < Duration::from_secs(30), "no configurations");
         std::thread::sleep(Duration::from_millis(20));
     }
-    let router = KillOnDrop(
-        Command::new(VISYNC)
-            .arg("router")
-            .arg(cred.join("router.json5"))
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let relay = delay.map(|dl| relay::start(([127, 0, 0, 1], port).into(), dl));
+    let router_conf = cred.join("router.json5");
+    let router = start_router(&router_conf);
+    let relay = faults.map(|f| relay::start(([127, 0, 0, 1], port).into(), f));
     let agent = Path::new(VISYNC).with_file_name("visync-agent");
     let agents = layout
         .iter()
@@ -755,8 +750,22 @@ fn hand_run(
         router,
         agents,
         out,
-        _relay: relay,
+        relay,
+        router_conf,
     }
+}
+
+/// `visync router FILE` as its own process.
+fn start_router(conf: &Path) -> KillOnDrop {
+    KillOnDrop(
+        Command::new(VISYNC)
+            .arg("router")
+            .arg(conf)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    )
 }
 
 impl HandRun {
@@ -784,23 +793,28 @@ impl HandRun {
     }
 }
 
-/// Issue 11's network faults, first part: a one-way delay of 1 ms and of
+/// Issue 11's network faults, first part: a one-way delay of 0.1, 1 and
 /// 5 ms on every agent's link to the router (a relay in front of it) leaves
 /// the run bit-identical to `visync run`: the lockstep waits, it never
 /// guesses (design.md §5). And the lockstep bound holds: body 2's step k
 /// needs 1's image of 2 at step k, which 1 renders from 2's pose after
 /// step k − 1 (bodies in separate processes): two messages in a row per
 /// step, each through the relay twice (agent → router → agent), so a step
-/// takes at least 4 d.
+/// takes at least 4 d (docs/protocol.md "Speed bound under network latency").
 #[test]
 fn delayed_links_to_the_router_change_nothing() {
     agent_exists();
     let d = tmp("delay");
     let scenario = short_ch4(&d, 0.2);
     let digest = run_digest(&scenario, &d);
-    for ms in [1u64, 5] {
-        let delay = Duration::from_millis(ms);
-        let (s, a) = hand_run(&d, &format!("delay{ms}"), &scenario, &[], Some(delay)).finish();
+    for us in [100u64, 1000, 5000] {
+        let delay = Duration::from_micros(us);
+        let ms = us as f64 / 1000.0;
+        let faults = relay::Faults {
+            delay,
+            ..Default::default()
+        };
+        let (s, a) = hand_run(&d, &format!("delay{us}"), &scenario, &[], Some(faults)).finish();
         assert_eq!(s["final_state_sha256"], digest, "{ms} ms");
         assert_eq!(s["aborted"], serde_json::Value::Null);
         let sps = a["steps_per_second"].as_f64().unwrap();
@@ -846,23 +860,169 @@ fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
-/// The router killed mid-run: the run aborts naming the router (not the
-/// agent whose liveliness token happened to go first), and every agent
-/// exits.
+/// Jitter on top of the delay (0.5 ms + up to 2 ms per chunk, seeded,
+/// order kept as TCP keeps it): message timing changes, the run does not.
 #[test]
-fn a_killed_router_is_named() {
+fn jittered_links_to_the_router_change_nothing() {
+    agent_exists();
+    let d = tmp("jitter");
+    let scenario = short_ch4(&d, 0.2);
+    let digest = run_digest(&scenario, &d);
+    let faults = relay::Faults {
+        delay: Duration::from_micros(500),
+        jitter: Duration::from_millis(2),
+        seed: 11,
+    };
+    let (s, _) = hand_run(&d, "jitter", &scenario, &[], Some(faults)).finish();
+    assert_eq!(s["final_state_sha256"], digest);
+    assert_eq!(s["aborted"], serde_json::Value::Null);
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// A partition of every agent link shorter than `--timeout`: the relay
+/// holds all bytes for 2 s mid-run. Nothing is lost (the links stay up,
+/// the bytes arrive late), the bodies re-send while they wait, and the run
+/// resumes bit-identical to `visync run`.
+#[test]
+fn a_relay_stalled_for_2_s_mid_run_changes_nothing() {
+    agent_exists();
+    let d = tmp("stall");
+    let scenario = short_ch4(&d, 3.0);
+    let digest = run_digest(&scenario, &d);
+    let run = hand_run(
+        &d,
+        "stall",
+        &scenario,
+        &["--realtime"],
+        Some(relay::Faults::default()),
+    );
+    wait_running(&run);
+    run.relay.as_ref().unwrap().stall(Duration::from_secs(2));
+    let (s, a) = run.finish();
+    assert_eq!(s["final_state_sha256"], digest);
+    assert_eq!(s["aborted"], serde_json::Value::Null);
+    let resends: u64 = a["counters"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["resends"].as_u64().unwrap())
+        .sum();
+    assert!(resends > 0, "no body waited: the stall missed the run");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Wait (bounded) until the run records: every body joined, the steps go.
+fn wait_running(run: &HandRun) {
+    let t = Instant::now();
+    while !run.out.join("run.mcap").exists() {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "the run never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // Some steps in (realtime: about 500).
+    std::thread::sleep(Duration::from_millis(500));
+}
+
+/// `--timeout` of the fault tests: the bound on how long a lost run may
+/// take to say so is this + 1 s.
+const FAULT_TIMEOUT: f64 = 3.0;
+
+impl HandRun {
+    /// After a fault at `fault`: the coordinator's output, the summary and
+    /// agents.json, and how long after the fault the coordinator ended.
+    /// Every agent is waited for (bounded); their outcome is not asserted.
+    fn end_after(self, fault: Instant) -> (Output, serde_json::Value, Duration) {
+        let out = common::wait_bounded(self.coordinator, Duration::from_secs(60));
+        let took = fault.elapsed();
+        for a in self.agents {
+            common::wait_bounded(a, Duration::from_secs(20));
+        }
+        drop(self.router);
+        (out, json(&self.out.join("summary.json")), took)
+    }
+}
+
+/// A run after a fault either finishes bit-identical, or aborts naming
+/// `lost` within `--timeout` + 1 s of the fault.
+fn identical_or_named(
+    (out, s, took): (Output, serde_json::Value, Duration),
+    digest: &serde_json::Value,
+    lost: impl Fn(&str) -> bool,
+) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    if out.status.success() {
+        assert_eq!(&s["final_state_sha256"], digest, "{err}");
+    } else {
+        let reason = s["aborted"].as_str().expect("an abort reason");
+        assert!(lost(reason), "{reason}");
+        assert!(err.contains(reason), "{err}");
+    }
+    let bound = Duration::from_secs_f64(FAULT_TIMEOUT + 1.0);
+    assert!(
+        took <= bound,
+        "the run ended {took:?} after the fault: {err}"
+    );
+    eprintln!("ended {took:?} after the fault: {}", s["aborted"]);
+}
+
+/// Every agent link reset (TCP RST) once mid-run by the relay: the
+/// clients reconnect to their endpoint, but what the router held for them
+/// is gone; the run ends bit-identical or names every body whose link went
+/// (or the links themselves), within `--timeout` + 1 s.
+#[test]
+fn every_link_reset_mid_run_is_survived_or_named_in_time() {
+    agent_exists();
+    let d = tmp("reset");
+    let scenario = short_ch4(&d, 3.0);
+    let digest = run_digest(&scenario, &d);
+    let timeout = FAULT_TIMEOUT.to_string();
+    let run = hand_run(
+        &d,
+        "reset",
+        &scenario,
+        &["--realtime", "--timeout", &timeout],
+        Some(relay::Faults::default()),
+    );
+    wait_running(&run);
+    let fault = Instant::now();
+    let n = run.relay.as_ref().unwrap().reset_all();
+    // One session per body (ch4: five processes of one body each).
+    assert!(n >= 5, "only {n} links reset");
+    identical_or_named(run.end_after(fault), &digest, |r| {
+        r.contains("lost every Zenoh link")
+            || r.contains("the agents hosting bodies 1, 2, 3, 4, 5 disappeared")
+    });
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The router killed mid-run and started again at once with the same
+/// configuration and port: the run ends bit-identical, or aborts naming
+/// the router (not the agent whose liveliness token happened to go first)
+/// within `--timeout` + 1 s of the kill; every agent exits.
+#[test]
+fn a_killed_and_restarted_router_is_survived_or_named_in_time() {
     agent_exists();
     let d = tmp("killed");
     let scenario = short_ch4(&d, 3.0);
-    let mut run = hand_run(&d, "killed", &scenario, &["--realtime"], None);
-    std::thread::sleep(Duration::from_millis(1500));
+    let digest = run_digest(&scenario, &d);
+    let timeout = FAULT_TIMEOUT.to_string();
+    let mut run = hand_run(
+        &d,
+        "killed",
+        &scenario,
+        &["--realtime", "--timeout", &timeout],
+        None,
+    );
+    wait_running(&run);
+    let fault = Instant::now();
     run.router.0.kill().unwrap();
-    let out = common::wait_bounded(run.coordinator, Duration::from_secs(30));
-    for a in run.agents {
-        common::wait_bounded(a, Duration::from_secs(30));
-    }
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert!(!out.status.success());
-    assert!(err.contains("lost the router at tls/127.0.0.1:"), "{err}");
+    run.router.0.wait().unwrap();
+    run.router = start_router(&run.router_conf);
+    let ended = run.end_after(fault);
+    identical_or_named(ended, &digest, |r| {
+        r.contains("lost the router at tls/127.0.0.1:")
+    });
     let _ = std::fs::remove_dir_all(&d);
 }

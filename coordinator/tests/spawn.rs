@@ -372,6 +372,72 @@ fn killing_an_agent_aborts_the_run_naming_the_body() {
     let _ = std::fs::remove_dir_all(&d);
 }
 
+/// A process hosting several bodies SIGKILLed mid-run: the abort names
+/// every body it hosted (not only the first liveliness token to go), in
+/// the summary, on stderr and in agents.json, within `--timeout` + 1 s.
+#[test]
+fn a_killed_process_is_reported_with_all_its_bodies() {
+    agent_exists();
+    let d = tmp("killmany");
+    let child = Command::new(VISYNC)
+        .args(["spawn", "models/ch4_pose.toml", "--processes", "2"])
+        .args(["--realtime", "--timeout", "3", "--out", d.to_str().unwrap()])
+        .current_dir(root())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let parent = child.id();
+    let t = Instant::now();
+    let (pid, bodies) = loop {
+        let a = agents_of(parent);
+        if a.len() == 2 && d.join("run.mcap").exists() && t.elapsed() > Duration::from_secs(1) {
+            // `--bodies 1,2,3`: the process with the most bodies.
+            let with_ids = a.into_iter().map(|(pid, cmd)| {
+                let list = cmd.split("--bodies ").nth(1).unwrap();
+                let ids: Vec<String> = list
+                    .split(' ')
+                    .next()
+                    .unwrap()
+                    .split(',')
+                    .map(String::from)
+                    .collect();
+                (pid, ids)
+            });
+            break with_ids.max_by_key(|(_, ids)| ids.len()).unwrap();
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "agents did not start"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(bodies.len() >= 2, "{bodies:?}");
+    let killed_at = Instant::now();
+    signal(pid, "-9");
+    let out = wait_bounded(child, Duration::from_secs(30));
+    let took = killed_at.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    let named = format!("bodies {}", bodies.join(", "));
+    let s = summary(&d);
+    let reason = s["aborted"].as_str().expect("aborted reason");
+    assert!(reason.contains(&named), "{reason} does not name {named}");
+    assert!(err.contains(&named), "{err}");
+    let a: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(d.join("agents.json")).unwrap()).unwrap();
+    let lost: Vec<String> = a["lost_bodies"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|b| b.to_string())
+        .collect();
+    assert_eq!(lost, bodies, "agents.json lost_bodies");
+    assert!(took < Duration::from_secs(4), "took {took:?} to stop");
+    assert!(agents_of(parent).is_empty());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
 /// A copy of ch4_pose, shortened.
 fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
     let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();

@@ -1,16 +1,43 @@
-//! A fault-injecting TCP relay for the tests: every byte it forwards, in
-//! either direction, leaves `delay` after it arrived (a one-way network
-//! delay, order kept). Loopback only; threads end with their connections.
+//! A fault-injecting TCP relay for the tests, loopback only: every byte it
+//! forwards, in either direction, leaves a one-way `delay` plus a jitter
+//! after it arrived (order kept, as TCP keeps it), and on demand it resets
+//! every open connection (TCP RST) or stalls all forwarding for a while.
+//! The jitter comes from a seeded generator: the same seed, the same
+//! delays per connection. Threads end with their connections; every wait
+//! is bounded by the delays and stalls asked for.
 
 use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{mpsc, Arc};
+use std::os::fd::AsRawFd;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
+
+/// What the relay does to the bytes it forwards.
+#[derive(Clone, Copy, Default)]
+pub struct Faults {
+    /// One-way delay of every chunk.
+    pub delay: Duration,
+    /// Up to this much more, uniform, per chunk (never reordering).
+    pub jitter: Duration,
+    /// Seed of the jitter.
+    pub seed: u64,
+}
+
+#[derive(Default)]
+struct Shared {
+    /// Both ends of every connection accepted so far.
+    conns: Mutex<Vec<(TcpStream, TcpStream)>>,
+    /// No byte leaves before this instant (a stall).
+    held_until: Mutex<Option<Instant>>,
+    /// Connections accepted (the jitter stream of each is its own).
+    accepted: AtomicU64,
+}
 
 pub struct Relay {
     pub port: u16,
     stop: Arc<AtomicBool>,
+    shared: Arc<Shared>,
 }
 
 impl Drop for Relay {
@@ -19,17 +46,33 @@ impl Drop for Relay {
     }
 }
 
-/// Forward `from` to `to`, each chunk `delay` late.
-fn pipe(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
+/// SplitMix64: a small deterministic generator, enough for test jitter.
+struct Jitter(u64);
+
+impl Jitter {
+    fn next(&mut self, max: Duration) -> Duration {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^= z >> 31;
+        max.mul_f64((z >> 11) as f64 / (1u64 << 53) as f64)
+    }
+}
+
+/// Forward `from` to `to`, each chunk late by the delay and jitter, never
+/// before a stall ends.
+fn pipe(mut from: TcpStream, mut to: TcpStream, faults: Faults, seed: u64, shared: Arc<Shared>) {
     let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
     std::thread::spawn(move || {
         let mut buf = vec![0u8; 64 * 1024];
+        let mut jitter = Jitter(seed);
+        let mut last = Instant::now();
         while let Ok(n) = from.read(&mut buf) {
-            if n == 0
-                || tx
-                    .send((Instant::now() + delay, buf[..n].to_vec()))
-                    .is_err()
-            {
+            // A later chunk never overtakes an earlier one.
+            let due = (Instant::now() + faults.delay + jitter.next(faults.jitter)).max(last);
+            last = due;
+            if n == 0 || tx.send((due, buf[..n].to_vec())).is_err() {
                 break;
             }
         }
@@ -37,6 +80,16 @@ fn pipe(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
     std::thread::spawn(move || {
         while let Ok((due, bytes)) = rx.recv() {
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
+            // Stalls end (each is bounded); a new one may start meanwhile.
+            loop {
+                let held = *shared.held_until.lock().unwrap();
+                match held {
+                    Some(t) if t > Instant::now() => {
+                        std::thread::sleep(t.saturating_duration_since(Instant::now()))
+                    }
+                    _ => break,
+                }
+            }
             if to.write_all(&bytes).is_err() {
                 break;
             }
@@ -45,13 +98,52 @@ fn pipe(mut from: TcpStream, mut to: TcpStream, delay: Duration) {
     });
 }
 
+/// Close a socket with a TCP RST (SO_LINGER 0), not an orderly FIN.
+fn reset(s: &TcpStream) {
+    let linger = libc::linger {
+        l_onoff: 1,
+        l_linger: 0,
+    };
+    // SAFETY: a valid open socket and a correctly sized option value.
+    unsafe {
+        libc::setsockopt(
+            s.as_raw_fd(),
+            libc::SOL_SOCKET,
+            libc::SO_LINGER,
+            (&linger as *const libc::linger).cast(),
+            std::mem::size_of::<libc::linger>() as libc::socklen_t,
+        );
+    }
+    // Wakes the threads blocked on the socket; the last close sends the RST.
+    let _ = s.shutdown(Shutdown::Both);
+}
+
+impl Relay {
+    /// Reset every connection open now (both sides see it broken); those
+    /// made later are untouched. Returns how many there were.
+    pub fn reset_all(&self) -> usize {
+        let conns = std::mem::take(&mut *self.shared.conns.lock().unwrap());
+        for (a, b) in &conns {
+            reset(a);
+            reset(b);
+        }
+        conns.len()
+    }
+
+    /// Hold every byte from now on for `d` (a partition of all links).
+    pub fn stall(&self, d: Duration) {
+        *self.shared.held_until.lock().unwrap() = Some(Instant::now() + d);
+    }
+}
+
 /// Listen on a free loopback port and relay every connection to `upstream`.
-pub fn start(upstream: SocketAddr, delay: Duration) -> Relay {
+pub fn start(upstream: SocketAddr, faults: Faults) -> Relay {
     let listener = TcpListener::bind("127.0.0.1:0").unwrap();
     listener.set_nonblocking(true).unwrap();
     let port = listener.local_addr().unwrap().port();
     let stop = Arc::new(AtomicBool::new(false));
-    let flag = stop.clone();
+    let shared = Arc::new(Shared::default());
+    let (flag, sh) = (stop.clone(), shared.clone());
     std::thread::spawn(move || {
         while !flag.load(Ordering::Relaxed) {
             match listener.accept() {
@@ -61,16 +153,25 @@ pub fn start(upstream: SocketAddr, delay: Duration) -> Relay {
                         continue;
                     };
                     let _ = (client.set_nodelay(true), server.set_nodelay(true));
+                    let n = sh.accepted.fetch_add(1, Ordering::Relaxed);
+                    // Two jitter streams per connection, fixed by the seed.
+                    let seed = faults.seed ^ (n << 1);
+                    sh.conns
+                        .lock()
+                        .unwrap()
+                        .push((client.try_clone().unwrap(), server.try_clone().unwrap()));
                     pipe(
                         client.try_clone().unwrap(),
                         server.try_clone().unwrap(),
-                        delay,
+                        faults,
+                        seed,
+                        sh.clone(),
                     );
-                    pipe(server, client, delay);
+                    pipe(server, client, faults, seed | 1, sh.clone());
                 }
                 Err(_) => std::thread::sleep(Duration::from_millis(5)),
             }
         }
     });
-    Relay { port, stop }
+    Relay { port, stop, shared }
 }
