@@ -84,12 +84,11 @@ pub async fn run(opts: AgentOptions) -> anyhow::Result<()> {
         .history(true)
         .await
         .map_err(|e| anyhow::anyhow!("{e}"))?;
+    // It can come back: a client whose router link broke loses every token
+    // and sees them again once reconnected.
     tokio::spawn(async move {
         while let Ok(s) = coord.recv_async().await {
-            if s.kind() == SampleKind::Delete {
-                let _ = gone_tx.send(true);
-                break;
-            }
+            let _ = gone_tx.send(s.kind() == SampleKind::Delete);
         }
     });
     spawn_pong(&process_session, &keys, opts.process).await?;

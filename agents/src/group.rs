@@ -29,6 +29,10 @@ use zenoh::Session;
 /// Re-publish the last outputs after this long without any message: a
 /// frame sent while the peer mesh was still forming is never lost for good.
 const RESEND_AFTER: Duration = Duration::from_millis(50);
+/// Telemetry messages kept for re-sending after the links broke.
+const TELEMETRY_KEPT: usize = 4;
+/// How long after the links are back telemetry is re-sent with the frames.
+const RELINK_RESEND: Duration = Duration::from_secs(1);
 
 /// Express (unbatched) frames measured no faster for ch4_pose and halve the
 /// throughput of large networks (one socket write per message): batch them.
@@ -131,6 +135,13 @@ struct Group<'a> {
     telemetry: TelemetrySink,
     /// Encoded remote outputs of the last two steps, for re-sending.
     sent: Vec<(u64, Dest, Vec<u8>)>,
+    /// The last telemetry messages put, re-sent after the links broke
+    /// (what was in flight then is gone; at other times never: the
+    /// coordinator would count the copies).
+    sent_telemetry: VecDeque<Vec<u8>>,
+    /// Every link broke: re-send telemetry too, until the links are back
+    /// and a little longer (None: never).
+    relink_until: Option<Instant>,
     /// Members to pump, and whether each is queued.
     work: VecDeque<usize>,
     queued: Vec<bool>,
@@ -484,21 +495,41 @@ impl Group<'_> {
 
     async fn telemetry(&mut self, step: u64, t: Telemetry) -> anyhow::Result<()> {
         let n = self.bodies.len();
-        match &mut self.telemetry {
-            TelemetrySink::Own(p) => p.put(encode(&self.keys.run, step, &t)).await.map_err(zerr),
+        let bytes = match &mut self.telemetry {
+            TelemetrySink::Own(p) => {
+                let b = encode(&self.keys.run, step, &t);
+                p.put(b.clone()).await.map_err(zerr)?;
+                b
+            }
             TelemetrySink::Batch { publisher, steps } => {
                 let batch = steps.entry(step).or_default();
                 batch.push(t);
-                if batch.len() == n {
-                    let batch = steps.remove(&step).expect("present");
-                    publisher
-                        .put(encode(&self.keys.run, step, &batch))
-                        .await
-                        .map_err(zerr)?;
+                if batch.len() < n {
+                    return Ok(());
                 }
-                Ok(())
+                let batch = steps.remove(&step).expect("present");
+                let b = encode(&self.keys.run, step, &batch);
+                publisher.put(b.clone()).await.map_err(zerr)?;
+                b
             }
+        };
+        // A body is at most a few steps ahead of its neighbours, so what a
+        // broken link can have swallowed is among its last messages.
+        if self.sent_telemetry.len() == TELEMETRY_KEPT {
+            self.sent_telemetry.pop_front();
         }
+        self.sent_telemetry.push_back(bytes);
+        Ok(())
+    }
+
+    async fn resend_telemetry(&self) -> anyhow::Result<()> {
+        let p = match &self.telemetry {
+            TelemetrySink::Own(p) | TelemetrySink::Batch { publisher: p, .. } => p,
+        };
+        for b in &self.sent_telemetry {
+            p.put(b.clone()).await.map_err(zerr)?;
+        }
+        Ok(())
     }
 
     async fn resend(&self) -> anyhow::Result<()> {
@@ -673,6 +704,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         camera_out,
         telemetry,
         sent: vec![],
+        sent_telemetry: VecDeque::new(),
+        relink_until: None,
         work: VecDeque::new(),
         queued: vec![false; n],
         reported_done: vec![false; n],
@@ -725,6 +758,9 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 last_change = now;
                 if g.started {
                     g.resend().await?;
+                    if g.relink_until.is_some_and(|t| now < t) {
+                        g.resend_telemetry().await?;
+                    }
                     for b in &mut g.bodies {
                         b.counters.resends += 1;
                     }
@@ -745,18 +781,34 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 }
                 continue;
             }
-            _ = gone.changed() => {
+            r = gone.changed() => {
+                // The watcher ends only with the session: gone for good.
+                if r.is_ok() && !*gone.borrow_and_update() {
+                    // The coordinator's token is back (linked again): re-send
+                    // now, and telemetry with the re-sends for a while (the
+                    // router may learn the last routes just after).
+                    if g.relink_until.is_some() {
+                        g.relink_until = Some(Instant::now() + RELINK_RESEND);
+                        g.resend().await?;
+                        g.resend_telemetry().await?;
+                    }
+                    continue;
+                }
                 // After the last step nothing is lost: the coordinator's
                 // `stop` can be overtaken by the deletion of its token
                 // (declarations travel at a higher priority than data).
                 if g.bodies.iter().all(|b| b.is_done()) {
                     return Ok(());
                 }
-                // A client whose router link broke loses every token at
-                // once: name the link, not the coordinator.
-                let info = session.info();
-                if info.routers_zid().await.next().is_none() && info.peers_zid().await.next().is_none() {
-                    bail!("lost every Zenoh link (the coordinator's token went with them)")
+                // A client (no peers, only a router) whose router link
+                // broke loses every token at once, the coordinator's too:
+                // Zenoh reconnects to its endpoint (perhaps already did, so
+                // the link itself proves nothing), and the re-sends
+                // (telemetry included) replace what was in flight. The wait
+                // for inputs is bounded by `timeout` as always.
+                if r.is_ok() && session.info().peers_zid().await.next().is_none() {
+                    g.relink_until = Some(Instant::now() + timeout);
+                    continue;
                 }
                 bail!("the coordinator disappeared")
             }

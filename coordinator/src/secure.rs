@@ -324,6 +324,14 @@ pub fn client_config(link: Value, router: &str) -> Value {
             "endpoints": [router],
             "timeout_ms": ROUTER_WAIT_MS,
             "exit_on_failure": true,
+            // A lost router is retried soon and often (Zenoh's default
+            // waits 1, 2, 4 s): a restarted one is found well within
+            // `--timeout`, which the lost run waits for it.
+            "retry": {
+                "period_init_ms": 200,
+                "period_max_ms": 1000,
+                "period_increase_factor": 1.5,
+            },
         },
         "scouting": {"multicast": {"enabled": false}},
         "transport": {"link": link},

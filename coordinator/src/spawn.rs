@@ -609,6 +609,8 @@ struct AgentsReport {
     /// Bodies whose agent process exited or whose liveliness token went
     /// during the run (empty unless the run aborted for it).
     lost_bodies: Vec<u32>,
+    /// Times every lost liveliness token came back and the run went on.
+    links_recovered: u32,
 }
 
 async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
@@ -963,6 +965,20 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
             }
             Ok(Some(Event::Alive(who, false)))
                 if who.parse().is_ok_and(|b| runner.on_token_lost(b)) => {}
+            Ok(Some(Event::Alive(who, true))) if lost.any() => {
+                if let Ok(b) = who.parse() {
+                    lost.token_back(b);
+                }
+                if !lost.any() {
+                    // Reconnected (the router restarted, a link reset):
+                    // the bodies re-send what was in flight.
+                    router_gone = None;
+                    eprintln!(
+                        "visync spawn: every lost liveliness token is back after step {}; the run goes on",
+                        agg.last_step().map_or("none".into(), |k| k.to_string())
+                    );
+                }
+            }
             Ok(Some(Event::Alive(who, false))) if who != "coordinator" => {
                 if let Ok(b) = who.parse() {
                     lost.token_lost(b);
@@ -1016,8 +1032,9 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         }
         // A failing agent reports why before it goes: prefer that report
         // to the bare loss when it arrives within LOSS_GRACE; what went in
-        // that time is named together.
-        if aborted.is_none() && lost.due(LOSS_GRACE) {
+        // that time is named together. Tokens that went without a process
+        // exiting get `--timeout` to come back (broken links reconnect).
+        if aborted.is_none() && lost.due(LOSS_GRACE, Duration::from_secs_f64(args.timeout)) {
             let step = agg.last_step().map_or("none".into(), |k| k.to_string());
             if router_gone.is_none() {
                 router_gone = secure::router_lost(&session, args.router.as_deref()).await;
@@ -1087,6 +1104,7 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         coordinator: dropped,
         insecure: args.insecure,
         lost_bodies: lost.bodies(),
+        links_recovered: lost.recovered,
     };
     std::fs::write(
         out.join("agents.json"),

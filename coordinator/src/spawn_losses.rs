@@ -16,6 +16,8 @@ pub struct Losses {
     exited: Vec<(Vec<u32>, ExitStatus)>,
     /// When the first loss was seen.
     since: Option<Instant>,
+    /// Times every lost token came back (links broken, then reconnected).
+    pub recovered: u32,
 }
 
 fn list(ids: &[u32]) -> String {
@@ -32,6 +34,15 @@ impl Losses {
         self.since.get_or_insert_with(Instant::now);
     }
 
+    /// A token declared again: when every lost one is back (and no
+    /// process exited) the loss is over.
+    pub fn token_back(&mut self, body: u32) {
+        if self.tokens.remove(&body) && self.tokens.is_empty() && self.exited.is_empty() {
+            self.since = None;
+            self.recovered += 1;
+        }
+    }
+
     pub fn process_exited(&mut self, ids: Vec<u32>, status: ExitStatus) {
         if self.exited.iter().all(|(e, _)| e != &ids) {
             self.exited.push((ids, status));
@@ -43,9 +54,13 @@ impl Losses {
         self.since.is_some()
     }
 
-    /// A loss older than `grace`: time to abort.
-    pub fn due(&self, grace: Duration) -> bool {
-        self.since.is_some_and(|t| t.elapsed() > grace)
+    /// Time to abort: `grace` after a process exited (it is gone for good;
+    /// its bodies' tokens follow within that time), `wait` after tokens
+    /// went with no process known dead (a broken link: the Zenoh sessions
+    /// reconnect and declare them again, design.md §9).
+    pub fn due(&self, grace: Duration, wait: Duration) -> bool {
+        let limit = if self.exited.is_empty() { wait } else { grace };
+        self.since.is_some_and(|t| t.elapsed() > limit)
     }
 
     /// Every body lost, sorted (the exited processes' bodies included).
@@ -109,9 +124,10 @@ mod tests {
     fn every_body_of_a_lost_process_is_named() {
         let blocks = vec![vec![1, 2, 3], vec![4, 5]];
         let mut l = Losses::default();
-        assert!(!l.any() && !l.due(Duration::ZERO));
-        // One token of process 0 arrives first.
+        assert!(!l.any() && !l.due(Duration::ZERO, Duration::ZERO));
+        // One token of process 0 arrives first: only a link may be broken.
         l.token_lost(2);
+        assert!(!l.due(Duration::ZERO, Duration::from_secs(60)));
         let r = l.describe(&blocks, "7");
         assert_eq!(
             r,
@@ -119,6 +135,10 @@ mod tests {
         );
         l.process_exited(vec![1, 2, 3], ExitStatus::from_raw(9));
         l.process_exited(vec![1, 2, 3], ExitStatus::from_raw(9));
+        assert!(l.due(Duration::ZERO, Duration::from_secs(60)));
+        // A dead process's tokens do not come back.
+        l.token_back(2);
+        assert!(l.any() && l.recovered == 0);
         let r = l.describe(&blocks, "7");
         assert!(
             r.starts_with("the agent process of bodies 1, 2, 3 exited during the run (signal: 9"),
@@ -138,6 +158,12 @@ mod tests {
             l.describe(&[], "none"),
             "the agents hosting bodies 1, 3, 5 disappeared (liveliness tokens lost) after step none"
         );
+        // Reconnected: every token back, nothing lost.
+        for b in [1, 3, 5] {
+            assert!(l.any());
+            l.token_back(b);
+        }
+        assert!(!l.any() && l.recovered == 1 && l.bodies().is_empty());
         let mut one = Losses::default();
         one.token_lost(4);
         assert!(one

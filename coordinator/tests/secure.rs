@@ -912,7 +912,8 @@ fn a_relay_stalled_for_2_s_mid_run_changes_nothing() {
 }
 
 /// Wait (bounded) until the run records: every body joined, the steps go.
-fn wait_running(run: &HandRun) {
+/// Returns when the recording was seen (the run began at most then).
+fn wait_running(run: &HandRun) -> Instant {
     let t = Instant::now();
     while !run.out.join("run.mcap").exists() {
         assert!(
@@ -921,8 +922,10 @@ fn wait_running(run: &HandRun) {
         );
         std::thread::sleep(Duration::from_millis(20));
     }
+    let seen = Instant::now();
     // Some steps in (realtime: about 500).
     std::thread::sleep(Duration::from_millis(500));
+    seen
 }
 
 /// `--timeout` of the fault tests: the bound on how long a lost run may
@@ -933,44 +936,75 @@ impl HandRun {
     /// After a fault at `fault`: the coordinator's output, the summary and
     /// agents.json, and how long after the fault the coordinator ended.
     /// Every agent is waited for (bounded); their outcome is not asserted.
-    fn end_after(self, fault: Instant) -> (Output, serde_json::Value, Duration) {
+    fn end_after(self, fault: Instant) -> Ended {
         let out = common::wait_bounded(self.coordinator, Duration::from_secs(60));
         let took = fault.elapsed();
         for a in self.agents {
-            common::wait_bounded(a, Duration::from_secs(20));
+            let o = common::wait_bounded(a, Duration::from_secs(20));
+            // Shown with --nocapture: what each agent saw of the fault.
+            eprint!("{}", String::from_utf8_lossy(&o.stderr));
         }
         drop(self.router);
-        (out, json(&self.out.join("summary.json")), took)
+        Ended {
+            out,
+            summary: json(&self.out.join("summary.json")),
+            agents: json(&self.out.join("agents.json")),
+            took,
+        }
     }
 }
 
-/// A run after a fault either finishes bit-identical, or aborts naming
-/// `lost` within `--timeout` + 1 s of the fault.
+struct Ended {
+    out: Output,
+    summary: serde_json::Value,
+    agents: serde_json::Value,
+    took: Duration,
+}
+
+/// A run after a fault (`rest`: the realtime run time left then) either
+/// reconnects and finishes bit-identical, or aborts naming `lost` within
+/// `--timeout` + 1 s of the fault.
 fn identical_or_named(
-    (out, s, took): (Output, serde_json::Value, Duration),
+    e: Ended,
+    rest: Duration,
     digest: &serde_json::Value,
     lost: impl Fn(&str) -> bool,
 ) {
-    let err = String::from_utf8_lossy(&out.stderr);
-    if out.status.success() {
-        assert_eq!(&s["final_state_sha256"], digest, "{err}");
+    let err = String::from_utf8_lossy(&e.out.stderr);
+    let bound = Duration::from_secs_f64(FAULT_TIMEOUT + 1.0);
+    if e.out.status.success() {
+        assert_eq!(&e.summary["final_state_sha256"], digest, "{err}");
+        // The links broke and came back (not a fault that missed).
+        assert!(e.agents["links_recovered"].as_u64().unwrap() >= 1, "{err}");
+        assert!(err.contains("every lost liveliness token is back"), "{err}");
+        // Back within the wait the coordinator allows, then the rest.
+        assert!(
+            e.took <= bound + rest,
+            "the run ended {:?} after the fault: {err}",
+            e.took
+        );
     } else {
-        let reason = s["aborted"].as_str().expect("an abort reason");
+        let reason = e.summary["aborted"].as_str().expect("an abort reason");
         assert!(lost(reason), "{reason}");
         assert!(err.contains(reason), "{err}");
+        assert!(
+            e.took <= bound,
+            "the run ended {:?} after the fault: {err}",
+            e.took
+        );
     }
-    let bound = Duration::from_secs_f64(FAULT_TIMEOUT + 1.0);
-    assert!(
-        took <= bound,
-        "the run ended {took:?} after the fault: {err}"
+    eprintln!(
+        "ended {:?} after the fault: {}",
+        e.took, e.summary["aborted"]
     );
-    eprintln!("ended {took:?} after the fault: {}", s["aborted"]);
 }
 
 /// Every agent link reset (TCP RST) once mid-run by the relay: the
-/// clients reconnect to their endpoint, but what the router held for them
-/// is gone; the run ends bit-identical or names every body whose link went
-/// (or the links themselves), within `--timeout` + 1 s.
+/// clients reconnect to their endpoint (through the relay again), the
+/// coordinator waits up to `--timeout` for their tokens, the bodies re-send
+/// what the broken links swallowed (telemetry too), and the run ends
+/// bit-identical; or it aborts naming every body whose link went, within
+/// `--timeout` + 1 s.
 #[test]
 fn every_link_reset_mid_run_is_survived_or_named_in_time() {
     agent_exists();
@@ -985,22 +1019,24 @@ fn every_link_reset_mid_run_is_survived_or_named_in_time() {
         &["--realtime", "--timeout", &timeout],
         Some(relay::Faults::default()),
     );
-    wait_running(&run);
+    let started = wait_running(&run);
     let fault = Instant::now();
     let n = run.relay.as_ref().unwrap().reset_all();
     // One session per body (ch4: five processes of one body each).
     assert!(n >= 5, "only {n} links reset");
-    identical_or_named(run.end_after(fault), &digest, |r| {
-        r.contains("lost every Zenoh link")
-            || r.contains("the agents hosting bodies 1, 2, 3, 4, 5 disappeared")
+    // Realtime, 3 s: what is left of the run after the fault, at most.
+    let rest = Duration::from_secs(3).saturating_sub(fault - started);
+    identical_or_named(run.end_after(fault), rest, &digest, |r| {
+        r.contains("the agents hosting bodies 1, 2, 3, 4, 5 disappeared")
     });
     let _ = std::fs::remove_dir_all(&d);
 }
 
 /// The router killed mid-run and started again at once with the same
-/// configuration and port: the run ends bit-identical, or aborts naming
-/// the router (not the agent whose liveliness token happened to go first)
-/// within `--timeout` + 1 s of the kill; every agent exits.
+/// configuration and port: every client (coordinator, agents) reconnects
+/// and the run ends bit-identical, or it aborts naming the router (not the
+/// agent whose liveliness token happened to go first) within `--timeout`
+/// + 1 s of the kill; every agent exits.
 #[test]
 fn a_killed_and_restarted_router_is_survived_or_named_in_time() {
     agent_exists();
@@ -1015,13 +1051,14 @@ fn a_killed_and_restarted_router_is_survived_or_named_in_time() {
         &["--realtime", "--timeout", &timeout],
         None,
     );
-    wait_running(&run);
+    let started = wait_running(&run);
     let fault = Instant::now();
     run.router.0.kill().unwrap();
     run.router.0.wait().unwrap();
     run.router = start_router(&run.router_conf);
+    let rest = Duration::from_secs(3).saturating_sub(fault - started);
     let ended = run.end_after(fault);
-    identical_or_named(ended, &digest, |r| {
+    identical_or_named(ended, rest, &digest, |r| {
         r.contains("lost the router at tls/127.0.0.1:")
     });
     let _ = std::fs::remove_dir_all(&d);
