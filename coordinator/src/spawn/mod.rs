@@ -11,6 +11,7 @@
 //! layout is [`crate::layout`], shared with `visync acl` and the campaign.
 
 mod faults;
+mod losses;
 mod processes;
 mod run_loop;
 mod script;
@@ -237,7 +238,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         last_telemetry: Instant::now(),
         stall: Duration::from_secs_f64(args.timeout + 5.0),
         aborted: None,
-        lost: None,
+        lost: Default::default(),
+        router_gone: None,
         last_child_check: Instant::now(),
         interrupted: net.interrupted.clone(),
     };

@@ -6,6 +6,7 @@
 //! `agents.json`).
 
 use super::faults::{apply_fault, FaultContext, FaultRunner};
+use super::losses::Losses;
 use super::processes::Agents;
 use super::session::Event;
 use super::SpawnArgs;
@@ -52,9 +53,13 @@ pub(super) struct RunLoop<'a> {
     /// No telemetry for this long aborts the run.
     pub(super) stall: Duration,
     pub(super) aborted: Option<String>,
-    /// An agent lost (why, when): the run aborts after [`LOSS_GRACE`]
-    /// unless a `Failed` report explains it first.
-    pub(super) lost: Option<(String, Instant)>,
+    /// What the run lost (tokens, processes): the run aborts after
+    /// [`LOSS_GRACE`] unless a `Failed` report explains it first, or after
+    /// `--timeout` if only tokens went and they do not come back.
+    pub(super) lost: Losses,
+    /// The router, when the coordinator saw it go (asked at the first
+    /// loss: a router restarted meanwhile would hide that it went).
+    pub(super) router_gone: Option<String>,
     pub(super) last_child_check: Instant,
     /// Set by Ctrl-C ([`crate::cancel`]).
     pub(super) interrupted: Arc<AtomicBool>,
@@ -84,6 +89,11 @@ struct AgentsReport {
     coordinator: Counters,
     /// Plain TCP, no authentication, no access control (`--insecure`).
     insecure: bool,
+    /// Bodies whose agent process exited or whose liveliness token went
+    /// during the run (empty unless the run aborted for it).
+    lost_bodies: Vec<u32>,
+    /// Times every lost liveliness token came back and the run went on.
+    links_recovered: u32,
 }
 
 impl RunLoop<'_> {
@@ -94,7 +104,7 @@ impl RunLoop<'_> {
     ) -> anyhow::Result<()> {
         while !self.agg.is_finished() {
             match tokio::time::timeout(Duration::from_millis(100), rx.recv()).await {
-                Ok(Some(ev)) => self.on_event(ev)?,
+                Ok(Some(ev)) => self.on_event(ev).await?,
                 Ok(None) => self.aborted = Some("event channel closed".into()),
                 Err(_) => {}
             }
@@ -112,13 +122,14 @@ impl RunLoop<'_> {
 
     /// No message aborts the run: what cannot be used is dropped and
     /// counted by key and cause (design.md §9).
-    fn on_event(&mut self, ev: Event) -> anyhow::Result<()> {
+    async fn on_event(&mut self, ev: Event) -> anyhow::Result<()> {
         match ev {
             Event::Telemetry(key, b) => self.on_telemetry(&key, &b)?,
             Event::TelemetryBatch(key, b) => self.on_telemetry_batch(&key, &b)?,
-            Event::Alive(who, false) => self.on_token_lost(who),
+            Event::Alive(who, false) => self.on_token_lost(who).await,
+            Event::Alive(who, true) => self.on_token_back(who),
             Event::Report(key, b) => self.on_report(&key, &b),
-            Event::Alive(_, true) | Event::Pong(_) => {}
+            Event::Pong(_) => {}
         }
         Ok(())
     }
@@ -175,19 +186,43 @@ impl RunLoop<'_> {
     }
 
     /// A liveliness token vanished: expected for a process killed to be
-    /// restarted, else the first loss starts [`LOSS_GRACE`].
-    fn on_token_lost(&mut self, who: String) {
+    /// restarted, else a loss that starts [`LOSS_GRACE`] (every loss in
+    /// the grace is named together).
+    async fn on_token_lost(&mut self, who: String) {
         if who.parse().is_ok_and(|b| self.runner.on_token_lost(b)) {
             return;
         }
-        if who != "coordinator" && self.lost.is_none() {
-            self.lost = Some((
-                format!(
-                    "the agent hosting body {who} disappeared (liveliness token lost) after step {}",
-                    self.agg.last_step().map_or("none".into(), |k| k.to_string())
-                ),
-                Instant::now(),
-            ));
+        if who == "coordinator" {
+            return;
+        }
+        if let Ok(b) = who.parse() {
+            self.lost.token_lost(b);
+        }
+        // Asked now, not at the end of the grace: a router restarted
+        // meanwhile would hide that it went.
+        if self.router_gone.is_none() {
+            self.router_gone = secure::router_lost(self.session, self.args.router.as_deref()).await;
+        }
+    }
+
+    /// A liveliness token came back: when every lost one is back (the
+    /// router restarted, a link reset), the run goes on; the bodies
+    /// re-send what was in flight.
+    fn on_token_back(&mut self, who: String) {
+        if !self.lost.any() {
+            return;
+        }
+        if let Ok(b) = who.parse() {
+            self.lost.token_back(b);
+        }
+        if !self.lost.any() {
+            self.router_gone = None;
+            eprintln!(
+                "visync spawn: every lost liveliness token is back after step {}; the run goes on",
+                self.agg
+                    .last_step()
+                    .map_or("none".into(), |k| k.to_string())
+            );
         }
     }
 
@@ -244,44 +279,36 @@ impl RunLoop<'_> {
 
     /// An agent process that exited during the run is lost (checked every 100 ms).
     fn check_children(&mut self) {
-        if self.aborted.is_none()
-            && self.lost.is_none()
-            && self.last_child_check.elapsed() > Duration::from_millis(100)
-        {
+        if self.aborted.is_none() && self.last_child_check.elapsed() > Duration::from_millis(100) {
             self.last_child_check = Instant::now();
             if let Some((ids, st)) = self.agents.exited() {
-                // Name the bodies the way the liveliness path does ("body 3").
-                let names: Vec<String> = ids.iter().map(|i| format!("body {i}")).collect();
-                self.lost = Some((
-                    format!(
-                        "the agent process of {} exited during the run ({st})",
-                        names.join(", ")
-                    ),
-                    Instant::now(),
-                ));
+                self.lost.process_exited(ids, st);
             }
         }
     }
 
     /// A failing agent reports why before it goes: prefer that report
-    /// to the bare loss when it arrives within LOSS_GRACE.
+    /// to the bare loss when it arrives within LOSS_GRACE; what went in
+    /// that time is named together. Tokens that went without a process
+    /// exiting get `--timeout` to come back (broken links reconnect).
     async fn on_lost_grace_over(&mut self) {
         if self.aborted.is_none()
             && self
                 .lost
-                .as_ref()
-                .is_some_and(|(_, t)| t.elapsed() > LOSS_GRACE)
+                .due(LOSS_GRACE, Duration::from_secs_f64(self.args.timeout))
         {
-            self.aborted = self.lost.take().map(|(m, _)| m);
-            if let Some(why) = secure::router_lost(self.session, self.args.router.as_deref()).await
-            {
-                self.aborted = Some(format!(
-                    "{why} after step {}",
-                    self.agg
-                        .last_step()
-                        .map_or("none".into(), |k| k.to_string())
-                ));
+            let step = self
+                .agg
+                .last_step()
+                .map_or("none".into(), |k| k.to_string());
+            if self.router_gone.is_none() {
+                self.router_gone =
+                    secure::router_lost(self.session, self.args.router.as_deref()).await;
             }
+            self.aborted = Some(match &self.router_gone {
+                Some(why) => format!("{why} after step {step}"),
+                None => self.lost.describe(self.blocks, &step),
+            });
         }
     }
 
@@ -372,6 +399,8 @@ impl RunLoop<'_> {
             rejected_telemetry: self.agg.rejected,
             coordinator: self.dropped,
             insecure: self.args.insecure,
+            lost_bodies: self.lost.bodies(),
+            links_recovered: self.lost.recovered,
         };
         std::fs::write(
             out.join("agents.json"),
