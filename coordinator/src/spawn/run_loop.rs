@@ -140,18 +140,27 @@ impl RunLoop<'_> {
         match decode::<Telemetry>(b, self.run_id) {
             // The key names the sender.
             Ok((_, t)) if Keys::last(key) != t.body.to_string() => self.dropped.unexpected_key += 1,
-            Ok((k, t)) => match self.agg.check(k, &t) {
-                Ok(()) => {
-                    self.last_telemetry = Instant::now();
-                    self.runner.on_telemetry(t.body, k);
-                    self.take_telemetry(k, t)?;
-                }
-                Err(cause) => self.dropped.count(cause),
-            },
+            Ok((k, t)) => self.accept_telemetry(k, t)?,
             Err(_) => self.dropped.malformed += 1,
         }
         self.dropped.attribute(self.keys.relative(key), before);
         Ok(())
+    }
+
+    /// One body's record of step k, from either key: folded in if the
+    /// aggregator takes it, else dropped and counted by cause.
+    fn accept_telemetry(&mut self, k: u64, t: Telemetry) -> anyhow::Result<()> {
+        match self.agg.check(k, &t) {
+            Ok(()) => {
+                self.last_telemetry = Instant::now();
+                self.runner.on_telemetry(t.body, k);
+                self.take_telemetry(k, t)
+            }
+            Err(cause) => {
+                self.dropped.count(cause);
+                Ok(())
+            }
+        }
     }
 
     /// One process's telemetry of a step (`telemetry/batch/<p>`).
@@ -169,14 +178,7 @@ impl RunLoop<'_> {
                         self.dropped.unexpected_key += 1;
                         continue;
                     }
-                    match self.agg.check(k, &t) {
-                        Ok(()) => {
-                            self.last_telemetry = Instant::now();
-                            self.runner.on_telemetry(t.body, k);
-                            self.take_telemetry(k, t)?;
-                        }
-                        Err(cause) => self.dropped.count(cause),
-                    }
+                    self.accept_telemetry(k, t)?;
                 }
             }
             Err(_) => self.dropped.malformed += 1,
