@@ -28,11 +28,12 @@ def message_class(schema_b64, name):
 
 
 def long_scenario(models, tmp_path, name):
-    """The scenario made long enough to outlast the client: it is
-    interrupted once the scene arrived."""
+    """The scenario made long enough (10⁹ steps, hours) that no machine
+    finishes it before the client is done: it is interrupted once the scene
+    arrived (3 000 s finished first on an idle machine)."""
     text = (models / name).read_text()
-    text = re.sub(r"(?m)^duration = .*$", "duration = 3000.0", text)
-    assert "duration = 3000.0" in text
+    text = re.sub(r"(?m)^duration = .*$", "duration = 1000000.0", text)
+    assert "duration = 1000000.0" in text
     path = tmp_path / "long.toml"
     path.write_text(text)
     return path
@@ -116,7 +117,7 @@ def test_live_serves_the_scene_to_a_websocket_client(visync_bin, models, tmp_pat
     assert {f"body{i}" for i in range(1, 6)} <= ids
     assert "estimate/2_1" in ids
     # Stamped with simulated time (the log time of every message).
-    assert 0 <= log_time < 3000 * 10**9
+    assert 0 <= log_time < 10**6 * 10**9
     # Interrupted, the run still finished its outputs.
     assert (out / "summary.json").exists() and (out / "run.mcap").exists()
     assert proc.returncode == (130 if front == "run" else 1), err
