@@ -10,7 +10,7 @@ use std::time::Duration;
 
 mod common;
 mod recording;
-use common::{agent_exists, root, unmeasured, visync};
+use common::{agent_exists, json, root, unmeasured, visync};
 
 fn dir(name: &str) -> PathBuf {
     let d = Path::new(env!("CARGO_TARGET_TMPDIR"))
@@ -24,10 +24,6 @@ fn dir(name: &str) -> PathBuf {
 /// Every run here is bounded by three minutes.
 fn run_visync(args: &[&str]) -> Output {
     visync(args, Duration::from_secs(180))
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
 }
 
 /// A recorded topic by step (h = 1 ms: the log time in ms).

@@ -8,30 +8,9 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 use visync_agents::protocol::{encode, CameraFrame, CoordinatorToAgent, WireFrame};
 
-#[allow(dead_code)] // not every helper is needed here
 mod common;
 mod relay;
-use common::{agent_exists, root, visync, VISYNC};
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("visync-secure-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn json(path: &Path) -> serde_json::Value {
-    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
-}
-
-/// A copy of ch4_pose (2 sees 1, 3 sees 2, 4 sees 2, 5 sees 3), shortened.
-fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();
-    let text = text.replace("duration = 5.0", &format!("duration = {duration}"));
-    let p = dir.join("short.toml");
-    std::fs::write(&p, text).unwrap();
-    p
-}
+use common::{agent_exists, json, root, short_ch4, tmp, visync, VISYNC};
 
 /// `final_state_sha256` of `visync run`.
 fn run_digest(scenario: &Path, dir: &Path) -> serde_json::Value {
@@ -850,12 +829,7 @@ fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
     assert_eq!(s["final_state_sha256"], digest);
     assert_eq!(s["aborted"], serde_json::Value::Null);
     // The stall happened during the run: the bodies re-sent while waiting.
-    let resends: u64 = a["counters"]
-        .as_object()
-        .unwrap()
-        .values()
-        .map(|c| c["resends"].as_u64().unwrap())
-        .sum();
+    let resends = total_resends(&a);
     assert!(resends > 0, "no body waited: the pause missed the run");
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -901,14 +875,19 @@ fn a_relay_stalled_for_2_s_mid_run_changes_nothing() {
     let (s, a) = run.finish();
     assert_eq!(s["final_state_sha256"], digest);
     assert_eq!(s["aborted"], serde_json::Value::Null);
-    let resends: u64 = a["counters"]
+    let resends = total_resends(&a);
+    assert!(resends > 0, "no body waited: the stall missed the run");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Re-sends of every body in `agents.json` (a body re-sends while it waits).
+fn total_resends(agents: &serde_json::Value) -> u64 {
+    agents["counters"]
         .as_object()
         .unwrap()
         .values()
         .map(|c| c["resends"].as_u64().unwrap())
-        .sum();
-    assert!(resends > 0, "no body waited: the stall missed the run");
-    let _ = std::fs::remove_dir_all(&d);
+        .sum()
 }
 
 /// Wait (bounded) until the run records: every body joined, the steps go.

@@ -1,24 +1,16 @@
 //! End-to-end tests of `visync spawn` (real agent processes on loopback).
 //! Needs `visync-agent` next to `visync` (`cargo build --release --workspace`).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 mod common;
 mod recording;
-use common::{agent_exists, root, unmeasured, visync, wait_bounded, VISYNC};
-
-fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("visync-spawn-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
+use common::{agent_exists, json, root, short_ch4, tmp, unmeasured, visync, wait_bounded, VISYNC};
 
 fn summary(dir: &Path) -> serde_json::Value {
-    let text = std::fs::read_to_string(dir.join("summary.json")).unwrap();
-    serde_json::from_str(&text).unwrap()
+    json(&dir.join("summary.json"))
 }
 
 /// Everything but the front name and the wall time must agree.
@@ -436,15 +428,6 @@ fn a_killed_process_is_reported_with_all_its_bodies() {
     assert!(took < Duration::from_secs(4), "took {took:?} to stop");
     assert!(agents_of(parent).is_empty());
     let _ = std::fs::remove_dir_all(&d);
-}
-
-/// A copy of ch4_pose, shortened.
-fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
-    let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();
-    let text = text.replace("duration = 5.0", &format!("duration = {duration}"));
-    let p = dir.join("short.toml");
-    std::fs::write(&p, text).unwrap();
-    p
 }
 
 #[test]

@@ -1,4 +1,6 @@
 //! Helpers shared by the end-to-end tests that start `visync` and its agents.
+//! Each test file compiles its own copy and uses only some of them.
+#![allow(dead_code)]
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
@@ -62,4 +64,31 @@ pub fn unmeasured(s: &serde_json::Value) -> Vec<u64> {
         .iter()
         .map(|e| e["unmeasured_steps"].as_u64().unwrap())
         .collect()
+}
+
+/// A fresh scratch directory of this test file (`visync-<file>-<pid>-<name>`).
+pub fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!(
+        "visync-{}-{}-{name}",
+        env!("CARGO_CRATE_NAME"),
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// A JSON output file (`summary.json`, `agents.json`).
+pub fn json(path: &Path) -> serde_json::Value {
+    serde_json::from_str(&std::fs::read_to_string(path).unwrap()).unwrap()
+}
+
+/// A copy of ch4_pose (2 sees 1, 3 sees 2, 4 sees 2, 5 sees 3) lasting
+/// `duration` seconds, written into `dir`.
+pub fn short_ch4(dir: &Path, duration: f64) -> PathBuf {
+    let text = std::fs::read_to_string(root().join("models/ch4_pose.toml")).unwrap();
+    let text = text.replace("duration = 5.0", &format!("duration = {duration}"));
+    let p = dir.join("short.toml");
+    std::fs::write(&p, text).unwrap();
+    p
 }
