@@ -102,3 +102,14 @@ pub fn layout(
 pub fn default_blocks(model: &Model) -> Vec<Vec<u32>> {
     spread(model, model.bodies.len().min(16))
 }
+
+/// Who gets a certificate and access rules: the processes of `blocks`, or
+/// for agents started by hand (`--processes 0`: no blocks) the default
+/// layout's processes (blocks of the visibility order beyond 16 bodies).
+pub fn principals(model: &Model, blocks: &[Vec<u32>]) -> Vec<Vec<u32>> {
+    if blocks.is_empty() {
+        default_blocks(model)
+    } else {
+        blocks.to_vec()
+    }
+}

@@ -480,17 +480,10 @@ pub struct AclArgs {
 }
 
 pub fn acl_main(args: AclArgs) -> anyhow::Result<std::process::ExitCode> {
-    if !crate::spawn::valid_run_id(&args.run_id) {
-        bail!(
-            "--run-id = {}: use letters, digits, '-' and '_' only",
-            args.run_id
-        );
-    }
+    crate::spawn::check_run_id(&args.run_id)?;
     let model = crate::run::load_model(&args.scenario)?;
-    let mut blocks = crate::layout::layout(&model, args.processes, args.partition.as_deref())?;
-    if blocks.is_empty() {
-        blocks = crate::layout::default_blocks(&model);
-    }
+    let blocks = crate::layout::layout(&model, args.processes, args.partition.as_deref())?;
+    let blocks = crate::layout::principals(&model, &blocks);
     let keys = Keys::new(&args.run_id);
     let g = grants(&model, &keys, &blocks);
     let out = json!({

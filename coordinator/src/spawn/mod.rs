@@ -119,11 +119,16 @@ pub struct SpawnArgs {
     pub agent_bin: Option<PathBuf>,
 }
 
-pub(crate) fn valid_run_id(id: &str) -> bool {
-    !id.is_empty()
-        && id
+/// A run id names Zenoh keys and files: letters, digits, `-` and `_`.
+pub(crate) fn check_run_id(id: &str) -> anyhow::Result<()> {
+    if id.is_empty()
+        || !id
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_')
+    {
+        bail!("--run-id = {id}: use letters, digits, '-' and '_' only");
+    }
+    Ok(())
 }
 
 pub fn main(args: SpawnArgs) -> anyhow::Result<ExitCode> {
@@ -146,8 +151,10 @@ pub fn main(args: SpawnArgs) -> anyhow::Result<ExitCode> {
 /// `--run-id`, checked, or a fresh one.
 fn run_id(args: &SpawnArgs) -> anyhow::Result<String> {
     Ok(match &args.run_id {
-        Some(r) if valid_run_id(r) => r.clone(),
-        Some(r) => bail!("--run-id = {r}: use letters, digits, '-' and '_' only"),
+        Some(r) => {
+            check_run_id(r)?;
+            r.clone()
+        }
         None => format!(
             "r{:x}{:x}",
             std::process::id(),

@@ -5,7 +5,6 @@
 
 use super::processes::Agents;
 use super::SpawnArgs;
-use crate::layout::default_blocks;
 use crate::secure;
 use anyhow::bail;
 use std::collections::HashSet;
@@ -102,13 +101,7 @@ pub(super) async fn open(
         .router
         .clone()
         .unwrap_or_else(|| connect_endpoint(&listen[0]));
-    // Agents started by hand (`--processes 0`) get the default layout's
-    // certificates: one per body (blocks of the visibility order beyond 16).
-    let principals = if blocks.is_empty() {
-        default_blocks(model)
-    } else {
-        blocks.to_vec()
-    };
+    let principals = crate::layout::principals(model, blocks);
     let (config, agent_configs) = if args.insecure {
         eprintln!(
             "warning: --insecure: plain TCP without authentication or access control; any process reaching {} can read and forge every message of the run",
