@@ -416,8 +416,9 @@ impl BodyState {
         }
     }
 
-    /// Steps a sender re-sends (its last two, group.rs `RESEND_AFTER`).
-    const RESENT_STEPS: u64 = 2;
+    /// Steps a sender keeps and re-sends while it waits: its current one
+    /// and the one before (group.rs prunes what it sent by this).
+    pub const RESENT_STEPS: u64 = 2;
 
     /// The step after `k` at which I am up: `k + 1`, or the end of my down
     /// interval starting at `k + 1` (the others run through my down steps
@@ -439,15 +440,15 @@ impl BodyState {
             // For one of my down steps (e.g. re-sent): expected, not an error.
             None
         } else {
-            if (step < self.k || self.done) && step + Self::RESENT_STEPS >= self.k {
+            if !(step < self.k || self.done) {
+                self.counters.future_step += 1;
+            } else if step + Self::RESENT_STEPS >= self.k {
                 // A sender re-publishes its last two steps: a late copy of
                 // a message already used is a duplicate, not a stale one
                 // (design.md §9: genuine messages are never blamed).
                 self.counters.duplicates += 1;
-            } else if step < self.k || self.done {
-                self.counters.stale_step += 1;
             } else {
-                self.counters.future_step += 1;
+                self.counters.stale_step += 1;
             }
             None
         }

@@ -428,7 +428,9 @@ impl Group<'_> {
             .map(|b| b.resend_floor())
             .min()
             .unwrap_or(0);
-        self.sent.retain(|(s, _, _)| s + 1 >= keep);
+        // The last RESENT_STEPS steps stay for re-sending.
+        self.sent
+            .retain(|(s, _, _)| s + BodyState::RESENT_STEPS > keep);
         Ok(stepped)
     }
 
