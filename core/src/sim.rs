@@ -750,16 +750,11 @@ impl Simulation {
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
-            let (c, rest) = std::mem::take(&mut controllers).split_at_mut(b1 - b0);
-            controllers = rest;
-            let (cd, rest) = std::mem::take(&mut cold).split_at_mut(b1 - b0);
-            cold = rest;
-            let (f, rest) = std::mem::take(&mut frames).split_at_mut(e1 - e0);
-            frames = rest;
-            let (er, rest) = std::mem::take(&mut errors).split_at_mut(e1 - e0);
-            errors = rest;
-            let (tm, rest) = std::mem::take(&mut terms).split_at_mut(e1 - e0);
-            terms = rest;
+            let c = take_front(&mut controllers, b1 - b0);
+            let cd = take_front(&mut cold, b1 - b0);
+            let f = take_front(&mut frames, e1 - e0);
+            let er = take_front(&mut errors, e1 - e0);
+            let tm = take_front(&mut terms, e1 - e0);
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -815,12 +810,9 @@ impl Simulation {
             let mut own = None;
             for r in 0..runs {
                 let (b0, b1) = (bounds[r], bounds[r + 1]);
-                let (c, rest) = std::mem::take(&mut controllers).split_at_mut(b1 - b0);
-                controllers = rest;
-                let (p, rest) = std::mem::take(&mut plants).split_at_mut(b1 - b0);
-                plants = rest;
-                let (g, rest) = std::mem::take(&mut poses).split_at_mut(b1 - b0);
-                poses = rest;
+                let c = take_front(&mut controllers, b1 - b0);
+                let p = take_front(&mut plants, b1 - b0);
+                let g = take_front(&mut poses, b1 - b0);
                 if r == 0 {
                     // The run this thread sensed (see `sense`), after spawning the others.
                     own = Some((c, p, g));
@@ -962,4 +954,12 @@ impl Simulation {
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
         )
     }
+}
+
+/// The first `n` elements of `*s`, leaving the rest in `s`: hands each
+/// thread its contiguous run of a per-body or per-edge array.
+fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
+    let (front, rest) = std::mem::take(s).split_at_mut(n);
+    *s = rest;
+    front
 }
