@@ -708,6 +708,24 @@ impl Slave {
         self.check("fmi2SetReal", s)
     }
 
+    /// `fmi2SetInteger`; not in `REQUIRED` (the campaign masters set no
+    /// integers), so its absence is an error here, not at load.
+    pub fn set_integer(&mut self, vrs: &[u32], values: &[i32]) -> Result<()> {
+        Self::lengths("fmi2SetInteger", vrs.len(), values.len())?;
+        if self.lib.fmi2SetInteger.is_err() {
+            return fail(format!(
+                "{}: the FMU library has no fmi2SetInteger",
+                self.fmu
+            ));
+        }
+        // SAFETY: both arrays hold `vrs.len()` elements; the symbol exists.
+        let s = unsafe {
+            self.lib
+                .fmi2SetInteger(self.component, vrs.as_ptr(), vrs.len(), values.as_ptr())
+        };
+        self.check("fmi2SetInteger", s)
+    }
+
     pub fn get_boolean(&mut self, vrs: &[u32], out: &mut [bool]) -> Result<()> {
         Self::lengths("fmi2GetBoolean", vrs.len(), out.len())?;
         let mut raw: Vec<fmi2Boolean> = vec![0; vrs.len()];

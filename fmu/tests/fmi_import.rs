@@ -1,14 +1,16 @@
-//! Import both FMUs with the Rust `fmi` crate (the importer side of the
-//! same C API) and check them against the core run in-process.
+//! Import both packaged FMUs the way a master does (unzip, read
+//! `modelDescription.xml`, `dlopen` the binary, call the FMI 2.0 API) with
+//! the campaign's importer (`visync_fmu::import`), and check them against
+//! the core run in-process. A third-party importer (fmpy) checks the same
+//! FMUs in tests/python/test_fmu.py; the Rust `fmi` crate is not used (its
+//! dependencies would rebuild the workspace's with other features).
 
-use fmi::fmi2::import::Fmi2Import;
-use fmi::fmi2::instance::{CoSimulation, Common};
-use fmi::traits::FmiImport;
 use std::path::{Path, PathBuf};
 use visync_core::features::render;
 use visync_core::se3::{exp_se3, Pose, Vec6};
 use visync_core::sim::initial_estimates;
 use visync_core::{Model, Simulation};
+use visync_fmu::import::{unpack, Slave};
 use visync_fmu::network::{model_identifier, SCENARIO_RESOURCE};
 use visync_fmu::package::{write_fmu, FmuFiles};
 
@@ -70,19 +72,15 @@ fn write_network(dir: &Path, text: &str, model: &Model) -> PathBuf {
 }
 
 #[test]
-fn network_fmu_imported_with_fmi_crate_equals_the_in_process_simulation() {
+fn network_fmu_imported_through_the_fmi_api_equals_the_in_process_simulation() {
     let dir = tempfile::tempdir().expect("tmp");
     let (text, model) = ch4();
-    let import: Fmi2Import = fmi::import::from_path(write_network(dir.path(), &text, &model))
-        .expect("import network FMU");
-    assert_eq!(
-        import.model_description().guid,
-        visync_fmu::network_description(&model).1
-    );
-    let mut inst = import
-        .instantiate_cs("net", false, true)
-        .expect("instantiate");
-    inst.setup_experiment(None, 0.0, None).expect("setup");
+    let fmu = write_network(dir.path(), &text, &model);
+    let unpacked = dir.path().join("net");
+    let md = unpack(&fmu, &unpacked).expect("unpack network FMU");
+    assert_eq!(md.guid, visync_fmu::network_description(&model).1);
+    let mut inst = Slave::open(&unpacked, &md, "net").expect("instantiate");
+    inst.setup_experiment(0.0, None).expect("setup");
     inst.enter_initialization_mode().expect("enter init");
     inst.exit_initialization_mode().expect("exit init");
 
@@ -91,10 +89,10 @@ fn network_fmu_imported_with_fmi_crate_equals_the_in_process_simulation() {
     let vrs: Vec<u32> = (0..6 * n as u32).map(|k| layout.bodies + k).collect();
     let mut sim = Simulation::new(model.clone()).expect("sim");
     let h = model.h;
-    // 300 steps as 100 communication steps of 3 h, then a state round trip.
+    // 300 steps as 100 communication steps of 3 h.
     let mut k = 0u64;
     for _ in 0..100 {
-        inst.do_step(k as f64 * h, 3.0 * h, true).expect("doStep");
+        inst.do_step(k as f64 * h, 3.0 * h).expect("doStep");
         k += 3;
     }
     for _ in 0..300 {
@@ -109,30 +107,29 @@ fn network_fmu_imported_with_fmi_crate_equals_the_in_process_simulation() {
             [g.p.x, g.p.y, g.p.z, r.x, r.y, r.z]
         })
         .collect();
-    // Bit for bit: the FMU runs the same Simulation::step.
+    // Bit for bit: the FMU runs the same Simulation::step. (The FMU state
+    // round trip is checked by tests/hardening.rs and, through fmpy, by
+    // tests/python/test_fmu.py.)
     assert_eq!(got, want);
-
-    let state = inst.get_fmu_state().expect("get state");
-    let bytes = inst.serialize_fmu_state(&state).expect("serialize");
-    inst.do_step(k as f64 * h, 10.0 * h, true).expect("doStep");
-    let mut after = vec![0.0; vrs.len()];
-    inst.get_real(&vrs, &mut after).expect("get");
-    let restored = inst.deserialize_fmu_state(&bytes).expect("deserialize");
-    let _ = inst.set_fmu_state(&restored);
-    inst.do_step(k as f64 * h, 10.0 * h, true)
-        .expect("doStep after restore");
-    let mut again = vec![0.0; vrs.len()];
-    inst.get_real(&vrs, &mut again).expect("get");
-    assert_eq!(after, again);
-    assert_ne!(after, got);
+    // The bodies moved: the comparison is not between two initial states.
+    let initial: Vec<f64> = model
+        .bodies
+        .iter()
+        .flat_map(|b| {
+            let r = b.initial.rotvec();
+            [b.initial.p.x, b.initial.p.y, b.initial.p.z, r.x, r.y, r.z]
+        })
+        .collect();
+    assert_ne!(got, initial);
 }
 
 #[test]
-fn agent_fmus_imported_with_fmi_crate_close_the_ch4_loop() {
+fn agent_fmus_imported_through_the_fmi_api_close_the_ch4_loop() {
     let dir = tempfile::tempdir().expect("tmp");
     let (_, model) = ch4();
-    let import: Fmi2Import =
-        fmi::import::from_path(write_agent(dir.path())).expect("import agent FMU");
+    let fmu = write_agent(dir.path());
+    let unpacked = dir.path().join("agent");
+    let md = unpack(&fmu, &unpacked).expect("unpack agent FMU");
     let (_, l) = visync_fmu::agent::table();
     let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
     let (v_d, ff) = match model.law {
@@ -148,10 +145,8 @@ fn agent_fmus_imported_with_fmi_crate_close_the_ch4_loop() {
             .expect("truth start")
             .remove(0);
         let rv = est.rotvec();
-        let mut inst = import
-            .instantiate_cs(&format!("agent{e}"), false, true)
-            .expect("instantiate");
-        inst.setup_experiment(None, 0.0, None).expect("setup");
+        let mut inst = Slave::open(&unpacked, &md, &format!("agent{e}")).expect("instantiate");
+        inst.setup_experiment(0.0, None).expect("setup");
         inst.enter_initialization_mode().expect("enter");
         let visync_core::camera::CameraModel::Panoramic { lambda, a, b } = body.camera.model else {
             panic!("ch4 is panoramic")
@@ -180,7 +175,7 @@ fn agent_fmus_imported_with_fmi_crate_close_the_ch4_loop() {
         inst.set_real(&vr, &val).expect("set parameters");
         inst.set_integer(&[l.law, l.camera_model], &[2, 2])
             .expect("set ints");
-        inst.set_boolean(&[l.feedforward, l.valid], &[ff as i32, 1])
+        inst.set_boolean(&[l.feedforward, l.valid], &[ff, true])
             .expect("set bools");
         inst.exit_initialization_mode().expect("exit init");
         agents.push((e, inst));
@@ -206,7 +201,7 @@ fn agent_fmus_imported_with_fmi_crate_close_the_ch4_loop() {
                 panic!("target out of view")
             };
             inst.set_real(&f_vrs, img.as_slice()).expect("set image");
-            inst.do_step(t, h, true).expect("agent doStep");
+            inst.do_step(t, h).expect("agent doStep");
             let mut v = [0.0; 6];
             inst.get_real(&v_vrs, &mut v).expect("get V");
             commands[ed.observer] = Vec6::from_column_slice(&v);

@@ -4,10 +4,9 @@
 //! (the error names the field and the value), and a scenario that passes
 //! validation but goes non-finite later still returns from every call.
 
-use fmi::fmi2::import::Fmi2Import;
-use fmi::fmi2::instance::{CoSimulation, Common};
 use std::path::{Path, PathBuf};
 use visync_core::Model;
+use visync_fmu::import::{unpack, Slave};
 use visync_fmu::network::{model_identifier, SCENARIO_RESOURCE};
 use visync_fmu::package::{write_fmu, FmuFiles};
 
@@ -57,19 +56,20 @@ fn instantiate_refuses_an_embedded_scenario_whose_image_overflows() {
     let valid = ch3().replace("duration = 30.0", "duration = 0.05");
     let hostile = valid.replacen("lambda = 1.0", "lambda = 1e308", 1);
     assert_ne!(valid, hostile, "fixture lacks `lambda = 1.0`");
-    let import: Fmi2Import =
-        fmi::import::from_path(network_fmu(dir.path(), &valid, &hostile)).expect("import");
+    let unpacked = dir.path().join("hostile");
+    let md = unpack(&network_fmu(dir.path(), &valid, &hostile), &unpacked).expect("unpack");
     // Returning at all is the fix: before, this call never came back.
-    assert!(import.instantiate_cs("net", false, true).is_err());
+    let err = Slave::open(&unpacked, &md, "net")
+        .err()
+        .expect("the hostile scenario is refused");
+    assert!(err.0.contains("fmi2Instantiate"), "{err}");
     // The same FMU with the valid scenario instantiates and steps: the
     // refusal above is the scenario's, not the packaging's.
-    let import: Fmi2Import =
-        fmi::import::from_path(network_fmu(dir.path(), &valid, &valid)).expect("import");
-    let mut inst = import
-        .instantiate_cs("net", false, true)
-        .expect("instantiate");
-    inst.setup_experiment(None, 0.0, None).expect("setup");
+    let unpacked = dir.path().join("valid");
+    let md = unpack(&network_fmu(dir.path(), &valid, &valid), &unpacked).expect("unpack");
+    let mut inst = Slave::open(&unpacked, &md, "net").expect("instantiate");
+    inst.setup_experiment(0.0, None).expect("setup");
     inst.enter_initialization_mode().expect("enter init");
     inst.exit_initialization_mode().expect("exit init");
-    inst.do_step(0.0, 0.01, true).expect("doStep");
+    inst.do_step(0.0, 0.01).expect("doStep");
 }
