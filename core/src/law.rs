@@ -331,10 +331,16 @@ impl Observers {
         }
     }
 
-    /// `e_e` of every edge from this step's frames (one per edge, in edge order).
-    fn reconstruct(&mut self, frames: &[Frame]) {
+    /// `e_e` of every edge from this step's frames (one per edge, in edge
+    /// order); with `images_done`, the edges with an image keep the `e_e`
+    /// already stored by [`Controller::set_image_reconstruction`].
+    fn reconstruct(&mut self, frames: &[Frame], images_done: bool) {
         for e in 0..self.edges.len() {
-            let (e_e, fallback) = self.reconstruct_edge(e, frames.get(e));
+            let frame = frames.get(e);
+            if images_done && matches!(frame, Some(Frame::Image(_))) {
+                continue;
+            }
+            let (e_e, fallback) = self.reconstruct_edge(e, frame);
             let s = &mut self.signals[e];
             s.measured = e_e.is_some();
             s.fit_fallback = fallback;
@@ -631,9 +637,43 @@ impl Controller {
     /// edge, in edge order) and compute `V_wi(k)` and `u(k)` from the
     /// estimates at k. Returns the commanded body velocity.
     pub fn update(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
+        self.update_with(t, frames, false)
+    }
+
+    /// Whether this controller's image edges may be reconstructed outside
+    /// it, in lane groups with other edges ([`crate::lanes`]): a follower
+    /// with the first-order reconstruction (not the pose fit).
+    pub fn takes_batch_reconstruction(&self) -> bool {
+        !matches!(self.law, LawState::Leader { .. }) && !self.obs.pose_fit
+    }
+
+    /// The camera model its reconstruction uses.
+    pub fn camera_model(&self) -> &CameraModel {
+        &self.obs.model
+    }
+
+    /// Stores edge `e`'s `e_e` reconstructed from its image outside
+    /// (bit-identical to [`reconstruct`] on the same inputs), for
+    /// [`Self::update_reconstructed`].
+    pub fn set_image_reconstruction(&mut self, e: usize, e_e: Option<Vec6>) {
+        let s = &mut self.obs.signals[e];
+        s.measured = e_e.is_some();
+        s.fit_fallback = false;
+        s.e_e = e_e.unwrap_or_else(Vec6::zeros);
+    }
+
+    /// [`Self::update`] with every image edge's `e_e` already stored by
+    /// [`Self::set_image_reconstruction`] (only when
+    /// [`Self::takes_batch_reconstruction`]).
+    pub fn update_reconstructed(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
+        debug_assert!(self.takes_batch_reconstruction());
+        self.update_with(t, frames, true)
+    }
+
+    fn update_with(&mut self, t: f64, frames: &[Frame], images_done: bool) -> Vec6 {
         // The leader follows its profile and measures nothing.
         if !matches!(self.law, LawState::Leader { .. }) {
-            self.obs.reconstruct(frames);
+            self.obs.reconstruct(frames, images_done);
         }
         let obs = &mut self.obs;
         let v = match &mut self.law {

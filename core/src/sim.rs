@@ -3,11 +3,12 @@
 
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, Frame};
+use crate::lanes::Batch;
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, EdgeTerm, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
-use crate::reconstruction::pose_fit;
+use crate::reconstruction::{pose_fit, reconstruct};
 use crate::scenario::{Model, ObserverStart, Reconstruction};
 use crate::se3::Pose;
 use sha2::{Digest, Sha256};
@@ -432,14 +433,55 @@ impl StepInput<'_> {
                 fresh.set_velocity_override(c.velocity_override());
                 *c = fresh;
             }
+            e += m;
+        }
+        // `e_e` of every image edge of the followers that update, four edges
+        // per lane group (crate::lanes: the scalar result on every lane).
+        let mut batch = Batch::<(usize, usize)>::default();
+        let mut e = 0;
+        for n in 0..controllers.len() {
+            let m = controllers[n].edges().len();
+            let fr = &frames[e..e + m];
+            e += m;
+            if self.down[first + n] || !controllers[n].takes_batch_reconstruction() {
+                continue;
+            }
+            for (x, f) in fr.iter().enumerate() {
+                let Frame::Image(img) = f else { continue };
+                let c = &controllers[n];
+                let (model, points) = (*c.camera_model(), &c.edges()[x].points);
+                if !Batch::<(usize, usize)>::takes(points, img) {
+                    let e_e = reconstruct(&model, &c.estimates()[x], points, img);
+                    controllers[n].set_image_reconstruction(x, e_e);
+                    continue;
+                }
+                if !batch.fits(&model) {
+                    batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
+                }
+                let c = &controllers[n];
+                let pushed =
+                    batch.push((n, x), &model, &c.estimates()[x], &c.edges()[x].points, img);
+                debug_assert!(pushed, "a group that fits takes the edge");
+            }
+        }
+        batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
+        let mut e = 0;
+        for (n, c) in controllers.iter_mut().enumerate() {
+            let i = first + n;
+            let m = c.edges().len();
+            let fr = &frames[e..e + m];
+            e += m;
             if !self.down[i] {
                 // Dynamic plants: the body's own velocity is a proprioceptive measurement.
                 if let Some(v) = self.plants[i].velocity() {
                     c.measure_own_velocity(v);
                 }
-                c.update(t, fr);
+                if c.takes_batch_reconstruction() {
+                    c.update_reconstructed(t, fr);
+                } else {
+                    c.update(t, fr);
+                }
             }
-            e += m;
         }
         let mut health = Health::OK;
         let mut out = terms.iter_mut();
