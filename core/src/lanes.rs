@@ -210,11 +210,10 @@ impl<T: Copy> Batch<T> {
             self.copy_lane(0, l);
         }
         let (x, ok) = self.solve(kind);
-        for l in 0..n {
-            let Some(tag) = self.tags[l].take() else {
-                continue;
-            };
-            let e_e = if ok[l] {
+        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
+        for (l, (tag, ok)) in tags.into_iter().zip(ok).enumerate().take(n) {
+            let Some(tag) = tag else { continue };
+            let e_e = if ok {
                 Some(Vec6::from_fn(|i, _| x[i].0[l]))
             } else {
                 self.scalar(kind, l)
@@ -422,37 +421,58 @@ fn panoramic(lambda: L, a: L, b: L, q: &[L; 3]) -> ([bool; LANES], [L; 2], [[L; 
 
 /// [`crate::reconstruction::cholesky_solve6`] in lanes; a lane whose pivot
 /// is zero, negative or NaN is cleared in `ok` (its result is garbage).
+/// Unrolled by macros (the loops' constant bounds did not unroll in the
+/// lane build): the same operations in the same order as the loops.
 #[inline(always)]
 fn cholesky_solve6(m: &mut [[L; 6]; 6], b: &mut [L; 6], ok: &mut [bool; LANES]) {
-    for j in 0..6 {
-        for k in 0..j {
-            let f = m[j][k];
-            #[allow(clippy::needless_range_loop)]
-            for r in j..6 {
-                m[r][j] = m[r][j] - f * m[r][k];
-            }
-        }
-        let d = m[j][j];
-        *ok = and(*ok, d.gt(L::splat(0.0)));
-        let d = d.sqrt();
-        m[j][j] = d;
-        #[allow(clippy::needless_range_loop)]
-        for r in j + 1..6 {
-            m[r][j] = m[r][j] / d;
-        }
+    // Column j: m[r][j] -= m[j][k] m[r][k] for k < j, r ≥ j; the pivot; m[r][j] /= d for r > j.
+    macro_rules! update {
+        ($j:literal, $k:literal, [$($r:literal)*]) => {{
+            let f = m[$j][$k];
+            $(m[$r][$j] = m[$r][$j] - f * m[$r][$k];)*
+        }};
     }
-    for i in 0..6 {
-        let c = b[i] / m[i][i];
-        b[i] = c;
-        for r in i + 1..6 {
-            b[r] = b[r] - c * m[r][i];
-        }
+    macro_rules! column {
+        ($j:literal, [$($k:literal)*], $rs:tt, [$($below:literal)*]) => {{
+            $(update!($j, $k, $rs);)*
+            let d = m[$j][$j];
+            *ok = and(*ok, d.gt(L::splat(0.0)));
+            let d = d.sqrt();
+            m[$j][$j] = d;
+            $(m[$below][$j] = m[$below][$j] / d;)*
+        }};
     }
-    for i in (0..6).rev() {
-        let mut dot = L::splat(0.0);
-        for k in i + 1..6 {
-            dot = dot + m[k][i] * b[k];
-        }
-        b[i] = (b[i] - dot) / m[i][i];
+    column!(0, [], [0 1 2 3 4 5], [1 2 3 4 5]);
+    column!(1, [0], [1 2 3 4 5], [2 3 4 5]);
+    column!(2, [0 1], [2 3 4 5], [3 4 5]);
+    column!(3, [0 1 2], [3 4 5], [4 5]);
+    column!(4, [0 1 2 3], [4 5], [5]);
+    column!(5, [0 1 2 3 4], [5], []);
+    // L y = b, then Lᵀ x = y.
+    macro_rules! forward {
+        ($i:literal, [$($r:literal)*]) => {{
+            let c = b[$i] / m[$i][$i];
+            b[$i] = c;
+            $(b[$r] = b[$r] - c * m[$r][$i];)*
+        }};
     }
+    forward!(0, [1 2 3 4 5]);
+    forward!(1, [2 3 4 5]);
+    forward!(2, [3 4 5]);
+    forward!(3, [4 5]);
+    forward!(4, [5]);
+    forward!(5, []);
+    macro_rules! backward {
+        ($i:literal, [$($k:literal)*]) => {{
+            let mut dot = L::splat(0.0);
+            $(dot = dot + m[$k][$i] * b[$k];)*
+            b[$i] = (b[$i] - dot) / m[$i][$i];
+        }};
+    }
+    backward!(5, []);
+    backward!(4, [5]);
+    backward!(3, [4 5]);
+    backward!(2, [3 4 5]);
+    backward!(1, [2 3 4 5]);
+    backward!(0, [1 2 3 4 5]);
 }
