@@ -464,6 +464,7 @@ fn cholesky_solve6(m: &mut [[L; 6]; 6], b: &mut [L; 6], ok: &mut [bool; LANES]) 
     forward!(5, []);
     macro_rules! backward {
         ($i:literal, [$($k:literal)*]) => {{
+            #[allow(unused_mut)] // the last row has no term: `b − 0.0` as the loop did
             let mut dot = L::splat(0.0);
             $(dot = dot + m[$k][$i] * b[$k];)*
             b[$i] = (b[$i] - dot) / m[$i][$i];
