@@ -18,6 +18,7 @@ pub mod metrics;
 pub mod motion;
 pub mod noise;
 pub mod plant;
+pub mod pool;
 pub mod potentials;
 pub mod reconstruction;
 pub mod scenario;

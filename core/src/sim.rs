@@ -328,6 +328,10 @@ pub struct Simulation {
     /// observer); `edge_start[n]` = the number of edges.
     #[serde(skip)]
     edge_start: Vec<usize>,
+    /// The step's workers beside the calling thread (design.md §5.1):
+    /// started by the first step that splits its work, joined on drop.
+    #[serde(skip)]
+    workers: crate::pool::Workers,
 }
 
 /// What every body's update reads of the state at step k (shared by the
@@ -495,6 +499,7 @@ impl Simulation {
             poses: Vec::new(),
             threads: 1,
             edge_start: Vec::new(),
+            workers: Default::default(),
             model,
             plants,
             controllers,
@@ -515,6 +520,9 @@ impl Simulation {
     /// over bodies (the metrics) stay serial, in body order.
     pub fn set_threads(&mut self, n: usize) {
         self.threads = n.clamp(1, MAX_THREADS);
+        if self.threads == 1 {
+            self.workers.stop();
+        }
     }
 
     pub fn threads(&self) -> usize {
@@ -768,17 +776,10 @@ impl Simulation {
         if runs <= 1 {
             return chunks.fold(Health::OK, |h, c| h.and(input.sense(c)));
         }
-        let own = chunks.next();
-        std::thread::scope(|s| {
-            let others: [_; MAX_THREADS] =
-                std::array::from_fn(|_| chunks.next().map(|c| s.spawn(move || input.sense(c))));
-            let mut health = own.map_or(Health::OK, |c| input.sense(c));
-            for h in others.into_iter().flatten() {
-                // A worker's panic is a bug of the core: pass it on.
-                health = health.and(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
-            }
-            health
-        })
+        // Run r on worker r, run 0 on this thread (see `crate::pool`).
+        let items: [_; MAX_THREADS] = std::array::from_fn(|_| chunks.next());
+        let health = self.workers.get(runs).map(items, |c| input.sense(c));
+        health.into_iter().flatten().fold(Health::OK, Health::and)
     }
 
     /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
@@ -806,24 +807,20 @@ impl Simulation {
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
         let mut poses = &mut self.poses[..];
-        std::thread::scope(|s| {
-            let mut own = None;
-            for r in 0..runs {
+        // The runs of `sense`, on the same threads (each run's data stays
+        // in the cache of the core that sensed it).
+        let items: [_; MAX_THREADS] = std::array::from_fn(|r| {
+            (r < runs).then(|| {
                 let (b0, b1) = (bounds[r], bounds[r + 1]);
                 let c = take_front(&mut controllers, b1 - b0);
                 let p = take_front(&mut plants, b1 - b0);
                 let g = take_front(&mut poses, b1 - b0);
-                if r == 0 {
-                    // The run this thread sensed (see `sense`), after spawning the others.
-                    own = Some((c, p, g));
-                } else {
-                    s.spawn(move || work(b0, c, p, g));
-                }
-            }
-            if let Some((c, p, g)) = own {
-                work(0, c, p, g);
-            }
+                (b0, c, p, g)
+            })
         });
+        self.workers
+            .get(runs)
+            .map(items, |(b0, c, p, g)| work(b0, c, p, g));
     }
 
     /// One sampled-data step k → k+1 (design.md §5): capture every frame from

@@ -1,6 +1,7 @@
 //! No allocation per step: a counting global allocator around
-//! `Simulation::step` on every shipped model and on a random tree
-//! (one thread: the calling thread does all the work).
+//! `Simulation::step` on every shipped model and on a random tree, on one
+//! thread and on two (the pool's workers are started by the first step,
+//! design.md §5.1; waking them allocates nothing).
 
 mod common;
 use common::{load, models_dir};
@@ -27,9 +28,11 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
-/// Allocations during `steps` steps, after two warm-up steps.
-fn allocations(model: visync_core::Model, steps: u64) -> u64 {
+/// Allocations during `steps` steps on `threads` threads, after two
+/// warm-up steps.
+fn allocations(model: visync_core::Model, steps: u64, threads: usize) -> u64 {
     let mut sim = visync_core::Simulation::new(model).unwrap();
+    sim.set_threads(threads);
     for _ in 0..2 {
         sim.step().unwrap();
     }
@@ -57,11 +60,23 @@ fn a_step_allocates_nothing() {
         .filter(|n| n.ends_with(".toml"))
         .collect();
     files.sort();
-    for name in files {
-        assert_eq!(allocations(load(&name), 200), 0, "{name}");
+    for threads in [1, 2] {
+        for name in &files {
+            let n = allocations(load(name), 200, threads);
+            assert_eq!(n, 0, "{name}, {threads} threads");
+        }
+        for camera in ["pinhole", "panoramic"] {
+            let tree = visync_core::tree::random_tree(300, camera, 5);
+            let n = allocations(tree, 20, threads);
+            assert_eq!(n, 0, "300-body {camera} tree, {threads} threads");
+        }
     }
-    for camera in ["pinhole", "panoramic"] {
-        let tree = visync_core::tree::random_tree(300, camera, 5);
-        assert_eq!(allocations(tree, 20), 0, "300-body {camera} tree");
-    }
+    // The counter sees the workers: spawning them allocates (the first
+    // step of a two-thread run, not counted above).
+    let tree = visync_core::tree::random_tree(300, "pinhole", 5);
+    let mut sim = visync_core::Simulation::new(tree).unwrap();
+    sim.set_threads(2);
+    let before = ALLOCATIONS.load(Ordering::Relaxed);
+    sim.step().unwrap();
+    assert!(ALLOCATIONS.load(Ordering::Relaxed) > before);
 }

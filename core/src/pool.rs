@@ -1,0 +1,287 @@
+//! The persistent workers of a [`crate::Simulation`] (design.md §5.1):
+//! started once, parked between the phases of a step, joined on drop.
+//!
+//! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
+//! allocated; waking parked workers costs a few µs and allocates nothing.
+//! Worker `r` always takes run `r` of the step's partition, so each run's
+//! data stays in one core's cache from phase to phase and step to step
+//! (a work-stealing pool such as rayon's would move runs between threads,
+//! and its broadcast allocates per call). Which thread computes a run
+//! changes no bit: a run's work is the same serial code on the same data.
+
+use std::any::Any;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
+use std::thread::JoinHandle;
+
+/// How many times a worker polls for the next phase before it parks (and
+/// the caller for the workers' end before it waits): a few µs, which
+/// catches the next phase of a busy step without a futex wake-up. Longer
+/// spins (4096) cost ≈0.5 ms a step on a loaded machine, where the spinner
+/// holds the core that the thread it waits for needs (BENCHMARKS.md).
+const SPIN: u32 = 256;
+
+/// The name of the worker threads (seen in `/proc/self/task/*/comm`).
+pub const WORKER_NAME: &str = "visync-worker";
+
+/// A phase's work as the workers see it: `f(r)` for worker `r`. The
+/// lifetime is erased; [`Pool::broadcast`] keeps the closure alive until
+/// every worker is done with it.
+#[derive(Clone, Copy)]
+struct Job(*const (dyn Fn(usize) + Sync));
+
+// SAFETY: the pointee is `Sync` and outlives every use (see `broadcast`).
+unsafe impl Send for Job {}
+
+struct State {
+    /// Bumped for each phase; a worker runs each generation once.
+    generation: u64,
+    job: Option<Job>,
+    /// Workers parked on `wake`.
+    sleepers: usize,
+    /// The caller is parked on `done`.
+    caller_waiting: bool,
+    /// The first panic of a worker in this phase.
+    panic: Option<Box<dyn Any + Send>>,
+    shutdown: bool,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    wake: Condvar,
+    done: Condvar,
+    /// `state.generation`, for polling without the lock.
+    generation: AtomicU64,
+    /// Workers not yet done with the current phase.
+    pending: AtomicUsize,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // Nothing runs user code under this lock: a poisoned one is intact.
+        self.state.lock().unwrap_or_else(PoisonError::into_inner)
+    }
+}
+
+/// `workers` parked threads; with the calling thread, `workers + 1` runs
+/// of a phase at once.
+pub struct Pool {
+    shared: Arc<Shared>,
+    handles: Vec<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for Pool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pool")
+            .field("workers", &self.handles.len())
+            .finish()
+    }
+}
+
+impl Pool {
+    /// Start up to `workers` threads. A thread the system refuses is not an
+    /// error: its runs go to the calling thread ([`Pool::map`]), same bits.
+    pub fn new(workers: usize) -> Pool {
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State {
+                generation: 0,
+                job: None,
+                sleepers: 0,
+                caller_waiting: false,
+                panic: None,
+                shutdown: false,
+            }),
+            wake: Condvar::new(),
+            done: Condvar::new(),
+            generation: AtomicU64::new(0),
+            pending: AtomicUsize::new(0),
+        });
+        let mut handles = Vec::with_capacity(workers);
+        for r in 1..=workers {
+            let s = Arc::clone(&shared);
+            match std::thread::Builder::new()
+                .name(WORKER_NAME.into())
+                .spawn(move || work(&s, r))
+            {
+                Ok(h) => handles.push(h),
+                Err(_) => break,
+            }
+        }
+        Pool { shared, handles }
+    }
+
+    /// Threads running (the calling thread not counted).
+    pub fn workers(&self) -> usize {
+        self.handles.len()
+    }
+
+    /// `f(0)` on the calling thread and `f(r)` on worker `r` for
+    /// `r = 1..=workers()`, all at once; returns when all are done. A panic
+    /// of any of them is passed on here (the caller's first), after all
+    /// have finished.
+    pub fn broadcast(&self, f: &(dyn Fn(usize) + Sync)) {
+        let n = self.handles.len();
+        if n == 0 {
+            return f(0);
+        }
+        let s = &*self.shared;
+        // SAFETY: erases the lifetime of `f` only. Workers dereference the
+        // pointer between seeing this generation and decrementing
+        // `pending`; this function returns (or unwinds) only after
+        // `pending` is 0 and the job is cleared, so `f` outlives every use.
+        let job: Job = Job(unsafe {
+            std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync)>(
+                f,
+            )
+        });
+        {
+            let mut st = s.lock();
+            st.job = Some(job);
+            st.panic = None;
+            s.pending.store(n, Ordering::Release);
+            st.generation += 1;
+            s.generation.store(st.generation, Ordering::Release);
+            if st.sleepers > 0 {
+                s.wake.notify_all();
+            }
+        }
+        let own = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+        let mut spins = 0;
+        while s.pending.load(Ordering::Acquire) != 0 && spins < SPIN {
+            std::hint::spin_loop();
+            spins += 1;
+        }
+        let panic = {
+            let mut st = s.lock();
+            while s.pending.load(Ordering::Acquire) != 0 {
+                st.caller_waiting = true;
+                st = s.done.wait(st).unwrap_or_else(PoisonError::into_inner);
+            }
+            st.caller_waiting = false;
+            st.job = None;
+            st.panic.take()
+        };
+        if let Err(p) = own {
+            std::panic::resume_unwind(p);
+        }
+        if let Some(p) = panic {
+            // A worker's panic is a bug of the core: pass it on.
+            std::panic::resume_unwind(p);
+        }
+    }
+
+    /// `f(item)` for every `Some` item, item `r` on worker `r` (item 0 and
+    /// any beyond `workers()` on the calling thread, in order); the results
+    /// at the items' places. Runs at once; the result of each item is what
+    /// `f` computes of it alone.
+    pub fn map<T: Send, R: Send, const N: usize>(
+        &self,
+        items: [Option<T>; N],
+        f: impl Fn(T) -> R + Sync,
+    ) -> [Option<R>; N] {
+        let slots: [Mutex<(Option<T>, Option<R>)>; N] = items.map(|t| Mutex::new((t, None)));
+        let lock = |r: usize| slots[r].lock().unwrap_or_else(PoisonError::into_inner);
+        let run = |r: usize| {
+            if r >= N {
+                return; // more workers than items
+            }
+            let item = lock(r).0.take();
+            if let Some(t) = item {
+                let out = f(t);
+                lock(r).1 = Some(out);
+            }
+        };
+        let threads = self.workers() + 1;
+        self.broadcast(&|r| {
+            run(r);
+            if r == 0 {
+                for extra in threads..N {
+                    run(extra);
+                }
+            }
+        });
+        slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)
+    }
+}
+
+/// Worker `r`: run each phase's `f(r)` until the pool is dropped.
+fn work(s: &Shared, r: usize) {
+    let mut seen = 0;
+    loop {
+        let mut spins = 0;
+        while s.generation.load(Ordering::Acquire) == seen && spins < SPIN {
+            std::hint::spin_loop();
+            spins += 1;
+        }
+        let job = {
+            let mut st = s.lock();
+            loop {
+                if st.shutdown {
+                    return;
+                }
+                if st.generation != seen {
+                    break;
+                }
+                st.sleepers += 1;
+                st = s.wake.wait(st).unwrap_or_else(PoisonError::into_inner);
+                st.sleepers -= 1;
+            }
+            seen = st.generation;
+            st.job
+        };
+        if let Some(Job(f)) = job {
+            // SAFETY: `broadcast` keeps `*f` alive until `pending` is 0,
+            // which needs this worker's decrement below.
+            let f = unsafe { &*f };
+            if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(r))) {
+                s.lock().panic.get_or_insert(p);
+            }
+        }
+        if s.pending.fetch_sub(1, Ordering::AcqRel) == 1 {
+            let st = s.lock();
+            if st.caller_waiting {
+                s.done.notify_one();
+            }
+        }
+    }
+}
+
+impl Drop for Pool {
+    /// Stop and join every worker: a dropped simulation leaves no thread.
+    fn drop(&mut self) {
+        self.shared.lock().shutdown = true;
+        self.shared.wake.notify_all();
+        for h in self.handles.drain(..) {
+            // Workers catch the jobs' panics: a join error cannot carry one.
+            let _ = h.join();
+        }
+    }
+}
+
+/// A simulation's pool, started on the first step that splits its work
+/// (never for one thread: an FMU instance or an agent's body starts none).
+/// A clone starts its own (a pool's threads belong to one owner).
+#[derive(Debug, Default)]
+pub(crate) struct Workers(Option<(usize, Pool)>);
+
+impl Clone for Workers {
+    fn clone(&self) -> Self {
+        Workers(None)
+    }
+}
+
+impl Workers {
+    /// The pool for `runs` runs at once (`runs - 1` workers).
+    pub(crate) fn get(&mut self, runs: usize) -> &Pool {
+        let want = runs.saturating_sub(1);
+        if self.0.as_ref().is_some_and(|(w, _)| *w != want) {
+            self.0 = None; // joined here: the thread count changed
+        }
+        &self.0.get_or_insert_with(|| (want, Pool::new(want))).1
+    }
+
+    /// Stop the workers (the simulation goes back to one thread).
+    pub(crate) fn stop(&mut self) {
+        self.0 = None;
+    }
+}
