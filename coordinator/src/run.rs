@@ -34,8 +34,9 @@ pub struct RunArgs {
 }
 
 /// Smallest network (edges) that `visync run` splits over every core by
-/// default: below it, starting the workers of a step costs more than they
-/// save (measured with `visync bench --threads`, BENCHMARKS.md).
+/// default: below it, waking the simulation's workers twice a step costs
+/// more than they save (measured with `visync bench --threads`,
+/// BENCHMARKS.md "Persistent workers": not re-measured on a loaded machine).
 pub const AUTO_THREADS_MIN_EDGES: usize = 1000;
 
 /// The default thread count of a run (see [`RunArgs::threads`]).

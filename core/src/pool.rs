@@ -3,11 +3,13 @@
 //!
 //! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
 //! allocated; waking parked workers costs a few µs and allocates nothing.
-//! Worker `r` always takes run `r` of the step's partition, so each run's
-//! data stays in one core's cache from phase to phase and step to step
-//! (a work-stealing pool such as rayon's would move runs between threads,
-//! and its broadcast allocates per call). Which thread computes a run
-//! changes no bit: a run's work is the same serial code on the same data.
+//! Worker `r` takes run `r` of the step's partition, so each run's data
+//! stays in one core's cache from phase to phase and step to step (a
+//! work-stealing pool such as rayon's would move runs between threads,
+//! and its broadcast allocates per call); only a run whose worker is late
+//! (not scheduled yet) is taken by the calling thread. Which thread
+//! computes a run changes no bit: a run's work is the same serial code on
+//! the same data.
 
 use std::any::Any;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -170,34 +172,36 @@ impl Pool {
         }
     }
 
-    /// `f(item)` for every `Some` item, item `r` on worker `r` (item 0 and
-    /// any beyond `workers()` on the calling thread, in order); the results
-    /// at the items' places. Runs at once; the result of each item is what
-    /// `f` computes of it alone.
+    /// `f(item)` for every `Some` item, at once; the results at the items'
+    /// places. Item `r` is meant for worker `r`, item 0 for the calling
+    /// thread; an item whose worker has not taken it by the time the
+    /// calling thread is done with its own (the worker not yet scheduled
+    /// on a loaded machine, or beyond `workers()`) is run by the calling
+    /// thread. Each item runs once, and its result is what `f` computes of
+    /// it alone, whichever thread runs it.
     pub fn map<T: Send, R: Send, const N: usize>(
         &self,
         items: [Option<T>; N],
         f: impl Fn(T) -> R + Sync,
     ) -> [Option<R>; N] {
+        let last = items.iter().rposition(Option::is_some).map_or(0, |r| r + 1);
         let slots: [Mutex<(Option<T>, Option<R>)>; N] = items.map(|t| Mutex::new((t, None)));
         let lock = |r: usize| slots[r].lock().unwrap_or_else(PoisonError::into_inner);
         let run = |r: usize| {
-            if r >= N {
+            if r >= last {
                 return; // more workers than items
             }
+            // Taken under the lock: the first thread to come runs it.
             let item = lock(r).0.take();
             if let Some(t) = item {
                 let out = f(t);
                 lock(r).1 = Some(out);
             }
         };
-        let threads = self.workers() + 1;
         self.broadcast(&|r| {
             run(r);
             if r == 0 {
-                for extra in threads..N {
-                    run(extra);
-                }
+                (1..last).for_each(run);
             }
         });
         slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)

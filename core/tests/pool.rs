@@ -59,16 +59,20 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
         });
     }
     assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1000));
-    let ids = pool.map([Some(0), Some(1), Some(2), Some(3)], |_| {
-        std::thread::current().id()
-    });
-    let ids: Vec<_> = ids.into_iter().map(Option::unwrap).collect();
-    assert_eq!(ids[0], std::thread::current().id());
-    for a in 0..4 {
-        for b in 0..a {
-            assert_ne!(ids[a], ids[b], "runs {a} and {b} on one thread");
+    // Each item once, the results in place; run 0 on the calling thread
+    // (a late worker's run may be taken by it too, never run twice).
+    let runs = AtomicUsize::new(0);
+    for _ in 0..1000 {
+        let ids = pool.map([Some(0), Some(1), Some(2), Some(3)], |x| {
+            runs.fetch_add(1, Ordering::SeqCst);
+            (x, std::thread::current().id())
+        });
+        for (r, id) in ids.iter().enumerate() {
+            assert_eq!(id.map(|(x, _)| x), Some(r));
         }
+        assert_eq!(ids[0].unwrap().1, std::thread::current().id());
     }
+    assert_eq!(runs.load(Ordering::SeqCst), 4000);
     // More items than threads: the rest on the calling thread, results in place.
     let squares = pool.map(std::array::from_fn::<_, 9, _>(Some), |x: usize| x * x);
     assert_eq!(squares, std::array::from_fn(|x| Some(x * x)));
