@@ -309,3 +309,15 @@ fn the_panoramic_mirror_is_physical_by_default() {
         }));
     assert_eq!(m.idealisations(), ["observer_start_truth"]);
 }
+
+#[test]
+fn more_bodies_than_the_limit_are_refused_naming_the_count() {
+    // The bound of README "Scenario files": the 10⁵-body benchmark tree
+    // passes, one body more is refused before anything is allocated for it.
+    let n = visync_core::scenario::MAX_BODIES;
+    let ok = visync_core::tree::random_tree_toml(n, "pinhole", 3, 0.001);
+    assert_eq!(Model::from_toml(&ok, "big.toml").unwrap().bodies.len(), n);
+    let bad = visync_core::tree::random_tree_toml(n + 1, "pinhole", 3, 0.001);
+    let err = Model::from_toml(&bad, "bad.toml").expect_err("one body too many");
+    assert_names(&err, "bodies", &format!("{} entries", n + 1));
+}

@@ -34,8 +34,9 @@ pub const MAX_MAGNITUDE: f64 = 1e6;
 pub const MIN_POSITIVE: f64 = 1e-9;
 /// Largest `metrics.divergence_bound`.
 pub const MAX_DIVERGENCE_BOUND: f64 = 1e12;
-/// Most bodies (and most edges) in a scenario.
-pub const MAX_BODIES: usize = 10_000;
+/// Most bodies (and most edges) in a scenario: the 10⁵-body networks of
+/// the scaling benchmark (≈ 0.8 kB each) fit; beyond, memory, not physics.
+pub const MAX_BODIES: usize = 100_000;
 /// Most leader segments, and most harmonic terms of one velocity component.
 pub const MAX_SEGMENTS: usize = 10_000;
 pub const MAX_TERMS: usize = 64;
