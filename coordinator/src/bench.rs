@@ -117,6 +117,12 @@ fn reconstruction_ns(model: &CameraModel, seconds: f64) -> (f64, f64, f64) {
 }
 
 pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
+    let limit = visync_core::scenario::MAX_BODIES;
+    anyhow::ensure!(
+        args.max_bodies <= limit,
+        "--max-bodies {}: at most {limit} (the scenario limit, README \"Scenario files\")",
+        args.max_bodies
+    );
     let machine = machine_line();
     let mut rows: Vec<(String, String)> = vec![];
     println!("visync bench — {machine}");

@@ -295,3 +295,18 @@ fn gains_reports_the_bracket_and_refuses_a_target_velocity() {
         "{err}"
     );
 }
+
+#[test]
+fn bench_refuses_a_tree_beyond_the_scenario_limit() {
+    // Before, the generator's `expect` panicked after the last valid row.
+    let o = visync()
+        .args(["bench", "--max-bodies", "100001", "--seconds", "0.01"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("--max-bodies 100001: at most 100000") && !err.contains("panicked"),
+        "{err}"
+    );
+}
