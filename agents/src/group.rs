@@ -6,15 +6,16 @@
 //! all bodies of an agent process form one group: what one member sends to
 //! another is handed over in memory (a function call into the receiver's
 //! [`BodyState`]), and only what crosses processes goes through Zenoh, on
-//! exactly the keys of the protocol. The members' telemetry of a step then
-//! leaves as one `telemetry/batch/<p>` message. This is what lets a 1000-body
+//! exactly the keys of the protocol. The members' telemetry of several
+//! steps then leaves as one `telemetry/batch/<p>` message (a lone body's
+//! as one `telemetry/<i>` message: [`TelemetryOut`]). This is what lets a 1000-body
 //! network run in a few processes: per message, Zenoh routing costs microseconds,
 //! a member's step costs about one.
 
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
     decode, encode, pose_from_wire, AgentToCoordinator, CameraFrame, CoordinatorToAgent,
-    DecodeError, Keys, Resumed, Telemetry, TelemetryBatch, WorldPose,
+    DecodeError, Keys, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -31,6 +32,14 @@ use zenoh::Session;
 const RESEND_AFTER: Duration = Duration::from_millis(50);
 /// Telemetry messages kept for re-sending after the links broke.
 const TELEMETRY_KEPT: usize = 4;
+/// Complete steps of telemetry sent in one message: the coordinator does not
+/// gate the bodies, so telemetry need not travel every step (ch4_pose in 5
+/// processes: 1, 4, 8, 16, 32 measured, 16 and 32 best; BENCHMARKS.md).
+const TELEMETRY_STEPS: usize = 32;
+/// Telemetry is never held longer than this (a body waiting for inputs, at
+/// realtime pacing, or before a process fault's halt, flushes it): the
+/// coordinator's stall detection and `--live` see every step soon.
+const TELEMETRY_HOLD: Duration = Duration::from_millis(20);
 /// How long after the links are back telemetry is re-sent with the frames.
 const RELINK_RESEND: Duration = Duration::from_secs(1);
 
@@ -63,15 +72,65 @@ enum Inbox {
     Ctl(String, Vec<u8>),
 }
 
-/// Where the members' telemetry goes.
-enum TelemetrySink {
-    /// One member: `telemetry/<i>`.
-    Own(Publisher<'static>),
-    /// Several: `telemetry/batch/<p>`, one message per complete step.
-    Batch {
-        publisher: Publisher<'static>,
-        steps: BTreeMap<u64, TelemetryBatch>,
-    },
+/// Where the members' telemetry goes: `telemetry/<i>` for one member,
+/// `telemetry/batch/<p>` for several; a step is complete once every member
+/// sent its record, and the complete steps leave together
+/// ([`TELEMETRY_STEPS`], [`TELEMETRY_HOLD`]).
+struct TelemetryOut {
+    publisher: Publisher<'static>,
+    hold: TelemetryHold,
+}
+
+/// The members' telemetry records until they leave (no network, no clock
+/// of its own: the group passes `now`).
+#[derive(Debug)]
+struct TelemetryHold {
+    members: usize,
+    /// Steps some members have not reported yet.
+    partial: BTreeMap<u64, Vec<Telemetry>>,
+    /// Complete steps not sent yet, in completion order.
+    ready: TelemetryBatch,
+    /// When the first of `ready` completed.
+    since: Option<Instant>,
+}
+
+impl TelemetryHold {
+    fn new(members: usize) -> Self {
+        TelemetryHold {
+            members,
+            partial: BTreeMap::new(),
+            ready: vec![],
+            since: None,
+        }
+    }
+
+    /// A member's record of `step`; the step is complete (ready to go) once
+    /// every member sent its own.
+    fn push(&mut self, step: u64, t: Telemetry, now: Instant) {
+        let records = self.partial.entry(step).or_default();
+        records.push(t);
+        if records.len() == self.members {
+            let bodies = self.partial.remove(&step).expect("present");
+            self.ready.push(StepTelemetry { step, bodies });
+            self.since.get_or_insert(now);
+        }
+    }
+
+    /// When the held steps must go at the latest.
+    fn due(&self) -> Option<Instant> {
+        self.since.map(|t| t + TELEMETRY_HOLD)
+    }
+
+    /// Whether the held steps should go now.
+    fn full_or_due(&self, now: Instant) -> bool {
+        self.ready.len() >= TELEMETRY_STEPS || self.due().is_some_and(|t| now >= t)
+    }
+
+    /// The complete steps, to send in one message (empty: nothing to send).
+    fn take(&mut self) -> TelemetryBatch {
+        self.since = None;
+        std::mem::take(&mut self.ready)
+    }
 }
 
 /// The publisher of a re-sendable output.
@@ -132,7 +191,7 @@ struct Group<'a> {
     world_out: HashMap<u32, Publisher<'static>>,
     /// `camera/<observer>/<member>` for observers in another process.
     camera_out: HashMap<(u32, u32), Publisher<'static>>,
-    telemetry: TelemetrySink,
+    telemetry: TelemetryOut,
     /// Encoded remote outputs of the last two steps, for re-sending.
     sent: Vec<(u64, Dest, Vec<u8>)>,
     /// The last telemetry messages put, re-sent after the links broke
@@ -378,8 +437,10 @@ impl Group<'_> {
                     }
                     Status::Waiting => break,
                     Status::Halted => {
-                        // The down steps' telemetry first, then the report.
+                        // The down steps' telemetry first, then the report
+                        // (the coordinator waits for both).
                         self.route(m, &mut out).await?;
+                        self.flush_telemetry().await?;
                         if !std::mem::replace(&mut self.reported_halt[m], true) {
                             let b = &self.bodies[m];
                             let msg = AgentToCoordinator::Halted {
@@ -401,6 +462,7 @@ impl Group<'_> {
                     }
                     Status::Done => {
                         self.route(m, &mut out).await?;
+                        self.flush_telemetry().await?;
                         if !std::mem::replace(&mut self.reported_done[m], true) {
                             let b = &self.bodies[m];
                             let msg = AgentToCoordinator::Done {
@@ -431,6 +493,11 @@ impl Group<'_> {
         // The last RESENT_STEPS steps stay for re-sending.
         self.sent
             .retain(|(s, _, _)| s + BodyState::RESENT_STEPS > keep);
+        // After the frames and poses of the next step are out: telemetry is
+        // off the lockstep's critical path.
+        if self.telemetry.hold.full_or_due(Instant::now()) {
+            self.flush_telemetry().await?;
+        }
         Ok(stepped)
     }
 
@@ -488,33 +555,25 @@ impl Group<'_> {
                     }
                 }
                 Output::Telemetry { step, telemetry } => {
-                    self.telemetry(step, telemetry).await?;
+                    self.telemetry.hold.push(step, telemetry, Instant::now())
                 }
             }
         }
         Ok(())
     }
 
-    async fn telemetry(&mut self, step: u64, t: Telemetry) -> anyhow::Result<()> {
-        let n = self.bodies.len();
-        let bytes = match &mut self.telemetry {
-            TelemetrySink::Own(p) => {
-                let b = encode(&self.keys.run, step, &t);
-                p.put(b.clone()).await.map_err(zerr)?;
-                b
-            }
-            TelemetrySink::Batch { publisher, steps } => {
-                let batch = steps.entry(step).or_default();
-                batch.push(t);
-                if batch.len() < n {
-                    return Ok(());
-                }
-                let batch = steps.remove(&step).expect("present");
-                let b = encode(&self.keys.run, step, &batch);
-                publisher.put(b.clone()).await.map_err(zerr)?;
-                b
-            }
+    /// Send the complete steps held (one message).
+    async fn flush_telemetry(&mut self) -> anyhow::Result<()> {
+        let batch = self.telemetry.hold.take();
+        let Some(first) = batch.first().map(|s| s.step) else {
+            return Ok(());
         };
+        let bytes = encode(&self.keys.run, first, &batch);
+        self.telemetry
+            .publisher
+            .put(bytes.clone())
+            .await
+            .map_err(zerr)?;
         // A body is at most a few steps ahead of its neighbours, so what a
         // broken link can have swallowed is among its last messages.
         if self.sent_telemetry.len() == TELEMETRY_KEPT {
@@ -525,9 +584,7 @@ impl Group<'_> {
     }
 
     async fn resend_telemetry(&self) -> anyhow::Result<()> {
-        let p = match &self.telemetry {
-            TelemetrySink::Own(p) | TelemetrySink::Batch { publisher: p, .. } => p,
-        };
+        let p = &self.telemetry.publisher;
         for b in &self.sent_telemetry {
             p.put(b.clone()).await.map_err(zerr)?;
         }
@@ -578,7 +635,6 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         halt_at,
         resumed,
     } = spec;
-    let run = keys.run.clone();
     let shared = std::sync::Arc::new(model.clone());
     let mut bodies: Vec<BodyState> = members
         .iter()
@@ -664,13 +720,12 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             camera_out.insert((o, id), publisher(session, keys.camera(o, id)).await?);
         }
     }
-    let telemetry = if bodies.len() == 1 {
-        TelemetrySink::Own(publisher(session, keys.telemetry(bodies[0].id())).await?)
-    } else {
-        TelemetrySink::Batch {
-            publisher: publisher(session, keys.telemetry_batch(process)).await?,
-            steps: BTreeMap::new(),
-        }
+    let telemetry = TelemetryOut {
+        publisher: match bodies.len() {
+            1 => publisher(session, keys.telemetry(bodies[0].id())).await?,
+            _ => publisher(session, keys.telemetry_batch(process)).await?,
+        },
+        hold: TelemetryHold::new(bodies.len()),
     };
     // Ready when every remote receiver of the members' frames and poses is
     // known; the re-send on stall covers a peer that connects later.
@@ -721,11 +776,31 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         sha: sha.to_string(),
         rejected_start: None,
     };
-    let mut last_change = Instant::now();
-    let mut logged_malformed = false;
     if let Some(r) = resumed {
         g.on_resumed(r).await?;
     }
+    let r = drive(&mut g, session, &mut rx, &mut gone, timeout).await;
+    // Whatever ends the group (a failure, the stop), the coordinator gets
+    // the telemetry of the steps done first (its abort reasons and the
+    // summary of the steps so far rely on it).
+    let flushed = g.flush_telemetry().await;
+    r.and(flushed)
+}
+
+/// The group's event loop: progress, then wait for a message, a due member,
+/// the telemetry's hold time or the re-send.
+async fn drive(
+    g: &mut Group<'_>,
+    session: &Session,
+    rx: &mut mpsc::UnboundedReceiver<Inbox>,
+    gone: &mut watch::Receiver<bool>,
+    timeout: Duration,
+) -> anyhow::Result<()> {
+    let keys = g.keys;
+    let run = keys.run.clone();
+    let n = g.bodies.len();
+    let mut last_change = Instant::now();
+    let mut logged_malformed = false;
     loop {
         if g.started {
             if g.progress(session).await? {
@@ -740,6 +815,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             .not_due
             .iter()
             .map(|&(d, _)| d)
+            .chain(g.telemetry.hold.due())
             .min()
             .map_or(resend_at, |d| d.min(resend_at));
         let msg = tokio::select! {
@@ -751,6 +827,10 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 let now = Instant::now();
                 for (_, m) in std::mem::take(&mut g.not_due) {
                     g.enqueue(m);
+                }
+                // Waiting: what is held goes now.
+                if g.telemetry.hold.due().is_some_and(|t| now >= t) {
+                    g.flush_telemetry().await?;
                 }
                 if now < resend_at {
                     continue;
@@ -881,5 +961,57 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
                 g.bodies[m].counters.attribute(keys.relative(&key), *b);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn record(body: u32) -> Telemetry {
+        Telemetry {
+            body,
+            time: 0.0,
+            pose: [0.0; 12],
+            command: [0.0; 6],
+            edges: vec![],
+        }
+    }
+
+    #[test]
+    fn telemetry_leaves_in_complete_steps_when_full_or_held_too_long() {
+        let t0 = Instant::now();
+        let mut h = TelemetryHold::new(2);
+        // Step 1 of member 7 only: not complete, nothing held to send.
+        h.push(1, record(7), t0);
+        assert_eq!(h.due(), None);
+        assert!(!h.full_or_due(t0 + Duration::from_secs(1)));
+        // Steps may complete out of order (members in different steps).
+        h.push(2, record(7), t0);
+        h.push(2, record(8), t0);
+        let later = t0 + TELEMETRY_HOLD / 2;
+        h.push(1, record(8), later);
+        assert_eq!(
+            h.due(),
+            Some(t0 + TELEMETRY_HOLD),
+            "the first complete step's time"
+        );
+        assert!(!h.full_or_due(later));
+        assert!(h.full_or_due(t0 + TELEMETRY_HOLD));
+        let batch = h.take();
+        let steps: Vec<(u64, Vec<u32>)> = batch
+            .iter()
+            .map(|s| (s.step, s.bodies.iter().map(|t| t.body).collect()))
+            .collect();
+        assert_eq!(steps, [(2, vec![7, 8]), (1, vec![7, 8])]);
+        assert_eq!((h.due(), h.take().len()), (None, 0));
+        // Full: TELEMETRY_STEPS complete steps go at once, however recent.
+        let mut h = TelemetryHold::new(1);
+        for k in 0..TELEMETRY_STEPS as u64 {
+            assert!(!h.full_or_due(t0));
+            h.push(k, record(3), t0);
+        }
+        assert!(h.full_or_due(t0));
+        assert_eq!(h.take().len(), TELEMETRY_STEPS);
     }
 }

@@ -18,7 +18,9 @@ use visync_core::se3::{Pose, Vec6};
 /// a dropped edge is named by its index into the scenario's edges); `Ctl`
 /// split by direction (`CoordinatorToAgent`, `AgentToCoordinator`).
 /// Version 5: `Counters.dropped`, the dropped messages per key and cause.
-pub const FORMAT_VERSION: u16 = 5;
+/// Version 6: telemetry of several steps per message ([`TelemetryBatch`]
+/// on both telemetry keys), off the per-step message budget.
+pub const FORMAT_VERSION: u16 = 6;
 
 /// The telemetry records and the drop causes are the core's
 /// (`visync_core::aggregate`): the coordinator's fold of them is pure.
@@ -97,9 +99,21 @@ pub struct CameraFrame {
     pub frame: WireFrame,
 }
 
-/// `visync/<run>/telemetry/batch/<p>` (`--shared-session`): the telemetry
-/// of every body of agent process p at one step, in one message.
-pub type TelemetryBatch = Vec<Telemetry>;
+/// The records of one step in a [`TelemetryBatch`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StepTelemetry {
+    pub step: u64,
+    /// `telemetry/<i>`: body i's record; `telemetry/batch/<p>`: every body
+    /// of process p, in member order.
+    pub bodies: Vec<Telemetry>,
+}
+
+/// The payload of `visync/<run>/telemetry/<i>` and (`--shared-session`)
+/// `telemetry/batch/<p>`: the telemetry of several steps in one message
+/// (the envelope's step is the first one's). Sent every few steps, not
+/// per step: the coordinator does not gate the bodies, so telemetry is off
+/// the lockstep's message budget (docs/protocol.md, "Telemetry").
+pub type TelemetryBatch = Vec<StepTelemetry>;
 
 pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
     vec6_to_wire(v)
@@ -628,9 +642,36 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[5, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[6, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);
+        // A telemetry batch: the steps' count, then per step its number,
+        // the records' count and the records (no edges here).
+        let t = |body| Telemetry {
+            body,
+            time: 0.5,
+            pose: [1.5; 12],
+            command: [2.0; 6],
+            edges: vec![],
+        };
+        let batch: TelemetryBatch = vec![
+            StepTelemetry {
+                step: 300,
+                bodies: vec![t(3)],
+            },
+            StepTelemetry {
+                step: 301,
+                bodies: vec![t(3)],
+            },
+        ];
+        let bytes = encode("ab", 300, &batch);
+        let record = 1 + 8 + 12 * 8 + 6 * 8 + 1;
+        assert_eq!(&bytes[..7], &[6, 2, b'a', b'b', 0xac, 0x02, 2]);
+        assert_eq!(&bytes[7..10], &[0xac, 0x02, 1]);
+        assert_eq!(bytes[10], 3);
+        assert_eq!(&bytes[11..19], &0.5f64.to_le_bytes());
+        assert_eq!(&bytes[10 + record..10 + record + 4], &[0xad, 0x02, 1, 3]);
+        assert_eq!(bytes.len(), 7 + 2 * (3 + record));
     }
 }

@@ -433,7 +433,7 @@ fn a_killed_process_is_reported_with_all_its_bodies() {
 #[test]
 fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
     use std::collections::BTreeSet;
-    use visync_agents::protocol::{encode, CameraFrame, WireFrame};
+    use visync_agents::protocol::{encode, CameraFrame, StepTelemetry, Telemetry, WireFrame};
     agent_exists();
     let d = tmp("monitor");
     let scenario = short_ch4(&d, 2.0);
@@ -490,6 +490,36 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                         let mut old = encode("mon", 1, &bogus);
                         old[0] = 0;
                         session.put("visync/mon/camera/2/1", old).await.unwrap();
+                        // A telemetry batch on body 1's key with a record of
+                        // body 2 (another body's) and body 1's record of a
+                        // step beyond the run, twice: each record is judged
+                        // on its own, none costs the genuine messages.
+                        let rec = |body| Telemetry {
+                            body,
+                            time: 0.0,
+                            pose: [0.0; 12],
+                            command: [0.0; 6],
+                            edges: vec![],
+                        };
+                        let far = 1_000_000;
+                        let batch = vec![
+                            StepTelemetry {
+                                step: 3,
+                                bodies: vec![rec(2)],
+                            },
+                            StepTelemetry {
+                                step: far,
+                                bodies: vec![rec(1)],
+                            },
+                            StepTelemetry {
+                                step: far,
+                                bodies: vec![rec(1)],
+                            },
+                        ];
+                        session
+                            .put("visync/mon/telemetry/1", encode("mon", 3, &batch))
+                            .await
+                            .unwrap();
                         injected += 1;
                     }
                     keys.insert(k);
@@ -542,6 +572,25 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
     let c = &report["counters"]["2"];
     assert!(c["unexpected_key"].as_u64().unwrap() >= 1, "{c}");
     assert!(c["malformed"].as_u64().unwrap() >= 1, "{c}");
+    // The forged telemetry records, by cause, on their key; nothing else on
+    // it (the genuine batches were all taken: the run completed).
+    let dropped = report["coordinator"]["dropped"].as_array().unwrap();
+    let on_1 = |cause: &str| {
+        dropped
+            .iter()
+            .filter(|x| x["key"] == "telemetry/1" && x["cause"] == cause)
+            .map(|x| x["count"].as_u64().unwrap())
+            .sum::<u64>()
+    };
+    let forged = on_1("unexpected_key");
+    assert!(forged >= 1, "{dropped:?}");
+    assert_eq!(on_1("future_step"), 2 * forged, "{dropped:?}");
+    let all_on_1: u64 = dropped
+        .iter()
+        .filter(|x| x["key"] == "telemetry/1")
+        .map(|x| x["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(all_on_1, 3 * forged, "{dropped:?}");
     let _ = std::fs::remove_dir_all(&d);
 }
 

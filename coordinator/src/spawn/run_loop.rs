@@ -20,7 +20,7 @@ use std::time::{Duration, Instant};
 use tokio::sync::mpsc;
 use visync_agents::protocol::{
     decode, encode, AgentToCoordinator as FromAgent, CoordinatorToAgent as ToAgent, Counters, Keys,
-    Telemetry, TelemetryBatch,
+    StepTelemetry, Telemetry, TelemetryBatch,
 };
 use visync_core::aggregate::Aggregator;
 use visync_core::Model;
@@ -134,17 +134,11 @@ impl RunLoop<'_> {
         Ok(())
     }
 
-    /// One body's telemetry (`telemetry/<i>`).
+    /// One body's telemetry of several steps (`telemetry/<i>`): the key
+    /// names the sender, so a record of another body is dropped.
     fn on_telemetry(&mut self, key: &str, b: &[u8]) -> anyhow::Result<()> {
-        let before = self.dropped.causes();
-        match decode::<Telemetry>(b, self.run_id) {
-            // The key names the sender.
-            Ok((_, t)) if Keys::last(key) != t.body.to_string() => self.dropped.unexpected_key += 1,
-            Ok((k, t)) => self.accept_telemetry(k, t)?,
-            Err(_) => self.dropped.malformed += 1,
-        }
-        self.dropped.attribute(self.keys.relative(key), before);
-        Ok(())
+        let body = Keys::last(key).parse::<u32>().ok();
+        self.take_batch(key, b, |t| Some(t.body) == body)
     }
 
     /// One body's record of step k, from either key: folded in if the
@@ -163,22 +157,37 @@ impl RunLoop<'_> {
         }
     }
 
-    /// One process's telemetry of a step (`telemetry/batch/<p>`).
+    /// One process's telemetry of several steps (`telemetry/batch/<p>`):
+    /// process p's batch carries only p's bodies.
     fn on_telemetry_batch(&mut self, key: &str, b: &[u8]) -> anyhow::Result<()> {
-        let before = self.dropped.causes();
-        // Process p's batch carries only p's bodies.
+        let blocks = self.blocks;
         let hosted = Keys::last(key)
             .parse::<usize>()
             .ok()
-            .and_then(|p| self.blocks.get(p));
+            .and_then(|p| blocks.get(p));
+        self.take_batch(key, b, |t| hosted.is_none_or(|h| h.contains(&t.body)))
+    }
+
+    /// A telemetry message (format 6: several steps): each record is
+    /// judged on its own, so a bad one (another body's, a step twice, ...)
+    /// is counted by cause and never costs the genuine ones around it.
+    fn take_batch(
+        &mut self,
+        key: &str,
+        b: &[u8],
+        allowed: impl Fn(&Telemetry) -> bool,
+    ) -> anyhow::Result<()> {
+        let before = self.dropped.causes();
         match decode::<TelemetryBatch>(b, self.run_id) {
-            Ok((k, batch)) => {
-                for t in batch {
-                    if hosted.is_some_and(|h| !h.contains(&t.body)) {
-                        self.dropped.unexpected_key += 1;
-                        continue;
+            Ok((_, batch)) => {
+                for StepTelemetry { step, bodies } in batch {
+                    for t in bodies {
+                        if allowed(&t) {
+                            self.accept_telemetry(step, t)?;
+                        } else {
+                            self.dropped.unexpected_key += 1;
+                        }
                     }
-                    self.accept_telemetry(k, t)?;
                 }
             }
             Err(_) => self.dropped.malformed += 1,
