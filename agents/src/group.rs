@@ -32,10 +32,13 @@ use zenoh::Session;
 const RESEND_AFTER: Duration = Duration::from_millis(50);
 /// Telemetry messages kept for re-sending after the links broke.
 const TELEMETRY_KEPT: usize = 4;
-/// Complete steps of telemetry sent in one message: the coordinator does not
-/// gate the bodies, so telemetry need not travel every step (ch4_pose in 5
-/// processes: 1, 4, 8, 16, 32 measured, 16 and 32 best; BENCHMARKS.md).
-const TELEMETRY_STEPS: usize = 32;
+/// Telemetry records sent in one message at most (whole steps; at least
+/// one): the coordinator does not gate the bodies, so a lone body's
+/// telemetry need not travel every step (ch4_pose in 5 processes: 1, 4, 8,
+/// 16, 32 steps measured, 16 and 32 best), while a shared session's step is
+/// already one large message (250 records: holding several made the
+/// 1 000-body tree slower; BENCHMARKS.md).
+const TELEMETRY_RECORDS: usize = 32;
 /// Telemetry is never held longer than this (a body waiting for inputs, at
 /// realtime pacing, or before a process fault's halt, flushes it): the
 /// coordinator's stall detection and `--live` see every step soon.
@@ -75,7 +78,7 @@ enum Inbox {
 /// Where the members' telemetry goes: `telemetry/<i>` for one member,
 /// `telemetry/batch/<p>` for several; a step is complete once every member
 /// sent its record, and the complete steps leave together
-/// ([`TELEMETRY_STEPS`], [`TELEMETRY_HOLD`]).
+/// ([`TELEMETRY_RECORDS`], [`TELEMETRY_HOLD`]).
 struct TelemetryOut {
     publisher: Publisher<'static>,
     hold: TelemetryHold,
@@ -123,7 +126,7 @@ impl TelemetryHold {
 
     /// Whether the held steps should go now.
     fn full_or_due(&self, now: Instant) -> bool {
-        self.ready.len() >= TELEMETRY_STEPS || self.due().is_some_and(|t| now >= t)
+        self.ready.len() * self.members >= TELEMETRY_RECORDS || self.due().is_some_and(|t| now >= t)
     }
 
     /// The complete steps, to send in one message (empty: nothing to send).
@@ -1005,13 +1008,20 @@ mod tests {
             .collect();
         assert_eq!(steps, [(2, vec![7, 8]), (1, vec![7, 8])]);
         assert_eq!((h.due(), h.take().len()), (None, 0));
-        // Full: TELEMETRY_STEPS complete steps go at once, however recent.
+        // Full: TELEMETRY_RECORDS records go at once, however recent.
         let mut h = TelemetryHold::new(1);
-        for k in 0..TELEMETRY_STEPS as u64 {
+        for k in 0..TELEMETRY_RECORDS as u64 {
             assert!(!h.full_or_due(t0));
             h.push(k, record(3), t0);
         }
         assert!(h.full_or_due(t0));
-        assert_eq!(h.take().len(), TELEMETRY_STEPS);
+        assert_eq!(h.take().len(), TELEMETRY_RECORDS);
+        // A step of more members than that goes alone.
+        let mut h = TelemetryHold::new(TELEMETRY_RECORDS + 1);
+        for b in 0..=TELEMETRY_RECORDS as u32 {
+            assert!(!h.full_or_due(t0));
+            h.push(0, record(b), t0);
+        }
+        assert!(h.full_or_due(t0));
     }
 }
