@@ -15,7 +15,7 @@
 use anyhow::{bail, Context};
 use rcgen::{
     BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, Issuer, KeyPair,
-    KeyUsagePurpose,
+    KeyUsagePurpose, SignatureAlgorithm, PKCS_ECDSA_P256_SHA256,
 };
 use serde_json::{json, Value};
 use std::collections::BTreeSet;
@@ -32,6 +32,13 @@ pub const ROUTER: &str = "router";
 /// How long a client waits for the router when its session opens: the
 /// README recipe starts the coordinator first, then `zenohd`.
 const ROUTER_WAIT_MS: i64 = 60_000;
+
+/// Key (and signature) algorithm of every certificate of a run: ECDSA on
+/// P-256, which ring computes with dedicated code. rcgen's default became
+/// P-384 (generic big-number code in ring): each of the ~100 handshakes of
+/// a run then paid ~ms of CPU in its four signature checks (BENCHMARKS.md,
+/// "TLS per message and per handshake").
+pub const KEY_ALGORITHM: &SignatureAlgorithm = &PKCS_ECDSA_P256_SHA256;
 
 /// Common name of agent process p's certificate.
 pub fn agent_name(p: usize) -> String {
@@ -208,7 +215,7 @@ impl Credentials {
         ca.distinguished_name
             .push(DnType::CommonName, "visync run CA");
         ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
-        let ca_key = KeyPair::generate().map_err(err)?;
+        let ca_key = KeyPair::generate_for(KEY_ALGORITHM).map_err(err)?;
         let ca_cert = ca.self_signed(&ca_key).map_err(err)?;
         let me = Credentials { dir: dir.into() };
         write(&me.ca(), ca_cert.pem().as_bytes(), false)?;
@@ -229,7 +236,7 @@ impl Credentials {
                 ExtendedKeyUsagePurpose::ServerAuth,
                 ExtendedKeyUsagePurpose::ClientAuth,
             ];
-            let key = KeyPair::generate().map_err(err)?;
+            let key = KeyPair::generate_for(KEY_ALGORITHM).map_err(err)?;
             let cert = p.signed_by(&key, &issuer).map_err(err)?;
             write(&me.cert(n), cert.pem().as_bytes(), false)?;
             write(&me.key(n), key.serialize_pem().as_bytes(), true)?;
@@ -598,6 +605,9 @@ mod tests {
         assert!(pem.starts_with("-----BEGIN CERTIFICATE-----"));
         let key = std::fs::read_to_string(c.key("agent-p0")).unwrap();
         assert!(key.contains("PRIVATE KEY"));
+        // P-256, not rcgen's default P-384 (handshake cost, KEY_ALGORITHM).
+        let pair = KeyPair::from_pem(&key).unwrap();
+        assert_eq!(pair.algorithm(), &PKCS_ECDSA_P256_SHA256);
         #[cfg(unix)]
         {
             use std::os::unix::fs::PermissionsExt;
