@@ -437,6 +437,12 @@ impl Group<'_> {
                         self.bodies[m].complete_step(&mut out)?;
                         stepped = true;
                         self.route(m, &mut out).await?;
+                        // Here too, after this step's poses and frames: when
+                        // every body is in this process, this loop does not
+                        // end before the run does.
+                        if self.telemetry.hold.full_or_due(Instant::now()) {
+                            self.flush_telemetry().await?;
+                        }
                     }
                     Status::Waiting => break,
                     Status::Halted => {

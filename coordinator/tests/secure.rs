@@ -12,6 +12,21 @@ mod common;
 mod relay;
 use common::{agent_exists, json, root, short_ch4, tmp, visync, VISYNC};
 
+/// The two tests that bound how long a faulted run takes run alone: the
+/// other tests of this file start six processes each, and a starved run
+/// cannot keep its realtime pace after the fault (the bound assumes it can).
+static LOAD: std::sync::RwLock<()> = std::sync::RwLock::new(());
+
+fn alone() -> std::sync::RwLockWriteGuard<'static, ()> {
+    LOAD.write()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+fn shared() -> std::sync::RwLockReadGuard<'static, ()> {
+    LOAD.read()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// `final_state_sha256` of `visync run`.
 fn run_digest(scenario: &Path, dir: &Path) -> serde_json::Value {
     let r = dir.join("run");
@@ -153,6 +168,7 @@ fn every_key(run: &str) -> Vec<String> {
 
 #[test]
 fn an_unauthenticated_peer_receives_nothing_and_changes_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("outsider");
     let scenario = short_ch4(&d, 1.5);
@@ -237,6 +253,7 @@ fn principal_of(scenario: &Path, run: &str, body: u64) -> String {
 /// without the access control in its own configuration.
 #[test]
 fn an_agent_certificate_opens_only_its_own_keys() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("insider");
     let scenario = short_ch4(&d, 1.5);
@@ -312,6 +329,7 @@ fn an_agent_certificate_opens_only_its_own_keys() {
 /// `--monitor-config`: a read-only observer that any Zenoh client loads.
 #[test]
 fn the_monitor_config_sees_exactly_the_visibility_edges() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("monitor");
     let scenario = short_ch4(&d, 1.5);
@@ -382,6 +400,7 @@ fn the_monitor_config_sees_exactly_the_visibility_edges() {
 /// counted where it lands, never abort the run or change it.
 #[test]
 fn garbage_on_every_key_is_counted_and_changes_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("garbage");
     let scenario = short_ch4(&d, 1.5);
@@ -530,6 +549,7 @@ fn hand_layout(scenario: &Path, run: &str) -> Vec<(String, Vec<u64>)> {
 /// change nothing.
 #[test]
 fn agents_by_hand_through_a_tls_router_enforcing_the_rules() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("router");
     let scenario = short_ch4(&d, 1.0);
@@ -782,6 +802,7 @@ impl HandRun {
 /// takes at least 4 d (docs/protocol.md "Speed bound under network latency").
 #[test]
 fn delayed_links_to_the_router_change_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("delay");
     let scenario = short_ch4(&d, 0.2);
@@ -812,6 +833,7 @@ fn delayed_links_to_the_router_change_nothing() {
 /// the run resumes and ends bit-identical to `visync run`.
 #[test]
 fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("partition");
     let scenario = short_ch4(&d, 3.0);
@@ -838,6 +860,7 @@ fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
 /// order kept as TCP keeps it): message timing changes, the run does not.
 #[test]
 fn jittered_links_to_the_router_change_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("jitter");
     let scenario = short_ch4(&d, 0.2);
@@ -859,6 +882,7 @@ fn jittered_links_to_the_router_change_nothing() {
 /// resumes bit-identical to `visync run`.
 #[test]
 fn a_relay_stalled_for_2_s_mid_run_changes_nothing() {
+    let _shared = shared();
     agent_exists();
     let d = tmp("stall");
     let scenario = short_ch4(&d, 3.0);
@@ -986,6 +1010,7 @@ fn identical_or_named(
 /// `--timeout` + 1 s.
 #[test]
 fn every_link_reset_mid_run_is_survived_or_named_in_time() {
+    let _alone = alone();
     agent_exists();
     let d = tmp("reset");
     let scenario = short_ch4(&d, 3.0);
@@ -1018,6 +1043,7 @@ fn every_link_reset_mid_run_is_survived_or_named_in_time() {
 /// + 1 s of the kill; every agent exits.
 #[test]
 fn a_killed_and_restarted_router_is_survived_or_named_in_time() {
+    let _alone = alone();
     agent_exists();
     let d = tmp("killed");
     let scenario = short_ch4(&d, 3.0);

@@ -90,6 +90,14 @@ fn shared_session_groups_are_bit_identical_to_run() {
         &["--partition", "1,3;2,4,5", "--shared-session"],
         "shared_partition",
     );
+    // Every body in one process: nothing crosses processes, so the group
+    // never waits for the network (its telemetry must still leave during
+    // the run: tests/python/test_live.py watches that live).
+    compare_with_run_args(
+        "models/ch4_pose.toml",
+        &["--processes", "1", "--shared-session"],
+        "shared1",
+    );
 }
 
 /// Agents started by hand, as on other machines, meeting the coordinator
