@@ -437,12 +437,9 @@ impl Group<'_> {
                         self.bodies[m].complete_step(&mut out)?;
                         stepped = true;
                         self.route(m, &mut out).await?;
-                        // Here too, after this step's poses and frames: when
-                        // every body is in this process, this loop does not
-                        // end before the run does.
-                        if self.telemetry.hold.full_or_due(Instant::now()) {
-                            self.flush_telemetry().await?;
-                        }
+                        // Here too: when every body is in this process,
+                        // this loop does not end before the run does.
+                        self.flush_telemetry_if_due().await?;
                     }
                     Status::Waiting => break,
                     Status::Halted => {
@@ -502,11 +499,7 @@ impl Group<'_> {
         // The last RESENT_STEPS steps stay for re-sending.
         self.sent
             .retain(|(s, _, _)| s + BodyState::RESENT_STEPS > keep);
-        // After the frames and poses of the next step are out: telemetry is
-        // off the lockstep's critical path.
-        if self.telemetry.hold.full_or_due(Instant::now()) {
-            self.flush_telemetry().await?;
-        }
+        self.flush_telemetry_if_due().await?;
         Ok(stepped)
     }
 
@@ -567,6 +560,16 @@ impl Group<'_> {
                     self.telemetry.hold.push(step, telemetry, Instant::now())
                 }
             }
+        }
+        Ok(())
+    }
+
+    /// Send the held steps if there are enough or the oldest waited long
+    /// enough; called after a step's frames and poses are out, so
+    /// telemetry stays off the lockstep's critical path.
+    async fn flush_telemetry_if_due(&mut self) -> anyhow::Result<()> {
+        if self.telemetry.hold.full_or_due(Instant::now()) {
+            self.flush_telemetry().await?;
         }
         Ok(())
     }
