@@ -7,7 +7,7 @@
 use crate::law::EdgeSignals;
 use crate::metrics::{EdgeError, Metrics};
 use crate::se3::{Pose, Vec6};
-use crate::sim::{divergence_reason, state_fingerprint, SimError};
+use crate::sim::{divergence_reason, name_non_finite, state_fingerprint, EdgeQuantities, SimError};
 use crate::{Model, Summary};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, HashMap};
@@ -250,6 +250,8 @@ impl Aggregator {
             poses.iter(),
             self.model.metrics.divergence_bound,
         ) {
+            // Name the culprit as `Simulation::observe` does.
+            let reason = non_finite_quantity(&ts).unwrap_or(reason);
             self.divergence = Some(
                 SimError::Diverged {
                     step: k,
@@ -300,6 +302,23 @@ impl Aggregator {
         s.aborted = aborted;
         s
     }
+}
+
+/// The first non-finite quantity of a step's telemetry (body order), named
+/// as `visync run` names it.
+fn non_finite_quantity(ts: &[Telemetry]) -> Option<String> {
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    let bodies = ts.iter().map(|t| {
+        let edges = t.edges.iter().map(|e| EdgeQuantities {
+            target: e.target,
+            e_e: e.e_e,
+            e_c: e.e_c,
+            u: e.u,
+            estimate_finite: finite(&e.estimate),
+        });
+        (t.body, edges, t.command)
+    });
+    name_non_finite(bodies, ts.iter().map(|t| (t.body, finite(&t.pose))))
 }
 
 #[cfg(test)]

@@ -262,6 +262,62 @@ pub fn state_fingerprint<'a>(
     crate::summary::hex(&h.finalize())
 }
 
+/// One edge's quantities of a step, as the divergence report names them.
+#[derive(Debug, Clone, Copy)]
+pub struct EdgeQuantities {
+    /// The target's body id.
+    pub target: u32,
+    pub e_e: [f64; 6],
+    pub e_c: [f64; 6],
+    pub u: [f64; 6],
+    pub estimate_finite: bool,
+}
+
+/// The first quantity of a step that is not a finite number, named with its
+/// body id and edge (design.md §6): body by body (`(id, edges, command
+/// V_wi)`), each body's edges in order (`e_e`, then `e_c`, `u`, the
+/// estimate), then its command; then the true poses (`(id, finite)`).
+/// `visync run` and the agents' coordinator both name the culprit through
+/// this one function, so both fronts report the same reason.
+pub fn name_non_finite<B, E>(
+    bodies: B,
+    poses: impl IntoIterator<Item = (u32, bool)>,
+) -> Option<String>
+where
+    B: IntoIterator<Item = (u32, E, [f64; 6])>,
+    E: IntoIterator<Item = EdgeQuantities>,
+{
+    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
+    for (i, edges, command) in bodies {
+        for q in edges {
+            let bad = [
+                (
+                    finite(&q.e_e),
+                    "e_e (reconstruction J†(f − f̄) from the image)",
+                ),
+                (finite(&q.e_c), "control error e_c"),
+                (finite(&q.u), "observer input u"),
+                (q.estimate_finite, "estimate ḡ"),
+            ]
+            .into_iter()
+            .find(|(ok, _)| !ok);
+            if let Some((_, what)) = bad {
+                return Some(format!(
+                    "body {i}: {what} of its edge to body {} is not finite",
+                    q.target
+                ));
+            }
+        }
+        if !finite(&command) {
+            return Some(format!("body {i}: command V_w{i} is not finite"));
+        }
+    }
+    poses
+        .into_iter()
+        .find(|(_, ok)| !ok)
+        .map(|(i, _)| format!("body {i}: true pose is not finite"))
+}
+
 /// The divergence test of design.md §6 on one step's state: ‖x(k)‖, every
 /// estimate and every true pose (body order). `None` while all is well.
 pub fn divergence_reason<'a>(
@@ -923,44 +979,25 @@ impl Simulation {
     /// The first quantity of this step that is not a finite number, named
     /// with its body (id) and edge: what the divergence is reported as.
     fn non_finite_quantity(&self) -> Option<String> {
-        let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
         let id = |i: usize| self.model.bodies[i].id;
-        for (i, c) in self.controllers.iter().enumerate() {
-            if self.down[i] {
-                continue;
-            }
-            for ((edge, s), est) in c.edges().iter().zip(c.signals()).zip(c.estimates()) {
-                let j = id(edge.target);
-                let bad = [
-                    (
-                        finite(s.e_e.as_slice()),
-                        "e_e (reconstruction J†(f − f̄) from the image)",
-                    ),
-                    (finite(s.e_c.as_slice()), "control error e_c"),
-                    (finite(s.u.as_slice()), "observer input u"),
-                    (est.is_finite(), "estimate ḡ"),
-                ]
-                .into_iter()
-                .find(|(ok, _)| !ok);
-                if let Some((_, what)) = bad {
-                    return Some(format!(
-                        "body {}: {what} of its edge to body {j} is not finite",
-                        id(i)
-                    ));
-                }
-            }
-            if !finite(c.command().as_slice()) {
-                return Some(format!(
-                    "body {}: command V_w{} is not finite",
-                    id(i),
-                    id(i)
-                ));
-            }
-        }
-        self.plants
+        let bodies = self
+            .controllers
             .iter()
-            .position(|p| !p.pose().is_finite())
-            .map(|i| format!("body {}: true pose is not finite", id(i)))
+            .enumerate()
+            .filter(|(i, _)| !self.down[*i])
+            .map(|(i, c)| {
+                let edges = c.edges().iter().zip(c.signals()).zip(c.estimates());
+                let edges = edges.map(move |((edge, s), est)| EdgeQuantities {
+                    target: id(edge.target),
+                    e_e: s.e_e.into(),
+                    e_c: s.e_c.into(),
+                    u: s.u.into(),
+                    estimate_finite: est.is_finite(),
+                });
+                (id(i), edges, c.command().into())
+            });
+        let poses = self.plants.iter().enumerate();
+        name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.pose().is_finite())))
     }
 
     /// The controllers as the coming step k leaves them after design.md §5

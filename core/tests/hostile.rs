@@ -3,6 +3,7 @@
 //! message names the field and the value.
 
 mod common;
+use visync_core::aggregate::{Aggregator, EdgeTelemetry, Telemetry};
 use visync_core::camera::CameraModel;
 use visync_core::scenario::{decode_utf8, MAX_ECHO};
 use visync_core::{Model, ScenarioError, SimError, Simulation};
@@ -99,6 +100,52 @@ fn a_non_finite_image_jacobian_ends_the_run_naming_step_body_and_quantity() {
         assert!(reason.contains("e_e"), "{file}: {reason}");
         assert!(reason.contains("not finite"), "{file}: {reason}");
         assert!(sim.is_done());
+    }
+}
+
+/// The agents' coordinator (the core's `Aggregator`, fed the telemetry the
+/// bodies send) reports a non-finite divergence in the same words as
+/// `visync run`, naming the same body, edge and quantity (it said only "a
+/// state or error became non-finite" before).
+#[test]
+fn the_agents_coordinator_names_the_same_non_finite_quantity_as_visync_run() {
+    for (file, lambda) in [
+        ("ch3_attitude_gain_a.toml", 1e308),
+        ("ch4_pose.toml", f64::INFINITY),
+    ] {
+        let mut m = Model::from_toml(&model_text(file), file).unwrap();
+        m.steps = 50;
+        for b in &mut m.bodies {
+            b.camera.model = match b.camera.model {
+                CameraModel::Pinhole { .. } => CameraModel::Pinhole { lambda },
+                CameraModel::Panoramic { a, b, .. } => CameraModel::Panoramic { lambda, a, b },
+            };
+        }
+        let mut sim = Simulation::new(m.clone()).unwrap();
+        let err = sim.run().expect_err("the run must diverge");
+        // What every body sends for the failed step: its pose, its edges'
+        // estimates and signals, its command.
+        let poses: Vec<_> = sim.poses().copied().collect();
+        let mut agg = Aggregator::new(m.clone(), "agents");
+        let mut done = vec![];
+        for (i, c) in sim.controllers().iter().enumerate() {
+            let edges = c.edges().iter().zip(c.estimates()).zip(c.signals());
+            let edges = edges
+                .map(|((e, est), s)| EdgeTelemetry::new(m.bodies[e.target].id, est, s))
+                .collect();
+            let t = Telemetry {
+                body: m.bodies[i].id,
+                time: m.time(0),
+                pose: poses[i].to_array(),
+                command: c.command().into(),
+                edges,
+            };
+            done.extend(agg.push(0, t));
+        }
+        assert_eq!(done.len(), 1, "{file}: step 0 completes");
+        let reported = agg.summary(0.0, None).divergence;
+        assert_eq!(reported, Some(err.to_string()), "{file}");
+        assert!(err.to_string().contains("e_e"), "{file}: {err}");
     }
 }
 
