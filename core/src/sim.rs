@@ -383,14 +383,60 @@ struct BodyChunk<'a> {
     terms: &'a mut [EdgeTerm],
 }
 
+/// Edges of one block of [`StepInput::sense`]: the block's controllers,
+/// frames, errors and terms (≈ 1.5 kB an edge) stay in the first-level
+/// cache from its first pass to its last (BENCHMARKS.md, session 7).
+const BLOCK_EDGES: usize = 16;
+
 impl StepInput<'_> {
-    /// design.md §5 steps 1–2 for a run of bodies: capture their frames
+    /// design.md §5 steps 1–2 for a run of bodies, in blocks of about
+    /// [`BLOCK_EDGES`] edges (whole bodies): each block passes through every
+    /// phase of [`Self::sense_block`] before the next is touched, so a large
+    /// network's data is read from memory once a step instead of once a
+    /// phase. Every body's result depends on its own data and the poses at
+    /// k only (a lane group is bit-identical to the scalar path on each of
+    /// its edges, `crate::lanes`), so the block boundaries change no bit.
+    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+        let BodyChunk {
+            first,
+            edge0,
+            mut controllers,
+            mut cold,
+            mut frames,
+            mut errors,
+            mut terms,
+        } = chunk;
+        let mut health = Health::OK;
+        let (mut b, mut e) = (first, edge0);
+        while !controllers.is_empty() {
+            let (mut nb, mut ne) = (0, 0);
+            while nb < controllers.len() && (ne < BLOCK_EDGES || nb == 0) {
+                ne += controllers[nb].edges().len();
+                nb += 1;
+            }
+            let block = BodyChunk {
+                first: b,
+                edge0: e,
+                controllers: take_front(&mut controllers, nb),
+                cold: take_front(&mut cold, nb),
+                frames: take_front(&mut frames, ne),
+                errors: take_front(&mut errors, ne),
+                terms: take_front(&mut terms, ne),
+            };
+            health = health.and(self.sense_block(block));
+            b += nb;
+            e += ne;
+        }
+        health
+    }
+
+    /// design.md §5 steps 1–2 for a block of bodies: capture their frames
     /// from the true poses at k, rebuild the controllers due for a cold
     /// restart from them, update every controller, and record the true
     /// errors of their edges at k. Body by body, in the serial order.
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
-    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+    fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
             edge0,
