@@ -31,7 +31,7 @@ impl EdgeError {
 
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, Default, PartialEq)]
-struct EdgeTrack {
+pub(crate) struct EdgeTrack {
     last_rot_above: Option<u64>,
     last_pos_above: Option<u64>,
     last: Option<EdgeError>,
@@ -83,6 +83,37 @@ impl EdgeTerm {
     }
 }
 
+/// The per-edge part of recording step k (design.md §6), the same for
+/// every edge: what a step's workers apply to their own edges in parallel.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct EdgeRule {
+    k: u64,
+    /// Step k < K: counted in the per-step tallies (step K is the final state).
+    counted: bool,
+    rot_thr: f64,
+    pos_thr: f64,
+}
+
+impl EdgeRule {
+    /// Step k of one edge: its term's flags and its true error `e`.
+    pub(crate) fn record(&self, t: &mut EdgeTrack, s: &EdgeTerm, e: &EdgeError) {
+        if !s.measured && self.counted {
+            t.unmeasured += 1;
+        }
+        if s.fit_fallback && self.counted {
+            t.fit_fallbacks += 1;
+        }
+        // NaN counts as "above": a non-finite error never settles.
+        if e.rotation >= self.rot_thr || e.rotation.is_nan() {
+            t.last_rot_above = Some(self.k);
+        }
+        if e.position >= self.pos_thr || e.position.is_nan() {
+            t.last_pos_above = Some(self.k);
+        }
+        t.last = Some(*e);
+    }
+}
+
 impl Metrics {
     pub fn new(model: &Model) -> Self {
         Metrics {
@@ -117,27 +148,41 @@ impl Metrics {
         errors: &[EdgeError],
     ) -> f64 {
         let x2: f64 = terms.clone().map(|t| t.x2).sum();
+        let rule = self.edge_rule(k);
+        let mut min_distance = f64::INFINITY;
+        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(terms) {
+            rule.record(t, &s, e);
+            min_distance = min_distance.min(e.distance);
+        }
+        self.record_sums(k, x2, min_distance)
+    }
+
+    /// What [`EdgeRule::record`] needs to record step k.
+    pub(crate) fn edge_rule(&self, k: u64) -> EdgeRule {
+        EdgeRule {
+            k,
+            counted: k < self.steps,
+            rot_thr: self.rot_thr,
+            pos_thr: self.pos_thr,
+        }
+    }
+
+    /// The per-edge records, in global edge order (a simulator's workers
+    /// each take their run of edges, [`EdgeRule::record`]).
+    pub(crate) fn edge_tracks_mut(&mut self) -> &mut [EdgeTrack] {
+        &mut self.edges
+    }
+
+    /// The serial end of step k's record once every edge went through
+    /// [`EdgeRule::record`]: `x2 = ‖x(k)‖²` summed in global edge order and
+    /// the step's smallest edge distance (a minimum: the same in any
+    /// grouping). Returns ‖x(k)‖.
+    pub(crate) fn record_sums(&mut self, k: u64, x2: f64, min_distance: f64) -> f64 {
         if k < self.steps {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
-        for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(terms) {
-            if !s.measured && k < self.steps {
-                t.unmeasured += 1;
-            }
-            if s.fit_fallback && k < self.steps {
-                t.fit_fallbacks += 1;
-            }
-            // NaN counts as "above": a non-finite error never settles.
-            if e.rotation >= self.rot_thr || e.rotation.is_nan() {
-                t.last_rot_above = Some(k);
-            }
-            if e.position >= self.pos_thr || e.position.is_nan() {
-                t.last_pos_above = Some(k);
-            }
-            self.min_distance = self.min_distance.min(e.distance);
-            t.last = Some(*e);
-        }
+        self.min_distance = self.min_distance.min(min_distance);
         self.final_x
     }
 

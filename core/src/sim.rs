@@ -348,6 +348,9 @@ struct StepInput<'a> {
     capture: bool,
     restart: bool,
     bound: f64,
+    /// Step k's per-edge metric record, when this pass is the step's (not
+    /// the signals-only pass of `Simulation::new`).
+    record: Option<crate::metrics::EdgeRule>,
 }
 
 /// What a worker found of the divergence test (design.md §6) on its bodies
@@ -356,17 +359,21 @@ struct StepInput<'a> {
 struct Health {
     estimates_finite: bool,
     poses_ok: bool,
+    /// The smallest edge distance of these bodies' edges (metrics).
+    min_distance: f64,
 }
 
 impl Health {
     const OK: Health = Health {
         estimates_finite: true,
         poses_ok: true,
+        min_distance: f64::INFINITY,
     };
     fn and(self, o: Health) -> Health {
         Health {
             estimates_finite: self.estimates_finite && o.estimates_finite,
             poses_ok: self.poses_ok && o.poses_ok,
+            min_distance: self.min_distance.min(o.min_distance),
         }
     }
 }
@@ -381,6 +388,8 @@ struct BodyChunk<'a> {
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
     terms: &'a mut [EdgeTerm],
+    /// Their edges' metric records (empty when the pass records nothing).
+    tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
 /// Edges of one block of [`StepInput::sense`]: the block's controllers,
@@ -405,6 +414,7 @@ impl StepInput<'_> {
             mut frames,
             mut errors,
             mut terms,
+            mut tracks,
         } = chunk;
         let mut health = Health::OK;
         let (mut b, mut e) = (first, edge0);
@@ -422,6 +432,10 @@ impl StepInput<'_> {
                 frames: take_front(&mut frames, ne),
                 errors: take_front(&mut errors, ne),
                 terms: take_front(&mut terms, ne),
+                tracks: {
+                    let nt = ne.min(tracks.len());
+                    take_front(&mut tracks, nt)
+                },
             };
             health = health.and(self.sense_block(block));
             b += nb;
@@ -445,6 +459,7 @@ impl StepInput<'_> {
             frames,
             errors,
             terms,
+            tracks,
         } = chunk;
         let model = self.model;
         let t = model.time(self.k);
@@ -549,6 +564,14 @@ impl StepInput<'_> {
             let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
+        if let Some(rule) = self.record {
+            // The per-edge part of `Metrics::record_terms`, here in
+            // parallel; the serial part only sums ‖x‖² (edge order).
+            for ((t, s), err) in tracks.iter_mut().zip(terms.iter()).zip(errors.iter()) {
+                rule.record(t, s, err);
+                health.min_distance = health.min_distance.min(err.distance);
+            }
+        }
         health
     }
 }
@@ -597,7 +620,7 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.sense(false, false);
+        sim.sense(false, false, false);
         Ok(sim)
     }
 
@@ -823,7 +846,7 @@ impl Simulation {
     /// the bodies split over the step's threads. The calling thread takes
     /// the first run here and in [`Self::advance`]: each run's data stays
     /// in the cache of the core that works on it.
-    fn sense(&mut self, capture: bool, restart: bool) -> Health {
+    fn sense(&mut self, capture: bool, restart: bool, record: bool) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
@@ -836,6 +859,7 @@ impl Simulation {
             capture,
             restart,
             bound: self.model.metrics.divergence_bound,
+            record: record.then(|| self.metrics.edge_rule(self.k)),
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
@@ -843,6 +867,11 @@ impl Simulation {
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
         let mut terms = &mut self.terms[..];
+        let mut tracks = if record {
+            self.metrics.edge_tracks_mut()
+        } else {
+            &mut []
+        };
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
@@ -851,6 +880,8 @@ impl Simulation {
             let f = take_front(&mut frames, e1 - e0);
             let er = take_front(&mut errors, e1 - e0);
             let tm = take_front(&mut terms, e1 - e0);
+            let nt = (e1 - e0).min(tracks.len());
+            let tr = take_front(&mut tracks, nt);
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -859,6 +890,7 @@ impl Simulation {
                 frames: f,
                 errors: er,
                 terms: tm,
+                tracks: tr,
             }
         });
         if runs <= 1 {
@@ -918,13 +950,13 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        let health = self.sense(true, true);
+        let health = self.sense(true, true, true);
         self.observe(health)?;
         self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            let health = self.sense(true, true);
+            let health = self.sense(true, true, true);
             self.observe(health)?;
         }
         Ok(())
@@ -932,10 +964,10 @@ impl Simulation {
 
     /// Metrics of the current step; divergence check.
     fn observe(&mut self, health: Health) -> Result<f64, SimError> {
-        // The true errors and the metric terms at k were recorded by `sense`.
-        let x = self
-            .metrics
-            .record_terms(self.k, self.terms.iter().copied(), &self.errors);
+        // `sense` recorded each edge's metrics at k; left here: ‖x(k)‖²
+        // summed in edge order, as `Metrics::record_terms` sums it.
+        let x2: f64 = self.terms.iter().map(|t| t.x2).sum();
+        let x = self.metrics.record_sums(self.k, x2, health.min_distance);
         let bound = self.model.metrics.divergence_bound;
         // `sense` ran the per-body part of `divergence_reason`; the test
         // below is the same, and only a failure pays for the message.
@@ -1021,7 +1053,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.sense(true, false);
+        s.sense(true, false, false);
         s.controllers
     }
 

@@ -4,6 +4,7 @@
 
 mod common;
 use common::{load, models_dir};
+use visync_core::metrics::Metrics;
 use visync_core::{Model, Simulation};
 
 /// `final_state_sha256` of every model in models/, as of the commit that
@@ -116,6 +117,44 @@ fn a_1000_body_tree_is_bit_identical_on_every_thread_count() {
         // The digest sees the state: one step more changes it.
         model.steps = 31;
         assert_ne!(run_with(model, 1), one);
+    }
+}
+
+/// The step's workers record each edge's metrics (design.md §5): the same
+/// `Metrics`, bit for bit, on every thread count, and the same as the
+/// serial record (`Metrics::record_signals`, what the agents' aggregator
+/// calls) of each step's signals and true errors. A dropped edge makes the
+/// unmeasured counts non-zero.
+#[test]
+fn the_metrics_are_the_serial_record_on_every_thread_count() {
+    let mut model = visync_core::tree::random_tree(300, "pinhole", 3);
+    model.steps = 12;
+    let run = |threads: usize| {
+        let mut sim = Simulation::new(model.clone()).unwrap();
+        sim.set_threads(threads);
+        sim.set_edge_dropped(150, true);
+        let mut serial = Metrics::new(&model);
+        let mut record = |sim: &Simulation| {
+            // Step k's signals as `step` computes them, on a copy.
+            let signals: Vec<_> = sim
+                .evaluate_current_step()
+                .iter()
+                .flat_map(|c| c.signals().to_vec())
+                .collect();
+            serial.record_signals(sim.step_index(), signals.iter(), &sim.edge_errors());
+        };
+        while !sim.is_done() {
+            record(&sim);
+            sim.step().unwrap();
+        }
+        record(&sim); // x(K), recorded by the last step
+        (sim.metrics().clone(), serial)
+    };
+    let (one, serial) = run(1);
+    assert_eq!(one, serial);
+    assert!(one.unmeasured_steps(150) == 12 && one.unmeasured_steps(149) == 0);
+    for threads in [2, 3, 7] {
+        assert_eq!(run(threads).0, one, "{threads} threads");
     }
 }
 
