@@ -627,8 +627,8 @@ impl Simulation {
     /// Split each step's per-body work over `n` threads (at most
     /// [`MAX_THREADS`]; 0 and 1 mean the calling thread only). The result
     /// is bit-identical for every `n`: a body's update reads only the state
-    /// at k and writes only its own controller, frames and plant; the sums
-    /// over bodies (the metrics) stay serial, in body order.
+    /// at k and writes only its own controller, frames, plant and edge
+    /// records; the sum of ‖x‖² over edges stays serial, in edge order.
     pub fn set_threads(&mut self, n: usize) {
         self.threads = n.clamp(1, MAX_THREADS);
         if self.threads == 1 {
