@@ -404,6 +404,9 @@ struct StepInput<'a> {
     capture: bool,
     restart: bool,
     bound: f64,
+    /// Step k's per-edge metric record, when this pass is the step's (not
+    /// the signals-only pass of `Simulation::new`).
+    record: Option<crate::metrics::EdgeRule>,
 }
 
 /// What a worker found of the divergence test (design.md §6) on its bodies
@@ -412,17 +415,21 @@ struct StepInput<'a> {
 struct Health {
     estimates_finite: bool,
     poses_ok: bool,
+    /// The smallest edge distance of these bodies' edges (metrics).
+    min_distance: f64,
 }
 
 impl Health {
     const OK: Health = Health {
         estimates_finite: true,
         poses_ok: true,
+        min_distance: f64::INFINITY,
     };
     fn and(self, o: Health) -> Health {
         Health {
             estimates_finite: self.estimates_finite && o.estimates_finite,
             poses_ok: self.poses_ok && o.poses_ok,
+            min_distance: self.min_distance.min(o.min_distance),
         }
     }
 }
@@ -437,16 +444,69 @@ struct BodyChunk<'a> {
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
     terms: &'a mut [EdgeTerm],
+    /// Their edges' metric records (empty when the pass records nothing).
+    tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
+/// Edges of one block of [`StepInput::sense`]: the block's controllers,
+/// frames, errors and terms (≈ 1.5 kB an edge) stay in the first-level
+/// cache from its first pass to its last (BENCHMARKS.md, session 7).
+const BLOCK_EDGES: usize = 16;
+
 impl StepInput<'_> {
-    /// design.md §5 steps 1–2 for a run of bodies: capture their frames
+    /// design.md §5 steps 1–2 for a run of bodies, in blocks of about
+    /// [`BLOCK_EDGES`] edges (whole bodies): each block passes through every
+    /// phase of [`Self::sense_block`] before the next is touched, so a large
+    /// network's data is read from memory once a step instead of once a
+    /// phase. Every body's result depends on its own data and the poses at
+    /// k only (a lane group is bit-identical to the scalar path on each of
+    /// its edges, `crate::lanes`), so the block boundaries change no bit.
+    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+        let BodyChunk {
+            first,
+            edge0,
+            mut controllers,
+            mut cold,
+            mut frames,
+            mut errors,
+            mut terms,
+            mut tracks,
+        } = chunk;
+        let mut health = Health::OK;
+        let (mut b, mut e) = (first, edge0);
+        while !controllers.is_empty() {
+            let (mut nb, mut ne) = (0, 0);
+            while nb < controllers.len() && (ne < BLOCK_EDGES || nb == 0) {
+                ne += controllers[nb].edges().len();
+                nb += 1;
+            }
+            let block = BodyChunk {
+                first: b,
+                edge0: e,
+                controllers: take_front(&mut controllers, nb),
+                cold: take_front(&mut cold, nb),
+                frames: take_front(&mut frames, ne),
+                errors: take_front(&mut errors, ne),
+                terms: take_front(&mut terms, ne),
+                tracks: {
+                    let nt = ne.min(tracks.len());
+                    take_front(&mut tracks, nt)
+                },
+            };
+            health = health.and(self.sense_block(block));
+            b += nb;
+            e += ne;
+        }
+        health
+    }
+
+    /// design.md §5 steps 1–2 for a block of bodies: capture their frames
     /// from the true poses at k, rebuild the controllers due for a cold
     /// restart from them, update every controller, and record the true
     /// errors of their edges at k. Body by body, in the serial order.
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
-    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+    fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -455,6 +515,7 @@ impl StepInput<'_> {
             frames,
             errors,
             terms,
+            tracks,
         } = chunk;
         let model = self.model;
         let t = model.time(self.k);
@@ -559,6 +620,14 @@ impl StepInput<'_> {
             let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
+        if let Some(rule) = self.record {
+            // The per-edge part of `Metrics::record_terms`, here in
+            // parallel; the serial part only sums ‖x‖² (edge order).
+            for ((t, s), err) in tracks.iter_mut().zip(terms.iter()).zip(errors.iter()) {
+                rule.record(t, s, err);
+                health.min_distance = health.min_distance.min(err.distance);
+            }
+        }
         health
     }
 }
@@ -607,15 +676,15 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.sense(false, false);
+        sim.sense(false, false, false);
         Ok(sim)
     }
 
     /// Split each step's per-body work over `n` threads (at most
     /// [`MAX_THREADS`]; 0 and 1 mean the calling thread only). The result
     /// is bit-identical for every `n`: a body's update reads only the state
-    /// at k and writes only its own controller, frames and plant; the sums
-    /// over bodies (the metrics) stay serial, in body order.
+    /// at k and writes only its own controller, frames, plant and edge
+    /// records; the sum of ‖x‖² over edges stays serial, in edge order.
     pub fn set_threads(&mut self, n: usize) {
         self.threads = n.clamp(1, MAX_THREADS);
         if self.threads == 1 {
@@ -833,7 +902,7 @@ impl Simulation {
     /// the bodies split over the step's threads. The calling thread takes
     /// the first run here and in [`Self::advance`]: each run's data stays
     /// in the cache of the core that works on it.
-    fn sense(&mut self, capture: bool, restart: bool) -> Health {
+    fn sense(&mut self, capture: bool, restart: bool, record: bool) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
@@ -846,6 +915,7 @@ impl Simulation {
             capture,
             restart,
             bound: self.model.metrics.divergence_bound,
+            record: record.then(|| self.metrics.edge_rule(self.k)),
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
@@ -853,6 +923,11 @@ impl Simulation {
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
         let mut terms = &mut self.terms[..];
+        let mut tracks = if record {
+            self.metrics.edge_tracks_mut()
+        } else {
+            &mut []
+        };
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
@@ -861,6 +936,8 @@ impl Simulation {
             let f = take_front(&mut frames, e1 - e0);
             let er = take_front(&mut errors, e1 - e0);
             let tm = take_front(&mut terms, e1 - e0);
+            let nt = (e1 - e0).min(tracks.len());
+            let tr = take_front(&mut tracks, nt);
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -869,6 +946,7 @@ impl Simulation {
                 frames: f,
                 errors: er,
                 terms: tm,
+                tracks: tr,
             }
         });
         if runs <= 1 {
@@ -928,13 +1006,13 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        let health = self.sense(true, true);
+        let health = self.sense(true, true, true);
         self.observe(health)?;
         self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            let health = self.sense(true, true);
+            let health = self.sense(true, true, true);
             self.observe(health)?;
         }
         Ok(())
@@ -942,10 +1020,10 @@ impl Simulation {
 
     /// Metrics of the current step; divergence check.
     fn observe(&mut self, health: Health) -> Result<f64, SimError> {
-        // The true errors and the metric terms at k were recorded by `sense`.
-        let x = self
-            .metrics
-            .record_terms(self.k, self.terms.iter().copied(), &self.errors);
+        // `sense` recorded each edge's metrics at k; left here: ‖x(k)‖²
+        // summed in edge order, as `Metrics::record_terms` sums it.
+        let x2: f64 = self.terms.iter().map(|t| t.x2).sum();
+        let x = self.metrics.record_sums(self.k, x2, health.min_distance);
         let bound = self.model.metrics.divergence_bound;
         // `sense` ran the per-body part of `divergence_reason`; the test
         // below is the same, and only a failure pays for the message.
@@ -1012,7 +1090,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.sense(true, false);
+        s.sense(true, false, false);
         s.controllers
     }
 
