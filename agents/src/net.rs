@@ -22,9 +22,7 @@ pub fn peer_config(
     connect: &[String],
 ) -> anyhow::Result<Config> {
     let mut c = match file {
-        Some(f) => Config::from_file(f)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("cannot read Zenoh configuration {}", f.display()))?,
+        Some(f) => config_from_file(f)?,
         None => {
             let mut c = Config::default();
             set(&mut c, "mode", "\"peer\"")?;
@@ -39,6 +37,45 @@ pub fn peer_config(
         set(&mut c, "connect/endpoints", &json_list(connect))?;
     }
     Ok(c)
+}
+
+/// Reads a Zenoh configuration file: [`config_from_text`] for JSON and
+/// JSON5, Zenoh's own reader for anything else (YAML).
+pub fn config_from_file(path: &Path) -> anyhow::Result<Config> {
+    let what = || format!("cannot read Zenoh configuration {}", path.display());
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("json" | "json5") => {
+            let text = std::fs::read_to_string(path).with_context(what)?;
+            config_from_text(&text).with_context(what)
+        }
+        _ => Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(what),
+    }
+}
+
+/// A Zenoh configuration from JSON5 text, as `Config::from_json5`, but fast
+/// for the configurations of a secure run: plain JSON whose
+/// `access_control` lists every key of the visibility graph (≈ 0.5 MB per
+/// process for a 1 000-body tree). Zenoh's JSON5 reader (pest) spent
+/// ≈ 0.1 s of CPU on each such file, serde_json takes milliseconds
+/// (BENCHMARKS.md, "Session 7"). The derived deserialiser that serde_json
+/// drives is the one Zenoh's reader drives, minus the validation Zenoh runs
+/// afterwards; that validation only concerns fields outside
+/// `access_control` (queue sizes, sequence-number resolution,
+/// user/password), so the rest of the file still goes through Zenoh's
+/// reader, and its error is the error. Text that is not strict JSON (a
+/// hand-written JSON5 file with comments) goes to Zenoh's reader whole.
+pub fn config_from_text(text: &str) -> anyhow::Result<Config> {
+    let json5 = |t: &str| Config::from_json5(t).map_err(|e| anyhow::anyhow!("{e}"));
+    let Ok(serde_json::Value::Object(mut rest)) = serde_json::from_str(text) else {
+        return json5(text);
+    };
+    if rest.remove("access_control").is_none() {
+        return json5(text);
+    }
+    json5(&serde_json::Value::Object(rest).to_string())?;
+    serde_json::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 fn set(c: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
@@ -56,4 +93,73 @@ pub async fn open(config: Config) -> anyhow::Result<zenoh::Session> {
 pub fn free_loopback_port() -> anyhow::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("no free loopback port")?;
     Ok(l.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A secure run's configuration in miniature: TLS link, access control.
+    fn secure_json(extra: serde_json::Value) -> String {
+        let mut c = serde_json::json!({
+            "mode": "peer",
+            "listen": {"endpoints": ["tls/127.0.0.1:0"]},
+            "scouting": {"multicast": {"enabled": false}},
+            "transport": {"link": {"protocols": ["tls"], "tls": {"enable_mtls": true}}},
+            "access_control": {
+                "enabled": true,
+                "default_permission": "deny",
+                "rules": [{"id": "r", "messages": ["put"], "flows": ["ingress"],
+                           "permission": "allow", "key_exprs": ["run/a/**"]}],
+                "subjects": [{"id": "s", "cert_common_names": ["agent-p0"]}],
+                "policies": [{"id": "p", "rules": ["r"], "subjects": ["s"]}],
+            },
+        });
+        if let (Some(c), serde_json::Value::Object(e)) = (c.as_object_mut(), extra) {
+            c.extend(e);
+        }
+        c.to_string()
+    }
+
+    fn as_json(c: &Config) -> serde_json::Value {
+        serde_json::to_value(c).expect("a configuration serialises")
+    }
+
+    #[test]
+    fn fast_path_reads_what_zenohs_reader_reads() {
+        let text = secure_json(serde_json::json!({}));
+        let ours = as_json(&config_from_text(&text).unwrap());
+        let zenoh = as_json(&Config::from_json5(&text).unwrap());
+        assert_eq!(ours, zenoh);
+        assert_eq!(
+            ours["access_control"]["rules"][0]["key_exprs"][0],
+            "run/a/**"
+        );
+        assert_eq!(
+            ours["listen"]["endpoints"],
+            serde_json::json!(["tls/127.0.0.1:0"])
+        );
+    }
+
+    #[test]
+    fn fast_path_keeps_zenohs_validation() {
+        // Zenoh rejects a password without a user after deserialising; the
+        // derived deserialiser alone would accept it.
+        let bad = serde_json::json!({"transport": {"auth": {"usrpwd": {"password": "x"}}}});
+        let text = secure_json(bad);
+        assert!(Config::from_json5(&text).is_err());
+        assert!(config_from_text(&text).is_err());
+        // An unknown key is an error on both paths too.
+        let text = secure_json(serde_json::json!({"no_such_key": 1}));
+        assert!(Config::from_json5(&text).is_err());
+        assert!(config_from_text(&text).is_err());
+    }
+
+    #[test]
+    fn json5_text_still_reads() {
+        let text = "{ // a hand-written file\n mode: 'peer', scouting: { multicast: { enabled: false } } }";
+        let c = config_from_text(text).unwrap();
+        assert_eq!(as_json(&c)["mode"], "peer");
+        assert!(config_from_text("{ mode: ").is_err());
+    }
 }

@@ -18,9 +18,7 @@ pub struct RouterArgs {
 }
 
 pub fn main(args: RouterArgs) -> anyhow::Result<ExitCode> {
-    let config = zenoh::Config::from_file(&args.config)
-        .map_err(|e| anyhow::anyhow!("{e}"))
-        .with_context(|| format!("cannot read Zenoh configuration {}", args.config.display()))?;
+    let config = visync_agents::net::config_from_file(&args.config)?;
     let stop = cancel::on_ctrl_c();
     let rt = tokio::runtime::Builder::new_multi_thread()
         .enable_all()

@@ -438,8 +438,7 @@ pub fn configure(
         write_config(m, &monitor)?;
     }
     let text = serde_json::to_string(&own)?;
-    let c = zenoh::Config::from_json5(&text)
-        .map_err(|e| anyhow::anyhow!("generated Zenoh configuration: {e}"))?;
+    let c = visync_agents::net::config_from_text(&text).context("generated Zenoh configuration")?;
     Ok((c, files))
 }
 
