@@ -622,3 +622,75 @@ mod tests {
         let _ = std::fs::remove_dir_all(&d);
     }
 }
+
+/// `visync_agents::net::config_from_text` on configurations shaped like
+/// the ones `configure` writes (it reads them back in every process).
+#[cfg(test)]
+mod config_reading {
+    use visync_agents::net::config_from_text;
+    use zenoh::Config;
+
+    /// A secure run's configuration in miniature: TLS link, access control.
+    fn secure_json(extra: serde_json::Value) -> String {
+        let mut c = serde_json::json!({
+            "mode": "peer",
+            "listen": {"endpoints": ["tls/127.0.0.1:0"]},
+            "scouting": {"multicast": {"enabled": false}},
+            "transport": {"link": {"protocols": ["tls"], "tls": {"enable_mtls": true}}},
+            "access_control": {
+                "enabled": true,
+                "default_permission": "deny",
+                "rules": [{"id": "r", "messages": ["put"], "flows": ["ingress"],
+                           "permission": "allow", "key_exprs": ["run/a/**"]}],
+                "subjects": [{"id": "s", "cert_common_names": ["agent-p0"]}],
+                "policies": [{"id": "p", "rules": ["r"], "subjects": ["s"]}],
+            },
+        });
+        if let (Some(c), serde_json::Value::Object(e)) = (c.as_object_mut(), extra) {
+            c.extend(e);
+        }
+        c.to_string()
+    }
+
+    fn as_json(c: &Config) -> serde_json::Value {
+        serde_json::to_value(c).expect("a configuration serialises")
+    }
+
+    #[test]
+    fn fast_path_reads_what_zenohs_reader_reads() {
+        let text = secure_json(serde_json::json!({}));
+        let ours = as_json(&config_from_text(&text).unwrap());
+        let zenoh = as_json(&Config::from_json5(&text).unwrap());
+        assert_eq!(ours, zenoh);
+        assert_eq!(
+            ours["access_control"]["rules"][0]["key_exprs"][0],
+            "run/a/**"
+        );
+        assert_eq!(
+            ours["listen"]["endpoints"],
+            serde_json::json!(["tls/127.0.0.1:0"])
+        );
+    }
+
+    #[test]
+    fn fast_path_keeps_zenohs_validation() {
+        // Zenoh rejects a password without a user after deserialising; the
+        // derived deserialiser alone would accept it.
+        let bad = serde_json::json!({"transport": {"auth": {"usrpwd": {"password": "x"}}}});
+        let text = secure_json(bad);
+        assert!(Config::from_json5(&text).is_err());
+        assert!(config_from_text(&text).is_err());
+        // An unknown key is an error on both paths too.
+        let text = secure_json(serde_json::json!({"no_such_key": 1}));
+        assert!(Config::from_json5(&text).is_err());
+        assert!(config_from_text(&text).is_err());
+    }
+
+    #[test]
+    fn json5_text_still_reads() {
+        let text = "{ // a hand-written file\n mode: 'peer', scouting: { multicast: { enabled: false } } }";
+        let c = config_from_text(text).unwrap();
+        assert_eq!(as_json(&c)["mode"], "peer");
+        assert!(config_from_text("{ mode: ").is_err());
+    }
+}
