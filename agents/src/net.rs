@@ -22,9 +22,7 @@ pub fn peer_config(
     connect: &[String],
 ) -> anyhow::Result<Config> {
     let mut c = match file {
-        Some(f) => Config::from_file(f)
-            .map_err(|e| anyhow::anyhow!("{e}"))
-            .with_context(|| format!("cannot read Zenoh configuration {}", f.display()))?,
+        Some(f) => config_from_file(f)?,
         None => {
             let mut c = Config::default();
             set(&mut c, "mode", "\"peer\"")?;
@@ -39,6 +37,45 @@ pub fn peer_config(
         set(&mut c, "connect/endpoints", &json_list(connect))?;
     }
     Ok(c)
+}
+
+/// Reads a Zenoh configuration file: [`config_from_text`] for JSON and
+/// JSON5, Zenoh's own reader for anything else (YAML).
+pub fn config_from_file(path: &Path) -> anyhow::Result<Config> {
+    let what = || format!("cannot read Zenoh configuration {}", path.display());
+    match path.extension().and_then(|e| e.to_str()) {
+        Some("json" | "json5") => {
+            let text = std::fs::read_to_string(path).with_context(what)?;
+            config_from_text(&text).with_context(what)
+        }
+        _ => Config::from_file(path)
+            .map_err(|e| anyhow::anyhow!("{e}"))
+            .with_context(what),
+    }
+}
+
+/// A Zenoh configuration from JSON5 text, as `Config::from_json5`, but fast
+/// for the configurations of a secure run: plain JSON whose
+/// `access_control` lists every key of the visibility graph (≈ 0.5 MB per
+/// process for a 1 000-body tree). Zenoh's JSON5 reader (pest) spent
+/// ≈ 0.1 s of CPU on each such file, serde_json takes milliseconds
+/// (BENCHMARKS.md, "Session 7"). The derived deserialiser that serde_json
+/// drives is the one Zenoh's reader drives, minus the validation Zenoh runs
+/// afterwards; that validation only concerns fields outside
+/// `access_control` (queue sizes, sequence-number resolution,
+/// user/password), so the rest of the file still goes through Zenoh's
+/// reader, and its error is the error. Text that is not strict JSON (a
+/// hand-written JSON5 file with comments) goes to Zenoh's reader whole.
+pub fn config_from_text(text: &str) -> anyhow::Result<Config> {
+    let json5 = |t: &str| Config::from_json5(t).map_err(|e| anyhow::anyhow!("{e}"));
+    let Ok(serde_json::Value::Object(mut rest)) = serde_json::from_str(text) else {
+        return json5(text);
+    };
+    if rest.remove("access_control").is_none() {
+        return json5(text);
+    }
+    json5(&serde_json::Value::Object(rest).to_string())?;
+    serde_json::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 fn set(c: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
