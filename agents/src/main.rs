@@ -58,6 +58,10 @@ struct Cli {
 }
 
 fn main() -> ExitCode {
+    // Before Zenoh reads it: agents started by hand get the same default as
+    // those `visync spawn` starts (which inherit the coordinator's).
+    // SAFETY: first thing in main, no other thread exists yet.
+    unsafe { visync_agents::net::default_zenoh_runtime() };
     let cli = Cli::parse();
     if !(cli.timeout > 0.0 && cli.timeout.is_finite()) {
         eprintln!(

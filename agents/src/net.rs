@@ -10,6 +10,44 @@ use anyhow::Context;
 use std::path::Path;
 use zenoh::Config;
 
+/// The Zenoh runtimes (`ZENOH_RUNTIME`, read by Zenoh once at first use)
+/// of agents and of `visync spawn` when the user set none: Zenoh's rx, net
+/// and acceptor runtimes handed over to its `app` runtime of one worker,
+/// its tx runtime (one worker) kept apart. By default Zenoh starts six
+/// worker threads in each process (rx has two), and ch4_pose runs six
+/// processes on two cores: fewer threads cut the system time by a third and
+/// gave ≈ 30% more steps/s (the 1 000-body tree ≈ 15%). tx is kept apart
+/// because handing it over too made the tree slower (its large batches
+/// then wait behind the reads), and because a put with
+/// `CongestionControl::Block` waits synchronously for a full queue, which
+/// only tx drains (BENCHMARKS.md, "Session 7: the agents' threads").
+pub const ZENOH_RUNTIME: &str =
+    "(rx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+
+/// The `ZENOH_RUNTIME` to set given the current one: visync's
+/// [`ZENOH_RUNTIME`] if there is none, nothing if the user set one (theirs is
+/// kept, even empty).
+pub fn zenoh_runtime_to_set(current: Option<&std::ffi::OsStr>) -> Option<&'static str> {
+    match current {
+        None => Some(ZENOH_RUNTIME),
+        Some(_) => None,
+    }
+}
+
+/// Set `ZENOH_RUNTIME` to visync's [`ZENOH_RUNTIME`] unless the user set
+/// one.
+///
+/// # Safety
+///
+/// It changes the process environment: call it at the start of `main`,
+/// while the process has one thread (`std::env::set_var`).
+pub unsafe fn default_zenoh_runtime() {
+    if let Some(v) = zenoh_runtime_to_set(std::env::var_os("ZENOH_RUNTIME").as_deref()) {
+        // SAFETY: the caller guarantees no other thread exists.
+        unsafe { std::env::set_var("ZENOH_RUNTIME", v) };
+    }
+}
+
 fn json_list(items: &[String]) -> String {
     serde_json::to_string(items).expect("strings serialise")
 }
@@ -56,4 +94,17 @@ pub async fn open(config: Config) -> anyhow::Result<zenoh::Session> {
 pub fn free_loopback_port() -> anyhow::Result<u16> {
     let l = std::net::TcpListener::bind("127.0.0.1:0").context("no free loopback port")?;
     Ok(l.local_addr()?.port())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_user_zenoh_runtime_is_kept() {
+        assert_eq!(zenoh_runtime_to_set(None), Some(ZENOH_RUNTIME));
+        let theirs = std::ffi::OsStr::new("(app: (worker_threads: 3))");
+        assert_eq!(zenoh_runtime_to_set(Some(theirs)), None);
+        assert_eq!(zenoh_runtime_to_set(Some(std::ffi::OsStr::new(""))), None);
+    }
 }

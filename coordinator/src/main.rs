@@ -42,6 +42,11 @@ enum Command {
 
 fn main() -> std::process::ExitCode {
     let cli = Cli::parse();
+    if matches!(cli.command, Command::Spawn(_)) {
+        // For the coordinator's session and, inherited, the agent processes.
+        // SAFETY: no other thread exists yet (parsing starts none).
+        unsafe { visync_agents::net::default_zenoh_runtime() };
+    }
     let result = match cli.command {
         Command::Run(a) => run::main(a),
         Command::Schema => {
