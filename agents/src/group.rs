@@ -859,6 +859,13 @@ async fn drive(
                         b.counters.resends += 1;
                     }
                 }
+                // Every member done, the coordinator's token gone since its
+                // link broke and not back within `timeout`: nothing is
+                // waiting for us any more.
+                let all_done = g.bodies.iter().all(|b| b.is_done());
+                if all_done && *gone.borrow() && g.relink_until.is_some_and(|t| now >= t) {
+                    return Ok(());
+                }
                 let waited = g.last_progress.elapsed();
                 let waiting = (0..n).any(|m| !g.bodies[m].is_done() && !g.reported_halt[m]);
                 if waiting && waited > timeout {
@@ -888,21 +895,25 @@ async fn drive(
                     }
                     continue;
                 }
-                // After the last step nothing is lost: the coordinator's
-                // `stop` can be overtaken by the deletion of its token
-                // (declarations travel at a higher priority than data).
-                if g.bodies.iter().all(|b| b.is_done()) {
-                    return Ok(());
-                }
                 // A client (no peers, only a router) whose router link
                 // broke loses every token at once, the coordinator's too:
                 // Zenoh reconnects to its endpoint (perhaps already did, so
                 // the link itself proves nothing), and the re-sends
                 // (telemetry included) replace what was in flight. The wait
-                // for inputs is bounded by `timeout` as always.
+                // for inputs is bounded by `timeout` as always. This holds
+                // after the last step too: the last telemetry may have been
+                // in flight (a router killed at the end of a run); a group
+                // whose members are all done waits for the coordinator's
+                // token at most `timeout` (below), then leaves.
                 if r.is_ok() && session.info().peers_zid().await.next().is_none() {
                     g.relink_until = Some(Instant::now() + timeout);
                     continue;
+                }
+                // After the last step nothing is lost: the coordinator's
+                // `stop` can be overtaken by the deletion of its token
+                // (declarations travel at a higher priority than data).
+                if g.bodies.iter().all(|b| b.is_done()) {
+                    return Ok(());
                 }
                 bail!("the coordinator disappeared")
             }

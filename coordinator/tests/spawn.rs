@@ -466,6 +466,11 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                 // A plain peer: the secure default would refuse it
                 // (tests/secure.rs watches a secure run with the monitor).
                 "--insecure",
+                // Paced (2 s of wall clock): the bodies are still running
+                // when the injected frames arrive. Unpaced, a fast machine
+                // finished the run before they reached body 2, which then
+                // counted nothing.
+                "--realtime",
                 "--out",
                 d.join("out").to_str().unwrap(),
             ])
