@@ -72,6 +72,20 @@ fn a_feature_coordinate_out_of_range_is_refused() {
     assert_names(&error_of(&t), "defaults.features[1][0]", "1e308");
 }
 
+/// Thesis model `file`, 50 steps, every camera's focal length set to
+/// `lambda` past validation (which refuses such values).
+fn with_focal_length(file: &str, lambda: f64) -> Model {
+    let mut m = Model::from_toml(&model_text(file), file).unwrap();
+    m.steps = 50;
+    for b in &mut m.bodies {
+        b.camera.model = match b.camera.model {
+            CameraModel::Pinhole { .. } => CameraModel::Pinhole { lambda },
+            CameraModel::Panoramic { a, b, .. } => CameraModel::Panoramic { lambda, a, b },
+        };
+    }
+    m
+}
+
 /// The guard rail behind validation: a model whose image Jacobian is not
 /// finite (λ set past validation) ends as `diverged` at step 0 naming the
 /// body and the quantity, instead of spinning in the SVD fallback.
@@ -82,14 +96,7 @@ fn a_non_finite_image_jacobian_ends_the_run_naming_step_body_and_quantity() {
         ("ch4_pose.toml", 1e308),
         ("ch4_pose.toml", f64::INFINITY),
     ] {
-        let mut m = Model::from_toml(&model_text(file), file).unwrap();
-        m.steps = 50;
-        for b in &mut m.bodies {
-            b.camera.model = match b.camera.model {
-                CameraModel::Pinhole { .. } => CameraModel::Pinhole { lambda },
-                CameraModel::Panoramic { a, b, .. } => CameraModel::Panoramic { lambda, a, b },
-            };
-        }
+        let m = with_focal_length(file, lambda);
         let mut sim = Simulation::new(m).expect("building never fails on a truth start");
         let err = sim.run().expect_err("the run must diverge");
         let SimError::Diverged { step, reason, .. } = &err else {
@@ -113,14 +120,7 @@ fn the_agents_coordinator_names_the_same_non_finite_quantity_as_visync_run() {
         ("ch3_attitude_gain_a.toml", 1e308),
         ("ch4_pose.toml", f64::INFINITY),
     ] {
-        let mut m = Model::from_toml(&model_text(file), file).unwrap();
-        m.steps = 50;
-        for b in &mut m.bodies {
-            b.camera.model = match b.camera.model {
-                CameraModel::Pinhole { .. } => CameraModel::Pinhole { lambda },
-                CameraModel::Panoramic { a, b, .. } => CameraModel::Panoramic { lambda, a, b },
-            };
-        }
+        let m = with_focal_length(file, lambda);
         let mut sim = Simulation::new(m.clone()).unwrap();
         let err = sim.run().expect_err("the run must diverge");
         // What every body sends for the failed step: its pose, its edges'
