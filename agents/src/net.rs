@@ -109,11 +109,13 @@ pub fn config_from_text(text: &str) -> anyhow::Result<Config> {
     let Ok(serde_json::Value::Object(mut rest)) = serde_json::from_str(text) else {
         return json5(text);
     };
-    if rest.remove("access_control").is_none() {
+    let Some(acl) = rest.remove("access_control") else {
         return json5(text);
-    }
-    json5(&serde_json::Value::Object(rest).to_string())?;
-    serde_json::from_str(text).map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    json5(&serde_json::to_string(&rest)?)?;
+    // The text is parsed once: the configuration comes from the value.
+    rest.insert("access_control".to_string(), acl);
+    serde_json::from_value(serde_json::Value::Object(rest)).map_err(|e| anyhow::anyhow!("{e}"))
 }
 
 fn set(c: &mut Config, key: &str, value: &str) -> anyhow::Result<()> {
