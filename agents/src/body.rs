@@ -84,22 +84,31 @@ pub struct BodyState {
     plant: Plant,
     controller: Option<Controller>,
     k: u64,
+    /// My id, and those of `observers` and `targets`: kept here, since a
+    /// body model is large and reading an id from it costs a cache miss
+    /// per message (the 1 000-body tree: BENCHMARKS.md, session 8).
+    id: u32,
     /// Bodies that see me: (edge index, observer index), edge order.
     observers: Vec<(usize, usize)>,
+    observer_ids: Vec<u32>,
     /// Bodies I see: (edge index, target index), my edge order.
     targets: Vec<(usize, usize)>,
+    target_ids: Vec<u32>,
     /// World poses of my observers, for steps k and k+1.
     world: [Vec<Option<Pose>>; 2],
     /// Which observers I have rendered myself for at step k.
     rendered: Vec<bool>,
     /// My own frames, for steps k and k+1.
     frames: [Vec<Option<Frame>>; 2],
-    /// Dropped edges (global edge index): frames sent invalid.
-    dropped: Vec<bool>,
+    /// Dropped edges (global edge indices, sorted): frames sent invalid.
+    /// A list, not a flag per edge of the scenario: it is empty but for
+    /// `edge_dropped` events, and a body of a large network stays small.
+    dropped: Vec<usize>,
     velocity_override: Option<Vec6>,
     events: Vec<Pending>,
-    /// Down intervals `[from, until)` of every body (index), from `Down` events.
-    outages: Vec<Vec<(u64, u64)>>,
+    /// Down intervals `[from, until)` of bodies (body index, from, until),
+    /// from `Down` events (none without process faults).
+    outages: Vec<(usize, u64, u64)>,
     /// Unannounced crash: halt at this step (nobody else is told).
     crash_at: Option<u64>,
     /// Halted (see [`Status::Halted`]); `halted_at` is the step it halted at.
@@ -121,8 +130,14 @@ impl visync_core::events::EventTarget for BodyState {
         self.velocity_override = v;
     }
     fn edge_dropped(&mut self, e: usize, dropped: bool) {
-        if let Some(d) = self.dropped.get_mut(e) {
-            *d = dropped;
+        if e < self.model.edges.len() {
+            match (self.dropped.binary_search(&e), dropped) {
+                (Err(at), true) => self.dropped.insert(at, e),
+                (Ok(at), false) => {
+                    self.dropped.remove(at);
+                }
+                _ => {}
+            }
         }
     }
     fn pixel_std(&mut self, std: f64) {
@@ -144,19 +159,25 @@ impl BodyState {
             model.edges_of(i).map(|(e, ed)| (e, ed.target)).collect();
         let no = observers.len();
         let nt = targets.len();
+        let id_of = |&(_, b): &(usize, usize)| model.bodies[b].id;
+        let observer_ids = observers.iter().map(id_of).collect();
+        let target_ids = targets.iter().map(id_of).collect();
         BodyState {
             plant: build_plant(&model, i),
             controller: None,
-            dropped: vec![false; model.edges.len()],
+            dropped: vec![],
             k: 0,
             world: [vec![None; no], vec![None; no]],
             rendered: vec![false; no],
             frames: [vec![None; nt], vec![None; nt]],
+            id: model.bodies[i].id,
             observers,
+            observer_ids,
             targets,
+            target_ids,
             velocity_override: None,
             events: vec![],
-            outages: vec![vec![]; model.bodies.len()],
+            outages: vec![],
             crash_at: None,
             halted: false,
             halted_at: 0,
@@ -170,7 +191,7 @@ impl BodyState {
     }
 
     pub fn id(&self) -> u32 {
-        self.model.bodies[self.i].id
+        self.id
     }
 
     pub fn step(&self) -> u64 {
@@ -183,18 +204,12 @@ impl BodyState {
 
     /// Ids of the bodies that see me (they send me their world pose).
     pub fn observer_ids(&self) -> Vec<u32> {
-        self.observers
-            .iter()
-            .map(|&(_, o)| self.model.bodies[o].id)
-            .collect()
+        self.observer_ids.clone()
     }
 
     /// Ids of the bodies I see (they send me my frames).
     pub fn target_ids(&self) -> Vec<u32> {
-        self.targets
-            .iter()
-            .map(|&(_, t)| self.model.bodies[t].id)
-            .collect()
+        self.target_ids.clone()
     }
 
     /// Schedule an event; `Err` if its step has passed or it names unknown bodies.
@@ -240,7 +255,7 @@ impl BodyState {
                     .model
                     .body_index(*id)
                     .ok_or_else(|| format!("down interval of unknown body {id}"))?;
-                self.outages[b].push((step, *until));
+                self.outages.push((b, step, *until));
             }
             return Ok(());
         }
@@ -304,16 +319,19 @@ impl BodyState {
 
     /// Whether body `b` (index) is down at step `s`.
     fn is_down(&self, b: usize, s: u64) -> bool {
-        self.outages[b].iter().any(|&(f, u)| f <= s && s < u)
+        self.outages
+            .iter()
+            .any(|&(x, f, u)| x == b && f <= s && s < u)
     }
 
     fn begin_step(&mut self, out: &mut Vec<Output>) {
         loop {
             self.apply_events();
             let me = self.i;
-            let Some(&(from, until)) = self.outages[me]
+            let Some(&(_, from, until)) = self
+                .outages
                 .iter()
-                .find(|&&(f, u)| f <= self.k && self.k < u)
+                .find(|&&(x, f, u)| x == me && f <= self.k && self.k < u)
             else {
                 break;
             };
@@ -358,13 +376,13 @@ impl BodyState {
     /// Telemetry of the current step.
     fn telemetry(&self, estimates: &[Pose], signals: &[EdgeSignals], command: &Vec6) -> Telemetry {
         let edges = self
-            .targets
+            .target_ids
             .iter()
             .zip(estimates.iter().zip(signals))
-            .map(|(&(_, tg), (est, sig))| EdgeTelemetry::new(self.model.bodies[tg].id, est, sig))
+            .map(|(&tg, (est, sig))| EdgeTelemetry::new(tg, est, sig))
             .collect();
         Telemetry {
-            body: self.model.bodies[self.i].id,
+            body: self.id,
             time: self.model.time(self.k),
             pose: pose_to_wire(self.plant.pose()),
             command: command_to_wire(command),
@@ -425,7 +443,12 @@ impl BodyState {
     /// without me, so their messages for my rejoin step can come early).
     fn next_live(&self, k: u64) -> u64 {
         let mut s = k + 1;
-        while let Some(&(_, u)) = self.outages[self.i].iter().find(|&&(f, u)| f <= s && s < u) {
+        let me = self.i;
+        while let Some(&(_, _, u)) = self
+            .outages
+            .iter()
+            .find(|&&(x, f, u)| x == me && f <= s && s < u)
+        {
             s = u;
         }
         s
@@ -456,11 +479,7 @@ impl BodyState {
 
     /// `world/<from>` of `step` arrived.
     pub fn on_world(&mut self, from: u32, step: u64, pose: Pose) {
-        let Some(p) = self
-            .observers
-            .iter()
-            .position(|&(_, o)| self.model.bodies[o].id == from)
-        else {
+        let Some(p) = self.observer_ids.iter().position(|&o| o == from) else {
             self.counters.unexpected_key += 1;
             return;
         };
@@ -475,10 +494,7 @@ impl BodyState {
     /// `camera/<observer>/<target>` of `step` arrived.
     pub fn on_camera(&mut self, observer: u32, target: u32, step: u64, frame: Frame) {
         let me = self.id();
-        let pos = self
-            .targets
-            .iter()
-            .position(|&(_, t)| self.model.bodies[t].id == target);
+        let pos = self.target_ids.iter().position(|&t| t == target);
         let Some(p) = pos.filter(|_| observer == me) else {
             self.counters.unexpected_key += 1;
             return;
@@ -500,18 +516,18 @@ impl BodyState {
         if self.halted {
             return Status::Halted;
         }
-        for (p, &(e, o)) in self.observers.iter().enumerate() {
+        for (p, &(e, _)) in self.observers.iter().enumerate() {
             if self.rendered[p] {
                 continue;
             }
             if let Some(g_wi) = &self.world[0][p] {
-                let frame = if self.dropped[e] {
+                let frame = if self.dropped.binary_search(&e).is_ok() {
                     Frame::Invalid
                 } else {
                     capture(&self.model, e, g_wi, self.plant.pose(), self.k)
                 };
                 out.push(Output::Camera {
-                    observer: self.model.bodies[o].id,
+                    observer: self.observer_ids[p],
                     step: self.k,
                     frame,
                 });
