@@ -18,9 +18,10 @@ use crate::protocol::{
     DecodeError, Keys, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
-use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
+use visync_core::ids::IdMap;
 use visync_core::Model;
 use zenoh::pubsub::{Publisher, Subscriber};
 use zenoh::qos::CongestionControl;
@@ -187,13 +188,16 @@ struct Group<'a> {
     keys: &'a Keys,
     bodies: Vec<BodyState>,
     /// Member position of a body id.
-    pos: HashMap<u32, usize>,
+    pos: IdMap<u32, usize>,
     /// For a sender id: the members that need its world pose.
-    world_receivers: HashMap<u32, Vec<usize>>,
+    world_receivers: IdMap<u32, Vec<usize>>,
+    /// The same for the members' own poses, by member position (a
+    /// member's pose is handed to these in memory every step).
+    member_receivers: Vec<Vec<usize>>,
     /// `world/<member>` for members seen from another process.
-    world_out: HashMap<u32, Publisher<'static>>,
+    world_out: IdMap<u32, Publisher<'static>>,
     /// `camera/<observer>/<member>` for observers in another process.
-    camera_out: HashMap<(u32, u32), Publisher<'static>>,
+    camera_out: IdMap<(u32, u32), Publisher<'static>>,
     telemetry: TelemetryOut,
     /// Encoded remote outputs of the last two steps, for re-sending.
     sent: Vec<(u64, Dest, Vec<u8>)>,
@@ -511,13 +515,12 @@ impl Group<'_> {
         for o in out.drain(..) {
             match o {
                 Output::World { step, pose } => {
-                    if let Some(rs) = self.world_receivers.get_mut(&id) {
-                        let rs = std::mem::take(rs);
-                        for &r in &rs {
-                            self.bodies[r].on_world(id, step, pose);
-                            self.enqueue(r);
+                    for &r in &self.member_receivers[m] {
+                        self.bodies[r].on_world(id, step, pose);
+                        // `enqueue`, on the fields (`member_receivers` is borrowed).
+                        if !std::mem::replace(&mut self.queued[r], true) {
+                            self.work.push_back(r);
                         }
-                        self.world_receivers.insert(id, rs);
                     }
                     if let Some(p) = self.world_out.get(&id) {
                         let b = encode(
@@ -655,7 +658,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
     if let Some(k) = halt_at {
         bodies.iter_mut().for_each(|b| b.crash_at(k));
     }
-    let pos: HashMap<u32, usize> = bodies
+    let pos: IdMap<u32, usize> = bodies
         .iter()
         .enumerate()
         .map(|(m, b)| (b.id(), m))
@@ -664,12 +667,16 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
 
     let (tx, mut rx) = mpsc::unbounded_channel::<Inbox>();
     let mut subs = vec![];
-    let mut world_receivers: HashMap<u32, Vec<usize>> = HashMap::new();
+    let mut world_receivers: IdMap<u32, Vec<usize>> = IdMap::default();
     for (m, b) in bodies.iter().enumerate() {
         for o in b.observer_ids() {
             world_receivers.entry(o).or_default().push(m);
         }
     }
+    let member_receivers: Vec<Vec<usize>> = bodies
+        .iter()
+        .map(|b| world_receivers.get(&b.id()).cloned().unwrap_or_default())
+        .collect();
     // Only the poses of the bodies that see a member reach it (the light
     // path); members' poses come in memory.
     let mut remote_world: Vec<u32> = world_receivers
@@ -721,8 +728,8 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
     }
     drop(tx);
 
-    let mut world_out = HashMap::new();
-    let mut camera_out = HashMap::new();
+    let mut world_out = IdMap::default();
+    let mut camera_out = IdMap::default();
     for b in &bodies {
         let id = b.id();
         if b.target_ids().iter().any(|t| !is_member(t)) {
@@ -769,6 +776,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         bodies,
         pos,
         world_receivers,
+        member_receivers,
         world_out,
         camera_out,
         telemetry,

@@ -4,13 +4,14 @@
 //! [`Summary`] (same fields, same `final_state_sha256`, design.md §9).
 //! Pure: the agents' wire protocol and the FMU masters feed it records.
 
+use crate::ids::IdMap;
 use crate::law::EdgeSignals;
 use crate::metrics::{EdgeError, Metrics};
 use crate::se3::{Pose, Vec6};
 use crate::sim::{divergence_reason, name_non_finite, state_fingerprint, EdgeQuantities, SimError};
 use crate::{Model, Summary};
 use serde::{Deserialize, Serialize};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::BTreeMap;
 
 /// A pose as `p` then `R` row-major (the core's `Pose::to_array`).
 pub type WirePose = [f64; 12];
@@ -103,7 +104,7 @@ pub struct Aggregator {
     /// The `front` of the summary (`agents`, `fmu`).
     front: &'static str,
     metrics: Metrics,
-    index_of: HashMap<u32, usize>,
+    index_of: IdMap<u32, usize>,
     /// Edges each body observes (its telemetry's edge count).
     edge_counts: Vec<usize>,
     /// Telemetry of the steps not yet complete, and how many bodies sent it.

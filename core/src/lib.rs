@@ -12,6 +12,7 @@ pub mod dynamics;
 pub mod events;
 pub mod features;
 pub mod gains;
+pub mod ids;
 pub mod lanes;
 pub mod law;
 pub mod linearised;

@@ -26,6 +26,7 @@ use std::time::{Duration, Instant};
 use visync_agents::protocol::{
     encode, Action, CoordinatorToAgent as ToAgent, Event, Keys, PlantState, ResumeFile,
 };
+use visync_core::ids::IdMap;
 use visync_core::Model;
 
 /// Longest wait for a killed process's liveliness tokens to vanish.
@@ -67,7 +68,7 @@ pub(super) struct FaultRunner {
     faults: Vec<(ProcessFault, State)>,
     /// Body ids per process.
     blocks: Vec<Vec<u32>>,
-    index_of: HashMap<u32, usize>,
+    index_of: IdMap<u32, usize>,
     /// Down intervals per body index (restarts and pauses).
     outages: Vec<Vec<(u64, u64)>>,
     /// Highest telemetry step seen per body index.
@@ -80,7 +81,7 @@ pub(super) struct FaultRunner {
 
 impl FaultRunner {
     pub fn new(model: &Model, blocks: &[Vec<u32>], faults: &[ProcessFault]) -> Self {
-        let index_of: HashMap<u32, usize> = model
+        let index_of: IdMap<u32, usize> = model
             .bodies
             .iter()
             .enumerate()
