@@ -38,8 +38,9 @@ use zenoh::qos::CongestionControl;
 pub struct SpawnArgs {
     /// Scenario file (TOML).
     pub scenario: PathBuf,
-    /// Agent processes to start, bodies spread over them in contiguous
-    /// blocks (default: one per body, at most 16). 0 = start none and wait
+    /// Agent processes to start, bodies spread over them in blocks of
+    /// whole subtrees of the visibility graph, so few edges cross (default:
+    /// one per body, at most 16). 0 = start none and wait
     /// for agents started by hand (`visync-agent --connect ...`).
     #[arg(long, conflicts_with = "partition")]
     pub processes: Option<usize>,
