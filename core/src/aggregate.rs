@@ -163,6 +163,24 @@ impl Aggregator {
         }
     }
 
+    /// The bodies missing from any step not yet complete (every body if
+    /// nothing of the next step arrived), in scenario order: whom to ask
+    /// again when the telemetry stops completing steps.
+    pub fn lacking(&self) -> Vec<u32> {
+        let mut missing = vec![!self.pending.contains_key(&self.next); self.model.bodies.len()];
+        for (_, slots) in self.pending.values() {
+            for (m, t) in missing.iter_mut().zip(slots) {
+                *m |= t.is_none();
+            }
+        }
+        missing
+            .iter()
+            .zip(&self.model.bodies)
+            .filter(|(m, _)| **m)
+            .map(|(_, b)| b.id)
+            .collect()
+    }
+
     /// Why [`Aggregator::push`] would reject this message, if it would:
     /// an unknown body or the wrong edge count (`UnexpectedKey`), a step
     /// already folded or after the end (`StaleStep`) or beyond the run
@@ -354,6 +372,27 @@ mod tests {
             command: [0.0; 6],
             edges,
         }
+    }
+
+    #[test]
+    fn the_bodies_lacking_are_those_missing_from_any_incomplete_step() {
+        let m = model();
+        let ids: Vec<u32> = m.bodies.iter().map(|b| b.id).collect();
+        let mut agg = Aggregator::new(m.clone(), "agents");
+        assert_eq!(agg.lacking(), ids, "nothing arrived: everyone");
+        // Step 0 lacks the last body, step 2 (ahead) the first two.
+        for i in 0..ids.len() - 1 {
+            agg.push(0, telemetry(&m, i));
+        }
+        for i in 2..ids.len() {
+            agg.push(2, telemetry(&m, i));
+        }
+        let last = ids.len() - 1;
+        assert_eq!(agg.lacking(), [ids[0], ids[1], ids[last]]);
+        // Step 0 complete, step 1 not begun: everyone again.
+        agg.push(0, telemetry(&m, last));
+        assert_eq!(agg.last_step(), Some(0));
+        assert_eq!(agg.lacking(), ids);
     }
 
     #[test]
