@@ -30,8 +30,14 @@ use zenoh::Session;
 /// Re-publish the last outputs after this long without any message: a
 /// frame sent while the peer mesh was still forming is never lost for good.
 const RESEND_AFTER: Duration = Duration::from_millis(50);
-/// Telemetry messages kept for re-sending after the links broke.
-const TELEMETRY_KEPT: usize = 4;
+/// Telemetry kept after it left, for the coordinator's `ctl/resend`: at
+/// most this many steps and records (the oldest go first). A lone body
+/// keeps 4 s of a 1 kHz run; a 250-body group 262 steps.
+const KEPT_STEPS: usize = 4096;
+const KEPT_RECORDS: usize = 65_536;
+/// An ask for the step last answered is answered again only after this
+/// long (asks queued behind a stalled link arrive together: one re-send).
+const ANSWER_AGAIN: Duration = Duration::from_millis(200);
 /// Telemetry records sent in one message at most (whole steps; at least
 /// one): the coordinator does not gate the bodies, so a lone body's
 /// telemetry need not travel every step (ch4_pose in 5 processes: 1, 4, 8,
@@ -43,7 +49,8 @@ const TELEMETRY_RECORDS: usize = 32;
 /// realtime pacing, or before a process fault's halt, flushes it): the
 /// coordinator's stall detection and `--live` see every step soon.
 const TELEMETRY_HOLD: Duration = Duration::from_millis(20);
-/// How long after the links are back telemetry is re-sent with the frames.
+/// How long after the links are back a group whose members are all done
+/// stays (it exits when the coordinator's token is gone for good).
 const RELINK_RESEND: Duration = Duration::from_secs(1);
 
 /// Express (unbatched) frames measured no faster for ch4_pose and halve the
@@ -82,6 +89,7 @@ enum Inbox {
 struct TelemetryOut {
     publisher: Publisher<'static>,
     hold: TelemetryHold,
+    kept: TelemetryKept,
 }
 
 /// The members' telemetry records until they leave (no network, no clock
@@ -133,6 +141,71 @@ impl TelemetryHold {
     fn take(&mut self) -> TelemetryBatch {
         self.since = None;
         std::mem::take(&mut self.ready)
+    }
+}
+
+/// The telemetry that left, for the coordinator's `ctl/resend` (no
+/// network, no clock of its own). A broken link loses what was in flight
+/// and what a body put while its own session had no route to the
+/// coordinator, which may be long (its session reconnects on its own time,
+/// or the coordinator's does while the bodies go on); only the coordinator
+/// knows which steps it lacks, so it asks.
+#[derive(Debug, Default)]
+struct TelemetryKept {
+    /// In the order they left (a shared session's steps may complete out of order).
+    steps: VecDeque<StepTelemetry>,
+    records: usize,
+    /// The step of the last answered ask, and when.
+    answered: Option<(u64, Instant)>,
+}
+
+impl TelemetryKept {
+    /// Steps that just left; the oldest go beyond [`KEPT_STEPS`] or
+    /// [`KEPT_RECORDS`] (a step larger than that stays alone).
+    fn keep(&mut self, batch: TelemetryBatch) {
+        for s in batch {
+            self.records += s.bodies.len();
+            self.steps.push_back(s);
+        }
+        while self.steps.len() > 1 && (self.steps.len() > KEPT_STEPS || self.records > KEPT_RECORDS)
+        {
+            let s = self.steps.pop_front().expect("more than one");
+            self.records -= s.bodies.len();
+        }
+    }
+
+    /// The coordinator folded every step before `step`: those are forgotten.
+    fn forget_before(&mut self, step: u64) {
+        self.steps.retain(|s| s.step >= step);
+        self.records = self.steps.iter().map(|s| s.bodies.len()).sum();
+    }
+
+    /// The coordinator lacks `step` of one of the members (at `now`): the
+    /// kept steps from `step` on, in messages of whole steps of at most
+    /// [`TELEMETRY_RECORDS`] records; nothing if `step` was answered less
+    /// than [`ANSWER_AGAIN`] ago (no storm from asks that queued up).
+    fn ask(&mut self, step: u64, now: Instant) -> Vec<TelemetryBatch> {
+        self.forget_before(step);
+        if self
+            .answered
+            .is_some_and(|(k, t)| k == step && now < t + ANSWER_AGAIN)
+        {
+            return vec![];
+        }
+        self.answered = Some((step, now));
+        let mut out: Vec<TelemetryBatch> = vec![];
+        let mut records = 0;
+        for s in &self.steps {
+            match out.last_mut() {
+                Some(b) if records + s.bodies.len() <= TELEMETRY_RECORDS => b.push(s.clone()),
+                _ => {
+                    records = 0;
+                    out.push(vec![s.clone()]);
+                }
+            }
+            records += s.bodies.len();
+        }
+        out
     }
 }
 
@@ -197,12 +270,9 @@ struct Group<'a> {
     telemetry: TelemetryOut,
     /// Encoded remote outputs of the last two steps, for re-sending.
     sent: Vec<(u64, Dest, Vec<u8>)>,
-    /// The last telemetry messages put, re-sent after the links broke
-    /// (what was in flight then is gone; at other times never: the
-    /// coordinator would count the copies).
-    sent_telemetry: VecDeque<Vec<u8>>,
-    /// Every link broke: re-send telemetry too, until the links are back
-    /// and a little longer (None: never).
+    /// Every link broke (a client lost its router): until the links are
+    /// back and a little longer, a group whose members are all done stays
+    /// (None: never broke).
     relink_until: Option<Instant>,
     /// Members to pump, and whether each is queued.
     work: VecDeque<usize>,
@@ -321,6 +391,7 @@ impl Group<'_> {
                 return Ok(Flow::Stop);
             }
             CoordinatorToAgent::Resume { bodies } => self.on_resume(&bodies).await?,
+            CoordinatorToAgent::Resend { bodies } => self.on_resend(k, &bodies).await?,
             CoordinatorToAgent::Event(ev) => self.on_event(k, &ev),
             // Pings go to the process's `ctl/ping/<p>` subscriber.
             CoordinatorToAgent::Ping { .. } => {}
@@ -393,6 +464,23 @@ impl Group<'_> {
             }
         }
         self.last_progress = Instant::now();
+        Ok(())
+    }
+
+    /// `ctl/resend` of step `k`: the coordinator folded every step before
+    /// k and lacks some of `bodies`' later records; if a member is named,
+    /// the group re-sends what it kept from k on (the records the
+    /// coordinator holds already count there as duplicates).
+    async fn on_resend(&mut self, k: u64, bodies: &[u32]) -> anyhow::Result<()> {
+        let kept = &mut self.telemetry.kept;
+        if !bodies.iter().any(|b| self.pos.contains_key(b)) {
+            kept.forget_before(k);
+            return Ok(());
+        }
+        for batch in kept.ask(k, Instant::now()) {
+            let bytes = encode(&self.keys.run, batch[0].step, &batch);
+            self.telemetry.publisher.put(bytes).await.map_err(zerr)?;
+        }
         Ok(())
     }
 
@@ -581,25 +669,8 @@ impl Group<'_> {
             return Ok(());
         };
         let bytes = encode(&self.keys.run, first, &batch);
-        self.telemetry
-            .publisher
-            .put(bytes.clone())
-            .await
-            .map_err(zerr)?;
-        // A body is at most a few steps ahead of its neighbours, so what a
-        // broken link can have swallowed is among its last messages.
-        if self.sent_telemetry.len() == TELEMETRY_KEPT {
-            self.sent_telemetry.pop_front();
-        }
-        self.sent_telemetry.push_back(bytes);
-        Ok(())
-    }
-
-    async fn resend_telemetry(&self) -> anyhow::Result<()> {
-        let p = &self.telemetry.publisher;
-        for b in &self.sent_telemetry {
-            p.put(b.clone()).await.map_err(zerr)?;
-        }
+        self.telemetry.publisher.put(bytes).await.map_err(zerr)?;
+        self.telemetry.kept.keep(batch);
         Ok(())
     }
 
@@ -711,7 +782,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         };
         subs.push(subscribe(session, keys.camera_into(id), &tx, catch_all).await?);
     }
-    for what in ["start", "stop", "event", "resume"] {
+    for what in ["start", "stop", "event", "resume", "resend"] {
         subs.push(
             subscribe(session, keys.ctl(what), &tx, move |s| {
                 Some(Inbox::Ctl(key(s), payload(s)))
@@ -738,6 +809,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             _ => publisher(session, keys.telemetry_batch(process)).await?,
         },
         hold: TelemetryHold::new(bodies.len()),
+        kept: TelemetryKept::default(),
     };
     // Ready when every remote receiver of the members' frames and poses is
     // known; the re-send on stall covers a peer that connects later.
@@ -773,7 +845,6 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
         camera_out,
         telemetry,
         sent: vec![],
-        sent_telemetry: VecDeque::new(),
         relink_until: None,
         work: VecDeque::new(),
         queued: vec![false; n],
@@ -852,9 +923,6 @@ async fn drive(
                 last_change = now;
                 if g.started {
                     g.resend().await?;
-                    if g.relink_until.is_some_and(|t| now < t) {
-                        g.resend_telemetry().await?;
-                    }
                     for b in &mut g.bodies {
                         b.counters.resends += 1;
                     }
@@ -886,20 +954,22 @@ async fn drive(
                 // The watcher ends only with the session: gone for good.
                 if r.is_ok() && !*gone.borrow_and_update() {
                     // The coordinator's token is back (linked again): re-send
-                    // now, and telemetry with the re-sends for a while (the
-                    // router may learn the last routes just after).
+                    // the frames now. Telemetry is re-sent when the
+                    // coordinator asks (`ctl/resend`): this token is seen by
+                    // the process's session, whose link may come back before
+                    // or after this group's own.
                     if g.relink_until.is_some() {
                         g.relink_until = Some(Instant::now() + RELINK_RESEND);
                         g.resend().await?;
-                        g.resend_telemetry().await?;
                     }
                     continue;
                 }
                 // A client (no peers, only a router) whose router link
                 // broke loses every token at once, the coordinator's too:
                 // Zenoh reconnects to its endpoint (perhaps already did, so
-                // the link itself proves nothing), and the re-sends
-                // (telemetry included) replace what was in flight. The wait
+                // the link itself proves nothing), the re-sends replace the
+                // frames in flight and the coordinator asks for the
+                // telemetry it lacks (`ctl/resend`). The wait
                 // for inputs is bounded by `timeout` as always. This holds
                 // after the last step too: the last telemetry may have been
                 // in flight (a router killed at the end of a run); a group
@@ -999,6 +1069,73 @@ mod tests {
             command: [0.0; 6],
             edges: vec![],
         }
+    }
+
+    fn steps(batches: &[TelemetryBatch]) -> Vec<Vec<u64>> {
+        batches
+            .iter()
+            .map(|b| b.iter().map(|s| s.step).collect())
+            .collect()
+    }
+
+    fn batch(range: std::ops::Range<u64>, members: u32) -> TelemetryBatch {
+        range
+            .map(|step| StepTelemetry {
+                step,
+                bodies: (0..members).map(record).collect(),
+            })
+            .collect()
+    }
+
+    /// The trace of the flake (secure.rs, every link reset): body 5 put
+    /// steps 397..=402 while its session had no route to the coordinator,
+    /// and went on at once; what it kept must come back when asked, however
+    /// many steps it ran since, and only from the asked step on.
+    #[test]
+    fn kept_telemetry_is_resent_from_the_asked_step_once_per_ask() {
+        let t0 = Instant::now();
+        let mut k = TelemetryKept::default();
+        k.keep(batch(380..397, 1));
+        k.keep(batch(397..403, 1)); // lost on the way
+        for s in (403..1000).step_by(20) {
+            k.keep(batch(s..s + 20, 1));
+        }
+        let again = k.ask(397, t0);
+        let all: Vec<u64> = steps(&again).concat();
+        assert_eq!(all, (397..1003).collect::<Vec<_>>());
+        // Whole steps, at most TELEMETRY_RECORDS records per message.
+        assert!(again.iter().all(|b| b.len() <= TELEMETRY_RECORDS));
+        assert_eq!(again[0].len(), TELEMETRY_RECORDS);
+        // The steps before the ask were folded: forgotten.
+        assert_eq!(k.steps.front().map(|s| s.step), Some(397));
+        assert_eq!(k.records, 1003 - 397);
+        // The same ask queued behind it: no second re-send, until later.
+        assert!(k.ask(397, t0 + ANSWER_AGAIN / 2).is_empty());
+        assert_eq!(k.ask(397, t0 + ANSWER_AGAIN).len(), again.len());
+        // A later step is answered at once, from that step on.
+        assert_eq!(steps(&k.ask(990, t0 + ANSWER_AGAIN))[0][0], 990);
+        // A step of more members than a message holds goes alone.
+        let mut k = TelemetryKept::default();
+        k.keep(batch(0..3, TELEMETRY_RECORDS as u32 + 1));
+        assert_eq!(steps(&k.ask(0, t0)), [vec![0], vec![1], vec![2]]);
+    }
+
+    #[test]
+    fn kept_telemetry_is_bounded_in_steps_and_records() {
+        let mut k = TelemetryKept::default();
+        k.keep(batch(0..KEPT_STEPS as u64 + 10, 1));
+        assert_eq!(k.steps.len(), KEPT_STEPS);
+        assert_eq!(k.steps.front().map(|s| s.step), Some(10));
+        // 100 members: the record bound comes first.
+        let mut k = TelemetryKept::default();
+        k.keep(batch(0..1000, 100));
+        assert_eq!(k.records, KEPT_RECORDS / 100 * 100);
+        assert_eq!(k.steps.back().map(|s| s.step), Some(999));
+        // One step larger than the bound stays (alone).
+        let mut k = TelemetryKept::default();
+        k.keep(batch(0..2, KEPT_RECORDS as u32 + 1));
+        assert_eq!(k.steps.len(), 1);
+        assert_eq!(k.steps[0].step, 1);
     }
 
     #[test]

@@ -328,6 +328,11 @@ pub enum CoordinatorToAgent {
     Ping { seq: u64 },
     /// `ctl/resume`: the halted (paused) `bodies` go on at the envelope's step.
     Resume { bodies: Vec<u32> },
+    /// `ctl/resend`: the coordinator folded every step before the
+    /// envelope's and still lacks that step of `bodies`: their groups
+    /// re-send the telemetry they kept from that step on (a broken link
+    /// swallowed it), and may forget the older steps.
+    Resend { bodies: Vec<u32> },
 }
 
 /// `visync/<run>/ctl/...` from an agent to the coordinator.

@@ -100,7 +100,7 @@ pub fn grants(model: &Model, keys: &Keys, blocks: &[Vec<u32>]) -> Vec<Grants> {
         }
         put.insert(keys.telemetry_batch(p as u32));
         put.insert(keys.ctl(&format!("pong/{p}")));
-        for what in ["start", "stop", "event", "resume"] {
+        for what in ["start", "stop", "event", "resume", "resend"] {
             read.insert(keys.ctl(what));
         }
         read.insert(keys.ctl(&format!("ping/{p}")));
@@ -117,7 +117,7 @@ pub fn grants(model: &Model, keys: &Keys, blocks: &[Vec<u32>]) -> Vec<Grants> {
     out.push(Grants {
         name: COORDINATOR.into(),
         bodies: vec![],
-        put: ["start", "stop", "event", "resume", "ping/*"]
+        put: ["start", "stop", "event", "resume", "resend", "ping/*"]
             .iter()
             .map(|w| keys.ctl(w))
             .collect(),

@@ -243,6 +243,8 @@ async fn coordinate(args: SpawnArgs) -> anyhow::Result<ExitCode> {
         counters: BTreeMap::new(),
         dropped: Counters::default(),
         last_telemetry: Instant::now(),
+        last_ask: Instant::now(),
+        resent_from: None,
         stall: Duration::from_secs_f64(args.timeout + 5.0),
         aborted: None,
         lost: Default::default(),

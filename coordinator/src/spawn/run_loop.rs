@@ -23,11 +23,15 @@ use visync_agents::protocol::{
     StepTelemetry, Telemetry, TelemetryBatch,
 };
 use visync_core::aggregate::Aggregator;
+use visync_core::aggregate::Cause;
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
 
 /// How long a lost agent may take to explain itself (its `Failed` report).
 const LOSS_GRACE: Duration = Duration::from_millis(300);
+/// No step completed for this long: ask for the telemetry lacking
+/// (`ctl/resend`), again every this long while none completes.
+const ASK_AFTER: Duration = Duration::from_millis(500);
 
 /// Everything the run loop knows: the run's fixed context, and what it
 /// has received and decided so far.
@@ -52,6 +56,11 @@ pub(super) struct RunLoop<'a> {
     pub(super) last_telemetry: Instant,
     /// No telemetry for this long aborts the run.
     pub(super) stall: Duration,
+    /// The last step completed or `ctl/resend` put, whichever came last.
+    pub(super) last_ask: Instant,
+    /// The step of the first `ctl/resend`: the copies of a folded step from
+    /// then on are re-sent ones (`duplicate`, not `stale_step`).
+    pub(super) resent_from: Option<u64>,
     pub(super) aborted: Option<String>,
     /// What the run lost (tokens, processes): the run aborts after
     /// [`LOSS_GRACE`] unless a `Failed` report explains it first, or after
@@ -113,6 +122,7 @@ impl RunLoop<'_> {
             self.check_children();
             self.on_lost_grace_over().await;
             self.check_stall();
+            self.ask_for_lacking().await;
             if self.aborted.is_some() {
                 break;
             }
@@ -149,6 +159,12 @@ impl RunLoop<'_> {
                 self.last_telemetry = Instant::now();
                 self.runner.on_telemetry(t.body, k);
                 self.take_telemetry(k, t)
+            }
+            // Asked for: a copy of a step folded since (the original was
+            // late, not lost) is a duplicate, as the copies of a pending one.
+            Err(Cause::StaleStep) if self.resent_from.is_some_and(|f| k >= f) => {
+                self.dropped.count(Cause::Duplicate);
+                Ok(())
             }
             Err(cause) => {
                 self.dropped.count(cause);
@@ -335,11 +351,40 @@ impl RunLoop<'_> {
         }
     }
 
+    /// No step completed for [`ASK_AFTER`] (nor asked since), no token
+    /// lost: a broken link may have swallowed records the bodies will never
+    /// send again (the run does not wait for the coordinator). Ask every
+    /// body missing from an incomplete step to re-send what it kept from
+    /// the next step on (`ctl/resend`, docs/protocol.md "Telemetry").
+    async fn ask_for_lacking(&mut self) {
+        if self.aborted.is_some()
+            || self.agg.is_finished()
+            || self.lost.any()
+            || self.last_ask.elapsed() < ASK_AFTER
+        {
+            return;
+        }
+        self.last_ask = Instant::now();
+        let step = self.agg.last_step().map_or(0, |k| k + 1);
+        self.resent_from.get_or_insert(step);
+        let ask = ToAgent::Resend {
+            bodies: self.agg.lacking(),
+        };
+        let _ = self
+            .session
+            .put(self.keys.ctl("resend"), encode(self.run_id, step, &ask))
+            .congestion_control(CongestionControl::Block)
+            .await;
+    }
+
     /// Fold one body's telemetry of step k into the summary; record the steps
     /// it completes.
     fn take_telemetry(&mut self, k: u64, t: Telemetry) -> anyhow::Result<()> {
         let done = self.agg.push(k, t);
         let n = done.len();
+        if n > 0 {
+            self.last_ask = Instant::now();
+        }
         let (model, recorder) = (self.model, &mut self.recorder);
         for (m, rec) in done.into_iter().enumerate() {
             // Only the last step a push completes can have finished the run.
