@@ -160,7 +160,7 @@ fn every_key(run: &str) -> Vec<String> {
         k.push(format!("visync/{run}/ctl/ping/{p}"));
         k.push(format!("visync/{run}/ctl/pong/{p}"));
     }
-    for c in ["start", "stop", "event", "resume"] {
+    for c in ["start", "stop", "event", "resume", "resend"] {
         k.push(format!("visync/{run}/ctl/{c}"));
     }
     k
@@ -682,6 +682,8 @@ struct HandRun {
     out: PathBuf,
     /// Accepts the agents' connections while the run lasts.
     relay: Option<relay::Relay>,
+    /// Accepts the coordinator's connection, if asked ([`hand_run_via`]).
+    coordinator_relay: Option<relay::Relay>,
     /// The router's configuration (to start it again).
     router_conf: PathBuf,
 }
@@ -693,9 +695,30 @@ fn hand_run(
     extra: &[&str],
     faults: Option<relay::Faults>,
 ) -> HandRun {
+    hand_run_via(d, run, scenario, extra, faults, false)
+}
+
+/// [`hand_run`], and with `coordinator_relay` the coordinator's own link
+/// through a relay too (no faults until asked).
+fn hand_run_via(
+    d: &Path,
+    run: &str,
+    scenario: &Path,
+    extra: &[&str],
+    faults: Option<relay::Faults>,
+    coordinator_relay: bool,
+) -> HandRun {
     let layout = hand_layout(scenario, run);
     let port = free_port();
-    let endpoint = format!("tls/127.0.0.1:{port}");
+    // The router listens on `port`; the coordinator connects to `endpoint`
+    // (a relay in front of the router if asked).
+    let coordinator_relay = coordinator_relay
+        .then(|| relay::start(([127, 0, 0, 1], port).into(), relay::Faults::default()));
+    let endpoint = format!(
+        "tls/127.0.0.1:{}",
+        coordinator_relay.as_ref().map_or(port, |r| r.port)
+    );
+    let direct = format!("tls/127.0.0.1:{port}");
     let (cred, out) = (
         d.join(format!("cred-{run}")),
         d.join(format!("spawn-{run}")),
@@ -717,6 +740,11 @@ fn hand_run(
         std::thread::sleep(Duration::from_millis(20));
     }
     let router_conf = cred.join("router.json5");
+    if coordinator_relay.is_some() {
+        let mut c = json(&router_conf);
+        c["listen"]["endpoints"] = serde_json::json!([direct]);
+        std::fs::write(&router_conf, c.to_string()).unwrap();
+    }
     let router = start_router(&router_conf);
     let relay = faults.map(|f| relay::start(([127, 0, 0, 1], port).into(), f));
     let agent = Path::new(VISYNC).with_file_name("visync-agent");
@@ -725,11 +753,15 @@ fn hand_run(
         .enumerate()
         .map(|(p, (name, ids))| {
             let f = cred.join(format!("{name}.json5"));
-            if let Some(r) = &relay {
-                // The agent's configuration, connecting through the relay.
+            // The agent's configuration, connecting through its relay or
+            // to the router itself.
+            let to = relay
+                .as_ref()
+                .map(|r| format!("tls/127.0.0.1:{}", r.port))
+                .or(coordinator_relay.is_some().then(|| direct.clone()));
+            if let Some(to) = to {
                 let mut c = json(&f);
-                c["connect"]["endpoints"] =
-                    serde_json::json!([format!("tls/127.0.0.1:{}", r.port)]);
+                c["connect"]["endpoints"] = serde_json::json!([to]);
                 std::fs::write(&f, c.to_string()).unwrap();
             }
             let ids: Vec<String> = ids.iter().map(u64::to_string).collect();
@@ -750,6 +782,7 @@ fn hand_run(
         agents,
         out,
         relay,
+        coordinator_relay,
         router_conf,
     }
 }
@@ -1066,5 +1099,57 @@ fn a_killed_and_restarted_router_is_survived_or_named_in_time() {
     identical_or_named(ended, rest, &digest, |r| {
         r.contains("lost the router at tls/127.0.0.1:")
     });
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// The coordinator's own link to the router reset mid-run and kept down
+/// for 1 s (a relay in front of the coordinator only): the agents' links
+/// stay, so the bodies run on while nobody subscribes to their telemetry
+/// and the router drops it. Nothing but the coordinator knows which steps
+/// it lacks: it asks (`ctl/resend`), the bodies re-send what they kept,
+/// and the run ends bit-identical; the copies count as duplicates, never
+/// as stale or forged. (Before `ctl/resend` the bodies re-sent only their
+/// last 4 telemetry messages when the coordinator's token came back: run
+/// on main's binaries this test aborted "no telemetry for 8 s; step 488
+/// still lacks bodies [3]".)
+#[test]
+fn a_coordinator_link_down_for_a_second_loses_no_telemetry() {
+    let _alone = alone();
+    agent_exists();
+    let d = tmp("coordlink");
+    let scenario = short_ch4(&d, 3.0);
+    let digest = run_digest(&scenario, &d);
+    let timeout = FAULT_TIMEOUT.to_string();
+    let run = hand_run_via(
+        &d,
+        "coordlink",
+        &scenario,
+        &["--realtime", "--timeout", &timeout],
+        None,
+        true,
+    );
+    wait_running(&run);
+    let fault = Instant::now();
+    let relay = run.coordinator_relay.as_ref().unwrap();
+    relay.refuse_for(Duration::from_secs(1));
+    assert!(
+        relay.reset_all() >= 1,
+        "the coordinator's link was not reset"
+    );
+    let e = run.end_after(fault);
+    let err = String::from_utf8_lossy(&e.out.stderr);
+    assert!(e.out.status.success(), "{err}");
+    assert_eq!(e.summary["final_state_sha256"], digest, "{err}");
+    assert!(e.agents["links_recovered"].as_u64().unwrap() >= 1, "{err}");
+    let c = &e.agents["coordinator"];
+    for cause in ["unexpected_key", "stale_step", "future_step", "malformed"] {
+        assert_eq!(c[cause], 0, "{cause}: {c}");
+    }
+    for dropped in c["dropped"].as_array().unwrap() {
+        assert_eq!(dropped["cause"], "duplicate", "{c}");
+        let key = dropped["key"].as_str().unwrap();
+        assert!(key.starts_with("telemetry/"), "{c}");
+    }
+    eprintln!("{err}\nended {:?} after the fault: {c}", e.took);
     let _ = std::fs::remove_dir_all(&d);
 }

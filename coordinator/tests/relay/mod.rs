@@ -1,7 +1,8 @@
 //! A fault-injecting TCP relay for the tests, loopback only: every byte it
 //! forwards, in either direction, leaves a one-way `delay` plus a jitter
 //! after it arrived (order kept, as TCP keeps it), and on demand it resets
-//! every open connection (TCP RST) or stalls all forwarding for a while.
+//! every open connection (TCP RST), refuses new ones for a while, or stalls
+//! all forwarding for a while.
 //! The jitter comes from a seeded generator: the same seed, the same
 //! delays per connection. Threads end with their connections; every wait
 //! is bounded by the delays and stalls asked for.
@@ -30,6 +31,9 @@ struct Shared {
     conns: Mutex<Vec<(TcpStream, TcpStream)>>,
     /// No byte leaves before this instant (a stall).
     held_until: Mutex<Option<Instant>>,
+    /// Connections made before this instant are closed at once (a link
+    /// that stays down).
+    refused_until: Mutex<Option<Instant>>,
     /// Connections accepted (the jitter stream of each is its own).
     accepted: AtomicU64,
 }
@@ -130,6 +134,12 @@ impl Relay {
         conns.len()
     }
 
+    /// Close every connection made in the next `d` at once (with
+    /// [`Relay::reset_all`]: the links stay down that long).
+    pub fn refuse_for(&self, d: Duration) {
+        *self.shared.refused_until.lock().unwrap() = Some(Instant::now() + d);
+    }
+
     /// Hold every byte from now on for `d` (a partition of all links).
     pub fn stall(&self, d: Duration) {
         *self.shared.held_until.lock().unwrap() = Some(Instant::now() + d);
@@ -148,6 +158,11 @@ pub fn start(upstream: SocketAddr, faults: Faults) -> Relay {
         while !flag.load(Ordering::Relaxed) {
             match listener.accept() {
                 Ok((client, _)) => {
+                    let refused = *sh.refused_until.lock().unwrap();
+                    if refused.is_some_and(|t| Instant::now() < t) {
+                        reset(&client);
+                        continue;
+                    }
                     client.set_nonblocking(false).unwrap();
                     let Ok(server) = TcpStream::connect(upstream) else {
                         continue;
