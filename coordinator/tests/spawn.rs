@@ -480,8 +480,12 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             .spawn()
             .unwrap();
         let mut keys = BTreeSet::new();
-        // Injected a few times: the first puts can race the routes to body 2.
+        // Injected a few times, spread over the run: the first puts can race
+        // the routes to body 2 (the monitor's direct link to it comes by
+        // gossip), and telemetry arrives so often that 20 puts in a row took
+        // under 0.1 s and all missed that link on a loaded machine.
         let mut injected = 0;
+        let mut last_injection: Option<Instant> = None;
         let t = Instant::now();
         let mut child = Some(child);
         let mut out = None;
@@ -489,7 +493,10 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             match tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await {
                 Ok(Ok(s)) => {
                     let k = s.key_expr().as_str().to_string();
-                    if injected < 20 && k.contains("/telemetry/") {
+                    let due = last_injection
+                        .is_none_or(|t| t.elapsed() >= Duration::from_millis(50));
+                    if injected < 30 && due && k.contains("/telemetry/") {
+                        last_injection = Some(Instant::now());
                         // Frames a body must reject: 2 does not see 5; a wrong version.
                         let bogus = CameraFrame {
                             observer: 2,
