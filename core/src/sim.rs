@@ -401,12 +401,23 @@ struct StepInput<'a> {
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
-    capture: bool,
-    restart: bool,
+    pass: Pass,
     bound: f64,
-    /// Step k's per-edge metric record, when this pass is the step's (not
-    /// the signals-only pass of `Simulation::new`).
+    /// Step k's per-edge metric record ([`Pass::Step`] only).
     record: Option<crate::metrics::EdgeRule>,
+}
+
+/// Which pass over the bodies [`Simulation::sense`] makes.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Pass {
+    /// `Simulation::new`: the signals at k = 0 from the frames captured
+    /// there (no capture, no restart, nothing recorded).
+    Initial,
+    /// `Simulation::evaluate_current_step`: capture and update on a copy,
+    /// for the outputs at t_k (no restart, nothing recorded).
+    Evaluate,
+    /// `Simulation::step`: capture, cold restarts, update, record step k.
+    Step,
 }
 
 /// What a worker found of the divergence test (design.md §6) on its bodies
@@ -444,7 +455,7 @@ struct BodyChunk<'a> {
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
     terms: &'a mut [EdgeTerm],
-    /// Their edges' metric records (empty when the pass records nothing).
+    /// Their edges' metric records (written by [`Pass::Step`] only).
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
@@ -488,10 +499,7 @@ impl StepInput<'_> {
                 frames: take_front(&mut frames, ne),
                 errors: take_front(&mut errors, ne),
                 terms: take_front(&mut terms, ne),
-                tracks: {
-                    let nt = ne.min(tracks.len());
-                    take_front(&mut tracks, nt)
-                },
+                tracks: take_front(&mut tracks, ne),
             };
             health = health.and(self.sense_block(block));
             b += nb;
@@ -535,7 +543,7 @@ impl StepInput<'_> {
                 debug_assert_eq!(ed.observer, i);
                 let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
-                if self.capture {
+                if self.pass != Pass::Initial {
                     let down = self.down[ed.observer] || self.down[ed.target];
                     if self.dropped[e + x] || down {
                         *f = Frame::Invalid;
@@ -546,7 +554,7 @@ impl StepInput<'_> {
                 }
                 *err = EdgeError::of_relative(&g_ij, &ed.bias);
             }
-            if self.restart && std::mem::take(&mut cold[n]) {
+            if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
                 // agent builds it from the same frames).
                 let est = restart_estimates(model, i, fr);
@@ -676,7 +684,7 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.sense(false, false, false);
+        sim.sense(Pass::Initial);
         Ok(sim)
     }
 
@@ -902,7 +910,7 @@ impl Simulation {
     /// the bodies split over the step's threads. The calling thread takes
     /// the first run here and in [`Self::advance`]: each run's data stays
     /// in the cache of the core that works on it.
-    fn sense(&mut self, capture: bool, restart: bool, record: bool) -> Health {
+    fn sense(&mut self, pass: Pass) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
@@ -912,10 +920,9 @@ impl Simulation {
             down: &self.down,
             dropped: &self.dropped,
             k: self.k,
-            capture,
-            restart,
+            pass,
             bound: self.model.metrics.divergence_bound,
-            record: record.then(|| self.metrics.edge_rule(self.k)),
+            record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
@@ -923,11 +930,7 @@ impl Simulation {
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
         let mut terms = &mut self.terms[..];
-        let mut tracks = if record {
-            self.metrics.edge_tracks_mut()
-        } else {
-            &mut []
-        };
+        let mut tracks = self.metrics.edge_tracks_mut();
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
@@ -936,8 +939,7 @@ impl Simulation {
             let f = take_front(&mut frames, e1 - e0);
             let er = take_front(&mut errors, e1 - e0);
             let tm = take_front(&mut terms, e1 - e0);
-            let nt = (e1 - e0).min(tracks.len());
-            let tr = take_front(&mut tracks, nt);
+            let tr = take_front(&mut tracks, e1 - e0);
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -1006,13 +1008,13 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        let health = self.sense(true, true, true);
+        let health = self.sense(Pass::Step);
         self.observe(health)?;
         self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            let health = self.sense(true, true, true);
+            let health = self.sense(Pass::Step);
             self.observe(health)?;
         }
         Ok(())
@@ -1090,7 +1092,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.sense(true, false, false);
+        s.sense(Pass::Evaluate);
         s.controllers
     }
 
