@@ -4,8 +4,13 @@ use crate::camera::Camera;
 use crate::se3::{Pose, Vec3};
 
 /// Upper bound on the feature points of one body (fixed-size storage keeps
-/// the per-step path free of allocation).
-pub const MAX_FEATURES: usize = 16;
+/// the per-step path free of allocation). Every thesis model has 4 and the
+/// body FMU takes 4..8 (docs/fmu.md); each point of capacity costs 24
+/// bytes in every observer edge and 16 in every frame, which a large
+/// network streams through each step (BENCHMARKS.md, session 8), so the
+/// bound is what is used, not more. A scenario with more is refused at
+/// load, naming the field.
+pub const MAX_FEATURES: usize = 8;
 
 /// The `s ≥ 4` feature points `p_jk` of a body, in its own frame.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)

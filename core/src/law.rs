@@ -190,13 +190,16 @@ enum LawState {
     VelocityObserver {
         k_v: f64,
         gains: Gains,
-        observer: VelocityObserver,
+        /// Boxed (like the dynamic law): a law's state outside the
+        /// controller keeps every body's controller as small as the
+        /// common laws need (BENCHMARKS.md, session 8).
+        observer: Box<VelocityObserver>,
         u_v: Vec3,
     },
     /// (5.11) with common linear velocity `v`.
     RingAttitude { v: Vec3, gains: Gains },
-    /// (5.12)–(5.17).
-    DynamicPose(DynamicPoseLaw),
+    /// (5.12)–(5.17), boxed: ≈ 390 bytes every other body would carry.
+    DynamicPose(Box<DynamicPoseLaw>),
 }
 
 impl LawState {
@@ -222,7 +225,7 @@ impl LawState {
             LawKind::VelocityObserver { k_v, freqs } => LawState::VelocityObserver {
                 k_v,
                 gains,
-                observer: VelocityObserver::new(freqs),
+                observer: Box::new(VelocityObserver::new(freqs)),
                 u_v: Vec3::zeros(),
             },
             LawKind::RingAttitude { v } => LawState::RingAttitude { v, gains },
@@ -230,14 +233,14 @@ impl LawState {
                 v_d,
                 feedforward,
                 k_a,
-            } => LawState::DynamicPose(DynamicPoseLaw {
+            } => LawState::DynamicPose(Box::new(DynamicPoseLaw {
                 pose: pose(v_d, feedforward),
                 k_a,
                 dynamics: None,
                 own_velocity: Vec6::zeros(),
                 last_v_d: None,
                 velocity_error: Vec6::zeros(),
-            }),
+            })),
         }
     }
 
@@ -543,8 +546,8 @@ impl Controller {
     /// another law is refused.
     pub fn set_avoidance(&mut self, a: Option<Avoidance>) -> Result<(), NotThisLaw> {
         match (&mut self.law, a) {
-            (LawState::Pose(law), a)
-            | (LawState::DynamicPose(DynamicPoseLaw { pose: law, .. }), a) => law.avoidance = a,
+            (LawState::Pose(law), a) => law.avoidance = a,
+            (LawState::DynamicPose(law), a) => law.pose.avoidance = a,
             (_, None) => {}
             (law, Some(_)) => return Err(law.not_this_law("avoidance")),
         }
@@ -698,6 +701,43 @@ impl Controller {
             _ => self.command,
         };
         self.command
+    }
+
+    /// Heap bytes this controller owns (capacity × element size of its
+    /// arrays) and the heap blocks they are in: its share of
+    /// [`crate::sim::Simulation::footprint`].
+    pub fn heap_bytes(&self) -> (usize, usize) {
+        fn vec<T>(v: &Vec<T>) -> (usize, usize) {
+            let b = v.capacity() * std::mem::size_of::<T>();
+            (b, usize::from(b > 0))
+        }
+        let parts = [
+            vec(&self.obs.edges),
+            vec(&self.obs.estimates),
+            vec(&self.obs.signals),
+        ];
+        let law = match &self.law {
+            LawState::Leader { profile, .. } => {
+                let mut t = vec(&profile.segments);
+                for s in &profile.segments {
+                    for c in &s.velocity {
+                        let (b, n) = vec(&c.terms);
+                        t = (t.0 + b, t.1 + n);
+                    }
+                }
+                t
+            }
+            LawState::VelocityObserver { observer, .. } => {
+                let (b, n) = observer.heap_bytes();
+                (b + std::mem::size_of::<VelocityObserver>(), n + 1)
+            }
+            LawState::DynamicPose(_) => (std::mem::size_of::<DynamicPoseLaw>(), 1),
+            _ => (0, 0),
+        };
+        parts
+            .into_iter()
+            .chain([law])
+            .fold((0, 0), |(b, n), (b1, n1)| (b + b1, n + n1))
     }
 
     /// design.md §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,

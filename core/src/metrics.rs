@@ -173,6 +173,11 @@ impl Metrics {
         &mut self.edges
     }
 
+    /// Bytes of the per-edge records (capacity × size).
+    pub(crate) fn edge_bytes(&self) -> usize {
+        self.edges.capacity() * std::mem::size_of::<EdgeTrack>()
+    }
+
     /// The serial end of step k's record once every edge went through
     /// [`EdgeRule::record`]: `x2 = ‖x(k)‖²` summed in global edge order and
     /// the step's smallest edge distance (a minimum: the same in any

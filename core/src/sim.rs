@@ -140,7 +140,7 @@ pub fn initial_estimates(
     first_frames: &[Frame],
 ) -> Result<Vec<Pose>, SimError> {
     let body = &model.bodies[i];
-    let mut out = vec![];
+    let mut out = Vec::with_capacity(model.edges_of(i).len());
     for (n, (e, ed)) in model.edges_of(i).enumerate() {
         let est = match model.observer_start {
             ObserverStart::Truth => {
@@ -655,7 +655,7 @@ impl Simulation {
                 capture(&model, e, &initial[ed.observer], &initial[ed.target], 0)
             })
             .collect();
-        let mut controllers = vec![];
+        let mut controllers = Vec::with_capacity(model.bodies.len());
         for i in 0..model.bodies.len() {
             let first: Vec<Frame> = model.edges_of(i).map(|(e, _)| frames[e]).collect();
             let est = initial_estimates(&model, i, &initial, &first)?;
@@ -1112,10 +1112,121 @@ impl Simulation {
     }
 }
 
+/// What a [`Simulation`] holds in memory, array by array
+/// ([`Simulation::footprint`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Footprint {
+    /// `(array, bytes)`: capacity × element size of each array the
+    /// simulation owns (the controllers' own arrays summed in one row).
+    pub arrays: Vec<(&'static str, usize)>,
+    /// Heap blocks those bytes are in (the allocator adds ≈ 16 bytes to
+    /// each, not counted in `arrays`).
+    pub heap_blocks: usize,
+}
+
+impl Footprint {
+    /// Bytes of every array.
+    pub fn total(&self) -> usize {
+        self.arrays.iter().map(|(_, b)| b).sum()
+    }
+}
+
+impl Simulation {
+    /// The bytes this simulation's arrays hold, exactly (capacity × element
+    /// size; the `Simulation` struct itself, the allocator's overhead per
+    /// block and the worker threads' stacks are not counted): what a body
+    /// and an edge cost in memory (BENCHMARKS.md, session 8).
+    pub fn footprint(&self) -> Footprint {
+        fn vec<T>(v: &Vec<T>) -> usize {
+            v.capacity() * std::mem::size_of::<T>()
+        }
+        let m = &self.model;
+        let (ctl_heap, ctl_blocks) = self
+            .controllers
+            .iter()
+            .map(Controller::heap_bytes)
+            .fold((0, 0), |(b, n), (b1, n1)| (b + b1, n + n1));
+        let arrays = vec![
+            ("model.bodies", vec(&m.bodies)),
+            ("model.edges", vec(&m.edges)),
+            ("plants", vec(&self.plants)),
+            ("poses", vec(&self.poses)),
+            ("controllers", vec(&self.controllers)),
+            ("controllers' arrays", ctl_heap),
+            ("frames", vec(&self.frames)),
+            ("errors", vec(&self.errors)),
+            ("terms", vec(&self.terms)),
+            ("metrics (edge tracks)", self.metrics.edge_bytes()),
+            ("dropped", vec(&self.dropped)),
+            ("down", vec(&self.down)),
+            ("cold", vec(&self.cold)),
+            ("edge_start", vec(&self.edge_start)),
+        ];
+        let blocks = arrays.iter().filter(|(_, b)| *b > 0).count() + ctl_blocks;
+        Footprint {
+            arrays,
+            heap_blocks: blocks,
+        }
+    }
+}
+
 /// The first `n` elements of `*s`, leaving the rest in `s`: hands each
 /// thread its contiguous run of a per-body or per-edge array.
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
     front
+}
+
+#[cfg(test)]
+mod footprint {
+    use super::*;
+    use std::mem::size_of;
+
+    /// The size of every struct a step touches, per body and per edge, and
+    /// the whole footprint of a 10³ tree per body: printed for
+    /// BENCHMARKS.md (`cargo test --release -p visync-core --lib
+    /// footprint -- --nocapture`), bounded so that a field added to a hot
+    /// struct shows here first.
+    #[test]
+    fn per_body_and_per_edge_bytes_stay_within_their_budget() {
+        let per_body = [
+            ("BodyModel", size_of::<crate::scenario::BodyModel>()),
+            ("Camera", size_of::<crate::camera::Camera>()),
+            ("Plant", size_of::<Plant>()),
+            ("Pose (poses)", size_of::<Pose>()),
+            ("Controller", size_of::<Controller>()),
+        ];
+        let per_edge = [
+            ("EdgeModel", size_of::<crate::scenario::EdgeModel>()),
+            ("ObserverEdge", size_of::<ObserverEdge>()),
+            ("FeaturePoints", size_of::<crate::features::FeaturePoints>()),
+            ("Pose (estimate)", size_of::<Pose>()),
+            ("EdgeSignals", size_of::<EdgeSignals>()),
+            ("Frame", size_of::<Frame>()),
+            ("Image", size_of::<crate::features::Image>()),
+            ("EdgeError", size_of::<EdgeError>()),
+            ("EdgeTerm", size_of::<EdgeTerm>()),
+            ("EdgeTrack", size_of::<crate::metrics::EdgeTrack>()),
+        ];
+        for (name, b) in per_body.iter().chain(&per_edge) {
+            println!("{name:<16} {b:>5} bytes");
+        }
+        let n = 1000;
+        let sim = Simulation::new(crate::tree::random_tree(n, "pinhole", 7)).unwrap();
+        let f = sim.footprint();
+        for (name, b) in &f.arrays {
+            println!("{name:<22} {:>8.1} bytes per body", *b as f64 / n as f64);
+        }
+        let total = f.total() as f64 / n as f64;
+        println!(
+            "total {total:.1} bytes per body, {:.2} heap blocks per body",
+            f.heap_blocks as f64 / n as f64
+        );
+        // The shares the step streams through every step (design.md §5.1).
+        let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
+        assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
+        assert_eq!(get("poses"), n * size_of::<Pose>());
+        assert!(total <= 3000.0, "{total:.0} bytes per body");
+    }
 }

@@ -60,6 +60,12 @@ impl VelocityObserver {
         self.freqs
     }
 
+    /// Heap bytes of its state and the heap blocks they are in.
+    pub(crate) fn heap_bytes(&self) -> (usize, usize) {
+        let b = (self.z.capacity() + self.zdot.capacity()) * std::mem::size_of::<Vec3>();
+        (b, usize::from(self.z.capacity() > 0) * 2)
+    }
+
     /// `v̄ = C_v x̄_v = z_0 + Σ_l z_l` (5.2b).
     pub fn estimate(&self) -> Vec3 {
         self.z.iter().fold(self.z0, |s, z| s + z)

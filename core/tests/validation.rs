@@ -127,6 +127,36 @@ fn fewer_than_four_feature_points() {
 }
 
 #[test]
+fn more_feature_points_than_the_capacity_are_refused_and_the_capacity_loads() {
+    use visync_core::features::MAX_FEATURES;
+    // Distinct points on a circle (none collinear with two others).
+    let points = |n: usize| {
+        let p: Vec<String> = (0..n)
+            .map(|k| {
+                let a = k as f64 * std::f64::consts::TAU / n as f64;
+                format!("[{:?}, {:?}, 0.1]", a.cos(), a.sin())
+            })
+            .collect();
+        format!("features = [{}]", p.join(", "))
+    };
+    let tetra = "features = [[0.0, 0.0, 1.0], [0.9428, 0.0, -0.3333], [-0.4714, 0.8165, -0.3333], [-0.4714, -0.8165, -0.3333]]";
+    let t = replaced(&base(), tetra, &points(MAX_FEATURES + 1));
+    let e = error_of(&t);
+    assert_names(
+        &e,
+        "defaults.features",
+        &format!("{} points", MAX_FEATURES + 1),
+    );
+    assert!(
+        e.to_string().contains(&format!("at most {MAX_FEATURES}")),
+        "{e}"
+    );
+    let full = replaced(&base(), tetra, &points(MAX_FEATURES));
+    let m = Model::from_toml(&full, "full.toml").expect("the capacity itself loads");
+    assert_eq!(m.bodies[1].points.len(), MAX_FEATURES);
+}
+
+#[test]
 fn collinear_feature_points_are_degenerate() {
     let t = replaced(
         &base(),

@@ -100,12 +100,18 @@ impl Model {
         v
     }
 
-    /// Edges whose observer is body `i` (0-based), in order.
-    pub fn edges_of(&self, i: usize) -> impl Iterator<Item = (usize, &EdgeModel)> {
-        self.edges
+    /// Edges whose observer is body `i` (0-based), in order. The edges are
+    /// sorted by observer (validation sorts them; the simulator's per-body
+    /// runs rely on it), so body `i`'s are one run, found by bisection: a
+    /// network's every body in O(n log E) instead of O(n E) (ten seconds
+    /// of `Simulation::new` at 10⁵ bodies otherwise).
+    pub fn edges_of(&self, i: usize) -> impl ExactSizeIterator<Item = (usize, &EdgeModel)> {
+        let start = self.edges.partition_point(|e| e.observer < i);
+        let len = self.edges[start..].partition_point(|e| e.observer == i);
+        self.edges[start..start + len]
             .iter()
             .enumerate()
-            .filter(move |(_, e)| e.observer == i)
+            .map(move |(k, e)| (start + k, e))
     }
 
     /// Edges whose target is body `j`: the cameras body j is rendered into.
