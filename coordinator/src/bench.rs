@@ -178,15 +178,17 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     while n <= args.max_bodies {
         let model = random_tree(n, "pinhole", 7);
         let edges = (n - 1) as f64;
-        let rss0 = resident_bytes();
         let mut sim = fresh(&model, u64::MAX / 2);
-        let per_body = (resident_bytes().saturating_sub(rss0)) as f64 / n as f64;
+        // The simulation's arrays, counted exactly (`Simulation::footprint`):
+        // an RSS difference here undercounts (the allocator reuses what the
+        // smaller trees freed) and would count the model clone too.
+        let per_body = sim.footprint().total() as f64 / n as f64;
         let per_step = time_steps(&mut sim, args.seconds, args.steps);
         drop(sim);
         let per_edge = per_step / edges;
         let base = *first.get_or_insert(per_edge);
         let mut line = format!(
-            "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree), {:.1} kB per body",
+            "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree), {:.2} kB of arrays per body",
             n,
             per_step / 1e6,
             per_edge,
@@ -254,14 +256,6 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         }
     }
     Ok(std::process::ExitCode::SUCCESS)
-}
-
-/// Resident set size of this process (bytes; 0 where /proc is missing).
-fn resident_bytes() -> usize {
-    std::fs::read_to_string("/proc/self/statm")
-        .ok()
-        .and_then(|s| s.split_whitespace().nth(1)?.parse::<usize>().ok())
-        .map_or(0, |pages| pages * 4096)
 }
 
 /// Run benches/peers/edge_step.py on the same 100-edge pinhole tree;
