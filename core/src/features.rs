@@ -15,9 +15,10 @@ pub const MAX_FEATURES: usize = 8;
 /// The `s ≥ 4` feature points `p_jk` of a body, in its own frame.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)] // `len` next to the first points: one cache line less to read them
 pub struct FeaturePoints {
-    pts: [Vec3; MAX_FEATURES],
     len: usize,
+    pts: [Vec3; MAX_FEATURES],
 }
 
 impl FeaturePoints {
@@ -50,9 +51,10 @@ impl FeaturePoints {
 /// A feature vector `f ∈ R^{2s}` (image coordinates stacked point by point).
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)] // `len` next to the first values (see `FeaturePoints`)
 pub struct Image {
-    f: [f64; 2 * MAX_FEATURES],
     len: usize,
+    f: [f64; 2 * MAX_FEATURES],
 }
 
 impl Image {

@@ -94,13 +94,14 @@ pub enum Role {
 /// Static description of one observed body: what the observer knows a priori.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)] // what a step reads first, the unused point capacity last
 pub struct ObserverEdge {
     /// Index (0-based) of the observed body j.
     pub target: usize,
-    /// Its feature points `p_jk` (known to the observer).
-    pub points: FeaturePoints,
     /// Desired bias `d_ij` of the pose law.
     pub bias: Vec3,
+    /// Its feature points `p_jk` (known to the observer).
+    pub points: FeaturePoints,
 }
 
 /// Signals of one edge at one step, for the metrics and the telemetry.

@@ -7,10 +7,12 @@ use crate::se3::{exp_se3, Pose, Vec6};
 /// A rigid body: kinematic `ġ = g V̂` (2.2), or Newton–Euler (5.12) whose
 /// input is the wrench `F` and whose state includes the body velocity.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct Plant {
     pose: Pose,
-    dynamics: Option<(Dynamics, Vec6)>,
+    /// Boxed: 136 bytes a kinematic body (most of them) would carry through
+    /// every step's pass over the plants (BENCHMARKS.md, session 8).
+    dynamics: Option<Box<(Dynamics, Vec6)>>,
 }
 
 impl Plant {
@@ -27,8 +29,15 @@ impl Plant {
     pub fn newton_euler(pose: Pose, dynamics: Dynamics, v: Vec6) -> Self {
         Plant {
             pose,
-            dynamics: Some((dynamics, v)),
+            dynamics: Some(Box::new((dynamics, v))),
         }
+    }
+
+    /// Heap bytes of its Newton–Euler state (0 for a kinematic plant).
+    pub fn heap_bytes(&self) -> usize {
+        self.dynamics
+            .as_ref()
+            .map_or(0, |_| std::mem::size_of::<(Dynamics, Vec6)>())
     }
 
     pub fn pose(&self) -> &Pose {
@@ -38,7 +47,7 @@ impl Plant {
     /// Body velocity of a Newton–Euler plant (the body's proprioceptive
     /// measurement); `None` for kinematic plants.
     pub fn velocity(&self) -> Option<Vec6> {
-        self.dynamics.map(|(_, v)| v)
+        self.dynamics.as_ref().map(|dv| dv.1)
     }
 
     /// The same body (its mass and inertia, if any) in another state: pose
@@ -47,7 +56,10 @@ impl Plant {
     pub fn with_state(&self, pose: Pose, velocity: Option<Vec6>) -> Plant {
         Plant {
             pose,
-            dynamics: self.dynamics.map(|(d, v)| (d, velocity.unwrap_or(v))),
+            dynamics: self
+                .dynamics
+                .as_ref()
+                .map(|dv| Box::new((dv.0, velocity.unwrap_or(dv.1)))),
         }
     }
 
@@ -55,7 +67,7 @@ impl Plant {
     /// `g(k+1) = g(k) exp(h V(k))^` (the velocity the observers used, held
     /// over the step), then `V(k+1) = V(k) + h M⁻¹ (F − C(ω(k)) V(k))`.
     pub fn advance(&mut self, input: &Vec6, h: f64) {
-        match &mut self.dynamics {
+        match self.dynamics.as_deref_mut() {
             None => self.pose = self.pose.compose(&exp_se3(&(input * h))),
             Some((d, v)) => {
                 self.pose = self.pose.compose(&exp_se3(&(*v * h)));

@@ -1146,13 +1146,15 @@ impl Simulation {
             .iter()
             .map(Controller::heap_bytes)
             .fold((0, 0), |(b, n), (b1, n1)| (b + b1, n + n1));
-        let arrays = vec![
+        let plant_heap: usize = self.plants.iter().map(Plant::heap_bytes).sum();
+        let plant_blocks = self.plants.iter().filter(|p| p.heap_bytes() > 0).count();
+        // The simulation's own arrays, one heap block each.
+        let mut arrays = vec![
             ("model.bodies", vec(&m.bodies)),
             ("model.edges", vec(&m.edges)),
             ("plants", vec(&self.plants)),
             ("poses", vec(&self.poses)),
             ("controllers", vec(&self.controllers)),
-            ("controllers' arrays", ctl_heap),
             ("frames", vec(&self.frames)),
             ("errors", vec(&self.errors)),
             ("terms", vec(&self.terms)),
@@ -1162,7 +1164,10 @@ impl Simulation {
             ("cold", vec(&self.cold)),
             ("edge_start", vec(&self.edge_start)),
         ];
-        let blocks = arrays.iter().filter(|(_, b)| *b > 0).count() + ctl_blocks;
+        let blocks = arrays.iter().filter(|(_, b)| *b > 0).count() + ctl_blocks + plant_blocks;
+        // What the plants and controllers hold on the heap, one row each.
+        arrays.push(("plants' dynamics", plant_heap));
+        arrays.push(("controllers' own arrays", ctl_heap));
         Footprint {
             arrays,
             heap_blocks: blocks,
@@ -1227,6 +1232,21 @@ mod footprint {
         let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
         assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
         assert_eq!(get("poses"), n * size_of::<Pose>());
-        assert!(total <= 3000.0, "{total:.0} bytes per body");
+        // 4 482 before session 8 (BENCHMARKS.md).
+        assert!(total <= 2100.0, "{total:.0} bytes per body");
+        // A dynamic-law network: each follower's Newton–Euler state is
+        // counted once, on the heap.
+        let model = Model::from_toml(
+            include_str!("../../models/ch5_dynamic_pose.toml"),
+            "ch5_dynamic_pose.toml",
+        )
+        .unwrap();
+        let dynamic = (1..model.bodies.len()).count();
+        let f = Simulation::new(model).unwrap().footprint();
+        let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
+        assert_eq!(
+            get("plants' dynamics"),
+            dynamic * size_of::<(crate::dynamics::Dynamics, crate::se3::Vec6)>()
+        );
     }
 }

@@ -413,7 +413,7 @@ impl FmuModel for Body {
             ));
         }
         let frames = self.frames(vals).map_err(Fail::Rejected)?;
-        let (plant, controller) = (self.plant, self.controller.clone());
+        let (plant, controller) = (self.plant.clone(), self.controller.clone());
         let t = self.model.time(self.k);
         let c = &mut self.controller;
         // Dynamic plants: the body's own velocity is a proprioceptive measurement.
