@@ -4,15 +4,21 @@ use crate::camera::Camera;
 use crate::se3::{Pose, Vec3};
 
 /// Upper bound on the feature points of one body (fixed-size storage keeps
-/// the per-step path free of allocation).
-pub const MAX_FEATURES: usize = 16;
+/// the per-step path free of allocation). Every thesis model has 4 and the
+/// body FMU takes 4..8 (docs/fmu.md); each point of capacity costs 24
+/// bytes in every observer edge and 16 in every frame, which a large
+/// network streams through each step (BENCHMARKS.md, session 8), so the
+/// bound is what is used, not more. A scenario with more is refused at
+/// load, naming the field.
+pub const MAX_FEATURES: usize = 8;
 
 /// The `s ≥ 4` feature points `p_jk` of a body, in its own frame.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)] // `len` next to the first points: one cache line less to read them
 pub struct FeaturePoints {
-    pts: [Vec3; MAX_FEATURES],
     len: usize,
+    pts: [Vec3; MAX_FEATURES],
 }
 
 impl FeaturePoints {
@@ -45,9 +51,10 @@ impl FeaturePoints {
 /// A feature vector `f ∈ R^{2s}` (image coordinates stacked point by point).
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Clone, Copy, Debug, PartialEq)]
+#[repr(C)] // `len` next to the first values (see `FeaturePoints`)
 pub struct Image {
-    f: [f64; 2 * MAX_FEATURES],
     len: usize,
+    f: [f64; 2 * MAX_FEATURES],
 }
 
 impl Image {

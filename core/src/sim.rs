@@ -140,7 +140,7 @@ pub fn initial_estimates(
     first_frames: &[Frame],
 ) -> Result<Vec<Pose>, SimError> {
     let body = &model.bodies[i];
-    let mut out = vec![];
+    let mut out = Vec::with_capacity(model.edges_of(i).len());
     for (n, (e, ed)) in model.edges_of(i).enumerate() {
         let est = match model.observer_start {
             ObserverStart::Truth => {
@@ -401,12 +401,23 @@ struct StepInput<'a> {
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
-    capture: bool,
-    restart: bool,
+    pass: Pass,
     bound: f64,
-    /// Step k's per-edge metric record, when this pass is the step's (not
-    /// the signals-only pass of `Simulation::new`).
+    /// Step k's per-edge metric record ([`Pass::Step`] only).
     record: Option<crate::metrics::EdgeRule>,
+}
+
+/// Which pass over the bodies [`Simulation::sense`] makes.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Pass {
+    /// `Simulation::new`: the signals at k = 0 from the frames captured
+    /// there (no capture, no restart, nothing recorded).
+    Initial,
+    /// `Simulation::evaluate_current_step`: capture and update on a copy,
+    /// for the outputs at t_k (no restart, nothing recorded).
+    Evaluate,
+    /// `Simulation::step`: capture, cold restarts, update, record step k.
+    Step,
 }
 
 /// What a worker found of the divergence test (design.md §6) on its bodies
@@ -444,7 +455,7 @@ struct BodyChunk<'a> {
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
     terms: &'a mut [EdgeTerm],
-    /// Their edges' metric records (empty when the pass records nothing).
+    /// Their edges' metric records (written by [`Pass::Step`] only).
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
@@ -488,10 +499,7 @@ impl StepInput<'_> {
                 frames: take_front(&mut frames, ne),
                 errors: take_front(&mut errors, ne),
                 terms: take_front(&mut terms, ne),
-                tracks: {
-                    let nt = ne.min(tracks.len());
-                    take_front(&mut tracks, nt)
-                },
+                tracks: take_front(&mut tracks, ne),
             };
             health = health.and(self.sense_block(block));
             b += nb;
@@ -535,7 +543,7 @@ impl StepInput<'_> {
                 debug_assert_eq!(ed.observer, i);
                 let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
-                if self.capture {
+                if self.pass != Pass::Initial {
                     let down = self.down[ed.observer] || self.down[ed.target];
                     if self.dropped[e + x] || down {
                         *f = Frame::Invalid;
@@ -546,7 +554,7 @@ impl StepInput<'_> {
                 }
                 *err = EdgeError::of_relative(&g_ij, &ed.bias);
             }
-            if self.restart && std::mem::take(&mut cold[n]) {
+            if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
                 // agent builds it from the same frames).
                 let est = restart_estimates(model, i, fr);
@@ -647,7 +655,7 @@ impl Simulation {
                 capture(&model, e, &initial[ed.observer], &initial[ed.target], 0)
             })
             .collect();
-        let mut controllers = vec![];
+        let mut controllers = Vec::with_capacity(model.bodies.len());
         for i in 0..model.bodies.len() {
             let first: Vec<Frame> = model.edges_of(i).map(|(e, _)| frames[e]).collect();
             let est = initial_estimates(&model, i, &initial, &first)?;
@@ -676,7 +684,7 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.sense(false, false, false);
+        sim.sense(Pass::Initial);
         Ok(sim)
     }
 
@@ -902,7 +910,7 @@ impl Simulation {
     /// the bodies split over the step's threads. The calling thread takes
     /// the first run here and in [`Self::advance`]: each run's data stays
     /// in the cache of the core that works on it.
-    fn sense(&mut self, capture: bool, restart: bool, record: bool) -> Health {
+    fn sense(&mut self, pass: Pass) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
@@ -912,10 +920,9 @@ impl Simulation {
             down: &self.down,
             dropped: &self.dropped,
             k: self.k,
-            capture,
-            restart,
+            pass,
             bound: self.model.metrics.divergence_bound,
-            record: record.then(|| self.metrics.edge_rule(self.k)),
+            record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
@@ -923,11 +930,7 @@ impl Simulation {
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
         let mut terms = &mut self.terms[..];
-        let mut tracks = if record {
-            self.metrics.edge_tracks_mut()
-        } else {
-            &mut []
-        };
+        let mut tracks = self.metrics.edge_tracks_mut();
         let mut chunks = (0..runs).map(|r| {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
@@ -936,8 +939,7 @@ impl Simulation {
             let f = take_front(&mut frames, e1 - e0);
             let er = take_front(&mut errors, e1 - e0);
             let tm = take_front(&mut terms, e1 - e0);
-            let nt = (e1 - e0).min(tracks.len());
-            let tr = take_front(&mut tracks, nt);
+            let tr = take_front(&mut tracks, e1 - e0);
             BodyChunk {
                 first: b0,
                 edge0: e0,
@@ -1006,13 +1008,13 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        let health = self.sense(true, true, true);
+        let health = self.sense(Pass::Step);
         self.observe(health)?;
         self.advance();
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            let health = self.sense(true, true, true);
+            let health = self.sense(Pass::Step);
             self.observe(health)?;
         }
         Ok(())
@@ -1090,7 +1092,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.sense(true, false, false);
+        s.sense(Pass::Evaluate);
         s.controllers
     }
 
@@ -1110,10 +1112,141 @@ impl Simulation {
     }
 }
 
+/// What a [`Simulation`] holds in memory, array by array
+/// ([`Simulation::footprint`]).
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct Footprint {
+    /// `(array, bytes)`: capacity × element size of each array the
+    /// simulation owns (the controllers' own arrays summed in one row).
+    pub arrays: Vec<(&'static str, usize)>,
+    /// Heap blocks those bytes are in (the allocator adds ≈ 16 bytes to
+    /// each, not counted in `arrays`).
+    pub heap_blocks: usize,
+}
+
+impl Footprint {
+    /// Bytes of every array.
+    pub fn total(&self) -> usize {
+        self.arrays.iter().map(|(_, b)| b).sum()
+    }
+}
+
+impl Simulation {
+    /// The bytes this simulation's arrays hold, exactly (capacity × element
+    /// size; the `Simulation` struct itself, the allocator's overhead per
+    /// block and the worker threads' stacks are not counted): what a body
+    /// and an edge cost in memory (BENCHMARKS.md, session 8).
+    pub fn footprint(&self) -> Footprint {
+        fn vec<T>(v: &Vec<T>) -> usize {
+            v.capacity() * std::mem::size_of::<T>()
+        }
+        let m = &self.model;
+        let (ctl_heap, ctl_blocks) = self
+            .controllers
+            .iter()
+            .map(Controller::heap_bytes)
+            .fold((0, 0), |(b, n), (b1, n1)| (b + b1, n + n1));
+        let plant_heap: usize = self.plants.iter().map(Plant::heap_bytes).sum();
+        let plant_blocks = self.plants.iter().filter(|p| p.heap_bytes() > 0).count();
+        // The simulation's own arrays, one heap block each.
+        let mut arrays = vec![
+            ("model.bodies", vec(&m.bodies)),
+            ("model.edges", vec(&m.edges)),
+            ("plants", vec(&self.plants)),
+            ("poses", vec(&self.poses)),
+            ("controllers", vec(&self.controllers)),
+            ("frames", vec(&self.frames)),
+            ("errors", vec(&self.errors)),
+            ("terms", vec(&self.terms)),
+            ("metrics (edge tracks)", self.metrics.edge_bytes()),
+            ("dropped", vec(&self.dropped)),
+            ("down", vec(&self.down)),
+            ("cold", vec(&self.cold)),
+            ("edge_start", vec(&self.edge_start)),
+        ];
+        let blocks = arrays.iter().filter(|(_, b)| *b > 0).count() + ctl_blocks + plant_blocks;
+        // What the plants and controllers hold on the heap, one row each.
+        arrays.push(("plants' dynamics", plant_heap));
+        arrays.push(("controllers' own arrays", ctl_heap));
+        Footprint {
+            arrays,
+            heap_blocks: blocks,
+        }
+    }
+}
+
 /// The first `n` elements of `*s`, leaving the rest in `s`: hands each
 /// thread its contiguous run of a per-body or per-edge array.
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
     front
+}
+
+#[cfg(test)]
+mod footprint {
+    use super::*;
+    use std::mem::size_of;
+
+    /// The size of every struct a step touches, per body and per edge, and
+    /// the whole footprint of a 10³ tree per body: printed for
+    /// BENCHMARKS.md (`cargo test --release -p visync-core --lib
+    /// footprint -- --nocapture`), bounded so that a field added to a hot
+    /// struct shows here first.
+    #[test]
+    fn per_body_and_per_edge_bytes_stay_within_their_budget() {
+        let per_body = [
+            ("BodyModel", size_of::<crate::scenario::BodyModel>()),
+            ("Camera", size_of::<crate::camera::Camera>()),
+            ("Plant", size_of::<Plant>()),
+            ("Pose (poses)", size_of::<Pose>()),
+            ("Controller", size_of::<Controller>()),
+        ];
+        let per_edge = [
+            ("EdgeModel", size_of::<crate::scenario::EdgeModel>()),
+            ("ObserverEdge", size_of::<ObserverEdge>()),
+            ("FeaturePoints", size_of::<crate::features::FeaturePoints>()),
+            ("Pose (estimate)", size_of::<Pose>()),
+            ("EdgeSignals", size_of::<EdgeSignals>()),
+            ("Frame", size_of::<Frame>()),
+            ("Image", size_of::<crate::features::Image>()),
+            ("EdgeError", size_of::<EdgeError>()),
+            ("EdgeTerm", size_of::<EdgeTerm>()),
+            ("EdgeTrack", size_of::<crate::metrics::EdgeTrack>()),
+        ];
+        for (name, b) in per_body.iter().chain(&per_edge) {
+            println!("{name:<16} {b:>5} bytes");
+        }
+        let n = 1000;
+        let sim = Simulation::new(crate::tree::random_tree(n, "pinhole", 7)).unwrap();
+        let f = sim.footprint();
+        for (name, b) in &f.arrays {
+            println!("{name:<22} {:>8.1} bytes per body", *b as f64 / n as f64);
+        }
+        let total = f.total() as f64 / n as f64;
+        println!(
+            "total {total:.1} bytes per body, {:.2} heap blocks per body",
+            f.heap_blocks as f64 / n as f64
+        );
+        // The shares the step streams through every step (design.md §5.1).
+        let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
+        assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
+        assert_eq!(get("poses"), n * size_of::<Pose>());
+        // 4 482 before session 8 (BENCHMARKS.md).
+        assert!(total <= 2100.0, "{total:.0} bytes per body");
+        // A dynamic-law network: each follower's Newton–Euler state is
+        // counted once, on the heap.
+        let model = Model::from_toml(
+            include_str!("../../models/ch5_dynamic_pose.toml"),
+            "ch5_dynamic_pose.toml",
+        )
+        .unwrap();
+        let dynamic = (1..model.bodies.len()).count();
+        let f = Simulation::new(model).unwrap().footprint();
+        let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
+        assert_eq!(
+            get("plants' dynamics"),
+            dynamic * size_of::<(crate::dynamics::Dynamics, crate::se3::Vec6)>()
+        );
+    }
 }
