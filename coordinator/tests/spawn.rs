@@ -493,8 +493,8 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
             match tokio::time::timeout(Duration::from_millis(100), sub.recv_async()).await {
                 Ok(Ok(s)) => {
                     let k = s.key_expr().as_str().to_string();
-                    let due = last_injection
-                        .is_none_or(|t| t.elapsed() >= Duration::from_millis(50));
+                    let due =
+                        last_injection.is_none_or(|t| t.elapsed() >= Duration::from_millis(50));
                     if injected < 30 && due && k.contains("/telemetry/") {
                         last_injection = Some(Instant::now());
                         // Frames a body must reject: 2 does not see 5; a wrong version.

@@ -118,9 +118,11 @@ pub enum Status {
     Error,
 }
 
-/// Magic at the head of a serialised state, then its format version.
+/// Magic at the head of a serialised state, then its format version
+/// (3: the core's structs lay out what a step reads first, the plant's
+/// Newton–Euler state boxed; a version-2 state is refused, not misread).
 const STATE_MAGIC: &[u8; 8] = b"VSYNCFMS";
-const STATE_VERSION: u32 = 2;
+const STATE_VERSION: u32 = 3;
 /// Bytes of the SHA-256 that closes a serialised state.
 const STATE_CHECKSUM: usize = 32;
 
