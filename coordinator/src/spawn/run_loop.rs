@@ -357,11 +357,15 @@ impl RunLoop<'_> {
     /// body missing from an incomplete step to re-send what it kept from
     /// the next step on (`ctl/resend`, docs/protocol.md "Telemetry").
     async fn ask_for_lacking(&mut self) {
-        if self.aborted.is_some()
-            || self.agg.is_finished()
-            || self.lost.any()
-            || self.last_ask.elapsed() < ASK_AFTER
-        {
+        if self.lost.any() {
+            // The first ask comes ASK_AFTER after the tokens are back: a
+            // body's own session may see its route to us only after its
+            // process's session saw our token (an ask answered before that
+            // is lost, and the next one re-sends the same steps again).
+            self.last_ask = Instant::now();
+            return;
+        }
+        if self.aborted.is_some() || self.agg.is_finished() || self.last_ask.elapsed() < ASK_AFTER {
             return;
         }
         self.last_ask = Instant::now();
