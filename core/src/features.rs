@@ -153,6 +153,24 @@ pub fn render_into(camera: &Camera, g_sj: &Pose, points: &FeaturePoints, out: &m
     }
 }
 
+/// An image frame with these values, written in place as [`render_into`]
+/// writes a frame whose points are all imaged (the render in lanes,
+/// `crate::lanes::RenderBatch`, hands its values over this way).
+pub fn set_image(out: &mut Frame, values: &[f64]) {
+    if !matches!(out, Frame::Image(_)) {
+        *out = Frame::Image(Image {
+            f: [0.0; 2 * MAX_FEATURES],
+            len: 0,
+        });
+    }
+    let Frame::Image(img) = out else {
+        return;
+    };
+    let n = values.len().min(2 * MAX_FEATURES);
+    img.len = n;
+    img.f[..n].copy_from_slice(&values[..n]);
+}
+
 /// `g_sj = g_is⁻¹ g_wi⁻¹ g_wj`: body j seen from i's sensor frame.
 pub fn relative_sensor_pose(camera: &Camera, g_wi: &Pose, g_wj: &Pose) -> Pose {
     camera.sensor_pose().inv_compose(&g_wi.inv_compose(g_wj))

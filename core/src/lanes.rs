@@ -12,7 +12,7 @@
 use crate::camera::{CameraModel, PINHOLE_MIN_DEPTH};
 use crate::features::{FeaturePoints, Image};
 use crate::reconstruction::reconstruct;
-use crate::se3::{Pose, Vec3, Vec6};
+use crate::se3::{exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// Edges per lane group.
@@ -60,6 +60,18 @@ impl L {
     fn sqrt(self) -> L {
         let a = self.0;
         L([a[0].sqrt(), a[1].sqrt(), a[2].sqrt(), a[3].sqrt()])
+    }
+    /// The smaller of each pair (either one when they are equal; meant
+    /// for finite values).
+    #[inline(always)]
+    fn min(self, o: L) -> L {
+        let (a, b) = (self.0, o.0);
+        L([
+            if a[0] < b[0] { a[0] } else { b[0] },
+            if a[1] < b[1] { a[1] } else { b[1] },
+            if a[2] < b[2] { a[2] } else { b[2] },
+            if a[3] < b[3] { a[3] } else { b[3] },
+        ])
     }
     #[inline(always)]
     fn abs(self) -> L {
@@ -476,4 +488,439 @@ fn cholesky_solve6(m: &mut [[L; 6]; 6], b: &mut [L; 6], ok: &mut [bool; LANES]) 
     backward!(2, [3 4 5]);
     backward!(1, [2 3 4 5]);
     backward!(0, [1 2 3 4 5]);
+}
+
+// ---------------------------------------------------------------------------
+// SE(3) motion in lanes: the observers' update `ḡ ← exp(ξ_L)^ ḡ exp(ξ_R)^`
+// (design.md §5 step 3, (3.1c)/(4.1b)) and the plants' `g ← g exp(h V)^`
+// (2.2), four at a time, each lane with `exp_se3` and `Pose::compose`'s
+// operations in nalgebra's order.
+
+/// A pose in lanes: `R` row-major, `p`.
+#[derive(Clone, Copy, Debug)]
+struct LPose {
+    r: [[L; 3]; 3],
+    p: [L; 3],
+}
+
+/// `A B` for 3×3 matrices in nalgebra's order (its `gemm`: column `j` of
+/// the product is the `gemv` `A b_j`, `(a_i0 b_0j + a_i1 b_1j) + a_i2 b_2j`).
+/// Written out (`array::from_fn` did not unroll in the AVX build).
+#[inline(always)]
+fn mat3_mul(a: &[[L; 3]; 3], b: &[[L; 3]; 3]) -> [[L; 3]; 3] {
+    macro_rules! e {
+        ($i:literal, $j:literal) => {
+            a[$i][0] * b[0][$j] + a[$i][1] * b[1][$j] + a[$i][2] * b[2][$j]
+        };
+    }
+    [
+        [e!(0, 0), e!(0, 1), e!(0, 2)],
+        [e!(1, 0), e!(1, 1), e!(1, 2)],
+        [e!(2, 0), e!(2, 1), e!(2, 2)],
+    ]
+}
+
+/// [`Pose::compose`]: `(R₁ R₂, R₁ p₂ + p₁)`.
+#[inline(always)]
+fn compose(a: &LPose, b: &LPose) -> LPose {
+    let rp = mat3_vec(&a.r, &b.p);
+    LPose {
+        r: mat3_mul(&a.r, &b.r),
+        p: [rp[0] + a.p[0], rp[1] + a.p[1], rp[2] + a.p[2]],
+    }
+}
+
+/// [`exp_se3`] (Appendix B: Rodrigues' formula and the left Jacobian)
+/// in lanes. The series coefficients are computed in lanes; a lane past
+/// the series bound (or NaN) takes [`exp_se3_trig_coefficients`], the
+/// very function the scalar path calls, so libm's `sin`/`cos` give the
+/// same bits. The rest is the scalar matrix arithmetic, zeros included
+/// (`0 · x` and `0 + x` keep the scalar path's signed zeros and NaNs).
+#[inline(always)]
+fn exp_se3_lanes(xi: &[L; 6]) -> LPose {
+    let v = [xi[0], xi[1], xi[2]];
+    let w = [xi[3], xi[4], xi[5]];
+    let zero = L::splat(0.0);
+    let one = L::splat(1.0);
+    // nalgebra's `norm_squared`: `0 + (x² + y² + z²)`.
+    let th2 = zero + (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]);
+    let mut a = one - th2 / L::splat(6.0) + th2 * th2 / L::splat(120.0);
+    let mut b = L::splat(0.5) - th2 / L::splat(24.0) + th2 * th2 / L::splat(720.0);
+    let mut c = L::splat(1.0 / 6.0) - th2 / L::splat(120.0) + th2 * th2 / L::splat(5040.0);
+    for l in 0..LANES {
+        // `exp_se3`'s `if th2 < bound {series} else {trig}`: NaN takes trig.
+        #[allow(clippy::neg_cmp_op_on_partial_ord)]
+        if !(th2.0[l] < EXP_SE3_SERIES_BELOW) {
+            (a.0[l], b.0[l], c.0[l]) = exp_se3_trig_coefficients(th2.0[l]);
+        }
+    }
+    // `hat(w)`, `k²`, then `I + k a + k² b` and `I + k b + k² c` elementwise.
+    let k = [
+        [zero, -w[2], w[1]],
+        [w[2], zero, -w[0]],
+        [-w[1], w[0], zero],
+    ];
+    let k2 = mat3_mul(&k, &k);
+    let id = [[one, zero, zero], [zero, one, zero], [zero, zero, one]];
+    macro_rules! series {
+        ($a:ident, $b:ident) => {{
+            macro_rules! e {
+                ($i:literal, $j:literal) => {
+                    id[$i][$j] + k[$i][$j] * $a + k2[$i][$j] * $b
+                };
+            }
+            [
+                [e!(0, 0), e!(0, 1), e!(0, 2)],
+                [e!(1, 0), e!(1, 1), e!(1, 2)],
+                [e!(2, 0), e!(2, 1), e!(2, 2)],
+            ]
+        }};
+    }
+    let r = series!(a, b);
+    let jl = series!(b, c);
+    LPose {
+        r,
+        p: mat3_vec(&jl, &v),
+    }
+}
+
+/// Up to four pose updates gathered into lanes, each with a caller's tag:
+/// `g ← exp(ξ_L)^ g exp(ξ_R)^` (an observer, [`Self::push_observer`]) or
+/// `g ← g exp(ξ_R)^` (a plant, [`Self::push_plant`]); one kind per group.
+/// [`Self::flush`] hands each new pose to the caller: the scalar
+/// `exp_se3(ξ_L).compose(g).compose(&exp_se3(ξ_R))` resp.
+/// `g.compose(&exp_se3(ξ_R))` bit for bit on every lane (a lane with a
+/// non-finite result is recomputed by that scalar path).
+pub struct MotionBatch<T: Copy> {
+    /// `Some(true)`: observers (with `ξ_L`), `Some(false)`: plants.
+    left: Option<bool>,
+    n: usize,
+    tags: [Option<T>; LANES],
+    xl: [L; 6],
+    g: LPose,
+    xr: [L; 6],
+}
+
+/// Lane `l` of a pose in lanes.
+fn lane_pose(g: &LPose, l: usize) -> Pose {
+    let mut pose = Pose::identity();
+    for i in 0..3 {
+        for j in 0..3 {
+            pose.r[(i, j)] = g.r[i][j].0[l];
+        }
+        pose.p[i] = g.p[i].0[l];
+    }
+    pose
+}
+
+impl<T: Copy> Default for MotionBatch<T> {
+    fn default() -> Self {
+        let z = L::splat(0.0);
+        MotionBatch {
+            left: None,
+            n: 0,
+            tags: [None; LANES],
+            xl: [z; 6],
+            g: LPose {
+                r: [[z; 3]; 3],
+                p: [z; 3],
+            },
+            xr: [z; 6],
+        }
+    }
+}
+
+impl<T: Copy> MotionBatch<T> {
+    /// Whether the group is full (then [`Self::flush`] before pushing).
+    pub fn is_full(&self) -> bool {
+        self.n == LANES
+    }
+
+    /// Adds an observer update `exp(ξ_L)^ g exp(ξ_R)^`; `false` (nothing
+    /// added) when the group is full or holds plants.
+    #[must_use]
+    pub fn push_observer(&mut self, tag: T, xi_left: &Vec6, g: &Pose, xi_right: &Vec6) -> bool {
+        self.push(tag, Some(xi_left), g, xi_right)
+    }
+
+    /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
+    /// group is full or holds observers.
+    #[must_use]
+    pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
+        self.push(tag, None, g, xi_right)
+    }
+
+    fn push(&mut self, tag: T, xi_left: Option<&Vec6>, g: &Pose, xi_right: &Vec6) -> bool {
+        let left = xi_left.is_some();
+        if self.is_full() || self.left.is_some_and(|k| k != left) {
+            return false;
+        }
+        self.left = Some(left);
+        let l = self.n;
+        if let Some(xl) = xi_left {
+            for (i, x) in self.xl.iter_mut().enumerate() {
+                x.0[l] = xl[i];
+            }
+        }
+        for (i, row) in self.g.r.iter_mut().enumerate() {
+            for (j, x) in row.iter_mut().enumerate() {
+                x.0[l] = g.r[(i, j)];
+            }
+        }
+        for (i, x) in self.g.p.iter_mut().enumerate() {
+            x.0[l] = g.p[i];
+        }
+        for (i, x) in self.xr.iter_mut().enumerate() {
+            x.0[l] = xi_right[i];
+        }
+        self.tags[l] = Some(tag);
+        self.n += 1;
+        true
+    }
+
+    /// Computes the pending updates (unused lanes compute garbage from
+    /// stale data and are discarded) and hands each new pose to `out`.
+    pub fn flush(&mut self, mut out: impl FnMut(T, Pose)) {
+        let Some(left) = self.left.take() else { return };
+        let n = std::mem::take(&mut self.n);
+        let (g, finite) = self.motion(left);
+        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
+        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
+            let Some(tag) = tag else { continue };
+            if finite {
+                out(tag, lane_pose(&g, l));
+            } else {
+                // Which NaN (sign, payload) an operation on two NaNs gives
+                // follows the operand order the compiler picks, which Rust
+                // leaves open: a non-finite lane takes the scalar path.
+                out(tag, self.scalar(left, l));
+            }
+        }
+    }
+
+    /// The scalar update of lane `l` (the inputs are exact copies).
+    fn scalar(&self, left: bool, l: usize) -> Pose {
+        let lane = |x: &[L; 6]| Vec6::from_fn(|i, _| x[i].0[l]);
+        let g = lane_pose(&self.g, l);
+        let right = exp_se3(&lane(&self.xr));
+        if left {
+            exp_se3(&lane(&self.xl)).compose(&g).compose(&right)
+        } else {
+            g.compose(&right)
+        }
+    }
+
+    /// [`Self::motion_lanes`] compiled for AVX when the CPU has it (see
+    /// `Batch::solve`: the same IEEE operations, no fused multiply-add).
+    fn motion(&self, left: bool) -> (LPose, [bool; LANES]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.motion_avx(left) };
+        }
+        self.motion_lanes(left)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn motion_avx(&self, left: bool) -> (LPose, [bool; LANES]) {
+        self.motion_lanes(left)
+    }
+
+    /// The new poses and, per lane, whether all twelve numbers are finite:
+    /// `x − x` is `±0` for a finite `x` and NaN for `±∞` and NaN, so the
+    /// sum of the twelve differences is finite iff the pose is (23 lane
+    /// operations a group, instead of 48 scalar tests after unpacking).
+    #[inline(always)]
+    fn motion_lanes(&self, left: bool) -> (LPose, [bool; LANES]) {
+        let right = exp_se3_lanes(&self.xr);
+        let g = if left {
+            // `exp(ξ_L).compose(g).compose(&exp(ξ_R))`, left to right.
+            compose(&compose(&exp_se3_lanes(&self.xl), &self.g), &right)
+        } else {
+            compose(&self.g, &right)
+        };
+        let d = |x: L| x - x;
+        let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);
+        for row in &g.r {
+            sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
+        }
+        (g, sum.finite())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The pinhole render in lanes (design.md §5 step 1, (2.5)): `g_sj =
+// g_is⁻¹ g_ij` (`Pose::inv_compose`), then per point `q = R_sj p + p_sj`
+// (`Pose::act`), the test of `Camera::sees` (finite, `z > 1 mm`) and
+// `f = (λ/z) [x, y]` (`CameraModel::project`), four edges at a time.
+
+/// Whether an edge of this camera with these points can be rendered in
+/// lanes ([`RenderBatch`]): a pinhole without a field-of-view limit and
+/// [`POINTS`] points; the others take the scalar `features::render_into`.
+pub fn renders_in_lanes(camera: &crate::camera::Camera, points: &FeaturePoints) -> bool {
+    matches!(camera.model, CameraModel::Pinhole { .. })
+        && camera.fov_half_angle.is_none()
+        && points.len() == POINTS
+}
+
+/// Up to four pinhole renders gathered into lanes, each with a caller's
+/// tag; [`Self::flush`] hands each edge's image values to the caller, or
+/// `None` for a lane that left the common path (a point not imaged, a
+/// non-finite value): the caller renders that edge with the scalar path,
+/// which makes the frame `Invalid` (or, for a non-finite image value, the
+/// same values).
+pub struct RenderBatch<T: Copy> {
+    n: usize,
+    tags: [Option<T>; LANES],
+    lambda: L,
+    /// `g_is`, `g_ij` (body j in i's body frame), the points.
+    s: LPose,
+    g: LPose,
+    pts: [[L; 3]; POINTS],
+}
+
+impl<T: Copy> Default for RenderBatch<T> {
+    fn default() -> Self {
+        let z = L::splat(0.0);
+        let pose = LPose {
+            r: [[z; 3]; 3],
+            p: [z; 3],
+        };
+        RenderBatch {
+            n: 0,
+            tags: [None; LANES],
+            lambda: z,
+            s: pose,
+            g: pose,
+            pts: [[z; 3]; POINTS],
+        }
+    }
+}
+
+fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
+    for (i, row) in dst.r.iter_mut().enumerate() {
+        for (j, x) in row.iter_mut().enumerate() {
+            x.0[l] = g.r[(i, j)];
+        }
+    }
+    for (i, x) in dst.p.iter_mut().enumerate() {
+        x.0[l] = g.p[i];
+    }
+}
+
+impl<T: Copy> RenderBatch<T> {
+    /// Whether the group is full (then [`Self::flush`] before pushing).
+    pub fn is_full(&self) -> bool {
+        self.n == LANES
+    }
+
+    /// Adds an edge (`camera` and `points` satisfy [`renders_in_lanes`]);
+    /// `false` (nothing added) when the group is full or they do not.
+    #[must_use]
+    pub fn push(
+        &mut self,
+        tag: T,
+        camera: &crate::camera::Camera,
+        g_is: &Pose,
+        g_ij: &Pose,
+        points: &FeaturePoints,
+    ) -> bool {
+        let CameraModel::Pinhole { lambda } = camera.model else {
+            return false;
+        };
+        if self.is_full() || !renders_in_lanes(camera, points) {
+            return false;
+        }
+        let l = self.n;
+        self.lambda.0[l] = lambda;
+        set_lane(&mut self.s, l, g_is);
+        set_lane(&mut self.g, l, g_ij);
+        for (dst, src) in self.pts.iter_mut().zip(points.as_slice()) {
+            for (i, x) in dst.iter_mut().enumerate() {
+                x.0[l] = src[i];
+            }
+        }
+        self.tags[l] = Some(tag);
+        self.n += 1;
+        true
+    }
+
+    /// Renders the pending edges (unused lanes compute garbage from stale
+    /// data and are discarded) and hands each result to `out`.
+    pub fn flush(&mut self, mut out: impl FnMut(T, Option<&[f64; 2 * POINTS]>)) {
+        let n = std::mem::take(&mut self.n);
+        if n == 0 {
+            return;
+        }
+        let (uv, ok) = self.render();
+        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
+        for (l, (tag, ok)) in tags.into_iter().zip(ok).enumerate().take(n) {
+            let Some(tag) = tag else { continue };
+            if ok {
+                let f: [f64; 2 * POINTS] = std::array::from_fn(|k| uv[k].0[l]);
+                out(tag, Some(&f));
+            } else {
+                out(tag, None);
+            }
+        }
+    }
+
+    /// [`Self::render_lanes`] compiled for AVX when the CPU has it (see
+    /// `Batch::solve`: the same IEEE operations, no fused multiply-add).
+    fn render(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.render_avx() };
+        }
+        self.render_lanes()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn render_avx(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
+        self.render_lanes()
+    }
+
+    /// The image values and, per lane, whether every point was imaged with
+    /// finite values (a lane with a non-finite value is handed back: which
+    /// NaN comes out of two NaNs is the compiler's choice of operand order).
+    #[inline(always)]
+    fn render_lanes(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
+        // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
+        let s = &self.s.r;
+        let rt = [
+            [s[0][0], s[1][0], s[2][0]],
+            [s[0][1], s[1][1], s[2][1]],
+            [s[0][2], s[1][2], s[2][2]],
+        ];
+        let r = mat3_mul(&rt, &self.g.r);
+        let d = [
+            self.g.p[0] - self.s.p[0],
+            self.g.p[1] - self.s.p[1],
+            self.g.p[2] - self.s.p[2],
+        ];
+        let p = mat3_vec(&rt, &d);
+        let mut uv = [L::splat(0.0); 2 * POINTS];
+        // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
+        // finite iff every coordinate of every point is; `zmin` is the
+        // smallest depth (of finite lanes; NaN lanes are caught above).
+        let mut nonfinite = L::splat(0.0);
+        let mut zmin = L::splat(f64::INFINITY);
+        for (k, x) in self.pts.iter().enumerate() {
+            // `Pose::act`, then `Camera::sees` and `CameraModel::project`.
+            let q = mat3_vec(&r, x);
+            let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
+            nonfinite = nonfinite + (q[0] - q[0]) + (q[1] - q[1]) + (q[2] - q[2]);
+            zmin = zmin.min(q[2]);
+            let f = self.lambda / q[2];
+            uv[2 * k] = f * q[0];
+            uv[2 * k + 1] = f * q[1];
+        }
+        // Finite points in front of the 1 mm plane: `uv` is then the
+        // scalar projection (finite, or the same ±∞ on overflow).
+        let ok = and(nonfinite.finite(), zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+        (uv, ok)
+    }
 }

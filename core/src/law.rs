@@ -744,18 +744,42 @@ impl Controller {
     /// design.md §5 step 3: `ḡ(k+1) = exp(−h Ad(g_is⁻¹)V_wi)^ ḡ(k) exp(h u)^`,
     /// with the inputs computed by the last [`Controller::update`].
     pub fn advance_observers(&mut self, h: f64) {
-        if self.obs.estimates.is_empty() {
+        let Some(xi_left) = self.begin_observer_advance(h) else {
             return;
+        };
+        let left = exp_se3(&xi_left);
+        for e in 0..self.obs.estimates.len() {
+            let right = exp_se3(&self.observer_right_twist(e, h));
+            let est = &mut self.obs.estimates[e];
+            *est = left.compose(est).compose(&right);
+        }
+    }
+
+    /// [`Self::advance_observers`] with the estimates updated outside, in
+    /// lane groups ([`crate::lanes::MotionBatch`], bit-identical): advances
+    /// the velocity observer (5.3c) and returns `ξ_L = −h Ad(g_is⁻¹) V_wi`;
+    /// `None` (nothing advances) for a body without observers. Then each
+    /// edge `e`'s `exp(ξ_L)^ ḡ exp(ξ_R)^`, with
+    /// [`Self::observer_right_twist`], goes to [`Self::set_advanced_estimate`].
+    pub fn begin_observer_advance(&mut self, h: f64) -> Option<Vec6> {
+        if self.obs.estimates.is_empty() {
+            return None;
         }
         if let LawState::VelocityObserver { observer, u_v, .. } = &mut self.law {
             // (5.3c): x̄_v with u_v held over the step.
             observer.advance(u_v, h);
         }
-        let obs = &mut self.obs;
-        let left = exp_se3(&(ad_apply(&obs.sensor.inverse(), &self.observer_velocity) * -h));
-        for (est, sig) in obs.estimates.iter_mut().zip(&obs.signals) {
-            *est = left.compose(est).compose(&exp_se3(&(sig.u * h)));
-        }
+        Some(ad_apply(&self.obs.sensor.inverse(), &self.observer_velocity) * -h)
+    }
+
+    /// `ξ_R = h u` of edge `e` (see [`Self::begin_observer_advance`]).
+    pub fn observer_right_twist(&self, e: usize, h: f64) -> Vec6 {
+        self.obs.signals[e].u * h
+    }
+
+    /// Edge `e`'s estimate advanced outside (see [`Self::begin_observer_advance`]).
+    pub fn set_advanced_estimate(&mut self, e: usize, g: Pose) {
+        self.obs.estimates[e] = g;
     }
 }
 

@@ -67,12 +67,27 @@ impl Plant {
     /// `g(k+1) = g(k) exp(h V(k))^` (the velocity the observers used, held
     /// over the step), then `V(k+1) = V(k) + h M⁻¹ (F − C(ω(k)) V(k))`.
     pub fn advance(&mut self, input: &Vec6, h: f64) {
+        let xi = self.begin_advance(input, h);
+        self.pose = self.pose.compose(&exp_se3(&xi));
+    }
+
+    /// [`Self::advance`] with the pose updated outside, in lane groups
+    /// ([`crate::lanes::MotionBatch`], bit-identical): steps a Newton–Euler
+    /// velocity and returns the twist `ξ` of `g(k+1) = g(k) exp(ξ)^`
+    /// (`h V` or `h V(k)`), for [`Self::set_pose`].
+    pub fn begin_advance(&mut self, input: &Vec6, h: f64) -> Vec6 {
         match self.dynamics.as_deref_mut() {
-            None => self.pose = self.pose.compose(&exp_se3(&(input * h))),
+            None => input * h,
             Some((d, v)) => {
-                self.pose = self.pose.compose(&exp_se3(&(*v * h)));
+                let xi = *v * h;
                 *v = d.velocity_step(v, input, h);
+                xi
             }
         }
+    }
+
+    /// The pose advanced outside (see [`Self::begin_advance`]).
+    pub fn set_pose(&mut self, g: Pose) {
+        self.pose = g;
     }
 }

@@ -76,6 +76,7 @@ impl Pose {
     }
 
     /// `g₁ g₂`.
+    #[inline]
     pub fn compose(&self, other: &Pose) -> Pose {
         Pose {
             r: self.r * other.r,
@@ -84,6 +85,7 @@ impl Pose {
     }
 
     /// `g⁻¹ = (Rᵀ, −Rᵀp)`.
+    #[inline]
     pub fn inverse(&self) -> Pose {
         let rt = self.r.transpose();
         Pose {
@@ -93,6 +95,7 @@ impl Pose {
     }
 
     /// `g⁻¹ h` without forming the inverse explicitly.
+    #[inline]
     pub fn inv_compose(&self, other: &Pose) -> Pose {
         let rt = self.r.transpose();
         Pose {
@@ -102,6 +105,7 @@ impl Pose {
     }
 
     /// Transform a point: `R x + p`.
+    #[inline]
     pub fn act(&self, x: &Vec3) -> Vec3 {
         self.r * x + self.p
     }
@@ -242,24 +246,36 @@ pub fn rotation_from_sk(w: &Vec3) -> Mat3 {
     exp_so3(&(w * s))
 }
 
+/// [`exp_se3`] takes the series coefficients for `θ² <` this.
+pub const EXP_SE3_SERIES_BELOW: f64 = 1e-8;
+
+/// `(sinθ/θ, (1−cosθ)/θ², (θ−sinθ)/θ³)` of [`exp_se3`] from `θ²`, by libm.
+/// One out-of-line function for the scalar path and every lane of
+/// `crate::lanes` (the same machine code, so the same bits, whatever the
+/// compiler would make of `sin`/`cos` inlined at two call sites).
+#[inline(never)]
+pub fn exp_se3_trig_coefficients(th2: f64) -> (f64, f64, f64) {
+    let th = th2.sqrt();
+    (
+        th.sin() / th,
+        (1.0 - th.cos()) / th2,
+        (th - th.sin()) / (th2 * th),
+    )
+}
+
 /// `exp(V̂)` on SE(3) for a twist `V = [v; ω]` (body velocity × time).
 pub fn exp_se3(xi: &Vec6) -> Pose {
     let v = Vec3::new(xi[0], xi[1], xi[2]);
     let w = Vec3::new(xi[3], xi[4], xi[5]);
     let th2 = w.norm_squared();
-    let (a, b, c) = if th2 < 1e-8 {
+    let (a, b, c) = if th2 < EXP_SE3_SERIES_BELOW {
         (
             1.0 - th2 / 6.0 + th2 * th2 / 120.0,
             0.5 - th2 / 24.0 + th2 * th2 / 720.0,
             1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0,
         )
     } else {
-        let th = th2.sqrt();
-        (
-            th.sin() / th,
-            (1.0 - th.cos()) / th2,
-            (th - th.sin()) / (th2 * th),
-        )
+        exp_se3_trig_coefficients(th2)
     };
     let k = hat(&w);
     let k2 = k * k;
@@ -286,6 +302,7 @@ pub fn log_se3(g: &Pose) -> Vec6 {
 }
 
 /// `Ad_g V = [R v + p̂ R ω; R ω]` (design.md §1).
+#[inline]
 pub fn ad_apply(g: &Pose, xi: &Vec6) -> Vec6 {
     let v = Vec3::new(xi[0], xi[1], xi[2]);
     let w = Vec3::new(xi[3], xi[4], xi[5]);

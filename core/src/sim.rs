@@ -2,8 +2,8 @@
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
 use crate::events::Action;
-use crate::features::{relative_sensor_pose, render_into, Frame};
-use crate::lanes::Batch;
+use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
+use crate::lanes::{renders_in_lanes, Batch, MotionBatch, RenderBatch};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, EdgeTerm, Metrics};
 use crate::noise::gaussian;
@@ -73,21 +73,27 @@ pub fn capture_points_into(
                 *out = Frame::RelativePose(g_sj);
             }
         }
-        Reconstruction::Image | Reconstruction::PoseFit => {
-            if let Frame::Image(img) = out {
-                let std = model.noise.pixel_std;
-                if std > 0.0 {
-                    for (c, f) in img.as_mut_slice().iter_mut().enumerate() {
-                        *f += std
-                            * gaussian(
-                                model.noise.seed,
-                                k,
-                                e.observer as u32,
-                                e.target as u32,
-                                c as u32,
-                            );
-                    }
-                }
+        Reconstruction::Image | Reconstruction::PoseFit => add_pixel_noise(model, edge, k, out),
+    }
+}
+
+/// The pixel noise of step `k` on edge `edge`'s rendered image (design.md
+/// §5 step 1), if the model has any; the second half of
+/// [`capture_points_into`] for an image frame.
+fn add_pixel_noise(model: &Model, edge: usize, k: u64, out: &mut Frame) {
+    let e = &model.edges[edge];
+    if let Frame::Image(img) = out {
+        let std = model.noise.pixel_std;
+        if std > 0.0 {
+            for (c, f) in img.as_mut_slice().iter_mut().enumerate() {
+                *f += std
+                    * gaussian(
+                        model.noise.seed,
+                        k,
+                        e.observer as u32,
+                        e.target as u32,
+                        c as u32,
+                    );
             }
         }
     }
@@ -514,6 +520,36 @@ impl StepInput<'_> {
     /// errors of their edges at k. Body by body, in the serial order.
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
+    /// The pending pinhole renders of a block into its frames (`le`: the
+    /// edge's index in the block): each image as `capture_points_into`
+    /// writes it, its pixel noise added; a lane off the common path is
+    /// captured by the scalar path.
+    fn flush_render(
+        &self,
+        batch: &mut RenderBatch<(usize, usize, usize)>,
+        edge0: usize,
+        controllers: &[Controller],
+        frames: &mut [Frame],
+    ) {
+        let model = self.model;
+        batch.flush(|(n, x, le), uv| {
+            let f = &mut frames[le];
+            match uv {
+                Some(uv) => {
+                    set_image(f, uv);
+                    add_pixel_noise(model, edge0 + le, self.k, f);
+                }
+                None => {
+                    let c = &controllers[n];
+                    let ed = &model.edges[edge0 + le];
+                    let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
+                    let pts = &c.edges()[x].points;
+                    capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
+                }
+            }
+        });
+    }
+
     fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
@@ -527,36 +563,49 @@ impl StepInput<'_> {
         } = chunk;
         let model = self.model;
         let t = model.time(self.k);
+        // Pinhole images four edges per lane group (crate::lanes: the
+        // scalar render on every lane; a lane off the common path is
+        // rendered by `capture_points_into`).
+        let lanes = model.reconstruction != Reconstruction::Oracle;
+        let mut render = RenderBatch::<(usize, usize, usize)>::default();
         let mut e = edge0;
-        for (n, c) in controllers.iter_mut().enumerate() {
+        for n in 0..controllers.len() {
             let i = first + n;
+            let c = &controllers[n];
             let m = c.edges().len();
             // `g_is` as the controller was built with: the same bits as
             // `camera.sensor_pose()`, without recomputing it.
             let g_is = *c.sensor_pose();
-            let (fr, er) = (
-                &mut frames[e - edge0..e - edge0 + m],
-                &mut errors[e - edge0..e - edge0 + m],
-            );
-            for (x, (f, err)) in fr.iter_mut().zip(er.iter_mut()).enumerate() {
+            let cam = &model.bodies[i].camera;
+            for x in 0..m {
                 let ed = &model.edges[e + x];
                 debug_assert_eq!(ed.observer, i);
                 let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
                 if self.pass != Pass::Initial {
                     let down = self.down[ed.observer] || self.down[ed.target];
+                    let f = &mut frames[e - edge0 + x];
+                    let pts = &c.edges()[x].points;
                     if self.dropped[e + x] || down {
                         *f = Frame::Invalid;
+                    } else if lanes && renders_in_lanes(cam, pts) {
+                        if render.is_full() {
+                            self.flush_render(&mut render, edge0, controllers, frames);
+                        }
+                        let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
+                        debug_assert!(pushed, "a group not full takes a pinhole edge");
                     } else {
-                        let pts = &c.edges()[x].points;
                         capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                     }
                 }
-                *err = EdgeError::of_relative(&g_ij, &ed.bias);
+                errors[e - edge0 + x] = EdgeError::of_relative(&g_ij, &ed.bias);
             }
             if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
                 // agent builds it from the same frames).
+                self.flush_render(&mut render, edge0, controllers, frames);
+                let fr = &frames[e - edge0..e - edge0 + m];
+                let c = &mut controllers[n];
                 let est = restart_estimates(model, i, fr);
                 let mut fresh = build_controller(model, i, est);
                 fresh.set_velocity_override(c.velocity_override());
@@ -564,6 +613,7 @@ impl StepInput<'_> {
             }
             e += m;
         }
+        self.flush_render(&mut render, edge0, controllers, frames);
         // `e_e` of every image edge of the followers that update, four edges
         // per lane group (crate::lanes: the scalar result on every lane).
         let mut batch = Batch::<(usize, usize)>::default();
@@ -967,16 +1017,43 @@ impl Simulation {
         let runs = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
+        // `Controller::advance_observers` and `Plant::advance` of every
+        // body, their SE(3) exponentials and compositions four at a time
+        // (crate::lanes::MotionBatch: the scalar result on every lane).
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            for (n, ((c, p), g)) in cs.iter_mut().zip(ps.iter_mut()).zip(gs).enumerate() {
-                if down[first + n] {
-                    p.advance(&crate::se3::Vec6::zeros(), h);
+            let mut obs = MotionBatch::<(usize, usize)>::default();
+            let mut pls = MotionBatch::<usize>::default();
+            for n in 0..cs.len() {
+                let xi = if down[first + n] {
+                    ps[n].begin_advance(&crate::se3::Vec6::zeros(), h)
                 } else {
-                    c.advance_observers(h);
-                    p.advance(&c.command(), h);
+                    if let Some(xi_left) = cs[n].begin_observer_advance(h) {
+                        for e in 0..cs[n].edges().len() {
+                            if obs.is_full() {
+                                obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
+                            }
+                            let c = &cs[n];
+                            let (est, xi_right) = (&c.estimates()[e], c.observer_right_twist(e, h));
+                            let pushed = obs.push_observer((n, e), &xi_left, est, &xi_right);
+                            debug_assert!(pushed, "a group not full takes an observer");
+                        }
+                    }
+                    ps[n].begin_advance(&cs[n].command(), h)
+                };
+                if pls.is_full() {
+                    pls.flush(|n, g| {
+                        ps[n].set_pose(g);
+                        gs[n] = g;
+                    });
                 }
-                *g = *p.pose();
+                let pushed = pls.push_plant(n, ps[n].pose(), &xi);
+                debug_assert!(pushed, "a group not full takes a plant");
             }
+            obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
+            pls.flush(|n, g| {
+                ps[n].set_pose(g);
+                gs[n] = g;
+            });
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);

@@ -1,14 +1,17 @@
-//! The four-edge batch reconstruction (`visync_core::lanes`) against the
-//! scalar `reconstruct` it must equal bit for bit on every lane
+//! The four-edge batch reconstruction, pose updates and pinhole render
+//! (`visync_core::lanes`) against the scalar `reconstruct`, `exp_se3`,
+//! `Pose::compose` and `render_into` they must equal bit for bit on every lane
 //! (design.md §5: agents and FMUs step one body at a time through the
 //! scalar path, `visync run` through the batch).
 
 use proptest::prelude::*;
 use visync_core::camera::CameraModel;
+use visync_core::camera::{Camera, Mirror};
+use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
-use visync_core::lanes::Batch;
+use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, RenderBatch};
 use visync_core::reconstruction::{predict, reconstruct};
-use visync_core::se3::{Pose, Vec3, Vec6};
+use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
 fn bits(x: Option<Vec6>) -> Option<[u64; 6]> {
     x.map(|v| std::array::from_fn(|i| v[i].to_bits()))
@@ -152,4 +155,284 @@ fn the_generator_reaches_every_branch() {
         }
     }
     assert!(some > 100 && none > 10 && nan > 10, "{some} {none} {nan}");
+}
+
+/// The bits of a pose, every NaN as one canonical NaN: which NaN (sign,
+/// payload) an operation on NaN operands returns follows the operand order
+/// the compiler picks at each call site, which Rust leaves open (the scalar
+/// `exp_se3` inlined into this test and into the batch's own fallback gave
+/// NaNs of opposite signs on the regression case), so no path, scalar or
+/// batch, fixes it; the batch still hands a non-finite lane to its scalar
+/// fallback (design.md §5, "Determinism").
+fn pose_bits(g: &Pose) -> [u64; 12] {
+    g.to_array().map(|x| {
+        if x.is_nan() {
+            f64::NAN.to_bits()
+        } else {
+            x.to_bits()
+        }
+    })
+}
+
+/// A twist (`h V`-sized, large, at the series bound `θ² = 1e-8` of
+/// `exp_se3`, zero of either sign, or with a NaN/∞), as the observers and
+/// plants feed `exp_se3`.
+fn twist() -> impl Strategy<Value = Vec6> {
+    (
+        0u8..10,
+        proptest::array::uniform6(-1.0f64..1.0),
+        -1e-3f64..1e-3,
+    )
+        .prop_map(|(case, x, t)| {
+            let mut v = Vec6::from(x);
+            match case {
+                0 => v *= 3.0, // θ up to ≈ 5: the trigonometric branch
+                1 => {
+                    // θ² just below / at / above the series bound.
+                    let w = Vec3::new(v[3], v[4], v[5]).normalize()
+                        * (EXP_SE3_SERIES_BELOW * (1.0 + t)).sqrt();
+                    (v[3], v[4], v[5]) = (w.x, w.y, w.z);
+                }
+                2 => v = Vec6::zeros(),
+                3 => v = -Vec6::zeros(),
+                4 => v[4] = f64::NAN,
+                5 => v[1] = f64::INFINITY,
+                _ => v *= 1e-3 + t.abs() * 10.0, // an observer step: θ ≈ 1e-4 … 1e-2
+            }
+            v
+        })
+}
+
+fn pose() -> impl Strategy<Value = Pose> {
+    (0u8..12, vec3(10.0), vec3(3.0)).prop_map(|(case, p, w)| {
+        let mut g = Pose::from_position_rotvec(p, w);
+        match case {
+            0 => g.r[(1, 2)] = f64::NAN,
+            1 => g.p.z = f64::NEG_INFINITY,
+            2 => g = Pose::identity(),
+            3 => g.p = -Vec3::zeros(),
+            _ => {}
+        }
+        g
+    })
+}
+
+/// One update: an observer's `(ξ_L, ḡ, ξ_R)` or a plant's `(g, ξ)`.
+#[derive(Debug, Clone)]
+enum Motion {
+    Observer(Vec6, Pose, Vec6),
+    Plant(Pose, Vec6),
+}
+
+fn motion() -> impl Strategy<Value = Motion> {
+    (proptest::bool::ANY, twist(), pose(), twist()).prop_map(|(obs, l, g, r)| {
+        if obs {
+            Motion::Observer(l, g, r)
+        } else {
+            Motion::Plant(g, r)
+        }
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// Observer and plant updates interleaved (a kind change flushes a
+    /// partial group): every lane's pose is the scalar
+    /// `exp_se3(ξ_L).compose(ḡ).compose(&exp_se3(ξ_R))` resp.
+    /// `g.compose(&exp_se3(ξ))` (`Controller::advance_observers`,
+    /// `Plant::advance`), bit for bit.
+    #[test]
+    fn batch_motion_equals_the_scalar_path_bit_for_bit(
+        ms in proptest::collection::vec(motion(), 1..14),
+    ) {
+        let mut batch = MotionBatch::<usize>::default();
+        let mut got: Vec<Option<Pose>> = vec![None; ms.len()];
+        let push = |b: &mut MotionBatch<usize>, i: usize, m: &Motion| match m {
+            Motion::Observer(l, g, r) => b.push_observer(i, l, g, r),
+            Motion::Plant(g, r) => b.push_plant(i, g, r),
+        };
+        for (i, m) in ms.iter().enumerate() {
+            if !push(&mut batch, i, m) {
+                batch.flush(|t, g| got[t] = Some(g));
+                prop_assert!(push(&mut batch, i, m));
+            }
+        }
+        batch.flush(|t, g| got[t] = Some(g));
+        for (i, m) in ms.iter().enumerate() {
+            let want = match m {
+                Motion::Observer(l, g, r) => exp_se3(l).compose(g).compose(&exp_se3(r)),
+                Motion::Plant(g, r) => g.compose(&exp_se3(r)),
+            };
+            let have = got[i].expect("every pushed update is computed once");
+            prop_assert_eq!(pose_bits(&have), pose_bits(&want), "update {} of {}: {:?}", i, ms.len(), m);
+        }
+    }
+}
+
+/// The twists above reach both branches of `exp_se3` and non-finite poses.
+#[test]
+fn the_twists_reach_both_exp_branches() {
+    use proptest::strategy::ValueTree;
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let (mut series, mut trig, mut bad) = (0, 0, 0);
+    for _ in 0..400 {
+        let v = twist().new_tree(&mut runner).expect("twist").current();
+        let th2 = Vec3::new(v[3], v[4], v[5]).norm_squared();
+        if th2 < EXP_SE3_SERIES_BELOW {
+            series += 1;
+        } else {
+            trig += 1;
+        }
+        if !exp_se3(&v).is_finite() {
+            bad += 1;
+        }
+    }
+    assert!(
+        series > 50 && trig > 50 && bad > 20,
+        "{series} {trig} {bad}"
+    );
+}
+
+/// One pinhole render: `λ`, `g_is`, `g_ij`, the target's points.
+#[derive(Debug, Clone)]
+struct Render {
+    lambda: f64,
+    g_is: Pose,
+    g_ij: Pose,
+    points: FeaturePoints,
+}
+
+/// Mostly targets ahead of the camera (the pinhole trees'), some anywhere
+/// (points behind it or within 1 mm of its plane), some with a non-finite
+/// or huge pose (non-finite or overflowing image values), an identity or
+/// negative-zero mount.
+fn render_case() -> impl Strategy<Value = Render> {
+    (
+        0.5f64..2.0,
+        0u8..12,
+        vec3(0.5),
+        vec3(0.3),
+        vec3(0.3),
+        vec3(0.05),
+        vec3(8.0),
+        vec3(0.2),
+    )
+        .prop_map(|(lambda, case, dp, dw, mw, ptj, far, mp)| {
+            let mut g_is = Pose::from_position_rotvec(mp, mw);
+            let mut p = Vec3::new(0.1, -0.2, 5.0) + dp;
+            match case {
+                0 => p = far,
+                1 => p.z = 1.0 + 1e-3 - 1e-12, // a point of the target at the 1 mm plane
+                2 => g_is = Pose::identity(),
+                3 => g_is.p = -Vec3::zeros(),
+                4 => p.x = f64::NAN,
+                5 => p.y = f64::INFINITY,
+                6 => p.x = 1e308,
+                _ => {}
+            }
+            let g_ij = Pose::from_position_rotvec(p, dw);
+            let pts = [
+                Vec3::new(0.0, 0.0, 1.0) + ptj,
+                Vec3::new(0.9428, 0.0, -0.3333),
+                Vec3::new(-0.4714, 0.8165, -0.3333) - ptj,
+                Vec3::new(-0.4714, -0.8165, -0.3333),
+            ];
+            let (g_is, g_ij) = if case == 1 {
+                // The target's first point at depth 1 mm − 1e-12 in the sensor frame.
+                (
+                    Pose::identity(),
+                    Pose::translation(Vec3::new(0.0, 0.0, 1e-3 - 1e-12 - 1.0)),
+                )
+            } else {
+                (g_is, g_ij)
+            };
+            Render {
+                lambda,
+                g_is,
+                g_ij,
+                points: FeaturePoints::new(&pts).expect("4 points"),
+            }
+        })
+}
+
+fn pinhole(lambda: f64) -> Camera {
+    Camera {
+        model: CameraModel::Pinhole { lambda },
+        mount: Pose::identity(),
+        fov_half_angle: None,
+        mirror: Mirror::Unbounded,
+    }
+}
+
+fn frame_bits(f: &Frame) -> Option<Vec<u64>> {
+    match f {
+        Frame::Image(img) => Some(img.as_slice().iter().map(|x| x.to_bits()).collect()),
+        _ => None,
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// Every lane's image values are the scalar `render_into` of
+    /// `g_is⁻¹ g_ij` bit for bit; a lane the batch hands back (`None`) is
+    /// one whose scalar frame is `Invalid`.
+    #[test]
+    fn batch_render_equals_the_scalar_path_bit_for_bit(
+        rs in proptest::collection::vec(render_case(), 1..14),
+    ) {
+        let mut batch = RenderBatch::<usize>::default();
+        let mut got: Vec<Option<Option<Frame>>> = vec![None; rs.len()];
+        let flush = |b: &mut RenderBatch<usize>, got: &mut Vec<Option<Option<Frame>>>| {
+            b.flush(|t, uv| {
+                got[t] = Some(uv.map(|uv| {
+                    let mut f = Frame::Invalid;
+                    set_image(&mut f, uv);
+                    f
+                }));
+            })
+        };
+        for (i, r) in rs.iter().enumerate() {
+            let cam = pinhole(r.lambda);
+            prop_assert!(renders_in_lanes(&cam, &r.points));
+            if batch.is_full() {
+                flush(&mut batch, &mut got);
+            }
+            prop_assert!(batch.push(i, &cam, &r.g_is, &r.g_ij, &r.points));
+        }
+        flush(&mut batch, &mut got);
+        for (i, r) in rs.iter().enumerate() {
+            let mut want = Frame::Invalid;
+            render_into(&pinhole(r.lambda), &r.g_is.inv_compose(&r.g_ij), &r.points, &mut want);
+            match got[i].expect("every pushed render is handed back once") {
+                Some(have) => prop_assert_eq!(frame_bits(&have), frame_bits(&want), "render {}: {:?}", i, r),
+                None => prop_assert!(
+                    matches!(want, Frame::Invalid),
+                    "render {} handed back, but the scalar path images it: {:?}", i, r
+                ),
+            }
+        }
+    }
+}
+
+/// The render cases reach both sides: imaged in lanes, and handed back.
+#[test]
+fn the_render_cases_reach_both_paths() {
+    use proptest::strategy::ValueTree;
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let (mut imaged, mut invalid) = (0, 0);
+    for _ in 0..400 {
+        let r = render_case().new_tree(&mut runner).expect("case").current();
+        let mut f = Frame::Invalid;
+        render_into(
+            &pinhole(r.lambda),
+            &r.g_is.inv_compose(&r.g_ij),
+            &r.points,
+            &mut f,
+        );
+        match f {
+            Frame::Image(_) => imaged += 1,
+            _ => invalid += 1,
+        }
+    }
+    assert!(imaged > 200 && invalid > 40, "{imaged} {invalid}");
 }
