@@ -301,13 +301,18 @@ impl<T: Copy> Batch<T> {
         let mut jtj = [[zero; 6]; 6];
         let mut jtr = [zero; 6];
         let [lambda, a, b] = self.cam;
+        // Finite points (`x − x` is `±0` for a finite `x`, NaN otherwise:
+        // the sum is NaN iff a coordinate is not finite), tested once after
+        // the points, with the pinhole's smallest depth (see `RenderBatch`).
+        let mut nonfinite = zero;
+        let mut zmin = L::splat(f64::INFINITY);
         for (k, p) in self.pts.iter().enumerate() {
             let q = mat3_vec(&self.r, p);
             let q = [q[0] + self.p[0], q[1] + self.p[1], q[2] + self.p[2]];
-            ok = and(ok, and(q[0].finite(), and(q[1].finite(), q[2].finite())));
+            nonfinite = nonfinite + (q[0] - q[0]) + (q[1] - q[1]) + (q[2] - q[2]);
             let (uv, jac) = match kind {
                 Kind::Pinhole => {
-                    ok = and(ok, q[2].gt(L::splat(PINHOLE_MIN_DEPTH)));
+                    zmin = zmin.min(q[2]);
                     pinhole(lambda, &q)
                 }
                 Kind::Panoramic => {
@@ -353,11 +358,15 @@ impl<T: Copy> Batch<T> {
                 5: 0 1 2 3 4 5;
             }
         }
-        cholesky_solve6(&mut jtj, &mut jtr, &mut ok);
-        for v in &jtr {
-            ok = and(ok, v.finite());
+        ok = and(ok, nonfinite.finite());
+        if kind == Kind::Pinhole {
+            ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
         }
-        (jtr, ok)
+        cholesky_solve6(&mut jtj, &mut jtr, &mut ok);
+        let x = jtr;
+        let d = |v: L| v - v;
+        let result = d(x[0]) + d(x[1]) + d(x[2]) + d(x[3]) + d(x[4]) + d(x[5]);
+        (jtr, and(ok, result.finite()))
     }
 }
 
