@@ -83,6 +83,12 @@ impl L {
         let (a, b) = (self.0, o.0);
         [a[0] > b[0], a[1] > b[1], a[2] > b[2], a[3] > b[3]]
     }
+    /// `self >= o` per lane (`false` with a NaN, as `>=` on `f64`).
+    #[inline(always)]
+    fn ge(self, o: L) -> [bool; LANES] {
+        let (a, b) = (self.0, o.0);
+        [a[0] >= b[0], a[1] >= b[1], a[2] >= b[2], a[3] >= b[3]]
+    }
     #[inline(always)]
     fn finite(self) -> [bool; LANES] {
         let a = self.0;
@@ -759,30 +765,34 @@ impl<T: Copy> MotionBatch<T> {
 }
 
 // ---------------------------------------------------------------------------
-// The pinhole render in lanes (design.md §5 step 1, (2.5)): `g_sj =
-// g_is⁻¹ g_ij` (`Pose::inv_compose`), then per point `q = R_sj p + p_sj`
-// (`Pose::act`), the test of `Camera::sees` (finite, `z > 1 mm`) and
-// `f = (λ/z) [x, y]` (`CameraModel::project`), four edges at a time.
+// The render in lanes (design.md §5 step 1): `g_sj = g_is⁻¹ g_ij`
+// (`Pose::inv_compose`), then per point `q = R_sj p + p_sj` (`Pose::act`),
+// the test of `Camera::sees` and the projection (`Camera::image_of`): for
+// the pinhole (2.5) finite, `z > 1 mm`, `f = (λ/z) [x, y]`; for the
+// panoramic camera (2.8) the terms and validity of `Panoramic::at`, the
+// physical mirror's test and `f = (λ c / w) [x, y]`; four edges at a time.
 
 /// Whether an edge of this camera with these points can be rendered in
-/// lanes ([`RenderBatch`]): a pinhole without a field-of-view limit and
-/// [`POINTS`] points; the others take the scalar `features::render_into`.
+/// lanes ([`RenderBatch`]): no field-of-view limit and [`POINTS`] points;
+/// the others take the scalar `features::render_into`.
 pub fn renders_in_lanes(camera: &crate::camera::Camera, points: &FeaturePoints) -> bool {
-    matches!(camera.model, CameraModel::Pinhole { .. })
-        && camera.fov_half_angle.is_none()
-        && points.len() == POINTS
+    camera.fov_half_angle.is_none() && points.len() == POINTS
 }
 
-/// Up to four pinhole renders gathered into lanes, each with a caller's
-/// tag; [`Self::flush`] hands each edge's image values to the caller, or
-/// `None` for a lane that left the common path (a point not imaged, a
-/// non-finite value): the caller renders that edge with the scalar path,
-/// which makes the frame `Invalid` (or, for a non-finite image value, the
-/// same values).
+/// Up to four renders of one camera kind gathered into lanes, each with a
+/// caller's tag; [`Self::flush`] hands each edge's image values to the
+/// caller, or `None` for a lane that left the common path (a point not
+/// imaged, a non-finite value): the caller renders that edge with the
+/// scalar path (which makes the frame `Invalid`, or computes the same
+/// non-finite values with the scalar path's NaNs).
 pub struct RenderBatch<T: Copy> {
+    kind: Option<Kind>,
     n: usize,
     tags: [Option<T>; LANES],
-    lambda: L,
+    /// `λ, a, b` and the rim radius (panoramic; `physical[l]`: lane `l`'s
+    /// mirror is the physical one).
+    cam: [L; 4],
+    physical: [bool; LANES],
     /// `g_is`, `g_ij` (body j in i's body frame), the points.
     s: LPose,
     g: LPose,
@@ -797,9 +807,11 @@ impl<T: Copy> Default for RenderBatch<T> {
             p: [z; 3],
         };
         RenderBatch {
+            kind: None,
             n: 0,
             tags: [None; LANES],
-            lambda: z,
+            cam: [z; 4],
+            physical: [false; LANES],
             s: pose,
             g: pose,
             pts: [[z; 3]; POINTS],
@@ -819,13 +831,14 @@ fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
 }
 
 impl<T: Copy> RenderBatch<T> {
-    /// Whether the group is full (then [`Self::flush`] before pushing).
-    pub fn is_full(&self) -> bool {
-        self.n == LANES
+    /// Whether an edge of this camera can join the pending group (it is
+    /// not full and of the same kind); else [`Self::flush`] first.
+    pub fn fits(&self, camera: &crate::camera::Camera) -> bool {
+        self.n < LANES && self.kind.is_none_or(|c| c == kind(&camera.model))
     }
 
-    /// Adds an edge (`camera` and `points` satisfy [`renders_in_lanes`]);
-    /// `false` (nothing added) when the group is full or they do not.
+    /// Adds an edge; `false` (nothing added) unless `camera` and `points`
+    /// satisfy [`renders_in_lanes`] and the group [`Self::fits`] it.
     #[must_use]
     pub fn push(
         &mut self,
@@ -835,14 +848,23 @@ impl<T: Copy> RenderBatch<T> {
         g_ij: &Pose,
         points: &FeaturePoints,
     ) -> bool {
-        let CameraModel::Pinhole { lambda } = camera.model else {
-            return false;
-        };
-        if self.is_full() || !renders_in_lanes(camera, points) {
+        if !(self.fits(camera) && renders_in_lanes(camera, points)) {
             return false;
         }
+        self.kind = Some(kind(&camera.model));
         let l = self.n;
-        self.lambda.0[l] = lambda;
+        let (lambda, a, b) = match camera.model {
+            CameraModel::Pinhole { lambda } => (lambda, 0.0, 0.0),
+            CameraModel::Panoramic { lambda, a, b } => (lambda, a, b),
+        };
+        let (physical, rim) = match camera.mirror {
+            crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
+            crate::camera::Mirror::Unbounded => (false, 0.0),
+        };
+        for (x, v) in self.cam.iter_mut().zip([lambda, a, b, rim]) {
+            x.0[l] = v;
+        }
+        self.physical[l] = physical;
         set_lane(&mut self.s, l, g_is);
         set_lane(&mut self.g, l, g_ij);
         for (dst, src) in self.pts.iter_mut().zip(points.as_slice()) {
@@ -858,11 +880,9 @@ impl<T: Copy> RenderBatch<T> {
     /// Renders the pending edges (unused lanes compute garbage from stale
     /// data and are discarded) and hands each result to `out`.
     pub fn flush(&mut self, mut out: impl FnMut(T, Option<&[f64; 2 * POINTS]>)) {
+        let Some(kind) = self.kind.take() else { return };
         let n = std::mem::take(&mut self.n);
-        if n == 0 {
-            return;
-        }
-        let (uv, ok) = self.render();
+        let (uv, ok) = self.render(kind);
         let tags = std::mem::replace(&mut self.tags, [None; LANES]);
         for (l, (tag, ok)) in tags.into_iter().zip(ok).enumerate().take(n) {
             let Some(tag) = tag else { continue };
@@ -877,26 +897,26 @@ impl<T: Copy> RenderBatch<T> {
 
     /// [`Self::render_lanes`] compiled for AVX when the CPU has it (see
     /// `Batch::solve`: the same IEEE operations, no fused multiply-add).
-    fn render(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
+    fn render(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx") {
             // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.render_avx() };
+            return unsafe { self.render_avx(kind) };
         }
-        self.render_lanes()
+        self.render_lanes(kind)
     }
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx")]
-    unsafe fn render_avx(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
-        self.render_lanes()
+    unsafe fn render_avx(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
+        self.render_lanes(kind)
     }
 
     /// The image values and, per lane, whether every point was imaged with
     /// finite values (a lane with a non-finite value is handed back: which
     /// NaN comes out of two NaNs is the compiler's choice of operand order).
     #[inline(always)]
-    fn render_lanes(&self) -> ([L; 2 * POINTS], [bool; LANES]) {
+    fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
         // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
         let s = &self.s.r;
         let rt = [
@@ -911,25 +931,64 @@ impl<T: Copy> RenderBatch<T> {
             self.g.p[2] - self.s.p[2],
         ];
         let p = mat3_vec(&rt, &d);
+        let [lambda, a, b, rim] = self.cam;
         let mut uv = [L::splat(0.0); 2 * POINTS];
         // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
-        // finite iff every coordinate of every point is; `zmin` is the
-        // smallest depth (of finite lanes; NaN lanes are caught above).
+        // finite iff every coordinate and image value is; `zmin` is the
+        // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
         let mut nonfinite = L::splat(0.0);
         let mut zmin = L::splat(f64::INFINITY);
+        let mut ok = [true; LANES];
         for (k, x) in self.pts.iter().enumerate() {
-            // `Pose::act`, then `Camera::sees` and `CameraModel::project`.
+            // `Pose::act`, then `Camera::image_of`.
             let q = mat3_vec(&r, x);
             let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
             nonfinite = nonfinite + (q[0] - q[0]) + (q[1] - q[1]) + (q[2] - q[2]);
-            zmin = zmin.min(q[2]);
-            let f = self.lambda / q[2];
+            let f = match kind {
+                Kind::Pinhole => {
+                    zmin = zmin.min(q[2]);
+                    lambda / q[2]
+                }
+                Kind::Panoramic => {
+                    let [x, y, z] = q;
+                    // `Panoramic::terms` and `at`.
+                    let d = (a * a + b * b).sqrt();
+                    let ns = x * x + y * y + z * z;
+                    let n = ns.sqrt();
+                    let num = b * b * (d * z + a * n);
+                    let den = a * a * (x * x + y * y) - b * b * z * z;
+                    let c = num / den;
+                    let w = L::splat(2.0) * d + c * z;
+                    let r2 = x * x + y * y;
+                    ok = and(
+                        ok,
+                        and(
+                            r2.gt(L::splat(1e-18) * ns),
+                            and(
+                                den.abs().gt(L::splat(1e-9) * (a * a + b * b) * ns),
+                                w.abs().gt(L::splat(1e-12)),
+                            ),
+                        ),
+                    );
+                    // The physical mirror (`Camera::image_of`): `k > b²`
+                    // and `b² ρ ≤ rim k`.
+                    let kk = a * n - d * z;
+                    let rho = (x * x + y * y).sqrt();
+                    let reflects = and(kk.gt(b * b), (rim * kk).ge(b * b * rho));
+                    for l in 0..LANES {
+                        ok[l] &= !self.physical[l] || reflects[l];
+                    }
+                    lambda * c / w
+                }
+            };
             uv[2 * k] = f * q[0];
             uv[2 * k + 1] = f * q[1];
+            nonfinite = nonfinite + (uv[2 * k] - uv[2 * k]) + (uv[2 * k + 1] - uv[2 * k + 1]);
         }
-        // Finite points in front of the 1 mm plane: `uv` is then the
-        // scalar projection (finite, or the same ±∞ on overflow).
-        let ok = and(nonfinite.finite(), zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+        ok = and(ok, nonfinite.finite());
+        if kind == Kind::Pinhole {
+            ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+        }
         (uv, ok)
     }
 }

@@ -520,7 +520,7 @@ impl StepInput<'_> {
     /// errors of their edges at k. Body by body, in the serial order.
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
-    /// The pending pinhole renders of a block into its frames (`le`: the
+    /// The pending renders of a block into its frames (`le`: the
     /// edge's index in the block): each image as `capture_points_into`
     /// writes it, its pixel noise added; a lane off the common path is
     /// captured by the scalar path.
@@ -563,9 +563,9 @@ impl StepInput<'_> {
         } = chunk;
         let model = self.model;
         let t = model.time(self.k);
-        // Pinhole images four edges per lane group (crate::lanes: the
-        // scalar render on every lane; a lane off the common path is
-        // rendered by `capture_points_into`).
+        // The images four edges per lane group (crate::lanes: the scalar
+        // render on every lane; a lane off the common path is rendered by
+        // `capture_points_into`).
         let lanes = model.reconstruction != Reconstruction::Oracle;
         let mut render = RenderBatch::<(usize, usize, usize)>::default();
         let mut e = edge0;
@@ -589,11 +589,11 @@ impl StepInput<'_> {
                     if self.dropped[e + x] || down {
                         *f = Frame::Invalid;
                     } else if lanes && renders_in_lanes(cam, pts) {
-                        if render.is_full() {
+                        if !render.fits(cam) {
                             self.flush_render(&mut render, edge0, controllers, frames);
                         }
                         let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
-                        debug_assert!(pushed, "a group not full takes a pinhole edge");
+                        debug_assert!(pushed, "a group that fits takes the edge");
                     } else {
                         capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                     }

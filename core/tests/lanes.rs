@@ -293,22 +293,23 @@ fn the_twists_reach_both_exp_branches() {
     );
 }
 
-/// One pinhole render: `λ`, `g_is`, `g_ij`, the target's points.
+/// One render: the camera, `g_is`, `g_ij`, the target's points.
 #[derive(Debug, Clone)]
 struct Render {
-    lambda: f64,
+    camera: Camera,
     g_is: Pose,
     g_ij: Pose,
     points: FeaturePoints,
 }
 
-/// Mostly targets ahead of the camera (the pinhole trees'), some anywhere
-/// (points behind it or within 1 mm of its plane), some with a non-finite
-/// or huge pose (non-finite or overflowing image values), an identity or
+/// Both cameras (the panoramic one with the physical or the unbounded
+/// mirror), mostly targets where they image them (the trees'), some
+/// anywhere (behind the pinhole, off the mirror), some with a non-finite or
+/// huge pose (non-finite or overflowing image values), an identity or
 /// negative-zero mount.
 fn render_case() -> impl Strategy<Value = Render> {
     (
-        0.5f64..2.0,
+        (0u8..3, 0.5f64..2.0),
         0u8..12,
         vec3(0.5),
         vec3(0.3),
@@ -317,9 +318,19 @@ fn render_case() -> impl Strategy<Value = Render> {
         vec3(8.0),
         vec3(0.2),
     )
-        .prop_map(|(lambda, case, dp, dw, mw, ptj, far, mp)| {
+        .prop_map(|((cam, lambda), case, dp, dw, mw, ptj, far, mp)| {
             let mut g_is = Pose::from_position_rotvec(mp, mw);
-            let mut p = Vec3::new(0.1, -0.2, 5.0) + dp;
+            // Pinhole targets ahead, panoramic ones near the horizon (the
+            // trees'; the physical mirror sees up to 16.9° above it).
+            let camera = match cam {
+                0 => pinhole(lambda),
+                _ => panoramic(lambda * 400.0, cam == 1),
+            };
+            let mut p = if cam == 0 {
+                Vec3::new(0.1, -0.2, 5.0) + dp
+            } else {
+                Vec3::new(5.0, 0.2, -1.0) + dp * 4.0
+            };
             match case {
                 0 => p = far,
                 1 => p.z = 1.0 + 1e-3 - 1e-12, // a point of the target at the 1 mm plane
@@ -347,7 +358,7 @@ fn render_case() -> impl Strategy<Value = Render> {
                 (g_is, g_ij)
             };
             Render {
-                lambda,
+                camera,
                 g_is,
                 g_ij,
                 points: FeaturePoints::new(&pts).expect("4 points"),
@@ -364,6 +375,24 @@ fn pinhole(lambda: f64) -> Camera {
     }
 }
 
+/// The thesis' mirror (a = 0.0281, b = 0.0234), physical (3 cm rim) or unbounded.
+fn panoramic(lambda: f64, physical: bool) -> Camera {
+    Camera {
+        model: CameraModel::Panoramic {
+            lambda,
+            a: 0.0281,
+            b: 0.0234,
+        },
+        mount: Pose::identity(),
+        fov_half_angle: None,
+        mirror: if physical {
+            Mirror::Physical { rim_radius: 0.03 }
+        } else {
+            Mirror::Unbounded
+        },
+    }
+}
+
 fn frame_bits(f: &Frame) -> Option<Vec<u64>> {
     match f {
         Frame::Image(img) => Some(img.as_slice().iter().map(|x| x.to_bits()).collect()),
@@ -375,7 +404,7 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(300))]
     /// Every lane's image values are the scalar `render_into` of
     /// `g_is⁻¹ g_ij` bit for bit; a lane the batch hands back (`None`) is
-    /// one whose scalar frame is `Invalid`.
+    /// one whose scalar frame is `Invalid` or holds a non-finite value.
     #[test]
     fn batch_render_equals_the_scalar_path_bit_for_bit(
         rs in proptest::collection::vec(render_case(), 1..14),
@@ -392,22 +421,24 @@ proptest! {
             })
         };
         for (i, r) in rs.iter().enumerate() {
-            let cam = pinhole(r.lambda);
-            prop_assert!(renders_in_lanes(&cam, &r.points));
-            if batch.is_full() {
+            prop_assert!(renders_in_lanes(&r.camera, &r.points));
+            if !batch.fits(&r.camera) {
                 flush(&mut batch, &mut got);
             }
-            prop_assert!(batch.push(i, &cam, &r.g_is, &r.g_ij, &r.points));
+            prop_assert!(batch.push(i, &r.camera, &r.g_is, &r.g_ij, &r.points));
         }
         flush(&mut batch, &mut got);
         for (i, r) in rs.iter().enumerate() {
             let mut want = Frame::Invalid;
-            render_into(&pinhole(r.lambda), &r.g_is.inv_compose(&r.g_ij), &r.points, &mut want);
+            render_into(&r.camera, &r.g_is.inv_compose(&r.g_ij), &r.points, &mut want);
             match got[i].expect("every pushed render is handed back once") {
                 Some(have) => prop_assert_eq!(frame_bits(&have), frame_bits(&want), "render {}: {:?}", i, r),
                 None => prop_assert!(
-                    matches!(want, Frame::Invalid),
-                    "render {} handed back, but the scalar path images it: {:?}", i, r
+                    match &want {
+                        Frame::Image(img) => img.as_slice().iter().any(|x| !x.is_finite()),
+                        _ => true,
+                    },
+                    "render {} handed back, but the scalar path images it finitely: {:?}", i, r
                 ),
             }
         }
@@ -419,20 +450,19 @@ proptest! {
 fn the_render_cases_reach_both_paths() {
     use proptest::strategy::ValueTree;
     let mut runner = proptest::test_runner::TestRunner::deterministic();
-    let (mut imaged, mut invalid) = (0, 0);
-    for _ in 0..400 {
+    let (mut imaged, mut invalid) = ([0; 2], [0; 2]);
+    for _ in 0..600 {
         let r = render_case().new_tree(&mut runner).expect("case").current();
         let mut f = Frame::Invalid;
-        render_into(
-            &pinhole(r.lambda),
-            &r.g_is.inv_compose(&r.g_ij),
-            &r.points,
-            &mut f,
-        );
+        render_into(&r.camera, &r.g_is.inv_compose(&r.g_ij), &r.points, &mut f);
+        let pan = matches!(r.camera.model, CameraModel::Panoramic { .. });
         match f {
-            Frame::Image(_) => imaged += 1,
-            _ => invalid += 1,
+            Frame::Image(_) => imaged[pan as usize] += 1,
+            _ => invalid[pan as usize] += 1,
         }
     }
-    assert!(imaged > 200 && invalid > 40, "{imaged} {invalid}");
+    assert!(
+        imaged.iter().all(|&n| n > 60) && invalid.iter().all(|&n| n > 20),
+        "imaged (pinhole, panoramic) {imaged:?}, invalid {invalid:?}"
+    );
 }
