@@ -89,6 +89,14 @@ impl L {
         let (a, b) = (self.0, o.0);
         [a[0] >= b[0], a[1] >= b[1], a[2] >= b[2], a[3] >= b[3]]
     }
+    /// `x − x`: `±0` for a finite `x`, NaN for `±∞` and NaN. A sum of
+    /// these is finite iff every term's `x` is: the lane kernels' finite
+    /// test, one lane operation a value and one test a group.
+    #[inline(always)]
+    #[allow(clippy::eq_op)]
+    fn zero_or_nan(self) -> L {
+        self - self
+    }
     #[inline(always)]
     fn finite(self) -> [bool; LANES] {
         let a = self.0;
@@ -315,7 +323,7 @@ impl<T: Copy> Batch<T> {
         for (k, p) in self.pts.iter().enumerate() {
             let q = mat3_vec(&self.r, p);
             let q = [q[0] + self.p[0], q[1] + self.p[1], q[2] + self.p[2]];
-            nonfinite = nonfinite + (q[0] - q[0]) + (q[1] - q[1]) + (q[2] - q[2]);
+            nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
             let (uv, jac) = match kind {
                 Kind::Pinhole => {
                     zmin = zmin.min(q[2]);
@@ -370,7 +378,7 @@ impl<T: Copy> Batch<T> {
         }
         cholesky_solve6(&mut jtj, &mut jtr, &mut ok);
         let x = jtr;
-        let d = |v: L| v - v;
+        let d = L::zero_or_nan;
         let result = d(x[0]) + d(x[1]) + d(x[2]) + d(x[3]) + d(x[4]) + d(x[5]);
         (jtr, and(ok, result.finite()))
     }
@@ -755,7 +763,7 @@ impl<T: Copy> MotionBatch<T> {
         } else {
             compose(&self.g, &right)
         };
-        let d = |x: L| x - x;
+        let d = L::zero_or_nan;
         let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);
         for row in &g.r {
             sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
@@ -943,7 +951,7 @@ impl<T: Copy> RenderBatch<T> {
             // `Pose::act`, then `Camera::image_of`.
             let q = mat3_vec(&r, x);
             let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
-            nonfinite = nonfinite + (q[0] - q[0]) + (q[1] - q[1]) + (q[2] - q[2]);
+            nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
             let f = match kind {
                 Kind::Pinhole => {
                     zmin = zmin.min(q[2]);
@@ -983,7 +991,7 @@ impl<T: Copy> RenderBatch<T> {
             };
             uv[2 * k] = f * q[0];
             uv[2 * k + 1] = f * q[1];
-            nonfinite = nonfinite + (uv[2 * k] - uv[2 * k]) + (uv[2 * k + 1] - uv[2 * k + 1]);
+            nonfinite = nonfinite + uv[2 * k].zero_or_nan() + uv[2 * k + 1].zero_or_nan();
         }
         ok = and(ok, nonfinite.finite());
         if kind == Kind::Pinhole {
