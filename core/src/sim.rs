@@ -366,6 +366,14 @@ pub struct Simulation {
     /// large tree. Refreshed by [`Self::advance`].
     #[serde(skip)]
     poses: Vec<Pose>,
+    /// The poses at k+1 a fused step writes (its bodies read only `poses`,
+    /// the poses at k); swapped with `poses` once the step is healthy.
+    #[serde(skip)]
+    next_poses: Vec<Pose>,
+    /// A fused step's log of the estimates at k (edge order): what a
+    /// diverged fused step restores, so that it leaves the state at k.
+    #[serde(skip)]
+    saved_estimates: Vec<Pose>,
     /// Scratch for the per-step metric terms of every edge, filled by the
     /// step's workers (the serial part only sums them).
     #[serde(skip)]
@@ -396,7 +404,6 @@ pub struct Simulation {
 #[derive(Clone, Copy)]
 struct StepInput<'a> {
     model: &'a Model,
-    plants: &'a [Plant],
     poses: &'a [Pose],
     down: &'a [bool],
     dropped: &'a [bool],
@@ -405,6 +412,11 @@ struct StepInput<'a> {
     bound: f64,
     /// Step k's per-edge metric record ([`Pass::Step`] only).
     record: Option<crate::metrics::EdgeRule>,
+    /// Fused step ([`Simulation::fusable`]): each block also advances its
+    /// bodies' observers and plants (design.md §5 steps 3–4, sampling
+    /// period `h`) once they are sensed, into the chunk's `next_poses`, the
+    /// estimates at k logged into `saved`.
+    fuse: Option<f64>,
 }
 
 /// Which pass over the bodies [`Simulation::sense`] makes.
@@ -451,6 +463,11 @@ struct BodyChunk<'a> {
     first: usize,
     edge0: usize,
     controllers: &'a mut [Controller],
+    plants: &'a mut [Plant],
+    /// The poses at k+1 of these bodies (written by a fused step only).
+    next_poses: &'a mut [Pose],
+    /// Their edges' estimates at k (written by a fused step only).
+    saved: &'a mut [Pose],
     cold: &'a mut [bool],
     frames: &'a mut [Frame],
     errors: &'a mut [EdgeError],
@@ -477,6 +494,9 @@ impl StepInput<'_> {
             first,
             edge0,
             mut controllers,
+            mut plants,
+            mut next_poses,
+            mut saved,
             mut cold,
             mut frames,
             mut errors,
@@ -484,6 +504,7 @@ impl StepInput<'_> {
             mut tracks,
         } = chunk;
         let mut health = Health::OK;
+        let fused = self.fuse.is_some();
         let (mut b, mut e) = (first, edge0);
         while !controllers.is_empty() {
             let (mut nb, mut ne) = (0, 0);
@@ -495,6 +516,9 @@ impl StepInput<'_> {
                 first: b,
                 edge0: e,
                 controllers: take_front(&mut controllers, nb),
+                plants: take_front(&mut plants, nb),
+                next_poses: take_front(&mut next_poses, if fused { nb } else { 0 }),
+                saved: take_front(&mut saved, if fused { ne } else { 0 }),
                 cold: take_front(&mut cold, nb),
                 frames: take_front(&mut frames, ne),
                 errors: take_front(&mut errors, ne),
@@ -519,6 +543,9 @@ impl StepInput<'_> {
             first,
             edge0,
             controllers,
+            plants,
+            next_poses,
+            saved,
             cold,
             frames,
             errors,
@@ -602,7 +629,7 @@ impl StepInput<'_> {
             e += m;
             if !self.down[i] {
                 // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-                if let Some(v) = self.plants[i].velocity() {
+                if let Some(v) = plants[n].velocity() {
                     c.measure_own_velocity(v);
                 }
                 if c.takes_batch_reconstruction() {
@@ -636,7 +663,33 @@ impl StepInput<'_> {
                 health.min_distance = health.min_distance.min(err.distance);
             }
         }
+        if let Some(h) = self.fuse {
+            // Steps 3–4 of these bodies while their data is in this core's
+            // cache: what `Simulation::advance` does, body by body, after
+            // everything above has read the state at k.
+            let mut e = 0;
+            let bodies = controllers.iter_mut().zip(plants.iter_mut());
+            for (n, ((c, p), g)) in bodies.zip(next_poses.iter_mut()).enumerate() {
+                let m = c.edges().len();
+                saved[e..e + m].copy_from_slice(c.estimates());
+                e += m;
+                advance_body(self.down[first + n], c, p, h);
+                *g = *p.pose();
+            }
+        }
         health
+    }
+}
+
+/// design.md §5 steps 3–4 for one body: its observers and plant advance
+/// over `h` with the inputs held (a down body: motionless, its observers
+/// not advanced).
+fn advance_body(down: bool, c: &mut Controller, p: &mut Plant, h: f64) {
+    if down {
+        p.advance(&crate::se3::Vec6::zeros(), h);
+    } else {
+        c.advance_observers(h);
+        p.advance(&c.command(), h);
     }
 }
 
@@ -672,6 +725,8 @@ impl Simulation {
             errors: vec![EdgeError::default(); edges],
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
+            next_poses: Vec::new(),
+            saved_estimates: Vec::new(),
             threads: 1,
             edge_start: Vec::new(),
             workers: Default::default(),
@@ -684,7 +739,7 @@ impl Simulation {
             diverged: None,
         };
         // Signals at k = 0 for recorders; step() recomputes them identically.
-        sim.sense(Pass::Initial);
+        sim.sense(Pass::Initial, false);
         Ok(sim)
     }
 
@@ -877,6 +932,11 @@ impl Simulation {
         if self.poses.len() != self.plants.len() {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
         }
+        if self.fusable() && self.next_poses.len() != self.plants.len() {
+            // The fused step's buffers (not serialised either).
+            self.next_poses = self.poses.clone();
+            self.saved_estimates = vec![Pose::identity(); self.model.edges.len()];
+        }
         if self.terms.len() != self.model.edges.len() {
             // Not serialised: rebuilt after a state restore.
             self.terms
@@ -910,12 +970,11 @@ impl Simulation {
     /// the bodies split over the step's threads. The calling thread takes
     /// the first run here and in [`Self::advance`]: each run's data stays
     /// in the cache of the core that works on it.
-    fn sense(&mut self, pass: Pass) -> Health {
+    fn sense(&mut self, pass: Pass, fuse: bool) -> Health {
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let input = StepInput {
             model: &self.model,
-            plants: &self.plants,
             poses: &self.poses,
             down: &self.down,
             dropped: &self.dropped,
@@ -923,9 +982,14 @@ impl Simulation {
             pass,
             bound: self.model.metrics.divergence_bound,
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
+            fuse: fuse.then_some(self.model.h),
         };
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
+        let mut plants = &mut self.plants[..];
+        // Empty unless fused: each run takes what there is.
+        let mut next_poses = &mut self.next_poses[..];
+        let mut saved = &mut self.saved_estimates[..];
         let mut cold = &mut self.cold[..];
         let mut frames = &mut self.frames[..];
         let mut errors = &mut self.errors[..];
@@ -935,6 +999,9 @@ impl Simulation {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
             let c = take_front(&mut controllers, b1 - b0);
+            let p = take_front(&mut plants, b1 - b0);
+            let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
+            let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
             let cd = take_front(&mut cold, b1 - b0);
             let f = take_front(&mut frames, e1 - e0);
             let er = take_front(&mut errors, e1 - e0);
@@ -944,6 +1011,9 @@ impl Simulation {
                 first: b0,
                 edge0: e0,
                 controllers: c,
+                plants: p,
+                next_poses: g,
+                saved: sv,
                 cold: cd,
                 frames: f,
                 errors: er,
@@ -969,12 +1039,7 @@ impl Simulation {
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
             for (n, ((c, p), g)) in cs.iter_mut().zip(ps.iter_mut()).zip(gs).enumerate() {
-                if down[first + n] {
-                    p.advance(&crate::se3::Vec6::zeros(), h);
-                } else {
-                    c.advance_observers(h);
-                    p.advance(&c.command(), h);
-                }
+                advance_body(down[first + n], c, p, h);
                 *g = *p.pose();
             }
         };
@@ -1008,20 +1073,60 @@ impl Simulation {
         if let Some(d) = &self.diverged {
             return Err(d.clone());
         }
-        let health = self.sense(Pass::Step);
-        self.observe(health)?;
-        self.advance();
+        let fuse = self.fusable();
+        let health = self.sense(Pass::Step, fuse);
+        self.observe(health, fuse)?;
+        if fuse {
+            // The step is healthy: its poses at k+1 become the snapshot.
+            std::mem::swap(&mut self.poses, &mut self.next_poses);
+        } else {
+            self.advance();
+        }
         self.k += 1;
         if self.k == self.model.steps {
             // x(K): the final state's signals, without advancing.
-            let health = self.sense(Pass::Step);
-            self.observe(health)?;
+            let health = self.sense(Pass::Step, false);
+            self.observe(health, false)?;
         }
         Ok(())
     }
 
+    /// Whether a step can advance each block of bodies right after sensing
+    /// it (design.md §5.1, "Fused step"): when what the advance changes is
+    /// the plants' poses (kept at k in `poses`) and the estimates (logged
+    /// in `saved_estimates`) only, so that a step that turns out diverged
+    /// can be put back to k exactly. Not under the velocity-observer law
+    /// (its observer state advances too) nor the dynamic law (Newton–Euler
+    /// plants carry a velocity).
+    fn fusable(&self) -> bool {
+        !matches!(
+            self.model.law,
+            LawKind::VelocityObserver { .. } | LawKind::DynamicPose { .. }
+        )
+    }
+
+    /// Put a fused step's bodies back to step k: the plants at the poses
+    /// at k (`poses`, untouched by the step), the estimates from their log.
+    fn undo_fused_advance(&mut self) {
+        let mut e = 0;
+        for ((c, p), g) in self
+            .controllers
+            .iter_mut()
+            .zip(&mut self.plants)
+            .zip(&self.poses)
+        {
+            let m = c.edges().len();
+            c.set_estimates(&self.saved_estimates[e..e + m]);
+            e += m;
+            *p = p.with_state(*g, None);
+        }
+    }
+
     /// Metrics of the current step; divergence check.
-    fn observe(&mut self, health: Health) -> Result<f64, SimError> {
+    /// `fused`: the step already advanced its bodies ([`Self::fusable`]);
+    /// a failure puts them back to k first (and a failed test without a
+    /// reason, which cannot happen, advances them again).
+    fn observe(&mut self, health: Health, fused: bool) -> Result<f64, SimError> {
         // `sense` recorded each edge's metrics at k; left here: ‖x(k)‖²
         // summed in edge order, as `Metrics::record_terms` sums it.
         let x2: f64 = self.terms.iter().map(|t| t.x2).sum();
@@ -1030,6 +1135,9 @@ impl Simulation {
         // `sense` ran the per-body part of `divergence_reason`; the test
         // below is the same, and only a failure pays for the message.
         let failed = !x.is_finite() || !health.estimates_finite || x > bound || !health.poses_ok;
+        if failed && fused {
+            self.undo_fused_advance();
+        }
         let reason = failed
             .then(|| {
                 divergence_reason(
@@ -1052,7 +1160,14 @@ impl Simulation {
                 self.diverged = Some(err.clone());
                 Err(err)
             }
-            None => Ok(x),
+            None => {
+                if failed && fused {
+                    // Advanced into `poses`: `step` swaps them back in.
+                    self.advance();
+                    self.next_poses.copy_from_slice(&self.poses);
+                }
+                Ok(x)
+            }
         }
     }
 
@@ -1092,7 +1207,7 @@ impl Simulation {
             return self.controllers.clone();
         }
         let mut s = self.clone();
-        s.sense(Pass::Evaluate);
+        s.sense(Pass::Evaluate, false);
         s.controllers
     }
 
@@ -1154,6 +1269,8 @@ impl Simulation {
             ("model.edges", vec(&m.edges)),
             ("plants", vec(&self.plants)),
             ("poses", vec(&self.poses)),
+            ("next_poses", vec(&self.next_poses)),
+            ("saved_estimates", vec(&self.saved_estimates)),
             ("controllers", vec(&self.controllers)),
             ("frames", vec(&self.frames)),
             ("errors", vec(&self.errors)),
@@ -1232,8 +1349,12 @@ mod footprint {
         let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
         assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
         assert_eq!(get("poses"), n * size_of::<Pose>());
-        // 4 482 before session 8 (BENCHMARKS.md).
-        assert!(total <= 2100.0, "{total:.0} bytes per body");
+        // The fused step's second poses and its log of the estimates at k.
+        assert_eq!(get("next_poses"), n * size_of::<Pose>());
+        assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
+        // 4 482 before session 8, 2 012 after it; + 192 for the fused step
+        // (BENCHMARKS.md).
+        assert!(total <= 2300.0, "{total:.0} bytes per body");
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(

@@ -196,3 +196,72 @@ fn a_divergence_is_the_same_on_every_thread_count() {
         assert_eq!(first_error(&far, threads, None).as_ref(), Some(&bound));
     }
 }
+
+/// A step that diverges leaves the state it started from (design.md §6):
+/// the fused step (design.md §5.1), which advances each block of bodies
+/// before the divergence test of the whole step has run, puts every
+/// plant and estimate back to step k. Checked on every failure the test
+/// knows (a non-finite estimate, a pose beyond the bound, ‖x‖ beyond the
+/// bound), mid-run, on 1 and 2 threads, against a copy taken before the
+/// step.
+#[test]
+fn a_diverged_step_leaves_the_state_it_started_from() {
+    use visync_core::se3::{Pose, Vec3, Vec6};
+    // Bit patterns (a NaN estimate equals itself here).
+    let bits = |g: &Pose| g.to_array().map(f64::to_bits);
+    let state = |sim: &Simulation| {
+        let est: Vec<_> = sim
+            .controllers()
+            .iter()
+            .flat_map(|c| c.estimates().iter().map(bits))
+            .collect();
+        let poses: Vec<_> = sim.poses().map(bits).collect();
+        (sim.step_index(), sim.fingerprint(), poses, est)
+    };
+    let mut tree = visync_core::tree::random_tree(300, "pinhole", 5);
+    tree.steps = 20;
+    let mut pose_bound = tree.clone();
+    pose_bound.metrics.divergence_bound = 200.0;
+    let ch4 = load("ch4_pose.toml");
+    let mut x_bound = ch4.clone();
+    // ch4_pose's ‖x(0)‖ is below 40; a leader thrown far off makes it grow.
+    x_bound.metrics.divergence_bound = 40.0;
+    type Fault = fn(&mut Simulation);
+    let nan: Fault = |s| {
+        let bad = Pose::translation(Vec3::new(f64::NAN, 0.0, 0.0));
+        s.displace_estimate(250, &bad);
+    };
+    let fling: Fault = |s| s.set_leader_velocity(Some(Vec6::new(4e4, 0.0, 0.0, 0.0, 0.0, 0.0)));
+    for (name, model, fault) in [
+        ("tree, NaN estimate", &tree, nan),
+        ("tree, leader flung", &pose_bound, fling),
+        ("ch4_pose, x bound", &x_bound, fling),
+    ] {
+        for threads in [1, 2] {
+            let mut sim = Simulation::new(model.clone()).unwrap();
+            sim.set_threads(threads);
+            for _ in 0..3 {
+                sim.step().unwrap();
+            }
+            fault(&mut sim);
+            let mut steps = 0;
+            let err = loop {
+                let before = state(&sim);
+                match sim.step() {
+                    Ok(()) => steps += 1,
+                    Err(e) => break (e, before),
+                }
+                assert!(steps < 10, "{name}: does not diverge");
+            };
+            let (e, before) = err;
+            assert!(
+                steps <= 5,
+                "{name}: diverged {steps} steps after the fault: {e}"
+            );
+            assert_eq!(state(&sim), before, "{name}, {threads} threads: {e}");
+            // And the run stays there.
+            assert_eq!(sim.step().unwrap_err(), e);
+            assert_eq!(state(&sim), before, "{name}, {threads} threads");
+        }
+    }
+}

@@ -1,0 +1,34 @@
+//! Step a random pinhole tree (`visync_core::tree::random_tree`, seed 7:
+//! the `visync bench` scaling trees) a few times and print its state
+//! fingerprint: the target of the cache simulations in BENCHMARKS.md
+//! (`valgrind --tool=callgrind --cache-sim=yes --collect-atstart=no
+//! --toggle-collect='*Simulation::step*' target/release/examples/step_tree
+//! N STEPS [THREADS]`), with no scenario file (the 10⁵ tree's text exceeds
+//! `visync run`'s file limit) and no recorder.
+
+fn main() {
+    let args: Vec<usize> = std::env::args()
+        .skip(1)
+        .map(|a| a.parse().expect("usage: step_tree BODIES STEPS [THREADS]"))
+        .collect();
+    let (n, steps) = (
+        args.first().copied().unwrap_or(100),
+        args.get(1).copied().unwrap_or(10),
+    );
+    let model = visync_core::tree::random_tree(n.max(2), "pinhole", 7);
+    let mut sim = visync_core::sim::Simulation::new(model).expect("the tree builds");
+    sim.set_threads(args.get(2).copied().unwrap_or(1));
+    for _ in 0..steps {
+        if let Err(e) = sim.step() {
+            println!("{e}");
+            break;
+        }
+    }
+    let f = sim.footprint();
+    println!(
+        "{n} bodies, {} steps, {:.1} bytes of arrays per body, digest {}",
+        sim.step_index(),
+        f.total() as f64 / n as f64,
+        sim.fingerprint()
+    );
+}
