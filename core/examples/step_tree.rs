@@ -3,7 +3,8 @@
 //! fingerprint: the target of the cache simulations in BENCHMARKS.md
 //! (`valgrind --tool=callgrind --cache-sim=yes --collect-atstart=no
 //! --toggle-collect='*Simulation::step*' target/release/examples/step_tree
-//! N STEPS [THREADS]`), with no scenario file (the 10⁵ tree's text exceeds
+//! N STEPS [THREADS]`; with `STEP_TREE_WAIT` set it waits for a line on
+//! stdin once built, for `--instr-atstart=no`), with no scenario file (the 10⁵ tree's text exceeds
 //! `visync run`'s file limit) and no recorder.
 
 fn main() {
@@ -18,6 +19,12 @@ fn main() {
     let model = visync_core::tree::random_tree(n.max(2), "pinhole", 7);
     let mut sim = visync_core::sim::Simulation::new(model).expect("the tree builds");
     sim.set_threads(args.get(2).copied().unwrap_or(1));
+    if std::env::var_os("STEP_TREE_WAIT").is_some() {
+        // Built: a profiler started with `--instr-atstart=no` is switched
+        // on now (`callgrind_control -i on`), then a line on stdin steps.
+        println!("built");
+        let _ = std::io::stdin().read_line(&mut String::new());
+    }
     for _ in 0..steps {
         if let Err(e) = sim.step() {
             println!("{e}");
