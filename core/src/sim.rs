@@ -363,7 +363,8 @@ pub struct Simulation {
     errors: Vec<EdgeError>,
     /// The plants' poses, contiguous (96 bytes a body instead of a whole
     /// [`Plant`]): what every edge reads of its target, at random in a
-    /// large tree. Refreshed by [`Self::advance`].
+    /// large tree: the poses at k during a step. Refreshed by
+    /// [`Self::advance`], or swapped with `next_poses` by a fused step.
     #[serde(skip)]
     poses: Vec<Pose>,
     /// The poses at k+1 a fused step writes (its bodies read only `poses`,
