@@ -15,7 +15,7 @@
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
     decode, encode, pose_from_wire, AgentToCoordinator, CameraFrame, CoordinatorToAgent,
-    DecodeError, Keys, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
+    DecodeError, Keys, Lack, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
 use std::collections::{BTreeMap, HashSet, VecDeque};
@@ -181,11 +181,14 @@ impl TelemetryKept {
         self.records = self.steps.iter().map(|s| s.bodies.len()).sum();
     }
 
-    /// The coordinator lacks `step` of one of the members (at `now`): the
-    /// kept steps from `step` on, in messages of whole steps of at most
-    /// [`TELEMETRY_RECORDS`] records; nothing if `step` was answered less
-    /// than [`ANSWER_AGAIN`] ago (no storm from asks that queued up).
-    fn ask(&mut self, step: u64, now: Instant) -> Vec<TelemetryBatch> {
+    /// The coordinator folded every step before `step` and lacks, of the
+    /// bodies `lacks` names, the steps each names (at `now`): the kept
+    /// records inside those steps (only them: a step's records of bodies
+    /// not named, or of steps the coordinator holds, stay), in messages of
+    /// whole steps of at most [`TELEMETRY_RECORDS`] records; nothing if
+    /// `step` was answered less than [`ANSWER_AGAIN`] ago (no storm from
+    /// asks that queued up).
+    fn ask(&mut self, step: u64, lacks: &[Lack], now: Instant) -> Vec<TelemetryBatch> {
         self.forget_before(step);
         if self
             .answered
@@ -194,17 +197,32 @@ impl TelemetryKept {
             return vec![];
         }
         self.answered = Some((step, now));
+        let lacked = |body: u32, k: u64| lacks.iter().any(|l| l.body == body && l.contains(k));
         let mut out: Vec<TelemetryBatch> = vec![];
         let mut records = 0;
         for s in &self.steps {
+            let bodies: Vec<Telemetry> = s
+                .bodies
+                .iter()
+                .filter(|t| lacked(t.body, s.step))
+                .cloned()
+                .collect();
+            if bodies.is_empty() {
+                continue;
+            }
+            let n = bodies.len();
+            let s = StepTelemetry {
+                step: s.step,
+                bodies,
+            };
             match out.last_mut() {
-                Some(b) if records + s.bodies.len() <= TELEMETRY_RECORDS => b.push(s.clone()),
+                Some(b) if records + n <= TELEMETRY_RECORDS => b.push(s),
                 _ => {
                     records = 0;
-                    out.push(vec![s.clone()]);
+                    out.push(vec![s]);
                 }
             }
-            records += s.bodies.len();
+            records += n;
         }
         out
     }
@@ -472,16 +490,17 @@ impl Group<'_> {
     }
 
     /// `ctl/resend` of step `k`: the coordinator folded every step before
-    /// k and lacks some of `bodies`' later records; if a member is named,
-    /// the group re-sends what it kept from k on (the records the
-    /// coordinator holds already count there as duplicates).
-    async fn on_resend(&mut self, k: u64, bodies: &[u32]) -> anyhow::Result<()> {
+    /// k and lacks the steps `lacks` names of some bodies; if a member is
+    /// named, the group re-sends what it kept of them inside those steps
+    /// (records in flight when the coordinator asked count there as
+    /// duplicates).
+    async fn on_resend(&mut self, k: u64, lacks: &[Lack]) -> anyhow::Result<()> {
         let kept = &mut self.telemetry.kept;
-        if !bodies.iter().any(|b| self.pos.contains_key(b)) {
+        if !lacks.iter().any(|l| self.pos.contains_key(&l.body)) {
             kept.forget_before(k);
             return Ok(());
         }
-        for batch in kept.ask(k, Instant::now()) {
+        for batch in kept.ask(k, lacks, Instant::now()) {
             let bytes = encode(&self.keys.run, batch[0].step, &batch);
             self.telemetry.publisher.put(bytes).await.map_err(zerr)?;
         }
@@ -1095,6 +1114,17 @@ mod tests {
             .collect()
     }
 
+    /// Every step from `from` on, of bodies `0..members` (the old ask).
+    fn from_on(from: u64, members: u32) -> Vec<Lack> {
+        (0..members)
+            .map(|body| Lack {
+                body,
+                ranges: vec![],
+                from,
+            })
+            .collect()
+    }
+
     /// The trace of the flake (secure.rs, every link reset): body 5 put
     /// steps 397..=402 while its session had no route to the coordinator,
     /// and went on at once; what it kept must come back when asked, however
@@ -1108,7 +1138,7 @@ mod tests {
         for s in (403..1000).step_by(20) {
             k.keep(batch(s..s + 20, 1));
         }
-        let again = k.ask(397, t0);
+        let again = k.ask(397, &from_on(397, 1), t0);
         let all: Vec<u64> = steps(&again).concat();
         assert_eq!(all, (397..1003).collect::<Vec<_>>());
         // Whole steps, at most TELEMETRY_RECORDS records per message.
@@ -1118,14 +1148,81 @@ mod tests {
         assert_eq!(k.steps.front().map(|s| s.step), Some(397));
         assert_eq!(k.records, 1003 - 397);
         // The same ask queued behind it: no second re-send, until later.
-        assert!(k.ask(397, t0 + ANSWER_AGAIN / 2).is_empty());
-        assert_eq!(k.ask(397, t0 + ANSWER_AGAIN).len(), again.len());
+        assert!(k
+            .ask(397, &from_on(397, 1), t0 + ANSWER_AGAIN / 2)
+            .is_empty());
+        assert_eq!(
+            k.ask(397, &from_on(397, 1), t0 + ANSWER_AGAIN).len(),
+            again.len()
+        );
         // A later step is answered at once, from that step on.
-        assert_eq!(steps(&k.ask(990, t0 + ANSWER_AGAIN))[0][0], 990);
+        assert_eq!(
+            steps(&k.ask(990, &from_on(990, 1), t0 + ANSWER_AGAIN))[0][0],
+            990
+        );
         // A step of more members than a message holds goes alone.
         let mut k = TelemetryKept::default();
         k.keep(batch(0..3, TELEMETRY_RECORDS as u32 + 1));
-        assert_eq!(steps(&k.ask(0, t0)), [vec![0], vec![1], vec![2]]);
+        assert_eq!(
+            steps(&k.ask(0, &from_on(0, TELEMETRY_RECORDS as u32 + 1), t0)),
+            [vec![0], vec![1], vec![2]]
+        );
+    }
+
+    /// A ranged ask: exactly the kept records inside each named body's
+    /// ranges and tail come back, none of a body not named, none outside.
+    #[test]
+    fn kept_telemetry_answers_exactly_the_records_inside_the_ranges() {
+        use crate::protocol::StepRange;
+        let t0 = Instant::now();
+        let mut k = TelemetryKept::default();
+        k.keep(batch(0..100, 4)); // members 0..4
+        let lacks = [
+            Lack {
+                body: 1,
+                ranges: vec![
+                    StepRange { start: 5, end: 8 },
+                    StepRange { start: 20, end: 21 },
+                ],
+                from: 95,
+            },
+            Lack {
+                body: 3,
+                ranges: vec![],
+                from: 60,
+            },
+            Lack {
+                body: 9, // not a member: ignored
+                ranges: vec![],
+                from: 0,
+            },
+        ];
+        let again = k.ask(3, &lacks, t0);
+        let got: Vec<(u64, u32)> = again
+            .iter()
+            .flatten()
+            .flat_map(|s| s.bodies.iter().map(move |t| (s.step, t.body)))
+            .collect();
+        let mut want: Vec<(u64, u32)> = vec![];
+        for step in 3..100 {
+            if (5..8).contains(&step) || step == 20 || step >= 95 {
+                want.push((step, 1));
+            }
+            if step >= 60 {
+                want.push((step, 3));
+            }
+        }
+        assert_eq!(got, want);
+        // Whole steps of at most TELEMETRY_RECORDS records, each step once.
+        assert!(again
+            .iter()
+            .all(|b| b.iter().map(|s| s.bodies.len()).sum::<usize>() <= TELEMETRY_RECORDS));
+        let mut seen: Vec<u64> = steps(&again).concat();
+        seen.dedup();
+        assert_eq!(seen.len(), steps(&again).concat().len());
+        // Nothing is lost: the steps before the ask only are forgotten.
+        assert_eq!(k.steps.front().map(|s| s.step), Some(3));
+        assert_eq!(k.records, 97 * 4);
     }
 
     #[test]

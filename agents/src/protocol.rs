@@ -20,11 +20,15 @@ use visync_core::se3::{Pose, Vec6};
 /// Version 5: `Counters.dropped`, the dropped messages per key and cause.
 /// Version 6: telemetry of several steps per message ([`TelemetryBatch`]
 /// on both telemetry keys), off the per-step message budget.
-pub const FORMAT_VERSION: u16 = 6;
+/// Version 7: `Resend` names, per body, the step ranges the coordinator
+/// lacks ([`Lack`]) instead of the bodies alone.
+pub const FORMAT_VERSION: u16 = 7;
 
 /// The telemetry records and the drop causes are the core's
 /// (`visync_core::aggregate`): the coordinator's fold of them is pure.
-pub use visync_core::aggregate::{Cause, EdgeTelemetry, Telemetry, WirePose};
+pub use visync_core::aggregate::{
+    Cause, EdgeTelemetry, Lack, StepRange, Telemetry, WirePose, LACK_RANGES,
+};
 
 /// The common head of every message, then its payload.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -329,10 +333,11 @@ pub enum CoordinatorToAgent {
     /// `ctl/resume`: the halted (paused) `bodies` go on at the envelope's step.
     Resume { bodies: Vec<u32> },
     /// `ctl/resend`: the coordinator folded every step before the
-    /// envelope's and still lacks that step of `bodies`: their groups
-    /// re-send the telemetry they kept from that step on (a broken link
-    /// swallowed it), and may forget the older steps.
-    Resend { bodies: Vec<u32> },
+    /// envelope's and lacks, of each body named in `bodies`, the steps its
+    /// [`Lack`] names (a broken link swallowed them): the groups re-send
+    /// the records they kept inside those steps, and may forget the steps
+    /// before the envelope's.
+    Resend { bodies: Vec<Lack> },
 }
 
 /// `visync/<run>/ctl/...` from an agent to the coordinator.
@@ -635,6 +640,52 @@ mod tests {
         ));
     }
 
+    /// docs/protocol.md "Size of an ask": a 1 000-body ask, every body
+    /// named with the most ranges and steps of 3-byte varints, is 24 bytes
+    /// a body plus the envelope; it round-trips, and a lack of another
+    /// shape is refused as malformed.
+    #[test]
+    fn a_1000_body_ask_stays_small() {
+        let big = (1 << 21) - 1; // the largest 3-byte varint
+        let lack = |body| Lack {
+            body,
+            ranges: (0..LACK_RANGES as u64 - 1)
+                .map(|n| StepRange {
+                    start: big - 10 + 2 * n,
+                    end: big - 9 + 2 * n,
+                })
+                .collect(),
+            from: big,
+        };
+        // Ids 1 000..2 000 take 2 bytes each, as any id below 16 384.
+        let ask = CoordinatorToAgent::Resend {
+            bodies: (1000..2000).map(lack).collect(),
+        };
+        let bytes = encode("ab", big, &ask);
+        // version, run id (length + 2), step (3), variant, count (2).
+        let envelope = 1 + 1 + 2 + 3 + 1 + 2;
+        assert_eq!(bytes.len(), envelope + 1000 * (2 + 1 + 7 * 3));
+        assert!(bytes.len() <= 24_000 + 8 + 2);
+        let (k, back): (u64, CoordinatorToAgent) = decode(&bytes, "ab").unwrap();
+        assert_eq!((k, back), (big, ask));
+        // One more range than allowed, or ranges out of order: malformed.
+        let mut too_many = lack(7);
+        too_many.ranges.push(StepRange {
+            start: big + 1,
+            end: big + 2,
+        });
+        too_many.from = big + 3;
+        let mut reversed = lack(7);
+        reversed.ranges.swap(0, 1);
+        for bad in [too_many, reversed] {
+            let bytes = encode("ab", 0, &CoordinatorToAgent::Resend { bodies: vec![bad] });
+            assert!(matches!(
+                decode::<CoordinatorToAgent>(&bytes, "ab"),
+                Err(DecodeError::Malformed(_))
+            ));
+        }
+    }
+
     #[test]
     fn layout_is_the_documented_one() {
         // docs/protocol.md: version varint, run (len + UTF-8), step varint,
@@ -647,7 +698,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[6, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[7, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);
@@ -672,11 +723,24 @@ mod tests {
         ];
         let bytes = encode("ab", 300, &batch);
         let record = 1 + 8 + 12 * 8 + 6 * 8 + 1;
-        assert_eq!(&bytes[..7], &[6, 2, b'a', b'b', 0xac, 0x02, 2]);
+        assert_eq!(&bytes[..7], &[7, 2, b'a', b'b', 0xac, 0x02, 2]);
         assert_eq!(&bytes[7..10], &[0xac, 0x02, 1]);
         assert_eq!(bytes[10], 3);
         assert_eq!(&bytes[11..19], &0.5f64.to_le_bytes());
         assert_eq!(&bytes[10 + record..10 + record + 4], &[0xad, 0x02, 1, 3]);
         assert_eq!(bytes.len(), 7 + 2 * (3 + record));
+        // A ranged ask: variant 5, the lacks' count, per lack the body,
+        // the ranges' count, each range's start and end, the tail.
+        let ask = CoordinatorToAgent::Resend {
+            bodies: vec![Lack {
+                body: 3,
+                ranges: vec![StepRange { start: 5, end: 7 }],
+                from: 300,
+            }],
+        };
+        assert_eq!(
+            encode("ab", 5, &ask),
+            [7, 2, b'a', b'b', 5, 5, 1, 3, 1, 5, 7, 0xac, 0x02]
+        );
     }
 }

@@ -79,6 +79,27 @@ fn seeds() -> &'static [&'static [u8]] {
             encode(RUN, 4, &CoordinatorToAgent::Event(ev)),
             encode(
                 RUN,
+                5,
+                &CoordinatorToAgent::Resend {
+                    bodies: vec![
+                        Lack {
+                            body: 2,
+                            ranges: vec![
+                                StepRange { start: 5, end: 7 },
+                                StepRange { start: 9, end: 300 },
+                            ],
+                            from: 301,
+                        },
+                        Lack {
+                            body: 3,
+                            ranges: vec![],
+                            from: 5,
+                        },
+                    ],
+                },
+            ),
+            encode(
+                RUN,
                 4,
                 &AgentToCoordinator::Halted {
                     body: 3,

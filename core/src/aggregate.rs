@@ -81,6 +81,83 @@ pub enum Cause {
     Duplicate,
 }
 
+/// Ranges per body in a re-send ask ([`Lack`]), its open tail included:
+/// beyond them the last one kept is opened (everything from its start
+/// on), so a body with many gaps re-sends copies, never loses a record.
+/// Bounds the ask: docs/protocol.md "Telemetry" gives its size.
+pub const LACK_RANGES: usize = 4;
+
+/// The steps `start..end` (half-open, `start < end`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StepRange {
+    pub start: u64,
+    pub end: u64,
+}
+
+/// The steps of one body's telemetry the coordinator lacks: those in
+/// `ranges` (sorted, disjoint, none touching another or the tail, at most
+/// [`LACK_RANGES`] − 1) and every step from `from` on (the open tail).
+/// Decoding refuses any other shape.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(try_from = "LackFields")]
+pub struct Lack {
+    pub body: u32,
+    pub ranges: Vec<StepRange>,
+    pub from: u64,
+}
+
+#[derive(Deserialize)]
+struct LackFields {
+    body: u32,
+    ranges: Vec<StepRange>,
+    from: u64,
+}
+
+impl TryFrom<LackFields> for Lack {
+    type Error = String;
+
+    fn try_from(l: LackFields) -> Result<Self, String> {
+        let lack = Lack {
+            body: l.body,
+            ranges: l.ranges,
+            from: l.from,
+        };
+        lack.check()?;
+        Ok(lack)
+    }
+}
+
+impl Lack {
+    /// Whether the coordinator lacks this body's record of `step`.
+    pub fn contains(&self, step: u64) -> bool {
+        step >= self.from || self.ranges.iter().any(|r| r.start <= step && step < r.end)
+    }
+
+    /// The shape [`Lack`] documents, or what breaks it.
+    pub fn check(&self) -> Result<(), String> {
+        if self.ranges.len() >= LACK_RANGES {
+            return Err(format!(
+                "body {}: {} ranges and the tail, at most {LACK_RANGES} in all",
+                self.body,
+                self.ranges.len()
+            ));
+        }
+        let mut floor = 0;
+        for (n, r) in self.ranges.iter().enumerate() {
+            // Each starts after the previous one's end (not touching it)
+            // and ends before the tail (not touching it either).
+            if r.start >= r.end || (n > 0 && r.start <= floor) || r.end >= self.from {
+                return Err(format!(
+                    "body {}: range {}..{} out of order",
+                    self.body, r.start, r.end
+                ));
+            }
+            floor = r.end;
+        }
+        Ok(())
+    }
+}
+
 /// One completed step, for recorders.
 #[derive(Debug, Clone)]
 pub struct StepRecord {
@@ -164,22 +241,44 @@ impl Aggregator {
         }
     }
 
-    /// The bodies missing from any step not yet complete (every body if
-    /// nothing of the next step arrived), in scenario order: whom to ask
-    /// again when the telemetry stops completing steps.
-    pub fn lacking(&self) -> Vec<u32> {
-        let mut missing = vec![!self.pending.contains_key(&self.next); self.model.bodies.len()];
-        for (_, slots) in self.pending.values() {
-            for (m, t) in missing.iter_mut().zip(slots) {
-                *m |= t.is_none();
+    /// What to ask again when the telemetry stops completing steps: for
+    /// every body lacking a step up to the newest one pending (every body
+    /// if nothing is pending), in scenario order, the steps it lacks among
+    /// the pending ones and every step after the newest it holds
+    /// ([`Lack`]); at most [`LACK_RANGES`] ranges a body (the last one
+    /// kept opened: copies, never a loss).
+    pub fn lacking(&self) -> Vec<Lack> {
+        let newest = self.pending.keys().next_back().copied();
+        let mut out = vec![];
+        for (n, b) in self.model.bodies.iter().enumerate() {
+            let mut ranges = vec![];
+            // The first step not known held from here on.
+            let mut from = self.next;
+            for (&k, (_, slots)) in &self.pending {
+                if slots[n].is_some() {
+                    if k > from {
+                        ranges.push(StepRange {
+                            start: from,
+                            end: k,
+                        });
+                    }
+                    from = k + 1;
+                }
             }
+            if ranges.is_empty() && newest.is_some_and(|k| from > k) {
+                continue; // holds every pending step: lacks nothing yet
+            }
+            if ranges.len() >= LACK_RANGES {
+                from = ranges[LACK_RANGES - 1].start;
+                ranges.truncate(LACK_RANGES - 1);
+            }
+            out.push(Lack {
+                body: b.id,
+                ranges,
+                from,
+            });
         }
-        missing
-            .iter()
-            .zip(&self.model.bodies)
-            .filter(|(m, _)| **m)
-            .map(|(_, b)| b.id)
-            .collect()
+        out
     }
 
     /// Why [`Aggregator::push`] would reject this message, if it would:
@@ -375,13 +474,26 @@ mod tests {
         }
     }
 
+    fn lack(body: u32, ranges: &[(u64, u64)], from: u64) -> Lack {
+        Lack {
+            body,
+            ranges: ranges
+                .iter()
+                .map(|&(start, end)| StepRange { start, end })
+                .collect(),
+            from,
+        }
+    }
+
     #[test]
     fn the_bodies_lacking_are_those_missing_from_any_incomplete_step() {
         let m = model();
         let ids: Vec<u32> = m.bodies.iter().map(|b| b.id).collect();
         let mut agg = Aggregator::new(m.clone(), "agents");
-        assert_eq!(agg.lacking(), ids, "nothing arrived: everyone");
-        // Step 0 lacks the last body, step 2 (ahead) the first two.
+        let everyone_from = |k| ids.iter().map(|&b| lack(b, &[], k)).collect::<Vec<_>>();
+        assert_eq!(agg.lacking(), everyone_from(0), "nothing arrived");
+        // Step 0 lacks the last body, step 2 (ahead) the first two; step 1
+        // nobody sent.
         for i in 0..ids.len() - 1 {
             agg.push(0, telemetry(&m, i));
         }
@@ -389,11 +501,96 @@ mod tests {
             agg.push(2, telemetry(&m, i));
         }
         let last = ids.len() - 1;
-        assert_eq!(agg.lacking(), [ids[0], ids[1], ids[last]]);
-        // Step 0 complete, step 1 not begun: everyone again.
+        let mut want = vec![lack(ids[0], &[], 1), lack(ids[1], &[], 1)];
+        want.extend((2..last).map(|i| lack(ids[i], &[(1, 2)], 3)));
+        want.push(lack(ids[last], &[(0, 2)], 3));
+        assert_eq!(agg.lacking(), want);
+        // Step 0 complete, step 1 not begun: everyone, from step 1 on,
+        // with the gap before the step 2 most of them hold.
         agg.push(0, telemetry(&m, last));
         assert_eq!(agg.last_step(), Some(0));
-        assert_eq!(agg.lacking(), ids);
+        let mut want = vec![lack(ids[0], &[], 1), lack(ids[1], &[], 1)];
+        want.extend((2..ids.len()).map(|i| lack(ids[i], &[(1, 2)], 3)));
+        assert_eq!(agg.lacking(), want);
+        // Step 1 of everyone: step 2 lacks the first two bodies only; the
+        // others hold every pending step and are not named.
+        for i in 0..ids.len() {
+            agg.push(1, telemetry(&m, i));
+        }
+        assert_eq!(agg.last_step(), Some(1));
+        assert_eq!(agg.lacking(), [lack(ids[0], &[], 2), lack(ids[1], &[], 2)]);
+    }
+
+    #[test]
+    fn lacking_ranges_are_capped_by_opening_the_last_one_kept() {
+        let mut m = model();
+        m.steps = 100;
+        let mut agg = Aggregator::new(m.clone(), "agents");
+        // Body index 0 holds every other step from 2 on (the coordinator
+        // lacks 0..2, 3, 5, 7, ...); body 1 holds 10..=12 and 20; the
+        // others hold steps 0..=40 but step 0 of body 4 and 30 of body 3.
+        for k in (2..=20).step_by(2) {
+            agg.push(k, telemetry(&m, 0));
+        }
+        for k in [10, 11, 12, 20] {
+            agg.push(k, telemetry(&m, 1));
+        }
+        for i in 2..m.bodies.len() {
+            for k in 0..=40 {
+                if (i, k) != (4, 0) && (i, k) != (3, 30) {
+                    agg.push(k, telemetry(&m, i));
+                }
+            }
+        }
+        assert_eq!(agg.last_step(), None);
+        let ids: Vec<u32> = m.bodies.iter().map(|b| b.id).collect();
+        let got = agg.lacking();
+        assert_eq!(
+            got,
+            [
+                // Gaps 0..2, 3..4, 5..6, 7..8, ...: three kept, the fourth
+                // opened (every step from 5 on: nothing lost).
+                lack(ids[0], &[(0, 2), (3, 4), (5, 6)], 7),
+                lack(ids[1], &[(0, 10), (13, 20)], 21),
+                // Body 2 holds every pending step: not named.
+                lack(ids[3], &[(30, 31)], 41),
+                lack(ids[4], &[(0, 1)], 41),
+            ]
+        );
+        for l in &got {
+            assert_eq!(l.check(), Ok(()));
+            assert!(l.ranges.len() < LACK_RANGES);
+        }
+        // Every record the coordinator does not hold is asked for; the
+        // capped body re-sends copies of what it holds from 7 on, the
+        // others nothing they hold.
+        for l in &got {
+            let i = ids.iter().position(|&b| b == l.body).unwrap();
+            for k in 0..=m.steps {
+                let held = agg.check(k, &telemetry(&m, i)) == Err(Cause::Duplicate);
+                if !held {
+                    assert!(l.contains(k), "body {} step {k} not asked", l.body);
+                } else if i != 0 || k < 7 {
+                    assert!(!l.contains(k), "body {} step {k} held, asked", l.body);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn a_lack_of_another_shape_is_refused() {
+        assert_eq!(lack(1, &[(0, 2), (3, 4), (5, 6)], 7).check(), Ok(()));
+        for bad in [
+            lack(1, &[(0, 2), (3, 4), (5, 6), (8, 9)], 10), // too many
+            lack(1, &[(2, 2)], 5),                          // empty
+            lack(1, &[(3, 2)], 5),                          // reversed
+            lack(1, &[(0, 2), (2, 4)], 5),                  // touching
+            lack(1, &[(3, 4), (0, 2)], 5),                  // unsorted
+            lack(1, &[(0, 5)], 5),                          // touching the tail
+            lack(1, &[(0, 6)], 5),                          // over the tail
+        ] {
+            assert!(bad.check().is_err(), "{bad:?}");
+        }
     }
 
     #[test]

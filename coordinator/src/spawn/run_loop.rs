@@ -354,8 +354,9 @@ impl RunLoop<'_> {
     /// No step completed for [`ASK_AFTER`] (nor asked since), no token
     /// lost: a broken link may have swallowed records the bodies will never
     /// send again (the run does not wait for the coordinator). Ask every
-    /// body missing from an incomplete step to re-send what it kept from
-    /// the next step on (`ctl/resend`, docs/protocol.md "Telemetry").
+    /// body lacking a pending step to re-send what it kept of the steps we
+    /// lack of it (a few ranges and the steps after the newest we hold:
+    /// `ctl/resend`, docs/protocol.md "Telemetry").
     async fn ask_for_lacking(&mut self) {
         if self.lost.any() {
             // The first ask comes ASK_AFTER after the tokens are back: a
