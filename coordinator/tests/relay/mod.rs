@@ -11,7 +11,7 @@ use std::io::{Read, Write};
 use std::net::{Shutdown, SocketAddr, TcpListener, TcpStream};
 use std::os::fd::AsRawFd;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{mpsc, Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex, Weak};
 use std::time::{Duration, Instant};
 
 /// What the relay does to the bytes it forwards.
@@ -27,8 +27,11 @@ pub struct Faults {
 
 #[derive(Default)]
 struct Shared {
-    /// Both ends of every connection accepted so far.
-    conns: Mutex<Vec<(TcpStream, TcpStream)>>,
+    /// Both ends of every connection still forwarding (the `Weak` dies
+    /// with its four pipe threads: a closed connection's sockets are let
+    /// go at the next accept, not held until the test ends — a run of
+    /// reconnects must not exhaust the process's descriptors).
+    conns: Mutex<Vec<(TcpStream, TcpStream, Weak<()>)>>,
     /// No byte leaves before this instant (a stall).
     held_until: Mutex<Option<Instant>>,
     /// Connections made before this instant are closed at once (a link
@@ -66,9 +69,18 @@ impl Jitter {
 
 /// Forward `from` to `to`, each chunk late by the delay and jitter, never
 /// before a stall ends.
-fn pipe(mut from: TcpStream, mut to: TcpStream, faults: Faults, seed: u64, shared: Arc<Shared>) {
+fn pipe(
+    mut from: TcpStream,
+    mut to: TcpStream,
+    faults: Faults,
+    seed: u64,
+    shared: Arc<Shared>,
+    alive: Arc<()>,
+) {
     let (tx, rx) = mpsc::channel::<(Instant, Vec<u8>)>();
+    let alive_rx = alive.clone();
     std::thread::spawn(move || {
+        let _alive = alive;
         let mut buf = vec![0u8; 64 * 1024];
         let mut jitter = Jitter(seed);
         let mut last = Instant::now();
@@ -82,6 +94,7 @@ fn pipe(mut from: TcpStream, mut to: TcpStream, faults: Faults, seed: u64, share
         }
     });
     std::thread::spawn(move || {
+        let _alive = alive_rx;
         while let Ok((due, bytes)) = rx.recv() {
             std::thread::sleep(due.saturating_duration_since(Instant::now()));
             // Stalls end (each is bounded); a new one may start meanwhile.
@@ -127,7 +140,7 @@ impl Relay {
     /// made later are untouched. Returns how many there were.
     pub fn reset_all(&self) -> usize {
         let conns = std::mem::take(&mut *self.shared.conns.lock().unwrap());
-        for (a, b) in &conns {
+        for (a, b, _) in &conns {
             reset(a);
             reset(b);
         }
@@ -163,26 +176,36 @@ pub fn start(upstream: SocketAddr, faults: Faults) -> Relay {
                         reset(&client);
                         continue;
                     }
-                    client.set_nonblocking(false).unwrap();
+                    if client.set_nonblocking(false).is_err() {
+                        continue;
+                    }
                     let Ok(server) = TcpStream::connect(upstream) else {
                         continue;
                     };
                     let _ = (client.set_nodelay(true), server.set_nodelay(true));
+                    // Out of descriptors: this connection fails, the relay goes on.
+                    let clones = (|| {
+                        Some((
+                            client.try_clone().ok()?,
+                            server.try_clone().ok()?,
+                            client.try_clone().ok()?,
+                            server.try_clone().ok()?,
+                        ))
+                    })();
+                    let Some((c_kept, s_kept, c_pipe, s_pipe)) = clones else {
+                        continue;
+                    };
                     let n = sh.accepted.fetch_add(1, Ordering::Relaxed);
                     // Two jitter streams per connection, fixed by the seed.
                     let seed = faults.seed ^ (n << 1);
-                    sh.conns
-                        .lock()
-                        .unwrap()
-                        .push((client.try_clone().unwrap(), server.try_clone().unwrap()));
-                    pipe(
-                        client.try_clone().unwrap(),
-                        server.try_clone().unwrap(),
-                        faults,
-                        seed,
-                        sh.clone(),
-                    );
-                    pipe(server, client, faults, seed | 1, sh.clone());
+                    let alive = Arc::new(());
+                    {
+                        let mut conns = sh.conns.lock().unwrap();
+                        conns.retain(|(_, _, a)| a.strong_count() > 0);
+                        conns.push((c_kept, s_kept, Arc::downgrade(&alive)));
+                    }
+                    pipe(c_pipe, s_pipe, faults, seed, sh.clone(), alive.clone());
+                    pipe(server, client, faults, seed | 1, sh.clone(), alive);
                 }
                 Err(_) => std::thread::sleep(Duration::from_millis(5)),
             }
