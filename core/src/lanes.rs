@@ -15,6 +15,32 @@ use crate::reconstruction::reconstruct;
 use crate::se3::{exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
+/// A method compiled twice: `$name` runs `$lanes` compiled for AVX (in
+/// `$avx`) when the CPU has it, else for the baseline. Only the
+/// instruction encoding differs (a lane group in one 256-bit register
+/// instead of two SSE2 ones, half the register spills): IEEE `+ − × ÷ √`
+/// round the same in both, and neither enables fused multiply-add, so the
+/// bits are the same.
+macro_rules! avx_twin {
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&self, $arg:ident: $ty:ty) -> $ret:ty) => {
+        $(#[$doc])*
+        fn $name(&self, $arg: $ty) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU supports AVX (checked just above).
+                return unsafe { self.$avx($arg) };
+            }
+            self.$lanes($arg)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx")]
+        unsafe fn $avx(&self, $arg: $ty) -> $ret {
+            self.$lanes($arg)
+        }
+    };
+}
+
 /// Edges per lane group.
 pub const LANES: usize = 4;
 /// Feature points per edge the batch takes (the thesis' targets carry 4;
@@ -285,24 +311,9 @@ impl<T: Copy> Batch<T> {
         reconstruct(&model, &est, &pts, &img)
     }
 
-    /// [`Self::solve_lanes`] compiled for AVX when the CPU has it (a lane
-    /// group in one 256-bit register instead of two SSE2 ones, half the
-    /// register spills), else for the baseline. Only the instruction
-    /// encoding differs: IEEE `+ − × ÷ √` round the same in both, and
-    /// neither enables fused multiply-add, so the bits are the same.
-    fn solve(&self, kind: Kind) -> ([L; 6], [bool; LANES]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.solve_avx(kind) };
-        }
-        self.solve_lanes(kind)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn solve_avx(&self, kind: Kind) -> ([L; 6], [bool; LANES]) {
-        self.solve_lanes(kind)
+    avx_twin! {
+        /// [`Self::solve_lanes`], for AVX when the CPU has it (`avx_twin`).
+        fn solve / solve_avx => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
     }
 
     /// The common path of [`reconstruct`] in lanes: the normal equations,
@@ -733,21 +744,9 @@ impl<T: Copy> MotionBatch<T> {
         }
     }
 
-    /// [`Self::motion_lanes`] compiled for AVX when the CPU has it (see
-    /// `Batch::solve`: the same IEEE operations, no fused multiply-add).
-    fn motion(&self, left: bool) -> (LPose, [bool; LANES]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.motion_avx(left) };
-        }
-        self.motion_lanes(left)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn motion_avx(&self, left: bool) -> (LPose, [bool; LANES]) {
-        self.motion_lanes(left)
+    avx_twin! {
+        /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
+        fn motion / motion_avx => motion_lanes(&self, left: bool) -> (LPose, [bool; LANES])
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -903,21 +902,9 @@ impl<T: Copy> RenderBatch<T> {
         }
     }
 
-    /// [`Self::render_lanes`] compiled for AVX when the CPU has it (see
-    /// `Batch::solve`: the same IEEE operations, no fused multiply-add).
-    fn render(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.render_avx(kind) };
-        }
-        self.render_lanes(kind)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn render_avx(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
-        self.render_lanes(kind)
+    avx_twin! {
+        /// [`Self::render_lanes`], for AVX when the CPU has it (`avx_twin`).
+        fn render / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
     }
 
     /// The image values and, per lane, whether every point was imaged with
