@@ -49,7 +49,7 @@ pub const POINTS: usize = 4;
 
 /// One `f64` per edge of a lane group; element-wise IEEE operations (the
 /// compiler maps them to SIMD registers).
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 struct L([f64; LANES]);
 
 macro_rules! lane_op {
@@ -167,32 +167,16 @@ fn kind(m: &CameraModel) -> Kind {
 
 /// Up to four edges gathered into lanes (structure of arrays), each with a
 /// caller's tag; [`Batch::flush`] reconstructs them.
+#[derive(Default)]
 pub struct Batch<T: Copy> {
     kind: Option<Kind>,
     n: usize,
     tags: [Option<T>; LANES],
-    /// `R̄` row-major, `p̄`, the points in the target frame, the image, `λ, a, b`.
-    r: [[L; 3]; 3],
-    p: [L; 3],
+    /// The estimate `ḡ`, the points in the target frame, the image, `λ, a, b`.
+    est: LPose,
     pts: [[L; 3]; POINTS],
     img: [L; 2 * POINTS],
     cam: [L; 3],
-}
-
-impl<T: Copy> Default for Batch<T> {
-    fn default() -> Self {
-        let z = L::splat(0.0);
-        Batch {
-            kind: None,
-            n: 0,
-            tags: [None; LANES],
-            r: [[z; 3]; 3],
-            p: [z; 3],
-            pts: [[z; 3]; POINTS],
-            img: [z; 2 * POINTS],
-            cam: [z; 3],
-        }
-    }
 }
 
 impl<T: Copy> Batch<T> {
@@ -224,29 +208,14 @@ impl<T: Copy> Batch<T> {
         }
         self.kind = Some(kind(model));
         let l = self.n;
-        for (i, row) in self.r.iter_mut().enumerate() {
-            for (j, x) in row.iter_mut().enumerate() {
-                x.0[l] = estimate.r[(i, j)];
-            }
-        }
-        for (i, x) in self.p.iter_mut().enumerate() {
-            x.0[l] = estimate.p[i];
-        }
-        for (dst, src) in self.pts.iter_mut().zip(points.as_slice()) {
-            for (i, x) in dst.iter_mut().enumerate() {
-                x.0[l] = src[i];
-            }
-        }
+        set_lane(&mut self.est, l, estimate);
+        set_points(&mut self.pts, l, points);
         for (x, v) in self.img.iter_mut().zip(image.as_slice()) {
             x.0[l] = *v;
         }
-        let (lambda, a, b) = match *model {
-            CameraModel::Pinhole { lambda } => (lambda, 0.0, 0.0),
-            CameraModel::Panoramic { lambda, a, b } => (lambda, a, b),
-        };
-        self.cam[0].0[l] = lambda;
-        self.cam[1].0[l] = a;
-        self.cam[2].0[l] = b;
+        for (x, v) in self.cam.iter_mut().zip(camera_constants(model)) {
+            x.0[l] = v;
+        }
         self.tags[l] = Some(tag);
         self.n += 1;
         true
@@ -276,8 +245,8 @@ impl<T: Copy> Batch<T> {
 
     fn copy_lane(&mut self, from: usize, to: usize) {
         let mut each = |x: &mut L| x.0[to] = x.0[from];
-        self.r.iter_mut().flatten().for_each(&mut each);
-        self.p.iter_mut().for_each(&mut each);
+        self.est.r.iter_mut().flatten().for_each(&mut each);
+        self.est.p.iter_mut().for_each(&mut each);
         self.pts.iter_mut().flatten().for_each(&mut each);
         self.img.iter_mut().for_each(&mut each);
         self.cam.iter_mut().for_each(&mut each);
@@ -295,13 +264,7 @@ impl<T: Copy> Batch<T> {
                 b: self.cam[2].0[l],
             },
         };
-        let mut est = Pose::identity();
-        for i in 0..3 {
-            for j in 0..3 {
-                est.r[(i, j)] = self.r[i][j].0[l];
-            }
-            est.p[i] = self.p[i].0[l];
-        }
+        let est = lane_pose(&self.est, l);
         let pts: [Vec3; POINTS] =
             std::array::from_fn(|k| Vec3::from_fn(|i, _| self.pts[k][i].0[l]));
         let img: [f64; 2 * POINTS] = std::array::from_fn(|k| self.img[k].0[l]);
@@ -332,8 +295,12 @@ impl<T: Copy> Batch<T> {
         let mut nonfinite = zero;
         let mut zmin = L::splat(f64::INFINITY);
         for (k, p) in self.pts.iter().enumerate() {
-            let q = mat3_vec(&self.r, p);
-            let q = [q[0] + self.p[0], q[1] + self.p[1], q[2] + self.p[2]];
+            let q = mat3_vec(&self.est.r, p);
+            let q = [
+                q[0] + self.est.p[0],
+                q[1] + self.est.p[1],
+                q[2] + self.est.p[2],
+            ];
             nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
             let (uv, jac) = match kind {
                 Kind::Pinhole => {
@@ -347,7 +314,7 @@ impl<T: Copy> Batch<T> {
                 }
             };
             // a = ∂f/∂q R̄ (nalgebra's gemm: per column, gemv).
-            let r3 = &self.r;
+            let r3 = &self.est.r;
             let (px, py, pz) = (p[0], p[1], p[2]);
             macro_rules! row {
                 ($jr:expr) => {{
@@ -531,7 +498,7 @@ fn cholesky_solve6(m: &mut [[L; 6]; 6], b: &mut [L; 6], ok: &mut [bool; LANES]) 
 // operations in nalgebra's order.
 
 /// A pose in lanes: `R` row-major, `p`.
-#[derive(Clone, Copy, Debug)]
+#[derive(Clone, Copy, Debug, Default)]
 struct LPose {
     r: [[L; 3]; 3],
     p: [L; 3],
@@ -625,6 +592,7 @@ fn exp_se3_lanes(xi: &[L; 6]) -> LPose {
 /// `exp_se3(ξ_L).compose(g).compose(&exp_se3(ξ_R))` resp.
 /// `g.compose(&exp_se3(ξ_R))` bit for bit on every lane (a lane with a
 /// non-finite result is recomputed by that scalar path).
+#[derive(Default)]
 pub struct MotionBatch<T: Copy> {
     /// `Some(true)`: observers (with `ξ_L`), `Some(false)`: plants.
     left: Option<bool>,
@@ -633,6 +601,23 @@ pub struct MotionBatch<T: Copy> {
     xl: [L; 6],
     g: LPose,
     xr: [L; 6],
+}
+
+/// Lane `l` of the points in lanes set to `points`.
+fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
+    for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
+        for (i, x) in dst.iter_mut().enumerate() {
+            x.0[l] = src[i];
+        }
+    }
+}
+
+/// A camera's `λ, a, b` (the pinhole's `a = b = 0`), as the lanes hold them.
+fn camera_constants(m: &CameraModel) -> [f64; 3] {
+    match *m {
+        CameraModel::Pinhole { lambda } => [lambda, 0.0, 0.0],
+        CameraModel::Panoramic { lambda, a, b } => [lambda, a, b],
+    }
 }
 
 /// Lane `l` of a pose in lanes.
@@ -645,23 +630,6 @@ fn lane_pose(g: &LPose, l: usize) -> Pose {
         pose.p[i] = g.p[i].0[l];
     }
     pose
-}
-
-impl<T: Copy> Default for MotionBatch<T> {
-    fn default() -> Self {
-        let z = L::splat(0.0);
-        MotionBatch {
-            left: None,
-            n: 0,
-            tags: [None; LANES],
-            xl: [z; 6],
-            g: LPose {
-                r: [[z; 3]; 3],
-                p: [z; 3],
-            },
-            xr: [z; 6],
-        }
-    }
 }
 
 impl<T: Copy> MotionBatch<T> {
@@ -696,14 +664,7 @@ impl<T: Copy> MotionBatch<T> {
                 x.0[l] = xl[i];
             }
         }
-        for (i, row) in self.g.r.iter_mut().enumerate() {
-            for (j, x) in row.iter_mut().enumerate() {
-                x.0[l] = g.r[(i, j)];
-            }
-        }
-        for (i, x) in self.g.p.iter_mut().enumerate() {
-            x.0[l] = g.p[i];
-        }
+        set_lane(&mut self.g, l, g);
         for (i, x) in self.xr.iter_mut().enumerate() {
             x.0[l] = xi_right[i];
         }
@@ -792,6 +753,7 @@ pub fn renders_in_lanes(camera: &crate::camera::Camera, points: &FeaturePoints) 
 /// imaged, a non-finite value): the caller renders that edge with the
 /// scalar path (which makes the frame `Invalid`, or computes the same
 /// non-finite values with the scalar path's NaNs).
+#[derive(Default)]
 pub struct RenderBatch<T: Copy> {
     kind: Option<Kind>,
     n: usize,
@@ -806,26 +768,7 @@ pub struct RenderBatch<T: Copy> {
     pts: [[L; 3]; POINTS],
 }
 
-impl<T: Copy> Default for RenderBatch<T> {
-    fn default() -> Self {
-        let z = L::splat(0.0);
-        let pose = LPose {
-            r: [[z; 3]; 3],
-            p: [z; 3],
-        };
-        RenderBatch {
-            kind: None,
-            n: 0,
-            tags: [None; LANES],
-            cam: [z; 4],
-            physical: [false; LANES],
-            s: pose,
-            g: pose,
-            pts: [[z; 3]; POINTS],
-        }
-    }
-}
-
+/// Lane `l` of a pose in lanes set to `g` (the inverse of [`lane_pose`]).
 fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
     for (i, row) in dst.r.iter_mut().enumerate() {
         for (j, x) in row.iter_mut().enumerate() {
@@ -860,10 +803,7 @@ impl<T: Copy> RenderBatch<T> {
         }
         self.kind = Some(kind(&camera.model));
         let l = self.n;
-        let (lambda, a, b) = match camera.model {
-            CameraModel::Pinhole { lambda } => (lambda, 0.0, 0.0),
-            CameraModel::Panoramic { lambda, a, b } => (lambda, a, b),
-        };
+        let [lambda, a, b] = camera_constants(&camera.model);
         let (physical, rim) = match camera.mirror {
             crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
             crate::camera::Mirror::Unbounded => (false, 0.0),
@@ -874,11 +814,7 @@ impl<T: Copy> RenderBatch<T> {
         self.physical[l] = physical;
         set_lane(&mut self.s, l, g_is);
         set_lane(&mut self.g, l, g_ij);
-        for (dst, src) in self.pts.iter_mut().zip(points.as_slice()) {
-            for (i, x) in dst.iter_mut().enumerate() {
-                x.0[l] = src[i];
-            }
-        }
+        set_points(&mut self.pts, l, points);
         self.tags[l] = Some(tag);
         self.n += 1;
         true
