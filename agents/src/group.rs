@@ -18,7 +18,7 @@ use crate::protocol::{
     DecodeError, Keys, Lack, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
 };
 use anyhow::bail;
-use std::collections::{BTreeMap, HashSet, VecDeque};
+use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
 use std::time::{Duration, Instant};
 use tokio::sync::{mpsc, watch};
 use visync_core::ids::IdMap;
@@ -197,7 +197,17 @@ impl TelemetryKept {
             return vec![];
         }
         self.answered = Some((step, now));
-        let lacked = |body: u32, k: u64| lacks.iter().any(|l| l.body == body && l.contains(k));
+        // Each body's lacks, looked up once a record (an ask names every
+        // lacking body of the run, a group keeps up to 65 536 records).
+        let mut by_body: HashMap<u32, Vec<&Lack>> = HashMap::new();
+        for l in lacks {
+            by_body.entry(l.body).or_default().push(l);
+        }
+        let lacked = |body: u32, k: u64| {
+            by_body
+                .get(&body)
+                .is_some_and(|ls| ls.iter().any(|l| l.contains(k)))
+        };
         let mut out: Vec<TelemetryBatch> = vec![];
         let mut records = 0;
         for s in &self.steps {

@@ -539,12 +539,6 @@ impl StepInput<'_> {
         health
     }
 
-    /// design.md §5 steps 1–2 for a block of bodies: capture their frames
-    /// from the true poses at k, rebuild the controllers due for a cold
-    /// restart from them, update every controller, and record the true
-    /// errors of their edges at k. Body by body, in the serial order.
-    /// Then the per-edge metric terms and the divergence test of these
-    /// bodies (while their data is in this core's cache).
     /// The pending renders of a block into its frames (`le`: the
     /// edge's index in the block): each image as `capture_points_into`
     /// writes it, its pixel noise added; a lane off the common path is
@@ -575,6 +569,13 @@ impl StepInput<'_> {
         });
     }
 
+    /// design.md §5 steps 1–2 for a block of bodies: capture their frames
+    /// from the true poses at k, rebuild the controllers due for a cold
+    /// restart from them, update every controller, and record the true
+    /// errors of their edges at k. Body by body, in the serial order.
+    /// Then the per-edge metric terms and the divergence test of these
+    /// bodies (while their data is in this core's cache).
+    /// Under a fused step, then steps 3–4 of these bodies.
     fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
@@ -1117,9 +1118,6 @@ impl Simulation {
         let runs = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
-        // `Controller::advance_observers` and `Plant::advance` of every
-        // body, their SE(3) exponentials and compositions four at a time
-        // (crate::lanes::MotionBatch: the scalar result on every lane).
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
             advance_bodies(&down[first..first + cs.len()], cs, ps, gs, h)
         };
@@ -1198,7 +1196,7 @@ impl Simulation {
             let m = c.edges().len();
             c.set_estimates(&self.saved_estimates[e..e + m]);
             e += m;
-            *p = p.with_state(*g, None);
+            p.set_pose(*g);
         }
     }
 

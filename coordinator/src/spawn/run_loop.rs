@@ -22,8 +22,7 @@ use visync_agents::protocol::{
     decode, encode, AgentToCoordinator as FromAgent, CoordinatorToAgent as ToAgent, Counters, Keys,
     StepTelemetry, Telemetry, TelemetryBatch,
 };
-use visync_core::aggregate::Aggregator;
-use visync_core::aggregate::Cause;
+use visync_core::aggregate::{Aggregator, Cause};
 use visync_core::Model;
 use zenoh::qos::CongestionControl;
 
