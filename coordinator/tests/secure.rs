@@ -872,8 +872,10 @@ fn a_router_stopped_for_2_s_mid_run_changes_nothing() {
     let scenario = short_ch4(&d, 3.0);
     let digest = run_digest(&scenario, &d);
     let run = hand_run(&d, "partition", &scenario, &["--realtime"], None);
-    // Agents connect and the run starts within about a second; it lasts 3.
-    std::thread::sleep(Duration::from_millis(1500));
+    // Mid-run (it lasts 3 s): the recording seen, some steps in. A fixed
+    // 1.5 s from the spawn missed a start that took longer on a loaded
+    // fresh machine (no body waited).
+    wait_running(&run);
     let pid = run.router.0.id().to_string();
     let stop = Command::new("kill").args(["-STOP", &pid]).status().unwrap();
     assert!(stop.success());
