@@ -14,8 +14,9 @@
 
 use crate::body::{BodyState, Output, Status};
 use crate::protocol::{
-    decode, encode, pose_from_wire, AgentToCoordinator, CameraFrame, CoordinatorToAgent,
+    decode, encode, pose_from_wire, AgentToCoordinator, BodyDone, CameraFrame, CoordinatorToAgent,
     DecodeError, Keys, Lack, Resumed, StepTelemetry, Telemetry, TelemetryBatch, WorldPose,
+    DONE_BODIES,
 };
 use anyhow::bail;
 use std::collections::{BTreeMap, HashMap, HashSet, VecDeque};
@@ -89,6 +90,8 @@ enum Inbox {
 /// ([`TELEMETRY_RECORDS`], [`TELEMETRY_HOLD`]).
 struct TelemetryOut {
     publisher: Publisher<'static>,
+    /// `ctl/done/<p>`: the members that finished (after their telemetry).
+    done: Publisher<'static>,
     hold: TelemetryHold,
     kept: TelemetryKept,
 }
@@ -540,6 +543,7 @@ impl Group<'_> {
     async fn progress(&mut self, session: &Session) -> anyhow::Result<bool> {
         let mut stepped = false;
         let mut out = vec![];
+        let mut done = vec![];
         while let Some(m) = self.work.pop_front() {
             self.queued[m] = false;
             loop {
@@ -589,21 +593,12 @@ impl Group<'_> {
                     }
                     Status::Done => {
                         self.route(m, &mut out).await?;
-                        self.flush_telemetry().await?;
+                        // Reported after the loop, once the last steps'
+                        // telemetry of every member is out in one message:
+                        // a flush and a blocking put per member made the
+                        // last step of a 250-body group its slowest.
                         if !std::mem::replace(&mut self.reported_done[m], true) {
-                            let b = &self.bodies[m];
-                            let msg = AgentToCoordinator::Done {
-                                body: b.id(),
-                                counters: b.counters.clone(),
-                            };
-                            session
-                                .put(
-                                    self.keys.ctl(&format!("report/{}", b.id())),
-                                    encode(&self.keys.run, b.step(), &msg),
-                                )
-                                .congestion_control(CongestionControl::Block)
-                                .await
-                                .map_err(zerr)?;
+                            done.push(m);
                         }
                         break;
                     }
@@ -620,7 +615,25 @@ impl Group<'_> {
         // The last RESENT_STEPS steps stay for re-sending.
         self.sent
             .retain(|(s, _, _)| s + BodyState::RESENT_STEPS > keep);
-        self.flush_telemetry_if_due().await?;
+        if done.is_empty() {
+            self.flush_telemetry_if_due().await?;
+        } else {
+            // The telemetry first, then the reports (the coordinator
+            // waits for both).
+            self.flush_telemetry().await?;
+            for chunk in done.chunks(DONE_BODIES) {
+                let bodies = chunk
+                    .iter()
+                    .map(|&m| BodyDone {
+                        body: self.bodies[m].id(),
+                        counters: self.bodies[m].counters.clone(),
+                    })
+                    .collect();
+                let step = self.bodies[chunk[0]].step();
+                let msg = encode(&self.keys.run, step, &AgentToCoordinator::Done { bodies });
+                self.telemetry.done.put(msg).await.map_err(zerr)?;
+            }
+        }
         Ok(stepped)
     }
 
@@ -844,6 +857,7 @@ pub async fn run_group(spec: GroupSpec<'_>, mut gone: watch::Receiver<bool>) -> 
             1 => publisher(session, keys.telemetry(bodies[0].id())).await?,
             _ => publisher(session, keys.telemetry_batch(process)).await?,
         },
+        done: publisher(session, keys.done(process)).await?,
         hold: TelemetryHold::new(bodies.len()),
         kept: TelemetryKept::default(),
     };

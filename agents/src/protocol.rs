@@ -22,7 +22,9 @@ use visync_core::se3::{Pose, Vec6};
 /// on both telemetry keys), off the per-step message budget.
 /// Version 7: `Resend` names, per body, the step ranges the coordinator
 /// lacks ([`Lack`]) instead of the bodies alone.
-pub const FORMAT_VERSION: u16 = 7;
+/// Version 8: `Done` carries the finished bodies of one agent process
+/// ([`BodyDone`], on `ctl/done/<p>`), not one body on `ctl/report/<i>`.
+pub const FORMAT_VERSION: u16 = 8;
 
 /// The telemetry records and the drop causes are the core's
 /// (`visync_core::aggregate`): the coordinator's fold of them is pure.
@@ -343,8 +345,12 @@ pub enum CoordinatorToAgent {
 /// `visync/<run>/ctl/...` from an agent to the coordinator.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub enum AgentToCoordinator {
-    /// `ctl/report/<i>`: body i finished all steps.
-    Done { body: u32, counters: Counters },
+    /// `ctl/done/<p>`: these bodies of agent process p finished all steps
+    /// (at most [`DONE_BODIES`] a message). One key per process: a put on
+    /// a key Zenoh has no route for costs a match against every declared
+    /// key, and 1 000 of them made the last steps of a 1 000-body run its
+    /// slowest.
+    Done { bodies: Vec<BodyDone> },
     /// `ctl/report/<i>`: body i cannot go on.
     Failed { body: u32, reason: String },
     /// `ctl/pong/<p>`: the answer to `Ping { seq }`.
@@ -354,6 +360,17 @@ pub enum AgentToCoordinator {
     /// steps' telemetry; `plant` is its state at the rejoin step.
     Halted { body: u32, plant: PlantState },
 }
+
+/// Body `body` finished all steps; `counters` are its dropped messages.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BodyDone {
+    pub body: u32,
+    pub counters: Counters,
+}
+
+/// The most bodies one `Done` message names (a bounded message whatever
+/// the process hosts).
+pub const DONE_BODIES: usize = 64;
 
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DecodeError {
@@ -438,6 +455,13 @@ impl Keys {
     /// Every body's telemetry key (the access-control rules grant it).
     pub fn telemetry_all(&self) -> String {
         format!("visync/{}/telemetry/*", self.run)
+    }
+    /// The finished bodies of agent process `p` (`Done`).
+    pub fn done(&self, p: u32) -> String {
+        format!("visync/{}/ctl/done/{p}", self.run)
+    }
+    pub fn done_all(&self) -> String {
+        format!("visync/{}/ctl/done/*", self.run)
     }
     pub fn ctl(&self, what: &str) -> String {
         format!("visync/{}/ctl/{what}", self.run)
@@ -698,7 +722,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[7, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[8, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);
@@ -723,7 +747,7 @@ mod tests {
         ];
         let bytes = encode("ab", 300, &batch);
         let record = 1 + 8 + 12 * 8 + 6 * 8 + 1;
-        assert_eq!(&bytes[..7], &[7, 2, b'a', b'b', 0xac, 0x02, 2]);
+        assert_eq!(&bytes[..7], &[8, 2, b'a', b'b', 0xac, 0x02, 2]);
         assert_eq!(&bytes[7..10], &[0xac, 0x02, 1]);
         assert_eq!(bytes[10], 3);
         assert_eq!(&bytes[11..19], &0.5f64.to_le_bytes());
@@ -740,7 +764,7 @@ mod tests {
         };
         assert_eq!(
             encode("ab", 5, &ask),
-            [7, 2, b'a', b'b', 5, 5, 1, 3, 1, 5, 7, 0xac, 0x02]
+            [8, 2, b'a', b'b', 5, 5, 1, 3, 1, 5, 7, 0xac, 0x02]
         );
     }
 }

@@ -100,6 +100,16 @@ fn seeds() -> &'static [&'static [u8]] {
             ),
             encode(
                 RUN,
+                9,
+                &AgentToCoordinator::Done {
+                    bodies: vec![BodyDone {
+                        body: 4,
+                        counters: Counters::default(),
+                    }],
+                },
+            ),
+            encode(
+                RUN,
                 4,
                 &AgentToCoordinator::Halted {
                     body: 3,

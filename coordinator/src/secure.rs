@@ -99,6 +99,7 @@ pub fn grants(model: &Model, keys: &Keys, blocks: &[Vec<u32>]) -> Vec<Grants> {
             tokens.insert(keys.alive(&j.to_string()));
         }
         put.insert(keys.telemetry_batch(p as u32));
+        put.insert(keys.done(p as u32));
         put.insert(keys.ctl(&format!("pong/{p}")));
         for what in ["start", "stop", "event", "resume", "resend"] {
             read.insert(keys.ctl(what));
@@ -125,6 +126,7 @@ pub fn grants(model: &Model, keys: &Keys, blocks: &[Vec<u32>]) -> Vec<Grants> {
             keys.telemetry_all(),
             keys.telemetry_batch_all(),
             keys.ctl("report/*"),
+            keys.done_all(),
             keys.ctl("pong/*"),
         ],
         declare: vec![],

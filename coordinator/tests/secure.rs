@@ -6,7 +6,9 @@ use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
-use visync_agents::protocol::{encode, CameraFrame, CoordinatorToAgent, WireFrame};
+use visync_agents::protocol::{
+    encode, AgentToCoordinator, BodyDone, CameraFrame, CoordinatorToAgent, Counters, WireFrame,
+};
 
 mod common;
 mod relay;
@@ -157,6 +159,7 @@ fn every_key(run: &str) -> Vec<String> {
     }
     for p in 0..5 {
         k.push(format!("visync/{run}/telemetry/batch/{p}"));
+        k.push(format!("visync/{run}/ctl/done/{p}"));
         k.push(format!("visync/{run}/ctl/ping/{p}"));
         k.push(format!("visync/{run}/ctl/pong/{p}"));
     }
@@ -259,6 +262,7 @@ fn an_agent_certificate_opens_only_its_own_keys() {
     let scenario = short_ch4(&d, 1.5);
     let digest = run_digest(&scenario, &d);
     let name = principal_of(&scenario, "insider", 4);
+    let p: u32 = name.trim_start_matches("agent-p").parse().unwrap();
     let port = free_port();
     let endpoint = format!("tls/127.0.0.1:{port}");
     let out_dir = d.join("spawn");
@@ -287,6 +291,18 @@ fn an_agent_certificate_opens_only_its_own_keys() {
         let stop = CoordinatorToAgent::Stop {
             reason: "forged".into(),
         };
+        // On its own process's key (allowed), the end of a body it does
+        // not host, with counters of its making.
+        let done_key = format!("visync/insider/ctl/done/{p}");
+        let forged_done = AgentToCoordinator::Done {
+            bodies: vec![BodyDone {
+                body: 2,
+                counters: Counters {
+                    resends: 777,
+                    ..Counters::default()
+                },
+            }],
+        };
         let (seen, out) = attack_during(child, &[&own, &other, &all], &[&s], || {
             k += 1;
             let mut v: Vec<(String, Vec<u8>)> = (k..k + 20)
@@ -299,6 +315,7 @@ fn an_agent_certificate_opens_only_its_own_keys() {
                 "visync/insider/ctl/stop".into(),
                 encode("insider", 0, &stop),
             ));
+            v.push((done_key.clone(), encode("insider", 0, &forged_done)));
             v
         })
         .await;
@@ -323,6 +340,20 @@ fn an_agent_certificate_opens_only_its_own_keys() {
     let s = json(&out_dir.join("summary.json"));
     assert_eq!(s["final_state_sha256"], digest);
     assert_eq!(s["aborted"], serde_json::Value::Null);
+    // Body 2's counters are its own process's, and the forgery is counted
+    // on the key it came on.
+    let a = json(&out_dir.join("agents.json"));
+    assert_ne!(
+        a["counters"]["2"]["resends"], 777,
+        "the forged end was taken"
+    );
+    let dropped = a["coordinator"]["dropped"].as_array().unwrap();
+    assert!(
+        dropped.iter().any(|d| d["key"] == format!("ctl/done/{p}")
+            && d["cause"] == "unexpected_key"
+            && d["count"].as_u64().unwrap() > 0),
+        "the forged end was not counted: {dropped:?}"
+    );
     let _ = std::fs::remove_dir_all(&d);
 }
 
@@ -491,6 +522,7 @@ fn garbage_on_every_key_is_counted_and_changes_nothing() {
     for k in [
         "telemetry/1",
         "ctl/report/3",
+        "ctl/done/2",
         "ctl/stop",
         "ctl/start",
         "camera/2/1",

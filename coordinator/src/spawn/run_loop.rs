@@ -138,6 +138,7 @@ impl RunLoop<'_> {
             Event::Alive(who, false) => self.on_token_lost(who).await,
             Event::Alive(who, true) => self.on_token_back(who),
             Event::Report(key, b) => self.on_report(&key, &b),
+            Event::Done(key, b) => self.on_done(&key, &b),
             Event::Pong(_) => {}
         }
         Ok(())
@@ -263,11 +264,32 @@ impl RunLoop<'_> {
             Ok((_, FromAgent::Failed { body, reason })) if of_key(&body) => {
                 self.aborted = Some(format!("body {body} failed: {reason}"));
             }
-            Ok((_, FromAgent::Done { body, counters: c })) if of_key(&body) => {
-                self.counters.insert(body, c);
-            }
             Ok((k, FromAgent::Halted { body, plant })) if of_key(&body) => {
                 self.runner.on_halted(body, k, plant)
+            }
+            Ok(_) => self.dropped.unexpected_key += 1,
+            Err(_) => self.dropped.malformed += 1,
+        }
+        self.dropped.attribute(self.keys.relative(key), before);
+    }
+
+    /// Process p's finished bodies (`ctl/done/<p>`): a body p does not
+    /// host is counted, not taken.
+    fn on_done(&mut self, key: &str, b: &[u8]) {
+        let before = self.dropped.causes();
+        let hosted = Keys::last(key)
+            .parse::<usize>()
+            .ok()
+            .and_then(|p| self.blocks.get(p));
+        match decode::<FromAgent>(b, self.run_id) {
+            Ok((_, FromAgent::Done { bodies })) => {
+                for d in bodies {
+                    if hosted.is_none_or(|h| h.contains(&d.body)) {
+                        self.counters.insert(d.body, d.counters);
+                    } else {
+                        self.dropped.unexpected_key += 1;
+                    }
+                }
             }
             Ok(_) => self.dropped.unexpected_key += 1,
             Err(_) => self.dropped.malformed += 1,
@@ -426,17 +448,10 @@ impl RunLoop<'_> {
             && self.counters.len() < self.model.bodies.len()
             && t_reports.elapsed().as_secs() < 2
         {
-            if let Ok(Some(Event::Report(key, b))) =
+            if let Ok(Some(Event::Done(key, b))) =
                 tokio::time::timeout(Duration::from_millis(50), rx.recv()).await
             {
-                match decode::<FromAgent>(&b, self.run_id) {
-                    Ok((_, FromAgent::Done { body, counters: c }))
-                        if Keys::last(&key) == body.to_string() =>
-                    {
-                        self.counters.insert(body, c);
-                    }
-                    _ => {}
-                }
+                self.on_done(&key, &b);
             }
         }
         self.recorder.finish()?;

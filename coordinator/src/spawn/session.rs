@@ -28,6 +28,8 @@ pub(super) enum Event {
     Telemetry(String, Vec<u8>),
     TelemetryBatch(String, Vec<u8>),
     Report(String, Vec<u8>),
+    /// `ctl/done/<p>`: bodies of process p that finished.
+    Done(String, Vec<u8>),
     Pong(Vec<u8>),
 }
 
@@ -165,6 +167,14 @@ pub(super) async fn open(
         subs.push(forward(&session, k, &tx, Event::TelemetryBatch).await?);
     }
     subs.push(forward(&session, keys.ctl("report/*"), &tx, Event::Report).await?);
+    // Exact keys again (agents started by hand: any process index).
+    let done_keys: Vec<String> = match blocks.len() {
+        0 => vec![keys.done_all()],
+        n => (0..n as u32).map(|p| keys.done(p)).collect(),
+    };
+    for k in done_keys {
+        subs.push(forward(&session, k, &tx, Event::Done).await?);
+    }
     subs.push(forward(&session, keys.ctl("pong/0"), &tx, |_, b| Event::Pong(b)).await?);
     let token = session
         .liveliness()
