@@ -11,6 +11,7 @@
 
 use crate::camera::{CameraModel, PINHOLE_MIN_DEPTH};
 use crate::features::{FeaturePoints, Image};
+use crate::law::{pose_law_edge, Gains, PoseLawEdge};
 use crate::reconstruction::reconstruct;
 use crate::se3::{exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 use std::ops::{Add, Div, Mul, Neg, Sub};
@@ -729,6 +730,161 @@ impl<T: Copy> MotionBatch<T> {
             sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
         }
         (g, sum.finite())
+    }
+}
+
+// ---------------------------------------------------------------------------
+// The pose law in lanes (design.md §5 step 2, (4.1)/(4.6b) without
+// potentials): per edge `g_c = g_dij⁻¹ g_is ḡ`, `e_c = e(g_c)`, the term
+// `Ad(g_dij) e_c k_c` of `V_wi` and `u = (e_e − Ad_{R_cᵀ} e_c) k_e`, four
+// edges at a time, as `law::pose_law_edge` computes them; the caller sums
+// the terms into each controller's `V_wi` in edge order.
+
+/// Up to four edges of the pose law gathered into lanes, each with a
+/// caller's tag; [`Self::flush`] hands each edge's [`PoseLawEdge`] to the
+/// caller: [`pose_law_edge`] bit for bit on every lane (a lane with a
+/// non-finite result is computed by that scalar function).
+#[derive(Default)]
+pub struct PoseLawBatch<T: Copy> {
+    n: usize,
+    tags: [Option<T>; LANES],
+    sensor: LPose,
+    est: LPose,
+    d: [L; 3],
+    e_e: [L; 6],
+    /// `k_c, k_e`.
+    k: [L; 2],
+}
+
+impl<T: Copy> PoseLawBatch<T> {
+    /// Whether the group is full (then [`Self::flush`] before pushing).
+    pub fn is_full(&self) -> bool {
+        self.n == LANES
+    }
+
+    /// Adds an edge (the inputs of [`pose_law_edge`]); `false` (nothing
+    /// added) when the group is full.
+    #[must_use]
+    #[inline]
+    pub fn push(
+        &mut self,
+        tag: T,
+        (sensor, estimate, d, e_e): (&Pose, &Pose, &Vec3, &Vec6),
+        gains: &Gains,
+    ) -> bool {
+        if self.is_full() {
+            return false;
+        }
+        let l = self.n;
+        set_lane(&mut self.sensor, l, sensor);
+        set_lane(&mut self.est, l, estimate);
+        for (i, x) in self.d.iter_mut().enumerate() {
+            x.0[l] = d[i];
+        }
+        for (i, x) in self.e_e.iter_mut().enumerate() {
+            x.0[l] = e_e[i];
+        }
+        self.k[0].0[l] = gains.k_c;
+        self.k[1].0[l] = gains.k_e;
+        self.tags[l] = Some(tag);
+        self.n += 1;
+        true
+    }
+
+    /// Computes the pending edges (unused lanes compute garbage from stale
+    /// data and are discarded) and hands each result to `out`, in the
+    /// order they were pushed.
+    pub fn flush(&mut self, mut out: impl FnMut(T, PoseLawEdge)) {
+        let n = std::mem::take(&mut self.n);
+        if n == 0 {
+            return;
+        }
+        let mut r = [[L::default(); 6]; 3];
+        let finite = self.law(&mut r);
+        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
+        let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
+        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
+            let Some(tag) = tag else { continue };
+            if finite {
+                out(
+                    tag,
+                    PoseLawEdge {
+                        e_c: lane(&r[0], l),
+                        u: lane(&r[1], l),
+                        term: lane(&r[2], l),
+                    },
+                );
+            } else {
+                // NaNs: the scalar path's (see `MotionBatch::flush`).
+                let gains = Gains {
+                    k_c: self.k[0].0[l],
+                    k_e: self.k[1].0[l],
+                };
+                let d = Vec3::from_fn(|i, _| self.d[i].0[l]);
+                let (s, g) = (lane_pose(&self.sensor, l), lane_pose(&self.est, l));
+                out(tag, pose_law_edge(&s, &g, &d, &lane(&self.e_e, l), &gains));
+            }
+        }
+    }
+
+    avx_twin! {
+        /// [`Self::law_lanes`], for AVX when the CPU has it (`avx_twin`).
+        fn law / law_avx => law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES]
+    }
+
+    /// `e_c`, `u` and the term of every lane into `out` (not returned: a
+    /// returned array was copied by `memcpy`) and whether all eighteen
+    /// numbers are finite (the `x − x` sum of `MotionBatch::motion_lanes`).
+    #[inline(always)]
+    fn law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES] {
+        let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
+        let d = &self.d;
+        // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
+        // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
+        let gs = compose(&self.sensor, &self.est);
+        let id = [[one, zero, zero], [zero, one, zero], [zero, zero, one]];
+        let r = mat3_mul(&id, &gs.r);
+        let p = mat3_vec(&id, &[gs.p[0] - d[0], gs.p[1] - d[1], gs.p[2] - d[2]]);
+        // `error_vector`: `[p; sk(R)∨]`.
+        let w = [
+            half * (r[2][1] - r[1][2]),
+            half * (r[0][2] - r[2][0]),
+            half * (r[1][0] - r[0][1]),
+        ];
+        let e_c = [p[0], p[1], p[2], w[0], w[1], w[2]];
+        // `ad_translation_apply(d, e_c) * k_c`: `[v + d × ω; ω] k_c`
+        // (nalgebra's `cross`).
+        let kc = self.k[0];
+        let term = [
+            (p[0] + (d[1] * w[2] - d[2] * w[1])) * kc,
+            (p[1] + (d[2] * w[0] - d[0] * w[2])) * kc,
+            (p[2] + (d[0] * w[1] - d[1] * w[0])) * kc,
+            w[0] * kc,
+            w[1] * kc,
+            w[2] * kc,
+        ];
+        // `(e_e − ad_rotation_apply(Rᵀ, e_c)) * k_e`.
+        let rt = [
+            [r[0][0], r[1][0], r[2][0]],
+            [r[0][1], r[1][1], r[2][1]],
+            [r[0][2], r[1][2], r[2][2]],
+        ];
+        let (v1, w1) = (mat3_vec(&rt, &p), mat3_vec(&rt, &w));
+        let (ke, e_e) = (self.k[1], &self.e_e);
+        let u = [
+            (e_e[0] - v1[0]) * ke,
+            (e_e[1] - v1[1]) * ke,
+            (e_e[2] - v1[2]) * ke,
+            (e_e[3] - w1[0]) * ke,
+            (e_e[4] - w1[1]) * ke,
+            (e_e[5] - w1[2]) * ke,
+        ];
+        // Written out (a loop over the three was not unrolled).
+        let f6 = L::zero_or_nan;
+        let f = |x: &[L; 6]| f6(x[0]) + f6(x[1]) + f6(x[2]) + f6(x[3]) + f6(x[4]) + f6(x[5]);
+        let sum = f(&e_c) + f(&u) + f(&term);
+        *out = [e_c, u, term];
+        sum.finite()
     }
 }
 

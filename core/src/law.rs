@@ -13,7 +13,7 @@ use crate::potentials::{avoidance_gradient, Avoidance};
 use crate::reconstruction::{oracle_error, reconstruct, reconstruct_fit};
 use crate::se3::{
     ad_apply, ad_rotation_apply, ad_translation_apply, error_vector, exp_se3, rotation_from_sk,
-    sk_vee, twist, Pose, Vec3, Vec6,
+    sk_vee, twist, Mat3, Pose, Vec3, Vec6,
 };
 use crate::velocity_observer::{Frequencies, VelocityObserver};
 
@@ -399,21 +399,57 @@ fn pose_4_1(obs: &mut Observers, law: &PoseLaw) -> Vec6 {
                 e_c - ad_translation_apply(&(-d), &grad)
             }
         };
+        let sig = &mut obs.signals[e];
+        let (term, u) = pose_edge_terms(&d, &g_c.r, &e_u, &sig.e_e, gains);
         // (4.1a): V_wi = k_c Σ Ad(g_dij) e_c + Ad(g_dij) V_d.
-        v_wi += ad_translation_apply(&d, &e_u) * gains.k_c;
+        v_wi += term;
         if e == 0 {
             v_wi += ad_translation_apply(&d, &v_d);
         }
-        // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
-        let sig = &mut obs.signals[e];
         sig.e_c = e_c;
-        let mut u = (sig.e_e - ad_rotation_apply(&g_c.r.transpose(), &e_u)) * gains.k_e;
-        if law.feedforward {
-            u += v_d;
-        }
-        sig.u = u;
+        sig.u = if law.feedforward { u + v_d } else { u };
     }
     v_wi
+}
+
+/// Edge `e`'s terms of the pose law (4.1a)/(4.6b) from its corrected
+/// control error `e_u`: `Ad(g_dij) e_u k_c` (its term of `V_wi`) and
+/// `(e_e − Ad_{R_cᵀ} e_u) k_e` (its `u` before the feed-forward).
+#[inline(always)]
+fn pose_edge_terms(d: &Vec3, r_c: &Mat3, e_u: &Vec6, e_e: &Vec6, gains: &Gains) -> (Vec6, Vec6) {
+    let term = ad_translation_apply(d, e_u) * gains.k_c;
+    // (4.6b): u = k_e (e_e − Ad_{R_cᵀ} e_c) (+ V_d).
+    let u = (e_e - ad_rotation_apply(&r_c.transpose(), e_u)) * gains.k_e;
+    (term, u)
+}
+
+/// One edge of the pose law without potentials, as [`Controller::update`]
+/// computes it: what [`crate::lanes::PoseLawBatch`] computes four edges at
+/// a time, bit for bit (and calls for a non-finite lane).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct PoseLawEdge {
+    /// `e_c = e(g_dij⁻¹ g_is ḡ)` (4.1).
+    pub e_c: Vec6,
+    /// `(e_e − Ad_{R_cᵀ} e_c) k_e` (4.6b), the feed-forward not added.
+    pub u: Vec6,
+    /// `Ad(g_dij) e_c k_c`: the edge's term of `V_wi` (4.1a).
+    pub term: Vec6,
+}
+
+/// [`PoseLawEdge`] of an edge with bias `d`, estimate `ḡ`, sensor `g_is`
+/// and reconstructed `e_e` (the scalar path of `pose_4_1`).
+#[inline]
+pub fn pose_law_edge(
+    sensor: &Pose,
+    estimate: &Pose,
+    d: &Vec3,
+    e_e: &Vec6,
+    gains: &Gains,
+) -> PoseLawEdge {
+    let g_c = Pose::translation(*d).inv_compose(&sensor.compose(estimate));
+    let e_c = error_vector(&g_c);
+    let (term, u) = pose_edge_terms(d, &g_c.r, &e_c, e_e, gains);
+    PoseLawEdge { e_c, u, term }
 }
 
 /// Attitude synchronisation with the linear velocity observer (5.3):
@@ -672,6 +708,67 @@ impl Controller {
     pub fn update_reconstructed(&mut self, t: f64, frames: &[Frame]) -> Vec6 {
         debug_assert!(self.takes_batch_reconstruction());
         self.update_with(t, frames, true)
+    }
+
+    /// The gains of the pose law (4.1)/(4.6) without potentials, when
+    /// that is this controller's law and its image edges are reconstructed
+    /// outside ([`Self::takes_batch_reconstruction`]): then
+    /// [`Self::update_reconstructed`] may be run in pieces, its edges'
+    /// [`PoseLawEdge`]s computed outside ([`crate::lanes::PoseLawBatch`]):
+    /// [`Self::begin_pose_law`], [`Self::pose_law_inputs`] and
+    /// [`Self::set_pose_law_edge`] for every edge in edge order.
+    pub fn pose_law_gains(&self) -> Option<&Gains> {
+        match &self.law {
+            LawState::Pose(law) if law.avoidance.is_none() && !self.obs.pose_fit => {
+                Some(&law.gains)
+            }
+            _ => None,
+        }
+    }
+
+    /// The first piece of [`Self::update_reconstructed`] under
+    /// [`Self::pose_law_gains`]: the edges without an image reconstructed,
+    /// `V_wi` started from zero.
+    pub fn begin_pose_law(&mut self, frames: &[Frame]) {
+        debug_assert!(self.pose_law_gains().is_some());
+        self.obs.reconstruct(frames, true);
+        self.command = Vec6::zeros();
+    }
+
+    /// Edge `e`'s sensor `g_is`, estimate `ḡ`, bias `d` and `e_e`: the
+    /// inputs of [`pose_law_edge`].
+    pub fn pose_law_inputs(&self, e: usize) -> (&Pose, &Pose, &Vec3, &Vec6) {
+        let obs = &self.obs;
+        (
+            &obs.sensor,
+            &obs.estimates[e],
+            &obs.edges[e].bias,
+            &obs.signals[e].e_e,
+        )
+    }
+
+    /// Stores edge `e`'s [`PoseLawEdge`] (bit-identical to [`pose_law_edge`]
+    /// on [`Self::pose_law_inputs`]) and adds its terms to `V_wi` as
+    /// `pose_4_1` does; the last edge completes the update.
+    #[inline]
+    pub fn set_pose_law_edge(&mut self, e: usize, r: &PoseLawEdge) {
+        let LawState::Pose(law) = &self.law else {
+            debug_assert!(false, "set_pose_law_edge under another law");
+            return;
+        };
+        let v_d = law.v_d;
+        self.command += r.term;
+        if e == 0 {
+            self.command += ad_translation_apply(&self.obs.edges[0].bias, &v_d);
+        }
+        let sig = &mut self.obs.signals[e];
+        sig.e_c = r.e_c;
+        sig.u = if law.feedforward { r.u + v_d } else { r.u };
+        if e + 1 == self.obs.edges.len() {
+            let v = self.command;
+            self.command = if self.planar { project_planar(&v) } else { v };
+            self.observer_velocity = self.command;
+        }
     }
 
     fn update_with(&mut self, t: f64, frames: &[Frame], images_done: bool) -> Vec6 {

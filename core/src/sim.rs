@@ -3,7 +3,7 @@
 
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
-use crate::lanes::{renders_in_lanes, Batch, MotionBatch, RenderBatch};
+use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
 use crate::metrics::{EdgeError, EdgeTerm, Metrics};
 use crate::noise::gaussian;
@@ -673,24 +673,44 @@ impl StepInput<'_> {
             }
         }
         batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
+        // The pose law's edges four per lane group (crate::lanes: the scalar
+        // `pose_4_1` on every lane; each controller sums its edges' terms
+        // in edge order, the last one completing its update).
+        let mut law = PoseLawBatch::<(usize, usize)>::default();
         let mut e = 0;
-        for (n, c) in controllers.iter_mut().enumerate() {
+        for n in 0..controllers.len() {
             let i = first + n;
+            let c = &mut controllers[n];
             let m = c.edges().len();
             let fr = &frames[e..e + m];
             e += m;
-            if !self.down[i] {
-                // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-                if let Some(v) = plants[n].velocity() {
-                    c.measure_own_velocity(v);
-                }
-                if c.takes_batch_reconstruction() {
-                    c.update_reconstructed(t, fr);
-                } else {
-                    c.update(t, fr);
+            if self.down[i] {
+                continue;
+            }
+            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+            if let Some(v) = plants[n].velocity() {
+                c.measure_own_velocity(v);
+            }
+            if !c.takes_batch_reconstruction() {
+                c.update(t, fr);
+            } else if m == 0 || c.pose_law_gains().is_none() {
+                c.update_reconstructed(t, fr);
+            } else {
+                c.begin_pose_law(fr);
+                for x in 0..m {
+                    if law.is_full() {
+                        law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
+                    }
+                    let c = &controllers[n];
+                    let Some(gains) = c.pose_law_gains() else {
+                        break;
+                    };
+                    let pushed = law.push((n, x), c.pose_law_inputs(x), gains);
+                    debug_assert!(pushed, "a group not full takes the edge");
                 }
             }
         }
+        law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
         let mut health = Health::OK;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {

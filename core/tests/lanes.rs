@@ -9,7 +9,8 @@ use visync_core::camera::CameraModel;
 use visync_core::camera::{Camera, Mirror};
 use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
-use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, RenderBatch};
+use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
+use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
@@ -465,4 +466,165 @@ fn the_render_cases_reach_both_paths() {
         imaged.iter().all(|&n| n > 60) && invalid.iter().all(|&n| n > 20),
         "imaged (pinhole, panoramic) {imaged:?}, invalid {invalid:?}"
     );
+}
+
+/// One pose-law controller: its sensor `g_is`, planar flag, feed-forward,
+/// `V_d`, gains and per edge the bias, estimate and image.
+#[derive(Debug, Clone)]
+struct LawBody {
+    sensor: Pose,
+    planar: bool,
+    feedforward: bool,
+    v_d: Vec6,
+    gains: Gains,
+    edges: Vec<(Vec3, Pose, Option<[f64; 8]>)>,
+}
+
+fn law_body() -> impl Strategy<Value = LawBody> {
+    let edge = (
+        0u8..10,
+        vec3(1.0),
+        pose(),
+        proptest::array::uniform8(-2.0f64..2.0),
+    )
+        .prop_map(|(case, d, est, img)| {
+            let mut img = Some(img);
+            let mut d = d;
+            match case {
+                0 => img = None, // an Invalid frame: coasting, `e_e = 0`
+                1 => img.as_mut().expect("image")[3] = f64::NAN,
+                2 => d = -Vec3::zeros(),
+                3 => d.y = f64::INFINITY,
+                _ => {}
+            }
+            (d, est, img)
+        });
+    (
+        pose(),
+        proptest::bool::ANY,
+        proptest::bool::ANY,
+        twist(),
+        (0.0f64..5.0, 0.0f64..5.0),
+        proptest::collection::vec(edge, 1..6),
+    )
+        .prop_map(
+            |(sensor, planar, feedforward, v_d, (k_c, k_e), edges)| LawBody {
+                sensor,
+                planar,
+                feedforward,
+                v_d,
+                gains: Gains { k_c, k_e },
+                edges,
+            },
+        )
+}
+
+fn law_controller(b: &LawBody) -> (Controller, Vec<Frame>) {
+    let points = FeaturePoints::new(&[
+        Vec3::new(0.1, 0.1, 0.0),
+        Vec3::new(-0.1, 0.1, 0.0),
+        Vec3::new(-0.1, -0.1, 0.0),
+        Vec3::new(0.1, -0.1, 0.0),
+    ])
+    .expect("4 points");
+    let edges = b
+        .edges
+        .iter()
+        .enumerate()
+        .map(|(j, (d, _, _))| ObserverEdge {
+            target: j,
+            bias: *d,
+            points,
+        })
+        .collect();
+    let law = LawKind::Pose {
+        v_d: b.v_d,
+        feedforward: b.feedforward,
+    };
+    let c = Controller::new(
+        Role::Follower {
+            law,
+            gains: b.gains,
+        },
+        CameraModel::Pinhole { lambda: 1.0 },
+        b.sensor,
+        b.planar,
+        edges,
+        b.edges.iter().map(|e| e.1).collect(),
+    );
+    let frames = b
+        .edges
+        .iter()
+        .map(|e| match e.2 {
+            Some(v) => Frame::Image(Image::from_slice(&v).expect("8 values")),
+            None => Frame::Invalid,
+        })
+        .collect();
+    (c, frames)
+}
+
+fn vec6_bits(v: &Vec6) -> [u64; 6] {
+    std::array::from_fn(|i| {
+        if v[i].is_nan() {
+            f64::NAN.to_bits()
+        } else {
+            v[i].to_bits()
+        }
+    })
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// The pose law in lanes (`PoseLawBatch`, groups spanning controllers,
+    /// `Controller::begin_pose_law` / `set_pose_law_edge`) against the
+    /// scalar `Controller::update`: the command, the observer velocity and
+    /// every edge's `e_e`, `e_c`, `u`, bit for bit (NaNs as one class),
+    /// with non-finite estimates, images and biases, planar and
+    /// feed-forward bodies.
+    #[test]
+    fn batch_pose_law_equals_the_scalar_update_bit_for_bit(
+        bodies in proptest::collection::vec(law_body(), 1..6),
+    ) {
+        let t = 0.25;
+        let mut scalar = Vec::new();
+        let mut lanes = Vec::new();
+        for b in &bodies {
+            let (mut c, frames) = law_controller(b);
+            let mut d = c.clone();
+            c.update(t, &frames);
+            scalar.push(c);
+            // The batch path: images reconstructed outside, then the law.
+            for (x, f) in frames.iter().enumerate() {
+                if let Frame::Image(img) = f {
+                    let e_e = reconstruct(d.camera_model(), &d.estimates()[x], &d.edges()[x].points, img);
+                    d.set_image_reconstruction(x, e_e);
+                }
+            }
+            prop_assert!(d.pose_law_gains().is_some());
+            d.begin_pose_law(&frames);
+            lanes.push(d);
+        }
+        let mut batch = PoseLawBatch::<(usize, usize)>::default();
+        for n in 0..lanes.len() {
+            for x in 0..lanes[n].edges().len() {
+                if batch.is_full() {
+                    batch.flush(|(n, x), r| lanes[n].set_pose_law_edge(x, &r));
+                }
+                let c = &lanes[n];
+                let gains = *c.pose_law_gains().expect("pose law");
+                prop_assert!(batch.push((n, x), c.pose_law_inputs(x), &gains));
+            }
+        }
+        batch.flush(|(n, x), r| lanes[n].set_pose_law_edge(x, &r));
+        for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
+            prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
+            prop_assert_eq!(vec6_bits(&s.observer_velocity()), vec6_bits(&l.observer_velocity()));
+            for (a, b) in s.signals().iter().zip(l.signals()) {
+                prop_assert_eq!(vec6_bits(&a.e_e), vec6_bits(&b.e_e));
+                prop_assert_eq!(vec6_bits(&a.e_c), vec6_bits(&b.e_c), "e_c of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.u), vec6_bits(&b.u), "u of body {}", n);
+                prop_assert_eq!(a.measured, b.measured);
+            }
+        }
+    }
 }
