@@ -6,7 +6,7 @@
 
 use crate::ids::IdMap;
 use crate::law::EdgeSignals;
-use crate::metrics::{EdgeError, Metrics};
+use crate::metrics::{EdgeErrorTerms, Metrics};
 use crate::se3::{Pose, Vec6};
 use crate::sim::{divergence_reason, name_non_finite, state_fingerprint, EdgeQuantities, SimError};
 use crate::{Model, Summary};
@@ -354,11 +354,11 @@ impl Aggregator {
             .iter()
             .flat_map(|t| t.edges.iter().map(|e| Pose::from_array(&e.estimate)))
             .collect();
-        let errors: Vec<EdgeError> = self
+        let errors: Vec<EdgeErrorTerms> = self
             .model
             .edges
             .iter()
-            .map(|e| EdgeError::of(&poses[e.observer], &poses[e.target], &e.bias))
+            .map(|e| EdgeErrorTerms::of(&poses[e.observer], &poses[e.target], &e.bias))
             .collect();
         let x = self.metrics.record_signals(k, signals.iter(), &errors);
         let time = self.model.time(k);

@@ -2,7 +2,7 @@
 
 use crate::law::EdgeSignals;
 use crate::scenario::Model;
-use crate::se3::{rotation_angle, Pose, Vec3};
+use crate::se3::{rotation_sin_cos, Pose, Vec3};
 
 /// True error of one edge: angle of `R_ij` and `‖p_ij − d_ij‖`.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
@@ -21,11 +21,93 @@ impl EdgeError {
 
     /// The same from `g_ij = g_wi⁻¹ g_wj`.
     pub fn of_relative(g_ij: &Pose, bias: &Vec3) -> Self {
-        EdgeError {
-            rotation: rotation_angle(&g_ij.r),
+        EdgeErrorTerms::of_relative(g_ij, bias).error()
+    }
+}
+
+/// An [`EdgeError`] before its angle's `atan2`: what the metrics record
+/// every step. The angle `atan2(sin θ, cos θ)` (libm's, ≈ 140
+/// instructions) is only taken when a track's latest error is read
+/// ([`Metrics::edge_final`]) or when the settle test cannot tell
+/// `θ ≥ threshold` without it ([`EdgeRule::record`]): the same bits as
+/// [`EdgeError::of_relative`] whenever it is read.
+#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct EdgeErrorTerms {
+    /// `‖sk(R_ij)∨‖ = sin θ` and `(tr R_ij − 1)/2 = cos θ`, clamped
+    /// (`se3::rotation_sin_cos`).
+    pub sin: f64,
+    pub cos: f64,
+    pub position: f64,
+    pub distance: f64,
+}
+
+impl EdgeErrorTerms {
+    pub fn of(g_wi: &Pose, g_wj: &Pose, bias: &Vec3) -> Self {
+        Self::of_relative(&g_wi.inv_compose(g_wj), bias)
+    }
+
+    /// The same from `g_ij = g_wi⁻¹ g_wj`.
+    #[inline]
+    pub fn of_relative(g_ij: &Pose, bias: &Vec3) -> Self {
+        let (sin, cos) = rotation_sin_cos(&g_ij.r);
+        EdgeErrorTerms {
+            sin,
+            cos,
             position: (g_ij.p - bias).norm(),
             distance: g_ij.p.norm(),
         }
+    }
+
+    /// The error, its angle `atan2(sin, cos)` ([`se3::rotation_angle`]).
+    pub fn error(&self) -> EdgeError {
+        EdgeError {
+            rotation: self.sin.atan2(self.cos),
+            position: self.position,
+            distance: self.distance,
+        }
+    }
+}
+
+/// `θ ≥ threshold` (or θ NaN) for `θ = atan2(sin, cos)`, libm's, without
+/// taking it when the answer is certain: `sin·cos T − cos·sin T =
+/// r sin(θ − T)` (`r = √(sin² + cos²)`, θ ∈ [0, π], T ∈ (0, π)) has the
+/// sign of θ − T. Its rounding error and that of `sin T`, `cos T` are
+/// below 10⁻¹⁵ (|sin| + |cos|), so beyond a margin of 10⁻¹² (|sin| + |cos|)
+/// the sign is certain and |θ − T| > 10⁻¹² rad, thousands of times libm's
+/// error (under an ulp, ≤ 4.5·10⁻¹⁶ on [0, π]): libm's angle is on the
+/// same side of T. Within the margin (and for any non-finite term) the
+/// angle is computed and compared, as before.
+#[derive(Debug, Clone, Copy)]
+struct AngleThreshold {
+    t: f64,
+    /// `(sin T, cos T)` when `T ∈ [10⁻⁶, π − 10⁻⁶]`, else always compute.
+    sin_cos: Option<(f64, f64)>,
+}
+
+impl AngleThreshold {
+    fn new(t: f64) -> Self {
+        let inside = (1e-6..=std::f64::consts::PI - 1e-6).contains(&t);
+        AngleThreshold {
+            t,
+            sin_cos: inside.then(|| (t.sin(), t.cos())),
+        }
+    }
+
+    #[inline]
+    fn at_or_above(&self, sin: f64, cos: f64) -> bool {
+        if let Some((st, ct)) = self.sin_cos {
+            let m = sin * ct - cos * st;
+            let margin = 1e-12 * (sin.abs() + cos.abs());
+            if m > margin {
+                return true;
+            }
+            if m < -margin {
+                return false;
+            }
+        }
+        let angle = sin.atan2(cos);
+        angle >= self.t || angle.is_nan()
     }
 }
 
@@ -34,7 +116,7 @@ impl EdgeError {
 pub(crate) struct EdgeTrack {
     last_rot_above: Option<u64>,
     last_pos_above: Option<u64>,
-    last: Option<EdgeError>,
+    last: Option<EdgeErrorTerms>,
     unmeasured: u64,
     #[serde(default)]
     fit_fallbacks: u64,
@@ -90,13 +172,13 @@ pub(crate) struct EdgeRule {
     k: u64,
     /// Step k < K: counted in the per-step tallies (step K is the final state).
     counted: bool,
-    rot_thr: f64,
+    rot_thr: AngleThreshold,
     pos_thr: f64,
 }
 
 impl EdgeRule {
     /// Step k of one edge: its term's flags and its true error `e`.
-    pub(crate) fn record(&self, t: &mut EdgeTrack, s: &EdgeTerm, e: &EdgeError) {
+    pub(crate) fn record(&self, t: &mut EdgeTrack, s: &EdgeTerm, e: &EdgeErrorTerms) {
         if !s.measured && self.counted {
             t.unmeasured += 1;
         }
@@ -104,7 +186,7 @@ impl EdgeRule {
             t.fit_fallbacks += 1;
         }
         // NaN counts as "above": a non-finite error never settles.
-        if e.rotation >= self.rot_thr || e.rotation.is_nan() {
+        if self.rot_thr.at_or_above(e.sin, e.cos) {
             t.last_rot_above = Some(self.k);
         }
         if e.position >= self.pos_thr || e.position.is_nan() {
@@ -135,7 +217,7 @@ impl Metrics {
         &mut self,
         k: u64,
         signals: impl Iterator<Item = &'a EdgeSignals> + Clone,
-        errors: &[EdgeError],
+        errors: &[EdgeErrorTerms],
     ) -> f64 {
         self.record_terms(k, signals.map(EdgeTerm::of), errors)
     }
@@ -145,7 +227,7 @@ impl Metrics {
         &mut self,
         k: u64,
         terms: impl Iterator<Item = EdgeTerm> + Clone,
-        errors: &[EdgeError],
+        errors: &[EdgeErrorTerms],
     ) -> f64 {
         let x2: f64 = terms.clone().map(|t| t.x2).sum();
         let rule = self.edge_rule(k);
@@ -162,7 +244,7 @@ impl Metrics {
         EdgeRule {
             k,
             counted: k < self.steps,
-            rot_thr: self.rot_thr,
+            rot_thr: AngleThreshold::new(self.rot_thr),
             pos_thr: self.pos_thr,
         }
     }
@@ -210,7 +292,7 @@ impl Metrics {
 
     /// Latest true error of edge `e`.
     pub fn edge_final(&self, e: usize) -> Option<EdgeError> {
-        self.edges[e].last
+        self.edges[e].last.map(|t| t.error())
     }
 
     /// Last time (s) the rotation error of edge `e` was at or above its threshold; 0 if never.
@@ -234,5 +316,88 @@ impl Metrics {
         self.edges[e]
             .last_pos_above
             .map_or(0.0, |k| k as f64 * self.h)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+    use std::f64::consts::PI;
+
+    /// The settle test's decision as the metrics took it before: libm's
+    /// angle compared with the threshold.
+    fn with_atan2(t: f64, sin: f64, cos: f64) -> bool {
+        let angle = sin.atan2(cos);
+        angle >= t || angle.is_nan()
+    }
+
+    /// A threshold (inside `[10⁻⁶, π − 10⁻⁶]` or not) and `(sin, cos)` as
+    /// `rotation_sin_cos` gives them: at the threshold to within 10⁻⁹ rad
+    /// or a few ulps, anywhere, at 0 and π, scaled (a non-rotation `R`), or
+    /// non-finite.
+    fn case() -> impl Strategy<Value = (f64, f64, f64)> {
+        let t = prop_oneof![
+            4 => 1e-6f64..PI - 1e-6,
+            1 => prop_oneof![Just(0.0), Just(-1.0), Just(4.0), Just(1e-7), Just(f64::NAN)],
+        ];
+        (t, 0u8..10, -1e-9f64..1e-9, 0.0f64..PI, 0.5f64..2.0).prop_map(|(t, case, d, th, scale)| {
+            let near = if t.is_finite() { t } else { 0.5 };
+            let (sin, cos) = match case {
+                0..=2 => ((near + d).sin().abs(), (near + d).cos()),
+                3 => {
+                    // T a few ulps off: where libm's rounding decides.
+                    let k = (d * 4e9) as i64;
+                    let th = f64::from_bits((near.to_bits() as i64 + k) as u64);
+                    (th.sin().abs(), th.cos())
+                }
+                4 => (th.sin() * scale, (th.cos() * scale).clamp(-1.0, 1.0)),
+                5 => (0.0, if d > 0.0 { 1.0 } else { -1.0 }),
+                6 => (f64::NAN, th.cos()),
+                7 => (f64::INFINITY, 1.0),
+                8 => (th.sin(), f64::NAN),
+                _ => (th.sin(), th.cos()),
+            };
+            (t, sin, cos)
+        })
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(3000))]
+        /// `AngleThreshold::at_or_above` decides `atan2(sin, cos) ≥ T` (or
+        /// NaN) exactly as computing the angle does.
+        #[test]
+        fn the_settle_test_without_atan2_decides_as_atan2((t, sin, cos) in case()) {
+            let rule = AngleThreshold::new(t);
+            prop_assert_eq!(rule.at_or_above(sin, cos), with_atan2(t, sin, cos));
+        }
+    }
+
+    /// The cases above reach both sides of the threshold, on the certain
+    /// path and within the margin (where the angle is computed).
+    #[test]
+    fn the_cases_reach_both_sides_and_the_margin() {
+        use proptest::strategy::ValueTree;
+        let mut runner = proptest::test_runner::TestRunner::deterministic();
+        let (mut above, mut below, mut margin) = (0, 0, 0);
+        for _ in 0..3000 {
+            let (t, sin, cos) = case().new_tree(&mut runner).expect("case").current();
+            let rule = AngleThreshold::new(t);
+            if let Some((st, ct)) = rule.sin_cos {
+                let m = sin * ct - cos * st;
+                if m.abs() <= 1e-12 * (sin.abs() + cos.abs()) {
+                    margin += 1;
+                }
+            }
+            if with_atan2(t, sin, cos) {
+                above += 1;
+            } else {
+                below += 1;
+            }
+        }
+        assert!(
+            above > 500 && below > 500 && margin > 50,
+            "{above} {below} {margin}"
+        );
     }
 }

@@ -230,9 +230,17 @@ pub fn log_so3(r: &Mat3) -> Vec3 {
 
 /// Angle θ ∈ [0, π] of a rotation.
 pub fn rotation_angle(r: &Mat3) -> f64 {
-    let c = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
     // acos loses accuracy near 0; atan2 of (sin, cos) keeps it.
-    sk_vee(r).norm().atan2(c)
+    let (s, c) = rotation_sin_cos(r);
+    s.atan2(c)
+}
+
+/// The `(sin θ, cos θ)` that [`rotation_angle`] takes the `atan2` of:
+/// `‖sk(R)∨‖` and `(tr R − 1)/2` clamped to `[−1, 1]`.
+#[inline]
+pub fn rotation_sin_cos(r: &Mat3) -> (f64, f64) {
+    let c = ((r.trace() - 1.0) * 0.5).clamp(-1.0, 1.0);
+    (sk_vee(r).norm(), c)
 }
 
 /// Rotation from an sk-vector `w = ξ sin θ` (|θ| < π/2):

@@ -5,7 +5,7 @@ use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
-use crate::metrics::{EdgeError, EdgeTerm, Metrics};
+use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
 use crate::reconstruction::{pose_fit, reconstruct};
@@ -366,7 +366,7 @@ pub struct Simulation {
     /// Edges whose frames are dropped (delivered invalid): fault injection.
     dropped: Vec<bool>,
     /// Scratch for the per-step true edge errors (no allocation per step).
-    errors: Vec<EdgeError>,
+    errors: Vec<EdgeErrorTerms>,
     /// The plants' poses, contiguous (96 bytes a body instead of a whole
     /// [`Plant`]): what every edge reads of its target, at random in a
     /// large tree: the poses at k during a step. Refreshed by
@@ -477,7 +477,7 @@ struct BodyChunk<'a> {
     saved: &'a mut [Pose],
     cold: &'a mut [bool],
     frames: &'a mut [Frame],
-    errors: &'a mut [EdgeError],
+    errors: &'a mut [EdgeErrorTerms],
     terms: &'a mut [EdgeTerm],
     /// Their edges' metric records (written by [`Pass::Step`] only).
     tracks: &'a mut [crate::metrics::EdgeTrack],
@@ -627,7 +627,7 @@ impl StepInput<'_> {
                         capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                     }
                 }
-                errors[e - edge0 + x] = EdgeError::of_relative(&g_ij, &ed.bias);
+                errors[e - edge0 + x] = EdgeErrorTerms::of_relative(&g_ij, &ed.bias);
             }
             if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
@@ -823,7 +823,7 @@ impl Simulation {
             dropped,
             down: vec![false; n],
             cold: vec![false; n],
-            errors: vec![EdgeError::default(); edges],
+            errors: vec![EdgeErrorTerms::default(); edges],
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
@@ -1000,11 +1000,17 @@ impl Simulation {
 
     /// True per-edge errors at the current state.
     pub fn edge_errors(&self) -> Vec<EdgeError> {
+        self.edge_error_terms().iter().map(|e| e.error()).collect()
+    }
+
+    /// [`Self::edge_errors`] before the angles' `atan2`, as the metrics
+    /// record them ([`Metrics::record_signals`]).
+    pub fn edge_error_terms(&self) -> Vec<EdgeErrorTerms> {
         self.model
             .edges
             .iter()
             .map(|e| {
-                EdgeError::of(
+                EdgeErrorTerms::of(
                     self.plants[e.observer].pose(),
                     self.plants[e.target].pose(),
                     &e.bias,
@@ -1028,7 +1034,7 @@ impl Simulation {
         if self.errors.len() != self.model.edges.len() {
             // A state restored from before the errors were kept per edge.
             self.errors
-                .resize(self.model.edges.len(), EdgeError::default());
+                .resize(self.model.edges.len(), EdgeErrorTerms::default());
         }
         if self.poses.len() != self.plants.len() {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
@@ -1425,7 +1431,7 @@ mod footprint {
             ("EdgeSignals", size_of::<EdgeSignals>()),
             ("Frame", size_of::<Frame>()),
             ("Image", size_of::<crate::features::Image>()),
-            ("EdgeError", size_of::<EdgeError>()),
+            ("EdgeErrorTerms", size_of::<EdgeErrorTerms>()),
             ("EdgeTerm", size_of::<EdgeTerm>()),
             ("EdgeTrack", size_of::<crate::metrics::EdgeTrack>()),
         ];

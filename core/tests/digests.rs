@@ -141,7 +141,7 @@ fn the_metrics_are_the_serial_record_on_every_thread_count() {
                 .iter()
                 .flat_map(|c| c.signals().to_vec())
                 .collect();
-            serial.record_signals(sim.step_index(), signals.iter(), &sim.edge_errors());
+            serial.record_signals(sim.step_index(), signals.iter(), &sim.edge_error_terms());
         };
         while !sim.is_done() {
             record(&sim);
