@@ -1,6 +1,7 @@
-//! The four-edge batch reconstruction, pose updates and pinhole render
+//! The four-edge batch reconstruction, pose updates, render and pose law
 //! (`visync_core::lanes`) against the scalar `reconstruct`, `exp_se3`,
-//! `Pose::compose` and `render_into` they must equal bit for bit on every lane
+//! `Pose::compose`, `render_into` and `Controller::update` they must equal
+//! bit for bit on every lane
 //! (design.md §5: agents and FMUs step one body at a time through the
 //! scalar path, `visync run` through the batch).
 

@@ -119,10 +119,12 @@ pub enum Status {
 }
 
 /// Magic at the head of a serialised state, then its format version
-/// (3: the core's structs lay out what a step reads first, the plant's
-/// Newton–Euler state boxed; a version-2 state is refused, not misread).
+/// (4: the metrics keep each edge's latest error as `(sin θ, cos θ)`
+/// before its `atan2`; 3: the core's structs lay out what a step reads
+/// first, the plant's Newton–Euler state boxed; an older state is
+/// refused, not misread).
 const STATE_MAGIC: &[u8; 8] = b"VSYNCFMS";
-const STATE_VERSION: u32 = 3;
+const STATE_VERSION: u32 = 4;
 /// Bytes of the SHA-256 that closes a serialised state.
 const STATE_CHECKSUM: usize = 32;
 
