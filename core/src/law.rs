@@ -339,6 +339,16 @@ impl Observers {
     /// order); with `images_done`, the edges with an image keep the `e_e`
     /// already stored by [`Controller::set_image_reconstruction`].
     fn reconstruct(&mut self, frames: &[Frame], images_done: bool) {
+        // Every edge's image done outside: nothing left (the common case
+        // of `visync run`, tested before the loop's per-edge set-up).
+        if images_done
+            && frames.len() >= self.edges.len()
+            && frames[..self.edges.len()]
+                .iter()
+                .all(|f| matches!(f, Frame::Image(_)))
+        {
+            return;
+        }
         for e in 0..self.edges.len() {
             let frame = frames.get(e);
             if images_done && matches!(frame, Some(Frame::Image(_))) {
