@@ -359,14 +359,26 @@ pub struct Simulation {
     model: Model,
     plants: Vec<Plant>,
     controllers: Vec<Controller>,
+    /// Scratch for the frames of one block of bodies, a run of
+    /// `block_cap` frames per worker: a frame is captured and read within
+    /// the block that senses its edge (design.md §5 "Blocks"), so a step
+    /// writes 144 bytes an edge into the first-level cache instead of
+    /// streaming an array of every edge's frame through memory.
+    #[serde(skip)]
     frames: Vec<Frame>,
     k: u64,
     metrics: Metrics,
     diverged: Option<SimError>,
     /// Edges whose frames are dropped (delivered invalid): fault injection.
     dropped: Vec<bool>,
-    /// Scratch for the per-step true edge errors (no allocation per step).
+    /// Scratch for the true edge errors of one block, like `frames`.
+    #[serde(skip)]
     errors: Vec<EdgeError>,
+    /// The most edges a block of [`StepInput::sense`] can have
+    /// (`BLOCK_EDGES − 1` + the most edges of a body): each worker's share
+    /// of `frames` and `errors`.
+    #[serde(skip)]
+    block_cap: usize,
     /// The plants' poses, contiguous (96 bytes a body instead of a whole
     /// [`Plant`]): what every edge reads of its target, at random in a
     /// large tree: the poses at k during a step. Refreshed by
@@ -465,7 +477,8 @@ impl Health {
 }
 
 /// The bodies `first..first + controllers.len()` of one worker, and their
-/// edges (`frames`, `errors`) from `edge0` on.
+/// edges from `edge0` on (`frames` and `errors`: the worker's scratch,
+/// the block's edges in its front, block-local indices).
 struct BodyChunk<'a> {
     first: usize,
     edge0: usize,
@@ -476,7 +489,9 @@ struct BodyChunk<'a> {
     /// Their edges' estimates at k (written by a fused step only).
     saved: &'a mut [Pose],
     cold: &'a mut [bool],
+    /// Scratch: at least as many as the largest block's edges.
     frames: &'a mut [Frame],
+    /// Scratch, like `frames`.
     errors: &'a mut [EdgeError],
     terms: &'a mut [EdgeTerm],
     /// Their edges' metric records (written by [`Pass::Step`] only).
@@ -505,8 +520,8 @@ impl StepInput<'_> {
             mut next_poses,
             mut saved,
             mut cold,
-            mut frames,
-            mut errors,
+            frames,
+            errors,
             mut terms,
             mut tracks,
         } = chunk;
@@ -527,8 +542,10 @@ impl StepInput<'_> {
                 next_poses: take_front(&mut next_poses, if fused { nb } else { 0 }),
                 saved: take_front(&mut saved, if fused { ne } else { 0 }),
                 cold: take_front(&mut cold, nb),
-                frames: take_front(&mut frames, ne),
-                errors: take_front(&mut errors, ne),
+                // The scratch's front: every block writes its frames and
+                // errors before it reads them.
+                frames: &mut frames[..ne],
+                errors: &mut errors[..ne],
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
@@ -611,21 +628,22 @@ impl StepInput<'_> {
                 debug_assert_eq!(ed.observer, i);
                 let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
-                if self.pass != Pass::Initial {
-                    let down = self.down[ed.observer] || self.down[ed.target];
-                    let f = &mut frames[e - edge0 + x];
-                    let pts = &c.edges()[x].points;
-                    if self.dropped[e + x] || down {
-                        *f = Frame::Invalid;
-                    } else if lanes && renders_in_lanes(cam, pts) {
-                        if !render.fits(cam) {
-                            self.flush_render(&mut render, edge0, controllers, frames);
-                        }
-                        let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
-                        debug_assert!(pushed, "a group that fits takes the edge");
-                    } else {
-                        capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
+                // Every pass captures (the frames are the block's scratch;
+                // at k = 0 the frames `Simulation::new` built its estimates
+                // from: the same bits).
+                let down = self.down[ed.observer] || self.down[ed.target];
+                let f = &mut frames[e - edge0 + x];
+                let pts = &c.edges()[x].points;
+                if self.dropped[e + x] || down {
+                    *f = Frame::Invalid;
+                } else if lanes && renders_in_lanes(cam, pts) {
+                    if !render.fits(cam) {
+                        self.flush_render(&mut render, edge0, controllers, frames);
                     }
+                    let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
+                    debug_assert!(pushed, "a group that fits takes the edge");
+                } else {
+                    capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                 }
                 errors[e - edge0 + x] = EdgeError::of_relative(&g_ij, &ed.bias);
             }
@@ -799,11 +817,13 @@ impl Simulation {
         let dropped = vec![false; model.edges.len()];
         let n = model.bodies.len();
         let edges = model.edges.len();
+        drop(frames);
         let mut sim = Simulation {
             dropped,
             down: vec![false; n],
             cold: vec![false; n],
-            errors: vec![EdgeError::default(); edges],
+            errors: Vec::new(),
+            block_cap: 0,
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
@@ -814,7 +834,7 @@ impl Simulation {
             model,
             plants,
             controllers,
-            frames,
+            frames: Vec::new(),
             k: 0,
             metrics,
             diverged: None,
@@ -1005,10 +1025,10 @@ impl Simulation {
                 self.edge_start.push(e);
             }
         }
-        if self.errors.len() != self.model.edges.len() {
-            // A state restored from before the errors were kept per edge.
-            self.errors
-                .resize(self.model.edges.len(), EdgeError::default());
+        if self.block_cap == 0 {
+            // Not serialised either: the largest block's edges.
+            let most = self.edge_start.windows(2).map(|w| w[1] - w[0]).max();
+            self.block_cap = BLOCK_EDGES - 1 + most.unwrap_or(0).max(1);
         }
         if self.poses.len() != self.plants.len() {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
@@ -1065,6 +1085,12 @@ impl Simulation {
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
             fuse: fuse.then_some(self.model.h),
         };
+        // Each run's scratch (allocated when the thread count changes).
+        let cap = self.block_cap;
+        if self.frames.len() != runs * cap {
+            self.frames = vec![Frame::Invalid; runs * cap];
+            self.errors = vec![EdgeError::default(); runs * cap];
+        }
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
@@ -1084,8 +1110,8 @@ impl Simulation {
             let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
             let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
             let cd = take_front(&mut cold, b1 - b0);
-            let f = take_front(&mut frames, e1 - e0);
-            let er = take_front(&mut errors, e1 - e0);
+            let f = take_front(&mut frames, cap);
+            let er = take_front(&mut errors, cap);
             let tm = take_front(&mut terms, e1 - e0);
             let tr = take_front(&mut tracks, e1 - e0);
             BodyChunk {
@@ -1425,7 +1451,11 @@ mod footprint {
         );
         // The shares the step streams through every step (design.md §5.1).
         let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
-        assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
+        // The frames and errors are one block's scratch (each body of the
+        // tree observes one target: a block of `BLOCK_EDGES`), not an array
+        // of every edge.
+        assert_eq!(get("frames"), BLOCK_EDGES * size_of::<Frame>());
+        assert_eq!(get("errors"), BLOCK_EDGES * size_of::<EdgeError>());
         assert_eq!(get("poses"), n * size_of::<Pose>());
         // The fused step's second poses and its log of the estimates at k.
         assert_eq!(get("next_poses"), n * size_of::<Pose>());
