@@ -5,7 +5,8 @@
 //! --toggle-collect='*Simulation::step*' target/release/examples/step_tree
 //! N STEPS [THREADS]`; with `STEP_TREE_WAIT` set it waits for a line on
 //! stdin once built, for `--instr-atstart=no`), with no scenario file (the 10⁵ tree's text exceeds
-//! `visync run`'s file limit) and no recorder.
+//! `visync run`'s file limit) and no recorder. Its second line, the wall
+//! clock per edge-step of the steps, is an indication only.
 
 fn main() {
     let args: Vec<usize> = std::env::args()
@@ -25,17 +26,25 @@ fn main() {
         println!("built");
         let _ = std::io::stdin().read_line(&mut String::new());
     }
+    let t0 = std::time::Instant::now();
     for _ in 0..steps {
         if let Err(e) = sim.step() {
             println!("{e}");
             break;
         }
     }
+    let ns = t0.elapsed().as_secs_f64() * 1e9;
     let f = sim.footprint();
     println!(
         "{n} bodies, {} steps, {:.1} bytes of arrays per body, digest {}",
         sim.step_index(),
         f.total() as f64 / n as f64,
         sim.fingerprint()
+    );
+    // Wall clock: an indication on a shared machine, not a measurement.
+    let edge_steps = sim.step_index() as f64 * sim.model().edges.len() as f64;
+    println!(
+        "{:.0} ns per edge-step (wall clock)",
+        ns / edge_steps.max(1.0)
     );
 }
