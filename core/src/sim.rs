@@ -503,6 +503,41 @@ struct BodyChunk<'a> {
 /// cache from its first pass to its last (BENCHMARKS.md, session 7).
 const BLOCK_EDGES: usize = 16;
 
+/// Ask the core to bring every cache line of `xs` into its second-level
+/// cache (a hint: no value changes, no fault on any address; a no-op off
+/// x86-64). [`StepInput::sense`] names the next blocks' data while it
+/// senses this one, so that it arrives while this block computes: a
+/// target's pose is read at random in a large tree (a miss no stream
+/// prefetcher foresees), and a step streams a dozen arrays at once.
+#[inline(always)]
+fn prefetch<T>(xs: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T1};
+        let bytes = std::mem::size_of_val(xs);
+        let p = xs.as_ptr().cast::<i8>();
+        let mut o = 0;
+        while o < bytes {
+            // SAFETY: SSE is part of x86-64; a prefetch reads nothing the
+            // program sees and never faults, whatever the address.
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(p.wrapping_add(o)) };
+            o += 64;
+        }
+        if bytes > 0 {
+            // The last byte's line (a 96-byte pose spans two).
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(p.wrapping_add(bytes - 1)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = xs;
+}
+
+/// `xs[r]`, or empty where `r` runs past the end.
+fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
+    let end = r.end.min(xs.len());
+    &xs[r.start.min(end)..end]
+}
+
 impl StepInput<'_> {
     /// design.md §5 steps 1–2 for a run of bodies, in blocks of about
     /// [`BLOCK_EDGES`] edges (whole bodies): each block passes through every
@@ -534,6 +569,8 @@ impl StepInput<'_> {
                 ne += controllers[nb].edges().len();
                 nb += 1;
             }
+            let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
+            self.prefetch_ahead(b, e, nb, ne, run);
             let block = BodyChunk {
                 first: b,
                 edge0: e,
@@ -554,6 +591,54 @@ impl StepInput<'_> {
             e += ne;
         }
         health
+    }
+
+    /// Prefetch what the next blocks of a run read (see [`prefetch`];
+    /// hints only, no bit depends on them), taking the next blocks to be
+    /// as large as this one (`nb` bodies from `b`, `ne` edges from `e`;
+    /// `run`: the run's controllers, plants, terms and metric records from
+    /// this block on):
+    /// the heap arrays and the targets' poses of the next block, whose
+    /// controllers and edges were prefetched one block earlier, and the
+    /// per-body and per-edge arrays of the block after it.
+    #[allow(clippy::type_complexity)]
+    fn prefetch_ahead(
+        &self,
+        b: usize,
+        e: usize,
+        nb: usize,
+        ne: usize,
+        run: (
+            &[Controller],
+            &[Plant],
+            &[EdgeTerm],
+            &[crate::metrics::EdgeTrack],
+        ),
+    ) {
+        let (controllers, plants, terms, tracks) = run;
+        let (bodies, edges) = (controllers.len(), terms.len());
+        // The next block.
+        let (b1, e1) = (nb.min(bodies), ne.min(edges));
+        let (b2, e2) = ((2 * nb).min(bodies), (2 * ne).min(edges));
+        for c in &controllers[b1..b2] {
+            prefetch(c.edges());
+            prefetch(c.estimates());
+            prefetch(c.signals());
+        }
+        for ed in &self.model.edges[e + e1..e + e2] {
+            prefetch(std::slice::from_ref(&self.poses[ed.target]));
+        }
+        // The block after it.
+        let (b3, e3) = ((3 * nb).min(bodies), (3 * ne).min(edges));
+        prefetch(&controllers[b2..b3]);
+        prefetch(&plants[b2..b3]);
+        prefetch(&terms[e2..e3]);
+        prefetch(part(tracks, e2..e3));
+        prefetch(part(&self.model.edges, e + e2..e + e3));
+        prefetch(part(self.poses, b + b2..b + b3));
+        for body in part(&self.model.bodies, b + b2..b + b3) {
+            prefetch(std::slice::from_ref(&body.camera));
+        }
     }
 
     /// The pending renders of a block into its frames (`le`: the
