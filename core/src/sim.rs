@@ -436,6 +436,9 @@ struct StepInput<'a> {
     /// period `h`) once they are sensed, into the chunk's `next_poses`, the
     /// estimates at k logged into `saved`.
     fuse: Option<f64>,
+    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
+    /// networks of [`PREFETCH_BODIES`] bodies or more only.
+    prefetch: bool,
 }
 
 /// Which pass over the bodies [`Simulation::sense`] makes.
@@ -532,6 +535,12 @@ fn prefetch<T>(xs: &[T]) {
     let _ = xs;
 }
 
+/// The smallest network whose step prefetches (≈ 1 MB of arrays at ≈ 2 kB
+/// a body, the second-level cache of a core): a smaller one stays in the
+/// caches from step to step, where a prefetch only costs its instructions
+/// (≈ 100 an edge-step, +3% on the 10²-body tree; BENCHMARKS.md session 10).
+const PREFETCH_BODIES: usize = 512;
+
 /// `xs[r]`, or empty where `r` runs past the end.
 fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
     let end = r.end.min(xs.len());
@@ -569,8 +578,10 @@ impl StepInput<'_> {
                 ne += controllers[nb].edges().len();
                 nb += 1;
             }
-            let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
-            self.prefetch_ahead(b, e, nb, ne, run);
+            if self.prefetch {
+                let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
+                self.prefetch_ahead(b, e, nb, ne, run);
+            }
             let block = BodyChunk {
                 first: b,
                 edge0: e,
@@ -1169,6 +1180,7 @@ impl Simulation {
             bound: self.model.metrics.divergence_bound,
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
             fuse: fuse.then_some(self.model.h),
+            prefetch: self.plants.len() >= PREFETCH_BODIES,
         };
         // Each run's scratch (allocated when the thread count changes).
         let cap = self.block_cap;

@@ -101,6 +101,8 @@ fn every_model_keeps_its_digest_on_1_and_2_threads() {
     }
 }
 
+/// 1 000 bodies: a step prefetches the next blocks' data (from 512 bodies,
+/// `sim.rs`), at 64 threads in runs shorter than a block.
 #[test]
 fn a_1000_body_tree_is_bit_identical_on_every_thread_count() {
     for camera in ["pinhole", "panoramic"] {

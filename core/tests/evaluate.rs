@@ -58,3 +58,46 @@ fn the_preview_equals_the_step_dynamic_law() {
     // The dynamic law keeps a backward difference across updates.
     check("ch5_dynamic_pose.toml", 60);
 }
+
+/// `Simulation::new` computes the signals at k = 0 by capturing the frames
+/// of step 0 in its sensing blocks (the frames are a block's scratch, not
+/// kept from the capture its initial estimates were fitted from): the
+/// same signals, bit for bit, as the preview of step 0, on every model
+/// (pixel noise included where a model has it) and on a pinhole and a
+/// panoramic tree large enough to prefetch.
+#[test]
+fn the_initial_signals_are_those_of_step_0() {
+    let mut models: Vec<(String, visync_core::Model)> = std::fs::read_dir(common::models_dir())
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().into_string().ok())
+        .filter(|n| n.ends_with(".toml"))
+        .map(|n| (n.clone(), load(&n)))
+        .collect();
+    assert!(models.len() >= 10, "the shipped models");
+    for camera in ["pinhole", "panoramic"] {
+        models.push((
+            camera.into(),
+            visync_core::tree::random_tree(600, camera, 11),
+        ));
+    }
+    for (name, model) in models {
+        let sim = Simulation::new(model).unwrap();
+        let initial: Vec<EdgeSignals> = sim
+            .controllers()
+            .iter()
+            .flat_map(|c| c.signals().to_vec())
+            .collect();
+        let (preview, _) = signals(&sim.evaluate_current_step());
+        assert_eq!(initial.len(), preview.len(), "{name}");
+        for (e, (a, b)) in initial.iter().zip(&preview).enumerate() {
+            let bits = |s: &EdgeSignals| {
+                let v = [s.e_e, s.e_c, s.u];
+                v.iter()
+                    .flat_map(|x| x.iter().map(|f| f.to_bits()))
+                    .collect::<Vec<u64>>()
+            };
+            assert_eq!(bits(a), bits(b), "{name}, edge {e}");
+            assert_eq!(a.measured, b.measured, "{name}, edge {e}");
+        }
+    }
+}
