@@ -311,7 +311,27 @@ impl Panoramic {
     }
 }
 
+/// What the render in lanes reads of a [`Camera`] (`crate::lanes::RenderBatch`):
+/// its model, field of view and mirror, 64 bytes without the mount pose.
+/// The simulator keeps one per body, contiguous, instead of reading three
+/// cache lines of each 576-byte body model a step.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Lens {
+    pub model: CameraModel,
+    pub fov_half_angle: Option<f64>,
+    pub mirror: Mirror,
+}
+
 impl Camera {
+    /// The parts of this camera the render in lanes reads.
+    pub fn lens(&self) -> Lens {
+        Lens {
+            model: self.model,
+            fov_half_angle: self.fov_half_angle,
+            mirror: self.mirror,
+        }
+    }
+
     pub fn new(model: CameraModel, mount: Pose) -> Self {
         Camera {
             model,

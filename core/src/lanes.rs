@@ -743,7 +743,7 @@ impl<T: Copy> MotionBatch<T> {
 /// Whether an edge of this camera with these points can be rendered in
 /// lanes ([`RenderBatch`]): no field-of-view limit and [`POINTS`] points;
 /// the others take the scalar `features::render_into`.
-pub fn renders_in_lanes(camera: &crate::camera::Camera, points: &FeaturePoints) -> bool {
+pub fn renders_in_lanes(camera: &crate::camera::Lens, points: &FeaturePoints) -> bool {
     camera.fov_half_angle.is_none() && points.len() == POINTS
 }
 
@@ -783,7 +783,7 @@ fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
 impl<T: Copy> RenderBatch<T> {
     /// Whether an edge of this camera can join the pending group (it is
     /// not full and of the same kind); else [`Self::flush`] first.
-    pub fn fits(&self, camera: &crate::camera::Camera) -> bool {
+    pub fn fits(&self, camera: &crate::camera::Lens) -> bool {
         self.n < LANES && self.kind.is_none_or(|c| c == kind(&camera.model))
     }
 
@@ -793,7 +793,7 @@ impl<T: Copy> RenderBatch<T> {
     pub fn push(
         &mut self,
         tag: T,
-        camera: &crate::camera::Camera,
+        camera: &crate::camera::Lens,
         g_is: &Pose,
         g_ij: &Pose,
         points: &FeaturePoints,

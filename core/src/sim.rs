@@ -1,6 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
+use crate::camera::Lens;
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{renders_in_lanes, Batch, MotionBatch, RenderBatch};
@@ -389,6 +390,10 @@ pub struct Simulation {
     /// the poses at k); swapped with `poses` once the step is healthy.
     #[serde(skip)]
     next_poses: Vec<Pose>,
+    /// Each body's camera as the render reads it (64 bytes a body,
+    /// contiguous: not three lines of each body model a step).
+    #[serde(skip)]
+    lenses: Vec<Lens>,
     /// A fused step's log of the estimates at k (edge order): what a
     /// diverged fused step restores, so that it leaves the state at k.
     #[serde(skip)]
@@ -424,6 +429,7 @@ pub struct Simulation {
 struct StepInput<'a> {
     model: &'a Model,
     poses: &'a [Pose],
+    lenses: &'a [Lens],
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
@@ -647,9 +653,7 @@ impl StepInput<'_> {
         prefetch(part(tracks, e2..e3));
         prefetch(part(&self.model.edges, e + e2..e + e3));
         prefetch(part(self.poses, b + b2..b + b3));
-        for body in part(&self.model.bodies, b + b2..b + b3) {
-            prefetch(std::slice::from_ref(&body.camera));
-        }
+        prefetch(part(self.lenses, b + b2..b + b3));
     }
 
     /// The pending renders of a block into its frames (`le`: the
@@ -718,7 +722,7 @@ impl StepInput<'_> {
             // `g_is` as the controller was built with: the same bits as
             // `camera.sensor_pose()`, without recomputing it.
             let g_is = *c.sensor_pose();
-            let cam = &model.bodies[i].camera;
+            let cam = &self.lenses[i];
             for x in 0..m {
                 let ed = &model.edges[e + x];
                 debug_assert_eq!(ed.observer, i);
@@ -923,6 +927,7 @@ impl Simulation {
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
+            lenses: Vec::new(),
             saved_estimates: Vec::new(),
             threads: 1,
             edge_start: Vec::new(),
@@ -1129,6 +1134,9 @@ impl Simulation {
         if self.poses.len() != self.plants.len() {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
         }
+        if self.lenses.len() != self.model.bodies.len() {
+            self.lenses = self.model.bodies.iter().map(|b| b.camera.lens()).collect();
+        }
         if self.fusable() && self.next_poses.len() != self.plants.len() {
             // The fused step's buffers (not serialised either).
             self.next_poses = self.poses.clone();
@@ -1173,6 +1181,7 @@ impl Simulation {
         let input = StepInput {
             model: &self.model,
             poses: &self.poses,
+            lenses: &self.lenses,
             down: &self.down,
             dropped: &self.dropped,
             k: self.k,
@@ -1471,6 +1480,7 @@ impl Simulation {
             ("plants", vec(&self.plants)),
             ("poses", vec(&self.poses)),
             ("next_poses", vec(&self.next_poses)),
+            ("lenses", vec(&self.lenses)),
             ("saved_estimates", vec(&self.saved_estimates)),
             ("controllers", vec(&self.controllers)),
             ("frames", vec(&self.frames)),
@@ -1516,6 +1526,7 @@ mod footprint {
         let per_body = [
             ("BodyModel", size_of::<crate::scenario::BodyModel>()),
             ("Camera", size_of::<crate::camera::Camera>()),
+            ("Lens", size_of::<Lens>()),
             ("Plant", size_of::<Plant>()),
             ("Pose (poses)", size_of::<Pose>()),
             ("Controller", size_of::<Controller>()),
@@ -1556,10 +1567,14 @@ mod footprint {
         assert_eq!(get("poses"), n * size_of::<Pose>());
         // The fused step's second poses and its log of the estimates at k.
         assert_eq!(get("next_poses"), n * size_of::<Pose>());
+        // The render's cameras, one line a body (session 10).
+        assert_eq!(get("lenses"), n * size_of::<Lens>());
+        assert!(size_of::<Lens>() <= 64, "{} bytes", size_of::<Lens>());
         assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
-        // 4 482 before session 8, 2 012 after it; + 192 for the fused step
-        // (BENCHMARKS.md).
-        assert!(total <= 2300.0, "{total:.0} bytes per body");
+        // 4 482 before session 8, 2 012 after it; + 192 for the fused step,
+        // − 168 for the frames and errors as a block's scratch, + 64 for the
+        // lenses: 2 102 (BENCHMARKS.md session 10).
+        assert!(total <= 2150.0, "{total:.0} bytes per body");
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(

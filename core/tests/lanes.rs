@@ -421,11 +421,12 @@ proptest! {
             })
         };
         for (i, r) in rs.iter().enumerate() {
-            prop_assert!(renders_in_lanes(&r.camera, &r.points));
-            if !batch.fits(&r.camera) {
+            let lens = r.camera.lens();
+            prop_assert!(renders_in_lanes(&lens, &r.points));
+            if !batch.fits(&lens) {
                 flush(&mut batch, &mut got);
             }
-            prop_assert!(batch.push(i, &r.camera, &r.g_is, &r.g_ij, &r.points));
+            prop_assert!(batch.push(i, &lens, &r.g_is, &r.g_ij, &r.points));
         }
         flush(&mut batch, &mut got);
         for (i, r) in rs.iter().enumerate() {
