@@ -1,6 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
+use crate::camera::Lens;
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
@@ -359,14 +360,26 @@ pub struct Simulation {
     model: Model,
     plants: Vec<Plant>,
     controllers: Vec<Controller>,
+    /// Scratch for the frames of one block of bodies, a run of
+    /// `block_cap` frames per worker: a frame is captured and read within
+    /// the block that senses its edge (design.md §5 "Blocks"), so a step
+    /// writes 144 bytes an edge into the first-level cache instead of
+    /// streaming an array of every edge's frame through memory.
+    #[serde(skip)]
     frames: Vec<Frame>,
     k: u64,
     metrics: Metrics,
     diverged: Option<SimError>,
     /// Edges whose frames are dropped (delivered invalid): fault injection.
     dropped: Vec<bool>,
-    /// Scratch for the per-step true edge errors (no allocation per step).
+    /// Scratch for the true edge errors of one block, like `frames`.
+    #[serde(skip)]
     errors: Vec<EdgeErrorTerms>,
+    /// The most edges a block of [`StepInput::sense`] can have
+    /// (`BLOCK_EDGES − 1` + the most edges of a body): each worker's share
+    /// of `frames` and `errors`.
+    #[serde(skip)]
+    block_cap: usize,
     /// The plants' poses, contiguous (96 bytes a body instead of a whole
     /// [`Plant`]): what every edge reads of its target, at random in a
     /// large tree: the poses at k during a step. Refreshed by
@@ -377,6 +390,10 @@ pub struct Simulation {
     /// the poses at k); swapped with `poses` once the step is healthy.
     #[serde(skip)]
     next_poses: Vec<Pose>,
+    /// Each body's camera as the render reads it (64 bytes a body,
+    /// contiguous: not three lines of each body model a step).
+    #[serde(skip)]
+    lenses: Vec<Lens>,
     /// A fused step's log of the estimates at k (edge order): what a
     /// diverged fused step restores, so that it leaves the state at k.
     #[serde(skip)]
@@ -412,6 +429,7 @@ pub struct Simulation {
 struct StepInput<'a> {
     model: &'a Model,
     poses: &'a [Pose],
+    lenses: &'a [Lens],
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
@@ -424,6 +442,9 @@ struct StepInput<'a> {
     /// period `h`) once they are sensed, into the chunk's `next_poses`, the
     /// estimates at k logged into `saved`.
     fuse: Option<f64>,
+    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
+    /// networks of [`PREFETCH_BODIES`] bodies or more only.
+    prefetch: bool,
 }
 
 /// Which pass over the bodies [`Simulation::sense`] makes.
@@ -465,7 +486,8 @@ impl Health {
 }
 
 /// The bodies `first..first + controllers.len()` of one worker, and their
-/// edges (`frames`, `errors`) from `edge0` on.
+/// edges from `edge0` on (`frames` and `errors`: the worker's scratch,
+/// the block's edges in its front, block-local indices).
 struct BodyChunk<'a> {
     first: usize,
     edge0: usize,
@@ -476,7 +498,9 @@ struct BodyChunk<'a> {
     /// Their edges' estimates at k (written by a fused step only).
     saved: &'a mut [Pose],
     cold: &'a mut [bool],
+    /// Scratch: at least as many as the largest block's edges.
     frames: &'a mut [Frame],
+    /// Scratch, like `frames`.
     errors: &'a mut [EdgeErrorTerms],
     terms: &'a mut [EdgeTerm],
     /// Their edges' metric records (written by [`Pass::Step`] only).
@@ -487,6 +511,47 @@ struct BodyChunk<'a> {
 /// frames, errors and terms (≈ 1.5 kB an edge) stay in the first-level
 /// cache from its first pass to its last (BENCHMARKS.md, session 7).
 const BLOCK_EDGES: usize = 16;
+
+/// Ask the core to bring every cache line of `xs` into its second-level
+/// cache (a hint: no value changes, no fault on any address; a no-op off
+/// x86-64). [`StepInput::sense`] names the next blocks' data while it
+/// senses this one, so that it arrives while this block computes: a
+/// target's pose is read at random in a large tree (a miss no stream
+/// prefetcher foresees), and a step streams a dozen arrays at once.
+#[inline(always)]
+fn prefetch<T>(xs: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_T1};
+        let bytes = std::mem::size_of_val(xs);
+        let p = xs.as_ptr().cast::<i8>();
+        let mut o = 0;
+        while o < bytes {
+            // SAFETY: SSE is part of x86-64; a prefetch reads nothing the
+            // program sees and never faults, whatever the address.
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(p.wrapping_add(o)) };
+            o += 64;
+        }
+        if bytes > 0 {
+            // The last byte's line (a 96-byte pose spans two).
+            unsafe { _mm_prefetch::<_MM_HINT_T1>(p.wrapping_add(bytes - 1)) };
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = xs;
+}
+
+/// The smallest network whose step prefetches (≈ 1 MB of arrays at ≈ 2 kB
+/// a body, the second-level cache of a core): a smaller one stays in the
+/// caches from step to step, where a prefetch only costs its instructions
+/// (≈ 100 an edge-step, +3% on the 10²-body tree; BENCHMARKS.md session 10).
+const PREFETCH_BODIES: usize = 512;
+
+/// `xs[r]`, or empty where `r` runs past the end.
+fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
+    let end = r.end.min(xs.len());
+    &xs[r.start.min(end)..end]
+}
 
 impl StepInput<'_> {
     /// design.md §5 steps 1–2 for a run of bodies, in blocks of about
@@ -505,8 +570,8 @@ impl StepInput<'_> {
             mut next_poses,
             mut saved,
             mut cold,
-            mut frames,
-            mut errors,
+            frames,
+            errors,
             mut terms,
             mut tracks,
         } = chunk;
@@ -519,6 +584,10 @@ impl StepInput<'_> {
                 ne += controllers[nb].edges().len();
                 nb += 1;
             }
+            if self.prefetch {
+                let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
+                self.prefetch_ahead(b, e, nb, ne, run);
+            }
             let block = BodyChunk {
                 first: b,
                 edge0: e,
@@ -527,8 +596,10 @@ impl StepInput<'_> {
                 next_poses: take_front(&mut next_poses, if fused { nb } else { 0 }),
                 saved: take_front(&mut saved, if fused { ne } else { 0 }),
                 cold: take_front(&mut cold, nb),
-                frames: take_front(&mut frames, ne),
-                errors: take_front(&mut errors, ne),
+                // The scratch's front: every block writes its frames and
+                // errors before it reads them.
+                frames: &mut frames[..ne],
+                errors: &mut errors[..ne],
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
@@ -537,6 +608,52 @@ impl StepInput<'_> {
             e += ne;
         }
         health
+    }
+
+    /// Prefetch what the next blocks of a run read (see [`prefetch`];
+    /// hints only, no bit depends on them), taking the next blocks to be
+    /// as large as this one (`nb` bodies from `b`, `ne` edges from `e`;
+    /// `run`: the run's controllers, plants, terms and metric records from
+    /// this block on):
+    /// the heap arrays and the targets' poses of the next block, whose
+    /// controllers and edges were prefetched one block earlier, and the
+    /// per-body and per-edge arrays of the block after it.
+    #[allow(clippy::type_complexity)]
+    fn prefetch_ahead(
+        &self,
+        b: usize,
+        e: usize,
+        nb: usize,
+        ne: usize,
+        run: (
+            &[Controller],
+            &[Plant],
+            &[EdgeTerm],
+            &[crate::metrics::EdgeTrack],
+        ),
+    ) {
+        let (controllers, plants, terms, tracks) = run;
+        let (bodies, edges) = (controllers.len(), terms.len());
+        // The next block.
+        let (b1, e1) = (nb.min(bodies), ne.min(edges));
+        let (b2, e2) = ((2 * nb).min(bodies), (2 * ne).min(edges));
+        for c in &controllers[b1..b2] {
+            prefetch(c.edges());
+            prefetch(c.estimates());
+            prefetch(c.signals());
+        }
+        for ed in &self.model.edges[e + e1..e + e2] {
+            prefetch(std::slice::from_ref(&self.poses[ed.target]));
+        }
+        // The block after it.
+        let (b3, e3) = ((3 * nb).min(bodies), (3 * ne).min(edges));
+        prefetch(&controllers[b2..b3]);
+        prefetch(&plants[b2..b3]);
+        prefetch(&terms[e2..e3]);
+        prefetch(part(tracks, e2..e3));
+        prefetch(part(&self.model.edges, e + e2..e + e3));
+        prefetch(part(self.poses, b + b2..b + b3));
+        prefetch(part(self.lenses, b + b2..b + b3));
     }
 
     /// The pending renders of a block into its frames (`le`: the
@@ -605,27 +722,28 @@ impl StepInput<'_> {
             // `g_is` as the controller was built with: the same bits as
             // `camera.sensor_pose()`, without recomputing it.
             let g_is = *c.sensor_pose();
-            let cam = &model.bodies[i].camera;
+            let cam = &self.lenses[i];
             for x in 0..m {
                 let ed = &model.edges[e + x];
                 debug_assert_eq!(ed.observer, i);
                 let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
-                if self.pass != Pass::Initial {
-                    let down = self.down[ed.observer] || self.down[ed.target];
-                    let f = &mut frames[e - edge0 + x];
-                    let pts = &c.edges()[x].points;
-                    if self.dropped[e + x] || down {
-                        *f = Frame::Invalid;
-                    } else if lanes && renders_in_lanes(cam, pts) {
-                        if !render.fits(cam) {
-                            self.flush_render(&mut render, edge0, controllers, frames);
-                        }
-                        let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
-                        debug_assert!(pushed, "a group that fits takes the edge");
-                    } else {
-                        capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
+                // Every pass captures (the frames are the block's scratch;
+                // at k = 0 the frames `Simulation::new` built its estimates
+                // from: the same bits).
+                let down = self.down[ed.observer] || self.down[ed.target];
+                let f = &mut frames[e - edge0 + x];
+                let pts = &c.edges()[x].points;
+                if self.dropped[e + x] || down {
+                    *f = Frame::Invalid;
+                } else if lanes && renders_in_lanes(cam, pts) {
+                    if !render.fits(cam) {
+                        self.flush_render(&mut render, edge0, controllers, frames);
                     }
+                    let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
+                    debug_assert!(pushed, "a group that fits takes the edge");
+                } else {
+                    capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
                 }
                 errors[e - edge0 + x] = EdgeErrorTerms::of_relative(&g_ij, &ed.bias);
             }
@@ -819,14 +937,17 @@ impl Simulation {
         let dropped = vec![false; model.edges.len()];
         let n = model.bodies.len();
         let edges = model.edges.len();
+        drop(frames);
         let mut sim = Simulation {
             dropped,
             down: vec![false; n],
             cold: vec![false; n],
-            errors: vec![EdgeErrorTerms::default(); edges],
+            errors: Vec::new(),
+            block_cap: 0,
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
+            lenses: Vec::new(),
             saved_estimates: Vec::new(),
             threads: 1,
             edge_start: Vec::new(),
@@ -834,7 +955,7 @@ impl Simulation {
             model,
             plants,
             controllers,
-            frames,
+            frames: Vec::new(),
             k: 0,
             metrics,
             diverged: None,
@@ -1031,13 +1152,16 @@ impl Simulation {
                 self.edge_start.push(e);
             }
         }
-        if self.errors.len() != self.model.edges.len() {
-            // A state restored from before the errors were kept per edge.
-            self.errors
-                .resize(self.model.edges.len(), EdgeErrorTerms::default());
+        if self.block_cap == 0 {
+            // Not serialised either: the largest block's edges.
+            let most = self.edge_start.windows(2).map(|w| w[1] - w[0]).max();
+            self.block_cap = BLOCK_EDGES - 1 + most.unwrap_or(0).max(1);
         }
         if self.poses.len() != self.plants.len() {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
+        }
+        if self.lenses.len() != self.model.bodies.len() {
+            self.lenses = self.model.bodies.iter().map(|b| b.camera.lens()).collect();
         }
         if self.fusable() && self.next_poses.len() != self.plants.len() {
             // The fused step's buffers (not serialised either).
@@ -1083,6 +1207,7 @@ impl Simulation {
         let input = StepInput {
             model: &self.model,
             poses: &self.poses,
+            lenses: &self.lenses,
             down: &self.down,
             dropped: &self.dropped,
             k: self.k,
@@ -1090,7 +1215,14 @@ impl Simulation {
             bound: self.model.metrics.divergence_bound,
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
             fuse: fuse.then_some(self.model.h),
+            prefetch: self.plants.len() >= PREFETCH_BODIES,
         };
+        // Each run's scratch (allocated when the thread count changes).
+        let cap = self.block_cap;
+        if self.frames.len() != runs * cap {
+            self.frames = vec![Frame::Invalid; runs * cap];
+            self.errors = vec![EdgeErrorTerms::default(); runs * cap];
+        }
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
@@ -1110,8 +1242,8 @@ impl Simulation {
             let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
             let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
             let cd = take_front(&mut cold, b1 - b0);
-            let f = take_front(&mut frames, e1 - e0);
-            let er = take_front(&mut errors, e1 - e0);
+            let f = take_front(&mut frames, cap);
+            let er = take_front(&mut errors, cap);
             let tm = take_front(&mut terms, e1 - e0);
             let tr = take_front(&mut tracks, e1 - e0);
             BodyChunk {
@@ -1374,6 +1506,7 @@ impl Simulation {
             ("plants", vec(&self.plants)),
             ("poses", vec(&self.poses)),
             ("next_poses", vec(&self.next_poses)),
+            ("lenses", vec(&self.lenses)),
             ("saved_estimates", vec(&self.saved_estimates)),
             ("controllers", vec(&self.controllers)),
             ("frames", vec(&self.frames)),
@@ -1419,6 +1552,7 @@ mod footprint {
         let per_body = [
             ("BodyModel", size_of::<crate::scenario::BodyModel>()),
             ("Camera", size_of::<crate::camera::Camera>()),
+            ("Lens", size_of::<Lens>()),
             ("Plant", size_of::<Plant>()),
             ("Pose (poses)", size_of::<Pose>()),
             ("Controller", size_of::<Controller>()),
@@ -1451,14 +1585,22 @@ mod footprint {
         );
         // The shares the step streams through every step (design.md §5.1).
         let get = |name: &str| f.arrays.iter().find(|(k, _)| *k == name).unwrap().1;
-        assert_eq!(get("frames"), (n - 1) * size_of::<Frame>());
+        // The frames and errors are one block's scratch (each body of the
+        // tree observes one target: a block of `BLOCK_EDGES`), not an array
+        // of every edge.
+        assert_eq!(get("frames"), BLOCK_EDGES * size_of::<Frame>());
+        assert_eq!(get("errors"), BLOCK_EDGES * size_of::<EdgeErrorTerms>());
         assert_eq!(get("poses"), n * size_of::<Pose>());
         // The fused step's second poses and its log of the estimates at k.
         assert_eq!(get("next_poses"), n * size_of::<Pose>());
+        // The render's cameras, one line a body (session 10).
+        assert_eq!(get("lenses"), n * size_of::<Lens>());
+        assert!(size_of::<Lens>() <= 64, "{} bytes", size_of::<Lens>());
         assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
-        // 4 482 before session 8, 2 012 after it; + 192 for the fused step
-        // (BENCHMARKS.md).
-        assert!(total <= 2300.0, "{total:.0} bytes per body");
+        // 4 482 before session 8, 2 012 after it; + 192 for the fused step,
+        // − 168 for the frames and errors as a block's scratch, + 64 for the
+        // lenses: 2 102 (BENCHMARKS.md session 10).
+        assert!(total <= 2150.0, "{total:.0} bytes per body");
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(
