@@ -2,6 +2,9 @@
 //! `Simulation::step` on every shipped model and on a random tree, on one
 //! thread and on two (the pool's workers are started by the first step,
 //! design.md §5.1; waking them allocates nothing).
+//!
+//! `harness = false` (core/Cargo.toml): the allocator counts every thread,
+//! and libtest's own thread allocates while it reports a running test.
 
 mod common;
 use common::{load, models_dir};
@@ -46,8 +49,12 @@ fn allocations(model: visync_core::Model, steps: u64, threads: usize) -> u64 {
     ALLOCATIONS.load(Ordering::Relaxed) - before
 }
 
-// One test function: the counter is global, and tests run on parallel threads.
-#[test]
+// One check in a binary of its own: the counter is global.
+fn main() {
+    a_step_allocates_nothing();
+    println!("alloc: a step allocates nothing (every model, 300-body trees, 1 and 2 threads)");
+}
+
 fn a_step_allocates_nothing() {
     // The counter does count: building a simulation allocates.
     let before = ALLOCATIONS.load(Ordering::Relaxed);
