@@ -151,8 +151,10 @@ struct PoseLaw {
     v_d: Vec6,
     feedforward: bool,
     gains: Gains,
-    /// (5.20)–(5.22) potentials added to the pose laws.
-    avoidance: Option<Avoidance>,
+    /// (5.20)–(5.22) potentials added to the pose laws, boxed: read by
+    /// few models, 40 bytes every pose-law controller would carry in the
+    /// line a step streams (BENCHMARKS.md, session 10 second round).
+    avoidance: Option<Box<Avoidance>>,
 }
 
 /// The dynamic pose law (5.12)–(5.17) and its memory.
@@ -166,6 +168,9 @@ struct DynamicPoseLaw {
     dynamics: Option<Dynamics>,
     /// Own velocity `V_wi(k)` (proprioceptive measurement, never a pose).
     own_velocity: Vec6,
+    /// `V_wi` of the observers' prediction: `own_velocity` at the last
+    /// update (the kinematic laws' is their command, not stored).
+    observer_velocity: Vec6,
     /// `(t, V_d)` of the last update, for the backward difference `V̇_d`.
     last_v_d: Option<(f64, Vec6)>,
     /// `r_i = V_wi − V_di` (5.15) of the last update.
@@ -239,6 +244,7 @@ impl LawState {
                 k_a,
                 dynamics: None,
                 own_velocity: Vec6::zeros(),
+                observer_velocity: Vec6::zeros(),
                 last_v_d: None,
                 velocity_error: Vec6::zeros(),
             })),
@@ -402,10 +408,10 @@ fn pose_4_1(obs: &mut Observers, law: &PoseLaw) -> Vec6 {
         // V_wi = k_c Ad(g_d)(e_c − Ad(g_d⁻¹) G) and the observer's
         // cross term uses the same corrected error, so the observer is
         // not biased at the potentials' equilibrium (docs/gains.md).
-        let e_u = match law.avoidance {
+        let e_u = match &law.avoidance {
             None => e_c,
             Some(a) => {
-                let grad = avoidance_gradient(&a, &obs.sensor, &obs.estimates[e]);
+                let grad = avoidance_gradient(a, &obs.sensor, &obs.estimates[e]);
                 e_c - ad_translation_apply(&(-d), &grad)
             }
         };
@@ -534,11 +540,10 @@ pub struct Controller {
     law: LawState,
     obs: Observers,
     planar: bool,
-    /// Last commanded body velocity `V_wi` (held over the step).
+    /// Last commanded body velocity `V_wi` (held over the step); the
+    /// kinematic laws' observers predict with it too
+    /// ([`Controller::observer_velocity`]; the dynamic law's is in its box).
     command: Vec6,
-    /// `V_wi` in the observer's prediction (3.1c)/(4.1b): the command for
-    /// kinematic laws, the measured own velocity for the dynamic law.
-    observer_velocity: Vec6,
 }
 
 /// Keep `(v_x, v_y, ω_z)`: the planar testbeds of the thesis' experiments.
@@ -568,7 +573,6 @@ impl Controller {
             },
             planar,
             command: Vec6::zeros(),
-            observer_velocity: Vec6::zeros(),
         }
     }
 
@@ -593,8 +597,8 @@ impl Controller {
     /// another law is refused.
     pub fn set_avoidance(&mut self, a: Option<Avoidance>) -> Result<(), NotThisLaw> {
         match (&mut self.law, a) {
-            (LawState::Pose(law), a) => law.avoidance = a,
-            (LawState::DynamicPose(law), a) => law.pose.avoidance = a,
+            (LawState::Pose(law), a) => law.avoidance = a.map(Box::new),
+            (LawState::DynamicPose(law), a) => law.pose.avoidance = a.map(Box::new),
             (_, None) => {}
             (law, Some(_)) => return Err(law.not_this_law("avoidance")),
         }
@@ -629,7 +633,10 @@ impl Controller {
 
     /// `V_wi` the observers use in their prediction (design.md §5 step 3).
     pub fn observer_velocity(&self) -> Vec6 {
-        self.observer_velocity
+        match &self.law {
+            LawState::DynamicPose(law) => law.observer_velocity,
+            _ => self.command,
+        }
     }
 
     /// The body's role: the leader's profile, or the follower's law and gains.
@@ -777,7 +784,6 @@ impl Controller {
         if e + 1 == self.obs.edges.len() {
             let v = self.command;
             self.command = if self.planar { project_planar(&v) } else { v };
-            self.observer_velocity = self.command;
         }
     }
 
@@ -804,10 +810,9 @@ impl Controller {
             LawState::DynamicPose(law) => dynamic_pose_5_17(t, obs, law),
         };
         self.command = if self.planar { project_planar(&v) } else { v };
-        self.observer_velocity = match &self.law {
-            LawState::DynamicPose(law) => law.own_velocity,
-            _ => self.command,
-        };
+        if let LawState::DynamicPose(law) = &mut self.law {
+            law.observer_velocity = law.own_velocity;
+        }
         self.command
     }
 
@@ -839,7 +844,14 @@ impl Controller {
                 let (b, n) = observer.heap_bytes();
                 (b + std::mem::size_of::<VelocityObserver>(), n + 1)
             }
-            LawState::DynamicPose(_) => (std::mem::size_of::<DynamicPoseLaw>(), 1),
+            LawState::DynamicPose(law) => {
+                let a = law.pose.avoidance.as_ref().map_or(0, |_| 1);
+                (
+                    std::mem::size_of::<DynamicPoseLaw>() + a * std::mem::size_of::<Avoidance>(),
+                    1 + a,
+                )
+            }
+            LawState::Pose(law) if law.avoidance.is_some() => (std::mem::size_of::<Avoidance>(), 1),
             _ => (0, 0),
         };
         parts
@@ -876,7 +888,7 @@ impl Controller {
             // (5.3c): x̄_v with u_v held over the step.
             observer.advance(u_v, h);
         }
-        Some(ad_apply(&self.obs.sensor.inverse(), &self.observer_velocity) * -h)
+        Some(ad_apply(&self.obs.sensor.inverse(), &self.observer_velocity()) * -h)
     }
 
     /// `ξ_R = h u` of edge `e` (see [`Self::begin_observer_advance`]).

@@ -1599,8 +1599,11 @@ mod footprint {
         assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
         // 4 482 before session 8, 2 012 after it; + 192 for the fused step,
         // − 168 for the frames and errors as a block's scratch, + 64 for the
-        // lenses: 2 102 (BENCHMARKS.md session 10).
-        assert!(total <= 2150.0, "{total:.0} bytes per body");
+        // lenses: 2 102 (BENCHMARKS.md session 10); − 80 for the
+        // controller's avoidance boxed and its observer velocity derived
+        // (432 → 352 bytes: session 10, second round): 2 022.
+        assert!(total <= 2070.0, "{total:.0} bytes per body");
+        assert!(size_of::<Controller>() <= 352, "{} bytes", size_of::<Controller>());
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(
