@@ -633,9 +633,15 @@ impl Controller {
 
     /// `V_wi` the observers use in their prediction (design.md §5 step 3).
     pub fn observer_velocity(&self) -> Vec6 {
+        *self.observer_velocity_ref()
+    }
+
+    /// [`Self::observer_velocity`], not copied.
+    #[inline(always)]
+    fn observer_velocity_ref(&self) -> &Vec6 {
         match &self.law {
-            LawState::DynamicPose(law) => law.observer_velocity,
-            _ => self.command,
+            LawState::DynamicPose(law) => &law.observer_velocity,
+            _ => &self.command,
         }
     }
 
@@ -888,7 +894,7 @@ impl Controller {
             // (5.3c): x̄_v with u_v held over the step.
             observer.advance(u_v, h);
         }
-        Some(ad_apply(&self.obs.sensor.inverse(), &self.observer_velocity()) * -h)
+        Some(ad_apply(&self.obs.sensor.inverse(), self.observer_velocity_ref()) * -h)
     }
 
     /// `ξ_R = h u` of edge `e` (see [`Self::begin_observer_advance`]).

@@ -1603,7 +1603,11 @@ mod footprint {
         // controller's avoidance boxed and its observer velocity derived
         // (432 → 352 bytes: session 10, second round): 2 022.
         assert!(total <= 2070.0, "{total:.0} bytes per body");
-        assert!(size_of::<Controller>() <= 352, "{} bytes", size_of::<Controller>());
+        assert!(
+            size_of::<Controller>() <= 352,
+            "{} bytes",
+            size_of::<Controller>()
+        );
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(
