@@ -112,14 +112,35 @@ impl AngleThreshold {
 }
 
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
-#[derive(Debug, Clone, Default, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub(crate) struct EdgeTrack {
-    last_rot_above: Option<u64>,
-    last_pos_above: Option<u64>,
-    last: Option<EdgeErrorTerms>,
+    /// The last recorded true error (valid once [`Metrics`] recorded a
+    /// step: its `recorded`, one flag for every edge).
+    last: EdgeErrorTerms,
+    /// The last step at or above the rotation threshold, [`NEVER`] if none.
+    last_rot_above: u64,
+    /// The same for the position threshold.
+    last_pos_above: u64,
     unmeasured: u64,
     #[serde(default)]
     fit_fallbacks: u64,
+}
+
+/// [`EdgeTrack`]'s "no step yet" (a step index never reaches it): the
+/// record is one 64-byte line an edge, not 88 bytes of `Option`s, read and
+/// written every step (BENCHMARKS.md, session 10 second round).
+const NEVER: u64 = u64::MAX;
+
+impl Default for EdgeTrack {
+    fn default() -> Self {
+        EdgeTrack {
+            last: EdgeErrorTerms::default(),
+            last_rot_above: NEVER,
+            last_pos_above: NEVER,
+            unmeasured: 0,
+            fit_fallbacks: 0,
+        }
+    }
 }
 
 /// Accumulates the metrics along a run, step by step.
@@ -134,6 +155,9 @@ pub struct Metrics {
     final_x: f64,
     min_distance: f64,
     edges: Vec<EdgeTrack>,
+    /// Whether a step was recorded: every edge's `last` is then valid.
+    #[serde(default)]
+    recorded: bool,
 }
 
 /// ‖x(k)‖² from the edge signals in global edge order (body order, then
@@ -187,12 +211,12 @@ impl EdgeRule {
         }
         // NaN counts as "above": a non-finite error never settles.
         if self.rot_thr.at_or_above(e.sin, e.cos) {
-            t.last_rot_above = Some(self.k);
+            t.last_rot_above = self.k;
         }
         if e.position >= self.pos_thr || e.position.is_nan() {
-            t.last_pos_above = Some(self.k);
+            t.last_pos_above = self.k;
         }
-        t.last = Some(*e);
+        t.last = *e;
     }
 }
 
@@ -207,6 +231,7 @@ impl Metrics {
             final_x: 0.0,
             min_distance: f64::INFINITY,
             edges: vec![EdgeTrack::default(); model.edges.len()],
+            recorded: false,
         }
     }
 
@@ -269,6 +294,7 @@ impl Metrics {
             self.l2_sq += x2 * self.h;
         }
         self.final_x = x2.sqrt();
+        self.recorded = true;
         self.min_distance = self.min_distance.min(min_distance);
         self.final_x
     }
@@ -292,14 +318,15 @@ impl Metrics {
 
     /// Latest true error of edge `e`.
     pub fn edge_final(&self, e: usize) -> Option<EdgeError> {
-        self.edges[e].last.map(|t| t.error())
+        self.recorded.then(|| self.edges[e].last.error())
     }
 
     /// Last time (s) the rotation error of edge `e` was at or above its threshold; 0 if never.
     pub fn rotation_settle(&self, e: usize) -> f64 {
-        self.edges[e]
-            .last_rot_above
-            .map_or(0.0, |k| k as f64 * self.h)
+        match self.edges[e].last_rot_above {
+            NEVER => 0.0,
+            k => k as f64 * self.h,
+        }
     }
 
     /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
@@ -313,9 +340,10 @@ impl Metrics {
     }
 
     pub fn position_settle(&self, e: usize) -> f64 {
-        self.edges[e]
-            .last_pos_above
-            .map_or(0.0, |k| k as f64 * self.h)
+        match self.edges[e].last_pos_above {
+            NEVER => 0.0,
+            k => k as f64 * self.h,
+        }
     }
 }
 

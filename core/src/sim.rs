@@ -1601,13 +1601,14 @@ mod footprint {
         // − 168 for the frames and errors as a block's scratch, + 64 for the
         // lenses: 2 102 (BENCHMARKS.md session 10); − 80 for the
         // controller's avoidance boxed and its observer velocity derived
-        // (432 → 352 bytes: session 10, second round): 2 022.
-        assert!(total <= 2070.0, "{total:.0} bytes per body");
-        assert!(
-            size_of::<Controller>() <= 352,
-            "{} bytes",
-            size_of::<Controller>()
-        );
+        // (432 → 352 bytes: session 10, second round), − 24 for the
+        // metric record without `Option`s (88 → 64): 1 998.
+        assert!(total <= 2040.0, "{total:.0} bytes per body");
+        let controller = size_of::<Controller>();
+        assert!(controller <= 352, "{controller} bytes");
+        // The metric record, one line an edge (88 bytes before).
+        let track = size_of::<crate::metrics::EdgeTrack>();
+        assert!(track <= 64, "{track} bytes");
         // A dynamic-law network: each follower's Newton–Euler state is
         // counted once, on the heap.
         let model = Model::from_toml(
