@@ -313,13 +313,19 @@ struct Observers {
     model: CameraModel,
     /// `g_is`: sensor frame in the body.
     sensor: Pose,
-    edges: Vec<ObserverEdge>,
+    /// The edges, estimates and signals are boxed slices (16 bytes each,
+    /// not a `Vec`'s 24: their length never changes), and the controller's
+    /// `planar` sits beside `pose_fit`: 320 bytes a controller, five lines
+    /// (BENCHMARKS.md, session 10 second round).
+    edges: Box<[ObserverEdge]>,
     /// Estimates `ḡ_sj`, one per edge.
-    estimates: Vec<Pose>,
-    signals: Vec<EdgeSignals>,
+    estimates: Box<[Pose]>,
+    signals: Box<[EdgeSignals]>,
     /// `e_e` from a pose fit of the image instead of the first-order (2.5)/(2.8) inversion.
     #[serde(default)]
     pose_fit: bool,
+    /// Keep `(v_x, v_y, ω_z)` of the command ([`project_planar`]).
+    planar: bool,
 }
 
 impl Observers {
@@ -539,7 +545,6 @@ fn dynamic_pose_5_17(t: f64, obs: &mut Observers, law: &mut DynamicPoseLaw) -> V
 pub struct Controller {
     law: LawState,
     obs: Observers,
-    planar: bool,
     /// Last commanded body velocity `V_wi` (held over the step); the
     /// kinematic laws' observers predict with it too
     /// ([`Controller::observer_velocity`]; the dynamic law's is in its box).
@@ -566,12 +571,12 @@ impl Controller {
             obs: Observers {
                 model,
                 sensor,
-                edges,
-                estimates: initial_estimates,
-                signals: vec![EdgeSignals::default(); n],
+                edges: edges.into_boxed_slice(),
+                estimates: initial_estimates.into_boxed_slice(),
+                signals: vec![EdgeSignals::default(); n].into_boxed_slice(),
                 pose_fit: false,
+                planar,
             },
-            planar,
             command: Vec6::zeros(),
         }
     }
@@ -789,7 +794,11 @@ impl Controller {
         sig.u = if law.feedforward { r.u + v_d } else { r.u };
         if e + 1 == self.obs.edges.len() {
             let v = self.command;
-            self.command = if self.planar { project_planar(&v) } else { v };
+            self.command = if self.obs.planar {
+                project_planar(&v)
+            } else {
+                v
+            };
         }
     }
 
@@ -815,7 +824,11 @@ impl Controller {
             LawState::RingAttitude { v, gains } => ring_5_11(obs, v, gains),
             LawState::DynamicPose(law) => dynamic_pose_5_17(t, obs, law),
         };
-        self.command = if self.planar { project_planar(&v) } else { v };
+        self.command = if self.obs.planar {
+            project_planar(&v)
+        } else {
+            v
+        };
         if let LawState::DynamicPose(law) = &mut self.law {
             law.observer_velocity = law.own_velocity;
         }
@@ -830,10 +843,14 @@ impl Controller {
             let b = v.capacity() * std::mem::size_of::<T>();
             (b, usize::from(b > 0))
         }
+        fn slice<T>(v: &[T]) -> (usize, usize) {
+            let b = std::mem::size_of_val(v);
+            (b, usize::from(b > 0))
+        }
         let parts = [
-            vec(&self.obs.edges),
-            vec(&self.obs.estimates),
-            vec(&self.obs.signals),
+            slice(&self.obs.edges),
+            slice(&self.obs.estimates),
+            slice(&self.obs.signals),
         ];
         let law = match &self.law {
             LawState::Leader { profile, .. } => {

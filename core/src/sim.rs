@@ -1602,10 +1602,11 @@ mod footprint {
         // lenses: 2 102 (BENCHMARKS.md session 10); − 80 for the
         // controller's avoidance boxed and its observer velocity derived
         // (432 → 352 bytes: session 10, second round), − 24 for the
-        // metric record without `Option`s (88 → 64): 1 998.
-        assert!(total <= 2040.0, "{total:.0} bytes per body");
+        // metric record without `Option`s (88 → 64), − 32 for the
+        // controller's boxed slices (352 → 320, five lines): 1 975.
+        assert!(total <= 2010.0, "{total:.0} bytes per body");
         let controller = size_of::<Controller>();
-        assert!(controller <= 352, "{controller} bytes");
+        assert!(controller <= 320, "{controller} bytes");
         // The metric record, one line an edge (88 bytes before).
         let track = size_of::<crate::metrics::EdgeTrack>();
         assert!(track <= 64, "{track} bytes");
