@@ -119,12 +119,14 @@ pub enum Status {
 }
 
 /// Magic at the head of a serialised state, then its format version
-/// (4: the metrics keep each edge's latest error as `(sin θ, cos θ)`
+/// (5: the controller's avoidance boxed, its observer velocity derived,
+/// its slices boxed and `planar` among its observers, the metric record
+/// without `Option`s; 4: the metrics keep each edge's latest error as `(sin θ, cos θ)`
 /// before its `atan2`; 3: the core's structs lay out what a step reads
 /// first, the plant's Newton–Euler state boxed; an older state is
 /// refused, not misread).
 const STATE_MAGIC: &[u8; 8] = b"VSYNCFMS";
-const STATE_VERSION: u32 = 4;
+const STATE_VERSION: u32 = 5;
 /// Bytes of the SHA-256 that closes a serialised state.
 const STATE_CHECKSUM: usize = 32;
 
