@@ -323,10 +323,7 @@ impl Metrics {
 
     /// Last time (s) the rotation error of edge `e` was at or above its threshold; 0 if never.
     pub fn rotation_settle(&self, e: usize) -> f64 {
-        match self.edges[e].last_rot_above {
-            NEVER => 0.0,
-            k => k as f64 * self.h,
-        }
+        self.settle(self.edges[e].last_rot_above)
     }
 
     /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
@@ -340,7 +337,12 @@ impl Metrics {
     }
 
     pub fn position_settle(&self, e: usize) -> f64 {
-        match self.edges[e].last_pos_above {
+        self.settle(self.edges[e].last_pos_above)
+    }
+
+    /// The time of step `last_above` (0 if [`NEVER`]).
+    fn settle(&self, last_above: u64) -> f64 {
+        match last_above {
             NEVER => 0.0,
             k => k as f64 * self.h,
         }

@@ -811,21 +811,17 @@ impl StepInput<'_> {
             }
             if !c.takes_batch_reconstruction() {
                 c.update(t, fr);
-            } else if m == 0 || c.pose_law_gains().is_none() {
-                c.update_reconstructed(t, fr);
-            } else {
+            } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
                 c.begin_pose_law(fr);
                 for x in 0..m {
                     if law.is_full() {
                         law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
                     }
-                    let c = &controllers[n];
-                    let Some(gains) = c.pose_law_gains() else {
-                        break;
-                    };
-                    let pushed = law.push((n, x), c.pose_law_inputs(x), gains);
+                    let pushed = law.push((n, x), controllers[n].pose_law_inputs(x), &gains);
                     debug_assert!(pushed, "a group not full takes the edge");
                 }
+            } else {
+                c.update_reconstructed(t, fr);
             }
         }
         law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
