@@ -104,6 +104,15 @@ struct AgentsReport {
     links_recovered: u32,
 }
 
+/// The bodies of the process a per-process key (`.../<p>`) names; `None`
+/// for a process index beyond the layout (agents started by hand).
+fn hosted_by<'b>(blocks: &'b [Vec<u32>], key: &str) -> Option<&'b Vec<u32>> {
+    Keys::last(key)
+        .parse::<usize>()
+        .ok()
+        .and_then(|p| blocks.get(p))
+}
+
 impl RunLoop<'_> {
     /// Until the last step is complete or the run aborts.
     pub(super) async fn run(
@@ -176,11 +185,7 @@ impl RunLoop<'_> {
     /// One process's telemetry of several steps (`telemetry/batch/<p>`):
     /// process p's batch carries only p's bodies.
     fn on_telemetry_batch(&mut self, key: &str, b: &[u8]) -> anyhow::Result<()> {
-        let blocks = self.blocks;
-        let hosted = Keys::last(key)
-            .parse::<usize>()
-            .ok()
-            .and_then(|p| blocks.get(p));
+        let hosted = hosted_by(self.blocks, key);
         self.take_batch(key, b, |t| hosted.is_none_or(|h| h.contains(&t.body)))
     }
 
@@ -277,10 +282,7 @@ impl RunLoop<'_> {
     /// host is counted, not taken.
     fn on_done(&mut self, key: &str, b: &[u8]) {
         let before = self.dropped.causes();
-        let hosted = Keys::last(key)
-            .parse::<usize>()
-            .ok()
-            .and_then(|p| self.blocks.get(p));
+        let hosted = hosted_by(self.blocks, key);
         match decode::<FromAgent>(b, self.run_id) {
             Ok((_, FromAgent::Done { bodies })) => {
                 for d in bodies {

@@ -81,6 +81,15 @@ async fn forward(
         .map_err(|e| anyhow::anyhow!("{e}"))
 }
 
+/// One exact key per agent process of the layout, or the wildcard `all`
+/// when agents are started by hand (no layout: any process index).
+fn per_process(blocks: &[Vec<u32>], key: impl Fn(u32) -> String, all: String) -> Vec<String> {
+    match blocks.len() {
+        0 => vec![all],
+        n => (0..n as u32).map(key).collect(),
+    }
+}
+
 /// Open the coordinator's session for the run of `model` over the process
 /// layout `blocks` (credentials under `out` unless `--credentials`),
 /// subscribe to everything the run loop takes, and declare the
@@ -158,21 +167,19 @@ pub(super) async fn open(
     }
     // `--shared-session` agents send one batch per process and step; agents
     // started by hand may have any process index.
-    let batch_keys: Vec<String> = match (args.shared_session, blocks.len()) {
-        (false, _) => vec![],
-        (true, 0) => vec![keys.telemetry_batch_all()],
-        (true, n) => (0..n as u32).map(|p| keys.telemetry_batch(p)).collect(),
+    let batch_keys = match args.shared_session {
+        false => vec![],
+        true => per_process(
+            blocks,
+            |p| keys.telemetry_batch(p),
+            keys.telemetry_batch_all(),
+        ),
     };
     for k in batch_keys {
         subs.push(forward(&session, k, &tx, Event::TelemetryBatch).await?);
     }
     subs.push(forward(&session, keys.ctl("report/*"), &tx, Event::Report).await?);
-    // Exact keys again (agents started by hand: any process index).
-    let done_keys: Vec<String> = match blocks.len() {
-        0 => vec![keys.done_all()],
-        n => (0..n as u32).map(|p| keys.done(p)).collect(),
-    };
-    for k in done_keys {
+    for k in per_process(blocks, |p| keys.done(p), keys.done_all()) {
         subs.push(forward(&session, k, &tx, Event::Done).await?);
     }
     subs.push(forward(&session, keys.ctl("pong/0"), &tx, |_, b| Event::Pong(b)).await?);
