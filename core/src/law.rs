@@ -775,6 +775,17 @@ impl Controller {
         )
     }
 
+    /// The body's command from the law's `v`: projected onto the plane
+    /// for a planar body.
+    #[inline]
+    fn set_command(&mut self, v: Vec6) {
+        self.command = if self.obs.planar {
+            project_planar(&v)
+        } else {
+            v
+        };
+    }
+
     /// Stores edge `e`'s [`PoseLawEdge`] (bit-identical to [`pose_law_edge`]
     /// on [`Self::pose_law_inputs`]) and adds its terms to `V_wi` as
     /// `pose_4_1` does; the last edge completes the update.
@@ -793,12 +804,7 @@ impl Controller {
         sig.e_c = r.e_c;
         sig.u = if law.feedforward { r.u + v_d } else { r.u };
         if e + 1 == self.obs.edges.len() {
-            let v = self.command;
-            self.command = if self.obs.planar {
-                project_planar(&v)
-            } else {
-                v
-            };
+            self.set_command(self.command);
         }
     }
 
@@ -824,11 +830,7 @@ impl Controller {
             LawState::RingAttitude { v, gains } => ring_5_11(obs, v, gains),
             LawState::DynamicPose(law) => dynamic_pose_5_17(t, obs, law),
         };
-        self.command = if self.obs.planar {
-            project_planar(&v)
-        } else {
-            v
-        };
+        self.set_command(v);
         if let LawState::DynamicPose(law) = &mut self.law {
             law.observer_velocity = law.own_velocity;
         }
