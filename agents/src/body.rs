@@ -27,9 +27,7 @@
 //! `rejoin` at `until` (a resumed process) or to be killed (a restarted
 //! process starts from [`BodyState::restore`], cold).
 
-use crate::protocol::{
-    command_to_wire, pose_to_wire, Action, Counters, EdgeTelemetry, PlantState, Telemetry,
-};
+use crate::protocol::{Action, Counters, EdgeTelemetry, PlantState, Telemetry};
 use std::sync::Arc;
 use visync_core::events::Action as RunAction;
 use visync_core::features::Frame;
@@ -381,13 +379,7 @@ impl BodyState {
             .zip(estimates.iter().zip(signals))
             .map(|(&tg, (est, sig))| EdgeTelemetry::new(tg, est, sig))
             .collect();
-        Telemetry {
-            body: self.id,
-            time: self.model.time(self.k),
-            pose: pose_to_wire(self.plant.pose()),
-            command: command_to_wire(command),
-            edges,
-        }
+        Telemetry::new(self.id, self.plant.pose(), command, edges)
     }
 
     /// Slots of step k+1 become those of step k.

@@ -1115,9 +1115,8 @@ mod tests {
     fn record(body: u32) -> Telemetry {
         Telemetry {
             body,
-            time: 0.0,
             pose: [0.0; 12],
-            command: [0.0; 6],
+            command_finite: true,
             edges: vec![],
         }
     }

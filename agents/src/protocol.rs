@@ -24,7 +24,10 @@ use visync_core::se3::{Pose, Vec6};
 /// lacks ([`Lack`]) instead of the bodies alone.
 /// Version 8: `Done` carries the finished bodies of one agent process
 /// ([`BodyDone`], on `ctl/done/<p>`), not one body on `ctl/report/<i>`.
-pub const FORMAT_VERSION: u16 = 8;
+/// Version 9: telemetry carries `‖e_e‖²`, `‖e_c‖²` and which quantities
+/// are finite instead of the signals and the command ([`EdgeTelemetry`]),
+/// and no time (the step gives it).
+pub const FORMAT_VERSION: u16 = 9;
 
 /// The telemetry records and the drop causes are the core's
 /// (`visync_core::aggregate`): the coordinator's fold of them is pure.
@@ -120,10 +123,6 @@ pub struct StepTelemetry {
 /// per step: the coordinator does not gate the bodies, so telemetry is off
 /// the lockstep's message budget (docs/protocol.md, "Telemetry").
 pub type TelemetryBatch = Vec<StepTelemetry>;
-
-pub fn command_to_wire(v: &Vec6) -> [f64; 6] {
-    vec6_to_wire(v)
-}
 
 /// What the coordinator schedules on the agents for a step.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -545,16 +544,24 @@ mod tests {
             measured: true,
             fit_fallback: true,
         };
-        let t = Telemetry {
-            body: 2,
-            time: 0.001,
-            pose: pose_to_wire(&sample_pose()),
-            command: command_to_wire(&Vec6::repeat(0.3)),
-            edges: vec![EdgeTelemetry::new(1, &sample_pose(), &s)],
-        };
+        let t = Telemetry::new(
+            2,
+            &sample_pose(),
+            &Vec6::repeat(0.3),
+            vec![EdgeTelemetry::new(1, &sample_pose(), &s)],
+        );
         let (_, back): (u64, Telemetry) = decode(&encode("r", 1, &t), "r").unwrap();
         assert_eq!(back, t);
-        assert_eq!(back.edges[0].signals(), s);
+        // The summary's term and the recording's norms, bit for bit as from
+        // the signals themselves.
+        let term = visync_core::metrics::EdgeTerm::of(&s);
+        assert_eq!(back.edges[0].term().x2.to_bits(), term.x2.to_bits());
+        assert_eq!(back.edges[0].term(), term);
+        let (ee, ec) = back.edges[0].norms();
+        assert_eq!(
+            (ee.to_bits(), ec.to_bits()),
+            (s.e_e.norm().to_bits(), s.e_c.norm().to_bits())
+        );
         let c = CoordinatorToAgent::Start {
             scenario_sha256: "ab".into(),
             realtime: false,
@@ -639,16 +646,16 @@ mod tests {
     #[test]
     fn version_mismatch_is_a_clear_error() {
         let mut bytes = encode("r", 0, &CoordinatorToAgent::Ping { seq: 1 });
-        bytes[0] = 9; // version varint
+        bytes[0] = 8; // version varint: the previous format
         let err = decode::<CoordinatorToAgent>(&bytes, "r").unwrap_err();
         assert_eq!(
             err,
             DecodeError::Version {
-                got: 9,
+                got: 8,
                 expected: FORMAT_VERSION
             }
         );
-        assert!(err.to_string().contains("version 9"));
+        assert!(err.to_string().contains("version 8"));
     }
 
     #[test]
@@ -722,7 +729,7 @@ mod tests {
                 pose: [1.5; 12],
             },
         );
-        assert_eq!(&bytes[..6], &[8, 2, b'a', b'b', 0xac, 0x02]);
+        assert_eq!(&bytes[..6], &[9, 2, b'a', b'b', 0xac, 0x02]);
         assert_eq!(bytes[6], 5);
         assert_eq!(&bytes[7..15], &1.5f64.to_le_bytes());
         assert_eq!(bytes.len(), 7 + 12 * 8);
@@ -730,9 +737,8 @@ mod tests {
         // the records' count and the records (no edges here).
         let t = |body| Telemetry {
             body,
-            time: 0.5,
             pose: [1.5; 12],
-            command: [2.0; 6],
+            command_finite: true,
             edges: vec![],
         };
         let batch: TelemetryBatch = vec![
@@ -746,11 +752,13 @@ mod tests {
             },
         ];
         let bytes = encode("ab", 300, &batch);
-        let record = 1 + 8 + 12 * 8 + 6 * 8 + 1;
-        assert_eq!(&bytes[..7], &[8, 2, b'a', b'b', 0xac, 0x02, 2]);
+        // Body, pose, command finite, edges' count.
+        let record = 1 + 12 * 8 + 1 + 1;
+        assert_eq!(&bytes[..7], &[9, 2, b'a', b'b', 0xac, 0x02, 2]);
         assert_eq!(&bytes[7..10], &[0xac, 0x02, 1]);
         assert_eq!(bytes[10], 3);
-        assert_eq!(&bytes[11..19], &0.5f64.to_le_bytes());
+        assert_eq!(&bytes[11..19], &1.5f64.to_le_bytes());
+        assert_eq!(&bytes[10 + record - 2..10 + record], &[1, 0]);
         assert_eq!(&bytes[10 + record..10 + record + 4], &[0xad, 0x02, 1, 3]);
         assert_eq!(bytes.len(), 7 + 2 * (3 + record));
         // A ranged ask: variant 5, the lacks' count, per lack the body,
@@ -764,7 +772,7 @@ mod tests {
         };
         assert_eq!(
             encode("ab", 5, &ask),
-            [8, 2, b'a', b'b', 5, 5, 1, 3, 1, 5, 7, 0xac, 0x02]
+            [9, 2, b'a', b'b', 5, 5, 1, 3, 1, 5, 7, 0xac, 0x02]
         );
     }
 }

@@ -25,17 +25,18 @@ fn seeds() -> &'static [&'static [u8]] {
         let edge = EdgeTelemetry {
             target: 1,
             estimate: pose,
-            e_e: [0.1; 6],
-            e_c: [0.2; 6],
-            u: [0.3; 6],
+            e_e2: 0.06,
+            e_c2: 0.24,
+            e_e_finite: true,
+            e_c_finite: true,
+            u_finite: true,
             measured: true,
             fit_fallback: false,
         };
         let tel = Telemetry {
             body: 2,
-            time: 0.5,
             pose,
-            command: [1.0; 6],
+            command_finite: true,
             edges: vec![edge],
         };
         let ev = Event {
@@ -174,7 +175,7 @@ fn check_message(b: &[u8]) -> Result<(), String> {
     }
     if let Some(t) = roundtrip::<Telemetry>(b)? {
         for e in &t.edges {
-            let _ = e.signals();
+            let _ = (e.term(), e.norms());
         }
     }
     roundtrip::<TelemetryBatch>(b)?;

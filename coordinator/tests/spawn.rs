@@ -516,9 +516,8 @@ fn wildcard_subscriber_sees_camera_keys_exactly_on_the_visibility_edges() {
                         // on its own, none costs the genuine messages.
                         let rec = |body| Telemetry {
                             body,
-                            time: 0.0,
                             pose: [0.0; 12],
-                            command: [0.0; 6],
+                            command_finite: true,
                             edges: vec![],
                         };
                         let far = 1_000_000;

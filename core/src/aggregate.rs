@@ -6,7 +6,7 @@
 
 use crate::ids::IdMap;
 use crate::law::EdgeSignals;
-use crate::metrics::{EdgeErrorTerms, Metrics};
+use crate::metrics::{EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::se3::{Pose, Vec6};
 use crate::sim::{divergence_reason, name_non_finite, state_fingerprint, EdgeQuantities, SimError};
 use crate::{Model, Summary};
@@ -16,19 +16,27 @@ use std::collections::BTreeMap;
 /// A pose as `p` then `R` row-major (the core's `Pose::to_array`).
 pub type WirePose = [f64; 12];
 
-fn vec6_to_array(v: &Vec6) -> [f64; 6] {
-    [v[0], v[1], v[2], v[3], v[4], v[5]]
-}
-
-/// Signals of one observer edge of the publishing body at the step.
+/// One observer edge of the publishing body at the step: what the
+/// coordinator folds, not the signals themselves. The summary's term of
+/// the edge is `‖e_c‖² + ‖e_e‖²` ([`EdgeTerm::of`]) and the recording
+/// carries `‖e_e‖`, `‖e_c‖` (their square roots, as nalgebra's `norm`
+/// computes them); the divergence report names a quantity only by whether
+/// it is finite. So the squared norms and the finiteness travel, 16 bytes
+/// and three flags where the three 6-vectors took 144 (format 9): the same
+/// bits in every front, a third of a 1 000-body tree's telemetry bytes
+/// gone (docs/protocol.md "Telemetry").
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EdgeTelemetry {
     pub target: u32,
     /// Estimate `ḡ_sj(k)` the step's inputs were computed from.
     pub estimate: WirePose,
-    pub e_e: [f64; 6],
-    pub e_c: [f64; 6],
-    pub u: [f64; 6],
+    /// `‖e_e‖²` (`Vec6::norm_squared`).
+    pub e_e2: f64,
+    /// `‖e_c‖²`.
+    pub e_c2: f64,
+    pub e_e_finite: bool,
+    pub e_c_finite: bool,
+    pub u_finite: bool,
     pub measured: bool,
     /// The `pose_fit` reconstruction fell back to the first-order `e_e`.
     pub fit_fallback: bool,
@@ -36,24 +44,43 @@ pub struct EdgeTelemetry {
 
 impl EdgeTelemetry {
     pub fn new(target: u32, estimate: &Pose, s: &EdgeSignals) -> Self {
+        let q = EdgeQuantities::of(target, s, estimate);
         EdgeTelemetry {
             target,
             estimate: estimate.to_array(),
-            e_e: vec6_to_array(&s.e_e),
-            e_c: vec6_to_array(&s.e_c),
-            u: vec6_to_array(&s.u),
+            e_e2: s.e_e.norm_squared(),
+            e_c2: s.e_c.norm_squared(),
+            e_e_finite: q.e_e_finite,
+            e_c_finite: q.e_c_finite,
+            u_finite: q.u_finite,
             measured: s.measured,
             fit_fallback: s.fit_fallback,
         }
     }
 
-    pub fn signals(&self) -> EdgeSignals {
-        EdgeSignals {
-            e_e: Vec6::from_column_slice(&self.e_e),
-            e_c: Vec6::from_column_slice(&self.e_c),
-            u: Vec6::from_column_slice(&self.u),
+    /// The edge's summary term: [`EdgeTerm::of`] of the signals it came
+    /// from, bit for bit (the same two squared norms, summed in its order).
+    pub fn term(&self) -> EdgeTerm {
+        EdgeTerm {
+            x2: self.e_c2 + self.e_e2,
             measured: self.measured,
             fit_fallback: self.fit_fallback,
+        }
+    }
+
+    /// `‖e_e‖` and `‖e_c‖` as `Vec6::norm` gives them (the square root of
+    /// `norm_squared`).
+    pub fn norms(&self) -> (f64, f64) {
+        (self.e_e2.sqrt(), self.e_c2.sqrt())
+    }
+
+    fn quantities(&self) -> EdgeQuantities {
+        EdgeQuantities {
+            target: self.target,
+            e_e_finite: self.e_e_finite,
+            e_c_finite: self.e_c_finite,
+            u_finite: self.u_finite,
+            estimate_finite: self.estimate.iter().all(|x| x.is_finite()),
         }
     }
 }
@@ -62,12 +89,25 @@ impl EdgeTelemetry {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Telemetry {
     pub body: u32,
-    pub time: f64,
     /// True pose `g_wi(k)` (before the step's advance).
     pub pose: WirePose,
-    /// Commanded body velocity `V_wi(k)`.
-    pub command: [f64; 6],
+    /// Whether the commanded body velocity `V_wi(k)` is finite (what the
+    /// divergence report needs of it).
+    pub command_finite: bool,
     pub edges: Vec<EdgeTelemetry>,
+}
+
+impl Telemetry {
+    /// Body `body`'s record: its true pose, whether its command is finite,
+    /// and one [`EdgeTelemetry`] per observer edge.
+    pub fn new(body: u32, pose: &Pose, command: &Vec6, edges: Vec<EdgeTelemetry>) -> Self {
+        Telemetry {
+            body,
+            pose: pose.to_array(),
+            command_finite: command.iter().all(|x| x.is_finite()),
+            edges,
+        }
+    }
 }
 
 /// Why a received message was not used.
@@ -346,10 +386,6 @@ impl Aggregator {
     /// `Simulation::observe`, on the same values in the same order.
     fn process(&mut self, k: u64, ts: Vec<Telemetry>) -> StepRecord {
         let poses: Vec<Pose> = ts.iter().map(|t| Pose::from_array(&t.pose)).collect();
-        let signals: Vec<EdgeSignals> = ts
-            .iter()
-            .flat_map(|t| t.edges.iter().map(|e| e.signals()))
-            .collect();
         let estimates: Vec<Pose> = ts
             .iter()
             .flat_map(|t| t.edges.iter().map(|e| Pose::from_array(&e.estimate)))
@@ -360,7 +396,10 @@ impl Aggregator {
             .iter()
             .map(|e| EdgeErrorTerms::of(&poses[e.observer], &poses[e.target], &e.bias))
             .collect();
-        let x = self.metrics.record_signals(k, signals.iter(), &errors);
+        let terms = ts
+            .iter()
+            .flat_map(|t| t.edges.iter().map(EdgeTelemetry::term));
+        let x = self.metrics.record_terms(k, terms, &errors);
         let time = self.model.time(k);
         if let Some(reason) = divergence_reason(
             x,
@@ -427,14 +466,8 @@ impl Aggregator {
 fn non_finite_quantity(ts: &[Telemetry]) -> Option<String> {
     let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
     let bodies = ts.iter().map(|t| {
-        let edges = t.edges.iter().map(|e| EdgeQuantities {
-            target: e.target,
-            e_e: e.e_e,
-            e_c: e.e_c,
-            u: e.u,
-            estimate_finite: finite(&e.estimate),
-        });
-        (t.body, edges, t.command)
+        let edges = t.edges.iter().map(EdgeTelemetry::quantities);
+        (t.body, edges, t.command_finite)
     });
     name_non_finite(bodies, ts.iter().map(|t| (t.body, finite(&t.pose))))
 }
@@ -450,28 +483,25 @@ mod tests {
         m
     }
 
+    /// An edge's signals at rest, measured.
+    fn rest() -> EdgeSignals {
+        EdgeSignals {
+            e_e: Vec6::zeros(),
+            e_c: Vec6::zeros(),
+            u: Vec6::zeros(),
+            measured: true,
+            fit_fallback: false,
+        }
+    }
+
     /// Body `n`'s (index) telemetry of a step: its true initial pose, its
     /// edges at rest.
     fn telemetry(m: &Model, n: usize) -> Telemetry {
         let edges = m
             .edges_of(n)
-            .map(|(_, e)| EdgeTelemetry {
-                target: m.bodies[e.target].id,
-                estimate: Pose::identity().to_array(),
-                e_e: [0.0; 6],
-                e_c: [0.0; 6],
-                u: [0.0; 6],
-                measured: true,
-                fit_fallback: false,
-            })
+            .map(|(_, e)| EdgeTelemetry::new(m.bodies[e.target].id, &Pose::identity(), &rest()))
             .collect();
-        Telemetry {
-            body: m.bodies[n].id,
-            time: 0.0,
-            pose: m.bodies[n].initial.to_array(),
-            command: [0.0; 6],
-            edges,
-        }
+        Telemetry::new(m.bodies[n].id, &m.bodies[n].initial, &Vec6::zeros(), edges)
     }
 
     fn lack(body: u32, ranges: &[(u64, u64)], from: u64) -> Lack {

@@ -11,7 +11,7 @@ use crate::noise::gaussian;
 use crate::plant::Plant;
 use crate::reconstruction::{pose_fit, reconstruct};
 use crate::scenario::{Model, ObserverStart, Reconstruction};
-use crate::se3::Pose;
+use crate::se3::{Pose, Vec6};
 use sha2::{Digest, Sha256};
 
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
@@ -274,10 +274,24 @@ pub fn state_fingerprint<'a>(
 pub struct EdgeQuantities {
     /// The target's body id.
     pub target: u32,
-    pub e_e: [f64; 6],
-    pub e_c: [f64; 6],
-    pub u: [f64; 6],
+    pub e_e_finite: bool,
+    pub e_c_finite: bool,
+    pub u_finite: bool,
     pub estimate_finite: bool,
+}
+
+impl EdgeQuantities {
+    /// Which of an edge's signals and estimate are finite.
+    pub fn of(target: u32, s: &EdgeSignals, estimate: &Pose) -> Self {
+        let finite = |v: &Vec6| v.iter().all(|x| x.is_finite());
+        EdgeQuantities {
+            target,
+            e_e_finite: finite(&s.e_e),
+            e_c_finite: finite(&s.e_c),
+            u_finite: finite(&s.u),
+            estimate_finite: estimate.is_finite(),
+        }
+    }
 }
 
 /// The first quantity of a step that is not a finite number, named with its
@@ -291,19 +305,18 @@ pub fn name_non_finite<B, E>(
     poses: impl IntoIterator<Item = (u32, bool)>,
 ) -> Option<String>
 where
-    B: IntoIterator<Item = (u32, E, [f64; 6])>,
+    B: IntoIterator<Item = (u32, E, bool)>,
     E: IntoIterator<Item = EdgeQuantities>,
 {
-    let finite = |v: &[f64]| v.iter().all(|x| x.is_finite());
-    for (i, edges, command) in bodies {
+    for (i, edges, command_finite) in bodies {
         for q in edges {
             let bad = [
                 (
-                    finite(&q.e_e),
+                    q.e_e_finite,
                     "e_e (reconstruction J†(f − f̄) from the image)",
                 ),
-                (finite(&q.e_c), "control error e_c"),
-                (finite(&q.u), "observer input u"),
+                (q.e_c_finite, "control error e_c"),
+                (q.u_finite, "observer input u"),
                 (q.estimate_finite, "estimate ḡ"),
             ]
             .into_iter()
@@ -315,7 +328,7 @@ where
                 ));
             }
         }
-        if !finite(&command) {
+        if !command_finite {
             return Some(format!("body {i}: command V_w{i} is not finite"));
         }
     }
@@ -1414,14 +1427,10 @@ impl Simulation {
             .filter(|(i, _)| !self.down[*i])
             .map(|(i, c)| {
                 let edges = c.edges().iter().zip(c.signals()).zip(c.estimates());
-                let edges = edges.map(move |((edge, s), est)| EdgeQuantities {
-                    target: id(edge.target),
-                    e_e: s.e_e.into(),
-                    e_c: s.e_c.into(),
-                    u: s.u.into(),
-                    estimate_finite: est.is_finite(),
-                });
-                (id(i), edges, c.command().into())
+                let edges =
+                    edges.map(move |((edge, s), est)| EdgeQuantities::of(id(edge.target), s, est));
+                let command_finite = c.command().iter().all(|x| x.is_finite());
+                (id(i), edges, command_finite)
             });
         let poses = self.plants.iter().enumerate();
         name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.pose().is_finite())))

@@ -133,13 +133,7 @@ fn the_agents_coordinator_names_the_same_non_finite_quantity_as_visync_run() {
             let edges = edges
                 .map(|((e, est), s)| EdgeTelemetry::new(m.bodies[e.target].id, est, s))
                 .collect();
-            let t = Telemetry {
-                body: m.bodies[i].id,
-                time: m.time(0),
-                pose: poses[i].to_array(),
-                command: c.command().into(),
-                edges,
-            };
+            let t = Telemetry::new(m.bodies[i].id, &poses[i], &c.command(), edges);
             done.extend(agg.push(0, t));
         }
         assert_eq!(done.len(), 1, "{file}: step 0 completes");

@@ -18,6 +18,8 @@ use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use visync_agents::protocol::{EdgeTelemetry, Telemetry, WirePose};
+use visync_core::law::EdgeSignals;
+use visync_core::se3::{Pose, Vec6};
 use visync_core::{Model, Summary};
 use visync_fmu::import::{self, ModelDescription, Slave, VarKind};
 use visync_fmu::network;
@@ -118,13 +120,9 @@ impl Outputs {
     }
 
     /// The values read as the telemetry each body would publish at step k.
-    fn telemetry(&self, model: &Model, k: u64) -> Vec<Telemetry> {
+    fn telemetry(&self, model: &Model) -> Vec<Telemetry> {
         let edge_base = BODY_REALS * model.bodies.len();
-        let arr = |from: usize| -> [f64; 6] {
-            let mut a = [0.0; 6];
-            a.copy_from_slice(&self.real_vals[from..from + 6]);
-            a
-        };
+        let arr = |from: usize| Vec6::from_column_slice(&self.real_vals[from..from + 6]);
         (0..model.bodies.len())
             .map(|i| {
                 let b = BODY_REALS * i;
@@ -137,24 +135,19 @@ impl Outputs {
                         let mut estimate: WirePose = [0.0; 12];
                         estimate.copy_from_slice(&self.real_vals[x..x + ESTIMATE_LEN]);
                         let s = x + ESTIMATE_LEN;
-                        EdgeTelemetry {
-                            target: model.bodies[ed.target].id,
-                            estimate,
+                        let signals = EdgeSignals {
                             e_e: arr(s),
                             e_c: arr(s + 6),
                             u: arr(s + 12),
                             measured: self.bool_vals[e],
                             fit_fallback: self.bool_vals[model.edges.len() + e],
-                        }
+                        };
+                        let target = model.bodies[ed.target].id;
+                        EdgeTelemetry::new(target, &Pose::from_array(&estimate), &signals)
                     })
                     .collect();
-                Telemetry {
-                    body: model.bodies[i].id,
-                    time: model.time(k),
-                    pose,
-                    command: arr(b + 12),
-                    edges,
-                }
+                let pose = Pose::from_array(&pose);
+                Telemetry::new(model.bodies[i].id, &pose, &arr(b + 12), edges)
             })
             .collect()
     }
@@ -222,7 +215,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
             }
             outputs.read(&mut fmu)?;
             // The end, or a divergence at k (the FMU would refuse the step).
-            if fold.push(case, k, outputs.telemetry(model, k))? {
+            if fold.push(case, k, outputs.telemetry(model))? {
                 break;
             }
             fmu.do_step(model.time(k), model.h)?;

@@ -24,6 +24,8 @@ use anyhow::{bail, Context};
 use std::path::Path;
 use std::sync::atomic::{AtomicBool, Ordering};
 use visync_agents::protocol::{EdgeTelemetry, Telemetry, WirePose};
+use visync_core::law::EdgeSignals;
+use visync_core::se3::{Pose, Vec6};
 use visync_core::{Model, Summary};
 use visync_fmu::import::{self, Ssd, VarKind};
 
@@ -207,12 +209,8 @@ fn open(case: &Case, out: &Path) -> anyhow::Result<Vec<Body>> {
 
 /// Step k's telemetry of every body: state read at t_k, signals after
 /// `fmi2DoStep(t_k, h)`.
-fn telemetry(model: &Model, bodies: &[Body], k: u64) -> Vec<Telemetry> {
-    let six = |v: &[f64]| -> [f64; 6] {
-        let mut a = [0.0; 6];
-        a.copy_from_slice(&v[..6]);
-        a
-    };
+fn telemetry(model: &Model, bodies: &[Body]) -> Vec<Telemetry> {
+    let six = |v: &[f64]| Vec6::from_column_slice(&v[..6]);
     bodies
         .iter()
         .enumerate()
@@ -227,24 +225,19 @@ fn telemetry(model: &Model, bodies: &[Body], k: u64) -> Vec<Telemetry> {
                     estimate.copy_from_slice(&b.state[12 * (n + 1)..12 * (n + 2)]);
                     let s = 6 + 18 * n;
                     let seen = b.measured.len() / 2;
-                    EdgeTelemetry {
-                        target: model.bodies[ed.target].id,
-                        estimate,
+                    let signals = EdgeSignals {
                         e_e: six(&b.signals[s..]),
                         e_c: six(&b.signals[s + 6..]),
                         u: six(&b.signals[s + 12..]),
                         measured: b.measured[n],
                         fit_fallback: b.measured[seen + n],
-                    }
+                    };
+                    let target = model.bodies[ed.target].id;
+                    EdgeTelemetry::new(target, &Pose::from_array(&estimate), &signals)
                 })
                 .collect();
-            Telemetry {
-                body: model.bodies[i].id,
-                time: model.time(k),
-                pose,
-                command: six(&b.signals),
-                edges,
-            }
+            let pose = Pose::from_array(&pose);
+            Telemetry::new(model.bodies[i].id, &pose, &six(&b.signals), edges)
         })
         .collect()
 }
@@ -309,7 +302,7 @@ pub fn run(case: &Case, out: &Path, stop: &AtomicBool) -> anyhow::Result<Summary
                 next += 1;
             }
             step(&mut bodies, model.time(k), model.h)?;
-            if fold.push(case, k, telemetry(model, &bodies, k))? {
+            if fold.push(case, k, telemetry(model, &bodies))? {
                 break;
             }
         }

@@ -60,13 +60,13 @@ fn edge_samples(
     for (i, (t, ts)) in now.iter().zip(sig).enumerate() {
         for ((et, es), (_, ed)) in t.edges.iter().zip(&ts.edges).zip(model.edges_of(i)) {
             let err = EdgeError::of(&rec.poses[ed.observer], &rec.poses[ed.target], &ed.bias);
-            let s = es.signals();
+            let (e_e_norm, e_c_norm) = es.norms();
             edges.push(EdgeSample {
                 rotation_error: err.rotation,
                 position_error: err.position,
-                e_e_norm: s.e_e.norm(),
-                e_c_norm: s.e_c.norm(),
-                measured: s.measured,
+                e_e_norm,
+                e_c_norm,
+                measured: es.measured,
                 estimate: pose_from_wire(&et.estimate),
             });
         }
