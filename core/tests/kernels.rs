@@ -51,3 +51,57 @@ proptest::proptest! {
         proptest::prop_assert_eq!(bits(cholesky_solve6(m, b)), bits(nalgebra_solve(&m, &b)));
     }
 }
+
+/// A signal component: ordinary, huge (a squared norm overflows), tiny,
+/// signed zero, or not finite.
+fn component() -> impl proptest::strategy::Strategy<Value = f64> {
+    proptest::prop_oneof![
+        -10.0f64..10.0,
+        proptest::strategy::Just(1e200),
+        proptest::strategy::Just(-1e-310),
+        proptest::strategy::Just(-0.0),
+        proptest::strategy::Just(f64::NAN),
+        proptest::strategy::Just(f64::NEG_INFINITY),
+    ]
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(400))]
+    /// Telemetry format 9 sends `‖e_e‖²`, `‖e_c‖²` and finiteness flags in
+    /// place of the signals: the coordinator's summary term and recorded
+    /// norms from them are `visync run`'s from the vectors, bit for bit, and
+    /// the flags say what `visync run`'s divergence report checks.
+    #[test]
+    fn edge_telemetry_folds_as_the_signals_it_came_from(
+        e_e in proptest::array::uniform6(component()),
+        e_c in proptest::array::uniform6(component()),
+        u in proptest::array::uniform6(component()),
+        measured in proptest::bool::ANY,
+        fit_fallback in proptest::bool::ANY,
+    ) {
+        use visync_core::aggregate::EdgeTelemetry;
+        use visync_core::law::EdgeSignals;
+        use visync_core::metrics::EdgeTerm;
+        use visync_core::sim::EdgeQuantities;
+        let s = EdgeSignals {
+            e_e: Vec6::from(e_e),
+            e_c: Vec6::from(e_c),
+            u: Vec6::from(u),
+            measured,
+            fit_fallback,
+        };
+        let est = visync_core::se3::Pose::identity();
+        let t = EdgeTelemetry::new(3, &est, &s);
+        let (a, b) = (t.term(), EdgeTerm::of(&s));
+        proptest::prop_assert_eq!(a.x2.to_bits(), b.x2.to_bits());
+        proptest::prop_assert_eq!((a.measured, a.fit_fallback), (b.measured, b.fit_fallback));
+        let (ee, ec) = t.norms();
+        proptest::prop_assert_eq!(ee.to_bits(), s.e_e.norm().to_bits());
+        proptest::prop_assert_eq!(ec.to_bits(), s.e_c.norm().to_bits());
+        let q = EdgeQuantities::of(3, &s, &est);
+        proptest::prop_assert_eq!(
+            (t.e_e_finite, t.e_c_finite, t.u_finite),
+            (q.e_e_finite, q.e_c_finite, q.u_finite)
+        );
+    }
+}
