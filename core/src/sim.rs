@@ -586,7 +586,7 @@ impl StepInput<'_> {
             }
             if self.prefetch {
                 let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
-                self.prefetch_ahead(b, e, nb, ne, run);
+                self.prefetch_ahead(b, nb, ne, run);
             }
             let block = BodyChunk {
                 first: b,
@@ -614,15 +614,15 @@ impl StepInput<'_> {
     /// hints only, no bit depends on them), taking the next blocks to be
     /// as large as this one (`nb` bodies from `b`, `ne` edges from `e`;
     /// `run`: the run's controllers, plants, terms and metric records from
-    /// this block on):
-    /// the heap arrays and the targets' poses of the next block, whose
-    /// controllers and edges were prefetched one block earlier, and the
-    /// per-body and per-edge arrays of the block after it.
+    /// this block on): the targets' poses of the next block, named by its
+    /// controllers' edges (prefetched one block earlier, their headers two
+    /// blocks earlier: `model.edges` is not read); the controllers' edge,
+    /// estimate and signal arrays and the per-body and per-edge arrays of
+    /// the block after it; the controllers of the third block.
     #[allow(clippy::type_complexity)]
     fn prefetch_ahead(
         &self,
         b: usize,
-        e: usize,
         nb: usize,
         ne: usize,
         run: (
@@ -635,25 +635,30 @@ impl StepInput<'_> {
         let (controllers, plants, terms, tracks) = run;
         let (bodies, edges) = (controllers.len(), terms.len());
         // The next block.
-        let (b1, e1) = (nb.min(bodies), ne.min(edges));
-        let (b2, e2) = ((2 * nb).min(bodies), (2 * ne).min(edges));
+        let (b1, b2) = (nb.min(bodies), (2 * nb).min(bodies));
         for c in &controllers[b1..b2] {
+            for oe in c.edges() {
+                prefetch(std::slice::from_ref(&self.poses[oe.target]));
+            }
+        }
+        // The block after it.
+        let (b3, e2, e3) = (
+            (3 * nb).min(bodies),
+            (2 * ne).min(edges),
+            (3 * ne).min(edges),
+        );
+        for c in &controllers[b2..b3] {
             prefetch(c.edges());
             prefetch(c.estimates());
             prefetch(c.signals());
         }
-        for ed in &self.model.edges[e + e1..e + e2] {
-            prefetch(std::slice::from_ref(&self.poses[ed.target]));
-        }
-        // The block after it.
-        let (b3, e3) = ((3 * nb).min(bodies), (3 * ne).min(edges));
-        prefetch(&controllers[b2..b3]);
         prefetch(&plants[b2..b3]);
         prefetch(&terms[e2..e3]);
         prefetch(part(tracks, e2..e3));
-        prefetch(part(&self.model.edges, e + e2..e + e3));
         prefetch(part(self.poses, b + b2..b + b3));
         prefetch(part(self.lenses, b + b2..b + b3));
+        // The third.
+        prefetch(&controllers[b3..(4 * nb).min(bodies)]);
     }
 
     /// The pending renders of a block into its frames (`le`: the
@@ -724,16 +729,20 @@ impl StepInput<'_> {
             let g_is = *c.sensor_pose();
             let cam = &self.lenses[i];
             for x in 0..m {
-                let ed = &model.edges[e + x];
-                debug_assert_eq!(ed.observer, i);
-                let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
+                // The controller's copy of the edge's target, bias and
+                // points (`observer_edges`: the model's values), in the
+                // lines the render reads anyway: not `model.edges`.
+                let ed = &c.edges()[x];
+                debug_assert_eq!(model.edges[e + x].observer, i);
+                debug_assert_eq!(model.edges[e + x].target, ed.target);
+                let (gi, gj) = (&self.poses[i], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
                 // Every pass captures (the frames are the block's scratch;
                 // at k = 0 the frames `Simulation::new` built its estimates
                 // from: the same bits).
-                let down = self.down[ed.observer] || self.down[ed.target];
+                let down = self.down[i] || self.down[ed.target];
                 let f = &mut frames[e - edge0 + x];
-                let pts = &c.edges()[x].points;
+                let pts = &ed.points;
                 if self.dropped[e + x] || down {
                     *f = Frame::Invalid;
                 } else if lanes && renders_in_lanes(cam, pts) {
