@@ -354,7 +354,11 @@ pub fn divergence_reason<'a>(
 }
 
 /// The monolithic in-process simulator (`visync run`).
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+///
+/// Serialised (the FMU state) by hand, [`SimulationView`]: the same fields
+/// in the same order as this derive reads them, the plants with their
+/// poses from `poses` (which a fused step of kinematic plants keeps alone).
+#[derive(serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone)]
 pub struct Simulation {
     model: Model,
@@ -390,6 +394,13 @@ pub struct Simulation {
     /// the poses at k); swapped with `poses` once the step is healthy.
     #[serde(skip)]
     next_poses: Vec<Pose>,
+    /// A fused step of kinematic plants only (every plant of a fusable
+    /// law, `build_plant`): the plants' poses live in `poses` alone, so the
+    /// step reads and writes no [`Plant`] (104 bytes a body); `plants`
+    /// keep the poses they had (read through [`Self::true_pose`], written
+    /// back by the serialisation and before any other advance).
+    #[serde(skip)]
+    poses_only: bool,
     /// Each body's camera as the render reads it (64 bytes a body,
     /// contiguous: not three lines of each body model a step).
     #[serde(skip)]
@@ -442,6 +453,9 @@ struct StepInput<'a> {
     /// period `h`) once they are sensed, into the chunk's `next_poses`, the
     /// estimates at k logged into `saved`.
     fuse: Option<f64>,
+    /// [`Simulation::poses_only`] (fused steps only): the chunks hold no
+    /// plants, each body's pose at k is `poses[i]`.
+    poses_only: bool,
     /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
     /// networks of [`PREFETCH_BODIES`] bodies or more only.
     prefetch: bool,
@@ -592,7 +606,7 @@ impl StepInput<'_> {
                 first: b,
                 edge0: e,
                 controllers: take_front(&mut controllers, nb),
-                plants: take_front(&mut plants, nb),
+                plants: take_front(&mut plants, if self.poses_only { 0 } else { nb }),
                 next_poses: take_front(&mut next_poses, if fused { nb } else { 0 }),
                 saved: take_front(&mut saved, if fused { ne } else { 0 }),
                 cold: take_front(&mut cold, nb),
@@ -652,7 +666,7 @@ impl StepInput<'_> {
             prefetch(c.estimates());
             prefetch(c.signals());
         }
-        prefetch(&plants[b2..b3]);
+        prefetch(part(plants, b2..b3));
         prefetch(&terms[e2..e3]);
         prefetch(part(tracks, e2..e3));
         prefetch(part(self.poses, b + b2..b + b3));
@@ -815,7 +829,7 @@ impl StepInput<'_> {
                 continue;
             }
             // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-            if let Some(v) = plants[n].velocity() {
+            if let Some(v) = plants.get(n).and_then(Plant::velocity) {
                 c.measure_own_velocity(v);
             }
             if !c.takes_batch_reconstruction() {
@@ -868,11 +882,25 @@ impl StepInput<'_> {
                 saved[e..e + m].copy_from_slice(c.estimates());
                 e += m;
             }
-            let down = &self.down[first..first + controllers.len()];
+            let nb = controllers.len();
+            let down = &self.down[first..first + nb];
+            let plants = if self.poses_only {
+                Plants::Kinematic(&self.poses[first..first + nb])
+            } else {
+                Plants::Held(plants)
+            };
             advance_bodies(down, controllers, plants, next_poses, h);
         }
         health
     }
+}
+
+/// The plants [`advance_bodies`] moves: held in [`Plant`]s, or (a fused
+/// step of kinematic plants, [`Simulation::poses_only`]) their poses at k
+/// only, each advanced by `exp(h V)^` as [`Plant::begin_advance`] does.
+enum Plants<'a> {
+    Held(&'a mut [Plant]),
+    Kinematic(&'a [Pose]),
 }
 
 /// design.md §5 steps 3–4 for a run of bodies (`down[n]` of body n of
@@ -880,13 +908,19 @@ impl StepInput<'_> {
 /// held (a down body: motionless, its observers not advanced), the SE(3)
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
-/// poses go to `gs`.
-fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose], h: f64) {
+/// poses go to `gs` (and to the plants if held).
+fn advance_bodies(
+    down: &[bool],
+    cs: &mut [Controller],
+    mut ps: Plants<'_>,
+    gs: &mut [Pose],
+    h: f64,
+) {
     let mut obs = MotionBatch::<(usize, usize)>::default();
     let mut pls = MotionBatch::<usize>::default();
     for n in 0..cs.len() {
-        let xi = if down[n] {
-            ps[n].begin_advance(&crate::se3::Vec6::zeros(), h)
+        let input = if down[n] {
+            crate::se3::Vec6::zeros()
         } else {
             if let Some(xi_left) = cs[n].begin_observer_advance(h) {
                 for e in 0..cs[n].edges().len() {
@@ -899,20 +933,31 @@ fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: &mut [Plant], gs: &m
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }
-            ps[n].begin_advance(&cs[n].command(), h)
+            cs[n].command()
         };
         if pls.is_full() {
             pls.flush(|n, g| {
-                ps[n].set_pose(g);
+                if let Plants::Held(ps) = &mut ps {
+                    ps[n].set_pose(g);
+                }
                 gs[n] = g;
             });
         }
-        let pushed = pls.push_plant(n, ps[n].pose(), &xi);
+        let pushed = match &mut ps {
+            Plants::Held(ps) => {
+                let xi = ps[n].begin_advance(&input, h);
+                pls.push_plant(n, ps[n].pose(), &xi)
+            }
+            // `Plant::begin_advance` of a kinematic plant.
+            Plants::Kinematic(g) => pls.push_plant(n, &g[n], &(input * h)),
+        };
         debug_assert!(pushed, "a group not full takes a plant");
     }
     obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
     pls.flush(|n, g| {
-        ps[n].set_pose(g);
+        if let Plants::Held(ps) = &mut ps {
+            ps[n].set_pose(g);
+        }
         gs[n] = g;
     });
 }
@@ -952,6 +997,7 @@ impl Simulation {
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
+            poses_only: false,
             lenses: Vec::new(),
             saved_estimates: Vec::new(),
             threads: 1,
@@ -1004,7 +1050,28 @@ impl Simulation {
     }
 
     pub fn poses(&self) -> impl Iterator<Item = &Pose> {
-        self.plants.iter().map(|p| p.pose())
+        (0..self.plants.len()).map(|i| self.true_pose(i))
+    }
+
+    /// Body `i`'s true pose now: `poses` once built (the plants' poses in
+    /// step with it, or behind it under [`Self::poses_only`]), the plant's
+    /// before (a state just restored).
+    fn true_pose(&self, i: usize) -> &Pose {
+        if self.poses.len() == self.plants.len() {
+            &self.poses[i]
+        } else {
+            self.plants[i].pose()
+        }
+    }
+
+    /// The plants' poses set from `poses` (behind it after fused steps of
+    /// [`Self::poses_only`]): before the plants advance themselves.
+    fn sync_plants(&mut self) {
+        if self.poses_only && self.poses.len() == self.plants.len() {
+            for (p, g) in self.plants.iter_mut().zip(&self.poses) {
+                p.set_pose(*g);
+            }
+        }
     }
 
     pub fn controllers(&self) -> &[Controller] {
@@ -1137,8 +1204,8 @@ impl Simulation {
             .iter()
             .map(|e| {
                 EdgeErrorTerms::of(
-                    self.plants[e.observer].pose(),
-                    self.plants[e.target].pose(),
+                    self.true_pose(e.observer),
+                    self.true_pose(e.target),
                     &e.bias,
                 )
             })
@@ -1172,6 +1239,7 @@ impl Simulation {
             // The fused step's buffers (not serialised either).
             self.next_poses = self.poses.clone();
             self.saved_estimates = vec![Pose::identity(); self.model.edges.len()];
+            self.poses_only = self.plants.iter().all(|p| p.velocity().is_none());
         }
         if self.terms.len() != self.model.edges.len() {
             // Not serialised: rebuilt after a state restore.
@@ -1220,6 +1288,7 @@ impl Simulation {
             bound: self.model.metrics.divergence_bound,
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
             fuse: fuse.then_some(self.model.h),
+            poses_only: fuse && self.poses_only,
             prefetch: self.plants.len() >= PREFETCH_BODIES,
         };
         // Each run's scratch (allocated when the thread count changes).
@@ -1230,8 +1299,14 @@ impl Simulation {
         }
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
-        let mut plants = &mut self.plants[..];
-        // Empty unless fused: each run takes what there is.
+        // Empty under `poses_only` (a fused step), like these two unless
+        // fused: each run takes what there is.
+        let held = if fuse && self.poses_only {
+            0
+        } else {
+            self.plants.len()
+        };
+        let mut plants = &mut self.plants[..held];
         let mut next_poses = &mut self.next_poses[..];
         let mut saved = &mut self.saved_estimates[..];
         let mut cold = &mut self.cold[..];
@@ -1243,7 +1318,7 @@ impl Simulation {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
             let c = take_front(&mut controllers, b1 - b0);
-            let p = take_front(&mut plants, b1 - b0);
+            let p = take_front(&mut plants, if held > 0 { b1 - b0 } else { 0 });
             let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
             let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
             let cd = take_front(&mut cold, b1 - b0);
@@ -1277,12 +1352,13 @@ impl Simulation {
     /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
     /// observers and plants advance with the inputs held.
     fn advance(&mut self) {
+        self.sync_plants();
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            advance_bodies(&down[first..first + cs.len()], cs, ps, gs, h)
+            advance_bodies(&down[first..first + cs.len()], cs, Plants::Held(ps), gs, h)
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
@@ -1384,7 +1460,7 @@ impl Simulation {
                 divergence_reason(
                     x,
                     self.controllers.iter().flat_map(|c| c.estimates().iter()),
-                    self.plants.iter().map(|p| p.pose()),
+                    self.poses(),
                     bound,
                 )
             })
@@ -1432,8 +1508,8 @@ impl Simulation {
                 });
                 (id(i), edges, c.command().into())
             });
-        let poses = self.plants.iter().enumerate();
-        name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.pose().is_finite())))
+        let poses = self.poses().enumerate();
+        name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.is_finite())))
     }
 
     /// The controllers as the coming step k leaves them after design.md §5
@@ -1536,6 +1612,56 @@ impl Simulation {
 
 /// The first `n` elements of `*s`, leaving the rest in `s`: hands each
 /// thread its contiguous run of a per-body or per-edge array.
+/// [`Simulation`] as its derived `Deserialize` reads it (the fields not
+/// skipped, in their order), the plants' poses from [`Simulation::poses`].
+#[derive(serde::Serialize)]
+#[serde(rename = "Simulation")]
+struct SimulationView<'a> {
+    model: &'a Model,
+    plants: PlantsView<'a>,
+    controllers: &'a [Controller],
+    k: u64,
+    metrics: &'a Metrics,
+    diverged: &'a Option<SimError>,
+    dropped: &'a [bool],
+    down: &'a [bool],
+    cold: &'a [bool],
+}
+
+/// The plants, each with its true pose ([`Simulation::true_pose`]).
+struct PlantsView<'a>(&'a Simulation);
+
+impl serde::Serialize for PlantsView<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let sim = self.0;
+        s.collect_seq(sim.plants.iter().enumerate().map(|(i, p)| {
+            let g = sim.true_pose(i);
+            if g == p.pose() {
+                std::borrow::Cow::Borrowed(p)
+            } else {
+                std::borrow::Cow::Owned(p.with_state(*g, p.velocity()))
+            }
+        }))
+    }
+}
+
+impl serde::Serialize for Simulation {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        SimulationView {
+            model: &self.model,
+            plants: PlantsView(self),
+            controllers: &self.controllers,
+            k: self.k,
+            metrics: &self.metrics,
+            diverged: &self.diverged,
+            dropped: &self.dropped,
+            down: &self.down,
+            cold: &self.cold,
+        }
+        .serialize(s)
+    }
+}
+
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;

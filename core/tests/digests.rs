@@ -267,3 +267,41 @@ fn a_diverged_step_leaves_the_state_it_started_from() {
         }
     }
 }
+
+/// A fused step of kinematic plants keeps the true poses in the
+/// simulation's pose array alone (it writes no plant, design.md §5
+/// "Fused step"): the serialised state (the FMU's) must carry those poses,
+/// and a state restored from it must step on to the bits of the run that
+/// never stopped, on 1 and 2 threads, for the tree and ch4_pose (a leader,
+/// the pose law). It fails if the plants' own poses are serialised.
+#[test]
+fn a_restored_state_carries_the_poses_and_steps_on_to_the_same_bits() {
+    let tree = visync_core::tree::random_tree(300, "pinhole", 7);
+    for model in [tree, load("ch4_pose.toml")] {
+        for threads in [1, 2] {
+            let mut a = Simulation::new(model.clone()).unwrap();
+            a.set_threads(threads);
+            let initial: Vec<_> = a.poses().copied().collect();
+            for _ in 0..7 {
+                a.step().unwrap();
+            }
+            let bytes = postcard::to_stdvec(&a).unwrap();
+            let mut b: Simulation = postcard::from_bytes(&bytes).unwrap();
+            b.set_threads(threads);
+            let (pa, pb): (Vec<_>, Vec<_>) = (a.poses().collect(), b.poses().collect());
+            assert_eq!(pb, pa);
+            assert!(pa.iter().zip(&initial).any(|(g, g0)| *g != g0));
+            assert_eq!(b.edge_errors(), a.edge_errors());
+            assert_eq!(b.fingerprint(), a.fingerprint());
+            for _ in 0..5 {
+                a.step().unwrap();
+                b.step().unwrap();
+            }
+            assert_eq!(b.fingerprint(), a.fingerprint());
+            assert_eq!(
+                postcard::to_stdvec(&b).unwrap(),
+                postcard::to_stdvec(&a).unwrap()
+            );
+        }
+    }
+}
