@@ -1,7 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
-use crate::camera::Lens;
+use crate::camera::{Lens, Mirror};
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
@@ -401,10 +401,11 @@ pub struct Simulation {
     /// back by the serialisation and before any other advance).
     #[serde(skip)]
     poses_only: bool,
-    /// Each body's camera as the render reads it (64 bytes a body,
-    /// contiguous: not three lines of each body model a step).
+    /// Each body's camera as the render reads it beside the model its
+    /// controller holds ([`Optics`]: 32 bytes a body, contiguous; not three
+    /// lines of each body model a step).
     #[serde(skip)]
-    lenses: Vec<Lens>,
+    lenses: Vec<Optics>,
     /// A fused step's log of the estimates at k (edge order): what a
     /// diverged fused step restores, so that it leaves the state at k.
     #[serde(skip)]
@@ -440,7 +441,7 @@ pub struct Simulation {
 struct StepInput<'a> {
     model: &'a Model,
     poses: &'a [Pose],
-    lenses: &'a [Lens],
+    lenses: &'a [Optics],
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
@@ -459,6 +460,24 @@ struct StepInput<'a> {
     /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
     /// networks of [`PREFETCH_BODIES`] bodies or more only.
     prefetch: bool,
+}
+
+/// What a body's [`Lens`] holds beyond its camera model (which its
+/// controller holds, in the line the render reads for `g_is`): two lenses
+/// a cache line instead of one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Optics {
+    fov_half_angle: Option<f64>,
+    mirror: Mirror,
+}
+
+impl Optics {
+    fn of(camera: &crate::camera::Camera) -> Self {
+        Optics {
+            fov_half_angle: camera.fov_half_angle,
+            mirror: camera.mirror,
+        }
+    }
 }
 
 /// Which pass over the bodies [`Simulation::sense`] makes.
@@ -741,7 +760,13 @@ impl StepInput<'_> {
             // `g_is` as the controller was built with: the same bits as
             // `camera.sensor_pose()`, without recomputing it.
             let g_is = *c.sensor_pose();
-            let cam = &self.lenses[i];
+            let o = &self.lenses[i];
+            let cam = &Lens {
+                model: *c.camera_model(),
+                fov_half_angle: o.fov_half_angle,
+                mirror: o.mirror,
+            };
+            debug_assert_eq!(*cam, model.bodies[i].camera.lens());
             for x in 0..m {
                 // The controller's copy of the edge's target, bias and
                 // points (`observer_edges`: the model's values), in the
@@ -1233,7 +1258,12 @@ impl Simulation {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
         }
         if self.lenses.len() != self.model.bodies.len() {
-            self.lenses = self.model.bodies.iter().map(|b| b.camera.lens()).collect();
+            self.lenses = self
+                .model
+                .bodies
+                .iter()
+                .map(|b| Optics::of(&b.camera))
+                .collect();
         }
         if self.fusable() && self.next_poses.len() != self.plants.len() {
             // The fused step's buffers (not serialised either).
@@ -1724,9 +1754,10 @@ mod footprint {
         assert_eq!(get("poses"), n * size_of::<Pose>());
         // The fused step's second poses and its log of the estimates at k.
         assert_eq!(get("next_poses"), n * size_of::<Pose>());
-        // The render's cameras, one line a body (session 10).
-        assert_eq!(get("lenses"), n * size_of::<Lens>());
-        assert!(size_of::<Lens>() <= 64, "{} bytes", size_of::<Lens>());
+        // The render's cameras beside the controllers' models, half a line
+        // a body (one before session 11).
+        assert_eq!(get("lenses"), n * size_of::<Optics>());
+        assert!(size_of::<Optics>() <= 32, "{} bytes", size_of::<Optics>());
         assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
         // 4 482 before session 8, 2 012 after it; + 192 for the fused step,
         // − 168 for the frames and errors as a block's scratch, + 64 for the
@@ -1734,8 +1765,9 @@ mod footprint {
         // controller's avoidance boxed and its observer velocity derived
         // (432 → 352 bytes: session 10, second round), − 24 for the
         // metric record without `Option`s (88 → 64), − 32 for the
-        // controller's boxed slices (352 → 320, five lines): 1 975.
-        assert!(total <= 2010.0, "{total:.0} bytes per body");
+        // controller's boxed slices (352 → 320, five lines): 1 975; − 32
+        // for the lenses' models read from the controllers (session 11).
+        assert!(total <= 1980.0, "{total:.0} bytes per body");
         let controller = size_of::<Controller>();
         assert!(controller <= 320, "{controller} bytes");
         // The metric record, one line an edge (88 bytes before).
