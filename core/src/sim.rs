@@ -645,7 +645,7 @@ impl StepInput<'_> {
 
     /// Prefetch what the next blocks of a run read (see [`prefetch`];
     /// hints only, no bit depends on them), taking the next blocks to be
-    /// as large as this one (`nb` bodies from `b`, `ne` edges from `e`;
+    /// as large as this one (`nb` bodies from `b`, `ne` edges;
     /// `run`: the run's controllers, plants, terms and metric records from
     /// this block on): the targets' poses of the next block, named by its
     /// controllers' edges (prefetched one block earlier, their headers two
