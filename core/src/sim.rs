@@ -1,7 +1,7 @@
 //! The sampled-data closed loop (design.md §5) and the pieces every front end
 //! shares: building controllers, capturing frames, one step, the fingerprint.
 
-use crate::camera::Lens;
+use crate::camera::{Lens, Mirror};
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
@@ -367,7 +367,11 @@ pub fn divergence_reason<'a>(
 }
 
 /// The monolithic in-process simulator (`visync run`).
-#[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
+///
+/// Serialised (the FMU state) by hand, [`SimulationView`]: the same fields
+/// in the same order as this derive reads them, the plants with their
+/// poses from `poses` (which a fused step of kinematic plants keeps alone).
+#[derive(serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone)]
 pub struct Simulation {
     model: Model,
@@ -403,10 +407,18 @@ pub struct Simulation {
     /// the poses at k); swapped with `poses` once the step is healthy.
     #[serde(skip)]
     next_poses: Vec<Pose>,
-    /// Each body's camera as the render reads it (64 bytes a body,
-    /// contiguous: not three lines of each body model a step).
+    /// A fused step of kinematic plants only (every plant of a fusable
+    /// law, `build_plant`): the plants' poses live in `poses` alone, so the
+    /// step reads and writes no [`Plant`] (104 bytes a body); `plants`
+    /// keep the poses they had (read through [`Self::true_pose`], written
+    /// back by the serialisation and before any other advance).
     #[serde(skip)]
-    lenses: Vec<Lens>,
+    poses_only: bool,
+    /// Each body's camera as the render reads it beside the model its
+    /// controller holds ([`Optics`]: 32 bytes a body, contiguous; not three
+    /// lines of each body model a step).
+    #[serde(skip)]
+    lenses: Vec<Optics>,
     /// A fused step's log of the estimates at k (edge order): what a
     /// diverged fused step restores, so that it leaves the state at k.
     #[serde(skip)]
@@ -442,7 +454,7 @@ pub struct Simulation {
 struct StepInput<'a> {
     model: &'a Model,
     poses: &'a [Pose],
-    lenses: &'a [Lens],
+    lenses: &'a [Optics],
     down: &'a [bool],
     dropped: &'a [bool],
     k: u64,
@@ -455,9 +467,30 @@ struct StepInput<'a> {
     /// period `h`) once they are sensed, into the chunk's `next_poses`, the
     /// estimates at k logged into `saved`.
     fuse: Option<f64>,
+    /// [`Simulation::poses_only`] (fused steps only): the chunks hold no
+    /// plants, each body's pose at k is `poses[i]`.
+    poses_only: bool,
     /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
     /// networks of [`PREFETCH_BODIES`] bodies or more only.
     prefetch: bool,
+}
+
+/// What a body's [`Lens`] holds beyond its camera model (which its
+/// controller holds, in the line the render reads for `g_is`): two lenses
+/// a cache line instead of one.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Optics {
+    fov_half_angle: Option<f64>,
+    mirror: Mirror,
+}
+
+impl Optics {
+    fn of(camera: &crate::camera::Camera) -> Self {
+        Optics {
+            fov_half_angle: camera.fov_half_angle,
+            mirror: camera.mirror,
+        }
+    }
 }
 
 /// Which pass over the bodies [`Simulation::sense`] makes.
@@ -599,13 +632,13 @@ impl StepInput<'_> {
             }
             if self.prefetch {
                 let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
-                self.prefetch_ahead(b, e, nb, ne, run);
+                self.prefetch_ahead(b, nb, ne, run);
             }
             let block = BodyChunk {
                 first: b,
                 edge0: e,
                 controllers: take_front(&mut controllers, nb),
-                plants: take_front(&mut plants, nb),
+                plants: take_front(&mut plants, if self.poses_only { 0 } else { nb }),
                 next_poses: take_front(&mut next_poses, if fused { nb } else { 0 }),
                 saved: take_front(&mut saved, if fused { ne } else { 0 }),
                 cold: take_front(&mut cold, nb),
@@ -625,17 +658,17 @@ impl StepInput<'_> {
 
     /// Prefetch what the next blocks of a run read (see [`prefetch`];
     /// hints only, no bit depends on them), taking the next blocks to be
-    /// as large as this one (`nb` bodies from `b`, `ne` edges from `e`;
+    /// as large as this one (`nb` bodies from `b`, `ne` edges;
     /// `run`: the run's controllers, plants, terms and metric records from
-    /// this block on):
-    /// the heap arrays and the targets' poses of the next block, whose
-    /// controllers and edges were prefetched one block earlier, and the
-    /// per-body and per-edge arrays of the block after it.
+    /// this block on): the targets' poses of the next block, named by its
+    /// controllers' edges (prefetched one block earlier, their headers two
+    /// blocks earlier: `model.edges` is not read); the controllers' edge,
+    /// estimate and signal arrays and the per-body and per-edge arrays of
+    /// the block after it; the controllers of the third block.
     #[allow(clippy::type_complexity)]
     fn prefetch_ahead(
         &self,
         b: usize,
-        e: usize,
         nb: usize,
         ne: usize,
         run: (
@@ -648,25 +681,30 @@ impl StepInput<'_> {
         let (controllers, plants, terms, tracks) = run;
         let (bodies, edges) = (controllers.len(), terms.len());
         // The next block.
-        let (b1, e1) = (nb.min(bodies), ne.min(edges));
-        let (b2, e2) = ((2 * nb).min(bodies), (2 * ne).min(edges));
+        let (b1, b2) = (nb.min(bodies), (2 * nb).min(bodies));
         for c in &controllers[b1..b2] {
+            for oe in c.edges() {
+                prefetch(std::slice::from_ref(&self.poses[oe.target]));
+            }
+        }
+        // The block after it.
+        let (b3, e2, e3) = (
+            (3 * nb).min(bodies),
+            (2 * ne).min(edges),
+            (3 * ne).min(edges),
+        );
+        for c in &controllers[b2..b3] {
             prefetch(c.edges());
             prefetch(c.estimates());
             prefetch(c.signals());
         }
-        for ed in &self.model.edges[e + e1..e + e2] {
-            prefetch(std::slice::from_ref(&self.poses[ed.target]));
-        }
-        // The block after it.
-        let (b3, e3) = ((3 * nb).min(bodies), (3 * ne).min(edges));
-        prefetch(&controllers[b2..b3]);
-        prefetch(&plants[b2..b3]);
+        prefetch(part(plants, b2..b3));
         prefetch(&terms[e2..e3]);
         prefetch(part(tracks, e2..e3));
-        prefetch(part(&self.model.edges, e + e2..e + e3));
         prefetch(part(self.poses, b + b2..b + b3));
         prefetch(part(self.lenses, b + b2..b + b3));
+        // The third.
+        prefetch(&controllers[b3..(4 * nb).min(bodies)]);
     }
 
     /// The pending renders of a block into its frames (`le`: the
@@ -735,18 +773,28 @@ impl StepInput<'_> {
             // `g_is` as the controller was built with: the same bits as
             // `camera.sensor_pose()`, without recomputing it.
             let g_is = *c.sensor_pose();
-            let cam = &self.lenses[i];
+            let o = &self.lenses[i];
+            let cam = &Lens {
+                model: *c.camera_model(),
+                fov_half_angle: o.fov_half_angle,
+                mirror: o.mirror,
+            };
+            debug_assert_eq!(*cam, model.bodies[i].camera.lens());
             for x in 0..m {
-                let ed = &model.edges[e + x];
-                debug_assert_eq!(ed.observer, i);
-                let (gi, gj) = (&self.poses[ed.observer], &self.poses[ed.target]);
+                // The controller's copy of the edge's target, bias and
+                // points (`observer_edges`: the model's values), in the
+                // lines the render reads anyway: not `model.edges`.
+                let ed = &c.edges()[x];
+                debug_assert_eq!(model.edges[e + x].observer, i);
+                debug_assert_eq!(model.edges[e + x].target, ed.target);
+                let (gi, gj) = (&self.poses[i], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
                 // Every pass captures (the frames are the block's scratch;
                 // at k = 0 the frames `Simulation::new` built its estimates
                 // from: the same bits).
-                let down = self.down[ed.observer] || self.down[ed.target];
+                let down = self.down[i] || self.down[ed.target];
                 let f = &mut frames[e - edge0 + x];
-                let pts = &c.edges()[x].points;
+                let pts = &ed.points;
                 if self.dropped[e + x] || down {
                     *f = Frame::Invalid;
                 } else if lanes && renders_in_lanes(cam, pts) {
@@ -819,7 +867,7 @@ impl StepInput<'_> {
                 continue;
             }
             // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-            if let Some(v) = plants[n].velocity() {
+            if let Some(v) = plants.get(n).and_then(Plant::velocity) {
                 c.measure_own_velocity(v);
             }
             if !c.takes_batch_reconstruction() {
@@ -872,11 +920,25 @@ impl StepInput<'_> {
                 saved[e..e + m].copy_from_slice(c.estimates());
                 e += m;
             }
-            let down = &self.down[first..first + controllers.len()];
+            let nb = controllers.len();
+            let down = &self.down[first..first + nb];
+            let plants = if self.poses_only {
+                Plants::Kinematic(&self.poses[first..first + nb])
+            } else {
+                Plants::Held(plants)
+            };
             advance_bodies(down, controllers, plants, next_poses, h);
         }
         health
     }
+}
+
+/// The plants [`advance_bodies`] moves: held in [`Plant`]s, or (a fused
+/// step of kinematic plants, [`Simulation::poses_only`]) their poses at k
+/// only, each advanced by `exp(h V)^` as [`Plant::begin_advance`] does.
+enum Plants<'a> {
+    Held(&'a mut [Plant]),
+    Kinematic(&'a [Pose]),
 }
 
 /// design.md §5 steps 3–4 for a run of bodies (`down[n]` of body n of
@@ -884,13 +946,19 @@ impl StepInput<'_> {
 /// held (a down body: motionless, its observers not advanced), the SE(3)
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
-/// poses go to `gs`.
-fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose], h: f64) {
+/// poses go to `gs` (and to the plants if held).
+fn advance_bodies(
+    down: &[bool],
+    cs: &mut [Controller],
+    mut ps: Plants<'_>,
+    gs: &mut [Pose],
+    h: f64,
+) {
     let mut obs = MotionBatch::<(usize, usize)>::default();
     let mut pls = MotionBatch::<usize>::default();
     for n in 0..cs.len() {
-        let xi = if down[n] {
-            ps[n].begin_advance(&crate::se3::Vec6::zeros(), h)
+        let input = if down[n] {
+            crate::se3::Vec6::zeros()
         } else {
             if let Some(xi_left) = cs[n].begin_observer_advance(h) {
                 for e in 0..cs[n].edges().len() {
@@ -903,20 +971,31 @@ fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: &mut [Plant], gs: &m
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }
-            ps[n].begin_advance(&cs[n].command(), h)
+            cs[n].command()
         };
         if pls.is_full() {
             pls.flush(|n, g| {
-                ps[n].set_pose(g);
+                if let Plants::Held(ps) = &mut ps {
+                    ps[n].set_pose(g);
+                }
                 gs[n] = g;
             });
         }
-        let pushed = pls.push_plant(n, ps[n].pose(), &xi);
+        let pushed = match &mut ps {
+            Plants::Held(ps) => {
+                let xi = ps[n].begin_advance(&input, h);
+                pls.push_plant(n, ps[n].pose(), &xi)
+            }
+            // `Plant::begin_advance` of a kinematic plant.
+            Plants::Kinematic(g) => pls.push_plant(n, &g[n], &(input * h)),
+        };
         debug_assert!(pushed, "a group not full takes a plant");
     }
     obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
     pls.flush(|n, g| {
-        ps[n].set_pose(g);
+        if let Plants::Held(ps) = &mut ps {
+            ps[n].set_pose(g);
+        }
         gs[n] = g;
     });
 }
@@ -956,6 +1035,7 @@ impl Simulation {
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
             next_poses: Vec::new(),
+            poses_only: false,
             lenses: Vec::new(),
             saved_estimates: Vec::new(),
             threads: 1,
@@ -1008,7 +1088,28 @@ impl Simulation {
     }
 
     pub fn poses(&self) -> impl Iterator<Item = &Pose> {
-        self.plants.iter().map(|p| p.pose())
+        (0..self.plants.len()).map(|i| self.true_pose(i))
+    }
+
+    /// Body `i`'s true pose now: `poses` once built (the plants' poses in
+    /// step with it, or behind it under [`Self::poses_only`]), the plant's
+    /// before (a state just restored).
+    fn true_pose(&self, i: usize) -> &Pose {
+        if self.poses.len() == self.plants.len() {
+            &self.poses[i]
+        } else {
+            self.plants[i].pose()
+        }
+    }
+
+    /// The plants' poses set from `poses` (behind it after fused steps of
+    /// [`Self::poses_only`]): before the plants advance themselves.
+    fn sync_plants(&mut self) {
+        if self.poses_only && self.poses.len() == self.plants.len() {
+            for (p, g) in self.plants.iter_mut().zip(&self.poses) {
+                p.set_pose(*g);
+            }
+        }
     }
 
     pub fn controllers(&self) -> &[Controller] {
@@ -1141,8 +1242,8 @@ impl Simulation {
             .iter()
             .map(|e| {
                 EdgeErrorTerms::of(
-                    self.plants[e.observer].pose(),
-                    self.plants[e.target].pose(),
+                    self.true_pose(e.observer),
+                    self.true_pose(e.target),
                     &e.bias,
                 )
             })
@@ -1170,12 +1271,18 @@ impl Simulation {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
         }
         if self.lenses.len() != self.model.bodies.len() {
-            self.lenses = self.model.bodies.iter().map(|b| b.camera.lens()).collect();
+            self.lenses = self
+                .model
+                .bodies
+                .iter()
+                .map(|b| Optics::of(&b.camera))
+                .collect();
         }
         if self.fusable() && self.next_poses.len() != self.plants.len() {
             // The fused step's buffers (not serialised either).
             self.next_poses = self.poses.clone();
             self.saved_estimates = vec![Pose::identity(); self.model.edges.len()];
+            self.poses_only = self.plants.iter().all(|p| p.velocity().is_none());
         }
         if self.terms.len() != self.model.edges.len() {
             // Not serialised: rebuilt after a state restore.
@@ -1224,6 +1331,7 @@ impl Simulation {
             bound: self.model.metrics.divergence_bound,
             record: (pass == Pass::Step).then(|| self.metrics.edge_rule(self.k)),
             fuse: fuse.then_some(self.model.h),
+            poses_only: fuse && self.poses_only,
             prefetch: self.plants.len() >= PREFETCH_BODIES,
         };
         // Each run's scratch (allocated when the thread count changes).
@@ -1234,8 +1342,14 @@ impl Simulation {
         }
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
-        let mut plants = &mut self.plants[..];
-        // Empty unless fused: each run takes what there is.
+        // Empty under `poses_only` (a fused step), like these two unless
+        // fused: each run takes what there is.
+        let held = if fuse && self.poses_only {
+            0
+        } else {
+            self.plants.len()
+        };
+        let mut plants = &mut self.plants[..held];
         let mut next_poses = &mut self.next_poses[..];
         let mut saved = &mut self.saved_estimates[..];
         let mut cold = &mut self.cold[..];
@@ -1247,7 +1361,7 @@ impl Simulation {
             let (b0, b1) = (bounds[r], bounds[r + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
             let c = take_front(&mut controllers, b1 - b0);
-            let p = take_front(&mut plants, b1 - b0);
+            let p = take_front(&mut plants, if held > 0 { b1 - b0 } else { 0 });
             let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
             let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
             let cd = take_front(&mut cold, b1 - b0);
@@ -1281,12 +1395,13 @@ impl Simulation {
     /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
     /// observers and plants advance with the inputs held.
     fn advance(&mut self) {
+        self.sync_plants();
         let mut bounds = [0usize; MAX_THREADS + 1];
         let runs = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            advance_bodies(&down[first..first + cs.len()], cs, ps, gs, h)
+            advance_bodies(&down[first..first + cs.len()], cs, Plants::Held(ps), gs, h)
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
@@ -1388,7 +1503,7 @@ impl Simulation {
                 divergence_reason(
                     x,
                     self.controllers.iter().flat_map(|c| c.estimates().iter()),
-                    self.plants.iter().map(|p| p.pose()),
+                    self.poses(),
                     bound,
                 )
             })
@@ -1432,8 +1547,8 @@ impl Simulation {
                 let command_finite = c.command().iter().all(|x| x.is_finite());
                 (id(i), edges, command_finite)
             });
-        let poses = self.plants.iter().enumerate();
-        name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.pose().is_finite())))
+        let poses = self.poses().enumerate();
+        name_non_finite(bodies, poses.map(|(i, p)| (id(i), p.is_finite())))
     }
 
     /// The controllers as the coming step k leaves them after design.md §5
@@ -1536,6 +1651,56 @@ impl Simulation {
 
 /// The first `n` elements of `*s`, leaving the rest in `s`: hands each
 /// thread its contiguous run of a per-body or per-edge array.
+/// [`Simulation`] as its derived `Deserialize` reads it (the fields not
+/// skipped, in their order), the plants' poses from [`Simulation::poses`].
+#[derive(serde::Serialize)]
+#[serde(rename = "Simulation")]
+struct SimulationView<'a> {
+    model: &'a Model,
+    plants: PlantsView<'a>,
+    controllers: &'a [Controller],
+    k: u64,
+    metrics: &'a Metrics,
+    diverged: &'a Option<SimError>,
+    dropped: &'a [bool],
+    down: &'a [bool],
+    cold: &'a [bool],
+}
+
+/// The plants, each with its true pose ([`Simulation::true_pose`]).
+struct PlantsView<'a>(&'a Simulation);
+
+impl serde::Serialize for PlantsView<'_> {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        let sim = self.0;
+        s.collect_seq(sim.plants.iter().enumerate().map(|(i, p)| {
+            let g = sim.true_pose(i);
+            if g == p.pose() {
+                std::borrow::Cow::Borrowed(p)
+            } else {
+                std::borrow::Cow::Owned(p.with_state(*g, p.velocity()))
+            }
+        }))
+    }
+}
+
+impl serde::Serialize for Simulation {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        SimulationView {
+            model: &self.model,
+            plants: PlantsView(self),
+            controllers: &self.controllers,
+            k: self.k,
+            metrics: &self.metrics,
+            diverged: &self.diverged,
+            dropped: &self.dropped,
+            down: &self.down,
+            cold: &self.cold,
+        }
+        .serialize(s)
+    }
+}
+
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
@@ -1598,9 +1763,10 @@ mod footprint {
         assert_eq!(get("poses"), n * size_of::<Pose>());
         // The fused step's second poses and its log of the estimates at k.
         assert_eq!(get("next_poses"), n * size_of::<Pose>());
-        // The render's cameras, one line a body (session 10).
-        assert_eq!(get("lenses"), n * size_of::<Lens>());
-        assert!(size_of::<Lens>() <= 64, "{} bytes", size_of::<Lens>());
+        // The render's cameras beside the controllers' models, half a line
+        // a body (one before session 11).
+        assert_eq!(get("lenses"), n * size_of::<Optics>());
+        assert!(size_of::<Optics>() <= 32, "{} bytes", size_of::<Optics>());
         assert_eq!(get("saved_estimates"), (n - 1) * size_of::<Pose>());
         // 4 482 before session 8, 2 012 after it; + 192 for the fused step,
         // − 168 for the frames and errors as a block's scratch, + 64 for the
@@ -1608,8 +1774,9 @@ mod footprint {
         // controller's avoidance boxed and its observer velocity derived
         // (432 → 352 bytes: session 10, second round), − 24 for the
         // metric record without `Option`s (88 → 64), − 32 for the
-        // controller's boxed slices (352 → 320, five lines): 1 975.
-        assert!(total <= 2010.0, "{total:.0} bytes per body");
+        // controller's boxed slices (352 → 320, five lines): 1 975; − 32
+        // for the lenses' models read from the controllers (session 11).
+        assert!(total <= 1980.0, "{total:.0} bytes per body");
         let controller = size_of::<Controller>();
         assert!(controller <= 320, "{controller} bytes");
         // The metric record, one line an edge (88 bytes before).
