@@ -285,82 +285,91 @@ impl<T: Copy> Batch<T> {
     /// imageable, every pivot positive, a finite result).
     #[inline(always)]
     fn solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES]) {
-        let zero = L::splat(0.0);
-        let mut ok = [true; LANES];
-        let mut jtj = [[zero; 6]; 6];
-        let mut jtr = [zero; 6];
-        let [lambda, a, b] = self.cam;
-        // Finite points (`x − x` is `±0` for a finite `x`, NaN otherwise:
-        // the sum is NaN iff a coordinate is not finite), tested once after
-        // the points, with the pinhole's smallest depth (see `RenderBatch`).
-        let mut nonfinite = zero;
-        let mut zmin = L::splat(f64::INFINITY);
-        for (k, p) in self.pts.iter().enumerate() {
-            let q = mat3_vec(&self.est.r, p);
-            let q = [
-                q[0] + self.est.p[0],
-                q[1] + self.est.p[1],
-                q[2] + self.est.p[2],
-            ];
-            nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
-            let (uv, jac) = match kind {
-                Kind::Pinhole => {
-                    zmin = zmin.min(q[2]);
-                    pinhole(lambda, &q)
-                }
-                Kind::Panoramic => {
-                    let (valid, uv, jac) = panoramic(lambda, a, b, &q);
-                    ok = and(ok, valid);
-                    (uv, jac)
-                }
-            };
-            // a = ∂f/∂q R̄ (nalgebra's gemm: per column, gemv).
-            let r3 = &self.est.r;
-            let (px, py, pz) = (p[0], p[1], p[2]);
-            macro_rules! row {
-                ($jr:expr) => {{
-                    let jr = $jr;
-                    let a0 = jr[0] * r3[0][0] + jr[1] * r3[1][0] + jr[2] * r3[2][0];
-                    let a1 = jr[0] * r3[0][1] + jr[1] * r3[1][1] + jr[2] * r3[2][1];
-                    let a2 = jr[0] * r3[0][2] + jr[1] * r3[1][2] + jr[2] * r3[2][2];
-                    [
-                        a0,
-                        a1,
-                        a2,
-                        -(a1 * pz + a2 * -py),
-                        -(a0 * -pz + a2 * px),
-                        -(a0 * py + a1 * -px),
-                    ]
-                }};
+        solve_group(kind, &self.est, &self.pts, &self.img, &self.cam)
+    }
+}
+
+/// The common path of [`reconstruct`] for a lane group (estimate `est`,
+/// points, image, `λ, a, b`): what [`Batch`] and [`ReconLawBatch`] solve.
+#[inline(always)]
+fn solve_group(
+    kind: Kind,
+    est: &LPose,
+    pts: &[[L; 3]; POINTS],
+    img: &[L; 2 * POINTS],
+    cam: &[L; 3],
+) -> ([L; 6], [bool; LANES]) {
+    let zero = L::splat(0.0);
+    let mut ok = [true; LANES];
+    let mut jtj = [[zero; 6]; 6];
+    let mut jtr = [zero; 6];
+    let [lambda, a, b] = *cam;
+    // Finite points (`x − x` is `±0` for a finite `x`, NaN otherwise:
+    // the sum is NaN iff a coordinate is not finite), tested once after
+    // the points, with the pinhole's smallest depth (see `RenderBatch`).
+    let mut nonfinite = zero;
+    let mut zmin = L::splat(f64::INFINITY);
+    for (k, p) in pts.iter().enumerate() {
+        let q = mat3_vec(&est.r, p);
+        let q = [q[0] + est.p[0], q[1] + est.p[1], q[2] + est.p[2]];
+        nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
+        let (uv, jac) = match kind {
+            Kind::Pinhole => {
+                zmin = zmin.min(q[2]);
+                pinhole(lambda, &q)
             }
-            let (b0, b1) = (row!(jac[0]), row!(jac[1]));
-            let r = [self.img[2 * k] - uv[0], self.img[2 * k + 1] - uv[1]];
-            // The scalar path's unrolled accumulation, entry for entry.
-            macro_rules! acc {
+            Kind::Panoramic => {
+                let (valid, uv, jac) = panoramic(lambda, a, b, &q);
+                ok = and(ok, valid);
+                (uv, jac)
+            }
+        };
+        // a = ∂f/∂q R̄ (nalgebra's gemm: per column, gemv).
+        let r3 = &est.r;
+        let (px, py, pz) = (p[0], p[1], p[2]);
+        macro_rules! row {
+            ($jr:expr) => {{
+                let jr = $jr;
+                let a0 = jr[0] * r3[0][0] + jr[1] * r3[1][0] + jr[2] * r3[2][0];
+                let a1 = jr[0] * r3[0][1] + jr[1] * r3[1][1] + jr[2] * r3[2][1];
+                let a2 = jr[0] * r3[0][2] + jr[1] * r3[1][2] + jr[2] * r3[2][2];
+                [
+                    a0,
+                    a1,
+                    a2,
+                    -(a1 * pz + a2 * -py),
+                    -(a0 * -pz + a2 * px),
+                    -(a0 * py + a1 * -px),
+                ]
+            }};
+        }
+        let (b0, b1) = (row!(jac[0]), row!(jac[1]));
+        let r = [img[2 * k] - uv[0], img[2 * k + 1] - uv[1]];
+        // The scalar path's unrolled accumulation, entry for entry.
+        macro_rules! acc {
                 ($($i:literal: $($j:literal)*;)*) => {$(
                     $(jtj[$i][$j] = jtj[$i][$j] + (b0[$i] * b0[$j] + b1[$i] * b1[$j]);)*
                     jtr[$i] = jtr[$i] + (b0[$i] * r[0] + b1[$i] * r[1]);
                 )*};
             }
-            acc! {
-                0: 0;
-                1: 0 1;
-                2: 0 1 2;
-                3: 0 1 2 3;
-                4: 0 1 2 3 4;
-                5: 0 1 2 3 4 5;
-            }
+        acc! {
+            0: 0;
+            1: 0 1;
+            2: 0 1 2;
+            3: 0 1 2 3;
+            4: 0 1 2 3 4;
+            5: 0 1 2 3 4 5;
         }
-        ok = and(ok, nonfinite.finite());
-        if kind == Kind::Pinhole {
-            ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
-        }
-        cholesky_solve6(&mut jtj, &mut jtr, &mut ok);
-        let x = jtr;
-        let d = L::zero_or_nan;
-        let result = d(x[0]) + d(x[1]) + d(x[2]) + d(x[3]) + d(x[4]) + d(x[5]);
-        (jtr, and(ok, result.finite()))
     }
+    ok = and(ok, nonfinite.finite());
+    if kind == Kind::Pinhole {
+        ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+    }
+    cholesky_solve6(&mut jtj, &mut jtr, &mut ok);
+    let x = jtr;
+    let d = L::zero_or_nan;
+    let result = d(x[0]) + d(x[1]) + d(x[2]) + d(x[3]) + d(x[4]) + d(x[5]);
+    (jtr, and(ok, result.finite()))
 }
 
 /// [`CameraModel::project_with_jacobian`] for the pinhole (2.5), in lanes.
@@ -837,55 +846,287 @@ impl<T: Copy> PoseLawBatch<T> {
     /// numbers are finite (the `x − x` sum of `MotionBatch::motion_lanes`).
     #[inline(always)]
     fn law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES] {
-        let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
-        let d = &self.d;
-        // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
-        // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
-        let gs = compose(&self.sensor, &self.est);
-        let id = [[one, zero, zero], [zero, one, zero], [zero, zero, one]];
-        let r = mat3_mul(&id, &gs.r);
-        let p = mat3_vec(&id, &[gs.p[0] - d[0], gs.p[1] - d[1], gs.p[2] - d[2]]);
-        // `error_vector`: `[p; sk(R)∨]`.
-        let w = [
-            half * (r[2][1] - r[1][2]),
-            half * (r[0][2] - r[2][0]),
-            half * (r[1][0] - r[0][1]),
-        ];
-        let e_c = [p[0], p[1], p[2], w[0], w[1], w[2]];
-        // `ad_translation_apply(d, e_c) * k_c`: `[v + d × ω; ω] k_c`
-        // (nalgebra's `cross`).
-        let kc = self.k[0];
-        let term = [
-            (p[0] + (d[1] * w[2] - d[2] * w[1])) * kc,
-            (p[1] + (d[2] * w[0] - d[0] * w[2])) * kc,
-            (p[2] + (d[0] * w[1] - d[1] * w[0])) * kc,
-            w[0] * kc,
-            w[1] * kc,
-            w[2] * kc,
-        ];
-        // `(e_e − ad_rotation_apply(Rᵀ, e_c)) * k_e`.
-        let rt = [
-            [r[0][0], r[1][0], r[2][0]],
-            [r[0][1], r[1][1], r[2][1]],
-            [r[0][2], r[1][2], r[2][2]],
-        ];
-        let (v1, w1) = (mat3_vec(&rt, &p), mat3_vec(&rt, &w));
-        let (ke, e_e) = (self.k[1], &self.e_e);
-        let u = [
-            (e_e[0] - v1[0]) * ke,
-            (e_e[1] - v1[1]) * ke,
-            (e_e[2] - v1[2]) * ke,
-            (e_e[3] - w1[0]) * ke,
-            (e_e[4] - w1[1]) * ke,
-            (e_e[5] - w1[2]) * ke,
-        ];
-        // Written out (a loop over the three was not unrolled).
-        let f6 = L::zero_or_nan;
-        let f = |x: &[L; 6]| f6(x[0]) + f6(x[1]) + f6(x[2]) + f6(x[3]) + f6(x[4]) + f6(x[5]);
-        let sum = f(&e_c) + f(&u) + f(&term);
-        *out = [e_c, u, term];
-        sum.finite()
+        law_group(&self.sensor, &self.est, &self.d, &self.e_e, &self.k, out)
     }
+}
+
+/// Up to four edges of the pose law, each with its image reconstructed in
+/// the same lane group: [`Batch`] and [`PoseLawBatch`] fused, the solve's
+/// `e_e` handed to the law in lanes and the estimate packed once.
+/// An edge pushed by [`Self::push_image`] is reconstructed
+/// (`reconstruct` bit for bit, a lane off the common path by the scalar
+/// call) and its `e_e` (`None`: not measured, the law then takes zeros, as
+/// [`crate::law::Controller::set_image_reconstruction`] stores it) feeds
+/// its law lane; one pushed by [`Self::push_law`] brings its `e_e`.
+/// [`Self::flush`] hands each edge's reconstruction (image edges) and
+/// [`PoseLawEdge`] to the caller in push order.
+#[derive(Default)]
+pub struct ReconLawBatch<T: Copy> {
+    /// The camera kind of the image lanes (`None`: no image lane yet).
+    kind: Option<Kind>,
+    n: usize,
+    tags: [Option<T>; LANES],
+    /// Lane `l` reconstructs its image.
+    image: [bool; LANES],
+    est: LPose,
+    pts: [[L; 3]; POINTS],
+    img: [L; 2 * POINTS],
+    cam: [L; 3],
+    sensor: LPose,
+    d: [L; 3],
+    e_e: [L; 6],
+    /// `k_c, k_e`.
+    k: [L; 2],
+}
+
+impl<T: Copy> ReconLawBatch<T> {
+    /// Whether the group is full (then [`Self::flush`] before pushing).
+    pub fn is_full(&self) -> bool {
+        self.n == LANES
+    }
+
+    /// Whether an image edge of this camera can join the pending group
+    /// (not full, no image lane of another kind); else [`Self::flush`].
+    pub fn fits(&self, model: &CameraModel) -> bool {
+        self.n < LANES && self.kind.is_none_or(|c| c == kind(model))
+    }
+
+    /// The law's inputs of lane `l`.
+    #[inline(always)]
+    fn set_law(&mut self, l: usize, tag: T, sensor: &Pose, d: &Vec3, gains: &Gains) {
+        set_lane(&mut self.sensor, l, sensor);
+        for (i, x) in self.d.iter_mut().enumerate() {
+            x.0[l] = d[i];
+        }
+        self.k[0].0[l] = gains.k_c;
+        self.k[1].0[l] = gains.k_e;
+        self.tags[l] = Some(tag);
+        self.n += 1;
+    }
+
+    /// Adds an image edge: `reconstruct(model, estimate, points, image)`,
+    /// then [`pose_law_edge`]`(sensor, estimate, d, e_e, gains)`; `false`
+    /// (nothing added) unless [`Batch::takes`] it and the group
+    /// [`Self::fits`] it.
+    #[must_use]
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    pub fn push_image(
+        &mut self,
+        tag: T,
+        model: &CameraModel,
+        (sensor, estimate, d): (&Pose, &Pose, &Vec3),
+        points: &FeaturePoints,
+        image: &Image,
+        gains: &Gains,
+    ) -> bool {
+        if !(Batch::<T>::takes(points, image) && self.fits(model)) {
+            return false;
+        }
+        self.kind = Some(kind(model));
+        let l = self.n;
+        self.image[l] = true;
+        set_lane(&mut self.est, l, estimate);
+        set_points(&mut self.pts, l, points);
+        for (x, v) in self.img.iter_mut().zip(image.as_slice()) {
+            x.0[l] = *v;
+        }
+        for (x, v) in self.cam.iter_mut().zip(camera_constants(model)) {
+            x.0[l] = v;
+        }
+        self.set_law(l, tag, sensor, d, gains);
+        true
+    }
+
+    /// Adds an edge whose `e_e` is known (the inputs of [`pose_law_edge`]);
+    /// `false` (nothing added) when the group is full.
+    #[must_use]
+    #[inline]
+    pub fn push_law(
+        &mut self,
+        tag: T,
+        (sensor, estimate, d, e_e): (&Pose, &Pose, &Vec3, &Vec6),
+        gains: &Gains,
+    ) -> bool {
+        if self.is_full() {
+            return false;
+        }
+        let l = self.n;
+        self.image[l] = false;
+        set_lane(&mut self.est, l, estimate);
+        for (i, x) in self.e_e.iter_mut().enumerate() {
+            x.0[l] = e_e[i];
+        }
+        self.set_law(l, tag, sensor, d, gains);
+        true
+    }
+
+    /// Reconstructs the image lanes, computes the law of every pending
+    /// edge (unused lanes compute garbage from stale data and are
+    /// discarded) and hands each to `out` in push order: its tag, its
+    /// reconstruction (`Some(e_e)` for an image edge, `None` for one
+    /// pushed with its `e_e`) and its [`PoseLawEdge`].
+    pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
+        let n = std::mem::take(&mut self.n);
+        if n == 0 {
+            return;
+        }
+        // Lane `l`'s reconstruction was measured (image lanes; its `e_e`
+        // lanes hold the result, zeros when not measured).
+        let mut measured = [false; LANES];
+        if let Some(kind) = self.kind.take() {
+            let (x, ok) = self.solve(kind);
+            if n == LANES && self.image == [true; LANES] && ok == [true; LANES] {
+                self.e_e = x;
+                measured = ok;
+            } else {
+                for l in 0..n {
+                    if !self.image[l] {
+                        continue;
+                    }
+                    let e_e = if ok[l] {
+                        Some(Vec6::from_fn(|i, _| x[i].0[l]))
+                    } else {
+                        self.scalar_reconstruct(kind, l)
+                    };
+                    measured[l] = e_e.is_some();
+                    let v = e_e.unwrap_or_else(Vec6::zeros);
+                    for (i, dst) in self.e_e.iter_mut().enumerate() {
+                        dst.0[l] = v[i];
+                    }
+                }
+            }
+        }
+        let mut r = [[L::default(); 6]; 3];
+        let finite = self.law(&mut r);
+        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
+        let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
+        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
+            let Some(tag) = tag else { continue };
+            let e_e = lane(&self.e_e, l);
+            let edge = if finite {
+                PoseLawEdge {
+                    e_c: lane(&r[0], l),
+                    u: lane(&r[1], l),
+                    term: lane(&r[2], l),
+                }
+            } else {
+                // NaNs: the scalar path's (see `MotionBatch::flush`).
+                let gains = Gains {
+                    k_c: self.k[0].0[l],
+                    k_e: self.k[1].0[l],
+                };
+                let d = Vec3::from_fn(|i, _| self.d[i].0[l]);
+                let (s, g) = (lane_pose(&self.sensor, l), lane_pose(&self.est, l));
+                pose_law_edge(&s, &g, &d, &e_e, &gains)
+            };
+            let recon = self.image[l].then_some(measured[l].then_some(&e_e));
+            out(tag, recon, &edge);
+        }
+    }
+
+    /// The scalar [`reconstruct`] of lane `l` (the inputs are exact copies).
+    fn scalar_reconstruct(&self, kind: Kind, l: usize) -> Option<Vec6> {
+        let model = match kind {
+            Kind::Pinhole => CameraModel::Pinhole {
+                lambda: self.cam[0].0[l],
+            },
+            Kind::Panoramic => CameraModel::Panoramic {
+                lambda: self.cam[0].0[l],
+                a: self.cam[1].0[l],
+                b: self.cam[2].0[l],
+            },
+        };
+        let est = lane_pose(&self.est, l);
+        let pts: [Vec3; POINTS] =
+            std::array::from_fn(|k| Vec3::from_fn(|i, _| self.pts[k][i].0[l]));
+        let img: [f64; 2 * POINTS] = std::array::from_fn(|k| self.img[k].0[l]);
+        let (Some(pts), Some(img)) = (FeaturePoints::new(&pts), Image::from_slice(&img)) else {
+            return None; // unreachable: POINTS fits both
+        };
+        reconstruct(&model, &est, &pts, &img)
+    }
+
+    avx_twin! {
+        /// [`solve_group`] of the image lanes, for AVX when the CPU has it.
+        fn solve / solve_avx => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
+    }
+
+    #[inline(always)]
+    fn solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES]) {
+        solve_group(kind, &self.est, &self.pts, &self.img, &self.cam)
+    }
+
+    avx_twin! {
+        /// [`law_group`] of every lane, for AVX when the CPU has it.
+        fn law / law_avx => law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES]
+    }
+
+    #[inline(always)]
+    fn law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES] {
+        law_group(&self.sensor, &self.est, &self.d, &self.e_e, &self.k, out)
+    }
+}
+
+/// The pose law of a lane group (sensor `g_is`, estimate `ḡ`, bias `d`,
+/// `e_e`, `k_c, k_e`): what [`PoseLawBatch`] and [`ReconLawBatch`]
+/// compute (see [`PoseLawBatch::law_lanes`]).
+#[inline(always)]
+fn law_group(
+    sensor: &LPose,
+    est: &LPose,
+    d: &[L; 3],
+    e_e: &[L; 6],
+    k: &[L; 2],
+    out: &mut [[L; 6]; 3],
+) -> [bool; LANES] {
+    let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
+    // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
+    // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
+    let gs = compose(sensor, est);
+    let id = [[one, zero, zero], [zero, one, zero], [zero, zero, one]];
+    let r = mat3_mul(&id, &gs.r);
+    let p = mat3_vec(&id, &[gs.p[0] - d[0], gs.p[1] - d[1], gs.p[2] - d[2]]);
+    // `error_vector`: `[p; sk(R)∨]`.
+    let w = [
+        half * (r[2][1] - r[1][2]),
+        half * (r[0][2] - r[2][0]),
+        half * (r[1][0] - r[0][1]),
+    ];
+    let e_c = [p[0], p[1], p[2], w[0], w[1], w[2]];
+    // `ad_translation_apply(d, e_c) * k_c`: `[v + d × ω; ω] k_c`
+    // (nalgebra's `cross`).
+    let kc = k[0];
+    let term = [
+        (p[0] + (d[1] * w[2] - d[2] * w[1])) * kc,
+        (p[1] + (d[2] * w[0] - d[0] * w[2])) * kc,
+        (p[2] + (d[0] * w[1] - d[1] * w[0])) * kc,
+        w[0] * kc,
+        w[1] * kc,
+        w[2] * kc,
+    ];
+    // `(e_e − ad_rotation_apply(Rᵀ, e_c)) * k_e`.
+    let rt = [
+        [r[0][0], r[1][0], r[2][0]],
+        [r[0][1], r[1][1], r[2][1]],
+        [r[0][2], r[1][2], r[2][2]],
+    ];
+    let (v1, w1) = (mat3_vec(&rt, &p), mat3_vec(&rt, &w));
+    let ke = k[1];
+    let u = [
+        (e_e[0] - v1[0]) * ke,
+        (e_e[1] - v1[1]) * ke,
+        (e_e[2] - v1[2]) * ke,
+        (e_e[3] - w1[0]) * ke,
+        (e_e[4] - w1[1]) * ke,
+        (e_e[5] - w1[2]) * ke,
+    ];
+    // Written out (a loop over the three was not unrolled).
+    let f6 = L::zero_or_nan;
+    let f = |x: &[L; 6]| f6(x[0]) + f6(x[1]) + f6(x[2]) + f6(x[3]) + f6(x[4]) + f6(x[5]);
+    let sum = f(&e_c) + f(&u) + f(&term);
+    *out = [e_c, u, term];
+    sum.finite()
 }
 
 // ---------------------------------------------------------------------------

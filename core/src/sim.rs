@@ -4,14 +4,14 @@
 use crate::camera::Lens;
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
-use crate::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
-use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, Role};
+use crate::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
+use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, PoseLawEdge, Role};
 use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
 use crate::plant::Plant;
 use crate::reconstruction::{pose_fit, reconstruct};
 use crate::scenario::{Model, ObserverStart, Reconstruction};
-use crate::se3::Pose;
+use crate::se3::{Pose, Vec6};
 use sha2::{Digest, Sha256};
 
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
@@ -769,7 +769,10 @@ impl StepInput<'_> {
             let m = controllers[n].edges().len();
             let fr = &frames[e..e + m];
             e += m;
-            if self.down[first + n] || !controllers[n].takes_batch_reconstruction() {
+            let c = &controllers[n];
+            // The pose law's controllers reconstruct in the law's groups below.
+            let fused = c.pose_law_gains().is_some() && m > 0;
+            if self.down[first + n] || !c.takes_batch_reconstruction() || fused {
                 continue;
             }
             for (x, f) in fr.iter().enumerate() {
@@ -794,7 +797,7 @@ impl StepInput<'_> {
         // The pose law's edges four per lane group (crate::lanes: the scalar
         // `pose_4_1` on every lane; each controller sums its edges' terms
         // in edge order, the last one completing its update).
-        let mut law = PoseLawBatch::<(usize, usize)>::default();
+        let mut law = ReconLawBatch::<(usize, usize)>::default();
         let mut e = 0;
         for n in 0..controllers.len() {
             let i = first + n;
@@ -812,19 +815,55 @@ impl StepInput<'_> {
             if !c.takes_batch_reconstruction() {
                 c.update(t, fr);
             } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
+                // The edges without an image first (their `e_e` is the
+                // controller's); an image edge's `e_e` is reconstructed in
+                // the law's lane group and stored when it is flushed.
                 c.begin_pose_law(fr);
-                for x in 0..m {
+                for (x, f) in fr.iter().enumerate() {
                     if law.is_full() {
-                        law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
+                        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
                     }
-                    let pushed = law.push((n, x), controllers[n].pose_law_inputs(x), &gains);
-                    debug_assert!(pushed, "a group not full takes the edge");
+                    let c = &controllers[n];
+                    let (sensor, est, d, e_e) = c.pose_law_inputs(x);
+                    let (model, points) = (c.camera_model(), &c.edges()[x].points);
+                    match f {
+                        Frame::Image(img) if Batch::<(usize, usize)>::takes(points, img) => {
+                            if !law.fits(model) {
+                                law.flush(|(n, x), e_e, r| {
+                                    set_law_edge(&mut controllers[n], x, e_e, r)
+                                });
+                            }
+                            let c = &controllers[n];
+                            let (model, points) = (c.camera_model(), &c.edges()[x].points);
+                            let (sensor, est, d, _) = c.pose_law_inputs(x);
+                            let pushed = law.push_image(
+                                (n, x),
+                                model,
+                                (sensor, est, d),
+                                points,
+                                img,
+                                &gains,
+                            );
+                            debug_assert!(pushed, "a group that fits takes the edge");
+                        }
+                        Frame::Image(img) => {
+                            let e_e = reconstruct(model, est, points, img);
+                            controllers[n].set_image_reconstruction(x, e_e);
+                            let inputs = controllers[n].pose_law_inputs(x);
+                            let pushed = law.push_law((n, x), inputs, &gains);
+                            debug_assert!(pushed, "a group not full takes the edge");
+                        }
+                        _ => {
+                            let pushed = law.push_law((n, x), (sensor, est, d, e_e), &gains);
+                            debug_assert!(pushed, "a group not full takes the edge");
+                        }
+                    }
                 }
             } else {
                 c.update_reconstructed(t, fr);
             }
         }
-        law.flush(|(n, x), r| controllers[n].set_pose_law_edge(x, &r));
+        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         let mut health = Health::OK;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
@@ -864,6 +903,16 @@ impl StepInput<'_> {
         }
         health
     }
+}
+
+/// A [`ReconLawBatch`] result into its controller: the image's `e_e`
+/// (image edges), then the law's edge (in edge order).
+#[inline(always)]
+fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &PoseLawEdge) {
+    if let Some(e_e) = e_e {
+        c.set_image_reconstruction(x, e_e.copied());
+    }
+    c.set_pose_law_edge(x, r);
 }
 
 /// design.md §5 steps 3–4 for a run of bodies (`down[n]` of body n of

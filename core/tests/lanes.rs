@@ -10,7 +10,9 @@ use visync_core::camera::CameraModel;
 use visync_core::camera::{Camera, Mirror};
 use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
-use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, PoseLawBatch, RenderBatch};
+use visync_core::lanes::{
+    renders_in_lanes, Batch, MotionBatch, PoseLawBatch, ReconLawBatch, RenderBatch,
+};
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
@@ -629,4 +631,193 @@ proptest! {
             }
         }
     }
+}
+
+/// One pose-law controller whose images are reconstructed in the law's
+/// lane groups (`ReconLawBatch`): its camera (its first edge's), sensor,
+/// planar flag, feed-forward, `V_d`, gains and per edge the bias, the
+/// reconstruction case of `edge()` (estimate, points, image) and whether
+/// its frame is `Invalid`.
+#[derive(Debug, Clone)]
+struct FusedBody {
+    sensor: Pose,
+    planar: bool,
+    feedforward: bool,
+    v_d: Vec6,
+    gains: Gains,
+    edges: Vec<(Vec3, Edge, bool)>,
+}
+
+fn fused_body() -> impl Strategy<Value = FusedBody> {
+    let edge = (0u8..8, vec3(1.0), edge()).prop_map(|(case, d, e)| {
+        let mut d = d;
+        match case {
+            0 => return (d, e, true), // an Invalid frame: coasting, `e_e = 0`
+            1 => d.y = f64::INFINITY,
+            2 => d = -Vec3::zeros(),
+            _ => {}
+        }
+        (d, e, false)
+    });
+    (
+        pose(),
+        proptest::bool::ANY,
+        proptest::bool::ANY,
+        twist(),
+        (0.0f64..5.0, 0.0f64..5.0),
+        proptest::collection::vec(edge, 1..6),
+    )
+        .prop_map(
+            |(sensor, planar, feedforward, v_d, (k_c, k_e), edges)| FusedBody {
+                sensor,
+                planar,
+                feedforward,
+                v_d,
+                gains: Gains { k_c, k_e },
+                edges,
+            },
+        )
+}
+
+fn fused_controller(b: &FusedBody) -> (Controller, Vec<Frame>) {
+    let edges = b
+        .edges
+        .iter()
+        .enumerate()
+        .map(|(j, (d, e, _))| ObserverEdge {
+            target: j,
+            bias: *d,
+            points: e.points,
+        })
+        .collect();
+    let law = LawKind::Pose {
+        v_d: b.v_d,
+        feedforward: b.feedforward,
+    };
+    let c = Controller::new(
+        Role::Follower {
+            law,
+            gains: b.gains,
+        },
+        // The first edge's camera: the others' images, of the other kind
+        // half the time, reconstruct with it (mostly off the common path).
+        b.edges[0].1.model,
+        b.sensor,
+        b.planar,
+        edges,
+        b.edges.iter().map(|e| e.1.estimate).collect(),
+    );
+    let frames = b
+        .edges
+        .iter()
+        .map(|(_, e, invalid)| {
+            if *invalid {
+                Frame::Invalid
+            } else {
+                Frame::Image(e.image)
+            }
+        })
+        .collect();
+    (c, frames)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// The reconstruction and the pose law fused in one lane group
+    /// (`ReconLawBatch`, as `visync run` drives it: groups spanning
+    /// controllers of either camera, `Invalid` frames pushed with their
+    /// `e_e`, a camera change flushing a partial group) against the scalar
+    /// `Controller::update`: the command, the observer velocity and every
+    /// edge's `e_e`, `measured`, `e_c`, `u`, bit for bit (NaNs as one class).
+    #[test]
+    fn batch_reconstruction_and_pose_law_equal_the_scalar_update_bit_for_bit(
+        bodies in proptest::collection::vec(fused_body(), 1..7),
+    ) {
+        let t = 0.25;
+        let mut scalar = Vec::new();
+        let mut lanes = Vec::new();
+        let mut frames = Vec::new();
+        for b in &bodies {
+            let (mut c, fr) = fused_controller(b);
+            let mut d = c.clone();
+            c.update(t, &fr);
+            scalar.push(c);
+            prop_assert!(d.pose_law_gains().is_some());
+            d.begin_pose_law(&fr);
+            lanes.push(d);
+            frames.push(fr);
+        }
+        let mut batch = ReconLawBatch::<(usize, usize)>::default();
+
+        let set = |c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &_| {
+            if let Some(e_e) = e_e {
+                c.set_image_reconstruction(x, e_e.copied());
+            }
+            c.set_pose_law_edge(x, r);
+        };
+        for n in 0..lanes.len() {
+            let gains = *lanes[n].pose_law_gains().expect("pose law");
+            for (x, f) in frames[n].iter().enumerate() {
+                if batch.is_full() {
+                    batch.flush(|(n, x), e_e, r| set(&mut lanes[n], x, e_e, r));
+                }
+                let c = &lanes[n];
+                let (sensor, est, d, e_e) = c.pose_law_inputs(x);
+                match f {
+                    Frame::Image(img) => {
+                        prop_assert!(Batch::<()>::takes(&c.edges()[x].points, img));
+                        if !batch.fits(c.camera_model()) {
+                            batch.flush(|(n, x), e_e, r| set(&mut lanes[n], x, e_e, r));
+                        }
+                        let c = &lanes[n];
+                        let (sensor, est, d, _) = c.pose_law_inputs(x);
+                        let (model, points) = (c.camera_model(), &c.edges()[x].points);
+                        prop_assert!(batch.push_image((n, x), model, (sensor, est, d), points, img, &gains));
+
+                    }
+                    _ => prop_assert!(batch.push_law((n, x), (sensor, est, d, e_e), &gains)),
+                }
+            }
+        }
+        batch.flush(|(n, x), e_e, r| set(&mut lanes[n], x, e_e, r));
+        for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
+            prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
+            prop_assert_eq!(vec6_bits(&s.observer_velocity()), vec6_bits(&l.observer_velocity()));
+            for (a, b) in s.signals().iter().zip(l.signals()) {
+                prop_assert_eq!(vec6_bits(&a.e_e), vec6_bits(&b.e_e), "e_e of body {}", n);
+                prop_assert_eq!(a.measured, b.measured, "measured of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.e_c), vec6_bits(&b.e_c), "e_c of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.u), vec6_bits(&b.u), "u of body {}", n);
+            }
+        }
+    }
+}
+
+/// The fused cases reach every path of `ReconLawBatch`: image lanes on the
+/// common path, image lanes reconstructed by the scalar fallback (measured
+/// or not), lanes pushed with their `e_e`.
+#[test]
+fn the_fused_cases_reach_every_path() {
+    use proptest::strategy::ValueTree;
+    use proptest::test_runner::TestRunner;
+    let mut runner = TestRunner::deterministic();
+    let strategy = fused_body();
+    let (mut common, mut unmeasured, mut invalid) = (0, 0, 0);
+    for _ in 0..300 {
+        let b = strategy.new_tree(&mut runner).expect("a case").current();
+        let model = b.edges[0].1.model;
+        for (_, e, inv) in &b.edges {
+            if *inv {
+                invalid += 1;
+            } else if reconstruct(&model, &e.estimate, &e.points, &e.image).is_some() {
+                common += 1;
+            } else {
+                unmeasured += 1;
+            }
+        }
+    }
+    assert!(
+        common > 200 && unmeasured > 50 && invalid > 50,
+        "measured {common}, unmeasured {unmeasured}, invalid {invalid}"
+    );
 }
