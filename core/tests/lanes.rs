@@ -11,9 +11,9 @@ use visync_core::camera::{Camera, Mirror};
 use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
 use visync_core::lanes::{
-    renders_in_lanes, Batch, MotionBatch, PoseLawBatch, ReconLawBatch, RenderBatch,
+    renders_in_lanes, Batch, LawSink, MotionBatch, PoseLawBatch, ReconLawBatch, RenderBatch,
 };
-use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
+use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, PoseLawEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
@@ -820,4 +820,138 @@ fn the_fused_cases_reach_every_path() {
         common > 200 && unmeasured > 50 && invalid > 50,
         "measured {common}, unmeasured {unmeasured}, invalid {invalid}"
     );
+}
+
+/// The test's `LawSink`: each edge into its controller; a body whose
+/// edges all lie in the group advances its observers there (as
+/// `visync run`'s block sink decides), the others are left to the caller.
+struct Sink<'a> {
+    controllers: &'a mut [Controller],
+    first: Option<usize>,
+    last: (usize, usize),
+    xl: Vec6,
+    /// Bodies advanced in a group.
+    advanced: &'a mut [bool],
+}
+
+impl LawSink<(usize, usize)> for Sink<'_> {
+    fn edge(&mut self, (n, x): (usize, usize), e_e: Option<Option<&Vec6>>, r: &PoseLawEdge) {
+        if let Some(e_e) = e_e {
+            self.controllers[n].set_image_reconstruction(x, e_e.copied());
+        }
+        self.controllers[n].set_pose_law_edge(x, r);
+        if x == 0 && self.first.is_none() {
+            self.first = Some(n);
+        }
+        self.last = (n, x);
+    }
+    fn twists(&mut self, (n, x): (usize, usize), h: f64) -> Option<(Vec6, Option<Vec6>)> {
+        let c = &mut self.controllers[n];
+        let m = c.edges().len();
+        let (ln, lx) = self.last;
+        if !(self.first.is_some_and(|f| n >= f) && (n < ln || lx + 1 == m)) {
+            return None;
+        }
+        if x == 0 {
+            self.xl = c.begin_observer_advance(h).expect("edges");
+            self.advanced[n] = true;
+        }
+        let xr = c
+            .pose_law_feedforward()
+            .then(|| c.observer_right_twist(x, h));
+        Some((self.xl, xr))
+    }
+    fn advanced(&mut self, (n, x): (usize, usize), g: Pose) {
+        self.controllers[n].set_advanced_estimate(x, g);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// `ReconLawBatch::flush_advance`: the reconstruction, the pose law
+    /// and the observers' update `exp(ξ_L)^ ḡ exp(ξ_R)^` of the bodies
+    /// whose edges all lie in one group, in lanes, `ξ_R = h u` from the
+    /// law's lanes (the sink's for a feed-forward body), against the
+    /// scalar `Controller::update` then `advance_observers`: every
+    /// estimate and signal bit for bit (NaNs as one class); the bodies
+    /// not advanced in a group are advanced by the scalar call.
+    #[test]
+    fn batch_pose_law_and_observer_advance_equal_the_scalar_path_bit_for_bit(
+        bodies in proptest::collection::vec(fused_body(), 1..7),
+        h in 1e-3f64..0.1,
+    ) {
+        let t = 0.25;
+        let mut scalar = Vec::new();
+        let mut lanes = Vec::new();
+        let mut frames = Vec::new();
+        for b in &bodies {
+            let (mut c, fr) = fused_controller(b);
+            let mut d = c.clone();
+            c.update(t, &fr);
+            c.advance_observers(h);
+            scalar.push(c);
+            d.begin_pose_law(&fr);
+            lanes.push(d);
+            frames.push(fr);
+        }
+        let mut advanced = vec![false; lanes.len()];
+        let mut batch = ReconLawBatch::<(usize, usize)>::default();
+        macro_rules! flush {
+            () => {
+                batch.flush_advance(
+                    Some(h),
+                    &mut Sink {
+                        controllers: &mut lanes,
+                        first: None,
+                        last: (0, 0),
+                        xl: Vec6::zeros(),
+                        advanced: &mut advanced,
+                    },
+                )
+            };
+        }
+        for n in 0..lanes.len() {
+            let gains = *lanes[n].pose_law_gains().expect("pose law");
+            for (x, f) in frames[n].iter().enumerate() {
+                if batch.is_full() {
+                    flush!();
+                }
+                let c = &lanes[n];
+                let (sensor, est, d, e_e) = c.pose_law_inputs(x);
+                match f {
+                    Frame::Image(img) => {
+                        if !batch.fits(c.camera_model()) {
+                            flush!();
+                        }
+                        let c = &lanes[n];
+                        let (sensor, est, d, _) = c.pose_law_inputs(x);
+                        let (model, points) = (c.camera_model(), &c.edges()[x].points);
+                        prop_assert!(batch.push_image((n, x), model, (sensor, est, d), points, img, &gains));
+                    }
+                    _ => prop_assert!(batch.push_law((n, x), (sensor, est, d, e_e), &gains)),
+                }
+            }
+        }
+        flush!();
+        for (c, a) in lanes.iter_mut().zip(&advanced) {
+            if !a {
+                c.advance_observers(h);
+            }
+        }
+        for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
+            prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
+            for (a, b) in s.estimates().iter().zip(l.estimates()) {
+                prop_assert_eq!(pose_bits(a), pose_bits(b), "estimate of body {}", n);
+            }
+            for (a, b) in s.signals().iter().zip(l.signals()) {
+                prop_assert_eq!(vec6_bits(&a.e_e), vec6_bits(&b.e_e), "e_e of body {}", n);
+                prop_assert_eq!(a.measured, b.measured, "measured of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.u), vec6_bits(&b.u), "u of body {}", n);
+            }
+        }
+        // Most bodies of one or two edges advance in their group.
+        prop_assert!(
+            advanced.iter().zip(&bodies).any(|(a, b)| *a || b.edges.len() > 2)
+        );
+    }
 }
