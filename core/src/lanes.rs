@@ -726,27 +726,20 @@ impl<T: Copy> MotionBatch<T> {
     /// operations a group, instead of 48 scalar tests after unpacking).
     #[inline(always)]
     fn motion_lanes(&self, left: bool) -> (LPose, [bool; LANES]) {
-        motion_group(left, &self.xl, &self.g, &self.xr)
+        let right = exp_se3_lanes(&self.xr);
+        let g = if left {
+            // `exp(ξ_L).compose(g).compose(&exp(ξ_R))`, left to right.
+            compose(&compose(&exp_se3_lanes(&self.xl), &self.g), &right)
+        } else {
+            compose(&self.g, &right)
+        };
+        let d = L::zero_or_nan;
+        let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);
+        for row in &g.r {
+            sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
+        }
+        (g, sum.finite())
     }
-}
-
-/// [`MotionBatch::motion_lanes`] of a lane group (`ξ_L` read only when
-/// `left`): what [`MotionBatch`] and [`ReconLawBatch`] compute.
-#[inline(always)]
-fn motion_group(left: bool, xl: &[L; 6], g: &LPose, xr: &[L; 6]) -> (LPose, [bool; LANES]) {
-    let right = exp_se3_lanes(xr);
-    let g = if left {
-        // `exp(ξ_L).compose(g).compose(&exp(ξ_R))`, left to right.
-        compose(&compose(&exp_se3_lanes(xl), g), &right)
-    } else {
-        compose(g, &right)
-    };
-    let d = L::zero_or_nan;
-    let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);
-    for row in &g.r {
-        sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
-    }
-    (g, sum.finite())
 }
 
 // ---------------------------------------------------------------------------
@@ -884,25 +877,6 @@ pub struct ReconLawBatch<T: Copy> {
     e_e: [L; 6],
     /// `k_c, k_e`.
     k: [L; 2],
-    /// The observers' twists `ξ_L`, `ξ_R` ([`Self::flush_advance`]).
-    xl: [L; 6],
-    xr: [L; 6],
-}
-
-/// Where [`ReconLawBatch::flush_advance`] hands its results: each edge's
-/// reconstruction and law, then, for the edges whose observers advance
-/// in the group, their twists and new estimates.
-pub trait LawSink<T> {
-    /// Edge `tag`'s reconstruction (`Some` for an image edge) and law, in
-    /// push order.
-    fn edge(&mut self, tag: T, e_e: Option<Option<&Vec6>>, r: &PoseLawEdge);
-    /// After every edge of the group: `Some((ξ_L, ξ_R))` when edge
-    /// `tag`'s observer advances here (`ξ_R = None`: `h u` of the law's
-    /// `u` as computed, without a feed-forward), `None` when it advances
-    /// elsewhere; in push order.
-    fn twists(&mut self, tag: T, h: f64) -> Option<(Vec6, Option<Vec6>)>;
-    /// The advanced estimate `exp(ξ_L)^ ḡ exp(ξ_R)^` of edge `tag`.
-    fn advanced(&mut self, tag: T, g: Pose);
 }
 
 impl<T: Copy> ReconLawBatch<T> {
@@ -992,27 +966,7 @@ impl<T: Copy> ReconLawBatch<T> {
     /// discarded) and hands each to `out` in push order: its tag, its
     /// reconstruction (`Some(e_e)` for an image edge, `None` for one
     /// pushed with its `e_e`) and its [`PoseLawEdge`].
-    pub fn flush(&mut self, out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
-        struct Edges<F>(F);
-        impl<T, F: FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)> LawSink<T> for Edges<F> {
-            fn edge(&mut self, tag: T, e_e: Option<Option<&Vec6>>, r: &PoseLawEdge) {
-                (self.0)(tag, e_e, r);
-            }
-            fn twists(&mut self, _: T, _: f64) -> Option<(Vec6, Option<Vec6>)> {
-                None
-            }
-            fn advanced(&mut self, _: T, _: Pose) {}
-        }
-        self.flush_advance(None, &mut Edges(out));
-    }
-
-    /// [`Self::flush`] into `sink`, then (with `h`) design.md §5 step 3 for
-    /// the edges whose twists the sink gives ([`LawSink::twists`]): the
-    /// observer update `exp(ξ_L)^ ḡ exp(ξ_R)^` of [`MotionBatch`] on the
-    /// group's own estimate lanes, `ξ_R = h u` from the law's `u` lanes
-    /// (or the sink's), each new estimate to [`LawSink::advanced`] (the
-    /// scalar update for a non-finite lane).
-    pub fn flush_advance(&mut self, h: Option<f64>, sink: &mut impl LawSink<T>) {
+    pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
         let n = std::mem::take(&mut self.n);
         if n == 0 {
             return;
@@ -1067,69 +1021,8 @@ impl<T: Copy> ReconLawBatch<T> {
                 pose_law_edge(&s, &g, &d, &e_e, &gains)
             };
             let recon = self.image[l].then_some(measured[l].then_some(&e_e));
-            sink.edge(tag, recon, &edge);
+            out(tag, recon, &edge);
         }
-        if let Some(h) = h {
-            self.advance(h, &r[1], &tags, sink);
-        }
-    }
-
-    /// The observer updates of [`Self::flush_advance`] (`u`: the law's).
-    fn advance(&mut self, h: f64, u: &[L; 6], tags: &[Option<T>], sink: &mut impl LawSink<T>) {
-        let mut adv = [false; LANES];
-        let hl = L::splat(h);
-        for (xr, u) in self.xr.iter_mut().zip(u) {
-            // `observer_right_twist`: `u h`.
-            *xr = *u * hl;
-        }
-        for (l, tag) in tags.iter().enumerate() {
-            let Some((xl, xr)) = tag.and_then(|tag| sink.twists(tag, h)) else {
-                // Not advanced here (or unused): zero twists (the series
-                // branch, no libm call for a discarded lane).
-                for x in self.xl.iter_mut().chain(self.xr.iter_mut()) {
-                    x.0[l] = 0.0;
-                }
-                continue;
-            };
-            adv[l] = true;
-            for (i, x) in self.xl.iter_mut().enumerate() {
-                x.0[l] = xl[i];
-            }
-            if let Some(xr) = xr {
-                for (i, x) in self.xr.iter_mut().enumerate() {
-                    x.0[l] = xr[i];
-                }
-            }
-        }
-        if adv == [false; LANES] {
-            return;
-        }
-        let (g, finite) = self.motion(());
-        for (l, tag) in tags.iter().enumerate() {
-            let Some(tag) = *tag else { continue };
-            if !adv[l] {
-                continue;
-            }
-            if finite[l] {
-                sink.advanced(tag, lane_pose(&g, l));
-            } else {
-                // NaNs: the scalar path's (see `MotionBatch::flush`).
-                let lane = |x: &[L; 6]| Vec6::from_fn(|i, _| x[i].0[l]);
-                let est = lane_pose(&self.est, l);
-                let right = exp_se3(&lane(&self.xr));
-                sink.advanced(tag, exp_se3(&lane(&self.xl)).compose(&est).compose(&right));
-            }
-        }
-    }
-
-    avx_twin! {
-        /// [`motion_group`] of the observers, for AVX when the CPU has it.
-        fn motion / motion_avx => motion_lanes(&self, _unit: ()) -> (LPose, [bool; LANES])
-    }
-
-    #[inline(always)]
-    fn motion_lanes(&self, _unit: ()) -> (LPose, [bool; LANES]) {
-        motion_group(true, &self.xl, &self.est, &self.xr)
     }
 
     /// The scalar [`reconstruct`] of lane `l` (the inputs are exact copies).

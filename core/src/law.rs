@@ -754,13 +754,6 @@ impl Controller {
         }
     }
 
-    /// Whether the pose law adds its feed-forward `V_d` to each edge's `u`
-    /// (then [`Self::observer_right_twist`] is not `h` times the
-    /// [`PoseLawEdge`]'s `u`).
-    pub fn pose_law_feedforward(&self) -> bool {
-        matches!(&self.law, LawState::Pose(law) if law.feedforward)
-    }
-
     /// The first piece of [`Self::update_reconstructed`] under
     /// [`Self::pose_law_gains`]: the edges without an image reconstructed,
     /// `V_wi` started from zero.

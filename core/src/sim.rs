@@ -4,7 +4,7 @@
 use crate::camera::Lens;
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
-use crate::lanes::{renders_in_lanes, Batch, LawSink, MotionBatch, ReconLawBatch, RenderBatch};
+use crate::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, PoseLawEdge, Role};
 use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
@@ -797,26 +797,13 @@ impl StepInput<'_> {
         // The pose law's edges four per lane group (crate::lanes: the scalar
         // `pose_4_1` on every lane; each controller sums its edges' terms
         // in edge order, the last one completing its update).
-        let mut law = ReconLawBatch::<(usize, usize, usize)>::default();
-        let mut early = Early {
-            advanced: 0,
-            estimates_finite: true,
-        };
-        macro_rules! flush_law {
-            () => {
-                law.flush_advance(
-                    self.fuse,
-                    &mut BlockSink::new(&mut *controllers, &mut *saved, &mut early),
-                )
-            };
-        }
+        let mut law = ReconLawBatch::<(usize, usize)>::default();
         let mut e = 0;
         for n in 0..controllers.len() {
             let i = first + n;
             let c = &mut controllers[n];
             let m = c.edges().len();
             let fr = &frames[e..e + m];
-            let e0 = e;
             e += m;
             if self.down[i] {
                 continue;
@@ -834,7 +821,7 @@ impl StepInput<'_> {
                 c.begin_pose_law(fr);
                 for (x, f) in fr.iter().enumerate() {
                     if law.is_full() {
-                        flush_law!();
+                        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
                     }
                     let c = &controllers[n];
                     let (sensor, est, d, e_e) = c.pose_law_inputs(x);
@@ -842,13 +829,15 @@ impl StepInput<'_> {
                     match f {
                         Frame::Image(img) if Batch::<(usize, usize)>::takes(points, img) => {
                             if !law.fits(model) {
-                                flush_law!();
+                                law.flush(|(n, x), e_e, r| {
+                                    set_law_edge(&mut controllers[n], x, e_e, r)
+                                });
                             }
                             let c = &controllers[n];
                             let (model, points) = (c.camera_model(), &c.edges()[x].points);
                             let (sensor, est, d, _) = c.pose_law_inputs(x);
                             let pushed = law.push_image(
-                                (n, x, e0 + x),
+                                (n, x),
                                 model,
                                 (sensor, est, d),
                                 points,
@@ -861,12 +850,11 @@ impl StepInput<'_> {
                             let e_e = reconstruct(model, est, points, img);
                             controllers[n].set_image_reconstruction(x, e_e);
                             let inputs = controllers[n].pose_law_inputs(x);
-                            let pushed = law.push_law((n, x, e0 + x), inputs, &gains);
+                            let pushed = law.push_law((n, x), inputs, &gains);
                             debug_assert!(pushed, "a group not full takes the edge");
                         }
                         _ => {
-                            let pushed =
-                                law.push_law((n, x, e0 + x), (sensor, est, d, e_e), &gains);
+                            let pushed = law.push_law((n, x), (sensor, est, d, e_e), &gains);
                             debug_assert!(pushed, "a group not full takes the edge");
                         }
                     }
@@ -875,9 +863,8 @@ impl StepInput<'_> {
                 c.update_reconstructed(t, fr);
             }
         }
-        flush_law!();
+        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         let mut health = Health::OK;
-        health.estimates_finite = early.estimates_finite;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
             let i = first + n;
@@ -889,10 +876,7 @@ impl StepInput<'_> {
                     EdgeTerm::of(s)
                 };
             }
-            // A body advanced with its law: its estimates at k were tested.
-            if !early_advanced(early.advanced, n) {
-                health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
-            }
+            health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
@@ -908,113 +892,16 @@ impl StepInput<'_> {
             // Steps 3–4 of these bodies while their data is in this core's
             // cache: what `Simulation::advance` does, body by body, after
             // everything above has read the state at k.
-            // (The bodies advanced with their law logged theirs then.)
             let mut e = 0;
-            for (n, c) in controllers.iter().enumerate() {
+            for c in controllers.iter() {
                 let m = c.edges().len();
-                if !early_advanced(early.advanced, n) {
-                    saved[e..e + m].copy_from_slice(c.estimates());
-                }
+                saved[e..e + m].copy_from_slice(c.estimates());
                 e += m;
             }
             let down = &self.down[first..first + controllers.len()];
-            advance_bodies(down, controllers, plants, next_poses, h, early.advanced);
+            advance_bodies(down, controllers, plants, next_poses, h);
         }
         health
-    }
-}
-
-/// Bit `n` of an [`Early::advanced`] mask.
-#[inline(always)]
-fn early_advanced(mask: u64, n: usize) -> bool {
-    n < 64 && mask & (1 << n) != 0
-}
-
-/// What a fused block's observers advanced with the pose law
-/// ([`ReconLawBatch::flush_advance`]) leave for the rest of the block.
-#[derive(Clone, Copy)]
-struct Early {
-    /// Bit `n`: body `n` of the block (`n < 64`) advanced its observers
-    /// with its law's lane group, its estimates at k logged in `saved`.
-    advanced: u64,
-    /// Those bodies' estimates at k were finite.
-    estimates_finite: bool,
-}
-
-/// The [`LawSink`] of a block: each edge's results into its controller;
-/// a body whose edges all lie in one lane group advances its observers
-/// there, its estimates at k logged first (tag: body, edge, the edge's
-/// index in the block).
-struct BlockSink<'a> {
-    controllers: &'a mut [Controller],
-    saved: &'a mut [Pose],
-    early: &'a mut Early,
-    /// The group's first body whose first edge it holds, and its last edge.
-    first: Option<usize>,
-    last: (usize, usize),
-    /// `ξ_L` of the body being advanced.
-    xl: (usize, Vec6),
-}
-
-impl<'a> BlockSink<'a> {
-    fn new(controllers: &'a mut [Controller], saved: &'a mut [Pose], early: &'a mut Early) -> Self {
-        BlockSink {
-            controllers,
-            saved,
-            early,
-            first: None,
-            last: (0, 0),
-            xl: (usize::MAX, Vec6::zeros()),
-        }
-    }
-}
-
-impl LawSink<(usize, usize, usize)> for BlockSink<'_> {
-    #[inline]
-    fn edge(
-        &mut self,
-        (n, x, _): (usize, usize, usize),
-        e_e: Option<Option<&Vec6>>,
-        r: &PoseLawEdge,
-    ) {
-        set_law_edge(&mut self.controllers[n], x, e_e, r);
-        if x == 0 && self.first.is_none() {
-            self.first = Some(n);
-        }
-        self.last = (n, x);
-    }
-
-    #[inline]
-    fn twists(
-        &mut self,
-        (n, x, le): (usize, usize, usize),
-        h: f64,
-    ) -> Option<(Vec6, Option<Vec6>)> {
-        let c = &mut self.controllers[n];
-        let m = c.edges().len();
-        let (ln, lx) = self.last;
-        let whole = self.first.is_some_and(|f| n >= f) && (n < ln || lx + 1 == m);
-        if !whole || n >= 64 {
-            return None;
-        }
-        if x == 0 {
-            let est = c.estimates();
-            self.saved[le..le + m].copy_from_slice(est);
-            self.early.estimates_finite &= est.iter().all(|g| g.is_finite());
-            self.early.advanced |= 1 << n;
-            let xl = c.begin_observer_advance(h)?;
-            self.xl = (n, xl);
-        }
-        debug_assert_eq!(self.xl.0, n, "a body's first edge comes first");
-        let xr = c
-            .pose_law_feedforward()
-            .then(|| c.observer_right_twist(x, h));
-        Some((self.xl.1, xr))
-    }
-
-    #[inline]
-    fn advanced(&mut self, (n, x, _): (usize, usize, usize), g: Pose) {
-        self.controllers[n].set_advanced_estimate(x, g);
     }
 }
 
@@ -1034,23 +921,14 @@ fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &Po
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
 /// poses go to `gs`.
-fn advance_bodies(
-    down: &[bool],
-    cs: &mut [Controller],
-    ps: &mut [Plant],
-    gs: &mut [Pose],
-    h: f64,
-    advanced: u64,
-) {
+fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose], h: f64) {
     let mut obs = MotionBatch::<(usize, usize)>::default();
     let mut pls = MotionBatch::<usize>::default();
     for n in 0..cs.len() {
         let xi = if down[n] {
             ps[n].begin_advance(&crate::se3::Vec6::zeros(), h)
         } else {
-            if early_advanced(advanced, n) {
-                // Its observers advanced with its law (`BlockSink`).
-            } else if let Some(xi_left) = cs[n].begin_observer_advance(h) {
+            if let Some(xi_left) = cs[n].begin_observer_advance(h) {
                 for e in 0..cs[n].edges().len() {
                     if obs.is_full() {
                         obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
@@ -1444,7 +1322,7 @@ impl Simulation {
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            advance_bodies(&down[first..first + cs.len()], cs, ps, gs, h, 0)
+            advance_bodies(&down[first..first + cs.len()], cs, ps, gs, h)
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
