@@ -350,9 +350,10 @@ impl Observers {
     /// `e_e` of every edge from this step's frames (one per edge, in edge
     /// order); with `images_done`, the edges with an image keep the `e_e`
     /// already stored by [`Controller::set_image_reconstruction`].
+    #[inline]
     fn reconstruct(&mut self, frames: &[Frame], images_done: bool) {
         // Every edge's image done outside: nothing left (the common case
-        // of `visync run`, tested before the loop's per-edge set-up).
+        // of `visync run`, tested inline before the loop's call).
         if images_done
             && frames.len() >= self.edges.len()
             && frames[..self.edges.len()]
@@ -361,6 +362,12 @@ impl Observers {
         {
             return;
         }
+        self.reconstruct_edges(frames, images_done);
+    }
+
+    /// [`Self::reconstruct`]'s loop over the edges.
+    #[inline(never)]
+    fn reconstruct_edges(&mut self, frames: &[Frame], images_done: bool) {
         for e in 0..self.edges.len() {
             let frame = frames.get(e);
             if images_done && matches!(frame, Some(Frame::Image(_))) {
