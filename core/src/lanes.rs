@@ -255,24 +255,7 @@ impl<T: Copy> Batch<T> {
 
     /// The scalar [`reconstruct`] of lane `l` (the inputs are exact copies).
     fn scalar(&self, kind: Kind, l: usize) -> Option<Vec6> {
-        let model = match kind {
-            Kind::Pinhole => CameraModel::Pinhole {
-                lambda: self.cam[0].0[l],
-            },
-            Kind::Panoramic => CameraModel::Panoramic {
-                lambda: self.cam[0].0[l],
-                a: self.cam[1].0[l],
-                b: self.cam[2].0[l],
-            },
-        };
-        let est = lane_pose(&self.est, l);
-        let pts: [Vec3; POINTS] =
-            std::array::from_fn(|k| Vec3::from_fn(|i, _| self.pts[k][i].0[l]));
-        let img: [f64; 2 * POINTS] = std::array::from_fn(|k| self.img[k].0[l]);
-        let (Some(pts), Some(img)) = (FeaturePoints::new(&pts), Image::from_slice(&img)) else {
-            return None; // unreachable: POINTS fits both
-        };
-        reconstruct(&model, &est, &pts, &img)
+        scalar_lane(kind, &self.est, &self.pts, &self.img, &self.cam, l)
     }
 
     avx_twin! {
@@ -287,6 +270,35 @@ impl<T: Copy> Batch<T> {
     fn solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES]) {
         solve_group(kind, &self.est, &self.pts, &self.img, &self.cam)
     }
+}
+
+/// The scalar [`reconstruct`] of lane `l` of a group's inputs (exact
+/// copies of the edge's): a lane off the common path of [`solve_group`].
+fn scalar_lane(
+    kind: Kind,
+    est: &LPose,
+    pts: &[[L; 3]; POINTS],
+    img: &[L; 2 * POINTS],
+    cam: &[L; 3],
+    l: usize,
+) -> Option<Vec6> {
+    let model = match kind {
+        Kind::Pinhole => CameraModel::Pinhole {
+            lambda: cam[0].0[l],
+        },
+        Kind::Panoramic => CameraModel::Panoramic {
+            lambda: cam[0].0[l],
+            a: cam[1].0[l],
+            b: cam[2].0[l],
+        },
+    };
+    let est = lane_pose(est, l);
+    let pts: [Vec3; POINTS] = std::array::from_fn(|k| Vec3::from_fn(|i, _| pts[k][i].0[l]));
+    let img: [f64; 2 * POINTS] = std::array::from_fn(|k| img[k].0[l]);
+    let (Some(pts), Some(img)) = (FeaturePoints::new(&pts), Image::from_slice(&img)) else {
+        return None; // unreachable: POINTS fits both
+    };
+    reconstruct(&model, &est, &pts, &img)
 }
 
 /// The common path of [`reconstruct`] for a lane group (estimate `est`,
@@ -749,109 +761,8 @@ impl<T: Copy> MotionBatch<T> {
 // edges at a time, as `law::pose_law_edge` computes them; the caller sums
 // the terms into each controller's `V_wi` in edge order.
 
-/// Up to four edges of the pose law gathered into lanes, each with a
-/// caller's tag; [`Self::flush`] hands each edge's [`PoseLawEdge`] to the
-/// caller: [`pose_law_edge`] bit for bit on every lane (a lane with a
-/// non-finite result is computed by that scalar function).
-#[derive(Default)]
-pub struct PoseLawBatch<T: Copy> {
-    n: usize,
-    tags: [Option<T>; LANES],
-    sensor: LPose,
-    est: LPose,
-    d: [L; 3],
-    e_e: [L; 6],
-    /// `k_c, k_e`.
-    k: [L; 2],
-}
-
-impl<T: Copy> PoseLawBatch<T> {
-    /// Whether the group is full (then [`Self::flush`] before pushing).
-    pub fn is_full(&self) -> bool {
-        self.n == LANES
-    }
-
-    /// Adds an edge (the inputs of [`pose_law_edge`]); `false` (nothing
-    /// added) when the group is full.
-    #[must_use]
-    #[inline]
-    pub fn push(
-        &mut self,
-        tag: T,
-        (sensor, estimate, d, e_e): (&Pose, &Pose, &Vec3, &Vec6),
-        gains: &Gains,
-    ) -> bool {
-        if self.is_full() {
-            return false;
-        }
-        let l = self.n;
-        set_lane(&mut self.sensor, l, sensor);
-        set_lane(&mut self.est, l, estimate);
-        for (i, x) in self.d.iter_mut().enumerate() {
-            x.0[l] = d[i];
-        }
-        for (i, x) in self.e_e.iter_mut().enumerate() {
-            x.0[l] = e_e[i];
-        }
-        self.k[0].0[l] = gains.k_c;
-        self.k[1].0[l] = gains.k_e;
-        self.tags[l] = Some(tag);
-        self.n += 1;
-        true
-    }
-
-    /// Computes the pending edges (unused lanes compute garbage from stale
-    /// data and are discarded) and hands each result to `out`, in the
-    /// order they were pushed.
-    pub fn flush(&mut self, mut out: impl FnMut(T, PoseLawEdge)) {
-        let n = std::mem::take(&mut self.n);
-        if n == 0 {
-            return;
-        }
-        let mut r = [[L::default(); 6]; 3];
-        let finite = self.law(&mut r);
-        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
-        let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
-        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
-            let Some(tag) = tag else { continue };
-            if finite {
-                out(
-                    tag,
-                    PoseLawEdge {
-                        e_c: lane(&r[0], l),
-                        u: lane(&r[1], l),
-                        term: lane(&r[2], l),
-                    },
-                );
-            } else {
-                // NaNs: the scalar path's (see `MotionBatch::flush`).
-                let gains = Gains {
-                    k_c: self.k[0].0[l],
-                    k_e: self.k[1].0[l],
-                };
-                let d = Vec3::from_fn(|i, _| self.d[i].0[l]);
-                let (s, g) = (lane_pose(&self.sensor, l), lane_pose(&self.est, l));
-                out(tag, pose_law_edge(&s, &g, &d, &lane(&self.e_e, l), &gains));
-            }
-        }
-    }
-
-    avx_twin! {
-        /// [`Self::law_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn law / law_avx => law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES]
-    }
-
-    /// `e_c`, `u` and the term of every lane into `out` (not returned: a
-    /// returned array was copied by `memcpy`) and whether all eighteen
-    /// numbers are finite (the `x − x` sum of `MotionBatch::motion_lanes`).
-    #[inline(always)]
-    fn law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES] {
-        law_group(&self.sensor, &self.est, &self.d, &self.e_e, &self.k, out)
-    }
-}
-
 /// Up to four edges of the pose law, each with its image reconstructed in
-/// the same lane group: [`Batch`] and [`PoseLawBatch`] fused, the solve's
+/// the same lane group: [`Batch`] and the pose law fused, the solve's
 /// `e_e` handed to the law in lanes and the estimate packed once.
 /// An edge pushed by [`Self::push_image`] is reconstructed
 /// (`reconstruct` bit for bit, a lane off the common path by the scalar
@@ -1027,24 +938,7 @@ impl<T: Copy> ReconLawBatch<T> {
 
     /// The scalar [`reconstruct`] of lane `l` (the inputs are exact copies).
     fn scalar_reconstruct(&self, kind: Kind, l: usize) -> Option<Vec6> {
-        let model = match kind {
-            Kind::Pinhole => CameraModel::Pinhole {
-                lambda: self.cam[0].0[l],
-            },
-            Kind::Panoramic => CameraModel::Panoramic {
-                lambda: self.cam[0].0[l],
-                a: self.cam[1].0[l],
-                b: self.cam[2].0[l],
-            },
-        };
-        let est = lane_pose(&self.est, l);
-        let pts: [Vec3; POINTS] =
-            std::array::from_fn(|k| Vec3::from_fn(|i, _| self.pts[k][i].0[l]));
-        let img: [f64; 2 * POINTS] = std::array::from_fn(|k| self.img[k].0[l]);
-        let (Some(pts), Some(img)) = (FeaturePoints::new(&pts), Image::from_slice(&img)) else {
-            return None; // unreachable: POINTS fits both
-        };
-        reconstruct(&model, &est, &pts, &img)
+        scalar_lane(kind, &self.est, &self.pts, &self.img, &self.cam, l)
     }
 
     avx_twin! {
@@ -1069,8 +963,10 @@ impl<T: Copy> ReconLawBatch<T> {
 }
 
 /// The pose law of a lane group (sensor `g_is`, estimate `ḡ`, bias `d`,
-/// `e_e`, `k_c, k_e`): what [`PoseLawBatch`] and [`ReconLawBatch`]
-/// compute (see [`PoseLawBatch::law_lanes`]).
+/// `e_e`, `k_c, k_e`): what [`ReconLawBatch`] computes. `e_c`, `u` and
+/// the term of every lane go into `out` (not returned: a returned array
+/// was copied by `memcpy`), and whether all eighteen numbers are finite
+/// (the `x − x` sum of `MotionBatch::motion_lanes`) is returned.
 #[inline(always)]
 fn law_group(
     sensor: &LPose,

@@ -453,7 +453,7 @@ fn pose_edge_terms(d: &Vec3, r_c: &Mat3, e_u: &Vec6, e_e: &Vec6, gains: &Gains) 
 }
 
 /// One edge of the pose law without potentials, as [`Controller::update`]
-/// computes it: what [`crate::lanes::PoseLawBatch`] computes four edges at
+/// computes it: what [`crate::lanes::ReconLawBatch`] computes four edges at
 /// a time, bit for bit (and calls for a non-finite lane).
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct PoseLawEdge {
@@ -749,7 +749,7 @@ impl Controller {
     /// that is this controller's law and its image edges are reconstructed
     /// outside ([`Self::takes_batch_reconstruction`]): then
     /// [`Self::update_reconstructed`] may be run in pieces, its edges'
-    /// [`PoseLawEdge`]s computed outside ([`crate::lanes::PoseLawBatch`]):
+    /// [`PoseLawEdge`]s computed outside ([`crate::lanes::ReconLawBatch`]):
     /// [`Self::begin_pose_law`], [`Self::pose_law_inputs`] and
     /// [`Self::set_pose_law_edge`] for every edge in edge order.
     pub fn pose_law_gains(&self) -> Option<&Gains> {

@@ -10,9 +10,7 @@ use visync_core::camera::CameraModel;
 use visync_core::camera::{Camera, Mirror};
 use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
-use visync_core::lanes::{
-    renders_in_lanes, Batch, MotionBatch, PoseLawBatch, ReconLawBatch, RenderBatch,
-};
+use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
@@ -579,7 +577,8 @@ fn vec6_bits(v: &Vec6) -> [u64; 6] {
 
 proptest! {
     #![proptest_config(ProptestConfig::with_cases(300))]
-    /// The pose law in lanes (`PoseLawBatch`, groups spanning controllers,
+    /// The pose law in lanes (`ReconLawBatch::push_law`: each edge brings
+    /// its `e_e`; groups spanning controllers,
     /// `Controller::begin_pose_law` / `set_pose_law_edge`) against the
     /// scalar `Controller::update`: the command, the observer velocity and
     /// every edge's `e_e`, `e_c`, `u`, bit for bit (NaNs as one class),
@@ -608,18 +607,18 @@ proptest! {
             d.begin_pose_law(&frames);
             lanes.push(d);
         }
-        let mut batch = PoseLawBatch::<(usize, usize)>::default();
+        let mut batch = ReconLawBatch::<(usize, usize)>::default();
         for n in 0..lanes.len() {
             for x in 0..lanes[n].edges().len() {
                 if batch.is_full() {
-                    batch.flush(|(n, x), r| lanes[n].set_pose_law_edge(x, &r));
+                    batch.flush(|(n, x), _, r| lanes[n].set_pose_law_edge(x, r));
                 }
                 let c = &lanes[n];
                 let gains = *c.pose_law_gains().expect("pose law");
-                prop_assert!(batch.push((n, x), c.pose_law_inputs(x), &gains));
+                prop_assert!(batch.push_law((n, x), c.pose_law_inputs(x), &gains));
             }
         }
-        batch.flush(|(n, x), r| lanes[n].set_pose_law_edge(x, &r));
+        batch.flush(|(n, x), _, r| lanes[n].set_pose_law_edge(x, r));
         for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
             prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
             prop_assert_eq!(vec6_bits(&s.observer_velocity()), vec6_bits(&l.observer_velocity()));
