@@ -45,14 +45,18 @@ def drain(stream, lines):
         lines.put(line)
 
 
-def receive_scene(port):
-    """Subscribe to every channel; return the advertisement and the first
-    `/scene` message, decoded with the schema the server advertised."""
+def receive_scene(port, n_channels):
+    """Wait for the `n_channels` channels, subscribe to every one; return
+    the advertisement and the first `/scene` message, decoded with the
+    schema the server advertised."""
     with connect(f"ws://127.0.0.1:{port}", subprotocols=[SUBPROTOCOL], open_timeout=20) as ws:
         assert ws.subprotocol == SUBPROTOCOL
         channels = {}
-        for _ in range(1000):  # bounded: the advertisements come first
-            if "/scene" in {c["topic"] for c in channels.values()}:
+        # Bounded. A client that connects while the recorder still creates
+        # its channels gets them in several advertisements, so wait for all
+        # of them, not for `/scene` alone (which missed `/visibility` once).
+        for _ in range(1000):
+            if len(channels) >= n_channels:
                 break
             msg = ws.recv(timeout=20)
             if isinstance(msg, str):
@@ -98,7 +102,8 @@ def test_live_serves_the_scene_to_a_websocket_client(visync_bin, models, tmp_pat
             m = re.search(rb"live on ws://127\.0\.0\.1:(\d+)", err)
             port = m and int(m.group(1))
         assert port, err
-        subs, log_time, update = receive_scene(port)
+        # The channels of run.mcap: 4, and 3 per edge (ch4_pose: 4 edges).
+        subs, log_time, update = receive_scene(port, 4 + 3 * 4)
     finally:
         proc.send_signal(signal.SIGINT)
         try:
