@@ -881,44 +881,43 @@ impl StepInput<'_> {
                 // the law's lane group and stored when it is flushed.
                 c.begin_pose_law(fr);
                 for (x, f) in fr.iter().enumerate() {
-                    if law.is_full() {
+                    let image = match f {
+                        Frame::Image(img) => Some(img),
+                        _ => None,
+                    };
+                    let points = &controllers[n].edges()[x].points;
+                    let in_lanes = image.filter(|img| Batch::<(usize, usize)>::takes(points, img));
+                    if law.is_full()
+                        || in_lanes.is_some() && !law.fits(controllers[n].camera_model())
+                    {
                         law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
+                    }
+                    if let (Some(img), None) = (image, in_lanes) {
+                        // An image off the lanes' path: reconstructed here,
+                        // its `e_e` then brought to the law's lane.
+                        let c = &controllers[n];
+                        let e_e = reconstruct(
+                            c.camera_model(),
+                            c.pose_law_inputs(x).1,
+                            &c.edges()[x].points,
+                            img,
+                        );
+                        controllers[n].set_image_reconstruction(x, e_e);
                     }
                     let c = &controllers[n];
                     let (sensor, est, d, e_e) = c.pose_law_inputs(x);
-                    let (model, points) = (c.camera_model(), &c.edges()[x].points);
-                    match f {
-                        Frame::Image(img) if Batch::<(usize, usize)>::takes(points, img) => {
-                            if !law.fits(model) {
-                                law.flush(|(n, x), e_e, r| {
-                                    set_law_edge(&mut controllers[n], x, e_e, r)
-                                });
-                            }
-                            let c = &controllers[n];
-                            let (model, points) = (c.camera_model(), &c.edges()[x].points);
-                            let (sensor, est, d, _) = c.pose_law_inputs(x);
-                            let pushed = law.push_image(
-                                (n, x),
-                                model,
-                                (sensor, est, d),
-                                points,
-                                img,
-                                &gains,
-                            );
-                            debug_assert!(pushed, "a group that fits takes the edge");
-                        }
-                        Frame::Image(img) => {
-                            let e_e = reconstruct(model, est, points, img);
-                            controllers[n].set_image_reconstruction(x, e_e);
-                            let inputs = controllers[n].pose_law_inputs(x);
-                            let pushed = law.push_law((n, x), inputs, &gains);
-                            debug_assert!(pushed, "a group not full takes the edge");
-                        }
-                        _ => {
-                            let pushed = law.push_law((n, x), (sensor, est, d, e_e), &gains);
-                            debug_assert!(pushed, "a group not full takes the edge");
-                        }
-                    }
+                    let pushed = match in_lanes {
+                        Some(img) => law.push_image(
+                            (n, x),
+                            c.camera_model(),
+                            (sensor, est, d),
+                            &c.edges()[x].points,
+                            img,
+                            &gains,
+                        ),
+                        None => law.push_law((n, x), (sensor, est, d, e_e), &gains),
+                    };
+                    debug_assert!(pushed, "a group that fits takes the edge");
                 }
             } else {
                 c.update_reconstructed(t, fr);
@@ -1698,8 +1697,6 @@ impl Simulation {
     }
 }
 
-/// The first `n` elements of `*s`, leaving the rest in `s`: hands each
-/// thread its contiguous run of a per-body or per-edge array.
 /// [`Simulation`] as its derived `Deserialize` reads it (the fields not
 /// skipped, in their order), the plants' poses from [`Simulation::poses`].
 #[derive(serde::Serialize)]
@@ -1750,6 +1747,8 @@ impl serde::Serialize for Simulation {
     }
 }
 
+/// The first `n` elements of `*s`, leaving the rest in `s`: hands each
+/// thread its contiguous run of a per-body or per-edge array.
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
