@@ -209,14 +209,8 @@ impl<T: Copy> Batch<T> {
         }
         self.kind = Some(kind(model));
         let l = self.n;
-        set_lane(&mut self.est, l, estimate);
-        set_points(&mut self.pts, l, points);
-        for (x, v) in self.img.iter_mut().zip(image.as_slice()) {
-            x.0[l] = *v;
-        }
-        for (x, v) in self.cam.iter_mut().zip(camera_constants(model)) {
-            x.0[l] = v;
-        }
+        let lanes = (&mut self.est, &mut self.pts, &mut self.img, &mut self.cam);
+        set_image_lane(lanes, l, model, estimate, points, image);
         self.tags[l] = Some(tag);
         self.n += 1;
         true
@@ -625,6 +619,32 @@ pub struct MotionBatch<T: Copy> {
     xr: [L; 6],
 }
 
+/// Lane `l` of a reconstruction group's inputs (what [`solve_group`]
+/// reads): the estimate, the points, the image and the camera constants.
+#[inline(always)]
+fn set_image_lane(
+    (est, pts, img, cam): (
+        &mut LPose,
+        &mut [[L; 3]; POINTS],
+        &mut [L; 2 * POINTS],
+        &mut [L; 3],
+    ),
+    l: usize,
+    model: &CameraModel,
+    estimate: &Pose,
+    points: &FeaturePoints,
+    image: &Image,
+) {
+    set_lane(est, l, estimate);
+    set_points(pts, l, points);
+    for (x, v) in img.iter_mut().zip(image.as_slice()) {
+        x.0[l] = *v;
+    }
+    for (x, v) in cam.iter_mut().zip(camera_constants(model)) {
+        x.0[l] = v;
+    }
+}
+
 /// Lane `l` of the points in lanes set to `points`.
 fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
     for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
@@ -837,14 +857,8 @@ impl<T: Copy> ReconLawBatch<T> {
         self.kind = Some(kind(model));
         let l = self.n;
         self.image[l] = true;
-        set_lane(&mut self.est, l, estimate);
-        set_points(&mut self.pts, l, points);
-        for (x, v) in self.img.iter_mut().zip(image.as_slice()) {
-            x.0[l] = *v;
-        }
-        for (x, v) in self.cam.iter_mut().zip(camera_constants(model)) {
-            x.0[l] = v;
-        }
+        let lanes = (&mut self.est, &mut self.pts, &mut self.img, &mut self.cam);
+        set_image_lane(lanes, l, model, estimate, points, image);
         self.set_law(l, tag, sensor, d, gains);
         true
     }
