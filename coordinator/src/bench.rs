@@ -71,6 +71,44 @@ fn time_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> f64 {
     t0.elapsed().as_nanos() as f64 / steps.max(1) as f64
 }
 
+/// Steps of the scaling run's window. Every tree is timed over the same
+/// steps 0..`SCALING_WINDOW` from its start, repeated from a copy of the
+/// start until `seconds` have passed: an edge-step's cost depends on the
+/// state (a tree near its goal takes the exponentials' small-angle branch;
+/// the 10²-body tree's steps from 3 000 on cost ≈ 11% fewer instructions
+/// than its first 30, BENCHMARKS.md session 12), so a 10²-body tree's long
+/// run against a 10⁵-body tree's first 30 steps would mix the trajectory
+/// into the scaling.
+const SCALING_WINDOW: u64 = 20;
+
+/// ns per step over the steps 0..`window` from `start` on `threads`
+/// threads, the window repeated (from `start` again, the workers kept)
+/// until `seconds` have passed; with `fixed`, one window of `fixed` steps.
+fn time_window(
+    start: &Simulation,
+    threads: usize,
+    window: u64,
+    seconds: f64,
+    fixed: Option<u64>,
+) -> f64 {
+    let window = fixed.unwrap_or(window).max(1);
+    let mut sim = start.clone();
+    sim.set_threads(threads);
+    let (mut ns, mut steps) = (0u128, 0u64);
+    loop {
+        let t0 = Instant::now();
+        for _ in 0..window {
+            let _ = black_box(sim.step());
+        }
+        ns += t0.elapsed().as_nanos();
+        steps += window;
+        if fixed.is_some() || ns as f64 >= seconds * 1e9 {
+            return ns as f64 / steps as f64;
+        }
+        sim.reset_to(start);
+    }
+}
+
 fn fresh(model: &Model, steps: u64) -> Simulation {
     let mut m = model.clone();
     m.steps = steps;
@@ -172,19 +210,22 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         .threads
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
-    println!("  scaling, random leader-following trees (pinhole), 1 and {threads} threads:");
+    println!(
+        "  scaling, random leader-following trees (pinhole), steps 0..{SCALING_WINDOW} of each, 1 and {threads} threads:"
+    );
     let mut n = 100;
     let mut first: Option<f64> = None;
     while n <= args.max_bodies {
         let model = random_tree(n, "pinhole", 7);
         let edges = (n - 1) as f64;
-        let mut sim = fresh(&model, u64::MAX / 2);
+        let start = fresh(&model, u64::MAX / 2);
         // The simulation's arrays, counted exactly (`Simulation::footprint`):
         // an RSS difference here undercounts (the allocator reuses what the
         // smaller trees freed) and would count the model clone too.
-        let per_body = sim.footprint().total() as f64 / n as f64;
-        let per_step = time_steps(&mut sim, args.seconds, args.steps);
-        drop(sim);
+        let per_body = start.footprint().total() as f64 / n as f64;
+        let window =
+            |threads| time_window(&start, threads, SCALING_WINDOW, args.seconds, args.steps);
+        let per_step = window(1);
         let per_edge = per_step / edges;
         let base = *first.get_or_insert(per_edge);
         let mut line = format!(
@@ -196,9 +237,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             per_body / 1e3
         );
         if threads > 1 {
-            let mut sim = fresh(&model, u64::MAX / 2);
-            sim.set_threads(threads);
-            let par = time_steps(&mut sim, args.seconds, args.steps);
+            let par = window(threads);
             let _ = write!(
                 line,
                 "; {threads} threads: {:.3} ms per step ({:.2}× speedup)",

@@ -1629,6 +1629,18 @@ impl Simulation {
             self.controllers.iter().flat_map(|c| c.estimates().iter()),
         )
     }
+
+    /// Take `start`'s whole state (a copy of it), keeping this
+    /// simulation's thread count and worker threads: a benchmark that
+    /// times the same steps again from the same state (`visync bench`'s
+    /// scaling window), where `*self = start.clone()` would join the
+    /// workers and the next step would start them again.
+    pub fn reset_to(&mut self, start: &Simulation) {
+        let workers = std::mem::replace(&mut self.workers, start.workers.clone());
+        let threads = self.threads;
+        self.clone_from(start);
+        (self.workers, self.threads) = (workers, threads);
+    }
 }
 
 /// What a [`Simulation`] holds in memory, array by array

@@ -305,3 +305,26 @@ fn a_restored_state_carries_the_poses_and_steps_on_to_the_same_bits() {
         }
     }
 }
+
+/// `reset_to` takes the start's whole state: the same steps again give the
+/// same bits (on 2 threads, whose workers it keeps), and the thread count
+/// stays the caller's.
+#[test]
+fn a_reset_simulation_steps_the_same_window_again_to_the_same_bits() {
+    let start = Simulation::new(visync_core::tree::random_tree(300, "pinhole", 7)).unwrap();
+    let mut sim = start.clone();
+    sim.set_threads(2);
+    let window = |sim: &mut Simulation| {
+        for _ in 0..6 {
+            sim.step().unwrap();
+        }
+        (sim.step_index(), sim.fingerprint(), sim.edge_errors())
+    };
+    let first = window(&mut sim);
+    assert_ne!(first.1, start.fingerprint());
+    sim.reset_to(&start);
+    assert_eq!(sim.step_index(), 0);
+    assert_eq!(sim.fingerprint(), start.fingerprint());
+    assert_eq!(sim.threads(), 2);
+    assert_eq!(window(&mut sim), first);
+}
