@@ -640,9 +640,7 @@ fn set_image_lane(
     for (x, v) in img.iter_mut().zip(image.as_slice()) {
         x.0[l] = *v;
     }
-    for (x, v) in cam.iter_mut().zip(camera_constants(model)) {
-        x.0[l] = v;
-    }
+    set_camera_lane(cam, l, model);
 }
 
 /// Lane `l` of the points in lanes set to `points`.
@@ -651,6 +649,24 @@ fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
         for (i, x) in dst.iter_mut().enumerate() {
             x.0[l] = src[i];
         }
+    }
+}
+
+/// Lane `l` of the camera constants in lanes set to `model`'s.
+#[inline(always)]
+fn set_camera_lane(cam: &mut [L; 3], l: usize, model: &CameraModel) {
+    for (x, v) in cam.iter_mut().zip(camera_constants(model)) {
+        x.0[l] = v;
+    }
+}
+
+/// Whether a camera's mirror is the physical one, and its rim radius (0
+/// for the unbounded mirror), as the render's lanes hold them.
+#[inline(always)]
+fn mirror(camera: &crate::camera::Lens) -> (bool, f64) {
+    match camera.mirror {
+        crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
+        crate::camera::Mirror::Unbounded => (false, 0.0),
     }
 }
 
@@ -1067,7 +1083,8 @@ pub struct RenderBatch<T: Copy> {
     tags: [Option<T>; LANES],
     /// `λ, a, b` and the rim radius (panoramic; `physical[l]`: lane `l`'s
     /// mirror is the physical one).
-    cam: [L; 4],
+    cam: [L; 3],
+    rim: L,
     physical: [bool; LANES],
     /// `g_is`, `g_ij` (body j in i's body frame), the points.
     s: LPose,
@@ -1110,15 +1127,8 @@ impl<T: Copy> RenderBatch<T> {
         }
         self.kind = Some(kind(&camera.model));
         let l = self.n;
-        let [lambda, a, b] = camera_constants(&camera.model);
-        let (physical, rim) = match camera.mirror {
-            crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
-            crate::camera::Mirror::Unbounded => (false, 0.0),
-        };
-        for (x, v) in self.cam.iter_mut().zip([lambda, a, b, rim]) {
-            x.0[l] = v;
-        }
-        self.physical[l] = physical;
+        set_camera_lane(&mut self.cam, l, &camera.model);
+        (self.physical[l], self.rim.0[l]) = mirror(camera);
         set_lane(&mut self.s, l, g_is);
         set_lane(&mut self.g, l, g_ij);
         set_points(&mut self.pts, l, points);
@@ -1150,83 +1160,234 @@ impl<T: Copy> RenderBatch<T> {
         fn render / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
     }
 
-    /// The image values and, per lane, whether every point was imaged with
-    /// finite values (a lane with a non-finite value is handed back: which
-    /// NaN comes out of two NaNs is the compiler's choice of operand order).
     #[inline(always)]
     fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
-        // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
-        let s = &self.s.r;
-        let rt = [
-            [s[0][0], s[1][0], s[2][0]],
-            [s[0][1], s[1][1], s[2][1]],
-            [s[0][2], s[1][2], s[2][2]],
-        ];
-        let r = mat3_mul(&rt, &self.g.r);
-        let d = [
-            self.g.p[0] - self.s.p[0],
-            self.g.p[1] - self.s.p[1],
-            self.g.p[2] - self.s.p[2],
-        ];
-        let p = mat3_vec(&rt, &d);
-        let [lambda, a, b, rim] = self.cam;
-        let mut uv = [L::splat(0.0); 2 * POINTS];
-        // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
-        // finite iff every coordinate and image value is; `zmin` is the
-        // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
-        let mut nonfinite = L::splat(0.0);
-        let mut zmin = L::splat(f64::INFINITY);
-        let mut ok = [true; LANES];
-        for (k, x) in self.pts.iter().enumerate() {
-            // `Pose::act`, then `Camera::image_of`.
-            let q = mat3_vec(&r, x);
-            let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
-            nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
-            let f = match kind {
-                Kind::Pinhole => {
-                    zmin = zmin.min(q[2]);
-                    lambda / q[2]
-                }
-                Kind::Panoramic => {
-                    let [x, y, z] = q;
-                    // `Panoramic::terms` and `at`.
-                    let d = (a * a + b * b).sqrt();
-                    let ns = x * x + y * y + z * z;
-                    let n = ns.sqrt();
-                    let num = b * b * (d * z + a * n);
-                    let den = a * a * (x * x + y * y) - b * b * z * z;
-                    let c = num / den;
-                    let w = L::splat(2.0) * d + c * z;
-                    let r2 = x * x + y * y;
-                    ok = and(
-                        ok,
+        let (s, g, cam) = (&self.s, &self.g, &self.cam);
+        render_group(kind, s, g, &self.pts, cam, self.rim, &self.physical)
+    }
+}
+
+/// The image values of a lane group (sensor `g_is`, `g_ij`, the points,
+/// `λ, a, b`, the rim radius and which lanes' mirror is the physical one)
+/// and, per lane, whether every point was imaged with finite values (a
+/// lane with a non-finite value is handed back: which NaN comes out of two
+/// NaNs is the compiler's choice of operand order): what [`RenderBatch`]
+/// and [`RenderLawBatch`] compute.
+#[inline(always)]
+fn render_group(
+    kind: Kind,
+    s: &LPose,
+    g: &LPose,
+    pts: &[[L; 3]; POINTS],
+    cam: &[L; 3],
+    rim: L,
+    physical: &[bool; LANES],
+) -> ([L; 2 * POINTS], [bool; LANES]) {
+    // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
+    let sr = &s.r;
+    let rt = [
+        [sr[0][0], sr[1][0], sr[2][0]],
+        [sr[0][1], sr[1][1], sr[2][1]],
+        [sr[0][2], sr[1][2], sr[2][2]],
+    ];
+    let r = mat3_mul(&rt, &g.r);
+    let d = [g.p[0] - s.p[0], g.p[1] - s.p[1], g.p[2] - s.p[2]];
+    let p = mat3_vec(&rt, &d);
+    let [lambda, a, b] = *cam;
+    let mut uv = [L::splat(0.0); 2 * POINTS];
+    // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
+    // finite iff every coordinate and image value is; `zmin` is the
+    // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
+    let mut nonfinite = L::splat(0.0);
+    let mut zmin = L::splat(f64::INFINITY);
+    let mut ok = [true; LANES];
+    for (k, x) in pts.iter().enumerate() {
+        // `Pose::act`, then `Camera::image_of`.
+        let q = mat3_vec(&r, x);
+        let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
+        nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
+        let f = match kind {
+            Kind::Pinhole => {
+                zmin = zmin.min(q[2]);
+                lambda / q[2]
+            }
+            Kind::Panoramic => {
+                let [x, y, z] = q;
+                // `Panoramic::terms` and `at`.
+                let d = (a * a + b * b).sqrt();
+                let ns = x * x + y * y + z * z;
+                let n = ns.sqrt();
+                let num = b * b * (d * z + a * n);
+                let den = a * a * (x * x + y * y) - b * b * z * z;
+                let c = num / den;
+                let w = L::splat(2.0) * d + c * z;
+                let r2 = x * x + y * y;
+                ok = and(
+                    ok,
+                    and(
+                        r2.gt(L::splat(1e-18) * ns),
                         and(
-                            r2.gt(L::splat(1e-18) * ns),
-                            and(
-                                den.abs().gt(L::splat(1e-9) * (a * a + b * b) * ns),
-                                w.abs().gt(L::splat(1e-12)),
-                            ),
+                            den.abs().gt(L::splat(1e-9) * (a * a + b * b) * ns),
+                            w.abs().gt(L::splat(1e-12)),
                         ),
-                    );
-                    // The physical mirror (`Camera::image_of`): `k > b²`
-                    // and `b² ρ ≤ rim k`.
-                    let kk = a * n - d * z;
-                    let rho = (x * x + y * y).sqrt();
-                    let reflects = and(kk.gt(b * b), (rim * kk).ge(b * b * rho));
-                    for l in 0..LANES {
-                        ok[l] &= !self.physical[l] || reflects[l];
-                    }
-                    lambda * c / w
+                    ),
+                );
+                // The physical mirror (`Camera::image_of`): `k > b²`
+                // and `b² ρ ≤ rim k`.
+                let kk = a * n - d * z;
+                let rho = (x * x + y * y).sqrt();
+                let reflects = and(kk.gt(b * b), (rim * kk).ge(b * b * rho));
+                for l in 0..LANES {
+                    ok[l] &= !physical[l] || reflects[l];
                 }
+                lambda * c / w
+            }
+        };
+        uv[2 * k] = f * q[0];
+        uv[2 * k + 1] = f * q[1];
+        nonfinite = nonfinite + uv[2 * k].zero_or_nan() + uv[2 * k + 1].zero_or_nan();
+    }
+    ok = and(ok, nonfinite.finite());
+    if kind == Kind::Pinhole {
+        ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+    }
+    (uv, ok)
+}
+
+/// Up to four pose-law edges rendered, reconstructed and through the law
+/// in one lane group ([`RenderBatch`] and [`ReconLawBatch`] fused): the
+/// render's image values are the reconstruction's image lanes, with no
+/// [`crate::features::Frame`] written and read back, and the sensor pose
+/// is packed once for the render and the law. Each edge is what
+/// `capture_points_into`, then `reconstruct` and [`pose_law_edge`] give
+/// it, bit for bit on every lane: [`Self::render`] (which hands a lane
+/// off the render's common path, or every lane when there is pixel
+/// noise, to the caller for its frame's image), then [`Self::flush`].
+#[derive(Default)]
+pub struct RenderLawBatch<T: Copy> {
+    /// The reconstruction and the law; a tag's flag: its frame is invalid
+    /// (not measured, `e_e = 0`).
+    law: ReconLawBatch<(T, bool)>,
+    /// `g_ij` (body j in i's body frame; `g_is` is the law's sensor).
+    g: LPose,
+    rim: L,
+    physical: [bool; LANES],
+}
+
+impl<T: Copy> RenderLawBatch<T> {
+    /// Whether an edge of this camera can join the pending group (it is
+    /// not full and of the same kind); else [`Self::render`] and
+    /// [`Self::flush`] first.
+    pub fn fits(&self, camera: &crate::camera::Lens) -> bool {
+        self.law.fits(&camera.model)
+    }
+
+    /// Adds an edge: its render from `g_is` (the sensor) and `g_ij`, the
+    /// reconstruction from that image with `estimate`, then the law of
+    /// `(sensor, estimate, d, e_e, gains)`; `false` (nothing added)
+    /// unless [`renders_in_lanes`] and the group [`Self::fits`] it.
+    #[must_use]
+    #[inline]
+    pub fn push(
+        &mut self,
+        tag: T,
+        camera: &crate::camera::Lens,
+        g_ij: &Pose,
+        (sensor, estimate, d): (&Pose, &Pose, &Vec3),
+        points: &FeaturePoints,
+        gains: &Gains,
+    ) -> bool {
+        if !(self.fits(camera) && renders_in_lanes(camera, points)) {
+            return false;
+        }
+        let law = &mut self.law;
+        law.kind = Some(kind(&camera.model));
+        let l = law.n;
+        law.image[l] = true;
+        set_lane(&mut law.est, l, estimate);
+        set_points(&mut law.pts, l, points);
+        set_camera_lane(&mut law.cam, l, &camera.model);
+        (self.physical[l], self.rim.0[l]) = mirror(camera);
+        set_lane(&mut self.g, l, g_ij);
+        law.set_law(l, (tag, false), sensor, d, gains);
+        true
+    }
+
+    /// Renders the pending edges into their image lanes. A lane the
+    /// render hands back (see [`RenderBatch`]) goes to `image(tag, None)`,
+    /// which returns its frame's image as the scalar path captures it
+    /// (`None`: the frame is invalid); with `noise`, every other lane goes
+    /// to `image(tag, Some(values))`, which returns its values with the
+    /// pixel noise added. Then [`Self::flush`].
+    pub fn render(
+        &mut self,
+        noise: bool,
+        mut image: impl FnMut(T, Option<&[f64; 2 * POINTS]>) -> Option<Image>,
+    ) {
+        let n = self.law.n;
+        let Some(kind) = self.law.kind.filter(|_| n > 0) else {
+            return;
+        };
+        let (uv, ok) = self.render_kernel(kind);
+        self.law.img = uv;
+        if !noise && ok[..n].iter().all(|&ok| ok) {
+            return;
+        }
+        for (l, &ok) in ok.iter().enumerate().take(n) {
+            let Some((tag, _)) = self.law.tags[l] else {
+                continue;
             };
-            uv[2 * k] = f * q[0];
-            uv[2 * k + 1] = f * q[1];
-            nonfinite = nonfinite + uv[2 * k].zero_or_nan() + uv[2 * k + 1].zero_or_nan();
+            let values: [f64; 2 * POINTS] = std::array::from_fn(|k| uv[k].0[l]);
+            let frame = match (ok, noise) {
+                (true, false) => continue,
+                (true, true) => image(tag, Some(&values)),
+                (false, _) => image(tag, None),
+            };
+            match frame.filter(|img| img.points() == POINTS) {
+                Some(img) => {
+                    for (x, v) in self.law.img.iter_mut().zip(img.as_slice()) {
+                        x.0[l] = *v;
+                    }
+                }
+                None => {
+                    // Not measured: the law takes `e_e = 0`, the
+                    // controller stores it so (`set_image_reconstruction`).
+                    debug_assert!(frame.is_none(), "a render of 4 points images 4");
+                    let law = &mut self.law;
+                    law.image[l] = false;
+                    law.e_e.iter_mut().for_each(|x| x.0[l] = 0.0);
+                    law.tags[l] = Some((tag, true));
+                }
+            }
         }
-        ok = and(ok, nonfinite.finite());
-        if kind == Kind::Pinhole {
-            ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
-        }
-        (uv, ok)
+    }
+
+    avx_twin! {
+        /// [`render_group`] of every lane, for AVX when the CPU has it.
+        fn render_kernel / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
+    }
+
+    #[inline(always)]
+    fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
+        let law = &self.law;
+        render_group(
+            kind,
+            &law.sensor,
+            &self.g,
+            &law.pts,
+            &law.cam,
+            self.rim,
+            &self.physical,
+        )
+    }
+
+    /// Reconstructs and computes the law of the rendered edges (after
+    /// [`Self::render`]) and hands each to `out` in push order as
+    /// [`ReconLawBatch::flush`] does: its tag, `Some(e_e)` (`Some(None)`:
+    /// not measured, its frame invalid or its reconstruction off) and its
+    /// [`PoseLawEdge`].
+    pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
+        self.law
+            .flush(|(tag, invalid), e_e, r| out(tag, if invalid { Some(None) } else { e_e }, r));
     }
 }

@@ -770,6 +770,16 @@ impl Controller {
         self.command = Vec6::zeros();
     }
 
+    /// [`Self::begin_pose_law`] when every edge's frame is rendered and
+    /// reconstructed outside ([`crate::lanes::RenderLawBatch`]): no frame
+    /// is read, each edge's `e_e` (measured or not) is stored by
+    /// [`Self::set_image_reconstruction`] before its law edge.
+    #[inline]
+    pub fn begin_pose_law_rendered(&mut self) {
+        debug_assert!(self.pose_law_gains().is_some());
+        self.command = Vec6::zeros();
+    }
+
     /// Edge `e`'s sensor `g_is`, estimate `ḡ`, bias `d` and `e_e`: the
     /// inputs of [`pose_law_edge`].
     pub fn pose_law_inputs(&self, e: usize) -> (&Pose, &Pose, &Vec3, &Vec6) {

@@ -4,7 +4,9 @@
 use crate::camera::{Lens, Mirror};
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
-use crate::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
+use crate::lanes::{
+    renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
+};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, PoseLawEdge, Role};
 use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
@@ -553,6 +555,11 @@ struct BodyChunk<'a> {
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
+/// The most controllers of a block that [`StepInput::sense_block`] may
+/// render, reconstruct and update in one pass (`RenderLawBatch`); a block
+/// has [`BLOCK_EDGES`] edges or so, the others take the passes apart.
+const RENDERED_MOST: usize = 32;
+
 /// Edges of one block of [`StepInput::sense`]: the block's controllers,
 /// frames, errors and terms (≈ 1.5 kB an edge) stay in the first-level
 /// cache from its first pass to its last (BENCHMARKS.md, session 7).
@@ -737,6 +744,44 @@ impl StepInput<'_> {
         });
     }
 
+    /// The pending renders, reconstructions and law edges of a block's
+    /// pose-law controllers rendered in lanes (`le`: the edge's index in
+    /// the block), into their controllers: a lane's image as
+    /// `capture_points_into` writes it (pixel noise added; a lane off the
+    /// render's common path captured by the scalar path, into `frames` as
+    /// scratch), then its `e_e` and law edge (see [`set_law_edge`]).
+    fn flush_render_law(
+        &self,
+        batch: &mut RenderLawBatch<(usize, usize, usize)>,
+        edge0: usize,
+        controllers: &mut [Controller],
+        frames: &mut [Frame],
+    ) {
+        let model = self.model;
+        let cs: &[Controller] = controllers;
+        batch.render(model.noise.pixel_std > 0.0, |(n, x, le), uv| {
+            let f = &mut frames[le];
+            match uv {
+                Some(uv) => {
+                    set_image(f, uv);
+                    add_pixel_noise(model, edge0 + le, self.k, f);
+                }
+                None => {
+                    let c = &cs[n];
+                    let ed = &model.edges[edge0 + le];
+                    let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
+                    let pts = &c.edges()[x].points;
+                    capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
+                }
+            }
+            match f {
+                Frame::Image(img) => Some(*img),
+                _ => None,
+            }
+        });
+        batch.flush(|(n, x, _), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
+    }
+
     /// design.md §5 steps 1–2 for a block of bodies: capture their frames
     /// from the true poses at k, rebuild the controllers due for a cold
     /// restart from them, update every controller, and record the true
@@ -765,6 +810,13 @@ impl StepInput<'_> {
         // `capture_points_into`).
         let lanes = model.reconstruction != Reconstruction::Oracle;
         let mut render = RenderBatch::<(usize, usize, usize)>::default();
+        // A pose-law controller (not down, not restarting) whose every edge
+        // renders in lanes goes through `RenderLawBatch` instead: its
+        // images rendered straight into the reconstruction's lanes, then
+        // the law, no frame written (`rendered[n]`: the law's pass below
+        // skips it).
+        let mut render_law = RenderLawBatch::<(usize, usize, usize)>::default();
+        let mut rendered = [false; RENDERED_MOST];
         let mut e = edge0;
         for n in 0..controllers.len() {
             let i = first + n;
@@ -780,6 +832,38 @@ impl StepInput<'_> {
                 mirror: o.mirror,
             };
             debug_assert_eq!(*cam, model.bodies[i].camera.lens());
+            let gains = c.pose_law_gains().copied().filter(|_| {
+                lanes
+                    && m > 0
+                    && n < RENDERED_MOST
+                    && !self.down[i]
+                    && !(self.pass == Pass::Step && cold[n])
+                    && c.edges().iter().enumerate().all(|(x, ed)| {
+                        !self.dropped[e + x]
+                            && !self.down[ed.target]
+                            && renders_in_lanes(cam, &ed.points)
+                    })
+            });
+            if let Some(gains) = gains {
+                rendered[n] = true;
+                controllers[n].begin_pose_law_rendered();
+                for x in 0..m {
+                    let c = &controllers[n];
+                    let ed = &c.edges()[x];
+                    let g_ij = self.poses[i].inv_compose(&self.poses[ed.target]);
+                    errors[e - edge0 + x] = EdgeErrorTerms::of_relative(&g_ij, &ed.bias);
+                    if !render_law.fits(cam) {
+                        self.flush_render_law(&mut render_law, edge0, controllers, frames);
+                    }
+                    let c = &controllers[n];
+                    let (sensor, est, d, _) = c.pose_law_inputs(x);
+                    let (pts, tag) = (&c.edges()[x].points, (n, x, e - edge0 + x));
+                    let pushed = render_law.push(tag, cam, &g_ij, (sensor, est, d), pts, &gains);
+                    debug_assert!(pushed, "a group that fits takes the edge");
+                }
+                e += m;
+                continue;
+            }
             for x in 0..m {
                 // The controller's copy of the edge's target, bias and
                 // points (`observer_edges`: the model's values), in the
@@ -822,6 +906,7 @@ impl StepInput<'_> {
             e += m;
         }
         self.flush_render(&mut render, edge0, controllers, frames);
+        self.flush_render_law(&mut render_law, edge0, controllers, frames);
         // `e_e` of every image edge of the followers that update, four edges
         // per lane group (crate::lanes: the scalar result on every lane).
         let mut batch = Batch::<(usize, usize)>::default();
@@ -866,7 +951,7 @@ impl StepInput<'_> {
             let m = c.edges().len();
             let fr = &frames[e..e + m];
             e += m;
-            if self.down[i] {
+            if self.down[i] || rendered.get(n) == Some(&true) {
                 continue;
             }
             // Dynamic plants: the body's own velocity is a proprioceptive measurement.
