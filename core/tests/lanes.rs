@@ -10,7 +10,9 @@ use visync_core::camera::CameraModel;
 use visync_core::camera::{Camera, Mirror};
 use visync_core::features::{render_into, set_image, Frame};
 use visync_core::features::{FeaturePoints, Image};
-use visync_core::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
+use visync_core::lanes::{
+    renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
+};
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
@@ -310,8 +312,14 @@ struct Render {
 /// huge pose (non-finite or overflowing image values), an identity or
 /// negative-zero mount.
 fn render_case() -> impl Strategy<Value = Render> {
+    (0u8..3).prop_flat_map(render_case_of)
+}
+
+/// [`render_case`] of one camera (0: the pinhole, 1: the panoramic camera
+/// with the physical mirror, 2: with the unbounded one).
+fn render_case_of(cam: u8) -> impl Strategy<Value = Render> {
     (
-        (0u8..3, 0.5f64..2.0),
+        (Just(cam), 0.5f64..2.0),
         0u8..12,
         vec3(0.5),
         vec3(0.3),
@@ -818,5 +826,226 @@ fn the_fused_cases_reach_every_path() {
     assert!(
         common > 200 && unmeasured > 50 && invalid > 50,
         "measured {common}, unmeasured {unmeasured}, invalid {invalid}"
+    );
+}
+
+/// One pose-law controller rendered, reconstructed and updated in lanes
+/// (`RenderLawBatch`): its camera and sensor (its first render's), planar
+/// flag, feed-forward, `V_d`, gains and per edge the bias, the render
+/// (`g_ij`, points) and the estimate (near `g_is⁻¹ g_ij`, or anywhere).
+#[derive(Debug, Clone)]
+struct RenderedBody {
+    camera: Camera,
+    sensor: Pose,
+    planar: bool,
+    feedforward: bool,
+    v_d: Vec6,
+    gains: Gains,
+    edges: Vec<(Vec3, Render, Pose)>,
+}
+
+fn rendered_body() -> impl Strategy<Value = RenderedBody> {
+    (0u8..3).prop_flat_map(|cam| {
+        let edge = (0u8..8, vec3(1.0), render_case_of(cam), vec3(0.05), pose()).prop_map(
+            |(case, d, r, ew, wild)| {
+                let mut d = d;
+                let g_sj = r.g_is.inv_compose(&r.g_ij);
+                let near = Pose::from_position_rotvec(ew, ew * 0.5);
+                let mut est = g_sj.compose(&near);
+                match case {
+                    0 | 3 => est = wild, // anywhere: often not measured
+                    1 => d.y = f64::INFINITY,
+                    2 => d = -Vec3::zeros(),
+                    _ => {}
+                }
+                (d, r, est)
+            },
+        );
+        (
+            proptest::bool::ANY,
+            proptest::bool::ANY,
+            twist(),
+            (0.0f64..5.0, 0.0f64..5.0),
+            proptest::collection::vec(edge, 1..6),
+        )
+            .prop_map(
+                |(planar, feedforward, v_d, (k_c, k_e), edges)| RenderedBody {
+                    camera: edges[0].1.camera,
+                    sensor: edges[0].1.g_is,
+                    planar,
+                    feedforward,
+                    v_d,
+                    gains: Gains { k_c, k_e },
+                    edges,
+                },
+            )
+    })
+}
+
+/// The body's controller and its frames as `capture_points_into` writes
+/// them (`noise`: each image value `v` at index `c` made `v + 1e-3 (c + 1)`).
+fn rendered_controller(b: &RenderedBody, noise: bool) -> (Controller, Vec<Frame>) {
+    let edges = b
+        .edges
+        .iter()
+        .enumerate()
+        .map(|(j, (d, r, _))| ObserverEdge {
+            target: j,
+            bias: *d,
+            points: r.points,
+        })
+        .collect();
+    let law = LawKind::Pose {
+        v_d: b.v_d,
+        feedforward: b.feedforward,
+    };
+    let c = Controller::new(
+        Role::Follower {
+            law,
+            gains: b.gains,
+        },
+        b.camera.model,
+        b.sensor,
+        b.planar,
+        edges,
+        b.edges.iter().map(|e| e.2).collect(),
+    );
+    let frames = b
+        .edges
+        .iter()
+        .map(|(_, r, _)| {
+            let mut f = Frame::Invalid;
+            render_into(&b.camera, &b.sensor.inv_compose(&r.g_ij), &r.points, &mut f);
+            if let (Frame::Image(img), true) = (&f, noise) {
+                f = Frame::Image(noisy(img.as_slice()));
+            }
+            f
+        })
+        .collect();
+    (c, frames)
+}
+
+/// [`rendered_controller`]'s pixel noise.
+fn noisy(values: &[f64]) -> Image {
+    let v: Vec<f64> = values
+        .iter()
+        .enumerate()
+        .map(|(c, v)| v + 1e-3 * (c + 1) as f64)
+        .collect();
+    Image::from_slice(&v).expect("8 values")
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(300))]
+    /// The render, the reconstruction and the pose law in one lane group
+    /// (`RenderLawBatch`, as `visync run` drives a block's controllers
+    /// whose every edge renders in lanes: groups spanning controllers, a
+    /// camera change flushing a partial group, lanes off the render's
+    /// common path captured by the scalar path, with and without pixel
+    /// noise) against the scalar capture and `Controller::update`: the
+    /// command, the observer velocity and every edge's `e_e`, `measured`,
+    /// `e_c`, `u`, bit for bit (NaNs as one class).
+    #[test]
+    fn batch_render_reconstruction_and_pose_law_equal_the_scalar_update_bit_for_bit(
+        bodies in proptest::collection::vec(rendered_body(), 1..7),
+        noise in proptest::bool::ANY,
+    ) {
+        let t = 0.25;
+        let mut scalar = Vec::new();
+        let mut lanes = Vec::new();
+        for b in &bodies {
+            let (mut c, fr) = rendered_controller(b, noise);
+            // The last step's signals, which every edge's must replace.
+            for x in 0..fr.len() {
+                c.set_image_reconstruction(x, Some(Vec6::repeat(0.5 + x as f64)));
+            }
+            let mut d = c.clone();
+            c.update(t, &fr);
+            scalar.push(c);
+            prop_assert!(d.pose_law_gains().is_some());
+            d.begin_pose_law_rendered();
+            lanes.push(d);
+        }
+        let mut batch = RenderLawBatch::<(usize, usize)>::default();
+        let flush = |batch: &mut RenderLawBatch<(usize, usize)>, lanes: &mut Vec<Controller>| {
+            batch.render(noise, |(n, x), uv| {
+                let b = &bodies[n];
+                match uv {
+                    Some(uv) => Some(noisy(uv)),
+                    None => {
+                        let r = &b.edges[x].1;
+                        let mut f = Frame::Invalid;
+                        render_into(&b.camera, &b.sensor.inv_compose(&r.g_ij), &r.points, &mut f);
+                        match f {
+                            Frame::Image(img) if noise => Some(noisy(img.as_slice())),
+                            Frame::Image(img) => Some(img),
+                            _ => None,
+                        }
+                    }
+                }
+            });
+            batch.flush(|(n, x), e_e, r| {
+                let c = &mut lanes[n];
+                if let Some(e_e) = e_e {
+                    c.set_image_reconstruction(x, e_e.copied());
+                }
+                c.set_pose_law_edge(x, r);
+            });
+        };
+        for (n, b) in bodies.iter().enumerate() {
+            let lens = b.camera.lens();
+            let gains = *lanes[n].pose_law_gains().expect("pose law");
+            for (x, (_, r, _)) in b.edges.iter().enumerate() {
+                prop_assert!(renders_in_lanes(&lens, &r.points));
+                if !batch.fits(&lens) {
+                    flush(&mut batch, &mut lanes);
+                }
+                let c = &lanes[n];
+                let (sensor, est, d, _) = c.pose_law_inputs(x);
+                let pushed = batch.push((n, x), &lens, &r.g_ij, (sensor, est, d), &r.points, &gains);
+                prop_assert!(pushed);
+            }
+        }
+        flush(&mut batch, &mut lanes);
+        for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
+            prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
+            prop_assert_eq!(vec6_bits(&s.observer_velocity()), vec6_bits(&l.observer_velocity()));
+            for (a, b) in s.signals().iter().zip(l.signals()) {
+                prop_assert_eq!(vec6_bits(&a.e_e), vec6_bits(&b.e_e), "e_e of body {}", n);
+                prop_assert_eq!(a.measured, b.measured, "measured of body {}", n);
+                prop_assert_eq!(a.fit_fallback, b.fit_fallback, "fit_fallback of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.e_c), vec6_bits(&b.e_c), "e_c of body {}", n);
+                prop_assert_eq!(vec6_bits(&a.u), vec6_bits(&b.u), "u of body {}", n);
+            }
+        }
+    }
+}
+
+/// The rendered cases reach every path of `RenderLawBatch`: edges
+/// rendered in lanes and measured, rendered but not measured, and handed
+/// back to the scalar capture (invalid; the images the fallback hands
+/// back are written into their lanes as the noisy ones are).
+#[test]
+fn the_rendered_cases_reach_every_path() {
+    use proptest::strategy::ValueTree;
+    let mut runner = proptest::test_runner::TestRunner::deterministic();
+    let (mut measured, mut unmeasured, mut invalid) = (0, 0, 0);
+    for _ in 0..300 {
+        let tree = rendered_body().new_tree(&mut runner);
+        let b = tree.expect("a case").current();
+        let (_, frames) = rendered_controller(&b, false);
+        for (f, (_, r, est)) in frames.iter().zip(&b.edges) {
+            match f {
+                Frame::Image(img) => match reconstruct(&b.camera.model, est, &r.points, img) {
+                    Some(_) => measured += 1,
+                    None => unmeasured += 1,
+                },
+                _ => invalid += 1,
+            }
+        }
+    }
+    assert!(
+        measured > 200 && unmeasured > 40 && invalid > 50,
+        "measured {measured}, unmeasured {unmeasured}, invalid {invalid}"
     );
 }
