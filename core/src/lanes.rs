@@ -807,7 +807,6 @@ impl<T: Copy> MotionBatch<T> {
 /// its law lane; one pushed by [`Self::push_law`] brings its `e_e`.
 /// [`Self::flush`] hands each edge's reconstruction (image edges) and
 /// [`PoseLawEdge`] to the caller in push order.
-#[derive(Default)]
 pub struct ReconLawBatch<T: Copy> {
     /// The camera kind of the image lanes (`None`: no image lane yet).
     kind: Option<Kind>,
@@ -824,6 +823,29 @@ pub struct ReconLawBatch<T: Copy> {
     e_e: [L; 6],
     /// `k_c, k_e`.
     k: [L; 2],
+}
+
+/// By hand and inline (a derived `default` built the batch aside and
+/// copied it with `memcpy`).
+impl<T: Copy> Default for ReconLawBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        let (z, g) = (L::default(), LPose::default());
+        ReconLawBatch {
+            kind: None,
+            n: 0,
+            tags: [None; LANES],
+            image: [false; LANES],
+            est: g,
+            pts: [[z; 3]; POINTS],
+            img: [z; 2 * POINTS],
+            cam: [z; 3],
+            sensor: g,
+            d: [z; 3],
+            e_e: [z; 6],
+            k: [z; 2],
+        }
+    }
 }
 
 impl<T: Copy> ReconLawBatch<T> {
@@ -1163,7 +1185,18 @@ impl<T: Copy> RenderBatch<T> {
     #[inline(always)]
     fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
         let (s, g, cam) = (&self.s, &self.g, &self.cam);
-        render_group(kind, s, g, &self.pts, cam, self.rim, &self.physical)
+        let mut uv = [L::splat(0.0); 2 * POINTS];
+        let ok = render_group(
+            kind,
+            s,
+            g,
+            &self.pts,
+            cam,
+            self.rim,
+            &self.physical,
+            &mut uv,
+        );
+        (uv, ok)
     }
 }
 
@@ -1172,8 +1205,10 @@ impl<T: Copy> RenderBatch<T> {
 /// and, per lane, whether every point was imaged with finite values (a
 /// lane with a non-finite value is handed back: which NaN comes out of two
 /// NaNs is the compiler's choice of operand order): what [`RenderBatch`]
-/// and [`RenderLawBatch`] compute.
+/// and [`RenderLawBatch`] compute. The values go into `uv` (a returned
+/// array is copied by `memcpy`).
 #[inline(always)]
+#[allow(clippy::too_many_arguments)]
 fn render_group(
     kind: Kind,
     s: &LPose,
@@ -1182,7 +1217,8 @@ fn render_group(
     cam: &[L; 3],
     rim: L,
     physical: &[bool; LANES],
-) -> ([L; 2 * POINTS], [bool; LANES]) {
+    uv: &mut [L; 2 * POINTS],
+) -> [bool; LANES] {
     // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
     let sr = &s.r;
     let rt = [
@@ -1194,7 +1230,6 @@ fn render_group(
     let d = [g.p[0] - s.p[0], g.p[1] - s.p[1], g.p[2] - s.p[2]];
     let p = mat3_vec(&rt, &d);
     let [lambda, a, b] = *cam;
-    let mut uv = [L::splat(0.0); 2 * POINTS];
     // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
     // finite iff every coordinate and image value is; `zmin` is the
     // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
@@ -1251,7 +1286,7 @@ fn render_group(
     if kind == Kind::Pinhole {
         ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
     }
-    (uv, ok)
+    ok
 }
 
 /// Up to four pose-law edges rendered, reconstructed and through the law
@@ -1263,7 +1298,6 @@ fn render_group(
 /// it, bit for bit on every lane: [`Self::render`] (which hands a lane
 /// off the render's common path, or every lane when there is pixel
 /// noise, to the caller for its frame's image), then [`Self::flush`].
-#[derive(Default)]
 pub struct RenderLawBatch<T: Copy> {
     /// The reconstruction and the law; a tag's flag: its frame is invalid
     /// (not measured, `e_e = 0`).
@@ -1272,6 +1306,19 @@ pub struct RenderLawBatch<T: Copy> {
     g: LPose,
     rim: L,
     physical: [bool; LANES],
+}
+
+/// By hand and inline, as [`ReconLawBatch`]'s.
+impl<T: Copy> Default for RenderLawBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        RenderLawBatch {
+            law: ReconLawBatch::default(),
+            g: LPose::default(),
+            rim: L::default(),
+            physical: [false; LANES],
+        }
+    }
 }
 
 impl<T: Copy> RenderLawBatch<T> {
@@ -1328,8 +1375,7 @@ impl<T: Copy> RenderLawBatch<T> {
         let Some(kind) = self.law.kind.filter(|_| n > 0) else {
             return;
         };
-        let (uv, ok) = self.render_kernel(kind);
-        self.law.img = uv;
+        let ok = self.render_kernel(kind);
         if !noise && ok[..n].iter().all(|&ok| ok) {
             return;
         }
@@ -1337,7 +1383,7 @@ impl<T: Copy> RenderLawBatch<T> {
             let Some((tag, _)) = self.law.tags[l] else {
                 continue;
             };
-            let values: [f64; 2 * POINTS] = std::array::from_fn(|k| uv[k].0[l]);
+            let values: [f64; 2 * POINTS] = std::array::from_fn(|k| self.law.img[k].0[l]);
             let frame = match (ok, noise) {
                 (true, false) => continue,
                 (true, true) => image(tag, Some(&values)),
@@ -1362,22 +1408,36 @@ impl<T: Copy> RenderLawBatch<T> {
         }
     }
 
-    avx_twin! {
-        /// [`render_group`] of every lane, for AVX when the CPU has it.
-        fn render_kernel / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
+    /// [`render_group`] of every lane into the image lanes, for AVX when
+    /// the CPU has it (`avx_twin`, by hand: it writes into `self`).
+    fn render_kernel(&mut self, kind: Kind) -> [bool; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.render_avx(kind) };
+        }
+        self.render_lanes(kind)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn render_avx(&mut self, kind: Kind) -> [bool; LANES] {
+        self.render_lanes(kind)
     }
 
     #[inline(always)]
-    fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
-        let law = &self.law;
+    fn render_lanes(&mut self, kind: Kind) -> [bool; LANES] {
+        let law = &mut self.law;
+        let (s, g, cam) = (&law.sensor, &self.g, &law.cam);
         render_group(
             kind,
-            &law.sensor,
-            &self.g,
+            s,
+            g,
             &law.pts,
-            &law.cam,
+            cam,
             self.rim,
             &self.physical,
+            &mut law.img,
         )
     }
 
