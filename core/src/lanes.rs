@@ -13,7 +13,9 @@ use crate::camera::{CameraModel, PINHOLE_MIN_DEPTH};
 use crate::features::{FeaturePoints, Image};
 use crate::law::{pose_law_edge, Gains, PoseLawEdge};
 use crate::reconstruction::reconstruct;
-use crate::se3::{exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
+use crate::se3::{
+    ad_apply, exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW,
+};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// A method compiled twice: `$name` runs `$lanes` compiled for AVX (in
@@ -607,16 +609,83 @@ fn exp_se3_lanes(xi: &[L; 6]) -> LPose {
 /// [`Self::flush`] hands each new pose to the caller: the scalar
 /// `exp_se3(ξ_L).compose(g).compose(&exp_se3(ξ_R))` resp.
 /// `g.compose(&exp_se3(ξ_R))` bit for bit on every lane (a lane with a
-/// non-finite result is recomputed by that scalar path).
-#[derive(Default)]
+/// non-finite result is recomputed by that scalar path). An observer's
+/// `ξ_L = −h Ad(g_is⁻¹) V_wi` may be computed in the lanes too
+/// ([`Self::push_observer_of`]).
 pub struct MotionBatch<T: Copy> {
-    /// `Some(true)`: observers (with `ξ_L`), `Some(false)`: plants.
-    left: Option<bool>,
+    /// The kind of update of the group (`None`: empty).
+    left: Option<Update>,
     n: usize,
     tags: [Option<T>; LANES],
     xl: [L; 6],
     g: LPose,
     xr: [L; 6],
+    /// `g_is`, `V_wi` and `h` of [`Update::ObserverOf`].
+    sensor: LPose,
+    v: [L; 6],
+    h: L,
+}
+
+/// By hand and inline, as [`ReconLawBatch`]'s.
+impl<T: Copy> Default for MotionBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        let (z, g) = (L::default(), LPose::default());
+        MotionBatch {
+            left: None,
+            n: 0,
+            tags: [None; LANES],
+            xl: [z; 6],
+            g,
+            xr: [z; 6],
+            sensor: g,
+            v: [z; 6],
+            h: z,
+        }
+    }
+}
+
+/// What a [`MotionBatch`] group updates.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Update {
+    /// `g exp(ξ_R)^`.
+    Plant,
+    /// `exp(ξ_L)^ g exp(ξ_R)^`, `ξ_L` given.
+    Observer,
+    /// The same, `ξ_L = −h Ad(g_is⁻¹) V_wi` computed in the lanes.
+    ObserverOf,
+}
+
+/// `ad_apply(&g_is.inverse(), V) * −h` ([`crate::law::Controller::
+/// begin_observer_advance`]'s `ξ_L`) in lanes, in nalgebra's order:
+/// `g⁻¹ = (Rᵀ, −(Rᵀ p))`, `[Rᵀ v + p' × (Rᵀ ω); Rᵀ ω]` with `p' = −(Rᵀ p)`
+/// (nalgebra's `cross`), each entry times `−h`.
+#[inline(always)]
+fn left_twist_lanes(sensor: &LPose, v: &[L; 6], h: L) -> [L; 6] {
+    let s = &sensor.r;
+    let rt = [
+        [s[0][0], s[1][0], s[2][0]],
+        [s[0][1], s[1][1], s[2][1]],
+        [s[0][2], s[1][2], s[2][2]],
+    ];
+    let q = mat3_vec(&rt, &sensor.p);
+    let p = [-q[0], -q[1], -q[2]];
+    let rw = mat3_vec(&rt, &[v[3], v[4], v[5]]);
+    let rv = mat3_vec(&rt, &[v[0], v[1], v[2]]);
+    let c = [
+        p[1] * rw[2] - p[2] * rw[1],
+        p[2] * rw[0] - p[0] * rw[2],
+        p[0] * rw[1] - p[1] * rw[0],
+    ];
+    let mh = -h;
+    [
+        (rv[0] + c[0]) * mh,
+        (rv[1] + c[1]) * mh,
+        (rv[2] + c[2]) * mh,
+        rw[0] * mh,
+        rw[1] * mh,
+        rw[2] * mh,
+    ]
 }
 
 /// Lane `l` of a reconstruction group's inputs (what [`solve_group`]
@@ -700,28 +769,60 @@ impl<T: Copy> MotionBatch<T> {
     /// added) when the group is full or holds plants.
     #[must_use]
     pub fn push_observer(&mut self, tag: T, xi_left: &Vec6, g: &Pose, xi_right: &Vec6) -> bool {
-        self.push(tag, Some(xi_left), g, xi_right)
+        if !self.takes(Update::Observer) {
+            return false;
+        }
+        for (i, x) in self.xl.iter_mut().enumerate() {
+            x.0[self.n] = xi_left[i];
+        }
+        self.push(tag, g, xi_right)
+    }
+
+    /// Adds an observer update `exp(ξ_L)^ g exp(ξ_R)^` with
+    /// `ξ_L = ad_apply(&sensor.inverse(), v) * −h` computed in the lanes
+    /// (`Controller::begin_observer_advance`'s, bit for bit); `false`
+    /// (nothing added) when the group is full or holds other updates.
+    #[must_use]
+    #[inline]
+    pub fn push_observer_of(
+        &mut self,
+        tag: T,
+        (sensor, v, h): (&Pose, &Vec6, f64),
+        g: &Pose,
+        xi_right: &Vec6,
+    ) -> bool {
+        if !self.takes(Update::ObserverOf) {
+            return false;
+        }
+        let l = self.n;
+        set_lane(&mut self.sensor, l, sensor);
+        for (i, x) in self.v.iter_mut().enumerate() {
+            x.0[l] = v[i];
+        }
+        self.h.0[l] = h;
+        self.push(tag, g, xi_right)
     }
 
     /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
     /// group is full or holds observers.
     #[must_use]
     pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
-        self.push(tag, None, g, xi_right)
+        self.takes(Update::Plant) && self.push(tag, g, xi_right)
     }
 
-    fn push(&mut self, tag: T, xi_left: Option<&Vec6>, g: &Pose, xi_right: &Vec6) -> bool {
-        let left = xi_left.is_some();
-        if self.is_full() || self.left.is_some_and(|k| k != left) {
+    /// Whether the group takes an update of this kind (then of this kind).
+    #[inline(always)]
+    fn takes(&mut self, kind: Update) -> bool {
+        if self.is_full() || self.left.is_some_and(|k| k != kind) {
             return false;
         }
-        self.left = Some(left);
+        self.left = Some(kind);
+        true
+    }
+
+    #[inline(always)]
+    fn push(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         let l = self.n;
-        if let Some(xl) = xi_left {
-            for (i, x) in self.xl.iter_mut().enumerate() {
-                x.0[l] = xl[i];
-            }
-        }
         set_lane(&mut self.g, l, g);
         for (i, x) in self.xr.iter_mut().enumerate() {
             x.0[l] = xi_right[i];
@@ -752,20 +853,24 @@ impl<T: Copy> MotionBatch<T> {
     }
 
     /// The scalar update of lane `l` (the inputs are exact copies).
-    fn scalar(&self, left: bool, l: usize) -> Pose {
+    fn scalar(&self, left: Update, l: usize) -> Pose {
         let lane = |x: &[L; 6]| Vec6::from_fn(|i, _| x[i].0[l]);
         let g = lane_pose(&self.g, l);
         let right = exp_se3(&lane(&self.xr));
-        if left {
-            exp_se3(&lane(&self.xl)).compose(&g).compose(&right)
-        } else {
-            g.compose(&right)
-        }
+        let xl = match left {
+            Update::Plant => return g.compose(&right),
+            Update::Observer => lane(&self.xl),
+            Update::ObserverOf => {
+                let sensor = lane_pose(&self.sensor, l);
+                ad_apply(&sensor.inverse(), &lane(&self.v)) * -self.h.0[l]
+            }
+        };
+        exp_se3(&xl).compose(&g).compose(&right)
     }
 
     avx_twin! {
         /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn motion / motion_avx => motion_lanes(&self, left: bool) -> (LPose, [bool; LANES])
+        fn motion / motion_avx => motion_lanes(&self, left: Update) -> (LPose, [bool; LANES])
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -773,13 +878,17 @@ impl<T: Copy> MotionBatch<T> {
     /// sum of the twelve differences is finite iff the pose is (23 lane
     /// operations a group, instead of 48 scalar tests after unpacking).
     #[inline(always)]
-    fn motion_lanes(&self, left: bool) -> (LPose, [bool; LANES]) {
+    fn motion_lanes(&self, left: Update) -> (LPose, [bool; LANES]) {
         let right = exp_se3_lanes(&self.xr);
-        let g = if left {
+        let xl = match left {
+            Update::Plant => None,
+            Update::Observer => Some(self.xl),
+            Update::ObserverOf => Some(left_twist_lanes(&self.sensor, &self.v, self.h)),
+        };
+        let g = match xl {
             // `exp(ξ_L).compose(g).compose(&exp(ξ_R))`, left to right.
-            compose(&compose(&exp_se3_lanes(&self.xl), &self.g), &right)
-        } else {
-            compose(&self.g, &right)
+            Some(xl) => compose(&compose(&exp_se3_lanes(&xl), &self.g), &right),
+            None => compose(&self.g, &right),
         };
         let d = L::zero_or_nan;
         let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);

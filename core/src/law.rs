@@ -650,7 +650,7 @@ impl Controller {
 
     /// [`Self::observer_velocity`], not copied.
     #[inline(always)]
-    fn observer_velocity_ref(&self) -> &Vec6 {
+    pub fn observer_velocity_ref(&self) -> &Vec6 {
         match &self.law {
             LawState::DynamicPose(law) => &law.observer_velocity,
             _ => &self.command,
@@ -923,14 +923,27 @@ impl Controller {
     /// edge `e`'s `exp(ξ_L)^ ḡ exp(ξ_R)^`, with
     /// [`Self::observer_right_twist`], goes to [`Self::set_advanced_estimate`].
     pub fn begin_observer_advance(&mut self, h: f64) -> Option<Vec6> {
-        if self.obs.estimates.is_empty() {
+        if !self.begin_observer_advance_outside(h) {
             return None;
+        }
+        Some(ad_apply(&self.obs.sensor.inverse(), self.observer_velocity_ref()) * -h)
+    }
+
+    /// [`Self::begin_observer_advance`] with `ξ_L` computed outside too
+    /// ([`crate::lanes::MotionBatch::push_observer_of`], from
+    /// [`Self::sensor_pose`], [`Self::observer_velocity`] and `h`):
+    /// advances the velocity observer; `false` (nothing advances) for a
+    /// body without observers.
+    #[inline]
+    pub fn begin_observer_advance_outside(&mut self, h: f64) -> bool {
+        if self.obs.estimates.is_empty() {
+            return false;
         }
         if let LawState::VelocityObserver { observer, u_v, .. } = &mut self.law {
             // (5.3c): x̄_v with u_v held over the step.
             observer.advance(u_v, h);
         }
-        Some(ad_apply(&self.obs.sensor.inverse(), self.observer_velocity_ref()) * -h)
+        true
     }
 
     /// `ξ_R = h u` of edge `e` (see [`Self::begin_observer_advance`]).

@@ -1093,14 +1093,16 @@ fn advance_bodies(
         let input = if down[n] {
             crate::se3::Vec6::zeros()
         } else {
-            if let Some(xi_left) = cs[n].begin_observer_advance(h) {
+            // `ξ_L` in the lanes too (`push_observer_of`).
+            if cs[n].begin_observer_advance_outside(h) {
                 for e in 0..cs[n].edges().len() {
                     if obs.is_full() {
                         obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
                     }
                     let c = &cs[n];
                     let (est, xi_right) = (&c.estimates()[e], c.observer_right_twist(e, h));
-                    let pushed = obs.push_observer((n, e), &xi_left, est, &xi_right);
+                    let left = (c.sensor_pose(), c.observer_velocity_ref(), h);
+                    let pushed = obs.push_observer_of((n, e), left, est, &xi_right);
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }

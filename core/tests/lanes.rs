@@ -15,7 +15,7 @@ use visync_core::lanes::{
 };
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
 use visync_core::reconstruction::{predict, reconstruct};
-use visync_core::se3::{exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
+use visync_core::se3::{ad_apply, exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
 fn bits(x: Option<Vec6>) -> Option<[u64; 6]> {
     x.map(|v| std::array::from_fn(|i| v[i].to_bits()))
@@ -221,20 +221,22 @@ fn pose() -> impl Strategy<Value = Pose> {
     })
 }
 
-/// One update: an observer's `(ξ_L, ḡ, ξ_R)` or a plant's `(g, ξ)`.
+/// One update: an observer's `(ξ_L, ḡ, ξ_R)`, an observer's
+/// `(g_is, V_wi, h, ḡ, ξ_R)` (`ξ_L` computed in the lanes) or a plant's
+/// `(g, ξ)`.
 #[derive(Debug, Clone)]
 enum Motion {
     Observer(Vec6, Pose, Vec6),
+    ObserverOf((Pose, Vec6, f64), Pose, Vec6),
     Plant(Pose, Vec6),
 }
 
 fn motion() -> impl Strategy<Value = Motion> {
-    (proptest::bool::ANY, twist(), pose(), twist()).prop_map(|(obs, l, g, r)| {
-        if obs {
-            Motion::Observer(l, g, r)
-        } else {
-            Motion::Plant(g, r)
-        }
+    let of = (pose(), twist(), 1e-3f64..0.1);
+    (0u8..3, twist(), pose(), twist(), of).prop_map(|(kind, l, g, r, of)| match kind {
+        0 => Motion::Observer(l, g, r),
+        1 => Motion::ObserverOf(of, g, r),
+        _ => Motion::Plant(g, r),
     })
 }
 
@@ -242,7 +244,8 @@ proptest! {
     #![proptest_config(ProptestConfig::with_cases(300))]
     /// Observer and plant updates interleaved (a kind change flushes a
     /// partial group): every lane's pose is the scalar
-    /// `exp_se3(ξ_L).compose(ḡ).compose(&exp_se3(ξ_R))` resp.
+    /// `exp_se3(ξ_L).compose(ḡ).compose(&exp_se3(ξ_R))` (`ξ_L` given, or
+    /// `ad_apply(&g_is.inverse(), V_wi) * −h`) resp.
     /// `g.compose(&exp_se3(ξ))` (`Controller::advance_observers`,
     /// `Plant::advance`), bit for bit.
     #[test]
@@ -253,6 +256,7 @@ proptest! {
         let mut got: Vec<Option<Pose>> = vec![None; ms.len()];
         let push = |b: &mut MotionBatch<usize>, i: usize, m: &Motion| match m {
             Motion::Observer(l, g, r) => b.push_observer(i, l, g, r),
+            Motion::ObserverOf((s, v, h), g, r) => b.push_observer_of(i, (s, v, *h), g, r),
             Motion::Plant(g, r) => b.push_plant(i, g, r),
         };
         for (i, m) in ms.iter().enumerate() {
@@ -265,6 +269,11 @@ proptest! {
         for (i, m) in ms.iter().enumerate() {
             let want = match m {
                 Motion::Observer(l, g, r) => exp_se3(l).compose(g).compose(&exp_se3(r)),
+                Motion::ObserverOf((s, v, h), g, r) => {
+                    // `Controller::begin_observer_advance`'s `ξ_L`.
+                    let l = ad_apply(&s.inverse(), v) * -h;
+                    exp_se3(&l).compose(g).compose(&exp_se3(r))
+                }
                 Motion::Plant(g, r) => g.compose(&exp_se3(r)),
             };
             let have = got[i].expect("every pushed update is computed once");
