@@ -809,7 +809,7 @@ impl StepInput<'_> {
         // render on every lane; a lane off the common path is rendered by
         // `capture_points_into`).
         let lanes = model.reconstruction != Reconstruction::Oracle;
-        let mut render = RenderBatch::<(usize, usize, usize)>::default();
+        let mut render = None::<RenderBatch<(usize, usize, usize)>>;
         // A pose-law controller (not down, not restarting) whose every edge
         // renders in lanes goes through `RenderLawBatch` instead: its
         // images rendered straight into the reconstruction's lanes, then
@@ -817,6 +817,7 @@ impl StepInput<'_> {
         // skips it).
         let mut render_law = RenderLawBatch::<(usize, usize, usize)>::default();
         let mut rendered = [false; RENDERED_MOST];
+        let mut others = false;
         let mut e = edge0;
         for n in 0..controllers.len() {
             let i = first + n;
@@ -864,6 +865,7 @@ impl StepInput<'_> {
                 e += m;
                 continue;
             }
+            others = true;
             for x in 0..m {
                 // The controller's copy of the edge's target, bias and
                 // points (`observer_edges`: the model's values), in the
@@ -882,8 +884,9 @@ impl StepInput<'_> {
                 if self.dropped[e + x] || down {
                     *f = Frame::Invalid;
                 } else if lanes && renders_in_lanes(cam, pts) {
+                    let render = render.get_or_insert_with(RenderBatch::default);
                     if !render.fits(cam) {
-                        self.flush_render(&mut render, edge0, controllers, frames);
+                        self.flush_render(render, edge0, controllers, frames);
                     }
                     let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
                     debug_assert!(pushed, "a group that fits takes the edge");
@@ -895,7 +898,9 @@ impl StepInput<'_> {
             if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
                 // agent builds it from the same frames).
-                self.flush_render(&mut render, edge0, controllers, frames);
+                if let Some(render) = &mut render {
+                    self.flush_render(render, edge0, controllers, frames);
+                }
                 let fr = &frames[e - edge0..e - edge0 + m];
                 let c = &mut controllers[n];
                 let est = restart_estimates(model, i, fr);
@@ -905,110 +910,120 @@ impl StepInput<'_> {
             }
             e += m;
         }
-        self.flush_render(&mut render, edge0, controllers, frames);
+        if let Some(render) = &mut render {
+            self.flush_render(render, edge0, controllers, frames);
+        }
         self.flush_render_law(&mut render_law, edge0, controllers, frames);
-        // `e_e` of every image edge of the followers that update, four edges
-        // per lane group (crate::lanes: the scalar result on every lane).
-        let mut batch = Batch::<(usize, usize)>::default();
-        let mut e = 0;
-        for n in 0..controllers.len() {
-            let m = controllers[n].edges().len();
-            let fr = &frames[e..e + m];
-            e += m;
-            let c = &controllers[n];
-            // The pose law's controllers reconstruct in the law's groups below.
-            let fused = c.pose_law_gains().is_some() && m > 0;
-            if self.down[first + n] || !c.takes_batch_reconstruction() || fused {
-                continue;
-            }
-            for (x, f) in fr.iter().enumerate() {
-                let Frame::Image(img) = f else { continue };
+        // The controllers `RenderLawBatch` did not take (none in a block
+        // of pose-law followers that all render in lanes: no passes, no
+        // lane groups to clear).
+        if others {
+            // `e_e` of every image edge of the followers that update, four edges
+            // per lane group (crate::lanes: the scalar result on every lane).
+            let mut batch = Batch::<(usize, usize)>::default();
+            let mut e = 0;
+            for n in 0..controllers.len() {
+                let m = controllers[n].edges().len();
+                let fr = &frames[e..e + m];
+                e += m;
                 let c = &controllers[n];
-                let (model, points) = (*c.camera_model(), &c.edges()[x].points);
-                if !Batch::<(usize, usize)>::takes(points, img) {
-                    let e_e = reconstruct(&model, &c.estimates()[x], points, img);
-                    controllers[n].set_image_reconstruction(x, e_e);
+                // The pose law's controllers reconstruct in the law's groups below.
+                let fused = c.pose_law_gains().is_some() && m > 0;
+                if self.down[first + n] || !c.takes_batch_reconstruction() || fused {
                     continue;
                 }
-                if !batch.fits(&model) {
-                    batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
-                }
-                let c = &controllers[n];
-                let pushed =
-                    batch.push((n, x), &model, &c.estimates()[x], &c.edges()[x].points, img);
-                debug_assert!(pushed, "a group that fits takes the edge");
-            }
-        }
-        batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
-        // The pose law's edges four per lane group (crate::lanes: the scalar
-        // `pose_4_1` on every lane; each controller sums its edges' terms
-        // in edge order, the last one completing its update).
-        let mut law = ReconLawBatch::<(usize, usize)>::default();
-        let mut e = 0;
-        for n in 0..controllers.len() {
-            let i = first + n;
-            let c = &mut controllers[n];
-            let m = c.edges().len();
-            let fr = &frames[e..e + m];
-            e += m;
-            if self.down[i] || rendered.get(n) == Some(&true) {
-                continue;
-            }
-            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-            if let Some(v) = plants.get(n).and_then(Plant::velocity) {
-                c.measure_own_velocity(v);
-            }
-            if !c.takes_batch_reconstruction() {
-                c.update(t, fr);
-            } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
-                // The edges without an image first (their `e_e` is the
-                // controller's); an image edge's `e_e` is reconstructed in
-                // the law's lane group and stored when it is flushed.
-                c.begin_pose_law(fr);
                 for (x, f) in fr.iter().enumerate() {
-                    let image = match f {
-                        Frame::Image(img) => Some(img),
-                        _ => None,
-                    };
-                    let points = &controllers[n].edges()[x].points;
-                    let in_lanes = image.filter(|img| Batch::<(usize, usize)>::takes(points, img));
-                    if law.is_full()
-                        || in_lanes.is_some() && !law.fits(controllers[n].camera_model())
-                    {
-                        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
-                    }
-                    if let (Some(img), None) = (image, in_lanes) {
-                        // An image off the lanes' path: reconstructed here,
-                        // its `e_e` then brought to the law's lane.
-                        let c = &controllers[n];
-                        let e_e = reconstruct(
-                            c.camera_model(),
-                            c.pose_law_inputs(x).1,
-                            &c.edges()[x].points,
-                            img,
-                        );
+                    let Frame::Image(img) = f else { continue };
+                    let c = &controllers[n];
+                    let (model, points) = (*c.camera_model(), &c.edges()[x].points);
+                    if !Batch::<(usize, usize)>::takes(points, img) {
+                        let e_e = reconstruct(&model, &c.estimates()[x], points, img);
                         controllers[n].set_image_reconstruction(x, e_e);
+                        continue;
+                    }
+                    if !batch.fits(&model) {
+                        batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
                     }
                     let c = &controllers[n];
-                    let (sensor, est, d, e_e) = c.pose_law_inputs(x);
-                    let pushed = match in_lanes {
-                        Some(img) => law.push_image(
-                            (n, x),
-                            c.camera_model(),
-                            (sensor, est, d),
-                            &c.edges()[x].points,
-                            img,
-                            &gains,
-                        ),
-                        None => law.push_law((n, x), (sensor, est, d, e_e), &gains),
-                    };
+                    let pushed =
+                        batch.push((n, x), &model, &c.estimates()[x], &c.edges()[x].points, img);
                     debug_assert!(pushed, "a group that fits takes the edge");
                 }
-            } else {
-                c.update_reconstructed(t, fr);
             }
+            batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
+            // The pose law's edges four per lane group (crate::lanes: the scalar
+            // `pose_4_1` on every lane; each controller sums its edges' terms
+            // in edge order, the last one completing its update).
+            let mut law = ReconLawBatch::<(usize, usize)>::default();
+            let mut e = 0;
+            for n in 0..controllers.len() {
+                let i = first + n;
+                let c = &mut controllers[n];
+                let m = c.edges().len();
+                let fr = &frames[e..e + m];
+                e += m;
+                if self.down[i] || rendered.get(n) == Some(&true) {
+                    continue;
+                }
+                // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+                if let Some(v) = plants.get(n).and_then(Plant::velocity) {
+                    c.measure_own_velocity(v);
+                }
+                if !c.takes_batch_reconstruction() {
+                    c.update(t, fr);
+                } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
+                    // The edges without an image first (their `e_e` is the
+                    // controller's); an image edge's `e_e` is reconstructed in
+                    // the law's lane group and stored when it is flushed.
+                    c.begin_pose_law(fr);
+                    for (x, f) in fr.iter().enumerate() {
+                        let image = match f {
+                            Frame::Image(img) => Some(img),
+                            _ => None,
+                        };
+                        let points = &controllers[n].edges()[x].points;
+                        let in_lanes =
+                            image.filter(|img| Batch::<(usize, usize)>::takes(points, img));
+                        if law.is_full()
+                            || in_lanes.is_some() && !law.fits(controllers[n].camera_model())
+                        {
+                            law.flush(|(n, x), e_e, r| {
+                                set_law_edge(&mut controllers[n], x, e_e, r)
+                            });
+                        }
+                        if let (Some(img), None) = (image, in_lanes) {
+                            // An image off the lanes' path: reconstructed here,
+                            // its `e_e` then brought to the law's lane.
+                            let c = &controllers[n];
+                            let e_e = reconstruct(
+                                c.camera_model(),
+                                c.pose_law_inputs(x).1,
+                                &c.edges()[x].points,
+                                img,
+                            );
+                            controllers[n].set_image_reconstruction(x, e_e);
+                        }
+                        let c = &controllers[n];
+                        let (sensor, est, d, e_e) = c.pose_law_inputs(x);
+                        let pushed = match in_lanes {
+                            Some(img) => law.push_image(
+                                (n, x),
+                                c.camera_model(),
+                                (sensor, est, d),
+                                &c.edges()[x].points,
+                                img,
+                                &gains,
+                            ),
+                            None => law.push_law((n, x), (sensor, est, d, e_e), &gains),
+                        };
+                        debug_assert!(pushed, "a group that fits takes the edge");
+                    }
+                } else {
+                    c.update_reconstructed(t, fr);
+                }
+            }
+            law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         }
-        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         let mut health = Health::OK;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
