@@ -806,7 +806,7 @@ impl Controller {
     /// Stores edge `e`'s [`PoseLawEdge`] (bit-identical to [`pose_law_edge`]
     /// on [`Self::pose_law_inputs`]) and adds its terms to `V_wi` as
     /// `pose_4_1` does; the last edge completes the update.
-    #[inline]
+    #[inline(always)]
     pub fn set_pose_law_edge(&mut self, e: usize, r: &PoseLawEdge) {
         let LawState::Pose(law) = &self.law else {
             debug_assert!(false, "set_pose_law_edge under another law");
