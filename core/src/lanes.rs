@@ -12,6 +12,7 @@
 use crate::camera::{CameraModel, PINHOLE_MIN_DEPTH};
 use crate::features::{FeaturePoints, Image};
 use crate::law::{pose_law_edge, Gains, PoseLawEdge};
+use crate::metrics::EdgeErrorTerms;
 use crate::reconstruction::reconstruct;
 use crate::se3::{
     ad_apply, exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW,
@@ -1398,6 +1399,46 @@ fn render_group(
     ok
 }
 
+/// `a⁻¹ b` ([`Pose::inv_compose`]: `(Rᵀ R_b, Rᵀ (p_b − p))`) in lanes.
+#[inline(always)]
+fn inv_compose_lanes(a: &LPose, b: &LPose) -> LPose {
+    let s = &a.r;
+    let rt = [
+        [s[0][0], s[1][0], s[2][0]],
+        [s[0][1], s[1][1], s[2][1]],
+        [s[0][2], s[1][2], s[2][2]],
+    ];
+    let d = [b.p[0] - a.p[0], b.p[1] - a.p[1], b.p[2] - a.p[2]];
+    LPose {
+        r: mat3_mul(&rt, &b.r),
+        p: mat3_vec(&rt, &d),
+    }
+}
+
+/// [`EdgeErrorTerms::of_relative`] in lanes, in nalgebra's order:
+/// `sin θ = ‖sk(R)∨‖`, `cos θ = ((0 + r₀₀ + r₁₁ + r₂₂) − 1) · 0.5` clamped
+/// to `[−1, 1]` (`f64::clamp`: NaN stays), `‖p − d‖`, `‖p‖`, each norm
+/// `√(0 + (x² + y² + z²))`.
+#[inline(always)]
+fn error_lanes(g: &LPose, d: &[L; 3]) -> [L; 4] {
+    let (zero, half) = (L::splat(0.0), L::splat(0.5));
+    let norm = |v: [L; 3]| (zero + (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])).sqrt();
+    let r = &g.r;
+    let sk = [
+        half * (r[2][1] - r[1][2]),
+        half * (r[0][2] - r[2][0]),
+        half * (r[1][0] - r[0][1]),
+    ];
+    let tr = ((zero + r[0][0]) + r[1][1]) + r[2][2];
+    let mut c = (tr - L::splat(1.0)) * half;
+    for x in &mut c.0 {
+        *x = x.clamp(-1.0, 1.0);
+    }
+    let p = g.p;
+    let pd = [p[0] - d[0], p[1] - d[1], p[2] - d[2]];
+    [norm(sk), c, norm(pd), norm(p)]
+}
+
 /// Up to four pose-law edges rendered, reconstructed and through the law
 /// in one lane group ([`RenderBatch`] and [`ReconLawBatch`] fused): the
 /// render's image values are the reconstruction's image lanes, with no
@@ -1408,24 +1449,33 @@ fn render_group(
 /// off the render's common path, or every lane when there is pixel
 /// noise, to the caller for its frame's image), then [`Self::flush`].
 pub struct RenderLawBatch<T: Copy> {
-    /// The reconstruction and the law; a tag's flag: its frame is invalid
-    /// (not measured, `e_e = 0`).
-    law: ReconLawBatch<(T, bool)>,
-    /// `g_ij` (body j in i's body frame; `g_is` is the law's sensor).
+    /// The reconstruction and the law; a tag's flags: its frame is invalid
+    /// (not measured, `e_e = 0`), its lane.
+    law: ReconLawBatch<(T, bool, usize)>,
+    /// `g_wi`, `g_wj` and `g_ij = g_wi⁻¹ g_wj` (body j in i's body frame;
+    /// `g_is` is the law's sensor).
+    gi: LPose,
+    gj: LPose,
     g: LPose,
     rim: L,
     physical: [bool; LANES],
+    /// The true edge errors' `sin θ, cos θ`, position and distance.
+    errors: [L; 4],
 }
 
 /// By hand and inline, as [`ReconLawBatch`]'s.
 impl<T: Copy> Default for RenderLawBatch<T> {
     #[inline(always)]
     fn default() -> Self {
+        let g = LPose::default();
         RenderLawBatch {
             law: ReconLawBatch::default(),
-            g: LPose::default(),
+            gi: g,
+            gj: g,
+            g,
             rim: L::default(),
             physical: [false; LANES],
+            errors: [L::default(); 4],
         }
     }
 }
@@ -1438,17 +1488,19 @@ impl<T: Copy> RenderLawBatch<T> {
         self.law.fits(&camera.model)
     }
 
-    /// Adds an edge: its render from `g_is` (the sensor) and `g_ij`, the
-    /// reconstruction from that image with `estimate`, then the law of
-    /// `(sensor, estimate, d, e_e, gains)`; `false` (nothing added)
-    /// unless [`renders_in_lanes`] and the group [`Self::fits`] it.
+    /// Adds an edge: its true relative pose `g_ij = g_wi⁻¹ g_wj` and
+    /// error ([`EdgeErrorTerms::of_relative`] with the bias `d`), its
+    /// render from `g_is` (the sensor) and `g_ij`, the reconstruction from
+    /// that image with `estimate`, then the law of `(sensor, estimate, d,
+    /// e_e, gains)`; `false` (nothing added) unless [`renders_in_lanes`]
+    /// and the group [`Self::fits`] it.
     #[must_use]
     #[inline]
     pub fn push(
         &mut self,
         tag: T,
         camera: &crate::camera::Lens,
-        g_ij: &Pose,
+        (g_wi, g_wj): (&Pose, &Pose),
         (sensor, estimate, d): (&Pose, &Pose, &Vec3),
         points: &FeaturePoints,
         gains: &Gains,
@@ -1464,8 +1516,9 @@ impl<T: Copy> RenderLawBatch<T> {
         set_points(&mut law.pts, l, points);
         set_camera_lane(&mut law.cam, l, &camera.model);
         (self.physical[l], self.rim.0[l]) = mirror(camera);
-        set_lane(&mut self.g, l, g_ij);
-        law.set_law(l, (tag, false), sensor, d, gains);
+        set_lane(&mut self.gi, l, g_wi);
+        set_lane(&mut self.gj, l, g_wj);
+        law.set_law(l, (tag, false, l), sensor, d, gains);
         true
     }
 
@@ -1489,7 +1542,7 @@ impl<T: Copy> RenderLawBatch<T> {
             return;
         }
         for (l, &ok) in ok.iter().enumerate().take(n) {
-            let Some((tag, _)) = self.law.tags[l] else {
+            let Some((tag, _, _)) = self.law.tags[l] else {
                 continue;
             };
             let values: [f64; 2 * POINTS] = std::array::from_fn(|k| self.law.img[k].0[l]);
@@ -1511,7 +1564,7 @@ impl<T: Copy> RenderLawBatch<T> {
                     let law = &mut self.law;
                     law.image[l] = false;
                     law.e_e.iter_mut().for_each(|x| x.0[l] = 0.0);
-                    law.tags[l] = Some((tag, true));
+                    law.tags[l] = Some((tag, true, l));
                 }
             }
         }
@@ -1536,6 +1589,8 @@ impl<T: Copy> RenderLawBatch<T> {
 
     #[inline(always)]
     fn render_lanes(&mut self, kind: Kind) -> [bool; LANES] {
+        self.g = inv_compose_lanes(&self.gi, &self.gj);
+        self.errors = error_lanes(&self.g, &self.law.d);
         let law = &mut self.law;
         let (s, g, cam) = (&law.sensor, &self.g, &law.cam);
         render_group(
@@ -1553,10 +1608,34 @@ impl<T: Copy> RenderLawBatch<T> {
     /// Reconstructs and computes the law of the rendered edges (after
     /// [`Self::render`]) and hands each to `out` in push order as
     /// [`ReconLawBatch::flush`] does: its tag, `Some(e_e)` (`Some(None)`:
-    /// not measured, its frame invalid or its reconstruction off) and its
-    /// [`PoseLawEdge`].
-    pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
-        self.law
-            .flush(|(tag, invalid), e_e, r| out(tag, if invalid { Some(None) } else { e_e }, r));
+    /// not measured, its frame invalid or its reconstruction off), its
+    /// [`PoseLawEdge`] and its true error (a lane with a non-finite term
+    /// takes the scalar `of_relative`, whose NaNs are the scalar path's).
+    pub fn flush(
+        &mut self,
+        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms),
+    ) {
+        let d = L::zero_or_nan;
+        let [s, c, p, q] = self.errors;
+        let finite = (d(s) + d(c) + d(p) + d(q)).finite();
+        let (errors, gi, gj) = (&self.errors, &self.gi, &self.gj);
+        // A copy: the law's lanes are flushed below.
+        let bias = self.law.d;
+        let error = |l: usize| {
+            if finite[l] {
+                EdgeErrorTerms {
+                    sin: errors[0].0[l],
+                    cos: errors[1].0[l],
+                    position: errors[2].0[l],
+                    distance: errors[3].0[l],
+                }
+            } else {
+                let g_ij = lane_pose(gi, l).inv_compose(&lane_pose(gj, l));
+                EdgeErrorTerms::of_relative(&g_ij, &Vec3::from_fn(|i, _| bias[i].0[l]))
+            }
+        };
+        self.law.flush(|(tag, invalid, l), e_e, r| {
+            out(tag, if invalid { Some(None) } else { e_e }, r, &error(l))
+        });
     }
 }

@@ -749,13 +749,15 @@ impl StepInput<'_> {
     /// the block), into their controllers: a lane's image as
     /// `capture_points_into` writes it (pixel noise added; a lane off the
     /// render's common path captured by the scalar path, into `frames` as
-    /// scratch), then its `e_e` and law edge (see [`set_law_edge`]).
+    /// scratch), then its `e_e` and law edge (see [`set_law_edge`]), and
+    /// its true error into `errors`.
     fn flush_render_law(
         &self,
         batch: &mut RenderLawBatch<(usize, usize, usize)>,
         edge0: usize,
         controllers: &mut [Controller],
         frames: &mut [Frame],
+        errors: &mut [EdgeErrorTerms],
     ) {
         let model = self.model;
         let cs: &[Controller] = controllers;
@@ -779,7 +781,10 @@ impl StepInput<'_> {
                 _ => None,
             }
         });
-        batch.flush(|(n, x, _), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
+        batch.flush(|(n, x, le), e_e, r, error| {
+            set_law_edge(&mut controllers[n], x, e_e, r);
+            errors[le] = *error;
+        });
     }
 
     /// design.md §5 steps 1–2 for a block of bodies: capture their frames
@@ -849,17 +854,16 @@ impl StepInput<'_> {
                 rendered[n] = true;
                 controllers[n].begin_pose_law_rendered();
                 for x in 0..m {
-                    let c = &controllers[n];
-                    let ed = &c.edges()[x];
-                    let g_ij = self.poses[i].inv_compose(&self.poses[ed.target]);
-                    errors[e - edge0 + x] = EdgeErrorTerms::of_relative(&g_ij, &ed.bias);
+                    // `g_ij` and the edge's true error in the lanes too.
                     if !render_law.fits(cam) {
-                        self.flush_render_law(&mut render_law, edge0, controllers, frames);
+                        self.flush_render_law(&mut render_law, edge0, controllers, frames, errors);
                     }
                     let c = &controllers[n];
+                    let (g_wi, g_wj) = (&self.poses[i], &self.poses[c.edges()[x].target]);
                     let (sensor, est, d, _) = c.pose_law_inputs(x);
                     let (pts, tag) = (&c.edges()[x].points, (n, x, e - edge0 + x));
-                    let pushed = render_law.push(tag, cam, &g_ij, (sensor, est, d), pts, &gains);
+                    let pushed =
+                        render_law.push(tag, cam, (g_wi, g_wj), (sensor, est, d), pts, &gains);
                     debug_assert!(pushed, "a group that fits takes the edge");
                 }
                 e += m;
@@ -913,7 +917,7 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(&mut render_law, edge0, controllers, frames);
+        self.flush_render_law(&mut render_law, edge0, controllers, frames, errors);
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).

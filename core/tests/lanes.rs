@@ -14,6 +14,7 @@ use visync_core::lanes::{
     renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
 };
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
+use visync_core::metrics::EdgeErrorTerms;
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{ad_apply, exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
@@ -841,16 +842,25 @@ fn the_fused_cases_reach_every_path() {
 /// One pose-law controller rendered, reconstructed and updated in lanes
 /// (`RenderLawBatch`): its camera and sensor (its first render's), planar
 /// flag, feed-forward, `V_d`, gains and per edge the bias, the render
-/// (`g_ij`, points) and the estimate (near `g_is⁻¹ g_ij`, or anywhere).
+/// (`g_ij`, points), the target's pose `g_wj = g_wi g_ij` and the estimate
+/// (near `g_is⁻¹ g_ij`, or anywhere); the body's pose `g_wi`.
 #[derive(Debug, Clone)]
 struct RenderedBody {
     camera: Camera,
     sensor: Pose,
+    g_wi: Pose,
     planar: bool,
     feedforward: bool,
     v_d: Vec6,
     gains: Gains,
-    edges: Vec<(Vec3, Render, Pose)>,
+    edges: Vec<(Vec3, Render, Pose, Pose)>,
+}
+
+impl RenderedBody {
+    /// Edge `x`'s `g_ij = g_wi⁻¹ g_wj`, as the simulator computes it.
+    fn g_ij(&self, x: usize) -> Pose {
+        self.g_wi.inv_compose(&self.edges[x].3)
+    }
 }
 
 fn rendered_body() -> impl Strategy<Value = RenderedBody> {
@@ -871,6 +881,7 @@ fn rendered_body() -> impl Strategy<Value = RenderedBody> {
             },
         );
         (
+            pose(),
             proptest::bool::ANY,
             proptest::bool::ANY,
             twist(),
@@ -878,14 +889,29 @@ fn rendered_body() -> impl Strategy<Value = RenderedBody> {
             proptest::collection::vec(edge, 1..6),
         )
             .prop_map(
-                |(planar, feedforward, v_d, (k_c, k_e), edges)| RenderedBody {
+                |(g_wi, planar, feedforward, v_d, (k_c, k_e), edges)| RenderedBody {
                     camera: edges[0].1.camera,
                     sensor: edges[0].1.g_is,
+                    g_wi,
+                    edges: edges
+                        .into_iter()
+                        .enumerate()
+                        .map(|(x, (d, r, est))| {
+                            // Every other body's first target turned as it
+                            // is: `R_ij` within rounding of `I`, its `cos θ`
+                            // clamped at 1.
+                            let g_ij = if x == 0 && v_d[0] > 0.0 {
+                                Pose::translation(r.g_ij.p)
+                            } else {
+                                r.g_ij
+                            };
+                            (d, r, est, g_wi.compose(&g_ij))
+                        })
+                        .collect(),
                     planar,
                     feedforward,
                     v_d,
                     gains: Gains { k_c, k_e },
-                    edges,
                 },
             )
     })
@@ -898,7 +924,7 @@ fn rendered_controller(b: &RenderedBody, noise: bool) -> (Controller, Vec<Frame>
         .edges
         .iter()
         .enumerate()
-        .map(|(j, (d, r, _))| ObserverEdge {
+        .map(|(j, (d, r, _, _))| ObserverEdge {
             target: j,
             bias: *d,
             points: r.points,
@@ -922,9 +948,15 @@ fn rendered_controller(b: &RenderedBody, noise: bool) -> (Controller, Vec<Frame>
     let frames = b
         .edges
         .iter()
-        .map(|(_, r, _)| {
+        .enumerate()
+        .map(|(x, (_, r, _, _))| {
             let mut f = Frame::Invalid;
-            render_into(&b.camera, &b.sensor.inv_compose(&r.g_ij), &r.points, &mut f);
+            render_into(
+                &b.camera,
+                &b.sensor.inv_compose(&b.g_ij(x)),
+                &r.points,
+                &mut f,
+            );
             if let (Frame::Image(img), true) = (&f, noise) {
                 f = Frame::Image(noisy(img.as_slice()));
             }
@@ -976,7 +1008,11 @@ proptest! {
             lanes.push(d);
         }
         let mut batch = RenderLawBatch::<(usize, usize)>::default();
-        let flush = |batch: &mut RenderLawBatch<(usize, usize)>, lanes: &mut Vec<Controller>| {
+        let mut errors: Vec<Vec<Option<EdgeErrorTerms>>> =
+            bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
+        let flush = |batch: &mut RenderLawBatch<(usize, usize)>,
+                     lanes: &mut Vec<Controller>,
+                     errors: &mut Vec<Vec<Option<EdgeErrorTerms>>>| {
             batch.render(noise, |(n, x), uv| {
                 let b = &bodies[n];
                 match uv {
@@ -984,7 +1020,7 @@ proptest! {
                     None => {
                         let r = &b.edges[x].1;
                         let mut f = Frame::Invalid;
-                        render_into(&b.camera, &b.sensor.inv_compose(&r.g_ij), &r.points, &mut f);
+                        render_into(&b.camera, &b.sensor.inv_compose(&b.g_ij(x)), &r.points, &mut f);
                         match f {
                             Frame::Image(img) if noise => Some(noisy(img.as_slice())),
                             Frame::Image(img) => Some(img),
@@ -993,7 +1029,8 @@ proptest! {
                     }
                 }
             });
-            batch.flush(|(n, x), e_e, r| {
+            batch.flush(|(n, x), e_e, r, error| {
+                errors[n][x] = Some(*error);
                 let c = &mut lanes[n];
                 if let Some(e_e) = e_e {
                     c.set_image_reconstruction(x, e_e.copied());
@@ -1004,18 +1041,28 @@ proptest! {
         for (n, b) in bodies.iter().enumerate() {
             let lens = b.camera.lens();
             let gains = *lanes[n].pose_law_gains().expect("pose law");
-            for (x, (_, r, _)) in b.edges.iter().enumerate() {
+            for (x, (_, r, _, _)) in b.edges.iter().enumerate() {
                 prop_assert!(renders_in_lanes(&lens, &r.points));
                 if !batch.fits(&lens) {
-                    flush(&mut batch, &mut lanes);
+                    flush(&mut batch, &mut lanes, &mut errors);
                 }
                 let c = &lanes[n];
                 let (sensor, est, d, _) = c.pose_law_inputs(x);
-                let pushed = batch.push((n, x), &lens, &r.g_ij, (sensor, est, d), &r.points, &gains);
+                let poses = (&b.g_wi, &b.edges[x].3);
+                let pushed = batch.push((n, x), &lens, poses, (sensor, est, d), &r.points, &gains);
                 prop_assert!(pushed);
             }
         }
-        flush(&mut batch, &mut lanes);
+        flush(&mut batch, &mut lanes, &mut errors);
+        let nan = |x: f64| if x.is_nan() { f64::NAN.to_bits() } else { x.to_bits() };
+        let error_bits = |e: &EdgeErrorTerms| [e.sin, e.cos, e.position, e.distance].map(nan);
+        for (n, b) in bodies.iter().enumerate() {
+            for (x, (d, _, _, _)) in b.edges.iter().enumerate() {
+                let want = EdgeErrorTerms::of_relative(&b.g_ij(x), d);
+                let have = errors[n][x].expect("every edge's error is handed back once");
+                prop_assert_eq!(error_bits(&have), error_bits(&want), "error of edge {} of body {}", x, n);
+            }
+        }
         for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
             prop_assert_eq!(vec6_bits(&s.command()), vec6_bits(&l.command()), "command {}", n);
             prop_assert_eq!(vec6_bits(&s.observer_velocity()), vec6_bits(&l.observer_velocity()));
@@ -1043,7 +1090,7 @@ fn the_rendered_cases_reach_every_path() {
         let tree = rendered_body().new_tree(&mut runner);
         let b = tree.expect("a case").current();
         let (_, frames) = rendered_controller(&b, false);
-        for (f, (_, r, est)) in frames.iter().zip(&b.edges) {
+        for (f, (_, r, est, _)) in frames.iter().zip(&b.edges) {
             match f {
                 Frame::Image(img) => match reconstruct(&b.camera.model, est, &r.points, img) {
                     Some(_) => measured += 1,
