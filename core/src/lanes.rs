@@ -1072,10 +1072,12 @@ impl<T: Copy> ReconLawBatch<T> {
         }
         let mut r = [[L::default(); 6]; 3];
         let finite = self.law(&mut r);
-        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
         let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
-        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
-            let Some(tag) = tag else { continue };
+        for (l, finite) in finite.into_iter().enumerate().take(n) {
+            // Taken in place (a replaced array of tags was copied by `memcpy`).
+            let Some(tag) = self.tags[l].take() else {
+                continue;
+            };
             let e_e = lane(&self.e_e, l);
             let edge = if finite {
                 PoseLawEdge {
