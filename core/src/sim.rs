@@ -630,6 +630,8 @@ impl StepInput<'_> {
         } = chunk;
         let mut health = Health::OK;
         let fused = self.fuse.is_some();
+        // One for the run (each block leaves it empty): not built per block.
+        let mut render_law = RenderLawBatch::default();
         let (mut b, mut e) = (first, edge0);
         while !controllers.is_empty() {
             let (mut nb, mut ne) = (0, 0);
@@ -656,7 +658,7 @@ impl StepInput<'_> {
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
-            health = health.and(self.sense_block(block));
+            health = health.and(self.sense_block(block, &mut render_law));
             b += nb;
             e += ne;
         }
@@ -794,7 +796,11 @@ impl StepInput<'_> {
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
     /// Under a fused step, then steps 3–4 of these bodies.
-    fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
+    fn sense_block(
+        &self,
+        chunk: BodyChunk<'_>,
+        render_law: &mut RenderLawBatch<(usize, usize, usize)>,
+    ) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -820,7 +826,6 @@ impl StepInput<'_> {
         // images rendered straight into the reconstruction's lanes, then
         // the law, no frame written (`rendered[n]`: the law's pass below
         // skips it).
-        let mut render_law = RenderLawBatch::<(usize, usize, usize)>::default();
         let mut rendered = [false; RENDERED_MOST];
         let mut others = false;
         let mut e = edge0;
@@ -856,7 +861,7 @@ impl StepInput<'_> {
                 for x in 0..m {
                     // `g_ij` and the edge's true error in the lanes too.
                     if !render_law.fits(cam) {
-                        self.flush_render_law(&mut render_law, edge0, controllers, frames, errors);
+                        self.flush_render_law(render_law, edge0, controllers, frames, errors);
                     }
                     let c = &controllers[n];
                     let (g_wi, g_wj) = (&self.poses[i], &self.poses[c.edges()[x].target]);
@@ -917,7 +922,7 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(&mut render_law, edge0, controllers, frames, errors);
+        self.flush_render_law(render_law, edge0, controllers, frames, errors);
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).
