@@ -134,8 +134,17 @@ impl Pose {
         Pose { r, p }
     }
 
+    /// Whether all twelve numbers are finite: `x − x` is `+0` for a finite
+    /// `x` and NaN for `±∞` and NaN, so their sum is finite iff every one
+    /// is (one test instead of twelve tests and branches; no number of the
+    /// pose is changed or returned).
+    #[inline]
+    #[allow(clippy::eq_op)] // `x − x` is the test
     pub fn is_finite(&self) -> bool {
-        self.r.iter().all(|x| x.is_finite()) && self.p.iter().all(|x| x.is_finite())
+        let (r, p) = (self.r.as_slice(), self.p.as_slice());
+        let d = |x: f64| x - x;
+        let rows = (d(r[0]) + d(r[1]) + d(r[2])) + (d(r[3]) + d(r[4]) + d(r[5]));
+        (rows + (d(r[6]) + d(r[7]) + d(r[8])) + (d(p[0]) + d(p[1]) + d(p[2]))).is_finite()
     }
 }
 
@@ -358,6 +367,33 @@ pub fn twist(v: &Vec3, w: &Vec3) -> Vec6 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `Pose::is_finite` (a sum of `x − x`) against the twelve tests it
+    /// replaces: every number alone NaN, `±∞`, or the largest finite one.
+    #[test]
+    fn is_finite_tests_every_number() {
+        let base = Pose::from_position_rotvec(Vec3::new(1.0, -2.0, 3.0), Vec3::new(0.1, 0.2, -0.3));
+        assert!(base.is_finite());
+        for k in 0..12 {
+            for v in [
+                f64::NAN,
+                f64::INFINITY,
+                f64::NEG_INFINITY,
+                f64::MAX,
+                -f64::MAX,
+                -0.0,
+            ] {
+                let mut g = base;
+                if k < 9 {
+                    g.r[(k / 3, k % 3)] = v;
+                } else {
+                    g.p[k - 9] = v;
+                }
+                let want = g.r.iter().all(|x| x.is_finite()) && g.p.iter().all(|x| x.is_finite());
+                assert_eq!(g.is_finite(), want, "number {k} = {v}");
+            }
+        }
+    }
 
     fn sample_pose(seed: u64) -> Pose {
         let mut s = seed;

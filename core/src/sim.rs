@@ -833,9 +833,6 @@ impl StepInput<'_> {
             let i = first + n;
             let c = &controllers[n];
             let m = c.edges().len();
-            // `g_is` as the controller was built with: the same bits as
-            // `camera.sensor_pose()`, without recomputing it.
-            let g_is = *c.sensor_pose();
             let o = &self.lenses[i];
             let cam = &Lens {
                 model: *c.camera_model(),
@@ -875,6 +872,9 @@ impl StepInput<'_> {
                 continue;
             }
             others = true;
+            // `g_is` as the controller was built with: the same bits as
+            // `camera.sensor_pose()`, without recomputing it.
+            let g_is = *c.sensor_pose();
             for x in 0..m {
                 // The controller's copy of the edge's target, bias and
                 // points (`observer_edges`: the model's values), in the
