@@ -625,6 +625,9 @@ pub struct MotionBatch<T: Copy> {
     sensor: LPose,
     v: [L; 6],
     h: L,
+    /// The new poses (written by the kernel: a returned pose in lanes was
+    /// copied by `memcpy`).
+    out: LPose,
 }
 
 /// By hand and inline, as [`ReconLawBatch`]'s.
@@ -642,6 +645,7 @@ impl<T: Copy> Default for MotionBatch<T> {
             sensor: g,
             v: [z; 6],
             h: z,
+            out: g,
         }
     }
 }
@@ -838,12 +842,13 @@ impl<T: Copy> MotionBatch<T> {
     pub fn flush(&mut self, mut out: impl FnMut(T, Pose)) {
         let Some(left) = self.left.take() else { return };
         let n = std::mem::take(&mut self.n);
-        let (g, finite) = self.motion(left);
-        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
-        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
-            let Some(tag) = tag else { continue };
+        let finite = self.motion(left);
+        for (l, finite) in finite.into_iter().enumerate().take(n) {
+            let Some(tag) = self.tags[l].take() else {
+                continue;
+            };
             if finite {
-                out(tag, lane_pose(&g, l));
+                out(tag, lane_pose(&self.out, l));
             } else {
                 // Which NaN (sign, payload) an operation on two NaNs gives
                 // follows the operand order the compiler picks, which Rust
@@ -869,9 +874,21 @@ impl<T: Copy> MotionBatch<T> {
         exp_se3(&xl).compose(&g).compose(&right)
     }
 
-    avx_twin! {
-        /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn motion / motion_avx => motion_lanes(&self, left: Update) -> (LPose, [bool; LANES])
+    /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`, by
+    /// hand: it writes into `self`).
+    fn motion(&mut self, left: Update) -> [bool; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.motion_avx(left) };
+        }
+        self.motion_lanes(left)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn motion_avx(&mut self, left: Update) -> [bool; LANES] {
+        self.motion_lanes(left)
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -879,7 +896,7 @@ impl<T: Copy> MotionBatch<T> {
     /// sum of the twelve differences is finite iff the pose is (23 lane
     /// operations a group, instead of 48 scalar tests after unpacking).
     #[inline(always)]
-    fn motion_lanes(&self, left: Update) -> (LPose, [bool; LANES]) {
+    fn motion_lanes(&mut self, left: Update) -> [bool; LANES] {
         let right = exp_se3_lanes(&self.xr);
         let xl = match left {
             Update::Plant => None,
@@ -896,7 +913,8 @@ impl<T: Copy> MotionBatch<T> {
         for row in &g.r {
             sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
         }
-        (g, sum.finite())
+        self.out = g;
+        sum.finite()
     }
 }
 
