@@ -555,15 +555,6 @@ struct BodyChunk<'a> {
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
-/// The lane groups a run of blocks reuses (each block leaves them empty):
-/// built once a run (a `memset` of ≈ 3 kB each), not once a block.
-#[derive(Default)]
-struct RunGroups {
-    render_law: RenderLawBatch<(usize, usize, usize)>,
-    observers: MotionBatch<(usize, usize)>,
-    plants: MotionBatch<usize>,
-}
-
 /// The most controllers of a block that [`StepInput::sense_block`] may
 /// render, reconstruct and update in one pass (`RenderLawBatch`); a block
 /// has [`BLOCK_EDGES`] edges or so, the others take the passes apart.
@@ -639,8 +630,8 @@ impl StepInput<'_> {
         } = chunk;
         let mut health = Health::OK;
         let fused = self.fuse.is_some();
-        // One set for the run (each block leaves them empty): not built per block.
-        let mut groups = RunGroups::default();
+        // One for the run (each block leaves it empty): not built per block.
+        let mut render_law = RenderLawBatch::default();
         let (mut b, mut e) = (first, edge0);
         while !controllers.is_empty() {
             let (mut nb, mut ne) = (0, 0);
@@ -667,7 +658,7 @@ impl StepInput<'_> {
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
-            health = health.and(self.sense_block(block, &mut groups));
+            health = health.and(self.sense_block(block, &mut render_law));
             b += nb;
             e += ne;
         }
@@ -805,7 +796,11 @@ impl StepInput<'_> {
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
     /// Under a fused step, then steps 3–4 of these bodies.
-    fn sense_block(&self, chunk: BodyChunk<'_>, groups: &mut RunGroups) -> Health {
+    fn sense_block(
+        &self,
+        chunk: BodyChunk<'_>,
+        render_law: &mut RenderLawBatch<(usize, usize, usize)>,
+    ) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -862,7 +857,6 @@ impl StepInput<'_> {
                 controllers[n].begin_pose_law_rendered();
                 for x in 0..m {
                     // `g_ij` and the edge's true error in the lanes too.
-                    let render_law = &mut groups.render_law;
                     if !render_law.fits(cam) {
                         self.flush_render_law(render_law, edge0, controllers, frames, errors);
                     }
@@ -928,7 +922,7 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(&mut groups.render_law, edge0, controllers, frames, errors);
+        self.flush_render_law(render_law, edge0, controllers, frames, errors);
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).
@@ -1080,8 +1074,7 @@ impl StepInput<'_> {
             } else {
                 Plants::Held(plants)
             };
-            let motion = (&mut groups.observers, &mut groups.plants);
-            advance_bodies_in(motion, down, controllers, plants, next_poses, h);
+            advance_bodies(down, controllers, plants, next_poses, h);
         }
         health
     }
@@ -1111,21 +1104,15 @@ fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &Po
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
 /// poses go to `gs` (and to the plants if held).
-fn advance_bodies(down: &[bool], cs: &mut [Controller], ps: Plants<'_>, gs: &mut [Pose], h: f64) {
-    let motion = (&mut MotionBatch::default(), &mut MotionBatch::default());
-    advance_bodies_in(motion, down, cs, ps, gs, h);
-}
-
-/// [`advance_bodies`] with the lane groups given (empty; left empty).
-#[allow(clippy::type_complexity)]
-fn advance_bodies_in(
-    (obs, pls): (&mut MotionBatch<(usize, usize)>, &mut MotionBatch<usize>),
+fn advance_bodies(
     down: &[bool],
     cs: &mut [Controller],
     mut ps: Plants<'_>,
     gs: &mut [Pose],
     h: f64,
 ) {
+    let mut obs = MotionBatch::<(usize, usize)>::default();
+    let mut pls = MotionBatch::<usize>::default();
     for n in 0..cs.len() {
         let input = if down[n] {
             crate::se3::Vec6::zeros()
