@@ -12,8 +12,11 @@
 use crate::camera::{CameraModel, PINHOLE_MIN_DEPTH};
 use crate::features::{FeaturePoints, Image};
 use crate::law::{pose_law_edge, Gains, PoseLawEdge};
+use crate::metrics::EdgeErrorTerms;
 use crate::reconstruction::reconstruct;
-use crate::se3::{exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
+use crate::se3::{
+    ad_apply, exp_se3, exp_se3_trig_coefficients, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW,
+};
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
 /// A method compiled twice: `$name` runs `$lanes` compiled for AVX (in
@@ -607,16 +610,87 @@ fn exp_se3_lanes(xi: &[L; 6]) -> LPose {
 /// [`Self::flush`] hands each new pose to the caller: the scalar
 /// `exp_se3(ξ_L).compose(g).compose(&exp_se3(ξ_R))` resp.
 /// `g.compose(&exp_se3(ξ_R))` bit for bit on every lane (a lane with a
-/// non-finite result is recomputed by that scalar path).
-#[derive(Default)]
+/// non-finite result is recomputed by that scalar path). An observer's
+/// `ξ_L = −h Ad(g_is⁻¹) V_wi` may be computed in the lanes too
+/// ([`Self::push_observer_of`]).
 pub struct MotionBatch<T: Copy> {
-    /// `Some(true)`: observers (with `ξ_L`), `Some(false)`: plants.
-    left: Option<bool>,
+    /// The kind of update of the group (`None`: empty).
+    left: Option<Update>,
     n: usize,
     tags: [Option<T>; LANES],
     xl: [L; 6],
     g: LPose,
     xr: [L; 6],
+    /// `g_is`, `V_wi` and `h` of [`Update::ObserverOf`].
+    sensor: LPose,
+    v: [L; 6],
+    h: L,
+    /// The new poses (written by the kernel: a returned pose in lanes was
+    /// copied by `memcpy`).
+    out: LPose,
+}
+
+/// By hand and inline, as [`ReconLawBatch`]'s.
+impl<T: Copy> Default for MotionBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        let (z, g) = (L::default(), LPose::default());
+        MotionBatch {
+            left: None,
+            n: 0,
+            tags: [None; LANES],
+            xl: [z; 6],
+            g,
+            xr: [z; 6],
+            sensor: g,
+            v: [z; 6],
+            h: z,
+            out: g,
+        }
+    }
+}
+
+/// What a [`MotionBatch`] group updates.
+#[derive(Clone, Copy, PartialEq, Eq, Debug)]
+enum Update {
+    /// `g exp(ξ_R)^`.
+    Plant,
+    /// `exp(ξ_L)^ g exp(ξ_R)^`, `ξ_L` given.
+    Observer,
+    /// The same, `ξ_L = −h Ad(g_is⁻¹) V_wi` computed in the lanes.
+    ObserverOf,
+}
+
+/// `ad_apply(&g_is.inverse(), V) * −h` ([`crate::law::Controller::
+/// begin_observer_advance`]'s `ξ_L`) in lanes, in nalgebra's order:
+/// `g⁻¹ = (Rᵀ, −(Rᵀ p))`, `[Rᵀ v + p' × (Rᵀ ω); Rᵀ ω]` with `p' = −(Rᵀ p)`
+/// (nalgebra's `cross`), each entry times `−h`.
+#[inline(always)]
+fn left_twist_lanes(sensor: &LPose, v: &[L; 6], h: L) -> [L; 6] {
+    let s = &sensor.r;
+    let rt = [
+        [s[0][0], s[1][0], s[2][0]],
+        [s[0][1], s[1][1], s[2][1]],
+        [s[0][2], s[1][2], s[2][2]],
+    ];
+    let q = mat3_vec(&rt, &sensor.p);
+    let p = [-q[0], -q[1], -q[2]];
+    let rw = mat3_vec(&rt, &[v[3], v[4], v[5]]);
+    let rv = mat3_vec(&rt, &[v[0], v[1], v[2]]);
+    let c = [
+        p[1] * rw[2] - p[2] * rw[1],
+        p[2] * rw[0] - p[0] * rw[2],
+        p[0] * rw[1] - p[1] * rw[0],
+    ];
+    let mh = -h;
+    [
+        (rv[0] + c[0]) * mh,
+        (rv[1] + c[1]) * mh,
+        (rv[2] + c[2]) * mh,
+        rw[0] * mh,
+        rw[1] * mh,
+        rw[2] * mh,
+    ]
 }
 
 /// Lane `l` of a reconstruction group's inputs (what [`solve_group`]
@@ -640,9 +714,7 @@ fn set_image_lane(
     for (x, v) in img.iter_mut().zip(image.as_slice()) {
         x.0[l] = *v;
     }
-    for (x, v) in cam.iter_mut().zip(camera_constants(model)) {
-        x.0[l] = v;
-    }
+    set_camera_lane(cam, l, model);
 }
 
 /// Lane `l` of the points in lanes set to `points`.
@@ -651,6 +723,24 @@ fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
         for (i, x) in dst.iter_mut().enumerate() {
             x.0[l] = src[i];
         }
+    }
+}
+
+/// Lane `l` of the camera constants in lanes set to `model`'s.
+#[inline(always)]
+fn set_camera_lane(cam: &mut [L; 3], l: usize, model: &CameraModel) {
+    for (x, v) in cam.iter_mut().zip(camera_constants(model)) {
+        x.0[l] = v;
+    }
+}
+
+/// Whether a camera's mirror is the physical one, and its rim radius (0
+/// for the unbounded mirror), as the render's lanes hold them.
+#[inline(always)]
+fn mirror(camera: &crate::camera::Lens) -> (bool, f64) {
+    match camera.mirror {
+        crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
+        crate::camera::Mirror::Unbounded => (false, 0.0),
     }
 }
 
@@ -684,28 +774,60 @@ impl<T: Copy> MotionBatch<T> {
     /// added) when the group is full or holds plants.
     #[must_use]
     pub fn push_observer(&mut self, tag: T, xi_left: &Vec6, g: &Pose, xi_right: &Vec6) -> bool {
-        self.push(tag, Some(xi_left), g, xi_right)
+        if !self.takes(Update::Observer) {
+            return false;
+        }
+        for (i, x) in self.xl.iter_mut().enumerate() {
+            x.0[self.n] = xi_left[i];
+        }
+        self.push(tag, g, xi_right)
+    }
+
+    /// Adds an observer update `exp(ξ_L)^ g exp(ξ_R)^` with
+    /// `ξ_L = ad_apply(&sensor.inverse(), v) * −h` computed in the lanes
+    /// (`Controller::begin_observer_advance`'s, bit for bit); `false`
+    /// (nothing added) when the group is full or holds other updates.
+    #[must_use]
+    #[inline]
+    pub fn push_observer_of(
+        &mut self,
+        tag: T,
+        (sensor, v, h): (&Pose, &Vec6, f64),
+        g: &Pose,
+        xi_right: &Vec6,
+    ) -> bool {
+        if !self.takes(Update::ObserverOf) {
+            return false;
+        }
+        let l = self.n;
+        set_lane(&mut self.sensor, l, sensor);
+        for (i, x) in self.v.iter_mut().enumerate() {
+            x.0[l] = v[i];
+        }
+        self.h.0[l] = h;
+        self.push(tag, g, xi_right)
     }
 
     /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
     /// group is full or holds observers.
     #[must_use]
     pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
-        self.push(tag, None, g, xi_right)
+        self.takes(Update::Plant) && self.push(tag, g, xi_right)
     }
 
-    fn push(&mut self, tag: T, xi_left: Option<&Vec6>, g: &Pose, xi_right: &Vec6) -> bool {
-        let left = xi_left.is_some();
-        if self.is_full() || self.left.is_some_and(|k| k != left) {
+    /// Whether the group takes an update of this kind (then of this kind).
+    #[inline(always)]
+    fn takes(&mut self, kind: Update) -> bool {
+        if self.is_full() || self.left.is_some_and(|k| k != kind) {
             return false;
         }
-        self.left = Some(left);
+        self.left = Some(kind);
+        true
+    }
+
+    #[inline(always)]
+    fn push(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         let l = self.n;
-        if let Some(xl) = xi_left {
-            for (i, x) in self.xl.iter_mut().enumerate() {
-                x.0[l] = xl[i];
-            }
-        }
         set_lane(&mut self.g, l, g);
         for (i, x) in self.xr.iter_mut().enumerate() {
             x.0[l] = xi_right[i];
@@ -720,12 +842,13 @@ impl<T: Copy> MotionBatch<T> {
     pub fn flush(&mut self, mut out: impl FnMut(T, Pose)) {
         let Some(left) = self.left.take() else { return };
         let n = std::mem::take(&mut self.n);
-        let (g, finite) = self.motion(left);
-        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
-        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
-            let Some(tag) = tag else { continue };
+        let finite = self.motion(left);
+        for (l, finite) in finite.into_iter().enumerate().take(n) {
+            let Some(tag) = self.tags[l].take() else {
+                continue;
+            };
             if finite {
-                out(tag, lane_pose(&g, l));
+                out(tag, lane_pose(&self.out, l));
             } else {
                 // Which NaN (sign, payload) an operation on two NaNs gives
                 // follows the operand order the compiler picks, which Rust
@@ -736,20 +859,36 @@ impl<T: Copy> MotionBatch<T> {
     }
 
     /// The scalar update of lane `l` (the inputs are exact copies).
-    fn scalar(&self, left: bool, l: usize) -> Pose {
+    fn scalar(&self, left: Update, l: usize) -> Pose {
         let lane = |x: &[L; 6]| Vec6::from_fn(|i, _| x[i].0[l]);
         let g = lane_pose(&self.g, l);
         let right = exp_se3(&lane(&self.xr));
-        if left {
-            exp_se3(&lane(&self.xl)).compose(&g).compose(&right)
-        } else {
-            g.compose(&right)
-        }
+        let xl = match left {
+            Update::Plant => return g.compose(&right),
+            Update::Observer => lane(&self.xl),
+            Update::ObserverOf => {
+                let sensor = lane_pose(&self.sensor, l);
+                ad_apply(&sensor.inverse(), &lane(&self.v)) * -self.h.0[l]
+            }
+        };
+        exp_se3(&xl).compose(&g).compose(&right)
     }
 
-    avx_twin! {
-        /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn motion / motion_avx => motion_lanes(&self, left: bool) -> (LPose, [bool; LANES])
+    /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`, by
+    /// hand: it writes into `self`).
+    fn motion(&mut self, left: Update) -> [bool; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.motion_avx(left) };
+        }
+        self.motion_lanes(left)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn motion_avx(&mut self, left: Update) -> [bool; LANES] {
+        self.motion_lanes(left)
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -757,20 +896,25 @@ impl<T: Copy> MotionBatch<T> {
     /// sum of the twelve differences is finite iff the pose is (23 lane
     /// operations a group, instead of 48 scalar tests after unpacking).
     #[inline(always)]
-    fn motion_lanes(&self, left: bool) -> (LPose, [bool; LANES]) {
+    fn motion_lanes(&mut self, left: Update) -> [bool; LANES] {
         let right = exp_se3_lanes(&self.xr);
-        let g = if left {
+        let xl = match left {
+            Update::Plant => None,
+            Update::Observer => Some(self.xl),
+            Update::ObserverOf => Some(left_twist_lanes(&self.sensor, &self.v, self.h)),
+        };
+        let g = match xl {
             // `exp(ξ_L).compose(g).compose(&exp(ξ_R))`, left to right.
-            compose(&compose(&exp_se3_lanes(&self.xl), &self.g), &right)
-        } else {
-            compose(&self.g, &right)
+            Some(xl) => compose(&compose(&exp_se3_lanes(&xl), &self.g), &right),
+            None => compose(&self.g, &right),
         };
         let d = L::zero_or_nan;
         let mut sum = d(g.p[0]) + d(g.p[1]) + d(g.p[2]);
         for row in &g.r {
             sum = sum + d(row[0]) + d(row[1]) + d(row[2]);
         }
-        (g, sum.finite())
+        self.out = g;
+        sum.finite()
     }
 }
 
@@ -791,7 +935,6 @@ impl<T: Copy> MotionBatch<T> {
 /// its law lane; one pushed by [`Self::push_law`] brings its `e_e`.
 /// [`Self::flush`] hands each edge's reconstruction (image edges) and
 /// [`PoseLawEdge`] to the caller in push order.
-#[derive(Default)]
 pub struct ReconLawBatch<T: Copy> {
     /// The camera kind of the image lanes (`None`: no image lane yet).
     kind: Option<Kind>,
@@ -808,6 +951,29 @@ pub struct ReconLawBatch<T: Copy> {
     e_e: [L; 6],
     /// `k_c, k_e`.
     k: [L; 2],
+}
+
+/// By hand and inline (a derived `default` built the batch aside and
+/// copied it with `memcpy`).
+impl<T: Copy> Default for ReconLawBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        let (z, g) = (L::default(), LPose::default());
+        ReconLawBatch {
+            kind: None,
+            n: 0,
+            tags: [None; LANES],
+            image: [false; LANES],
+            est: g,
+            pts: [[z; 3]; POINTS],
+            img: [z; 2 * POINTS],
+            cam: [z; 3],
+            sensor: g,
+            d: [z; 3],
+            e_e: [z; 6],
+            k: [z; 2],
+        }
+    }
 }
 
 impl<T: Copy> ReconLawBatch<T> {
@@ -924,10 +1090,12 @@ impl<T: Copy> ReconLawBatch<T> {
         }
         let mut r = [[L::default(); 6]; 3];
         let finite = self.law(&mut r);
-        let tags = std::mem::replace(&mut self.tags, [None; LANES]);
         let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
-        for (l, (tag, finite)) in tags.into_iter().zip(finite).enumerate().take(n) {
-            let Some(tag) = tag else { continue };
+        for (l, finite) in finite.into_iter().enumerate().take(n) {
+            // Taken in place (a replaced array of tags was copied by `memcpy`).
+            let Some(tag) = self.tags[l].take() else {
+                continue;
+            };
             let e_e = lane(&self.e_e, l);
             let edge = if finite {
                 PoseLawEdge {
@@ -1067,7 +1235,8 @@ pub struct RenderBatch<T: Copy> {
     tags: [Option<T>; LANES],
     /// `λ, a, b` and the rim radius (panoramic; `physical[l]`: lane `l`'s
     /// mirror is the physical one).
-    cam: [L; 4],
+    cam: [L; 3],
+    rim: L,
     physical: [bool; LANES],
     /// `g_is`, `g_ij` (body j in i's body frame), the points.
     s: LPose,
@@ -1110,15 +1279,8 @@ impl<T: Copy> RenderBatch<T> {
         }
         self.kind = Some(kind(&camera.model));
         let l = self.n;
-        let [lambda, a, b] = camera_constants(&camera.model);
-        let (physical, rim) = match camera.mirror {
-            crate::camera::Mirror::Physical { rim_radius } => (true, rim_radius),
-            crate::camera::Mirror::Unbounded => (false, 0.0),
-        };
-        for (x, v) in self.cam.iter_mut().zip([lambda, a, b, rim]) {
-            x.0[l] = v;
-        }
-        self.physical[l] = physical;
+        set_camera_lane(&mut self.cam, l, &camera.model);
+        (self.physical[l], self.rim.0[l]) = mirror(camera);
         set_lane(&mut self.s, l, g_is);
         set_lane(&mut self.g, l, g_ij);
         set_points(&mut self.pts, l, points);
@@ -1150,83 +1312,350 @@ impl<T: Copy> RenderBatch<T> {
         fn render / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
     }
 
-    /// The image values and, per lane, whether every point was imaged with
-    /// finite values (a lane with a non-finite value is handed back: which
-    /// NaN comes out of two NaNs is the compiler's choice of operand order).
     #[inline(always)]
     fn render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES]) {
-        // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
-        let s = &self.s.r;
-        let rt = [
-            [s[0][0], s[1][0], s[2][0]],
-            [s[0][1], s[1][1], s[2][1]],
-            [s[0][2], s[1][2], s[2][2]],
-        ];
-        let r = mat3_mul(&rt, &self.g.r);
-        let d = [
-            self.g.p[0] - self.s.p[0],
-            self.g.p[1] - self.s.p[1],
-            self.g.p[2] - self.s.p[2],
-        ];
-        let p = mat3_vec(&rt, &d);
-        let [lambda, a, b, rim] = self.cam;
+        let (s, g, cam) = (&self.s, &self.g, &self.cam);
         let mut uv = [L::splat(0.0); 2 * POINTS];
-        // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
-        // finite iff every coordinate and image value is; `zmin` is the
-        // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
-        let mut nonfinite = L::splat(0.0);
-        let mut zmin = L::splat(f64::INFINITY);
-        let mut ok = [true; LANES];
-        for (k, x) in self.pts.iter().enumerate() {
-            // `Pose::act`, then `Camera::image_of`.
-            let q = mat3_vec(&r, x);
-            let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
-            nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
-            let f = match kind {
-                Kind::Pinhole => {
-                    zmin = zmin.min(q[2]);
-                    lambda / q[2]
-                }
-                Kind::Panoramic => {
-                    let [x, y, z] = q;
-                    // `Panoramic::terms` and `at`.
-                    let d = (a * a + b * b).sqrt();
-                    let ns = x * x + y * y + z * z;
-                    let n = ns.sqrt();
-                    let num = b * b * (d * z + a * n);
-                    let den = a * a * (x * x + y * y) - b * b * z * z;
-                    let c = num / den;
-                    let w = L::splat(2.0) * d + c * z;
-                    let r2 = x * x + y * y;
-                    ok = and(
-                        ok,
-                        and(
-                            r2.gt(L::splat(1e-18) * ns),
-                            and(
-                                den.abs().gt(L::splat(1e-9) * (a * a + b * b) * ns),
-                                w.abs().gt(L::splat(1e-12)),
-                            ),
-                        ),
-                    );
-                    // The physical mirror (`Camera::image_of`): `k > b²`
-                    // and `b² ρ ≤ rim k`.
-                    let kk = a * n - d * z;
-                    let rho = (x * x + y * y).sqrt();
-                    let reflects = and(kk.gt(b * b), (rim * kk).ge(b * b * rho));
-                    for l in 0..LANES {
-                        ok[l] &= !self.physical[l] || reflects[l];
-                    }
-                    lambda * c / w
-                }
-            };
-            uv[2 * k] = f * q[0];
-            uv[2 * k + 1] = f * q[1];
-            nonfinite = nonfinite + uv[2 * k].zero_or_nan() + uv[2 * k + 1].zero_or_nan();
-        }
-        ok = and(ok, nonfinite.finite());
-        if kind == Kind::Pinhole {
-            ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
-        }
+        let ok = render_group(
+            kind,
+            s,
+            g,
+            &self.pts,
+            cam,
+            self.rim,
+            &self.physical,
+            &mut uv,
+        );
         (uv, ok)
+    }
+}
+
+/// The image values of a lane group (sensor `g_is`, `g_ij`, the points,
+/// `λ, a, b`, the rim radius and which lanes' mirror is the physical one)
+/// and, per lane, whether every point was imaged with finite values (a
+/// lane with a non-finite value is handed back: which NaN comes out of two
+/// NaNs is the compiler's choice of operand order): what [`RenderBatch`]
+/// and [`RenderLawBatch`] compute. The values go into `uv` (a returned
+/// array is copied by `memcpy`).
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn render_group(
+    kind: Kind,
+    s: &LPose,
+    g: &LPose,
+    pts: &[[L; 3]; POINTS],
+    cam: &[L; 3],
+    rim: L,
+    physical: &[bool; LANES],
+    uv: &mut [L; 2 * POINTS],
+) -> [bool; LANES] {
+    // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
+    let sr = &s.r;
+    let rt = [
+        [sr[0][0], sr[1][0], sr[2][0]],
+        [sr[0][1], sr[1][1], sr[2][1]],
+        [sr[0][2], sr[1][2], sr[2][2]],
+    ];
+    let r = mat3_mul(&rt, &g.r);
+    let d = [g.p[0] - s.p[0], g.p[1] - s.p[1], g.p[2] - s.p[2]];
+    let p = mat3_vec(&rt, &d);
+    let [lambda, a, b] = *cam;
+    // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
+    // finite iff every coordinate and image value is; `zmin` is the
+    // pinhole's smallest depth (of finite lanes: NaN lanes fail above).
+    let mut nonfinite = L::splat(0.0);
+    let mut zmin = L::splat(f64::INFINITY);
+    let mut ok = [true; LANES];
+    for (k, x) in pts.iter().enumerate() {
+        // `Pose::act`, then `Camera::image_of`.
+        let q = mat3_vec(&r, x);
+        let q = [q[0] + p[0], q[1] + p[1], q[2] + p[2]];
+        nonfinite = nonfinite + q[0].zero_or_nan() + q[1].zero_or_nan() + q[2].zero_or_nan();
+        let f = match kind {
+            Kind::Pinhole => {
+                zmin = zmin.min(q[2]);
+                lambda / q[2]
+            }
+            Kind::Panoramic => {
+                let [x, y, z] = q;
+                // `Panoramic::terms` and `at`.
+                let d = (a * a + b * b).sqrt();
+                let ns = x * x + y * y + z * z;
+                let n = ns.sqrt();
+                let num = b * b * (d * z + a * n);
+                let den = a * a * (x * x + y * y) - b * b * z * z;
+                let c = num / den;
+                let w = L::splat(2.0) * d + c * z;
+                let r2 = x * x + y * y;
+                ok = and(
+                    ok,
+                    and(
+                        r2.gt(L::splat(1e-18) * ns),
+                        and(
+                            den.abs().gt(L::splat(1e-9) * (a * a + b * b) * ns),
+                            w.abs().gt(L::splat(1e-12)),
+                        ),
+                    ),
+                );
+                // The physical mirror (`Camera::image_of`): `k > b²`
+                // and `b² ρ ≤ rim k`.
+                let kk = a * n - d * z;
+                let rho = (x * x + y * y).sqrt();
+                let reflects = and(kk.gt(b * b), (rim * kk).ge(b * b * rho));
+                for l in 0..LANES {
+                    ok[l] &= !physical[l] || reflects[l];
+                }
+                lambda * c / w
+            }
+        };
+        uv[2 * k] = f * q[0];
+        uv[2 * k + 1] = f * q[1];
+        nonfinite = nonfinite + uv[2 * k].zero_or_nan() + uv[2 * k + 1].zero_or_nan();
+    }
+    ok = and(ok, nonfinite.finite());
+    if kind == Kind::Pinhole {
+        ok = and(ok, zmin.gt(L::splat(PINHOLE_MIN_DEPTH)));
+    }
+    ok
+}
+
+/// `a⁻¹ b` ([`Pose::inv_compose`]: `(Rᵀ R_b, Rᵀ (p_b − p))`) in lanes.
+#[inline(always)]
+fn inv_compose_lanes(a: &LPose, b: &LPose) -> LPose {
+    let s = &a.r;
+    let rt = [
+        [s[0][0], s[1][0], s[2][0]],
+        [s[0][1], s[1][1], s[2][1]],
+        [s[0][2], s[1][2], s[2][2]],
+    ];
+    let d = [b.p[0] - a.p[0], b.p[1] - a.p[1], b.p[2] - a.p[2]];
+    LPose {
+        r: mat3_mul(&rt, &b.r),
+        p: mat3_vec(&rt, &d),
+    }
+}
+
+/// [`EdgeErrorTerms::of_relative`] in lanes, in nalgebra's order:
+/// `sin θ = ‖sk(R)∨‖`, `cos θ = ((0 + r₀₀ + r₁₁ + r₂₂) − 1) · 0.5` clamped
+/// to `[−1, 1]` (`f64::clamp`: NaN stays), `‖p − d‖`, `‖p‖`, each norm
+/// `√(0 + (x² + y² + z²))`.
+#[inline(always)]
+fn error_lanes(g: &LPose, d: &[L; 3]) -> [L; 4] {
+    let (zero, half) = (L::splat(0.0), L::splat(0.5));
+    let norm = |v: [L; 3]| (zero + (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])).sqrt();
+    let r = &g.r;
+    let sk = [
+        half * (r[2][1] - r[1][2]),
+        half * (r[0][2] - r[2][0]),
+        half * (r[1][0] - r[0][1]),
+    ];
+    let tr = ((zero + r[0][0]) + r[1][1]) + r[2][2];
+    let mut c = (tr - L::splat(1.0)) * half;
+    for x in &mut c.0 {
+        *x = x.clamp(-1.0, 1.0);
+    }
+    let p = g.p;
+    let pd = [p[0] - d[0], p[1] - d[1], p[2] - d[2]];
+    [norm(sk), c, norm(pd), norm(p)]
+}
+
+/// Up to four pose-law edges rendered, reconstructed and through the law
+/// in one lane group ([`RenderBatch`] and [`ReconLawBatch`] fused): the
+/// render's image values are the reconstruction's image lanes, with no
+/// [`crate::features::Frame`] written and read back, and the sensor pose
+/// is packed once for the render and the law. Each edge is what
+/// `capture_points_into`, then `reconstruct` and [`pose_law_edge`] give
+/// it, bit for bit on every lane: [`Self::render`] (which hands a lane
+/// off the render's common path, or every lane when there is pixel
+/// noise, to the caller for its frame's image), then [`Self::flush`].
+pub struct RenderLawBatch<T: Copy> {
+    /// The reconstruction and the law; a tag's flags: its frame is invalid
+    /// (not measured, `e_e = 0`), its lane.
+    law: ReconLawBatch<(T, bool, usize)>,
+    /// `g_wi`, `g_wj` and `g_ij = g_wi⁻¹ g_wj` (body j in i's body frame;
+    /// `g_is` is the law's sensor).
+    gi: LPose,
+    gj: LPose,
+    g: LPose,
+    rim: L,
+    physical: [bool; LANES],
+    /// The true edge errors' `sin θ, cos θ`, position and distance.
+    errors: [L; 4],
+}
+
+/// By hand and inline, as [`ReconLawBatch`]'s.
+impl<T: Copy> Default for RenderLawBatch<T> {
+    #[inline(always)]
+    fn default() -> Self {
+        let g = LPose::default();
+        RenderLawBatch {
+            law: ReconLawBatch::default(),
+            gi: g,
+            gj: g,
+            g,
+            rim: L::default(),
+            physical: [false; LANES],
+            errors: [L::default(); 4],
+        }
+    }
+}
+
+impl<T: Copy> RenderLawBatch<T> {
+    /// Whether an edge of this camera can join the pending group (it is
+    /// not full and of the same kind); else [`Self::render`] and
+    /// [`Self::flush`] first.
+    pub fn fits(&self, camera: &crate::camera::Lens) -> bool {
+        self.law.fits(&camera.model)
+    }
+
+    /// Adds an edge: its true relative pose `g_ij = g_wi⁻¹ g_wj` and
+    /// error ([`EdgeErrorTerms::of_relative`] with the bias `d`), its
+    /// render from `g_is` (the sensor) and `g_ij`, the reconstruction from
+    /// that image with `estimate`, then the law of `(sensor, estimate, d,
+    /// e_e, gains)`; `false` (nothing added) unless [`renders_in_lanes`]
+    /// and the group [`Self::fits`] it.
+    #[must_use]
+    #[inline]
+    pub fn push(
+        &mut self,
+        tag: T,
+        camera: &crate::camera::Lens,
+        (g_wi, g_wj): (&Pose, &Pose),
+        (sensor, estimate, d): (&Pose, &Pose, &Vec3),
+        points: &FeaturePoints,
+        gains: &Gains,
+    ) -> bool {
+        if !(self.fits(camera) && renders_in_lanes(camera, points)) {
+            return false;
+        }
+        let law = &mut self.law;
+        law.kind = Some(kind(&camera.model));
+        let l = law.n;
+        law.image[l] = true;
+        set_lane(&mut law.est, l, estimate);
+        set_points(&mut law.pts, l, points);
+        set_camera_lane(&mut law.cam, l, &camera.model);
+        (self.physical[l], self.rim.0[l]) = mirror(camera);
+        set_lane(&mut self.gi, l, g_wi);
+        set_lane(&mut self.gj, l, g_wj);
+        law.set_law(l, (tag, false, l), sensor, d, gains);
+        true
+    }
+
+    /// Renders the pending edges into their image lanes. A lane the
+    /// render hands back (see [`RenderBatch`]) goes to `image(tag, None)`,
+    /// which returns its frame's image as the scalar path captures it
+    /// (`None`: the frame is invalid); with `noise`, every other lane goes
+    /// to `image(tag, Some(values))`, which returns its values with the
+    /// pixel noise added. Then [`Self::flush`].
+    pub fn render(
+        &mut self,
+        noise: bool,
+        mut image: impl FnMut(T, Option<&[f64; 2 * POINTS]>) -> Option<Image>,
+    ) {
+        let n = self.law.n;
+        let Some(kind) = self.law.kind.filter(|_| n > 0) else {
+            return;
+        };
+        let ok = self.render_kernel(kind);
+        if !noise && ok[..n].iter().all(|&ok| ok) {
+            return;
+        }
+        for (l, &ok) in ok.iter().enumerate().take(n) {
+            let Some((tag, _, _)) = self.law.tags[l] else {
+                continue;
+            };
+            let values: [f64; 2 * POINTS] = std::array::from_fn(|k| self.law.img[k].0[l]);
+            let frame = match (ok, noise) {
+                (true, false) => continue,
+                (true, true) => image(tag, Some(&values)),
+                (false, _) => image(tag, None),
+            };
+            match frame.filter(|img| img.points() == POINTS) {
+                Some(img) => {
+                    for (x, v) in self.law.img.iter_mut().zip(img.as_slice()) {
+                        x.0[l] = *v;
+                    }
+                }
+                None => {
+                    // Not measured: the law takes `e_e = 0`, the
+                    // controller stores it so (`set_image_reconstruction`).
+                    debug_assert!(frame.is_none(), "a render of 4 points images 4");
+                    let law = &mut self.law;
+                    law.image[l] = false;
+                    law.e_e.iter_mut().for_each(|x| x.0[l] = 0.0);
+                    law.tags[l] = Some((tag, true, l));
+                }
+            }
+        }
+    }
+
+    /// [`render_group`] of every lane into the image lanes, for AVX when
+    /// the CPU has it (`avx_twin`, by hand: it writes into `self`).
+    fn render_kernel(&mut self, kind: Kind) -> [bool; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.render_avx(kind) };
+        }
+        self.render_lanes(kind)
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn render_avx(&mut self, kind: Kind) -> [bool; LANES] {
+        self.render_lanes(kind)
+    }
+
+    #[inline(always)]
+    fn render_lanes(&mut self, kind: Kind) -> [bool; LANES] {
+        self.g = inv_compose_lanes(&self.gi, &self.gj);
+        self.errors = error_lanes(&self.g, &self.law.d);
+        let law = &mut self.law;
+        let (s, g, cam) = (&law.sensor, &self.g, &law.cam);
+        render_group(
+            kind,
+            s,
+            g,
+            &law.pts,
+            cam,
+            self.rim,
+            &self.physical,
+            &mut law.img,
+        )
+    }
+
+    /// Reconstructs and computes the law of the rendered edges (after
+    /// [`Self::render`]) and hands each to `out` in push order as
+    /// [`ReconLawBatch::flush`] does: its tag, `Some(e_e)` (`Some(None)`:
+    /// not measured, its frame invalid or its reconstruction off), its
+    /// [`PoseLawEdge`] and its true error (a lane with a non-finite term
+    /// takes the scalar `of_relative`, whose NaNs are the scalar path's).
+    pub fn flush(
+        &mut self,
+        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms),
+    ) {
+        let d = L::zero_or_nan;
+        let [s, c, p, q] = self.errors;
+        let finite = (d(s) + d(c) + d(p) + d(q)).finite();
+        let (errors, gi, gj) = (&self.errors, &self.gi, &self.gj);
+        // A copy: the law's lanes are flushed below.
+        let bias = self.law.d;
+        let error = |l: usize| {
+            if finite[l] {
+                EdgeErrorTerms {
+                    sin: errors[0].0[l],
+                    cos: errors[1].0[l],
+                    position: errors[2].0[l],
+                    distance: errors[3].0[l],
+                }
+            } else {
+                let g_ij = lane_pose(gi, l).inv_compose(&lane_pose(gj, l));
+                EdgeErrorTerms::of_relative(&g_ij, &Vec3::from_fn(|i, _| bias[i].0[l]))
+            }
+        };
+        self.law.flush(|(tag, invalid, l), e_e, r| {
+            out(tag, if invalid { Some(None) } else { e_e }, r, &error(l))
+        });
     }
 }

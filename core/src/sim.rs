@@ -4,7 +4,9 @@
 use crate::camera::{Lens, Mirror};
 use crate::events::Action;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
-use crate::lanes::{renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch};
+use crate::lanes::{
+    renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
+};
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, PoseLawEdge, Role};
 use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
@@ -553,6 +555,11 @@ struct BodyChunk<'a> {
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
+/// The most controllers of a block that [`StepInput::sense_block`] may
+/// render, reconstruct and update in one pass (`RenderLawBatch`); a block
+/// has [`BLOCK_EDGES`] edges or so, the others take the passes apart.
+const RENDERED_MOST: usize = 32;
+
 /// Edges of one block of [`StepInput::sense`]: the block's controllers,
 /// frames, errors and terms (≈ 1.5 kB an edge) stay in the first-level
 /// cache from its first pass to its last (BENCHMARKS.md, session 7).
@@ -623,6 +630,8 @@ impl StepInput<'_> {
         } = chunk;
         let mut health = Health::OK;
         let fused = self.fuse.is_some();
+        // One for the run (each block leaves it empty): not built per block.
+        let mut render_law = RenderLawBatch::default();
         let (mut b, mut e) = (first, edge0);
         while !controllers.is_empty() {
             let (mut nb, mut ne) = (0, 0);
@@ -649,7 +658,7 @@ impl StepInput<'_> {
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
-            health = health.and(self.sense_block(block));
+            health = health.and(self.sense_block(block, &mut render_law));
             b += nb;
             e += ne;
         }
@@ -737,6 +746,49 @@ impl StepInput<'_> {
         });
     }
 
+    /// The pending renders, reconstructions and law edges of a block's
+    /// pose-law controllers rendered in lanes (`le`: the edge's index in
+    /// the block), into their controllers: a lane's image as
+    /// `capture_points_into` writes it (pixel noise added; a lane off the
+    /// render's common path captured by the scalar path, into `frames` as
+    /// scratch), then its `e_e` and law edge (see [`set_law_edge`]), and
+    /// its true error into `errors`.
+    fn flush_render_law(
+        &self,
+        batch: &mut RenderLawBatch<(usize, usize, usize)>,
+        edge0: usize,
+        controllers: &mut [Controller],
+        frames: &mut [Frame],
+        errors: &mut [EdgeErrorTerms],
+    ) {
+        let model = self.model;
+        let cs: &[Controller] = controllers;
+        batch.render(model.noise.pixel_std > 0.0, |(n, x, le), uv| {
+            let f = &mut frames[le];
+            match uv {
+                Some(uv) => {
+                    set_image(f, uv);
+                    add_pixel_noise(model, edge0 + le, self.k, f);
+                }
+                None => {
+                    let c = &cs[n];
+                    let ed = &model.edges[edge0 + le];
+                    let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
+                    let pts = &c.edges()[x].points;
+                    capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
+                }
+            }
+            match f {
+                Frame::Image(img) => Some(*img),
+                _ => None,
+            }
+        });
+        batch.flush(|(n, x, le), e_e, r, error| {
+            set_law_edge(&mut controllers[n], x, e_e, r);
+            errors[le] = *error;
+        });
+    }
+
     /// design.md §5 steps 1–2 for a block of bodies: capture their frames
     /// from the true poses at k, rebuild the controllers due for a cold
     /// restart from them, update every controller, and record the true
@@ -744,7 +796,11 @@ impl StepInput<'_> {
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
     /// Under a fused step, then steps 3–4 of these bodies.
-    fn sense_block(&self, chunk: BodyChunk<'_>) -> Health {
+    fn sense_block(
+        &self,
+        chunk: BodyChunk<'_>,
+        render_law: &mut RenderLawBatch<(usize, usize, usize)>,
+    ) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -764,15 +820,19 @@ impl StepInput<'_> {
         // render on every lane; a lane off the common path is rendered by
         // `capture_points_into`).
         let lanes = model.reconstruction != Reconstruction::Oracle;
-        let mut render = RenderBatch::<(usize, usize, usize)>::default();
+        let mut render = None::<RenderBatch<(usize, usize, usize)>>;
+        // A pose-law controller (not down, not restarting) whose every edge
+        // renders in lanes goes through `RenderLawBatch` instead: its
+        // images rendered straight into the reconstruction's lanes, then
+        // the law, no frame written (`rendered[n]`: the law's pass below
+        // skips it).
+        let mut rendered = [false; RENDERED_MOST];
+        let mut others = false;
         let mut e = edge0;
         for n in 0..controllers.len() {
             let i = first + n;
             let c = &controllers[n];
             let m = c.edges().len();
-            // `g_is` as the controller was built with: the same bits as
-            // `camera.sensor_pose()`, without recomputing it.
-            let g_is = *c.sensor_pose();
             let o = &self.lenses[i];
             let cam = &Lens {
                 model: *c.camera_model(),
@@ -780,6 +840,41 @@ impl StepInput<'_> {
                 mirror: o.mirror,
             };
             debug_assert_eq!(*cam, model.bodies[i].camera.lens());
+            let gains = c.pose_law_gains().copied().filter(|_| {
+                lanes
+                    && m > 0
+                    && n < RENDERED_MOST
+                    && !self.down[i]
+                    && !(self.pass == Pass::Step && cold[n])
+                    && c.edges().iter().enumerate().all(|(x, ed)| {
+                        !self.dropped[e + x]
+                            && !self.down[ed.target]
+                            && renders_in_lanes(cam, &ed.points)
+                    })
+            });
+            if let Some(gains) = gains {
+                rendered[n] = true;
+                controllers[n].begin_pose_law_rendered();
+                for x in 0..m {
+                    // `g_ij` and the edge's true error in the lanes too.
+                    if !render_law.fits(cam) {
+                        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+                    }
+                    let c = &controllers[n];
+                    let (g_wi, g_wj) = (&self.poses[i], &self.poses[c.edges()[x].target]);
+                    let (sensor, est, d, _) = c.pose_law_inputs(x);
+                    let (pts, tag) = (&c.edges()[x].points, (n, x, e - edge0 + x));
+                    let pushed =
+                        render_law.push(tag, cam, (g_wi, g_wj), (sensor, est, d), pts, &gains);
+                    debug_assert!(pushed, "a group that fits takes the edge");
+                }
+                e += m;
+                continue;
+            }
+            others = true;
+            // `g_is` as the controller was built with: the same bits as
+            // `camera.sensor_pose()`, without recomputing it.
+            let g_is = *c.sensor_pose();
             for x in 0..m {
                 // The controller's copy of the edge's target, bias and
                 // points (`observer_edges`: the model's values), in the
@@ -798,8 +893,9 @@ impl StepInput<'_> {
                 if self.dropped[e + x] || down {
                     *f = Frame::Invalid;
                 } else if lanes && renders_in_lanes(cam, pts) {
+                    let render = render.get_or_insert_with(RenderBatch::default);
                     if !render.fits(cam) {
-                        self.flush_render(&mut render, edge0, controllers, frames);
+                        self.flush_render(render, edge0, controllers, frames);
                     }
                     let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
                     debug_assert!(pushed, "a group that fits takes the edge");
@@ -811,7 +907,9 @@ impl StepInput<'_> {
             if self.pass == Pass::Step && std::mem::take(&mut cold[n]) {
                 // Cold restart: rebuilt from the frames just captured (the
                 // agent builds it from the same frames).
-                self.flush_render(&mut render, edge0, controllers, frames);
+                if let Some(render) = &mut render {
+                    self.flush_render(render, edge0, controllers, frames);
+                }
                 let fr = &frames[e - edge0..e - edge0 + m];
                 let c = &mut controllers[n];
                 let est = restart_estimates(model, i, fr);
@@ -821,109 +919,120 @@ impl StepInput<'_> {
             }
             e += m;
         }
-        self.flush_render(&mut render, edge0, controllers, frames);
-        // `e_e` of every image edge of the followers that update, four edges
-        // per lane group (crate::lanes: the scalar result on every lane).
-        let mut batch = Batch::<(usize, usize)>::default();
-        let mut e = 0;
-        for n in 0..controllers.len() {
-            let m = controllers[n].edges().len();
-            let fr = &frames[e..e + m];
-            e += m;
-            let c = &controllers[n];
-            // The pose law's controllers reconstruct in the law's groups below.
-            let fused = c.pose_law_gains().is_some() && m > 0;
-            if self.down[first + n] || !c.takes_batch_reconstruction() || fused {
-                continue;
-            }
-            for (x, f) in fr.iter().enumerate() {
-                let Frame::Image(img) = f else { continue };
+        if let Some(render) = &mut render {
+            self.flush_render(render, edge0, controllers, frames);
+        }
+        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+        // The controllers `RenderLawBatch` did not take (none in a block
+        // of pose-law followers that all render in lanes: no passes, no
+        // lane groups to clear).
+        if others {
+            // `e_e` of every image edge of the followers that update, four edges
+            // per lane group (crate::lanes: the scalar result on every lane).
+            let mut batch = Batch::<(usize, usize)>::default();
+            let mut e = 0;
+            for n in 0..controllers.len() {
+                let m = controllers[n].edges().len();
+                let fr = &frames[e..e + m];
+                e += m;
                 let c = &controllers[n];
-                let (model, points) = (*c.camera_model(), &c.edges()[x].points);
-                if !Batch::<(usize, usize)>::takes(points, img) {
-                    let e_e = reconstruct(&model, &c.estimates()[x], points, img);
-                    controllers[n].set_image_reconstruction(x, e_e);
+                // The pose law's controllers reconstruct in the law's groups below.
+                let fused = c.pose_law_gains().is_some() && m > 0;
+                if self.down[first + n] || !c.takes_batch_reconstruction() || fused {
                     continue;
                 }
-                if !batch.fits(&model) {
-                    batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
-                }
-                let c = &controllers[n];
-                let pushed =
-                    batch.push((n, x), &model, &c.estimates()[x], &c.edges()[x].points, img);
-                debug_assert!(pushed, "a group that fits takes the edge");
-            }
-        }
-        batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
-        // The pose law's edges four per lane group (crate::lanes: the scalar
-        // `pose_4_1` on every lane; each controller sums its edges' terms
-        // in edge order, the last one completing its update).
-        let mut law = ReconLawBatch::<(usize, usize)>::default();
-        let mut e = 0;
-        for n in 0..controllers.len() {
-            let i = first + n;
-            let c = &mut controllers[n];
-            let m = c.edges().len();
-            let fr = &frames[e..e + m];
-            e += m;
-            if self.down[i] {
-                continue;
-            }
-            // Dynamic plants: the body's own velocity is a proprioceptive measurement.
-            if let Some(v) = plants.get(n).and_then(Plant::velocity) {
-                c.measure_own_velocity(v);
-            }
-            if !c.takes_batch_reconstruction() {
-                c.update(t, fr);
-            } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
-                // The edges without an image first (their `e_e` is the
-                // controller's); an image edge's `e_e` is reconstructed in
-                // the law's lane group and stored when it is flushed.
-                c.begin_pose_law(fr);
                 for (x, f) in fr.iter().enumerate() {
-                    let image = match f {
-                        Frame::Image(img) => Some(img),
-                        _ => None,
-                    };
-                    let points = &controllers[n].edges()[x].points;
-                    let in_lanes = image.filter(|img| Batch::<(usize, usize)>::takes(points, img));
-                    if law.is_full()
-                        || in_lanes.is_some() && !law.fits(controllers[n].camera_model())
-                    {
-                        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
-                    }
-                    if let (Some(img), None) = (image, in_lanes) {
-                        // An image off the lanes' path: reconstructed here,
-                        // its `e_e` then brought to the law's lane.
-                        let c = &controllers[n];
-                        let e_e = reconstruct(
-                            c.camera_model(),
-                            c.pose_law_inputs(x).1,
-                            &c.edges()[x].points,
-                            img,
-                        );
+                    let Frame::Image(img) = f else { continue };
+                    let c = &controllers[n];
+                    let (model, points) = (*c.camera_model(), &c.edges()[x].points);
+                    if !Batch::<(usize, usize)>::takes(points, img) {
+                        let e_e = reconstruct(&model, &c.estimates()[x], points, img);
                         controllers[n].set_image_reconstruction(x, e_e);
+                        continue;
+                    }
+                    if !batch.fits(&model) {
+                        batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
                     }
                     let c = &controllers[n];
-                    let (sensor, est, d, e_e) = c.pose_law_inputs(x);
-                    let pushed = match in_lanes {
-                        Some(img) => law.push_image(
-                            (n, x),
-                            c.camera_model(),
-                            (sensor, est, d),
-                            &c.edges()[x].points,
-                            img,
-                            &gains,
-                        ),
-                        None => law.push_law((n, x), (sensor, est, d, e_e), &gains),
-                    };
+                    let pushed =
+                        batch.push((n, x), &model, &c.estimates()[x], &c.edges()[x].points, img);
                     debug_assert!(pushed, "a group that fits takes the edge");
                 }
-            } else {
-                c.update_reconstructed(t, fr);
             }
+            batch.flush(|(n, x), e_e| controllers[n].set_image_reconstruction(x, e_e));
+            // The pose law's edges four per lane group (crate::lanes: the scalar
+            // `pose_4_1` on every lane; each controller sums its edges' terms
+            // in edge order, the last one completing its update).
+            let mut law = ReconLawBatch::<(usize, usize)>::default();
+            let mut e = 0;
+            for n in 0..controllers.len() {
+                let i = first + n;
+                let c = &mut controllers[n];
+                let m = c.edges().len();
+                let fr = &frames[e..e + m];
+                e += m;
+                if self.down[i] || rendered.get(n) == Some(&true) {
+                    continue;
+                }
+                // Dynamic plants: the body's own velocity is a proprioceptive measurement.
+                if let Some(v) = plants.get(n).and_then(Plant::velocity) {
+                    c.measure_own_velocity(v);
+                }
+                if !c.takes_batch_reconstruction() {
+                    c.update(t, fr);
+                } else if let Some(gains) = c.pose_law_gains().copied().filter(|_| m > 0) {
+                    // The edges without an image first (their `e_e` is the
+                    // controller's); an image edge's `e_e` is reconstructed in
+                    // the law's lane group and stored when it is flushed.
+                    c.begin_pose_law(fr);
+                    for (x, f) in fr.iter().enumerate() {
+                        let image = match f {
+                            Frame::Image(img) => Some(img),
+                            _ => None,
+                        };
+                        let points = &controllers[n].edges()[x].points;
+                        let in_lanes =
+                            image.filter(|img| Batch::<(usize, usize)>::takes(points, img));
+                        if law.is_full()
+                            || in_lanes.is_some() && !law.fits(controllers[n].camera_model())
+                        {
+                            law.flush(|(n, x), e_e, r| {
+                                set_law_edge(&mut controllers[n], x, e_e, r)
+                            });
+                        }
+                        if let (Some(img), None) = (image, in_lanes) {
+                            // An image off the lanes' path: reconstructed here,
+                            // its `e_e` then brought to the law's lane.
+                            let c = &controllers[n];
+                            let e_e = reconstruct(
+                                c.camera_model(),
+                                c.pose_law_inputs(x).1,
+                                &c.edges()[x].points,
+                                img,
+                            );
+                            controllers[n].set_image_reconstruction(x, e_e);
+                        }
+                        let c = &controllers[n];
+                        let (sensor, est, d, e_e) = c.pose_law_inputs(x);
+                        let pushed = match in_lanes {
+                            Some(img) => law.push_image(
+                                (n, x),
+                                c.camera_model(),
+                                (sensor, est, d),
+                                &c.edges()[x].points,
+                                img,
+                                &gains,
+                            ),
+                            None => law.push_law((n, x), (sensor, est, d, e_e), &gains),
+                        };
+                        debug_assert!(pushed, "a group that fits takes the edge");
+                    }
+                } else {
+                    c.update_reconstructed(t, fr);
+                }
+            }
+            law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         }
-        law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         let mut health = Health::OK;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
@@ -1008,14 +1117,16 @@ fn advance_bodies(
         let input = if down[n] {
             crate::se3::Vec6::zeros()
         } else {
-            if let Some(xi_left) = cs[n].begin_observer_advance(h) {
+            // `ξ_L` in the lanes too (`push_observer_of`).
+            if cs[n].begin_observer_advance_outside(h) {
                 for e in 0..cs[n].edges().len() {
                     if obs.is_full() {
                         obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
                     }
                     let c = &cs[n];
                     let (est, xi_right) = (&c.estimates()[e], c.observer_right_twist(e, h));
-                    let pushed = obs.push_observer((n, e), &xi_left, est, &xi_right);
+                    let left = (c.sensor_pose(), c.observer_velocity_ref(), h);
+                    let pushed = obs.push_observer_of((n, e), left, est, &xi_right);
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }
