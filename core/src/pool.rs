@@ -3,13 +3,14 @@
 //!
 //! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
 //! allocated; waking parked workers costs a few µs and allocates nothing.
-//! Worker `r` takes run `r` of the step's partition, so each run's data
-//! stays in one core's cache from phase to phase and step to step (a
-//! work-stealing pool such as rayon's would move runs between threads,
-//! and its broadcast allocates per call); only a run whose worker is late
-//! (not scheduled yet) is taken by the calling thread. Which thread
-//! computes a run changes no bit: a run's work is the same serial code on
-//! the same data.
+//! A phase's work is cut into more pieces than threads ([`Pool::claim`]):
+//! thread `r` works through run `r` of them, so on an even machine each
+//! run's data stays in one core's cache from phase to phase and step to
+//! step, then claims the pieces the others have not begun, so a thread
+//! slowed or not scheduled yet holds up the phase by one piece, not by
+//! its run (rayon's pool would move every piece between threads, and its
+//! broadcast allocates per call). Which thread computes a piece changes no
+//! bit: a piece's work is the same serial code on the same data.
 
 use std::any::Any;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -82,7 +83,8 @@ impl std::fmt::Debug for Pool {
 
 impl Pool {
     /// Start up to `workers` threads. A thread the system refuses is not an
-    /// error: its runs go to the calling thread ([`Pool::map`]), same bits.
+    /// error: its runs are claimed by the other threads ([`Pool::claim`]),
+    /// same bits.
     pub fn new(workers: usize) -> Pool {
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
@@ -172,36 +174,50 @@ impl Pool {
         }
     }
 
-    /// `f(item)` for every `Some` item, at once; the results at the items'
-    /// places. Item `r` is meant for worker `r`, item 0 for the calling
-    /// thread; an item whose worker has not taken it by the time the
-    /// calling thread is done with its own (the worker not yet scheduled
-    /// on a loaded machine, or beyond `workers()`) is run by the calling
-    /// thread. Each item runs once, and its result is what `f` computes of
-    /// it alone, whichever thread runs it.
-    pub fn map<T: Send, R: Send, const N: usize>(
+    /// `f(r, item)` for every `Some` item, each once, on the calling
+    /// thread (`r = 0`) and the workers (`r = 1..=workers()`) at once; the
+    /// results at the items' places. The items (up to the last `Some`) are
+    /// cut into `runs` runs of equal counts: thread `r` takes run `r` item
+    /// by item, then claims what is left of the others' runs (`r + 1`,
+    /// `r + 2`, … wrapping), one item at a time from a shared counter per
+    /// run. A thread slowed for a while (its core shared with another
+    /// process) or not scheduled yet thus holds up the phase by one item at
+    /// most, not by its whole run, while on an even machine each thread
+    /// keeps to its own run (its data stays in its core's cache). Each
+    /// item's result is what `f` computes of it alone, whichever thread runs
+    /// it (`r` only picks that thread's scratch).
+    pub fn claim<T: Send, R: Send, const N: usize>(
         &self,
+        runs: usize,
         items: [Option<T>; N],
-        f: impl Fn(T) -> R + Sync,
+        f: impl Fn(usize, T) -> R + Sync,
     ) -> [Option<R>; N] {
-        let last = items.iter().rposition(Option::is_some).map_or(0, |r| r + 1);
+        let last = items.iter().rposition(Option::is_some).map_or(0, |i| i + 1);
+        let runs = runs.clamp(1, last.max(1));
+        let bound = |q: usize| last * q / runs;
+        // `next[q]`: run q's next unclaimed item (past its end: none left).
+        let next: [AtomicUsize; N] = std::array::from_fn(|q| AtomicUsize::new(bound(q.min(runs))));
         let slots: [Mutex<(Option<T>, Option<R>)>; N] = items.map(|t| Mutex::new((t, None)));
-        let lock = |r: usize| slots[r].lock().unwrap_or_else(PoisonError::into_inner);
-        let run = |r: usize| {
-            if r >= last {
-                return; // more workers than items
+        let lock = |i: usize| slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+        // Claim and run one item of run `q` on thread `r`; false once
+        // the run has none left. The counter makes each index one
+        // thread's (the slot's lock only hands the item over).
+        let take = |q: usize, r: usize| {
+            let i = next[q].fetch_add(1, Ordering::Relaxed);
+            if i >= bound(q + 1) {
+                return false;
             }
-            // Taken under the lock: the first thread to come runs it.
-            let item = lock(r).0.take();
+            let item = lock(i).0.take();
             if let Some(t) = item {
-                let out = f(t);
-                lock(r).1 = Some(out);
+                let out = f(r, t);
+                lock(i).1 = Some(out);
             }
+            true
         };
         self.broadcast(&|r| {
-            run(r);
-            if r == 0 {
-                (1..last).for_each(run);
+            for d in 0..runs {
+                let q = (r + d) % runs;
+                while take(q, r) {}
             }
         });
         slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)

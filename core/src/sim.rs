@@ -13,6 +13,7 @@ use crate::reconstruction::{pose_fit, reconstruct};
 use crate::scenario::{Model, ObserverStart, Reconstruction};
 use crate::se3::{Pose, Vec6};
 use sha2::{Digest, Sha256};
+use std::sync::{Mutex, PoisonError};
 
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -1051,6 +1052,18 @@ fn advance_bodies(
 /// Largest worker count of a step.
 pub const MAX_THREADS: usize = 64;
 
+/// Edges of a piece of a split step ([`Simulation::partition`]): a few
+/// dozen blocks, so that a piece's start (its first blocks are not
+/// prefetched) and its claim cost little, while a thread slowed for a
+/// while holds the step up by a piece of this size at most (≈ 60 µs of
+/// computation at ≈ 230 ns an edge-step), not by its whole run.
+const PIECE_EDGES: usize = 256;
+
+/// The most pieces of a split step: the pool's arrays of a phase
+/// ([`crate::pool::Pool::claim`]) have this length (on the stack, written
+/// every phase). At least [`MAX_THREADS`], a piece for every run.
+const MAX_PIECES: usize = MAX_THREADS;
+
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
         let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
@@ -1340,34 +1353,53 @@ impl Simulation {
         &self.edge_start
     }
 
-    /// Body boundaries of the workers: `threads` runs of about equal edge
-    /// counts (into `out`; returns how many runs).
-    fn partition(&mut self, out: &mut [usize; MAX_THREADS + 1]) -> usize {
+    /// Body boundaries of the pieces of a step (into `out`: piece `p` is
+    /// bodies `out[p]..out[p + 1]`), of about equal edge counts; returns
+    /// how many runs (threads at work) and pieces. One thread: one piece,
+    /// the whole network. Several: pieces of about [`PIECE_EDGES`] edges,
+    /// at least two a run ([`crate::pool::Pool::claim`] cuts them into
+    /// `runs` runs), at most [`MAX_PIECES`].
+    fn partition(&mut self, out: &mut [usize; MAX_PIECES + 1]) -> (usize, usize) {
         let threads = self.threads();
         let starts = self.edge_starts();
         let n = starts.len() - 1;
         let total = starts[n];
         let runs = threads.min(n.max(1));
+        let pieces = if runs <= 1 {
+            1
+        } else {
+            // `runs <= n` and `runs <= MAX_PIECES`: at least one body a run.
+            total
+                .div_ceil(PIECE_EDGES)
+                .max(2 * runs)
+                .min(MAX_PIECES)
+                .min(n)
+        };
         out[0] = 0;
         let mut b = 0;
-        for (r, slot) in out.iter_mut().enumerate().take(runs).skip(1) {
-            let goal = total * r / runs;
+        for (p, slot) in out.iter_mut().enumerate().take(pieces).skip(1) {
+            let goal = total * p / pieces;
             while b < n && starts[b] < goal {
                 b += 1;
             }
             *slot = b;
         }
-        out[runs] = n;
-        runs
+        out[pieces] = n;
+        (runs, pieces)
     }
 
     /// design.md §5 steps 1–2 for every body (see [`StepInput::sense`]),
-    /// the bodies split over the step's threads. The calling thread takes
-    /// the first run here and in [`Self::advance`]: each run's data stays
-    /// in the cache of the core that works on it.
+    /// the bodies cut into the pieces of [`Self::partition`], which the
+    /// step's threads claim ([`crate::pool::Pool::claim`]): thread `r`
+    /// begins with run `r` here and in [`Self::advance`] (its data stays in
+    /// its core's cache), a thread done with its own run takes pieces of
+    /// the others'. Each thread senses its pieces with its own scratch
+    /// (`frames`, `errors`); a piece's result depends only on the state at
+    /// k and its own bodies, and [`Health::and`] is order-independent, so
+    /// which thread senses a piece changes no bit.
     fn sense(&mut self, pass: Pass, fuse: bool) -> Health {
-        let mut bounds = [0usize; MAX_THREADS + 1];
-        let runs = self.partition(&mut bounds);
+        let mut bounds = [0usize; MAX_PIECES + 1];
+        let (runs, pieces) = self.partition(&mut bounds);
         let input = StepInput {
             model: &self.model,
             poses: &self.poses,
@@ -1382,7 +1414,7 @@ impl Simulation {
             poses_only: fuse && self.poses_only,
             prefetch: self.plants.len() >= PREFETCH_BODIES,
         };
-        // Each run's scratch (allocated when the thread count changes).
+        // Each thread's scratch (allocated when the thread count changes).
         let cap = self.block_cap;
         if self.frames.len() != runs * cap {
             self.frames = vec![Frame::Invalid; runs * cap];
@@ -1391,7 +1423,7 @@ impl Simulation {
         let starts = &self.edge_start;
         let mut controllers = &mut self.controllers[..];
         // Empty under `poses_only` (a fused step), like these two unless
-        // fused: each run takes what there is.
+        // fused: each piece takes what there is.
         let held = if fuse && self.poses_only {
             0
         } else {
@@ -1401,51 +1433,64 @@ impl Simulation {
         let mut next_poses = &mut self.next_poses[..];
         let mut saved = &mut self.saved_estimates[..];
         let mut cold = &mut self.cold[..];
-        let mut frames = &mut self.frames[..];
-        let mut errors = &mut self.errors[..];
         let mut terms = &mut self.terms[..];
         let mut tracks = self.metrics.edge_tracks_mut();
-        let mut chunks = (0..runs).map(|r| {
-            let (b0, b1) = (bounds[r], bounds[r + 1]);
+        // The pieces, their scratch left to the thread that claims them.
+        let mut chunks = (0..pieces).map(|p| {
+            let (b0, b1) = (bounds[p], bounds[p + 1]);
             let (e0, e1) = (starts[b0], starts[b1]);
-            let c = take_front(&mut controllers, b1 - b0);
-            let p = take_front(&mut plants, if held > 0 { b1 - b0 } else { 0 });
-            let g = take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 });
-            let sv = take_front(&mut saved, if fuse { e1 - e0 } else { 0 });
-            let cd = take_front(&mut cold, b1 - b0);
-            let f = take_front(&mut frames, cap);
-            let er = take_front(&mut errors, cap);
-            let tm = take_front(&mut terms, e1 - e0);
-            let tr = take_front(&mut tracks, e1 - e0);
             BodyChunk {
                 first: b0,
                 edge0: e0,
-                controllers: c,
-                plants: p,
-                next_poses: g,
-                saved: sv,
-                cold: cd,
-                frames: f,
-                errors: er,
-                terms: tm,
-                tracks: tr,
+                controllers: take_front(&mut controllers, b1 - b0),
+                plants: take_front(&mut plants, if held > 0 { b1 - b0 } else { 0 }),
+                next_poses: take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 }),
+                saved: take_front(&mut saved, if fuse { e1 - e0 } else { 0 }),
+                cold: take_front(&mut cold, b1 - b0),
+                frames: &mut [],
+                errors: &mut [],
+                terms: take_front(&mut terms, e1 - e0),
+                tracks: take_front(&mut tracks, e1 - e0),
             }
         });
+        let (mut frames, mut errors) = (&mut self.frames[..], &mut self.errors[..]);
         if runs <= 1 {
-            return chunks.fold(Health::OK, |h, c| h.and(input.sense(c)));
+            return chunks.fold(Health::OK, |h, c| {
+                let (frames, errors) = (&mut *frames, &mut *errors);
+                h.and(input.sense(BodyChunk {
+                    frames,
+                    errors,
+                    ..c
+                }))
+            });
         }
-        // Run r on worker r, run 0 on this thread (see `crate::pool`).
-        let items: [_; MAX_THREADS] = std::array::from_fn(|_| chunks.next());
-        let health = self.workers.get(runs).map(items, |c| input.sense(c));
+        // Thread r's scratch: `cap` frames and errors (threads beyond the
+        // runs, none).
+        let scratch: [_; MAX_THREADS] = std::array::from_fn(|_| {
+            let n = cap.min(frames.len());
+            Mutex::new((take_front(&mut frames, n), take_front(&mut errors, n)))
+        });
+        let items: [_; MAX_PIECES] = std::array::from_fn(|_| chunks.next());
+        let health = self.workers.get(runs).claim(runs, items, |r, c| {
+            // Only thread r locks slot r: never contended.
+            let mut s = scratch[r].lock().unwrap_or_else(PoisonError::into_inner);
+            let (frames, errors) = &mut *s;
+            input.sense(BodyChunk {
+                frames,
+                errors,
+                ..c
+            })
+        });
         health.into_iter().flatten().fold(Health::OK, Health::and)
     }
 
-    /// design.md §5 steps 3–4 for every body, split like [`Self::sense`]:
+    /// design.md §5 steps 3–4 for every body, cut and claimed like
+    /// [`Self::sense`] (thread `r` begins with the run it sensed):
     /// observers and plants advance with the inputs held.
     fn advance(&mut self) {
         self.sync_plants();
-        let mut bounds = [0usize; MAX_THREADS + 1];
-        let runs = self.partition(&mut bounds);
+        let mut bounds = [0usize; MAX_PIECES + 1];
+        let (runs, pieces) = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
@@ -1458,20 +1503,18 @@ impl Simulation {
         let mut controllers = &mut self.controllers[..];
         let mut plants = &mut self.plants[..];
         let mut poses = &mut self.poses[..];
-        // The runs of `sense`, on the same threads (each run's data stays
-        // in the cache of the core that sensed it).
-        let items: [_; MAX_THREADS] = std::array::from_fn(|r| {
-            (r < runs).then(|| {
-                let (b0, b1) = (bounds[r], bounds[r + 1]);
+        let items: [_; MAX_PIECES] = std::array::from_fn(|p| {
+            (p < pieces).then(|| {
+                let (b0, b1) = (bounds[p], bounds[p + 1]);
                 let c = take_front(&mut controllers, b1 - b0);
-                let p = take_front(&mut plants, b1 - b0);
+                let pl = take_front(&mut plants, b1 - b0);
                 let g = take_front(&mut poses, b1 - b0);
-                (b0, c, p, g)
+                (b0, c, pl, g)
             })
         });
         self.workers
             .get(runs)
-            .map(items, |(b0, c, p, g)| work(b0, c, p, g));
+            .claim(runs, items, |_, (b0, c, p, g)| work(b0, c, p, g));
     }
 
     /// One sampled-data step k → k+1 (design.md §5): capture every frame from

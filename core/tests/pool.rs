@@ -59,25 +59,61 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
         });
     }
     assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1000));
-    // Each item once, the results in place; run 0 on the calling thread
-    // (a late worker's run may be taken by it too, never run twice).
+    // Each item once, the results in place, on the thread that claimed it;
+    // `claim` never hands an item to two threads nor drops one.
     let runs = AtomicUsize::new(0);
     for _ in 0..1000 {
-        let ids = pool.map([Some(0), Some(1), Some(2), Some(3)], |x| {
+        let items: [_; 16] = std::array::from_fn(Some);
+        let ids = pool.claim(4, items, |r, x| {
             runs.fetch_add(1, Ordering::SeqCst);
-            (x, std::thread::current().id())
+            (x, r, std::thread::current().id())
         });
-        for (r, id) in ids.iter().enumerate() {
-            assert_eq!(id.map(|(x, _)| x), Some(r));
+        for (i, id) in ids.iter().enumerate() {
+            assert_eq!(id.map(|(x, _, _)| x), Some(i));
         }
-        assert_eq!(ids[0].unwrap().1, std::thread::current().id());
+        // `r` names the thread: 0 is the caller.
+        for (_, r, id) in ids.iter().flatten() {
+            assert!(*r <= 3);
+            assert_eq!(*r == 0, *id == std::thread::current().id());
+        }
     }
-    assert_eq!(runs.load(Ordering::SeqCst), 4000);
-    // More items than threads: the rest on the calling thread, results in place.
-    let squares = pool.map(std::array::from_fn::<_, 9, _>(Some), |x: usize| x * x);
-    assert_eq!(squares, std::array::from_fn(|x| Some(x * x)));
-    let holes = pool.map([Some(2), None, Some(5)], |x: i32| x + 1);
+    assert_eq!(runs.load(Ordering::SeqCst), 16_000);
+    // Fewer items than runs, and holes: the results in place.
+    let squares = pool.claim(4, std::array::from_fn::<_, 3, _>(Some), |_, x: usize| x * x);
+    assert_eq!(squares, [Some(0), Some(1), Some(4)]);
+    let holes = pool.claim(2, [Some(2), None, Some(5)], |_, x: i32| x + 1);
     assert_eq!(holes, [Some(3), None, Some(6)]);
+    // A held-up thread holds the phase up by its current item only: worker
+    // 1 keeps the first item it claims until every other item is done, so
+    // the rest of its run must be claimed by the others (a static split
+    // would wait forever; 10 s stands for that).
+    let two = Pool::new(1);
+    for _ in 0..100 {
+        let done = AtomicUsize::new(0);
+        let items: [_; 8] = std::array::from_fn(Some);
+        let out = two.claim(2, items, |r, x: usize| {
+            if r == 1 && done.load(Ordering::SeqCst) < 7 {
+                let t0 = std::time::Instant::now();
+                while done.load(Ordering::SeqCst) < 7 {
+                    assert!(
+                        t0.elapsed().as_secs() < 10,
+                        "the held-up worker's run was not taken over"
+                    );
+                    std::thread::yield_now();
+                }
+            }
+            done.fetch_add(1, Ordering::SeqCst);
+            (x, r)
+        });
+        assert_eq!(out.map(|o| o.map(|(x, _)| x)), std::array::from_fn(Some));
+    }
+    // With no workers, the calling thread runs every run.
+    let alone = Pool::new(0);
+    let out = alone.claim(4, std::array::from_fn::<_, 8, _>(Some), |r, x: usize| {
+        (x, r)
+    });
+    assert_eq!(out, std::array::from_fn(|x| Some((x, 0))));
+    drop((two, alone));
 
     // A worker's panic reaches the caller after the phase, and the pool goes on.
     let after = AtomicUsize::new(0);
@@ -97,7 +133,7 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
     }));
     assert!(caught.is_err());
     assert_eq!(
-        pool.map([Some(1), Some(2)], |x: i32| -x),
+        pool.claim(4, [Some(1), Some(2)], |_, x: i32| -x),
         [Some(-1), Some(-2)]
     );
 
