@@ -523,6 +523,11 @@ impl Health {
         poses_ok: true,
         min_distance: f64::INFINITY,
     };
+    /// Commutative and associative, bit for bit, so that the health of a
+    /// step is the same however its pieces fall to threads: the flags are
+    /// `&&`s, and `f64::min` returns the other operand of a NaN and is
+    /// exact otherwise; its one order-dependent case, `min(0.0, -0.0)`,
+    /// cannot occur, as a distance is a norm (never −0).
     fn and(self, o: Health) -> Health {
         Health {
             estimates_finite: self.estimates_finite && o.estimates_finite,
@@ -1368,7 +1373,7 @@ impl Simulation {
         let pieces = if runs <= 1 {
             1
         } else {
-            // `runs <= n` and `runs <= MAX_PIECES`: at least one body a run.
+            // `runs <= n` and `runs <= MAX_PIECES`: at least a piece a run.
             total
                 .div_ceil(PIECE_EDGES)
                 .max(2 * runs)
@@ -1377,12 +1382,15 @@ impl Simulation {
         };
         out[0] = 0;
         let mut b = 0;
-        for (p, slot) in out.iter_mut().enumerate().take(pieces).skip(1) {
+        for p in 1..pieces {
             let goal = total * p / pieces;
             while b < n && starts[b] < goal {
                 b += 1;
             }
-            *slot = b;
+            // At least a body a piece (`pieces <= n`; bodies without
+            // edges, such as a leader, would leave one empty).
+            b = b.max(out[p - 1] + 1).min(n - (pieces - p));
+            out[p] = b;
         }
         out[pieces] = n;
         (runs, pieces)
@@ -1796,6 +1804,49 @@ fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
     front
+}
+
+#[cfg(test)]
+mod pieces {
+    use super::*;
+
+    /// The pieces of [`Simulation::partition`] cover every body once, in
+    /// order, whole bodies of about equal edge counts: one on one thread,
+    /// at least two a run and about [`PIECE_EDGES`] edges on several, never
+    /// more than [`MAX_PIECES`] nor than the bodies.
+    #[test]
+    fn pieces_cover_the_bodies_in_runs_of_about_equal_edges() {
+        for (bodies, threads, runs, want) in [
+            (3000, 1, 1, 1),
+            (3000, 2, 2, 12),
+            (3000, 7, 7, 14),
+            (10, 2, 2, 4),
+            (10, 64, 10, 10),
+            (20_000, 2, 2, MAX_PIECES),
+        ] {
+            let tree = crate::tree::random_tree(bodies, "pinhole", 3);
+            let mut sim = Simulation::new(tree).unwrap();
+            sim.set_threads(threads);
+            let mut out = [usize::MAX; MAX_PIECES + 1];
+            let (r, p) = sim.partition(&mut out);
+            assert_eq!((r, p), (runs, want), "{bodies} bodies, {threads} threads");
+            assert_eq!((out[0], out[p]), (0, bodies));
+            let starts = &sim.edge_start;
+            let most = starts.windows(2).map(|w| w[1] - w[0]).max().unwrap();
+            let even = starts[bodies] as f64 / p as f64;
+            for w in out[..=p].windows(2) {
+                assert!(
+                    w[0] < w[1],
+                    "{bodies} bodies, {threads} threads: an empty piece"
+                );
+                let edges = (starts[w[1]] - starts[w[0]]) as f64;
+                assert!(
+                    (edges - even).abs() <= most as f64 + 1.0,
+                    "{edges} edges, not {even}"
+                );
+            }
+        }
+    }
 }
 
 #[cfg(test)]

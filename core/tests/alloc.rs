@@ -1,7 +1,8 @@
 //! No allocation per step: a counting global allocator around
-//! `Simulation::step` on every shipped model and on a random tree, on one
-//! thread and on two (the pool's workers are started by the first step,
-//! design.md §5.1; waking them allocates nothing).
+//! `Simulation::step` on every shipped model and on random trees, on one
+//! thread and on several, in many claimed pieces (the pool's workers are
+//! started by the first step, design.md §5.1; waking them and claiming
+//! pieces allocates nothing).
 //!
 //! `harness = false` (core/Cargo.toml): the allocator counts every thread,
 //! and libtest's own thread allocates while it reports a running test.
@@ -52,7 +53,10 @@ fn allocations(model: visync_core::Model, steps: u64, threads: usize) -> u64 {
 // One check in a binary of its own: the counter is global.
 fn main() {
     a_step_allocates_nothing();
-    println!("alloc: a step allocates nothing (every model, 300-body trees, 1 and 2 threads)");
+    println!(
+        "alloc: a step allocates nothing (every model, 300-body trees, 1 to 3 threads; \
+         3000-body trees, 2 and 7)"
+    );
 }
 
 fn a_step_allocates_nothing() {
@@ -67,7 +71,7 @@ fn a_step_allocates_nothing() {
         .filter(|n| n.ends_with(".toml"))
         .collect();
     files.sort();
-    for threads in [1, 2] {
+    for threads in [1, 2, 3] {
         for name in &files {
             let n = allocations(load(name), 200, threads);
             assert_eq!(n, 0, "{name}, {threads} threads");
@@ -76,6 +80,22 @@ fn a_step_allocates_nothing() {
             let tree = visync_core::tree::random_tree(300, camera, 5);
             let n = allocations(tree, 20, threads);
             assert_eq!(n, 0, "300-body {camera} tree, {threads} threads");
+        }
+    }
+    // Many claimed pieces (≈ 256 edges each, design.md §5.1), on the fused
+    // step and the unfused one (the dynamic law: sense, then advance).
+    let pose = visync_core::tree::random_tree_toml(3000, "pinhole", 5, 1.0);
+    let dynamic = pose
+        .replace("kind = \"pose\"", "kind = \"dynamic_pose\"\nk_a = 6.0")
+        .replace(
+            "[defaults]\n",
+            "[defaults]\ndynamics = { mass = 2.0, inertia = [0.1, 0.12, 0.15] }\n",
+        );
+    for (law, text) in [("pose", &pose), ("dynamic_pose", &dynamic)] {
+        let model = visync_core::Model::from_toml(text, "<tree>").unwrap();
+        for threads in [2, 7] {
+            let n = allocations(model.clone(), 10, threads);
+            assert_eq!(n, 0, "3000-body {law} tree, {threads} threads");
         }
     }
     // The counter sees the workers: spawning them allocates (the first

@@ -305,3 +305,86 @@ fn a_restored_state_carries_the_poses_and_steps_on_to_the_same_bits() {
         }
     }
 }
+
+/// A split step cuts its bodies into pieces of about 256 edges that the
+/// threads claim as they come free (design.md §5.1): which thread senses
+/// and advances a piece depends on the scheduling, never a bit. A
+/// 4000-body tree (16 pieces on 2 threads, 16 on 3, 16 on 7) steps
+/// through bodies going down (some to rejoin cold, restarted from their
+/// frames) and coming back, on the fused step (the pose law) and the
+/// unfused one (the dynamic law: sense, then advance); and a NaN
+/// estimate makes it diverge at the same step with the same message on
+/// every thread count. Metrics (as bits), digests and errors compared whole.
+#[test]
+fn a_tree_in_many_claimed_pieces_is_bit_identical_on_every_thread_count() {
+    use visync_core::se3::{Pose, Vec3};
+    let n = 4000;
+    let pose = visync_core::tree::random_tree_toml(n, "pinhole", 11, 0.012);
+    let dynamic = pose
+        .replace("kind = \"pose\"", "kind = \"dynamic_pose\"\nk_a = 6.0")
+        .replace(
+            "[defaults]\n",
+            "[defaults]\ndynamics = { mass = 2.0, inertia = [0.1, 0.12, 0.15] }\n",
+        );
+    let models = [pose, dynamic].map(|t| Model::from_toml(&t, "<tree>").unwrap());
+    let run = |model: &Model, threads: usize, nan_at: Option<u64>| {
+        let mut sim = Simulation::new(model.clone()).unwrap();
+        sim.set_threads(threads);
+        let mut down_seen = false;
+        let err = loop {
+            if sim.is_done() {
+                break None;
+            }
+            let k = sim.step_index();
+            // Every 397th body down at step 2, back at 5 (odd ones cold).
+            for i in (7..n).step_by(397) {
+                match k {
+                    2 => sim.set_body_down(i, true, false),
+                    5 => sim.set_body_down(i, false, i % 2 == 1),
+                    _ => {}
+                }
+            }
+            if nan_at == Some(k) {
+                let bad = Pose::translation(Vec3::new(f64::NAN, 0.0, 0.0));
+                sim.displace_estimate(3 * n / 4, &bad);
+            }
+            if k == 3 {
+                // Down: a kinematic body motionless (a Newton–Euler one
+                // coasts), while the others move.
+                let before: Vec<_> = sim.poses().copied().collect();
+                sim.step().unwrap();
+                let kinematic = matches!(model.law, visync_core::law::LawKind::Pose { .. });
+                down_seen = sim.poses().zip(&before).any(|(a, b)| a != b)
+                    && (sim.poses().nth(7) == before.get(7)) == kinematic;
+                continue;
+            }
+            if let Err(e) = sim.step() {
+                break Some(e);
+            }
+        };
+        assert!(down_seen, "a down body stays, the others move");
+        // The metrics as bits (a diverged step records a NaN, unequal to itself).
+        let metrics = postcard::to_stdvec(sim.metrics()).unwrap();
+        (sim.fingerprint(), sim.step_index(), err, metrics)
+    };
+    for model in &models {
+        let law = format!("{:?}", model.law);
+        let one = run(model, 1, None);
+        assert_eq!(one.2, None, "{law}: a healthy run");
+        let diverged = run(model, 1, Some(8));
+        let e = diverged.2.as_ref().expect("a NaN estimate diverges");
+        assert!(e.to_string().contains("not finite"), "{law}: {e}");
+        assert_eq!(diverged.1, 8, "{law}: stops at the NaN's step");
+        for threads in [2, 3, 7] {
+            assert!(run(model, threads, None) == one, "{law}, {threads} threads");
+            assert!(
+                run(model, threads, Some(8)) == diverged,
+                "{law}, {threads} threads, diverging"
+            );
+        }
+        // The faults count: without them the digest differs.
+        let mut quiet = Simulation::new(model.clone()).unwrap();
+        quiet.run().unwrap();
+        assert_ne!(quiet.fingerprint(), one.0, "{law}");
+    }
+}
