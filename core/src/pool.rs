@@ -28,13 +28,21 @@ const SPIN: u32 = 256;
 pub const WORKER_NAME: &str = "visync-worker";
 
 /// A phase's work as the workers see it: `f(r)` for worker `r`. The
-/// lifetime is erased; [`Pool::broadcast`] keeps the closure alive until
-/// every worker is done with it.
+/// lifetime is erased; [`Pool::phase`] keeps the closure alive until
+/// every worker that runs it is done with it.
 #[derive(Clone, Copy)]
-struct Job(*const (dyn Fn(usize) + Sync));
+struct Job {
+    f: *const (dyn Fn(usize) + Sync),
+    /// A worker runs `f` only if it enters the phase's gate before the
+    /// caller closes it (see [`Pool::claim`]); otherwise every worker runs it.
+    gated: bool,
+}
 
-// SAFETY: the pointee is `Sync` and outlives every use (see `broadcast`).
+// SAFETY: the pointee is `Sync` and outlives every use (see `phase`).
 unsafe impl Send for Job {}
+
+/// In [`Shared::gate`]: the caller has closed the phase.
+const CLOSED: u64 = 1 << 31;
 
 struct State {
     /// Bumped for each phase; a worker runs each generation once.
@@ -55,8 +63,13 @@ struct Shared {
     done: Condvar,
     /// `state.generation`, for polling without the lock.
     generation: AtomicU64,
-    /// Workers not yet done with the current phase.
-    pending: AtomicUsize,
+    /// The current phase's entries: its generation's low 32 bits, above
+    /// [`CLOSED`], above the count of workers that entered it.
+    gate: AtomicU64,
+    /// Workers done with the current phase.
+    left: AtomicUsize,
+    /// Threads started (for the end of a phase every worker runs).
+    workers: AtomicUsize,
 }
 
 impl Shared {
@@ -98,7 +111,9 @@ impl Pool {
             wake: Condvar::new(),
             done: Condvar::new(),
             generation: AtomicU64::new(0),
-            pending: AtomicUsize::new(0),
+            gate: AtomicU64::new(0),
+            left: AtomicUsize::new(0),
+            workers: AtomicUsize::new(0),
         });
         let mut handles = Vec::with_capacity(workers);
         for r in 1..=workers {
@@ -111,6 +126,8 @@ impl Pool {
                 Err(_) => break,
             }
         }
+        // Before any phase (each worker reads it after seeing one).
+        shared.workers.store(handles.len(), Ordering::Release);
         Pool { shared, handles }
     }
 
@@ -124,40 +141,58 @@ impl Pool {
     /// of any of them is passed on here (the caller's first), after all
     /// have finished.
     pub fn broadcast(&self, f: &(dyn Fn(usize) + Sync)) {
+        self.phase(f, false);
+    }
+
+    /// [`Self::broadcast`], or (`gated`) `f(0)` and `f(r)` on the workers
+    /// that come to the phase before `f(0)` returns: the caller waits for
+    /// those only, not for a worker that is not scheduled yet.
+    fn phase(&self, f: &(dyn Fn(usize) + Sync), gated: bool) {
         let n = self.handles.len();
         if n == 0 {
             return f(0);
         }
         let s = &*self.shared;
         // SAFETY: erases the lifetime of `f` only. Workers dereference the
-        // pointer between seeing this generation and decrementing
-        // `pending`; this function returns (or unwinds) only after
-        // `pending` is 0 and the job is cleared, so `f` outlives every use.
-        let job: Job = Job(unsafe {
+        // pointer between entering this phase (every worker, or one that
+        // passed the open gate) and counting themselves in `left`; this
+        // function returns (or unwinds) only once `left` counts every
+        // worker that entered, after closing the gate, so `f` outlives
+        // every use.
+        let f_ptr = unsafe {
             std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync)>(
                 f,
             )
-        });
+        };
         {
             let mut st = s.lock();
-            st.job = Some(job);
+            st.job = Some(Job { f: f_ptr, gated });
             st.panic = None;
-            s.pending.store(n, Ordering::Release);
             st.generation += 1;
+            // Every worker of the last phase has left it: no one else
+            // writes these until the generation below is published.
+            s.left.store(0, Ordering::Relaxed);
+            s.gate.store(tag(st.generation), Ordering::Relaxed);
             s.generation.store(st.generation, Ordering::Release);
             if st.sleepers > 0 {
                 s.wake.notify_all();
             }
         }
         let own = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+        // The workers to wait for: every one, or those that entered.
+        let want = if gated {
+            (s.gate.fetch_or(CLOSED, Ordering::SeqCst) & (CLOSED - 1)) as usize
+        } else {
+            n
+        };
         let mut spins = 0;
-        while s.pending.load(Ordering::Acquire) != 0 && spins < SPIN {
+        while s.left.load(Ordering::SeqCst) != want && spins < SPIN {
             std::hint::spin_loop();
             spins += 1;
         }
         let panic = {
             let mut st = s.lock();
-            while s.pending.load(Ordering::Acquire) != 0 {
+            while s.left.load(Ordering::SeqCst) != want {
                 st.caller_waiting = true;
                 st = s.done.wait(st).unwrap_or_else(PoisonError::into_inner);
             }
@@ -214,12 +249,15 @@ impl Pool {
             }
             true
         };
-        self.broadcast(&|r| {
+        // Gated: once the caller has claimed the last item, a worker that
+        // has not come yet would find nothing, and is not waited for.
+        let work = |r: usize| {
             for d in 0..runs {
                 let q = (r + d) % runs;
                 while take(q, r) {}
             }
-        });
+        };
+        self.phase(&work, true);
         slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)
     }
 }
@@ -249,19 +287,56 @@ fn work(s: &Shared, r: usize) {
             seen = st.generation;
             st.job
         };
-        if let Some(Job(f)) = job {
-            // SAFETY: `broadcast` keeps `*f` alive until `pending` is 0,
-            // which needs this worker's decrement below.
-            let f = unsafe { &*f };
-            if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(r))) {
-                s.lock().panic.get_or_insert(p);
-            }
+        let Some(Job { f, gated }) = job else {
+            continue; // a gated phase over before this worker came
+        };
+        if gated && !enter(s, seen) {
+            continue;
         }
-        if s.pending.fetch_sub(1, Ordering::AcqRel) == 1 {
+        // SAFETY: `phase` keeps `*f` alive until `left` counts this
+        // worker, which it does below.
+        let f = unsafe { &*f };
+        if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(r))) {
+            s.lock().panic.get_or_insert(p);
+        }
+        let left = s.left.fetch_add(1, Ordering::SeqCst) + 1;
+        // The last the caller waits for? (SeqCst: either the caller's
+        // count of `left` after closing sees this worker, or this worker
+        // sees the gate closed.)
+        let last = if gated {
+            let g = s.gate.load(Ordering::SeqCst);
+            g & CLOSED != 0 && (g & (CLOSED - 1)) as usize == left
+        } else {
+            left == s.workers.load(Ordering::Acquire)
+        };
+        if last {
             let st = s.lock();
             if st.caller_waiting {
                 s.done.notify_one();
             }
+        }
+    }
+}
+
+/// A phase's generation as the gate holds it, the gate open and empty.
+fn tag(generation: u64) -> u64 {
+    (generation & 0xffff_ffff) << 32
+}
+
+/// Enter the gated phase `generation` unless the caller has closed it (or
+/// it is over): whether this worker may run its job.
+fn enter(s: &Shared, generation: u64) -> bool {
+    let mut g = s.gate.load(Ordering::SeqCst);
+    loop {
+        if g & !(CLOSED | (CLOSED - 1)) != tag(generation) || g & CLOSED != 0 {
+            return false;
+        }
+        match s
+            .gate
+            .compare_exchange_weak(g, g + 1, Ordering::SeqCst, Ordering::SeqCst)
+        {
+            Ok(_) => return true,
+            Err(now) => g = now,
         }
     }
 }
