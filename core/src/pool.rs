@@ -7,8 +7,10 @@
 //! thread `r` works through run `r` of them, so on an even machine each
 //! run's data stays in one core's cache from phase to phase and step to
 //! step, then claims the pieces the others have not begun, so a thread
-//! slowed or not scheduled yet holds up the phase by one piece, not by
-//! its run (rayon's pool would move every piece between threads, and its
+//! slowed holds up the phase by the piece it holds, not by its run, and
+//! one not scheduled yet not at all: the caller, once it has claimed the
+//! last piece, closes the phase to workers that have not entered it
+//! (rayon's pool would move every piece between threads, and its
 //! broadcast allocates per call). Which thread computes a piece changes no
 //! bit: a piece's work is the same serial code on the same data.
 
@@ -216,9 +218,11 @@ impl Pool {
     /// by item, then claims what is left of the others' runs (`r + 1`,
     /// `r + 2`, … wrapping), one item at a time from a shared counter per
     /// run. A thread slowed for a while (its core shared with another
-    /// process) or not scheduled yet thus holds up the phase by one item at
-    /// most, not by its whole run, while on an even machine each thread
-    /// keeps to its own run (its data stays in its core's cache). Each
+    /// process) thus holds up the phase by the item it holds, not by its
+    /// whole run, and a worker that comes to the phase after the calling
+    /// thread has claimed the last item not at all (it skips the phase),
+    /// while on an even machine each thread keeps to its own run (its data
+    /// stays in its core's cache). Each
     /// item's result is what `f` computes of it alone, whichever thread runs
     /// it (`r` only picks that thread's scratch).
     pub fn claim<T: Send, R: Send, const N: usize>(
