@@ -222,9 +222,9 @@ impl Pool {
     /// whole run, and a worker that comes to the phase after the calling
     /// thread has claimed the last item not at all (it skips the phase),
     /// while on an even machine each thread keeps to its own run (its data
-    /// stays in its core's cache). Each
-    /// item's result is what `f` computes of it alone, whichever thread runs
-    /// it (`r` only picks that thread's scratch).
+    /// stays in its core's cache). Each item's result is what `f` computes
+    /// of it alone, whichever thread runs it (`r` only picks that thread's
+    /// scratch).
     pub fn claim<T: Send, R: Send, const N: usize>(
         &self,
         runs: usize,
