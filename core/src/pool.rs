@@ -57,6 +57,8 @@ struct State {
     /// The first panic of a worker in this phase.
     panic: Option<Box<dyn Any + Send>>,
     shutdown: bool,
+    /// Workers running their loop ([`Pool::new`] waits for all).
+    started: usize,
 }
 
 struct Shared {
@@ -109,6 +111,7 @@ impl Pool {
                 caller_waiting: false,
                 panic: None,
                 shutdown: false,
+                started: 0,
             }),
             wake: Condvar::new(),
             done: Condvar::new(),
@@ -130,6 +133,14 @@ impl Pool {
         }
         // Before any phase (each worker reads it after seeing one).
         shared.workers.store(handles.len(), Ordering::Release);
+        // Every thread past its start (which allocates, in the thread):
+        // the first claimed phase need not wait for a worker, so it would
+        // not wait for that either, and a step would seem to allocate.
+        let mut st = shared.lock();
+        while st.started < handles.len() {
+            st = shared.done.wait(st).unwrap_or_else(PoisonError::into_inner);
+        }
+        drop(st);
         Pool { shared, handles }
     }
 
@@ -268,6 +279,8 @@ impl Pool {
 
 /// Worker `r`: run each phase's `f(r)` until the pool is dropped.
 fn work(s: &Shared, r: usize) {
+    s.lock().started += 1;
+    s.done.notify_all();
     let mut seen = 0;
     loop {
         let mut spins = 0;
