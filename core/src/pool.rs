@@ -3,13 +3,16 @@
 //!
 //! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
 //! allocated; waking parked workers costs a few µs and allocates nothing.
-//! Worker `r` takes run `r` of the step's partition, so each run's data
-//! stays in one core's cache from phase to phase and step to step (a
-//! work-stealing pool such as rayon's would move runs between threads,
-//! and its broadcast allocates per call); only a run whose worker is late
-//! (not scheduled yet) is taken by the calling thread. Which thread
-//! computes a run changes no bit: a run's work is the same serial code on
-//! the same data.
+//! A phase's work is cut into more pieces than threads ([`Pool::claim`]):
+//! thread `r` works through run `r` of them, so on an even machine each
+//! run's data stays in one core's cache from phase to phase and step to
+//! step, then claims the pieces the others have not begun, so a thread
+//! slowed holds up the phase by the piece it holds, not by its run, and
+//! one not scheduled yet not at all: the caller, once it has claimed the
+//! last piece, closes the phase to workers that have not entered it
+//! (rayon's pool would move every piece between threads, and its
+//! broadcast allocates per call). Which thread computes a piece changes no
+//! bit: a piece's work is the same serial code on the same data.
 
 use std::any::Any;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
@@ -27,13 +30,21 @@ const SPIN: u32 = 256;
 pub const WORKER_NAME: &str = "visync-worker";
 
 /// A phase's work as the workers see it: `f(r)` for worker `r`. The
-/// lifetime is erased; [`Pool::broadcast`] keeps the closure alive until
-/// every worker is done with it.
+/// lifetime is erased; [`Pool::phase`] keeps the closure alive until
+/// every worker that runs it is done with it.
 #[derive(Clone, Copy)]
-struct Job(*const (dyn Fn(usize) + Sync));
+struct Job {
+    f: *const (dyn Fn(usize) + Sync),
+    /// A worker runs `f` only if it enters the phase's gate before the
+    /// caller closes it (see [`Pool::claim`]); otherwise every worker runs it.
+    gated: bool,
+}
 
-// SAFETY: the pointee is `Sync` and outlives every use (see `broadcast`).
+// SAFETY: the pointee is `Sync` and outlives every use (see `phase`).
 unsafe impl Send for Job {}
+
+/// In [`Shared::gate`]: the caller has closed the phase.
+const CLOSED: u64 = 1 << 31;
 
 struct State {
     /// Bumped for each phase; a worker runs each generation once.
@@ -46,6 +57,8 @@ struct State {
     /// The first panic of a worker in this phase.
     panic: Option<Box<dyn Any + Send>>,
     shutdown: bool,
+    /// Workers running their loop ([`Pool::new`] waits for all).
+    started: usize,
 }
 
 struct Shared {
@@ -54,8 +67,13 @@ struct Shared {
     done: Condvar,
     /// `state.generation`, for polling without the lock.
     generation: AtomicU64,
-    /// Workers not yet done with the current phase.
-    pending: AtomicUsize,
+    /// The current phase's entries: its generation's low 32 bits, above
+    /// [`CLOSED`], above the count of workers that entered it.
+    gate: AtomicU64,
+    /// Workers done with the current phase.
+    left: AtomicUsize,
+    /// Threads started (for the end of a phase every worker runs).
+    workers: AtomicUsize,
 }
 
 impl Shared {
@@ -82,7 +100,8 @@ impl std::fmt::Debug for Pool {
 
 impl Pool {
     /// Start up to `workers` threads. A thread the system refuses is not an
-    /// error: its runs go to the calling thread ([`Pool::map`]), same bits.
+    /// error: its runs are claimed by the other threads ([`Pool::claim`]),
+    /// same bits.
     pub fn new(workers: usize) -> Pool {
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
@@ -92,11 +111,14 @@ impl Pool {
                 caller_waiting: false,
                 panic: None,
                 shutdown: false,
+                started: 0,
             }),
             wake: Condvar::new(),
             done: Condvar::new(),
             generation: AtomicU64::new(0),
-            pending: AtomicUsize::new(0),
+            gate: AtomicU64::new(0),
+            left: AtomicUsize::new(0),
+            workers: AtomicUsize::new(0),
         });
         let mut handles = Vec::with_capacity(workers);
         for r in 1..=workers {
@@ -109,6 +131,16 @@ impl Pool {
                 Err(_) => break,
             }
         }
+        // Before any phase (each worker reads it after seeing one).
+        shared.workers.store(handles.len(), Ordering::Release);
+        // Every thread past its start (which allocates, in the thread):
+        // the first claimed phase need not wait for a worker, so it would
+        // not wait for that either, and a step would seem to allocate.
+        let mut st = shared.lock();
+        while st.started < handles.len() {
+            st = shared.done.wait(st).unwrap_or_else(PoisonError::into_inner);
+        }
+        drop(st);
         Pool { shared, handles }
     }
 
@@ -122,40 +154,58 @@ impl Pool {
     /// of any of them is passed on here (the caller's first), after all
     /// have finished.
     pub fn broadcast(&self, f: &(dyn Fn(usize) + Sync)) {
+        self.phase(f, false);
+    }
+
+    /// [`Self::broadcast`], or (`gated`) `f(0)` and `f(r)` on the workers
+    /// that come to the phase before `f(0)` returns: the caller waits for
+    /// those only, not for a worker that is not scheduled yet.
+    fn phase(&self, f: &(dyn Fn(usize) + Sync), gated: bool) {
         let n = self.handles.len();
         if n == 0 {
             return f(0);
         }
         let s = &*self.shared;
         // SAFETY: erases the lifetime of `f` only. Workers dereference the
-        // pointer between seeing this generation and decrementing
-        // `pending`; this function returns (or unwinds) only after
-        // `pending` is 0 and the job is cleared, so `f` outlives every use.
-        let job: Job = Job(unsafe {
+        // pointer between entering this phase (every worker, or one that
+        // passed the open gate) and counting themselves in `left`; this
+        // function returns (or unwinds) only once `left` counts every
+        // worker that entered, after closing the gate, so `f` outlives
+        // every use.
+        let f_ptr = unsafe {
             std::mem::transmute::<*const (dyn Fn(usize) + Sync + '_), *const (dyn Fn(usize) + Sync)>(
                 f,
             )
-        });
+        };
         {
             let mut st = s.lock();
-            st.job = Some(job);
+            st.job = Some(Job { f: f_ptr, gated });
             st.panic = None;
-            s.pending.store(n, Ordering::Release);
             st.generation += 1;
+            // Every worker of the last phase has left it: no one else
+            // writes these until the generation below is published.
+            s.left.store(0, Ordering::Relaxed);
+            s.gate.store(tag(st.generation), Ordering::Relaxed);
             s.generation.store(st.generation, Ordering::Release);
             if st.sleepers > 0 {
                 s.wake.notify_all();
             }
         }
         let own = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(0)));
+        // The workers to wait for: every one, or those that entered.
+        let want = if gated {
+            (s.gate.fetch_or(CLOSED, Ordering::SeqCst) & (CLOSED - 1)) as usize
+        } else {
+            n
+        };
         let mut spins = 0;
-        while s.pending.load(Ordering::Acquire) != 0 && spins < SPIN {
+        while s.left.load(Ordering::SeqCst) != want && spins < SPIN {
             std::hint::spin_loop();
             spins += 1;
         }
         let panic = {
             let mut st = s.lock();
-            while s.pending.load(Ordering::Acquire) != 0 {
+            while s.left.load(Ordering::SeqCst) != want {
                 st.caller_waiting = true;
                 st = s.done.wait(st).unwrap_or_else(PoisonError::into_inner);
             }
@@ -172,44 +222,65 @@ impl Pool {
         }
     }
 
-    /// `f(item)` for every `Some` item, at once; the results at the items'
-    /// places. Item `r` is meant for worker `r`, item 0 for the calling
-    /// thread; an item whose worker has not taken it by the time the
-    /// calling thread is done with its own (the worker not yet scheduled
-    /// on a loaded machine, or beyond `workers()`) is run by the calling
-    /// thread. Each item runs once, and its result is what `f` computes of
-    /// it alone, whichever thread runs it.
-    pub fn map<T: Send, R: Send, const N: usize>(
+    /// `f(r, item)` for every `Some` item, each once, on the calling
+    /// thread (`r = 0`) and the workers (`r = 1..=workers()`) at once; the
+    /// results at the items' places. The items (up to the last `Some`) are
+    /// cut into `runs` runs of equal counts: thread `r` takes run `r` item
+    /// by item, then claims what is left of the others' runs (`r + 1`,
+    /// `r + 2`, … wrapping), one item at a time from a shared counter per
+    /// run. A thread slowed for a while (its core shared with another
+    /// process) thus holds up the phase by the item it holds, not by its
+    /// whole run, and a worker that comes to the phase after the calling
+    /// thread has claimed the last item not at all (it skips the phase),
+    /// while on an even machine each thread keeps to its own run (its data
+    /// stays in its core's cache). Each item's result is what `f` computes
+    /// of it alone, whichever thread runs it (`r` only picks that thread's
+    /// scratch).
+    pub fn claim<T: Send, R: Send, const N: usize>(
         &self,
+        runs: usize,
         items: [Option<T>; N],
-        f: impl Fn(T) -> R + Sync,
+        f: impl Fn(usize, T) -> R + Sync,
     ) -> [Option<R>; N] {
-        let last = items.iter().rposition(Option::is_some).map_or(0, |r| r + 1);
+        let last = items.iter().rposition(Option::is_some).map_or(0, |i| i + 1);
+        let runs = runs.clamp(1, last.max(1));
+        let bound = |q: usize| last * q / runs;
+        // `next[q]`: run q's next unclaimed item (past its end: none left).
+        let next: [AtomicUsize; N] = std::array::from_fn(|q| AtomicUsize::new(bound(q.min(runs))));
         let slots: [Mutex<(Option<T>, Option<R>)>; N] = items.map(|t| Mutex::new((t, None)));
-        let lock = |r: usize| slots[r].lock().unwrap_or_else(PoisonError::into_inner);
-        let run = |r: usize| {
-            if r >= last {
-                return; // more workers than items
+        let lock = |i: usize| slots[i].lock().unwrap_or_else(PoisonError::into_inner);
+        // Claim and run one item of run `q` on thread `r`; false once
+        // the run has none left. The counter makes each index one
+        // thread's (the slot's lock only hands the item over).
+        let take = |q: usize, r: usize| {
+            let i = next[q].fetch_add(1, Ordering::Relaxed);
+            if i >= bound(q + 1) {
+                return false;
             }
-            // Taken under the lock: the first thread to come runs it.
-            let item = lock(r).0.take();
+            let item = lock(i).0.take();
             if let Some(t) = item {
-                let out = f(t);
-                lock(r).1 = Some(out);
+                let out = f(r, t);
+                lock(i).1 = Some(out);
+            }
+            true
+        };
+        // Gated: once the caller has claimed the last item, a worker that
+        // has not come yet would find nothing, and is not waited for.
+        let work = |r: usize| {
+            for d in 0..runs {
+                let q = (r + d) % runs;
+                while take(q, r) {}
             }
         };
-        self.broadcast(&|r| {
-            run(r);
-            if r == 0 {
-                (1..last).for_each(run);
-            }
-        });
+        self.phase(&work, true);
         slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)
     }
 }
 
 /// Worker `r`: run each phase's `f(r)` until the pool is dropped.
 fn work(s: &Shared, r: usize) {
+    s.lock().started += 1;
+    s.done.notify_all();
     let mut seen = 0;
     loop {
         let mut spins = 0;
@@ -233,19 +304,56 @@ fn work(s: &Shared, r: usize) {
             seen = st.generation;
             st.job
         };
-        if let Some(Job(f)) = job {
-            // SAFETY: `broadcast` keeps `*f` alive until `pending` is 0,
-            // which needs this worker's decrement below.
-            let f = unsafe { &*f };
-            if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(r))) {
-                s.lock().panic.get_or_insert(p);
-            }
+        let Some(Job { f, gated }) = job else {
+            continue; // a gated phase over before this worker came
+        };
+        if gated && !enter(s, seen) {
+            continue;
         }
-        if s.pending.fetch_sub(1, Ordering::AcqRel) == 1 {
+        // SAFETY: `phase` keeps `*f` alive until `left` counts this
+        // worker, which it does below.
+        let f = unsafe { &*f };
+        if let Err(p) = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| f(r))) {
+            s.lock().panic.get_or_insert(p);
+        }
+        let left = s.left.fetch_add(1, Ordering::SeqCst) + 1;
+        // The last the caller waits for? (SeqCst: either the caller's
+        // count of `left` after closing sees this worker, or this worker
+        // sees the gate closed.)
+        let last = if gated {
+            let g = s.gate.load(Ordering::SeqCst);
+            g & CLOSED != 0 && (g & (CLOSED - 1)) as usize == left
+        } else {
+            left == s.workers.load(Ordering::Acquire)
+        };
+        if last {
             let st = s.lock();
             if st.caller_waiting {
                 s.done.notify_one();
             }
+        }
+    }
+}
+
+/// A phase's generation as the gate holds it, the gate open and empty.
+fn tag(generation: u64) -> u64 {
+    (generation & 0xffff_ffff) << 32
+}
+
+/// Enter the gated phase `generation` unless the caller has closed it (or
+/// it is over): whether this worker may run its job.
+fn enter(s: &Shared, generation: u64) -> bool {
+    let mut g = s.gate.load(Ordering::SeqCst);
+    loop {
+        if g & !(CLOSED | (CLOSED - 1)) != tag(generation) || g & CLOSED != 0 {
+            return false;
+        }
+        match s
+            .gate
+            .compare_exchange_weak(g, g + 1, Ordering::SeqCst, Ordering::SeqCst)
+        {
+            Ok(_) => return true,
+            Err(now) => g = now,
         }
     }
 }
