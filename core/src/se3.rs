@@ -142,9 +142,13 @@ impl Pose {
     #[allow(clippy::eq_op)] // `x − x` is the test
     pub fn is_finite(&self) -> bool {
         let (r, p) = (self.r.as_slice(), self.p.as_slice());
+        // Two sums of alternate numbers, so that the compiler pairs them
+        // in one register (the order of the sum does not change whether
+        // it is finite).
         let d = |x: f64| x - x;
-        let rows = (d(r[0]) + d(r[1]) + d(r[2])) + (d(r[3]) + d(r[4]) + d(r[5]));
-        (rows + (d(r[6]) + d(r[7]) + d(r[8])) + (d(p[0]) + d(p[1]) + d(p[2]))).is_finite()
+        let even = d(r[0]) + d(r[2]) + d(r[4]) + d(r[6]) + d(r[8]) + d(p[1]);
+        let odd = d(r[1]) + d(r[3]) + d(r[5]) + d(r[7]) + d(p[0]) + d(p[2]);
+        (even + odd).is_finite()
     }
 }
 
