@@ -951,6 +951,10 @@ pub struct ReconLawBatch<T: Copy> {
     e_e: [L; 6],
     /// `k_c, k_e`.
     k: [L; 2],
+    /// The law's `e_c`, `u` and term of the group being flushed, every
+    /// lane written by [`law_group`] (a field, not a local: a local was
+    /// cleared with `memset` at every flush).
+    r: [[L; 6]; 3],
 }
 
 /// By hand and inline (a derived `default` built the batch aside and
@@ -972,6 +976,7 @@ impl<T: Copy> Default for ReconLawBatch<T> {
             d: [z; 3],
             e_e: [z; 6],
             k: [z; 2],
+            r: [[z; 6]; 3],
         }
     }
 }
@@ -1088,8 +1093,8 @@ impl<T: Copy> ReconLawBatch<T> {
                 }
             }
         }
-        let mut r = [[L::default(); 6]; 3];
-        let finite = self.law(&mut r);
+        let finite = self.law();
+        let r = &self.r;
         let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
         for (l, finite) in finite.into_iter().enumerate().take(n) {
             // Taken in place (a replaced array of tags was copied by `memcpy`).
@@ -1133,14 +1138,33 @@ impl<T: Copy> ReconLawBatch<T> {
         solve_group(kind, &self.est, &self.pts, &self.img, &self.cam)
     }
 
-    avx_twin! {
-        /// [`law_group`] of every lane, for AVX when the CPU has it.
-        fn law / law_avx => law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES]
+    /// [`law_group`] of every lane into `self.r`, for AVX when the CPU has
+    /// it (`avx_twin`, by hand: it writes into `self`).
+    fn law(&mut self) -> [bool; LANES] {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx") {
+            // SAFETY: the CPU supports AVX (checked just above).
+            return unsafe { self.law_avx() };
+        }
+        self.law_lanes()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn law_avx(&mut self) -> [bool; LANES] {
+        self.law_lanes()
     }
 
     #[inline(always)]
-    fn law_lanes(&self, out: &mut [[L; 6]; 3]) -> [bool; LANES] {
-        law_group(&self.sensor, &self.est, &self.d, &self.e_e, &self.k, out)
+    fn law_lanes(&mut self) -> [bool; LANES] {
+        law_group(
+            &self.sensor,
+            &self.est,
+            &self.d,
+            &self.e_e,
+            &self.k,
+            &mut self.r,
+        )
     }
 }
 
