@@ -737,6 +737,20 @@ impl Controller {
         s.e_e = e_e.unwrap_or_else(Vec6::zeros);
     }
 
+    /// [`Self::set_image_reconstruction`] from a reference (a lane group's
+    /// result): copied once into the signals, not moved through an
+    /// `Option<Vec6>` on the stack.
+    #[inline(always)]
+    pub fn set_image_reconstruction_of(&mut self, e: usize, e_e: Option<&Vec6>) {
+        let s = &mut self.obs.signals[e];
+        s.measured = e_e.is_some();
+        s.fit_fallback = false;
+        s.e_e = match e_e {
+            Some(v) => *v,
+            None => Vec6::zeros(),
+        };
+    }
+
     /// [`Self::update`] with every image edge's `e_e` already stored by
     /// [`Self::set_image_reconstruction`] (only when
     /// [`Self::takes_batch_reconstruction`]).

@@ -1099,7 +1099,7 @@ enum Plants<'a> {
 #[inline(always)]
 fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &PoseLawEdge) {
     if let Some(e_e) = e_e {
-        c.set_image_reconstruction(x, e_e.copied());
+        c.set_image_reconstruction_of(x, e_e);
     }
     c.set_pose_law_edge(x, r);
 }
