@@ -843,7 +843,9 @@ impl<T: Copy> MotionBatch<T> {
         let Some(left) = self.left.take() else { return };
         let n = std::mem::take(&mut self.n);
         let finite = self.motion(left);
-        for (l, finite) in finite.into_iter().enumerate().take(n) {
+        // By reference: the array moved into an `IntoIter` kept the
+        // iterator's state in memory.
+        for (l, &finite) in finite.iter().enumerate().take(n) {
             let Some(tag) = self.tags[l].take() else {
                 continue;
             };
@@ -1096,7 +1098,9 @@ impl<T: Copy> ReconLawBatch<T> {
         let finite = self.law();
         let r = &self.r;
         let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
-        for (l, finite) in finite.into_iter().enumerate().take(n) {
+        // By reference: the array moved into an `IntoIter` kept the
+        // iterator's state in memory.
+        for (l, &finite) in finite.iter().enumerate().take(n) {
             // Taken in place (a replaced array of tags was copied by `memcpy`).
             let Some(tag) = self.tags[l].take() else {
                 continue;
