@@ -1096,4 +1096,26 @@ mod tests {
             assert_eq!(c.observer_velocity(), expect, "{}", m.law.name());
         }
     }
+
+    /// `set_image_reconstruction_of` (the lane groups' setter, by
+    /// reference) stores what `set_image_reconstruction` stores: `e_e` bit
+    /// for bit (−0 and NaN kept), zeros and not measured for `None`.
+    #[test]
+    fn image_reconstruction_by_reference_stores_what_the_value_setter_stores() {
+        let bits = |s: &EdgeSignals| (s.e_e.map(f64::to_bits), s.measured, s.fit_fallback);
+        let values = Vec6::new(-0.0, f64::NAN, 1.5, -2.25, f64::INFINITY, 1e-300);
+        for e_e in [Some(values), None] {
+            let (_, mut by_value) = follower(POSE);
+            let (_, mut by_ref) = follower(POSE);
+            for c in [&mut by_value, &mut by_ref] {
+                // A previous step's signals, to be replaced.
+                c.set_image_reconstruction(0, Some(Vec6::repeat(7.0)));
+            }
+            by_value.set_image_reconstruction(0, e_e);
+            by_ref.set_image_reconstruction_of(0, e_e.as_ref());
+            let (a, b) = (&by_value.signals()[0], &by_ref.signals()[0]);
+            assert_eq!(bits(a), bits(b), "{e_e:?}");
+            assert_eq!(a.measured, e_e.is_some());
+        }
+    }
 }
