@@ -26,21 +26,39 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 /// round the same in both, and neither enables fused multiply-add, so the
 /// bits are the same.
 macro_rules! avx_twin {
-    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&self, $arg:ident: $ty:ty) -> $ret:ty) => {
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
         $(#[$doc])*
-        fn $name(&self, $arg: $ty) -> $ret {
+        fn $name(&self $(, $arg: $ty)?) -> $ret {
             #[cfg(target_arch = "x86_64")]
             if std::is_x86_feature_detected!("avx") {
                 // SAFETY: the CPU supports AVX (checked just above).
-                return unsafe { self.$avx($arg) };
+                return unsafe { self.$avx($($arg)?) };
             }
-            self.$lanes($arg)
+            self.$lanes($($arg)?)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx")]
-        unsafe fn $avx(&self, $arg: $ty) -> $ret {
-            self.$lanes($arg)
+        unsafe fn $avx(&self $(, $arg: $ty)?) -> $ret {
+            self.$lanes($($arg)?)
+        }
+    };
+    // A kernel that writes its results into the batch.
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&mut self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+        $(#[$doc])*
+        fn $name(&mut self $(, $arg: $ty)?) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx") {
+                // SAFETY: the CPU supports AVX (checked just above).
+                return unsafe { self.$avx($($arg)?) };
+            }
+            self.$lanes($($arg)?)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx")]
+        unsafe fn $avx(&mut self $(, $arg: $ty)?) -> $ret {
+            self.$lanes($($arg)?)
         }
     };
 }
@@ -876,21 +894,9 @@ impl<T: Copy> MotionBatch<T> {
         exp_se3(&xl).compose(&g).compose(&right)
     }
 
-    /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`, by
-    /// hand: it writes into `self`).
-    fn motion(&mut self, left: Update) -> [bool; LANES] {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.motion_avx(left) };
-        }
-        self.motion_lanes(left)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn motion_avx(&mut self, left: Update) -> [bool; LANES] {
-        self.motion_lanes(left)
+    avx_twin! {
+        /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
+        fn motion / motion_avx => motion_lanes(&mut self, left: Update) -> [bool; LANES]
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -1142,21 +1148,10 @@ impl<T: Copy> ReconLawBatch<T> {
         solve_group(kind, &self.est, &self.pts, &self.img, &self.cam)
     }
 
-    /// [`law_group`] of every lane into `self.r`, for AVX when the CPU has
-    /// it (`avx_twin`, by hand: it writes into `self`).
-    fn law(&mut self) -> [bool; LANES] {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.law_avx() };
-        }
-        self.law_lanes()
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn law_avx(&mut self) -> [bool; LANES] {
-        self.law_lanes()
+    avx_twin! {
+        /// [`law_group`] of every lane into `self.r`, for AVX when the CPU has
+        /// it (`avx_twin`).
+        fn law / law_avx => law_lanes(&mut self) -> [bool; LANES]
     }
 
     #[inline(always)]
@@ -1618,21 +1613,10 @@ impl<T: Copy> RenderLawBatch<T> {
         }
     }
 
-    /// [`render_group`] of every lane into the image lanes, for AVX when
-    /// the CPU has it (`avx_twin`, by hand: it writes into `self`).
-    fn render_kernel(&mut self, kind: Kind) -> [bool; LANES] {
-        #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx") {
-            // SAFETY: the CPU supports AVX (checked just above).
-            return unsafe { self.render_avx(kind) };
-        }
-        self.render_lanes(kind)
-    }
-
-    #[cfg(target_arch = "x86_64")]
-    #[target_feature(enable = "avx")]
-    unsafe fn render_avx(&mut self, kind: Kind) -> [bool; LANES] {
-        self.render_lanes(kind)
+    avx_twin! {
+        /// [`render_group`] of every lane into the image lanes, for AVX when
+        /// the CPU has it (`avx_twin`).
+        fn render_kernel / render_avx => render_lanes(&mut self, kind: Kind) -> [bool; LANES]
     }
 
     #[inline(always)]

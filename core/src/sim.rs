@@ -733,23 +733,37 @@ impl StepInput<'_> {
         controllers: &[Controller],
         frames: &mut [Frame],
     ) {
+        batch.flush(|tag, uv| self.capture_lane(controllers, edge0, tag, uv, frames));
+    }
+
+    /// A rendered lane's image into its frame (`le`: the edge's index in
+    /// the block), as `capture_points_into` writes it: the lane's values
+    /// with their pixel noise added, or (`None`: a lane off the render's
+    /// common path) the scalar capture.
+    #[inline(always)]
+    fn capture_lane(
+        &self,
+        controllers: &[Controller],
+        edge0: usize,
+        (n, x, le): (usize, usize, usize),
+        uv: Option<&[f64; 2 * crate::lanes::POINTS]>,
+        frames: &mut [Frame],
+    ) {
         let model = self.model;
-        batch.flush(|(n, x, le), uv| {
-            let f = &mut frames[le];
-            match uv {
-                Some(uv) => {
-                    set_image(f, uv);
-                    add_pixel_noise(model, edge0 + le, self.k, f);
-                }
-                None => {
-                    let c = &controllers[n];
-                    let ed = &model.edges[edge0 + le];
-                    let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
-                    let pts = &c.edges()[x].points;
-                    capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
-                }
+        let f = &mut frames[le];
+        match uv {
+            Some(uv) => {
+                set_image(f, uv);
+                add_pixel_noise(model, edge0 + le, self.k, f);
             }
-        });
+            None => {
+                let c = &controllers[n];
+                let ed = &model.edges[edge0 + le];
+                let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
+                let pts = &c.edges()[x].points;
+                capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
+            }
+        }
     }
 
     /// The pending renders, reconstructions and law edges of a block's
@@ -769,22 +783,9 @@ impl StepInput<'_> {
     ) {
         let model = self.model;
         let cs: &[Controller] = controllers;
-        batch.render(model.noise.pixel_std > 0.0, |(n, x, le), uv| {
-            let f = &mut frames[le];
-            match uv {
-                Some(uv) => {
-                    set_image(f, uv);
-                    add_pixel_noise(model, edge0 + le, self.k, f);
-                }
-                None => {
-                    let c = &cs[n];
-                    let ed = &model.edges[edge0 + le];
-                    let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
-                    let pts = &c.edges()[x].points;
-                    capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
-                }
-            }
-            match f {
+        batch.render(model.noise.pixel_std > 0.0, |tag, uv| {
+            self.capture_lane(cs, edge0, tag, uv, frames);
+            match &frames[tag.2] {
                 Frame::Image(img) => Some(*img),
                 _ => None,
             }
