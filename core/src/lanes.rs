@@ -685,12 +685,7 @@ enum Update {
 /// (nalgebra's `cross`), each entry times `−h`.
 #[inline(always)]
 fn left_twist_lanes(sensor: &LPose, v: &[L; 6], h: L) -> [L; 6] {
-    let s = &sensor.r;
-    let rt = [
-        [s[0][0], s[1][0], s[2][0]],
-        [s[0][1], s[1][1], s[2][1]],
-        [s[0][2], s[1][2], s[2][2]],
-    ];
+    let rt = transpose(&sensor.r);
     let q = mat3_vec(&rt, &sensor.p);
     let p = [-q[0], -q[1], -q[2]];
     let rw = mat3_vec(&rt, &[v[3], v[4], v[5]]);
@@ -727,11 +722,25 @@ fn set_image_lane(
     points: &FeaturePoints,
     image: &Image,
 ) {
-    set_lane(est, l, estimate);
-    set_points(pts, l, points);
+    set_edge_lane((est, pts, cam), l, model, estimate, points);
     for (x, v) in img.iter_mut().zip(image.as_slice()) {
         x.0[l] = *v;
     }
+}
+
+/// Lane `l` of a reconstruction group's inputs but the image (which
+/// [`RenderLawBatch`] renders into its lane): the estimate, the points and
+/// the camera constants.
+#[inline(always)]
+fn set_edge_lane(
+    (est, pts, cam): (&mut LPose, &mut [[L; 3]; POINTS], &mut [L; 3]),
+    l: usize,
+    model: &CameraModel,
+    estimate: &Pose,
+    points: &FeaturePoints,
+) {
+    set_lane(est, l, estimate);
+    set_points(pts, l, points);
     set_camera_lane(cam, l, model);
 }
 
@@ -1207,11 +1216,7 @@ fn law_group(
         w[2] * kc,
     ];
     // `(e_e − ad_rotation_apply(Rᵀ, e_c)) * k_e`.
-    let rt = [
-        [r[0][0], r[1][0], r[2][0]],
-        [r[0][1], r[1][1], r[2][1]],
-        [r[0][2], r[1][2], r[2][2]],
-    ];
+    let rt = transpose(&r);
     let (v1, w1) = (mat3_vec(&rt, &p), mat3_vec(&rt, &w));
     let ke = k[1];
     let u = [
@@ -1372,16 +1377,8 @@ fn render_group(
     physical: &[bool; LANES],
     uv: &mut [L; 2 * POINTS],
 ) -> [bool; LANES] {
-    // `Pose::inv_compose`: `(Rᵀ R_ij, Rᵀ (p_ij − p))`.
-    let sr = &s.r;
-    let rt = [
-        [sr[0][0], sr[1][0], sr[2][0]],
-        [sr[0][1], sr[1][1], sr[2][1]],
-        [sr[0][2], sr[1][2], sr[2][2]],
-    ];
-    let r = mat3_mul(&rt, &g.r);
-    let d = [g.p[0] - s.p[0], g.p[1] - s.p[1], g.p[2] - s.p[2]];
-    let p = mat3_vec(&rt, &d);
+    // The points in the sensor's frame: `g_is⁻¹ g_ij` (`Pose::inv_compose`).
+    let LPose { r, p } = inv_compose_lanes(s, g);
     let [lambda, a, b] = *cam;
     // `x − x` is `±0` for a finite `x`, NaN otherwise: `nonfinite` stays
     // finite iff every coordinate and image value is; `zmin` is the
@@ -1442,15 +1439,20 @@ fn render_group(
     ok
 }
 
+/// `Rᵀ` in lanes.
+#[inline(always)]
+fn transpose(r: &[[L; 3]; 3]) -> [[L; 3]; 3] {
+    [
+        [r[0][0], r[1][0], r[2][0]],
+        [r[0][1], r[1][1], r[2][1]],
+        [r[0][2], r[1][2], r[2][2]],
+    ]
+}
+
 /// `a⁻¹ b` ([`Pose::inv_compose`]: `(Rᵀ R_b, Rᵀ (p_b − p))`) in lanes.
 #[inline(always)]
 fn inv_compose_lanes(a: &LPose, b: &LPose) -> LPose {
-    let s = &a.r;
-    let rt = [
-        [s[0][0], s[1][0], s[2][0]],
-        [s[0][1], s[1][1], s[2][1]],
-        [s[0][2], s[1][2], s[2][2]],
-    ];
+    let rt = transpose(&a.r);
     let d = [b.p[0] - a.p[0], b.p[1] - a.p[1], b.p[2] - a.p[2]];
     LPose {
         r: mat3_mul(&rt, &b.r),
@@ -1555,9 +1557,8 @@ impl<T: Copy> RenderLawBatch<T> {
         law.kind = Some(kind(&camera.model));
         let l = law.n;
         law.image[l] = true;
-        set_lane(&mut law.est, l, estimate);
-        set_points(&mut law.pts, l, points);
-        set_camera_lane(&mut law.cam, l, &camera.model);
+        let lanes = (&mut law.est, &mut law.pts, &mut law.cam);
+        set_edge_lane(lanes, l, &camera.model, estimate, points);
         (self.physical[l], self.rim.0[l]) = mirror(camera);
         set_lane(&mut self.gi, l, g_wi);
         set_lane(&mut self.gj, l, g_wj);

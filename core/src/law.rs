@@ -731,10 +731,7 @@ impl Controller {
     /// (bit-identical to [`reconstruct`] on the same inputs), for
     /// [`Self::update_reconstructed`].
     pub fn set_image_reconstruction(&mut self, e: usize, e_e: Option<Vec6>) {
-        let s = &mut self.obs.signals[e];
-        s.measured = e_e.is_some();
-        s.fit_fallback = false;
-        s.e_e = e_e.unwrap_or_else(Vec6::zeros);
+        self.set_image_reconstruction_of(e, e_e.as_ref());
     }
 
     /// [`Self::set_image_reconstruction`] from a reference (a lane group's
