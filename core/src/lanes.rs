@@ -19,16 +19,24 @@ use crate::se3::{
 };
 use std::ops::{Add, Div, Mul, Neg, Sub};
 
-/// A method compiled twice: `$name` runs `$lanes` compiled for AVX (in
-/// `$avx`) when the CPU has it, else for the baseline. Only the
-/// instruction encoding differs (a lane group in one 256-bit register
-/// instead of two SSE2 ones, half the register spills): IEEE `+ − × ÷ √`
-/// round the same in both, and neither enables fused multiply-add, so the
-/// bits are the same.
+/// A method compiled three times: `$name` runs `$lanes` compiled for
+/// AVX-512 F + VL (in `$avx512`) when the CPU has it, else for AVX (in
+/// `$avx`), else for the baseline. Only the instruction encoding differs:
+/// AVX holds a lane group in one 256-bit register instead of two SSE2
+/// ones (half the register spills); AVX-512 VL keeps the same 256-bit
+/// groups but has 32 registers instead of 16 (fewer spills again, ≈ 3%
+/// of a step, BENCHMARKS.md session 13). IEEE `+ − × ÷ √` round the same
+/// in all three, and none enables fused multiply-add (Rust never
+/// contracts `a * b + c`), so the bits are the same (the `twins` tests).
 macro_rules! avx_twin {
-    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
         $(#[$doc])*
         fn $name(&self $(, $arg: $ty)?) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx512vl") {
+                // SAFETY: the CPU supports AVX-512 F and VL (checked just above).
+                return unsafe { self.$avx512($($arg)?) };
+            }
             #[cfg(target_arch = "x86_64")]
             if std::is_x86_feature_detected!("avx") {
                 // SAFETY: the CPU supports AVX (checked just above).
@@ -42,11 +50,22 @@ macro_rules! avx_twin {
         unsafe fn $avx(&self $(, $arg: $ty)?) -> $ret {
             self.$lanes($($arg)?)
         }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512vl")]
+        unsafe fn $avx512(&self $(, $arg: $ty)?) -> $ret {
+            self.$lanes($($arg)?)
+        }
     };
     // A kernel that writes its results into the batch.
-    ($(#[$doc:meta])* fn $name:ident / $avx:ident => $lanes:ident(&mut self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&mut self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
         $(#[$doc])*
         fn $name(&mut self $(, $arg: $ty)?) -> $ret {
+            #[cfg(target_arch = "x86_64")]
+            if std::is_x86_feature_detected!("avx512vl") {
+                // SAFETY: the CPU supports AVX-512 F and VL (checked just above).
+                return unsafe { self.$avx512($($arg)?) };
+            }
             #[cfg(target_arch = "x86_64")]
             if std::is_x86_feature_detected!("avx") {
                 // SAFETY: the CPU supports AVX (checked just above).
@@ -58,6 +77,12 @@ macro_rules! avx_twin {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx")]
         unsafe fn $avx(&mut self $(, $arg: $ty)?) -> $ret {
+            self.$lanes($($arg)?)
+        }
+
+        #[cfg(target_arch = "x86_64")]
+        #[target_feature(enable = "avx512f,avx512vl")]
+        unsafe fn $avx512(&mut self $(, $arg: $ty)?) -> $ret {
             self.$lanes($($arg)?)
         }
     };
@@ -274,8 +299,8 @@ impl<T: Copy> Batch<T> {
     }
 
     avx_twin! {
-        /// [`Self::solve_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn solve / solve_avx => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
+        /// [`Self::solve_lanes`], for AVX-512 or AVX when the CPU has it (`avx_twin`).
+        fn solve / solve_avx / solve_avx512 => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
     }
 
     /// The common path of [`reconstruct`] in lanes: the normal equations,
@@ -904,8 +929,8 @@ impl<T: Copy> MotionBatch<T> {
     }
 
     avx_twin! {
-        /// [`Self::motion_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn motion / motion_avx => motion_lanes(&mut self, left: Update) -> [bool; LANES]
+        /// [`Self::motion_lanes`], for AVX-512 or AVX when the CPU has it (`avx_twin`).
+        fn motion / motion_avx / motion_avx512 => motion_lanes(&mut self, left: Update) -> [bool; LANES]
     }
 
     /// The new poses and, per lane, whether all twelve numbers are finite:
@@ -1148,8 +1173,8 @@ impl<T: Copy> ReconLawBatch<T> {
     }
 
     avx_twin! {
-        /// [`solve_group`] of the image lanes, for AVX when the CPU has it.
-        fn solve / solve_avx => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
+        /// [`solve_group`] of the image lanes, for AVX-512 or AVX when the CPU has it.
+        fn solve / solve_avx / solve_avx512 => solve_lanes(&self, kind: Kind) -> ([L; 6], [bool; LANES])
     }
 
     #[inline(always)]
@@ -1158,9 +1183,9 @@ impl<T: Copy> ReconLawBatch<T> {
     }
 
     avx_twin! {
-        /// [`law_group`] of every lane into `self.r`, for AVX when the CPU has
+        /// [`law_group`] of every lane into `self.r`, for AVX-512 or AVX when the CPU has
         /// it (`avx_twin`).
-        fn law / law_avx => law_lanes(&mut self) -> [bool; LANES]
+        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> [bool; LANES]
     }
 
     #[inline(always)]
@@ -1336,8 +1361,8 @@ impl<T: Copy> RenderBatch<T> {
     }
 
     avx_twin! {
-        /// [`Self::render_lanes`], for AVX when the CPU has it (`avx_twin`).
-        fn render / render_avx => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
+        /// [`Self::render_lanes`], for AVX-512 or AVX when the CPU has it (`avx_twin`).
+        fn render / render_avx / render_avx512 => render_lanes(&self, kind: Kind) -> ([L; 2 * POINTS], [bool; LANES])
     }
 
     #[inline(always)]
@@ -1615,9 +1640,9 @@ impl<T: Copy> RenderLawBatch<T> {
     }
 
     avx_twin! {
-        /// [`render_group`] of every lane into the image lanes, for AVX when
+        /// [`render_group`] of every lane into the image lanes, for AVX-512 or AVX when
         /// the CPU has it (`avx_twin`).
-        fn render_kernel / render_avx => render_lanes(&mut self, kind: Kind) -> [bool; LANES]
+        fn render_kernel / render_avx / render_avx512 => render_lanes(&mut self, kind: Kind) -> [bool; LANES]
     }
 
     #[inline(always)]
