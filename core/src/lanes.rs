@@ -1697,3 +1697,176 @@ impl<T: Copy> RenderLawBatch<T> {
         });
     }
 }
+
+/// Each lane kernel's three compilations (`avx_twin`: baseline, AVX,
+/// AVX-512 VL) give the same bits on the same inputs, on whichever of them
+/// this CPU runs (the `core/tests/lanes.rs` tests compare the dispatched
+/// one with the scalar path; these compare the ones it does not pick).
+/// The inputs are arbitrary numbers, NaN and ±∞ included: the kernels
+/// compute every operation on every lane whatever its value. Results are
+/// compared through `{:?}`, which tells every finite bit pattern and the
+/// zeros' signs apart and prints every NaN as `NaN` (a NaN's payload may
+/// follow the operand order the compiler picked).
+#[cfg(all(test, target_arch = "x86_64"))]
+mod twins {
+    use super::*;
+
+    /// xorshift64*: deterministic, no dependency.
+    struct Numbers(u64);
+
+    impl Numbers {
+        fn next(&mut self) -> f64 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let u = self.0.wrapping_mul(0x2545_f491_4f6c_dd1d);
+            match u % 64 {
+                0 => f64::NAN,
+                1 => f64::INFINITY,
+                2 => -f64::INFINITY,
+                3 => 0.0,
+                4 => -0.0,
+                // Small values (the exponentials' series branch) and ordinary ones.
+                5..=12 => ((u >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 1e-7,
+                _ => ((u >> 11) as f64 / (1u64 << 53) as f64 - 0.5) * 4.0,
+            }
+        }
+        fn l(&mut self) -> L {
+            L(std::array::from_fn(|_| self.next()))
+        }
+        fn ls<const N: usize>(&mut self) -> [L; N] {
+            std::array::from_fn(|_| self.l())
+        }
+        fn pose(&mut self) -> LPose {
+            LPose {
+                r: std::array::from_fn(|_| self.ls()),
+                p: self.ls(),
+            }
+        }
+        fn flags(&mut self) -> [bool; LANES] {
+            std::array::from_fn(|_| self.next() > 0.0)
+        }
+    }
+
+    const CASES: u64 = 300;
+    const KINDS: [Kind; 2] = [Kind::Pinhole, Kind::Panoramic];
+
+    /// `run(seed, isa)` with `isa` 0 (baseline), 1 (AVX), 2 (AVX-512 VL)
+    /// equal on every seed, for each compilation the CPU can run.
+    fn same_on_every_twin(run: impl Fn(u64, u8) -> String) {
+        let avx = std::is_x86_feature_detected!("avx");
+        let avx512 = std::is_x86_feature_detected!("avx512vl");
+        for seed in 1..=CASES {
+            let base = run(seed, 0);
+            if avx {
+                assert_eq!(run(seed, 1), base, "AVX twin, case {seed}");
+            }
+            if avx512 {
+                assert_eq!(run(seed, 2), base, "AVX-512 twin, case {seed}");
+            }
+        }
+    }
+
+    #[test]
+    fn the_reconstruction_is_the_same_in_every_compilation() {
+        same_on_every_twin(|seed, isa| {
+            let mut n = Numbers(seed);
+            let mut b = Batch::<()>::default();
+            (b.est, b.pts, b.img, b.cam) =
+                (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
+            let kind = KINDS[seed as usize % 2];
+            // SAFETY: each twin is called only where the CPU has its features.
+            let out = unsafe {
+                match isa {
+                    0 => b.solve_lanes(kind),
+                    1 => b.solve_avx(kind),
+                    _ => b.solve_avx512(kind),
+                }
+            };
+            format!("{out:?}")
+        });
+    }
+
+    #[test]
+    fn the_motion_is_the_same_in_every_compilation() {
+        same_on_every_twin(|seed, isa| {
+            let mut n = Numbers(seed);
+            let mut b = MotionBatch::<()>::default();
+            (b.xl, b.g, b.xr) = (n.ls(), n.pose(), n.ls());
+            (b.sensor, b.v, b.h) = (n.pose(), n.ls(), n.l());
+            let left = [Update::Plant, Update::Observer, Update::ObserverOf][seed as usize % 3];
+            // SAFETY: as above.
+            let ok = unsafe {
+                match isa {
+                    0 => b.motion_lanes(left),
+                    1 => b.motion_avx(left),
+                    _ => b.motion_avx512(left),
+                }
+            };
+            format!("{ok:?} {:?}", b.out)
+        });
+    }
+
+    #[test]
+    fn the_pose_law_and_its_reconstruction_are_the_same_in_every_compilation() {
+        same_on_every_twin(|seed, isa| {
+            let mut n = Numbers(seed);
+            let mut b = ReconLawBatch::<()>::default();
+            (b.est, b.pts, b.img, b.cam) =
+                (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
+            (b.sensor, b.d, b.e_e, b.k) = (n.pose(), n.ls(), n.ls(), n.ls());
+            let kind = KINDS[seed as usize % 2];
+            // SAFETY: as above.
+            let (solved, ok) = unsafe {
+                match isa {
+                    0 => (b.solve_lanes(kind), b.law_lanes()),
+                    1 => (b.solve_avx(kind), b.law_avx()),
+                    _ => (b.solve_avx512(kind), b.law_avx512()),
+                }
+            };
+            format!("{solved:?} {ok:?} {:?}", b.r)
+        });
+    }
+
+    #[test]
+    fn the_render_is_the_same_in_every_compilation() {
+        same_on_every_twin(|seed, isa| {
+            let mut n = Numbers(seed);
+            let mut b = RenderBatch::<()>::default();
+            (b.cam, b.rim, b.physical) = (n.ls(), n.l(), n.flags());
+            (b.s, b.g, b.pts) = (n.pose(), n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()]);
+            let kind = KINDS[seed as usize % 2];
+            // SAFETY: as above.
+            let out = unsafe {
+                match isa {
+                    0 => b.render_lanes(kind),
+                    1 => b.render_avx(kind),
+                    _ => b.render_avx512(kind),
+                }
+            };
+            format!("{out:?}")
+        });
+    }
+
+    #[test]
+    fn the_render_into_the_law_is_the_same_in_every_compilation() {
+        same_on_every_twin(|seed, isa| {
+            let mut n = Numbers(seed);
+            let mut b = RenderLawBatch::<()>::default();
+            (b.gi, b.gj, b.rim, b.physical) = (n.pose(), n.pose(), n.l(), n.flags());
+            let law = &mut b.law;
+            (law.sensor, law.pts, law.cam, law.d) =
+                (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
+            let kind = KINDS[seed as usize % 2];
+            // SAFETY: as above.
+            let ok = unsafe {
+                match isa {
+                    0 => b.render_lanes(kind),
+                    1 => b.render_avx(kind),
+                    _ => b.render_avx512(kind),
+                }
+            };
+            format!("{ok:?} {:?} {:?} {:?}", b.g, b.errors, b.law.img)
+        });
+    }
+}
