@@ -772,9 +772,7 @@ fn set_edge_lane(
 /// Lane `l` of the points in lanes set to `points`.
 fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
     for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
-        for (i, x) in dst.iter_mut().enumerate() {
-            x.0[l] = src[i];
-        }
+        set_lane3(dst, l, src.as_slice());
     }
 }
 
@@ -829,9 +827,7 @@ impl<T: Copy> MotionBatch<T> {
         if !self.takes(Update::Observer) {
             return false;
         }
-        for (i, x) in self.xl.iter_mut().enumerate() {
-            x.0[self.n] = xi_left[i];
-        }
+        set_lane6(&mut self.xl, self.n, xi_left);
         self.push(tag, g, xi_right)
     }
 
@@ -853,9 +849,7 @@ impl<T: Copy> MotionBatch<T> {
         }
         let l = self.n;
         set_lane(&mut self.sensor, l, sensor);
-        for (i, x) in self.v.iter_mut().enumerate() {
-            x.0[l] = v[i];
-        }
+        set_lane6(&mut self.v, l, v);
         self.h.0[l] = h;
         self.push(tag, g, xi_right)
     }
@@ -881,9 +875,7 @@ impl<T: Copy> MotionBatch<T> {
     fn push(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         let l = self.n;
         set_lane(&mut self.g, l, g);
-        for (i, x) in self.xr.iter_mut().enumerate() {
-            x.0[l] = xi_right[i];
-        }
+        set_lane6(&mut self.xr, l, xi_right);
         self.tags[l] = Some(tag);
         self.n += 1;
         true
@@ -1039,9 +1031,7 @@ impl<T: Copy> ReconLawBatch<T> {
     #[inline(always)]
     fn set_law(&mut self, l: usize, tag: T, sensor: &Pose, d: &Vec3, gains: &Gains) {
         set_lane(&mut self.sensor, l, sensor);
-        for (i, x) in self.d.iter_mut().enumerate() {
-            x.0[l] = d[i];
-        }
+        set_lane3(&mut self.d, l, d.as_slice());
         self.k[0].0[l] = gains.k_c;
         self.k[1].0[l] = gains.k_e;
         self.tags[l] = Some(tag);
@@ -1092,9 +1082,7 @@ impl<T: Copy> ReconLawBatch<T> {
         let l = self.n;
         self.image[l] = false;
         set_lane(&mut self.est, l, estimate);
-        for (i, x) in self.e_e.iter_mut().enumerate() {
-            x.0[l] = e_e[i];
-        }
+        set_lane6(&mut self.e_e, l, e_e);
         self.set_law(l, tag, sensor, d, gains);
         true
     }
@@ -1297,16 +1285,64 @@ pub struct RenderBatch<T: Copy> {
     pts: [[L; 3]; POINTS],
 }
 
-/// Lane `l` of a pose in lanes set to `g` (the inverse of [`lane_pose`]).
+/// `*lo, *hi = src[0], src[1]`: on x86_64 one SSE2 load of both numbers
+/// and a store of each half (three instructions instead of four; moves,
+/// every bit kept). The packing of lanes is mostly such moves (≈ 7 poses
+/// an edge-step, BENCHMARKS.md session 13).
+#[inline(always)]
+fn set_pair(lo: &mut f64, hi: &mut f64, src: &[f64; 2]) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of every x86_64 target; the pointers come from
+    // references to two `f64`s (`src` to an array of two).
+    unsafe {
+        use std::arch::x86_64::{_mm_loadu_pd, _mm_storeh_pd, _mm_storel_pd};
+        let v = _mm_loadu_pd(src.as_ptr());
+        _mm_storel_pd(lo, v);
+        _mm_storeh_pd(hi, v);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        (*lo, *hi) = (src[0], src[1]);
+    }
+}
+
+/// `src[k..k + 2]` as an array (`k` is a constant where it is called: no
+/// test is left).
+#[inline(always)]
+fn two(src: &[f64], k: usize) -> &[f64; 2] {
+    src[k..k + 2].try_into().expect("two numbers")
+}
+
+/// Lane `l` of six lanes set to `v`, two numbers at a time ([`set_pair`]).
+#[inline(always)]
+fn set_lane6(dst: &mut [L; 6], l: usize, v: &Vec6) {
+    let [a, b, c, d, e, f] = dst;
+    let v = v.as_slice();
+    set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+    set_pair(&mut c.0[l], &mut d.0[l], two(v, 2));
+    set_pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+}
+
+/// Lane `l` of three lanes set to `v` ([`set_pair`] for the first two).
+#[inline(always)]
+fn set_lane3(dst: &mut [L; 3], l: usize, v: &[f64]) {
+    let [a, b, c] = dst;
+    set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+    c.0[l] = v[2];
+}
+
+/// Lane `l` of a pose in lanes set to `g` (the inverse of [`lane_pose`]),
+/// two numbers at a time ([`set_pair`]; `g.r` is stored column by column).
+#[inline(always)]
 fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
-    for (i, row) in dst.r.iter_mut().enumerate() {
-        for (j, x) in row.iter_mut().enumerate() {
-            x.0[l] = g.r[(i, j)];
-        }
-    }
-    for (i, x) in dst.p.iter_mut().enumerate() {
-        x.0[l] = g.p[i];
-    }
+    let [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]] = &mut dst.r;
+    let r = g.r.as_slice();
+    set_pair(&mut r00.0[l], &mut r10.0[l], two(r, 0));
+    set_pair(&mut r20.0[l], &mut r01.0[l], two(r, 2));
+    set_pair(&mut r11.0[l], &mut r21.0[l], two(r, 4));
+    set_pair(&mut r02.0[l], &mut r12.0[l], two(r, 6));
+    r22.0[l] = r[8];
+    set_lane3(&mut dst.p, l, g.p.as_slice());
 }
 
 impl<T: Copy> RenderBatch<T> {
