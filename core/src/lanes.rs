@@ -276,7 +276,7 @@ impl<T: Copy> Batch<T> {
         for (l, (tag, ok)) in tags.into_iter().zip(ok).enumerate().take(n) {
             let Some(tag) = tag else { continue };
             let e_e = if ok {
-                Some(Vec6::from_fn(|i, _| x[i].0[l]))
+                Some(lane6(&x, l))
             } else {
                 self.scalar(kind, l)
             };
@@ -802,15 +802,32 @@ fn camera_constants(m: &CameraModel) -> [f64; 3] {
     }
 }
 
-/// Lane `l` of a pose in lanes.
+/// Lane `l` of six lanes, two numbers at a time ([`get_pair`]).
+#[inline(always)]
+fn lane6(x: &[L; 6], l: usize) -> Vec6 {
+    let mut v = Vec6::zeros();
+    let d = v.as_mut_slice();
+    let [a, b, c, e, f, g] = x;
+    get_pair(two_mut(d, 0), &a.0[l], &b.0[l]);
+    get_pair(two_mut(d, 2), &c.0[l], &e.0[l]);
+    get_pair(two_mut(d, 4), &f.0[l], &g.0[l]);
+    v
+}
+
+/// Lane `l` of a pose in lanes, two numbers at a time ([`get_pair`]).
+#[inline(always)]
 fn lane_pose(g: &LPose, l: usize) -> Pose {
     let mut pose = Pose::identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            pose.r[(i, j)] = g.r[i][j].0[l];
-        }
-        pose.p[i] = g.p[i].0[l];
-    }
+    let [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]] = &g.r;
+    let r = pose.r.as_mut_slice();
+    get_pair(two_mut(r, 0), &r00.0[l], &r10.0[l]);
+    get_pair(two_mut(r, 2), &r20.0[l], &r01.0[l]);
+    get_pair(two_mut(r, 4), &r11.0[l], &r21.0[l]);
+    get_pair(two_mut(r, 6), &r02.0[l], &r12.0[l]);
+    r[8] = r22.0[l];
+    let p = pose.p.as_mut_slice();
+    get_pair(two_mut(p, 0), &g.p[0].0[l], &g.p[1].0[l]);
+    p[2] = g.p[2].0[l];
     pose
 }
 
@@ -1111,7 +1128,7 @@ impl<T: Copy> ReconLawBatch<T> {
                         continue;
                     }
                     let e_e = if ok[l] {
-                        Some(Vec6::from_fn(|i, _| x[i].0[l]))
+                        Some(lane6(&x, l))
                     } else {
                         self.scalar_reconstruct(kind, l)
                     };
@@ -1125,7 +1142,7 @@ impl<T: Copy> ReconLawBatch<T> {
         }
         let finite = self.law();
         let r = &self.r;
-        let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
+        let lane = lane6;
         // By reference: the array moved into an `IntoIter` kept the
         // iterator's state in memory.
         for (l, &finite) in finite.iter().enumerate().take(n) {
@@ -1304,6 +1321,29 @@ fn set_pair(lo: &mut f64, hi: &mut f64, src: &[f64; 2]) {
     {
         (*lo, *hi) = (src[0], src[1]);
     }
+}
+
+/// `dst = [*lo, *hi]`, the inverse of [`set_pair`]: two half loads and one
+/// store (on x86_64).
+#[inline(always)]
+fn get_pair(dst: &mut [f64; 2], lo: &f64, hi: &f64) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of every x86_64 target; the pointers come from
+    // references to two `f64`s (`dst` to an array of two).
+    unsafe {
+        use std::arch::x86_64::{_mm_load_sd, _mm_loadh_pd, _mm_storeu_pd};
+        _mm_storeu_pd(dst.as_mut_ptr(), _mm_loadh_pd(_mm_load_sd(lo), hi));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        *dst = [*lo, *hi];
+    }
+}
+
+/// `dst[k..k + 2]` as an array (see [`two`]).
+#[inline(always)]
+fn two_mut(dst: &mut [f64], k: usize) -> &mut [f64; 2] {
+    (&mut dst[k..k + 2]).try_into().expect("two numbers")
 }
 
 /// `src[k..k + 2]` as an array (`k` is a constant where it is called: no
