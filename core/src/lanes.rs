@@ -874,6 +874,7 @@ impl<T: Copy> MotionBatch<T> {
     /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
     /// group is full or holds observers.
     #[must_use]
+    #[inline(always)]
     pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         self.takes(Update::Plant) && self.push(tag, g, xi_right)
     }
