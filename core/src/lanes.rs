@@ -771,6 +771,13 @@ fn set_edge_lane(
 
 /// Lane `l` of the points in lanes set to `points`.
 fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
+    // `POINTS` points (every rendered edge's) in one test, not one a point.
+    if let Ok(src) = <&[Vec3; POINTS]>::try_from(points.as_slice()) {
+        for (dst, src) in dst.iter_mut().zip(src) {
+            set_lane3(dst, l, src.as_slice());
+        }
+        return;
+    }
     for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
         set_lane3(dst, l, src.as_slice());
     }
