@@ -864,9 +864,34 @@ impl<T: Copy> MotionBatch<T> {
     pub fn push_observer_of(
         &mut self,
         tag: T,
-        (sensor, v, h): (&Pose, &Vec6, f64),
+        left: (&Pose, &Vec6, f64),
         g: &Pose,
         xi_right: &Vec6,
+    ) -> bool {
+        self.push_observer_of_lanes(tag, left, g, |x, l| set_lane6(x, l, xi_right))
+    }
+
+    /// [`Self::push_observer_of`] with `ξ_R = u * h` (nalgebra's) given
+    /// as `(u, h)`: multiplied in the lanes' packing.
+    #[must_use]
+    #[inline]
+    pub fn push_observer_of_scaled(
+        &mut self,
+        tag: T,
+        left: (&Pose, &Vec6, f64),
+        g: &Pose,
+        (u, h): (&Vec6, f64),
+    ) -> bool {
+        self.push_observer_of_lanes(tag, left, g, |x, l| set_lane6_scaled(x, l, u, h))
+    }
+
+    #[inline(always)]
+    fn push_observer_of_lanes(
+        &mut self,
+        tag: T,
+        (sensor, v, h): (&Pose, &Vec6, f64),
+        g: &Pose,
+        xi_right: impl FnOnce(&mut [L; 6], usize),
     ) -> bool {
         if !self.takes(Update::ObserverOf) {
             return false;
@@ -875,7 +900,7 @@ impl<T: Copy> MotionBatch<T> {
         set_lane(&mut self.sensor, l, sensor);
         set_lane6(&mut self.v, l, v);
         self.h.0[l] = h;
-        self.push(tag, g, xi_right)
+        self.push_lanes(tag, g, xi_right)
     }
 
     /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
@@ -884,6 +909,14 @@ impl<T: Copy> MotionBatch<T> {
     #[inline(always)]
     pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         self.takes(Update::Plant) && self.push(tag, g, xi_right)
+    }
+
+    /// [`Self::push_plant`] with `ξ_R = v * h` (nalgebra's) given as
+    /// `(v, h)`: multiplied in the lanes' packing.
+    #[must_use]
+    #[inline(always)]
+    pub fn push_plant_scaled(&mut self, tag: T, g: &Pose, (v, h): (&Vec6, f64)) -> bool {
+        self.takes(Update::Plant) && self.push_lanes(tag, g, |x, l| set_lane6_scaled(x, l, v, h))
     }
 
     /// Whether the group takes an update of this kind (then of this kind).
@@ -898,9 +931,15 @@ impl<T: Copy> MotionBatch<T> {
 
     #[inline(always)]
     fn push(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
+        self.push_lanes(tag, g, |x, l| set_lane6(x, l, xi_right))
+    }
+
+    /// `g` and (by `xi_right`) `ξ_R` into the next lane.
+    #[inline(always)]
+    fn push_lanes(&mut self, tag: T, g: &Pose, xi_right: impl FnOnce(&mut [L; 6], usize)) -> bool {
         let l = self.n;
         set_lane(&mut self.g, l, g);
-        set_lane6(&mut self.xr, l, xi_right);
+        xi_right(&mut self.xr, l);
         self.tags[l] = Some(tag);
         self.n += 1;
         true
@@ -1369,6 +1408,35 @@ fn set_lane6(dst: &mut [L; 6], l: usize, v: &Vec6) {
     set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
     set_pair(&mut c.0[l], &mut d.0[l], two(v, 2));
     set_pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+}
+
+/// Lane `l` of six lanes set to `v * h` (nalgebra's `x * h` of each
+/// number, two at a time: one SSE2 multiply of a pair is two of `x * h`),
+/// not computed into a `Vec6` on the stack first.
+#[inline(always)]
+fn set_lane6_scaled(dst: &mut [L; 6], l: usize, v: &Vec6, h: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let [a, b, c, d, e, f] = dst;
+        let v = v.as_slice();
+        let pair = |lo: &mut f64, hi: &mut f64, src: &[f64; 2]| {
+            // SAFETY: SSE2 is part of every x86_64 target; the pointers
+            // come from references to two `f64`s (`src` to an array of two).
+            unsafe {
+                use std::arch::x86_64::{
+                    _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeh_pd, _mm_storel_pd,
+                };
+                let x = _mm_mul_pd(_mm_loadu_pd(src.as_ptr()), _mm_set1_pd(h));
+                _mm_storel_pd(lo, x);
+                _mm_storeh_pd(hi, x);
+            }
+        };
+        pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+        pair(&mut c.0[l], &mut d.0[l], two(v, 2));
+        pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    set_lane6(dst, l, &(v * h));
 }
 
 /// Lane `l` of three lanes set to `v` ([`set_pair`] for the first two).

@@ -1131,9 +1131,10 @@ fn advance_bodies(
                         obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
                     }
                     let c = &cs[n];
-                    let (est, xi_right) = (&c.estimates()[e], c.observer_right_twist(e, h));
+                    // `ξ_R = h u` (`observer_right_twist`) multiplied in the lanes.
+                    let (est, u) = (&c.estimates()[e], &c.signals()[e].u);
                     let left = (c.sensor_pose(), c.observer_velocity_ref(), h);
-                    let pushed = obs.push_observer_of((n, e), left, est, &xi_right);
+                    let pushed = obs.push_observer_of_scaled((n, e), left, est, (u, h));
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }
@@ -1153,7 +1154,7 @@ fn advance_bodies(
                 pls.push_plant(n, ps[n].pose(), &xi)
             }
             // `Plant::begin_advance` of a kinematic plant.
-            Plants::Kinematic(g) => pls.push_plant(n, &g[n], &(input * h)),
+            Plants::Kinematic(g) => pls.push_plant_scaled(n, &g[n], (&input, h)),
         };
         debug_assert!(pushed, "a group not full takes a plant");
     }

@@ -224,20 +224,23 @@ fn pose() -> impl Strategy<Value = Pose> {
 
 /// One update: an observer's `(ξ_L, ḡ, ξ_R)`, an observer's
 /// `(g_is, V_wi, h, ḡ, ξ_R)` (`ξ_L` computed in the lanes) or a plant's
-/// `(g, ξ)`.
+/// `(g, ξ)`; `Some(h)`: `ξ_R` pushed as `(ξ_R, h)`, for `ξ_R h`
+/// (`push_observer_of_scaled`, `push_plant_scaled`).
 #[derive(Debug, Clone)]
 enum Motion {
     Observer(Vec6, Pose, Vec6),
-    ObserverOf((Pose, Vec6, f64), Pose, Vec6),
-    Plant(Pose, Vec6),
+    ObserverOf((Pose, Vec6, f64), Pose, Vec6, Option<f64>),
+    Plant(Pose, Vec6, Option<f64>),
 }
 
 fn motion() -> impl Strategy<Value = Motion> {
     let of = (pose(), twist(), 1e-3f64..0.1);
-    (0u8..3, twist(), pose(), twist(), of).prop_map(|(kind, l, g, r, of)| match kind {
+    // A step far from 1 (and a negative one): `ξ_R h` differs from `ξ_R`.
+    let scale = prop_oneof![Just(None), (1e-3f64..0.1).prop_map(Some), Just(Some(-7.5))];
+    (0u8..3, twist(), pose(), twist(), of, scale).prop_map(|(kind, l, g, r, of, s)| match kind {
         0 => Motion::Observer(l, g, r),
-        1 => Motion::ObserverOf(of, g, r),
-        _ => Motion::Plant(g, r),
+        1 => Motion::ObserverOf(of, g, r, s),
+        _ => Motion::Plant(g, r, s),
     })
 }
 
@@ -257,8 +260,12 @@ proptest! {
         let mut got: Vec<Option<Pose>> = vec![None; ms.len()];
         let push = |b: &mut MotionBatch<usize>, i: usize, m: &Motion| match m {
             Motion::Observer(l, g, r) => b.push_observer(i, l, g, r),
-            Motion::ObserverOf((s, v, h), g, r) => b.push_observer_of(i, (s, v, *h), g, r),
-            Motion::Plant(g, r) => b.push_plant(i, g, r),
+            Motion::ObserverOf((s, v, h), g, r, None) => b.push_observer_of(i, (s, v, *h), g, r),
+            Motion::ObserverOf((s, v, h), g, r, Some(k)) => {
+                b.push_observer_of_scaled(i, (s, v, *h), g, (r, *k))
+            }
+            Motion::Plant(g, r, None) => b.push_plant(i, g, r),
+            Motion::Plant(g, r, Some(k)) => b.push_plant_scaled(i, g, (r, *k)),
         };
         for (i, m) in ms.iter().enumerate() {
             if !push(&mut batch, i, m) {
@@ -270,12 +277,15 @@ proptest! {
         for (i, m) in ms.iter().enumerate() {
             let want = match m {
                 Motion::Observer(l, g, r) => exp_se3(l).compose(g).compose(&exp_se3(r)),
-                Motion::ObserverOf((s, v, h), g, r) => {
-                    // `Controller::begin_observer_advance`'s `ξ_L`.
+                Motion::ObserverOf((s, v, h), g, r, k) => {
+                    // `Controller::begin_observer_advance`'s `ξ_L`, and
+                    // `observer_right_twist`'s `ξ_R = u h`.
                     let l = ad_apply(&s.inverse(), v) * -h;
-                    exp_se3(&l).compose(g).compose(&exp_se3(r))
+                    let r = k.map_or(*r, |k| r * k);
+                    exp_se3(&l).compose(g).compose(&exp_se3(&r))
                 }
-                Motion::Plant(g, r) => g.compose(&exp_se3(r)),
+                // `Plant::begin_advance`'s `input * h`.
+                Motion::Plant(g, r, k) => g.compose(&exp_se3(&k.map_or(*r, |k| r * k))),
             };
             let have = got[i].expect("every pushed update is computed once");
             prop_assert_eq!(pose_bits(&have), pose_bits(&want), "update {} of {}: {:?}", i, ms.len(), m);
