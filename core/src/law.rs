@@ -742,10 +742,12 @@ impl Controller {
         let s = &mut self.obs.signals[e];
         s.measured = e_e.is_some();
         s.fit_fallback = false;
-        s.e_e = match e_e {
-            Some(v) => *v,
-            None => Vec6::zeros(),
-        };
+        // Stored in each branch: a `match` giving the value went through a
+        // temporary on the stack.
+        match e_e {
+            Some(v) => s.e_e = *v,
+            None => s.e_e = Vec6::zeros(),
+        }
     }
 
     /// [`Self::update`] with every image edge's `e_e` already stored by
