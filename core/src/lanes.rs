@@ -1157,6 +1157,14 @@ impl<T: Copy> ReconLawBatch<T> {
     /// reconstruction (`Some(e_e)` for an image edge, `None` for one
     /// pushed with its `e_e`) and its [`PoseLawEdge`].
     pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
+        self.flush_x2(|tag, e_e, r, _| out(tag, e_e, r));
+    }
+
+    /// [`Self::flush`], with each edge's `‖e_c‖² + ‖e_e‖²` as
+    /// [`crate::metrics::EdgeTerm::of`] sums it from the signals the edge
+    /// leaves (`e_e`: zeros when not measured), computed in the lanes (a
+    /// non-finite lane: by the scalar sums).
+    fn flush_x2(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, f64)) {
         let n = std::mem::take(&mut self.n);
         if n == 0 {
             return;
@@ -1187,7 +1195,7 @@ impl<T: Copy> ReconLawBatch<T> {
                 }
             }
         }
-        let finite = self.law();
+        let (finite, x2) = self.law();
         let r = &self.r;
         let lane = lane6;
         // By reference: the array moved into an `IntoIter` kept the
@@ -1198,12 +1206,15 @@ impl<T: Copy> ReconLawBatch<T> {
                 continue;
             };
             let e_e = lane(&self.e_e, l);
-            let edge = if finite {
-                PoseLawEdge {
+            let (edge, x2) = if finite {
+                // Every input of the lane's sums finite (they are in
+                // `e_c` and `u`): the scalar sums' bits.
+                let edge = PoseLawEdge {
                     e_c: lane(&r[0], l),
                     u: lane(&r[1], l),
                     term: lane(&r[2], l),
-                }
+                };
+                (edge, x2.0[l])
             } else {
                 // NaNs: the scalar path's (see `MotionBatch::flush`).
                 let gains = Gains {
@@ -1212,10 +1223,11 @@ impl<T: Copy> ReconLawBatch<T> {
                 };
                 let d = Vec3::from_fn(|i, _| self.d[i].0[l]);
                 let (s, g) = (lane_pose(&self.sensor, l), lane_pose(&self.est, l));
-                pose_law_edge(&s, &g, &d, &e_e, &gains)
+                let edge = pose_law_edge(&s, &g, &d, &e_e, &gains);
+                (edge, edge.e_c.norm_squared() + e_e.norm_squared())
             };
             let recon = self.image[l].then_some(measured[l].then_some(&e_e));
-            out(tag, recon, &edge);
+            out(tag, recon, &edge, x2);
         }
     }
 
@@ -1237,11 +1249,13 @@ impl<T: Copy> ReconLawBatch<T> {
     avx_twin! {
         /// [`law_group`] of every lane into `self.r`, for AVX-512 or AVX when the CPU has
         /// it (`avx_twin`).
-        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> [bool; LANES]
+        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> ([bool; LANES], L)
     }
 
+    /// (Not a field for `x2`: the batch's `Default` then cleared more
+    /// than 2 kB, which `memset` does with `rep stosb`.)
     #[inline(always)]
-    fn law_lanes(&mut self) -> [bool; LANES] {
+    fn law_lanes(&mut self) -> ([bool; LANES], L) {
         law_group(
             &self.sensor,
             &self.est,
@@ -1256,8 +1270,10 @@ impl<T: Copy> ReconLawBatch<T> {
 /// The pose law of a lane group (sensor `g_is`, estimate `ḡ`, bias `d`,
 /// `e_e`, `k_c, k_e`): what [`ReconLawBatch`] computes. `e_c`, `u` and
 /// the term of every lane go into `out` (not returned: a returned array
-/// was copied by `memcpy`), and whether all eighteen numbers are finite
-/// (the `x − x` sum of `MotionBatch::motion_lanes`) is returned.
+/// was copied by `memcpy`), `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of`'s sums:
+/// nalgebra's `norm_squared` adds the squares in order onto zero)
+/// and whether all eighteen numbers are finite (the `x − x` sum of
+/// `MotionBatch::motion_lanes`) are returned.
 #[inline(always)]
 fn law_group(
     sensor: &LPose,
@@ -1266,7 +1282,7 @@ fn law_group(
     e_e: &[L; 6],
     k: &[L; 2],
     out: &mut [[L; 6]; 3],
-) -> [bool; LANES] {
+) -> ([bool; LANES], L) {
     let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
     // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
     // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
@@ -1308,8 +1324,12 @@ fn law_group(
     let f6 = L::zero_or_nan;
     let f = |x: &[L; 6]| f6(x[0]) + f6(x[1]) + f6(x[2]) + f6(x[3]) + f6(x[4]) + f6(x[5]);
     let sum = f(&e_c) + f(&u) + f(&term);
+    let sq = |x: &[L; 6]| {
+        x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    };
+    let x2 = sq(&e_c) + sq(e_e);
     *out = [e_c, u, term];
-    sum.finite()
+    (sum.finite(), x2)
 }
 
 // ---------------------------------------------------------------------------
@@ -1819,11 +1839,13 @@ impl<T: Copy> RenderLawBatch<T> {
     /// [`Self::render`]) and hands each to `out` in push order as
     /// [`ReconLawBatch::flush`] does: its tag, `Some(e_e)` (`Some(None)`:
     /// not measured, its frame invalid or its reconstruction off), its
-    /// [`PoseLawEdge`] and its true error (a lane with a non-finite term
-    /// takes the scalar `of_relative`, whose NaNs are the scalar path's).
+    /// [`PoseLawEdge`], its true error (a lane with a non-finite term
+    /// takes the scalar `of_relative`, whose NaNs are the scalar path's)
+    /// and its `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of` of the signals it leaves:
+    /// see [`ReconLawBatch::flush`]).
     pub fn flush(
         &mut self,
-        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms),
+        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms, f64),
     ) {
         let d = L::zero_or_nan;
         let [s, c, p, q] = self.errors;
@@ -1844,8 +1866,15 @@ impl<T: Copy> RenderLawBatch<T> {
                 EdgeErrorTerms::of_relative(&g_ij, &Vec3::from_fn(|i, _| bias[i].0[l]))
             }
         };
-        self.law.flush(|(tag, invalid, l), e_e, r| {
-            out(tag, if invalid { Some(None) } else { e_e }, r, &error(l))
+        self.law.flush_x2(|(tag, invalid, l), e_e, r, x2| {
+            // An invalid frame's `e_e` lanes are zeros (`Self::render`).
+            out(
+                tag,
+                if invalid { Some(None) } else { e_e },
+                r,
+                &error(l),
+                x2,
+            )
         });
     }
 }

@@ -779,7 +779,7 @@ impl StepInput<'_> {
         edge0: usize,
         controllers: &mut [Controller],
         frames: &mut [Frame],
-        errors: &mut [EdgeErrorTerms],
+        (errors, terms): (&mut [EdgeErrorTerms], &mut [EdgeTerm]),
     ) {
         let model = self.model;
         let cs: &[Controller] = controllers;
@@ -790,9 +790,16 @@ impl StepInput<'_> {
                 _ => None,
             }
         });
-        batch.flush(|(n, x, le), e_e, r, error| {
+        batch.flush(|(n, x, le), e_e, r, error, x2| {
             set_law_edge(&mut controllers[n], x, e_e, r);
             errors[le] = *error;
+            // `EdgeTerm::of` of the signals just set, its sums from the
+            // lanes (the terms' pass skips these controllers).
+            terms[le] = EdgeTerm {
+                x2,
+                measured: matches!(e_e, Some(Some(_))),
+                fit_fallback: false,
+            };
         });
     }
 
@@ -865,7 +872,13 @@ impl StepInput<'_> {
                 for x in 0..m {
                     // `g_ij` and the edge's true error in the lanes too.
                     if !render_law.fits(cam) {
-                        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+                        self.flush_render_law(
+                            render_law,
+                            edge0,
+                            controllers,
+                            frames,
+                            (errors, terms),
+                        );
                     }
                     let c = &controllers[n];
                     let (g_wi, g_wj) = (&self.poses[i], &self.poses[c.edges()[x].target]);
@@ -929,7 +942,7 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+        self.flush_render_law(render_law, edge0, controllers, frames, (errors, terms));
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).
@@ -1045,12 +1058,20 @@ impl StepInput<'_> {
         for (n, c) in controllers.iter().enumerate() {
             let i = first + n;
             let down = self.down[i];
-            for (s, term) in c.signals().iter().zip(out.by_ref()) {
-                *term = if down {
-                    EdgeTerm::of(&EdgeSignals::default())
-                } else {
-                    EdgeTerm::of(s)
-                };
+            let m = c.signals().len();
+            if rendered.get(n) == Some(&true) {
+                // Written by `flush_render_law`.
+                if m > 0 {
+                    out.nth(m - 1);
+                }
+            } else {
+                for (s, term) in c.signals().iter().zip(out.by_ref()) {
+                    *term = if down {
+                        EdgeTerm::of(&EdgeSignals::default())
+                    } else {
+                        EdgeTerm::of(s)
+                    };
+                }
             }
             health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             let p = &self.poses[i];

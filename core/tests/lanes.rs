@@ -14,7 +14,7 @@ use visync_core::lanes::{
     renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
 };
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
-use visync_core::metrics::EdgeErrorTerms;
+use visync_core::metrics::{EdgeErrorTerms, EdgeTerm};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{ad_apply, exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
@@ -1018,11 +1018,12 @@ proptest! {
             lanes.push(d);
         }
         let mut batch = RenderLawBatch::<(usize, usize)>::default();
-        let mut errors: Vec<Vec<Option<EdgeErrorTerms>>> =
-            bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
+        // Each edge's true error and `‖e_c‖² + ‖e_e‖²`.
+        type Out = Vec<Vec<Option<(EdgeErrorTerms, f64)>>>;
+        let mut errors: Out = bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
         let flush = |batch: &mut RenderLawBatch<(usize, usize)>,
                      lanes: &mut Vec<Controller>,
-                     errors: &mut Vec<Vec<Option<EdgeErrorTerms>>>| {
+                     errors: &mut Out| {
             batch.render(noise, |(n, x), uv| {
                 let b = &bodies[n];
                 match uv {
@@ -1039,8 +1040,8 @@ proptest! {
                     }
                 }
             });
-            batch.flush(|(n, x), e_e, r, error| {
-                errors[n][x] = Some(*error);
+            batch.flush(|(n, x), e_e, r, error, x2| {
+                errors[n][x] = Some((*error, x2));
                 let c = &mut lanes[n];
                 if let Some(e_e) = e_e {
                     c.set_image_reconstruction(x, e_e.copied());
@@ -1069,8 +1070,14 @@ proptest! {
         for (n, b) in bodies.iter().enumerate() {
             for (x, (d, _, _, _)) in b.edges.iter().enumerate() {
                 let want = EdgeErrorTerms::of_relative(&b.g_ij(x), d);
-                let have = errors[n][x].expect("every edge's error is handed back once");
+                let (have, x2) = errors[n][x].expect("every edge's error is handed back once");
                 prop_assert_eq!(error_bits(&have), error_bits(&want), "error of edge {} of body {}", x, n);
+                // `EdgeTerm::of` of the signals the edge left, bit for bit
+                // (what the step's terms pass then skips), and of the
+                // scalar update's (NaNs as one class).
+                let (l, s) = (&lanes[n].signals()[x], &scalar[n].signals()[x]);
+                prop_assert_eq!(x2.to_bits(), EdgeTerm::of(l).x2.to_bits(), "x2 of edge {} of body {}", x, n);
+                prop_assert_eq!(nan(x2), nan(EdgeTerm::of(s).x2), "x2 of edge {} of body {}", x, n);
             }
         }
         for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
