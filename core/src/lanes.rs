@@ -1157,14 +1157,15 @@ impl<T: Copy> ReconLawBatch<T> {
     /// reconstruction (`Some(e_e)` for an image edge, `None` for one
     /// pushed with its `e_e`) and its [`PoseLawEdge`].
     pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
-        self.flush_x2(|tag, e_e, r, _| out(tag, e_e, r));
+        self.flush_x2(|tag, e_e, r, _, _| out(tag, e_e, r));
     }
 
     /// [`Self::flush`], with each edge's `‖e_c‖² + ‖e_e‖²` as
     /// [`crate::metrics::EdgeTerm::of`] sums it from the signals the edge
     /// leaves (`e_e`: zeros when not measured), computed in the lanes (a
-    /// non-finite lane: by the scalar sums).
-    fn flush_x2(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, f64)) {
+    /// non-finite lane: by the scalar sums), and whether its estimate is
+    /// finite ([`Pose::is_finite`], the lanes' `x − x` sum).
+    fn flush_x2(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, f64, bool)) {
         let n = std::mem::take(&mut self.n);
         if n == 0 {
             return;
@@ -1195,7 +1196,8 @@ impl<T: Copy> ReconLawBatch<T> {
                 }
             }
         }
-        let (finite, x2) = self.law();
+        let (finite, x2, estimates) = self.law();
+        let estimates = estimates.finite();
         let r = &self.r;
         let lane = lane6;
         // By reference: the array moved into an `IntoIter` kept the
@@ -1227,7 +1229,7 @@ impl<T: Copy> ReconLawBatch<T> {
                 (edge, edge.e_c.norm_squared() + e_e.norm_squared())
             };
             let recon = self.image[l].then_some(measured[l].then_some(&e_e));
-            out(tag, recon, &edge, x2);
+            out(tag, recon, &edge, x2, estimates[l]);
         }
     }
 
@@ -1249,13 +1251,13 @@ impl<T: Copy> ReconLawBatch<T> {
     avx_twin! {
         /// [`law_group`] of every lane into `self.r`, for AVX-512 or AVX when the CPU has
         /// it (`avx_twin`).
-        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> ([bool; LANES], L)
+        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> ([bool; LANES], L, L)
     }
 
     /// (Not a field for `x2`: the batch's `Default` then cleared more
     /// than 2 kB, which `memset` does with `rep stosb`.)
     #[inline(always)]
-    fn law_lanes(&mut self) -> ([bool; LANES], L) {
+    fn law_lanes(&mut self) -> ([bool; LANES], L, L) {
         law_group(
             &self.sensor,
             &self.est,
@@ -1272,8 +1274,9 @@ impl<T: Copy> ReconLawBatch<T> {
 /// the term of every lane go into `out` (not returned: a returned array
 /// was copied by `memcpy`), `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of`'s sums:
 /// nalgebra's `norm_squared` adds the squares in order onto zero)
-/// and whether all eighteen numbers are finite (the `x − x` sum of
-/// `MotionBatch::motion_lanes`) are returned.
+/// whether all eighteen numbers are finite (the `x − x` sum of
+/// `MotionBatch::motion_lanes`) and the estimates' `x − x` sum are
+/// returned.
 #[inline(always)]
 fn law_group(
     sensor: &LPose,
@@ -1282,7 +1285,7 @@ fn law_group(
     e_e: &[L; 6],
     k: &[L; 2],
     out: &mut [[L; 6]; 3],
-) -> ([bool; LANES], L) {
+) -> ([bool; LANES], L, L) {
     let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
     // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
     // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
@@ -1328,8 +1331,14 @@ fn law_group(
         x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
     };
     let x2 = sq(&e_c) + sq(e_e);
+    // The estimates' `x − x` sum (finite iff the pose is, as
+    // `Pose::is_finite`): the health test's, from the lanes.
+    let mut est_sum = f6(est.p[0]) + f6(est.p[1]) + f6(est.p[2]);
+    for row in &est.r {
+        est_sum = est_sum + f6(row[0]) + f6(row[1]) + f6(row[2]);
+    }
     *out = [e_c, u, term];
-    (sum.finite(), x2)
+    (sum.finite(), x2, est_sum)
 }
 
 // ---------------------------------------------------------------------------
@@ -1841,11 +1850,12 @@ impl<T: Copy> RenderLawBatch<T> {
     /// not measured, its frame invalid or its reconstruction off), its
     /// [`PoseLawEdge`], its true error (a lane with a non-finite term
     /// takes the scalar `of_relative`, whose NaNs are the scalar path's)
-    /// and its `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of` of the signals it leaves:
-    /// see [`ReconLawBatch::flush`]).
+    /// its `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of` of the signals it leaves)
+    /// and whether its estimate is finite (`Pose::is_finite`, from the
+    /// lanes).
     pub fn flush(
         &mut self,
-        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms, f64),
+        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms, f64, bool),
     ) {
         let d = L::zero_or_nan;
         let [s, c, p, q] = self.errors;
@@ -1866,15 +1876,10 @@ impl<T: Copy> RenderLawBatch<T> {
                 EdgeErrorTerms::of_relative(&g_ij, &Vec3::from_fn(|i, _| bias[i].0[l]))
             }
         };
-        self.law.flush_x2(|(tag, invalid, l), e_e, r, x2| {
+        self.law.flush_x2(|(tag, invalid, l), e_e, r, x2, est| {
             // An invalid frame's `e_e` lanes are zeros (`Self::render`).
-            out(
-                tag,
-                if invalid { Some(None) } else { e_e },
-                r,
-                &error(l),
-                x2,
-            )
+            let e_e = if invalid { Some(None) } else { e_e };
+            out(tag, e_e, r, &error(l), x2, est)
         });
     }
 }

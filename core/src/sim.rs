@@ -779,7 +779,7 @@ impl StepInput<'_> {
         edge0: usize,
         controllers: &mut [Controller],
         frames: &mut [Frame],
-        (errors, terms): (&mut [EdgeErrorTerms], &mut [EdgeTerm]),
+        (errors, terms, estimates_finite): (&mut [EdgeErrorTerms], &mut [EdgeTerm], &mut bool),
     ) {
         let model = self.model;
         let cs: &[Controller] = controllers;
@@ -790,7 +790,7 @@ impl StepInput<'_> {
                 _ => None,
             }
         });
-        batch.flush(|(n, x, le), e_e, r, error, x2| {
+        batch.flush(|(n, x, le), e_e, r, error, x2, estimate_finite| {
             set_law_edge(&mut controllers[n], x, e_e, r);
             errors[le] = *error;
             // `EdgeTerm::of` of the signals just set, its sums from the
@@ -800,6 +800,8 @@ impl StepInput<'_> {
                 measured: matches!(e_e, Some(Some(_))),
                 fit_fallback: false,
             };
+            // The health test's, of the estimate in the lanes.
+            *estimates_finite &= estimate_finite;
         });
     }
 
@@ -841,6 +843,9 @@ impl StepInput<'_> {
         // the law, no frame written (`rendered[n]`: the law's pass below
         // skips it).
         let mut rendered = [false; RENDERED_MOST];
+        // Whether the estimates of these controllers are all finite (the
+        // health test's, from the law's lanes).
+        let mut rendered_finite = true;
         let mut others = false;
         let mut e = edge0;
         for n in 0..controllers.len() {
@@ -877,7 +882,7 @@ impl StepInput<'_> {
                             edge0,
                             controllers,
                             frames,
-                            (errors, terms),
+                            (errors, terms, &mut rendered_finite),
                         );
                     }
                     let c = &controllers[n];
@@ -942,7 +947,8 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(render_law, edge0, controllers, frames, (errors, terms));
+        let scratch = (&mut *errors, &mut *terms, &mut rendered_finite);
+        self.flush_render_law(render_law, edge0, controllers, frames, scratch);
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).
@@ -1054,13 +1060,14 @@ impl StepInput<'_> {
             law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         }
         let mut health = Health::OK;
+        health.estimates_finite &= rendered_finite;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
             let i = first + n;
             let down = self.down[i];
             let m = c.signals().len();
             if rendered.get(n) == Some(&true) {
-                // Written by `flush_render_law`.
+                // Terms and estimates' test by `flush_render_law`.
                 if m > 0 {
                     out.nth(m - 1);
                 }
@@ -1072,8 +1079,8 @@ impl StepInput<'_> {
                         EdgeTerm::of(s)
                     };
                 }
+                health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             }
-            health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }

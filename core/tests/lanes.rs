@@ -1018,8 +1018,9 @@ proptest! {
             lanes.push(d);
         }
         let mut batch = RenderLawBatch::<(usize, usize)>::default();
-        // Each edge's true error and `‖e_c‖² + ‖e_e‖²`.
-        type Out = Vec<Vec<Option<(EdgeErrorTerms, f64)>>>;
+        // Each edge's true error, `‖e_c‖² + ‖e_e‖²` and whether its
+        // estimate is finite.
+        type Out = Vec<Vec<Option<(EdgeErrorTerms, f64, bool)>>>;
         let mut errors: Out = bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
         let flush = |batch: &mut RenderLawBatch<(usize, usize)>,
                      lanes: &mut Vec<Controller>,
@@ -1040,8 +1041,8 @@ proptest! {
                     }
                 }
             });
-            batch.flush(|(n, x), e_e, r, error, x2| {
-                errors[n][x] = Some((*error, x2));
+            batch.flush(|(n, x), e_e, r, error, x2, finite| {
+                errors[n][x] = Some((*error, x2, finite));
                 let c = &mut lanes[n];
                 if let Some(e_e) = e_e {
                     c.set_image_reconstruction(x, e_e.copied());
@@ -1070,7 +1071,10 @@ proptest! {
         for (n, b) in bodies.iter().enumerate() {
             for (x, (d, _, _, _)) in b.edges.iter().enumerate() {
                 let want = EdgeErrorTerms::of_relative(&b.g_ij(x), d);
-                let (have, x2) = errors[n][x].expect("every edge's error is handed back once");
+                let (have, x2, finite) = errors[n][x].expect("every edge's error is handed back once");
+                // The health test's `Pose::is_finite` of the estimate.
+                let est = &lanes[n].estimates()[x];
+                prop_assert_eq!(finite, est.is_finite(), "estimate {} of body {}: {:?}", x, n, est);
                 prop_assert_eq!(error_bits(&have), error_bits(&want), "error of edge {} of body {}", x, n);
                 // `EdgeTerm::of` of the signals the edge left, bit for bit
                 // (what the step's terms pass then skips), and of the
