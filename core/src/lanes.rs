@@ -276,7 +276,7 @@ impl<T: Copy> Batch<T> {
         for (l, (tag, ok)) in tags.into_iter().zip(ok).enumerate().take(n) {
             let Some(tag) = tag else { continue };
             let e_e = if ok {
-                Some(Vec6::from_fn(|i, _| x[i].0[l]))
+                Some(lane6(&x, l))
             } else {
                 self.scalar(kind, l)
             };
@@ -771,10 +771,15 @@ fn set_edge_lane(
 
 /// Lane `l` of the points in lanes set to `points`.
 fn set_points(dst: &mut [[L; 3]; POINTS], l: usize, points: &FeaturePoints) {
-    for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
-        for (i, x) in dst.iter_mut().enumerate() {
-            x.0[l] = src[i];
+    // `POINTS` points (every rendered edge's) in one test, not one a point.
+    if let Ok(src) = <&[Vec3; POINTS]>::try_from(points.as_slice()) {
+        for (dst, src) in dst.iter_mut().zip(src) {
+            set_lane3(dst, l, src.as_slice());
         }
+        return;
+    }
+    for (dst, src) in dst.iter_mut().zip(points.as_slice()) {
+        set_lane3(dst, l, src.as_slice());
     }
 }
 
@@ -804,15 +809,32 @@ fn camera_constants(m: &CameraModel) -> [f64; 3] {
     }
 }
 
-/// Lane `l` of a pose in lanes.
+/// Lane `l` of six lanes, two numbers at a time ([`get_pair`]).
+#[inline(always)]
+fn lane6(x: &[L; 6], l: usize) -> Vec6 {
+    let mut v = Vec6::zeros();
+    let d = v.as_mut_slice();
+    let [a, b, c, e, f, g] = x;
+    get_pair(two_mut(d, 0), &a.0[l], &b.0[l]);
+    get_pair(two_mut(d, 2), &c.0[l], &e.0[l]);
+    get_pair(two_mut(d, 4), &f.0[l], &g.0[l]);
+    v
+}
+
+/// Lane `l` of a pose in lanes, two numbers at a time ([`get_pair`]).
+#[inline(always)]
 fn lane_pose(g: &LPose, l: usize) -> Pose {
     let mut pose = Pose::identity();
-    for i in 0..3 {
-        for j in 0..3 {
-            pose.r[(i, j)] = g.r[i][j].0[l];
-        }
-        pose.p[i] = g.p[i].0[l];
-    }
+    let [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]] = &g.r;
+    let r = pose.r.as_mut_slice();
+    get_pair(two_mut(r, 0), &r00.0[l], &r10.0[l]);
+    get_pair(two_mut(r, 2), &r20.0[l], &r01.0[l]);
+    get_pair(two_mut(r, 4), &r11.0[l], &r21.0[l]);
+    get_pair(two_mut(r, 6), &r02.0[l], &r12.0[l]);
+    r[8] = r22.0[l];
+    let p = pose.p.as_mut_slice();
+    get_pair(two_mut(p, 0), &g.p[0].0[l], &g.p[1].0[l]);
+    p[2] = g.p[2].0[l];
     pose
 }
 
@@ -829,9 +851,7 @@ impl<T: Copy> MotionBatch<T> {
         if !self.takes(Update::Observer) {
             return false;
         }
-        for (i, x) in self.xl.iter_mut().enumerate() {
-            x.0[self.n] = xi_left[i];
-        }
+        set_lane6(&mut self.xl, self.n, xi_left);
         self.push(tag, g, xi_right)
     }
 
@@ -844,27 +864,59 @@ impl<T: Copy> MotionBatch<T> {
     pub fn push_observer_of(
         &mut self,
         tag: T,
-        (sensor, v, h): (&Pose, &Vec6, f64),
+        left: (&Pose, &Vec6, f64),
         g: &Pose,
         xi_right: &Vec6,
+    ) -> bool {
+        self.push_observer_of_lanes(tag, left, g, |x, l| set_lane6(x, l, xi_right))
+    }
+
+    /// [`Self::push_observer_of`] with `ξ_R = u * h` (nalgebra's) given
+    /// as `(u, h)`: multiplied in the lanes' packing.
+    #[must_use]
+    #[inline]
+    pub fn push_observer_of_scaled(
+        &mut self,
+        tag: T,
+        left: (&Pose, &Vec6, f64),
+        g: &Pose,
+        (u, h): (&Vec6, f64),
+    ) -> bool {
+        self.push_observer_of_lanes(tag, left, g, |x, l| set_lane6_scaled(x, l, u, h))
+    }
+
+    #[inline(always)]
+    fn push_observer_of_lanes(
+        &mut self,
+        tag: T,
+        (sensor, v, h): (&Pose, &Vec6, f64),
+        g: &Pose,
+        xi_right: impl FnOnce(&mut [L; 6], usize),
     ) -> bool {
         if !self.takes(Update::ObserverOf) {
             return false;
         }
         let l = self.n;
         set_lane(&mut self.sensor, l, sensor);
-        for (i, x) in self.v.iter_mut().enumerate() {
-            x.0[l] = v[i];
-        }
+        set_lane6(&mut self.v, l, v);
         self.h.0[l] = h;
-        self.push(tag, g, xi_right)
+        self.push_lanes(tag, g, xi_right)
     }
 
     /// Adds a plant update `g exp(ξ_R)^`; `false` (nothing added) when the
     /// group is full or holds observers.
     #[must_use]
+    #[inline(always)]
     pub fn push_plant(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
         self.takes(Update::Plant) && self.push(tag, g, xi_right)
+    }
+
+    /// [`Self::push_plant`] with `ξ_R = v * h` (nalgebra's) given as
+    /// `(v, h)`: multiplied in the lanes' packing.
+    #[must_use]
+    #[inline(always)]
+    pub fn push_plant_scaled(&mut self, tag: T, g: &Pose, (v, h): (&Vec6, f64)) -> bool {
+        self.takes(Update::Plant) && self.push_lanes(tag, g, |x, l| set_lane6_scaled(x, l, v, h))
     }
 
     /// Whether the group takes an update of this kind (then of this kind).
@@ -879,11 +931,15 @@ impl<T: Copy> MotionBatch<T> {
 
     #[inline(always)]
     fn push(&mut self, tag: T, g: &Pose, xi_right: &Vec6) -> bool {
+        self.push_lanes(tag, g, |x, l| set_lane6(x, l, xi_right))
+    }
+
+    /// `g` and (by `xi_right`) `ξ_R` into the next lane.
+    #[inline(always)]
+    fn push_lanes(&mut self, tag: T, g: &Pose, xi_right: impl FnOnce(&mut [L; 6], usize)) -> bool {
         let l = self.n;
         set_lane(&mut self.g, l, g);
-        for (i, x) in self.xr.iter_mut().enumerate() {
-            x.0[l] = xi_right[i];
-        }
+        xi_right(&mut self.xr, l);
         self.tags[l] = Some(tag);
         self.n += 1;
         true
@@ -1039,9 +1095,7 @@ impl<T: Copy> ReconLawBatch<T> {
     #[inline(always)]
     fn set_law(&mut self, l: usize, tag: T, sensor: &Pose, d: &Vec3, gains: &Gains) {
         set_lane(&mut self.sensor, l, sensor);
-        for (i, x) in self.d.iter_mut().enumerate() {
-            x.0[l] = d[i];
-        }
+        set_lane3(&mut self.d, l, d.as_slice());
         self.k[0].0[l] = gains.k_c;
         self.k[1].0[l] = gains.k_e;
         self.tags[l] = Some(tag);
@@ -1092,9 +1146,7 @@ impl<T: Copy> ReconLawBatch<T> {
         let l = self.n;
         self.image[l] = false;
         set_lane(&mut self.est, l, estimate);
-        for (i, x) in self.e_e.iter_mut().enumerate() {
-            x.0[l] = e_e[i];
-        }
+        set_lane6(&mut self.e_e, l, e_e);
         self.set_law(l, tag, sensor, d, gains);
         true
     }
@@ -1105,6 +1157,15 @@ impl<T: Copy> ReconLawBatch<T> {
     /// reconstruction (`Some(e_e)` for an image edge, `None` for one
     /// pushed with its `e_e`) and its [`PoseLawEdge`].
     pub fn flush(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge)) {
+        self.flush_x2(|tag, e_e, r, _, _| out(tag, e_e, r));
+    }
+
+    /// [`Self::flush`], with each edge's `‖e_c‖² + ‖e_e‖²` as
+    /// [`crate::metrics::EdgeTerm::of`] sums it from the signals the edge
+    /// leaves (`e_e`: zeros when not measured), computed in the lanes (a
+    /// non-finite lane: by the scalar sums), and whether its estimate is
+    /// finite ([`Pose::is_finite`], the lanes' `x − x` sum).
+    fn flush_x2(&mut self, mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, f64, bool)) {
         let n = std::mem::take(&mut self.n);
         if n == 0 {
             return;
@@ -1123,7 +1184,7 @@ impl<T: Copy> ReconLawBatch<T> {
                         continue;
                     }
                     let e_e = if ok[l] {
-                        Some(Vec6::from_fn(|i, _| x[i].0[l]))
+                        Some(lane6(&x, l))
                     } else {
                         self.scalar_reconstruct(kind, l)
                     };
@@ -1135,9 +1196,10 @@ impl<T: Copy> ReconLawBatch<T> {
                 }
             }
         }
-        let finite = self.law();
+        let (finite, x2, estimates) = self.law();
+        let estimates = estimates.finite();
         let r = &self.r;
-        let lane = |x: &[L; 6], l: usize| Vec6::from_fn(|i, _| x[i].0[l]);
+        let lane = lane6;
         // By reference: the array moved into an `IntoIter` kept the
         // iterator's state in memory.
         for (l, &finite) in finite.iter().enumerate().take(n) {
@@ -1146,12 +1208,15 @@ impl<T: Copy> ReconLawBatch<T> {
                 continue;
             };
             let e_e = lane(&self.e_e, l);
-            let edge = if finite {
-                PoseLawEdge {
+            let (edge, x2) = if finite {
+                // Every input of the lane's sums finite (they are in
+                // `e_c` and `u`): the scalar sums' bits.
+                let edge = PoseLawEdge {
                     e_c: lane(&r[0], l),
                     u: lane(&r[1], l),
                     term: lane(&r[2], l),
-                }
+                };
+                (edge, x2.0[l])
             } else {
                 // NaNs: the scalar path's (see `MotionBatch::flush`).
                 let gains = Gains {
@@ -1160,10 +1225,11 @@ impl<T: Copy> ReconLawBatch<T> {
                 };
                 let d = Vec3::from_fn(|i, _| self.d[i].0[l]);
                 let (s, g) = (lane_pose(&self.sensor, l), lane_pose(&self.est, l));
-                pose_law_edge(&s, &g, &d, &e_e, &gains)
+                let edge = pose_law_edge(&s, &g, &d, &e_e, &gains);
+                (edge, edge.e_c.norm_squared() + e_e.norm_squared())
             };
             let recon = self.image[l].then_some(measured[l].then_some(&e_e));
-            out(tag, recon, &edge);
+            out(tag, recon, &edge, x2, estimates[l]);
         }
     }
 
@@ -1185,11 +1251,13 @@ impl<T: Copy> ReconLawBatch<T> {
     avx_twin! {
         /// [`law_group`] of every lane into `self.r`, for AVX-512 or AVX when the CPU has
         /// it (`avx_twin`).
-        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> [bool; LANES]
+        fn law / law_avx / law_avx512 => law_lanes(&mut self) -> ([bool; LANES], L, L)
     }
 
+    /// (Not a field for `x2`: the batch's `Default` then cleared more
+    /// than 2 kB, which `memset` does with `rep stosb`.)
     #[inline(always)]
-    fn law_lanes(&mut self) -> [bool; LANES] {
+    fn law_lanes(&mut self) -> ([bool; LANES], L, L) {
         law_group(
             &self.sensor,
             &self.est,
@@ -1204,8 +1272,11 @@ impl<T: Copy> ReconLawBatch<T> {
 /// The pose law of a lane group (sensor `g_is`, estimate `ḡ`, bias `d`,
 /// `e_e`, `k_c, k_e`): what [`ReconLawBatch`] computes. `e_c`, `u` and
 /// the term of every lane go into `out` (not returned: a returned array
-/// was copied by `memcpy`), and whether all eighteen numbers are finite
-/// (the `x − x` sum of `MotionBatch::motion_lanes`) is returned.
+/// was copied by `memcpy`), `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of`'s sums:
+/// nalgebra's `norm_squared` adds the squares in order onto zero)
+/// whether all eighteen numbers are finite (the `x − x` sum of
+/// `MotionBatch::motion_lanes`) and the estimates' `x − x` sum are
+/// returned.
 #[inline(always)]
 fn law_group(
     sensor: &LPose,
@@ -1214,7 +1285,7 @@ fn law_group(
     e_e: &[L; 6],
     k: &[L; 2],
     out: &mut [[L; 6]; 3],
-) -> [bool; LANES] {
+) -> ([bool; LANES], L, L) {
     let (zero, one, half) = (L::splat(0.0), L::splat(1.0), L::splat(0.5));
     // `Pose::translation(d).inv_compose(&sensor.compose(ḡ))`: `Iᵀ R`,
     // `Iᵀ (p − d)` with the identity's ones and zeros multiplied.
@@ -1256,8 +1327,18 @@ fn law_group(
     let f6 = L::zero_or_nan;
     let f = |x: &[L; 6]| f6(x[0]) + f6(x[1]) + f6(x[2]) + f6(x[3]) + f6(x[4]) + f6(x[5]);
     let sum = f(&e_c) + f(&u) + f(&term);
+    let sq = |x: &[L; 6]| {
+        x[0] * x[0] + x[1] * x[1] + x[2] * x[2] + x[3] * x[3] + x[4] * x[4] + x[5] * x[5]
+    };
+    let x2 = sq(&e_c) + sq(e_e);
+    // The estimates' `x − x` sum (finite iff the pose is, as
+    // `Pose::is_finite`): the health test's, from the lanes.
+    let mut est_sum = f6(est.p[0]) + f6(est.p[1]) + f6(est.p[2]);
+    for row in &est.r {
+        est_sum = est_sum + f6(row[0]) + f6(row[1]) + f6(row[2]);
+    }
     *out = [e_c, u, term];
-    sum.finite()
+    (sum.finite(), x2, est_sum)
 }
 
 // ---------------------------------------------------------------------------
@@ -1297,16 +1378,116 @@ pub struct RenderBatch<T: Copy> {
     pts: [[L; 3]; POINTS],
 }
 
-/// Lane `l` of a pose in lanes set to `g` (the inverse of [`lane_pose`]).
+/// `*lo, *hi = src[0], src[1]`: on x86_64 one SSE2 load of both numbers
+/// and a store of each half (three instructions instead of four; moves,
+/// every bit kept). The packing of lanes is mostly such moves (≈ 7 poses
+/// an edge-step, BENCHMARKS.md session 13).
+#[inline(always)]
+fn set_pair(lo: &mut f64, hi: &mut f64, src: &[f64; 2]) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of every x86_64 target; the pointers come from
+    // references to two `f64`s (`src` to an array of two).
+    unsafe {
+        use std::arch::x86_64::{_mm_loadu_pd, _mm_storeh_pd, _mm_storel_pd};
+        let v = _mm_loadu_pd(src.as_ptr());
+        _mm_storel_pd(lo, v);
+        _mm_storeh_pd(hi, v);
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        (*lo, *hi) = (src[0], src[1]);
+    }
+}
+
+/// `dst = [*lo, *hi]`, the inverse of [`set_pair`]: two half loads and one
+/// store (on x86_64).
+#[inline(always)]
+fn get_pair(dst: &mut [f64; 2], lo: &f64, hi: &f64) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE2 is part of every x86_64 target; the pointers come from
+    // references to two `f64`s (`dst` to an array of two).
+    unsafe {
+        use std::arch::x86_64::{_mm_load_sd, _mm_loadh_pd, _mm_storeu_pd};
+        _mm_storeu_pd(dst.as_mut_ptr(), _mm_loadh_pd(_mm_load_sd(lo), hi));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        *dst = [*lo, *hi];
+    }
+}
+
+/// `dst[k..k + 2]` as an array (see [`two`]).
+#[inline(always)]
+fn two_mut(dst: &mut [f64], k: usize) -> &mut [f64; 2] {
+    (&mut dst[k..k + 2]).try_into().expect("two numbers")
+}
+
+/// `src[k..k + 2]` as an array (`k` is a constant where it is called: no
+/// test is left).
+#[inline(always)]
+fn two(src: &[f64], k: usize) -> &[f64; 2] {
+    src[k..k + 2].try_into().expect("two numbers")
+}
+
+/// Lane `l` of six lanes set to `v`, two numbers at a time ([`set_pair`]).
+#[inline(always)]
+fn set_lane6(dst: &mut [L; 6], l: usize, v: &Vec6) {
+    let [a, b, c, d, e, f] = dst;
+    let v = v.as_slice();
+    set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+    set_pair(&mut c.0[l], &mut d.0[l], two(v, 2));
+    set_pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+}
+
+/// Lane `l` of six lanes set to `v * h` (nalgebra's `x * h` of each
+/// number, two at a time: one SSE2 multiply of a pair is two of `x * h`),
+/// not computed into a `Vec6` on the stack first.
+#[inline(always)]
+fn set_lane6_scaled(dst: &mut [L; 6], l: usize, v: &Vec6, h: f64) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let [a, b, c, d, e, f] = dst;
+        let v = v.as_slice();
+        let pair = |lo: &mut f64, hi: &mut f64, src: &[f64; 2]| {
+            // SAFETY: SSE2 is part of every x86_64 target; the pointers
+            // come from references to two `f64`s (`src` to an array of two).
+            unsafe {
+                use std::arch::x86_64::{
+                    _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeh_pd, _mm_storel_pd,
+                };
+                let x = _mm_mul_pd(_mm_loadu_pd(src.as_ptr()), _mm_set1_pd(h));
+                _mm_storel_pd(lo, x);
+                _mm_storeh_pd(hi, x);
+            }
+        };
+        pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+        pair(&mut c.0[l], &mut d.0[l], two(v, 2));
+        pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    set_lane6(dst, l, &(v * h));
+}
+
+/// Lane `l` of three lanes set to `v` ([`set_pair`] for the first two).
+#[inline(always)]
+fn set_lane3(dst: &mut [L; 3], l: usize, v: &[f64]) {
+    let [a, b, c] = dst;
+    set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+    c.0[l] = v[2];
+}
+
+/// Lane `l` of a pose in lanes set to `g` (the inverse of [`lane_pose`]),
+/// two numbers at a time ([`set_pair`]; `g.r` is stored column by column).
+#[inline(always)]
 fn set_lane(dst: &mut LPose, l: usize, g: &Pose) {
-    for (i, row) in dst.r.iter_mut().enumerate() {
-        for (j, x) in row.iter_mut().enumerate() {
-            x.0[l] = g.r[(i, j)];
-        }
-    }
-    for (i, x) in dst.p.iter_mut().enumerate() {
-        x.0[l] = g.p[i];
-    }
+    let [[r00, r01, r02], [r10, r11, r12], [r20, r21, r22]] = &mut dst.r;
+    let r = g.r.as_slice();
+    set_pair(&mut r00.0[l], &mut r10.0[l], two(r, 0));
+    set_pair(&mut r20.0[l], &mut r01.0[l], two(r, 2));
+    set_pair(&mut r11.0[l], &mut r21.0[l], two(r, 4));
+    set_pair(&mut r02.0[l], &mut r12.0[l], two(r, 6));
+    r22.0[l] = r[8];
+    set_lane3(&mut dst.p, l, g.p.as_slice());
 }
 
 impl<T: Copy> RenderBatch<T> {
@@ -1667,11 +1848,14 @@ impl<T: Copy> RenderLawBatch<T> {
     /// [`Self::render`]) and hands each to `out` in push order as
     /// [`ReconLawBatch::flush`] does: its tag, `Some(e_e)` (`Some(None)`:
     /// not measured, its frame invalid or its reconstruction off), its
-    /// [`PoseLawEdge`] and its true error (a lane with a non-finite term
-    /// takes the scalar `of_relative`, whose NaNs are the scalar path's).
+    /// [`PoseLawEdge`], its true error (a lane with a non-finite term
+    /// takes the scalar `of_relative`, whose NaNs are the scalar path's)
+    /// its `‖e_c‖² + ‖e_e‖²` (`EdgeTerm::of` of the signals it leaves)
+    /// and whether its estimate is finite (`Pose::is_finite`, from the
+    /// lanes).
     pub fn flush(
         &mut self,
-        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms),
+        mut out: impl FnMut(T, Option<Option<&Vec6>>, &PoseLawEdge, &EdgeErrorTerms, f64, bool),
     ) {
         let d = L::zero_or_nan;
         let [s, c, p, q] = self.errors;
@@ -1692,8 +1876,10 @@ impl<T: Copy> RenderLawBatch<T> {
                 EdgeErrorTerms::of_relative(&g_ij, &Vec3::from_fn(|i, _| bias[i].0[l]))
             }
         };
-        self.law.flush(|(tag, invalid, l), e_e, r| {
-            out(tag, if invalid { Some(None) } else { e_e }, r, &error(l))
+        self.law.flush_x2(|(tag, invalid, l), e_e, r, x2, est| {
+            // An invalid frame's `e_e` lanes are zeros (`Self::render`).
+            let e_e = if invalid { Some(None) } else { e_e };
+            out(tag, e_e, r, &error(l), x2, est)
         });
     }
 }

@@ -779,7 +779,7 @@ impl StepInput<'_> {
         edge0: usize,
         controllers: &mut [Controller],
         frames: &mut [Frame],
-        errors: &mut [EdgeErrorTerms],
+        (errors, terms, estimates_finite): (&mut [EdgeErrorTerms], &mut [EdgeTerm], &mut bool),
     ) {
         let model = self.model;
         let cs: &[Controller] = controllers;
@@ -790,9 +790,18 @@ impl StepInput<'_> {
                 _ => None,
             }
         });
-        batch.flush(|(n, x, le), e_e, r, error| {
+        batch.flush(|(n, x, le), e_e, r, error, x2, estimate_finite| {
             set_law_edge(&mut controllers[n], x, e_e, r);
             errors[le] = *error;
+            // `EdgeTerm::of` of the signals just set, its sums from the
+            // lanes (the terms' pass skips these controllers).
+            terms[le] = EdgeTerm {
+                x2,
+                measured: matches!(e_e, Some(Some(_))),
+                fit_fallback: false,
+            };
+            // The health test's, of the estimate in the lanes.
+            *estimates_finite &= estimate_finite;
         });
     }
 
@@ -834,6 +843,9 @@ impl StepInput<'_> {
         // the law, no frame written (`rendered[n]`: the law's pass below
         // skips it).
         let mut rendered = [false; RENDERED_MOST];
+        // Whether the estimates of these controllers are all finite (the
+        // health test's, from the law's lanes).
+        let mut rendered_finite = true;
         let mut others = false;
         let mut e = edge0;
         for n in 0..controllers.len() {
@@ -865,7 +877,13 @@ impl StepInput<'_> {
                 for x in 0..m {
                     // `g_ij` and the edge's true error in the lanes too.
                     if !render_law.fits(cam) {
-                        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+                        self.flush_render_law(
+                            render_law,
+                            edge0,
+                            controllers,
+                            frames,
+                            (errors, terms, &mut rendered_finite),
+                        );
                     }
                     let c = &controllers[n];
                     let (g_wi, g_wj) = (&self.poses[i], &self.poses[c.edges()[x].target]);
@@ -929,7 +947,8 @@ impl StepInput<'_> {
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
-        self.flush_render_law(render_law, edge0, controllers, frames, errors);
+        let scratch = (&mut *errors, &mut *terms, &mut rendered_finite);
+        self.flush_render_law(render_law, edge0, controllers, frames, scratch);
         // The controllers `RenderLawBatch` did not take (none in a block
         // of pose-law followers that all render in lanes: no passes, no
         // lane groups to clear).
@@ -1041,18 +1060,27 @@ impl StepInput<'_> {
             law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         }
         let mut health = Health::OK;
+        health.estimates_finite &= rendered_finite;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
             let i = first + n;
             let down = self.down[i];
-            for (s, term) in c.signals().iter().zip(out.by_ref()) {
-                *term = if down {
-                    EdgeTerm::of(&EdgeSignals::default())
-                } else {
-                    EdgeTerm::of(s)
-                };
+            let m = c.signals().len();
+            if rendered.get(n) == Some(&true) {
+                // Terms and estimates' test by `flush_render_law`.
+                if m > 0 {
+                    out.nth(m - 1);
+                }
+            } else {
+                for (s, term) in c.signals().iter().zip(out.by_ref()) {
+                    *term = if down {
+                        EdgeTerm::of(&EdgeSignals::default())
+                    } else {
+                        EdgeTerm::of(s)
+                    };
+                }
+                health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             }
-            health.estimates_finite &= c.estimates().iter().all(|g| g.is_finite());
             let p = &self.poses[i];
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
@@ -1131,9 +1159,10 @@ fn advance_bodies(
                         obs.flush(|(n, e), g| cs[n].set_advanced_estimate(e, g));
                     }
                     let c = &cs[n];
-                    let (est, xi_right) = (&c.estimates()[e], c.observer_right_twist(e, h));
+                    // `ξ_R = h u` (`observer_right_twist`) multiplied in the lanes.
+                    let (est, u) = (&c.estimates()[e], &c.signals()[e].u);
                     let left = (c.sensor_pose(), c.observer_velocity_ref(), h);
-                    let pushed = obs.push_observer_of((n, e), left, est, &xi_right);
+                    let pushed = obs.push_observer_of_scaled((n, e), left, est, (u, h));
                     debug_assert!(pushed, "a group not full takes an observer");
                 }
             }
@@ -1153,7 +1182,7 @@ fn advance_bodies(
                 pls.push_plant(n, ps[n].pose(), &xi)
             }
             // `Plant::begin_advance` of a kinematic plant.
-            Plants::Kinematic(g) => pls.push_plant(n, &g[n], &(input * h)),
+            Plants::Kinematic(g) => pls.push_plant_scaled(n, &g[n], (&input, h)),
         };
         debug_assert!(pushed, "a group not full takes a plant");
     }

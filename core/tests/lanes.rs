@@ -14,7 +14,7 @@ use visync_core::lanes::{
     renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
 };
 use visync_core::law::{Controller, Gains, LawKind, ObserverEdge, Role};
-use visync_core::metrics::EdgeErrorTerms;
+use visync_core::metrics::{EdgeErrorTerms, EdgeTerm};
 use visync_core::reconstruction::{predict, reconstruct};
 use visync_core::se3::{ad_apply, exp_se3, Pose, Vec3, Vec6, EXP_SE3_SERIES_BELOW};
 
@@ -224,20 +224,23 @@ fn pose() -> impl Strategy<Value = Pose> {
 
 /// One update: an observer's `(ξ_L, ḡ, ξ_R)`, an observer's
 /// `(g_is, V_wi, h, ḡ, ξ_R)` (`ξ_L` computed in the lanes) or a plant's
-/// `(g, ξ)`.
+/// `(g, ξ)`; `Some(h)`: `ξ_R` pushed as `(ξ_R, h)`, for `ξ_R h`
+/// (`push_observer_of_scaled`, `push_plant_scaled`).
 #[derive(Debug, Clone)]
 enum Motion {
     Observer(Vec6, Pose, Vec6),
-    ObserverOf((Pose, Vec6, f64), Pose, Vec6),
-    Plant(Pose, Vec6),
+    ObserverOf((Pose, Vec6, f64), Pose, Vec6, Option<f64>),
+    Plant(Pose, Vec6, Option<f64>),
 }
 
 fn motion() -> impl Strategy<Value = Motion> {
     let of = (pose(), twist(), 1e-3f64..0.1);
-    (0u8..3, twist(), pose(), twist(), of).prop_map(|(kind, l, g, r, of)| match kind {
+    // A step far from 1 (and a negative one): `ξ_R h` differs from `ξ_R`.
+    let scale = prop_oneof![Just(None), (1e-3f64..0.1).prop_map(Some), Just(Some(-7.5))];
+    (0u8..3, twist(), pose(), twist(), of, scale).prop_map(|(kind, l, g, r, of, s)| match kind {
         0 => Motion::Observer(l, g, r),
-        1 => Motion::ObserverOf(of, g, r),
-        _ => Motion::Plant(g, r),
+        1 => Motion::ObserverOf(of, g, r, s),
+        _ => Motion::Plant(g, r, s),
     })
 }
 
@@ -257,8 +260,12 @@ proptest! {
         let mut got: Vec<Option<Pose>> = vec![None; ms.len()];
         let push = |b: &mut MotionBatch<usize>, i: usize, m: &Motion| match m {
             Motion::Observer(l, g, r) => b.push_observer(i, l, g, r),
-            Motion::ObserverOf((s, v, h), g, r) => b.push_observer_of(i, (s, v, *h), g, r),
-            Motion::Plant(g, r) => b.push_plant(i, g, r),
+            Motion::ObserverOf((s, v, h), g, r, None) => b.push_observer_of(i, (s, v, *h), g, r),
+            Motion::ObserverOf((s, v, h), g, r, Some(k)) => {
+                b.push_observer_of_scaled(i, (s, v, *h), g, (r, *k))
+            }
+            Motion::Plant(g, r, None) => b.push_plant(i, g, r),
+            Motion::Plant(g, r, Some(k)) => b.push_plant_scaled(i, g, (r, *k)),
         };
         for (i, m) in ms.iter().enumerate() {
             if !push(&mut batch, i, m) {
@@ -270,12 +277,15 @@ proptest! {
         for (i, m) in ms.iter().enumerate() {
             let want = match m {
                 Motion::Observer(l, g, r) => exp_se3(l).compose(g).compose(&exp_se3(r)),
-                Motion::ObserverOf((s, v, h), g, r) => {
-                    // `Controller::begin_observer_advance`'s `ξ_L`.
+                Motion::ObserverOf((s, v, h), g, r, k) => {
+                    // `Controller::begin_observer_advance`'s `ξ_L`, and
+                    // `observer_right_twist`'s `ξ_R = u h`.
                     let l = ad_apply(&s.inverse(), v) * -h;
-                    exp_se3(&l).compose(g).compose(&exp_se3(r))
+                    let r = k.map_or(*r, |k| r * k);
+                    exp_se3(&l).compose(g).compose(&exp_se3(&r))
                 }
-                Motion::Plant(g, r) => g.compose(&exp_se3(r)),
+                // `Plant::begin_advance`'s `input * h`.
+                Motion::Plant(g, r, k) => g.compose(&exp_se3(&k.map_or(*r, |k| r * k))),
             };
             let have = got[i].expect("every pushed update is computed once");
             prop_assert_eq!(pose_bits(&have), pose_bits(&want), "update {} of {}: {:?}", i, ms.len(), m);
@@ -1008,11 +1018,13 @@ proptest! {
             lanes.push(d);
         }
         let mut batch = RenderLawBatch::<(usize, usize)>::default();
-        let mut errors: Vec<Vec<Option<EdgeErrorTerms>>> =
-            bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
+        // Each edge's true error, `‖e_c‖² + ‖e_e‖²` and whether its
+        // estimate is finite.
+        type Out = Vec<Vec<Option<(EdgeErrorTerms, f64, bool)>>>;
+        let mut errors: Out = bodies.iter().map(|b| vec![None; b.edges.len()]).collect();
         let flush = |batch: &mut RenderLawBatch<(usize, usize)>,
                      lanes: &mut Vec<Controller>,
-                     errors: &mut Vec<Vec<Option<EdgeErrorTerms>>>| {
+                     errors: &mut Out| {
             batch.render(noise, |(n, x), uv| {
                 let b = &bodies[n];
                 match uv {
@@ -1029,8 +1041,8 @@ proptest! {
                     }
                 }
             });
-            batch.flush(|(n, x), e_e, r, error| {
-                errors[n][x] = Some(*error);
+            batch.flush(|(n, x), e_e, r, error, x2, finite| {
+                errors[n][x] = Some((*error, x2, finite));
                 let c = &mut lanes[n];
                 if let Some(e_e) = e_e {
                     c.set_image_reconstruction(x, e_e.copied());
@@ -1059,8 +1071,17 @@ proptest! {
         for (n, b) in bodies.iter().enumerate() {
             for (x, (d, _, _, _)) in b.edges.iter().enumerate() {
                 let want = EdgeErrorTerms::of_relative(&b.g_ij(x), d);
-                let have = errors[n][x].expect("every edge's error is handed back once");
+                let (have, x2, finite) = errors[n][x].expect("every edge's error is handed back once");
+                // The health test's `Pose::is_finite` of the estimate.
+                let est = &lanes[n].estimates()[x];
+                prop_assert_eq!(finite, est.is_finite(), "estimate {} of body {}: {:?}", x, n, est);
                 prop_assert_eq!(error_bits(&have), error_bits(&want), "error of edge {} of body {}", x, n);
+                // `EdgeTerm::of` of the signals the edge left, bit for bit
+                // (what the step's terms pass then skips), and of the
+                // scalar update's (NaNs as one class).
+                let (l, s) = (&lanes[n].signals()[x], &scalar[n].signals()[x]);
+                prop_assert_eq!(x2.to_bits(), EdgeTerm::of(l).x2.to_bits(), "x2 of edge {} of body {}", x, n);
+                prop_assert_eq!(nan(x2), nan(EdgeTerm::of(s).x2), "x2 of edge {} of body {}", x, n);
             }
         }
         for (n, (s, l)) in scalar.iter().zip(&lanes).enumerate() {
