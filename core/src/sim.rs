@@ -473,8 +473,10 @@ struct StepInput<'a> {
     /// [`Simulation::poses_only`] (fused steps only): the chunks hold no
     /// plants, each body's pose at k is `poses[i]`.
     poses_only: bool,
-    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
-    /// networks of [`PREFETCH_BODIES`] bodies or more only.
+    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]) and
+    /// write a fused step's write-only arrays with non-temporal stores
+    /// ([`stream_poses`]): networks of [`PREFETCH_BODIES`] bodies or more
+    /// only.
     prefetch: bool,
 }
 
@@ -600,6 +602,71 @@ fn prefetch<T>(xs: &[T]) {
     let _ = xs;
 }
 
+/// Copy `src` into `dst` (of the same length) with non-temporal stores
+/// (x86-64; plain stores elsewhere): the bytes go to memory without the read for
+/// ownership a plain store of a line not in the caches costs, nor
+/// displacing what the step reads. For the arrays a fused step writes and
+/// no one reads before the next step (the log of the estimates, the poses
+/// at k+1) in networks too large for the caches ([`PREFETCH_BODIES`]).
+/// The same bytes as `copy_from_slice`.
+///
+/// # Safety
+///
+/// The thread calls [`fence_streams`] before anything (it
+/// or another thread) accesses `dst` again: non-temporal stores are
+/// ordered by no other synchronisation.
+///
+/// Out of line: the plain path (`stream` false, every network below
+/// [`PREFETCH_BODIES`]) is the callers' own `copy_from_slice`, unchanged.
+#[inline(never)]
+unsafe fn stream_poses(dst: &mut [Pose], src: &[Pose]) {
+    assert_eq!(dst.len(), src.len());
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128i, _mm_loadu_si128, _mm_stream_si128, _mm_stream_si64};
+        // A pose is twelve `f64`s and nothing else (no padding): its bytes
+        // are twelve 8-byte words, whatever the order of its fields.
+        const WORDS: usize = 12;
+        const _: () = assert!(std::mem::size_of::<Pose>() == 8 * WORDS);
+        const _: () = assert!(std::mem::align_of::<Pose>() == 8);
+        let words = WORDS * src.len();
+        let (s, d) = (src.as_ptr().cast::<i64>(), dst.as_mut_ptr().cast::<i64>());
+        if d as usize % 16 == 0 {
+            // SAFETY: SSE2 is part of x86-64; `src` and `dst` hold `words`
+            // 8-byte words each (`words` even), `dst` 16-byte aligned
+            // here (what `_mm_stream_si128` needs; `_mm_loadu_si128` needs
+            // none); distinct slices (`&mut`) do not overlap.
+            unsafe {
+                for w in (0..words).step_by(2) {
+                    let x = _mm_loadu_si128(s.add(w).cast::<__m128i>());
+                    _mm_stream_si128(d.add(w).cast::<__m128i>(), x);
+                }
+            }
+        } else {
+            // SAFETY: as above, a word at a time (8-byte aligned: a pose's).
+            unsafe {
+                for w in 0..words {
+                    _mm_stream_si64(d.add(w), *s.add(w));
+                }
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    dst.copy_from_slice(src);
+}
+
+/// Order the non-temporal stores of [`stream_poses`] before this
+/// thread's later stores (the pool's signal that a piece is done), so that
+/// whoever reads the arrays next sees them; a no-op off x86-64.
+#[inline(always)]
+fn fence_streams() {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: SSE is part of x86-64.
+    unsafe {
+        std::arch::x86_64::_mm_sfence()
+    };
+}
+
 /// The smallest network whose step prefetches (≈ 1 MB of arrays at ≈ 2 kB
 /// a body, the second-level cache of a core): a smaller one stays in the
 /// caches from step to step, where a prefetch only costs its instructions
@@ -621,6 +688,20 @@ impl StepInput<'_> {
     /// k only (a lane group is bit-identical to the scalar path on each of
     /// its edges, `crate::lanes`), so the block boundaries change no bit.
     fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+        // Two compilations: the networks that stream (a fused step of
+        // [`PREFETCH_BODIES`] bodies or more) pay for no branch of the
+        // others.
+        if self.fuse.is_some() && self.prefetch {
+            self.sense_run::<true>(chunk)
+        } else {
+            self.sense_run::<false>(chunk)
+        }
+    }
+
+    /// [`Self::sense`]; `STREAM`: a fused step's write-only arrays (the
+    /// log of the estimates, the poses at k+1) written with non-temporal
+    /// stores ([`stream_poses`]).
+    fn sense_run<const STREAM: bool>(&self, chunk: BodyChunk<'_>) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -664,9 +745,14 @@ impl StepInput<'_> {
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
-            health = health.and(self.sense_block(block, &mut render_law));
+            health = health.and(self.sense_block::<STREAM>(block, &mut render_law));
             b += nb;
             e += ne;
+        }
+        if STREAM {
+            // What `stream_poses` asks of the blocks' streams: the arrays
+            // are read after this run only (the next step, a restore).
+            fence_streams();
         }
         health
     }
@@ -803,7 +889,7 @@ impl StepInput<'_> {
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
     /// Under a fused step, then steps 3–4 of these bodies.
-    fn sense_block(
+    fn sense_block<const STREAM: bool>(
         &self,
         chunk: BodyChunk<'_>,
         render_law: &mut RenderLawBatch<(usize, usize, usize)>,
@@ -1071,7 +1157,14 @@ impl StepInput<'_> {
             let mut e = 0;
             for c in controllers.iter() {
                 let m = c.edges().len();
-                saved[e..e + m].copy_from_slice(c.estimates());
+                let (log, est) = (&mut saved[e..e + m], c.estimates());
+                if STREAM {
+                    // SAFETY: `Self::sense_run` fences once the run is sensed;
+                    // nothing reads the log before.
+                    unsafe { stream_poses(log, est) };
+                } else {
+                    log.copy_from_slice(est);
+                }
                 e += m;
             }
             let nb = controllers.len();
@@ -1081,9 +1174,22 @@ impl StepInput<'_> {
             } else {
                 Plants::Held(plants)
             };
-            advance_bodies(down, controllers, plants, next_poses, h);
+            advance_bodies::<STREAM>(down, controllers, plants, next_poses, h);
         }
         health
+    }
+}
+
+/// `*g = p`, a non-temporal store where `STREAM` (see [`advance_bodies`]).
+#[inline(always)]
+fn set_pose_streamed<const STREAM: bool>(g: &mut Pose, p: Pose) {
+    if STREAM {
+        // SAFETY: `STREAM` only from a fused step's `sense_block`, whose
+        // run `StepInput::sense_run` fences before the poses at k+1 are
+        // read.
+        unsafe { stream_poses(std::slice::from_mut(g), &[p]) };
+    } else {
+        *g = p;
     }
 }
 
@@ -1110,8 +1216,10 @@ fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &Po
 /// held (a down body: motionless, its observers not advanced), the SE(3)
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
-/// poses go to `gs` (and to the plants if held).
-fn advance_bodies(
+/// poses go to `gs` (and to the plants if held), with non-temporal stores
+/// where `STREAM` ([`stream_poses`]; the caller then fences before `gs`
+/// is accessed again).
+fn advance_bodies<const STREAM: bool>(
     down: &[bool],
     cs: &mut [Controller],
     mut ps: Plants<'_>,
@@ -1144,7 +1252,7 @@ fn advance_bodies(
                 if let Plants::Held(ps) = &mut ps {
                     ps[n].set_pose(g);
                 }
-                gs[n] = g;
+                set_pose_streamed::<STREAM>(&mut gs[n], g);
             });
         }
         let pushed = match &mut ps {
@@ -1162,7 +1270,7 @@ fn advance_bodies(
         if let Plants::Held(ps) = &mut ps {
             ps[n].set_pose(g);
         }
-        gs[n] = g;
+        set_pose_streamed::<STREAM>(&mut gs[n], g);
     });
 }
 
@@ -1614,7 +1722,7 @@ impl Simulation {
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            advance_bodies(&down[first..first + cs.len()], cs, Plants::Held(ps), gs, h)
+            advance_bodies::<false>(&down[first..first + cs.len()], cs, Plants::Held(ps), gs, h)
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
