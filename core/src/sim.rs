@@ -631,7 +631,7 @@ unsafe fn stream_poses(dst: &mut [Pose], src: &[Pose]) {
         const _: () = assert!(std::mem::align_of::<Pose>() == 8);
         let words = WORDS * src.len();
         let (s, d) = (src.as_ptr().cast::<i64>(), dst.as_mut_ptr().cast::<i64>());
-        if d as usize % 16 == 0 {
+        if (d as usize).is_multiple_of(16) {
             // SAFETY: SSE2 is part of x86-64; `src` and `dst` hold `words`
             // 8-byte words each (`words` even), `dst` 16-byte aligned
             // here (what `_mm_stream_si128` needs; `_mm_loadu_si128` needs
