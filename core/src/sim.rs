@@ -603,22 +603,21 @@ fn prefetch<T>(xs: &[T]) {
 }
 
 /// Copy `src` into `dst` (of the same length) with non-temporal stores
-/// (x86-64; plain stores elsewhere): the bytes go to memory without the read for
-/// ownership a plain store of a line not in the caches costs, nor
-/// displacing what the step reads. For the arrays a fused step writes and
-/// no one reads before the next step (the log of the estimates, the poses
-/// at k+1) in networks too large for the caches ([`PREFETCH_BODIES`]).
-/// The same bytes as `copy_from_slice`.
+/// (x86-64; plain stores elsewhere): the bytes go to memory without the
+/// read for ownership a plain store of a line not in the caches costs,
+/// nor displacing what the step reads. For the arrays a fused step writes
+/// and no one reads before the next step (the log of the estimates, the
+/// poses at k+1) in networks too large for the caches
+/// ([`PREFETCH_BODIES`]; only `sense_run::<true>` calls it, so the
+/// smaller networks' code is what it was). The same bytes as
+/// `copy_from_slice`.
 ///
 /// # Safety
 ///
-/// The thread calls [`fence_streams`] before anything (it
-/// or another thread) accesses `dst` again: non-temporal stores are
-/// ordered by no other synchronisation.
-///
-/// Out of line: the plain path (`stream` false, every network below
-/// [`PREFETCH_BODIES`]) is the callers' own `copy_from_slice`, unchanged.
-#[inline(never)]
+/// The thread calls [`fence_streams`] before anything (it or another
+/// thread) accesses `dst` again: non-temporal stores are ordered by no
+/// other synchronisation.
+#[inline(always)]
 unsafe fn stream_poses(dst: &mut [Pose], src: &[Pose]) {
     assert_eq!(dst.len(), src.len());
     #[cfg(target_arch = "x86_64")]
@@ -629,24 +628,32 @@ unsafe fn stream_poses(dst: &mut [Pose], src: &[Pose]) {
         const WORDS: usize = 12;
         const _: () = assert!(std::mem::size_of::<Pose>() == 8 * WORDS);
         const _: () = assert!(std::mem::align_of::<Pose>() == 8);
-        let words = WORDS * src.len();
-        let (s, d) = (src.as_ptr().cast::<i64>(), dst.as_mut_ptr().cast::<i64>());
-        if (d as usize).is_multiple_of(16) {
-            // SAFETY: SSE2 is part of x86-64; `src` and `dst` hold `words`
-            // 8-byte words each (`words` even), `dst` 16-byte aligned
-            // here (what `_mm_stream_si128` needs; `_mm_loadu_si128` needs
-            // none); distinct slices (`&mut`) do not overlap.
-            unsafe {
-                for w in (0..words).step_by(2) {
-                    let x = _mm_loadu_si128(s.add(w).cast::<__m128i>());
-                    _mm_stream_si128(d.add(w).cast::<__m128i>(), x);
+        // 16-byte aligned (what `_mm_stream_si128` needs): every pose is,
+        // 96 bytes apart (the allocator's blocks are).
+        let aligned = (dst.as_ptr() as usize).is_multiple_of(16);
+        for (g, p) in dst.iter_mut().zip(src) {
+            let (d, s) = (
+                (g as *mut Pose).cast::<i64>(),
+                (p as *const Pose).cast::<i64>(),
+            );
+            if aligned {
+                // SAFETY: SSE2 is part of x86-64; `s` and `d` point to a
+                // pose each (twelve words), `d` 16-byte aligned
+                // (`_mm_loadu_si128` needs no alignment); `&mut` and `&`
+                // slices do not overlap.
+                unsafe {
+                    for w in (0..WORDS).step_by(2) {
+                        let x = _mm_loadu_si128(s.add(w).cast::<__m128i>());
+                        _mm_stream_si128(d.add(w).cast::<__m128i>(), x);
+                    }
                 }
-            }
-        } else {
-            // SAFETY: as above, a word at a time (8-byte aligned: a pose's).
-            unsafe {
-                for w in 0..words {
-                    _mm_stream_si64(d.add(w), *s.add(w));
+            } else {
+                // SAFETY: as above, a word at a time (8-byte aligned: a
+                // pose's alignment).
+                unsafe {
+                    for w in 0..WORDS {
+                        _mm_stream_si64(d.add(w), *s.add(w));
+                    }
                 }
             }
         }
