@@ -473,11 +473,13 @@ struct StepInput<'a> {
     /// [`Simulation::poses_only`] (fused steps only): the chunks hold no
     /// plants, each body's pose at k is `poses[i]`.
     poses_only: bool,
-    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]) and
-    /// write a fused step's write-only arrays with non-temporal stores
-    /// ([`stream_poses`]): networks of [`PREFETCH_BODIES`] bodies or more
-    /// only.
+    /// Prefetch the next blocks' data ([`StepInput::prefetch_ahead`]):
+    /// networks of [`PREFETCH_BODIES`] bodies or more only.
     prefetch: bool,
+    /// Write a fused step's write-only arrays with non-temporal stores
+    /// ([`stream_poses`]): networks of [`STREAM_BODIES`] bodies or more
+    /// only.
+    stream: bool,
 }
 
 /// What a body's [`Lens`] holds beyond its camera model (which its
@@ -608,7 +610,7 @@ fn prefetch<T>(xs: &[T]) {
 /// nor displacing what the step reads. For the arrays a fused step writes
 /// and no one reads before the next step (the log of the estimates, the
 /// poses at k+1) in networks too large for the caches
-/// ([`PREFETCH_BODIES`]; only `sense_run::<true>` calls it, so the
+/// ([`STREAM_BODIES`]; only `sense_run::<true>` calls it, so the
 /// smaller networks' code is what it was). The same bytes as
 /// `copy_from_slice`.
 ///
@@ -680,6 +682,15 @@ fn fence_streams() {
 /// (≈ 100 an edge-step, +3% on the 10²-body tree; BENCHMARKS.md session 10).
 const PREFETCH_BODIES: usize = 512;
 
+/// The smallest network whose fused step writes its write-only arrays
+/// with non-temporal stores ([`stream_poses`]): ≈ 32 MB of arrays at
+/// ≈ 2 kB a body, the last-level cache of this machine. A smaller
+/// network's arrays stay in that level from step to step, where the
+/// streams would send to memory what the next step reads (the 10³ and
+/// 10⁴ trees ≈ 2% slower with them, the 2·10⁴ one ≈ 2% faster;
+/// BENCHMARKS.md session 13).
+const STREAM_BODIES: usize = 16_384;
+
 /// `xs[r]`, or empty where `r` runs past the end.
 fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
     let end = r.end.min(xs.len());
@@ -696,9 +707,9 @@ impl StepInput<'_> {
     /// its edges, `crate::lanes`), so the block boundaries change no bit.
     fn sense(&self, chunk: BodyChunk<'_>) -> Health {
         // Two compilations: the networks that stream (a fused step of
-        // [`PREFETCH_BODIES`] bodies or more) pay for no branch of the
+        // [`STREAM_BODIES`] bodies or more) pay for no branch of the
         // others.
-        if self.fuse.is_some() && self.prefetch {
+        if self.fuse.is_some() && self.stream {
             self.sense_run::<true>(chunk)
         } else {
             self.sense_run::<false>(chunk)
@@ -1648,6 +1659,7 @@ impl Simulation {
             fuse: fuse.then_some(self.model.h),
             poses_only: fuse && self.poses_only,
             prefetch: self.plants.len() >= PREFETCH_BODIES,
+            stream: self.plants.len() >= STREAM_BODIES,
         };
         // Each thread's scratch (allocated when the thread count changes).
         let cap = self.block_cap;

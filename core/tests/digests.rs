@@ -122,13 +122,13 @@ fn a_1000_body_tree_is_bit_identical_on_every_thread_count() {
     }
 }
 
-/// From 512 bodies a fused step writes the log of the estimates and the
-/// poses at k+1 with non-temporal stores (`sim.rs`, `stream_poses`): a
-/// 600-body tree steps to the digest the plain stores gave (pinned from
-/// the commit before the streams, `2b157fc`), on 1, 2 and 3 threads.
+/// From 16 384 bodies a fused step writes the log of the estimates and
+/// the poses at k+1 with non-temporal stores (`sim.rs`, `stream_poses`):
+/// a 16 500-body tree steps to the digest the plain stores gave (pinned
+/// from the commit before the streams, `2b157fc`), on 1, 2 and 3 threads.
 #[test]
-fn a_600_body_tree_streams_the_bits_of_plain_stores() {
-    let model = visync_core::tree::random_tree(600, "pinhole", 7);
+fn a_16_500_body_tree_streams_the_bits_of_plain_stores() {
+    let model = visync_core::tree::random_tree(16_500, "pinhole", 7);
     for threads in [1, 2, 3] {
         let mut sim = Simulation::new(model.clone()).unwrap();
         sim.set_threads(threads);
@@ -137,7 +137,7 @@ fn a_600_body_tree_streams_the_bits_of_plain_stores() {
         }
         assert_eq!(
             sim.fingerprint(),
-            "f04d9adfa14abda3bc5ac86d7352f51e336ed9993c95531dadfeefb46bd8dd58",
+            "c4bd53a5248a3d8383eaf3b6f49292a571be556e0ec5ed544a46ab48d6df7bf0",
             "{threads} threads"
         );
     }
@@ -245,9 +245,9 @@ fn a_diverged_step_leaves_the_state_it_started_from() {
     tree.steps = 20;
     let mut pose_bound = tree.clone();
     pose_bound.metrics.divergence_bound = 200.0;
-    // From 512 bodies the log of the estimates is written with
+    // From 16 384 bodies the log of the estimates is written with
     // non-temporal stores (`sim.rs`, `stream_poses`): the restore reads it.
-    let mut streamed = visync_core::tree::random_tree(600, "pinhole", 5);
+    let mut streamed = visync_core::tree::random_tree(16_500, "pinhole", 5);
     streamed.steps = 20;
     let mut streamed_bound = streamed.clone();
     streamed_bound.metrics.divergence_bound = 200.0;
@@ -264,8 +264,8 @@ fn a_diverged_step_leaves_the_state_it_started_from() {
     for (name, model, fault) in [
         ("tree, NaN estimate", &tree, nan),
         ("tree, leader flung", &pose_bound, fling),
-        ("600-body tree, NaN estimate", &streamed, nan),
-        ("600-body tree, leader flung", &streamed_bound, fling),
+        ("16 500-body tree, NaN estimate", &streamed, nan),
+        ("16 500-body tree, leader flung", &streamed_bound, fling),
         ("ch4_pose, x bound", &x_bound, fling),
     ] {
         for threads in [1, 2] {
