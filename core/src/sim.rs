@@ -630,8 +630,9 @@ unsafe fn stream_poses(dst: &mut [Pose], src: &[Pose]) {
         const WORDS: usize = 12;
         const _: () = assert!(std::mem::size_of::<Pose>() == 8 * WORDS);
         const _: () = assert!(std::mem::align_of::<Pose>() == 8);
-        // 16-byte aligned (what `_mm_stream_si128` needs): every pose is,
-        // 96 bytes apart (the allocator's blocks are).
+        // 16-byte aligned (what `_mm_stream_si128` needs): if the first
+        // pose is, every pose is (96 bytes apart); the allocator's blocks
+        // are.
         let aligned = (dst.as_ptr() as usize).is_multiple_of(16);
         for (g, p) in dst.iter_mut().zip(src) {
             let (d, s) = (
@@ -706,9 +707,9 @@ impl StepInput<'_> {
     /// k only (a lane group is bit-identical to the scalar path on each of
     /// its edges, `crate::lanes`), so the block boundaries change no bit.
     fn sense(&self, chunk: BodyChunk<'_>) -> Health {
-        // Two compilations: the networks that stream (a fused step of
-        // [`STREAM_BODIES`] bodies or more) pay for no branch of the
-        // others.
+        // Two compilations, so that a network that does not stream (below
+        // [`STREAM_BODIES`] bodies, or not fused) runs the code it ran
+        // before the streams, with no branch for them.
         if self.fuse.is_some() && self.stream {
             self.sense_run::<true>(chunk)
         } else {
