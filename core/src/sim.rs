@@ -692,6 +692,29 @@ const PREFETCH_BODIES: usize = 512;
 /// BENCHMARKS.md session 13).
 const STREAM_BODIES: usize = 16_384;
 
+/// Pieces of the prefetch a block spreads over its work
+/// ([`StepInput::prefetch_ahead`]).
+const AHEAD_PIECES: usize = 8;
+/// Of which this many are spread over the pushes of its bodies (which run
+/// the lane kernels as the groups fill: ≈ 70% of a block's time), the
+/// others issued before the advance (8 and 6 were the fastest of the
+/// splits tried: 4 / 3, 6 / 5, 8 / 7, 16 / 12).
+const AHEAD_IN_PUSHES: usize = 6;
+
+/// The run after a block (from the next block on) and the block's size:
+/// what [`StepInput::prefetch_ahead`] names.
+#[derive(Clone, Copy)]
+struct Ahead<'r> {
+    /// The first body of `controllers`.
+    b: usize,
+    nb: usize,
+    ne: usize,
+    controllers: &'r [Controller],
+    plants: &'r [Plant],
+    terms: &'r [EdgeTerm],
+    tracks: &'r [crate::metrics::EdgeTrack],
+}
+
 /// `xs[r]`, or empty where `r` runs past the end.
 fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
     let end = r.end.min(xs.len());
@@ -745,10 +768,6 @@ impl StepInput<'_> {
                 ne += controllers[nb].edges().len();
                 nb += 1;
             }
-            if self.prefetch {
-                let run = (&controllers[..], &plants[..], &terms[..], &tracks[..]);
-                self.prefetch_ahead(b, nb, ne, run);
-            }
             let block = BodyChunk {
                 first: b,
                 edge0: e,
@@ -764,7 +783,18 @@ impl StepInput<'_> {
                 terms: take_front(&mut terms, ne),
                 tracks: take_front(&mut tracks, ne),
             };
-            health = health.and(self.sense_block::<STREAM>(block, &mut render_law));
+            // The run after this block, for the prefetches this block
+            // spreads over its phases.
+            let ahead = self.prefetch.then(|| Ahead {
+                b: b + nb,
+                nb,
+                ne,
+                controllers: &controllers[..],
+                plants: &plants[..],
+                terms: &terms[..],
+                tracks: &tracks[..],
+            });
+            health = health.and(self.sense_block::<STREAM>(block, &mut render_law, ahead.as_ref()));
             b += nb;
             e += ne;
         }
@@ -776,55 +806,56 @@ impl StepInput<'_> {
         health
     }
 
-    /// Prefetch what the next blocks of a run read (see [`prefetch`];
-    /// hints only, no bit depends on them), taking the next blocks to be
-    /// as large as this one (`nb` bodies from `b`, `ne` edges;
-    /// `run`: the run's controllers, plants, terms and metric records from
-    /// this block on): the targets' poses of the next block, named by its
+    /// Piece `p` of [`AHEAD_PIECES`] of what the next blocks of a run
+    /// read (see [`prefetch`]; hints only, no bit depends on them), taking
+    /// them to be as large as the block being sensed (`a`: the run after
+    /// it): the targets' poses of the next block, named by its
     /// controllers' edges (prefetched one block earlier, their headers two
     /// blocks earlier: `model.edges` is not read); the controllers' edge,
     /// estimate and signal arrays and the per-body and per-edge arrays of
-    /// the block after it; the controllers of the third block.
-    #[allow(clippy::type_complexity)]
-    fn prefetch_ahead(
-        &self,
-        b: usize,
-        nb: usize,
-        ne: usize,
-        run: (
-            &[Controller],
-            &[Plant],
-            &[EdgeTerm],
-            &[crate::metrics::EdgeTrack],
-        ),
-    ) {
-        let (controllers, plants, terms, tracks) = run;
+    /// the block after it; the controllers of the third block. A block
+    /// issues the pieces spread over its work ([`AHEAD_IN_PUSHES`]): the
+    /// whole prefetch at once, a burst of several hundred lines, made the
+    /// 10⁵-body tree ≈ 15% slower (BENCHMARKS.md session 13), as if the
+    /// core waited once its misses in flight were at their limit.
+    fn prefetch_ahead(&self, a: &Ahead<'_>, p: usize) {
+        let Ahead {
+            b,
+            nb,
+            ne,
+            controllers,
+            plants,
+            terms,
+            tracks,
+        } = *a;
         let (bodies, edges) = (controllers.len(), terms.len());
+        // Piece p of the range lo..hi.
+        let piece = |lo: usize, hi: usize| {
+            let n = hi - lo;
+            lo + n * p / AHEAD_PIECES..lo + n * (p + 1) / AHEAD_PIECES
+        };
         // The next block.
         let (b1, b2) = (nb.min(bodies), (2 * nb).min(bodies));
-        for c in &controllers[b1..b2] {
+        for c in &controllers[piece(0, b1)] {
             for oe in c.edges() {
                 prefetch(std::slice::from_ref(&self.poses[oe.target]));
             }
         }
         // The block after it.
-        let (b3, e2, e3) = (
-            (3 * nb).min(bodies),
-            (2 * ne).min(edges),
-            (3 * ne).min(edges),
-        );
-        for c in &controllers[b2..b3] {
+        let (e1, e2) = (ne.min(edges), (2 * ne).min(edges));
+        let (bs, es) = (piece(b1, b2), piece(e1, e2));
+        for c in &controllers[bs.clone()] {
             prefetch(c.edges());
             prefetch(c.estimates());
             prefetch(c.signals());
         }
-        prefetch(part(plants, b2..b3));
-        prefetch(&terms[e2..e3]);
-        prefetch(part(tracks, e2..e3));
-        prefetch(part(self.poses, b + b2..b + b3));
-        prefetch(part(self.lenses, b + b2..b + b3));
+        prefetch(part(plants, bs.clone()));
+        prefetch(&terms[es.clone()]);
+        prefetch(part(tracks, es));
+        prefetch(part(self.poses, b + bs.start..b + bs.end));
+        prefetch(part(self.lenses, b + bs.start..b + bs.end));
         // The third.
-        prefetch(&controllers[b3..(4 * nb).min(bodies)]);
+        prefetch(&controllers[piece(b2, (3 * nb).min(bodies))]);
     }
 
     /// The pending renders of a block into its frames (`le`: the
@@ -921,7 +952,13 @@ impl StepInput<'_> {
         &self,
         chunk: BodyChunk<'_>,
         render_law: &mut RenderLawBatch<(usize, usize, usize)>,
+        ahead: Option<&Ahead<'_>>,
     ) -> Health {
+        let prefetch_piece = |p| {
+            if let Some(a) = ahead {
+                self.prefetch_ahead(a, p);
+            }
+        };
         let BodyChunk {
             first,
             edge0,
@@ -953,7 +990,14 @@ impl StepInput<'_> {
         let mut rendered_finite = true;
         let mut others = false;
         let mut e = edge0;
+        // Pieces 0..3 spread over the bodies' pushes (which flush their lane
+        // groups as they fill), piece 3 before the advance.
+        let mut piece = if ahead.is_some() { 0 } else { AHEAD_IN_PUSHES };
         for n in 0..controllers.len() {
+            while piece < AHEAD_IN_PUSHES && n * AHEAD_IN_PUSHES >= piece * controllers.len() {
+                prefetch_piece(piece);
+                piece += 1;
+            }
             let i = first + n;
             let c = &controllers[n];
             let m = c.edges().len();
@@ -1048,6 +1092,10 @@ impl StepInput<'_> {
                 *c = fresh;
             }
             e += m;
+        }
+        while piece < AHEAD_IN_PUSHES {
+            prefetch_piece(piece);
+            piece += 1;
         }
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
@@ -1195,6 +1243,11 @@ impl StepInput<'_> {
             for ((t, s), err) in tracks.iter_mut().zip(terms.iter()).zip(errors.iter()) {
                 rule.record(t, s, err);
                 health.min_distance = health.min_distance.min(err.distance);
+            }
+        }
+        if ahead.is_some() {
+            for p in AHEAD_IN_PUSHES..AHEAD_PIECES {
+                prefetch_piece(p);
             }
         }
         if let Some(h) = self.fuse {
