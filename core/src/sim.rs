@@ -697,8 +697,9 @@ const STREAM_BODIES: usize = 16_384;
 const AHEAD_PIECES: usize = 8;
 /// Of which this many are spread over the pushes of its bodies (which run
 /// the lane kernels as the groups fill: ≈ 70% of a block's time), the
-/// others issued before the advance (8 and 6 were the fastest of the
-/// splits tried: 4 / 3, 6 / 5, 8 / 7, 16 / 12).
+/// others over the bodies' advance (before it when the step is not
+/// fused). 8 and 6 were the fastest of the splits tried (4 / 3, 6 / 5,
+/// 8 / 7, 12 / 9, 16 / 12).
 const AHEAD_IN_PUSHES: usize = 6;
 
 /// The run after a block (from the next block on) and the block's size:
@@ -1245,7 +1246,7 @@ impl StepInput<'_> {
                 health.min_distance = health.min_distance.min(err.distance);
             }
         }
-        if ahead.is_some() {
+        if ahead.is_some() && self.fuse.is_none() {
             for p in AHEAD_IN_PUSHES..AHEAD_PIECES {
                 prefetch_piece(p);
             }
@@ -1274,7 +1275,16 @@ impl StepInput<'_> {
             } else {
                 Plants::Held(plants)
             };
-            advance_bodies::<STREAM>(down, controllers, plants, next_poses, h);
+            // The prefetch's last pieces spread over the bodies' advance.
+            let (rest, nb) = (AHEAD_PIECES - AHEAD_IN_PUSHES, controllers.len());
+            let mut piece = if ahead.is_some() { 0 } else { rest };
+            let spread = |n: usize| {
+                while piece < rest && n * rest >= piece * nb {
+                    prefetch_piece(AHEAD_IN_PUSHES + piece);
+                    piece += 1;
+                }
+            };
+            advance_bodies::<STREAM>(down, controllers, plants, next_poses, h, spread);
         }
         health
     }
@@ -1312,7 +1322,8 @@ fn set_law_edge(c: &mut Controller, x: usize, e_e: Option<Option<&Vec6>>, r: &Po
 }
 
 /// design.md §5 steps 3–4 for a run of bodies (`down[n]` of body n of
-/// the run): their observers and plants advance over `h` with the inputs
+/// the run; `before_body(n)` is called before body n: the fused step
+/// spreads its prefetch there): their observers and plants advance over `h` with the inputs
 /// held (a down body: motionless, its observers not advanced), the SE(3)
 /// exponentials and compositions four at a time
 /// (crate::lanes::MotionBatch: the scalar result on every lane); the new
@@ -1325,10 +1336,12 @@ fn advance_bodies<const STREAM: bool>(
     mut ps: Plants<'_>,
     gs: &mut [Pose],
     h: f64,
+    mut before_body: impl FnMut(usize),
 ) {
     let mut obs = MotionBatch::<(usize, usize)>::default();
     let mut pls = MotionBatch::<usize>::default();
     for n in 0..cs.len() {
+        before_body(n);
         let input = if down[n] {
             crate::se3::Vec6::zeros()
         } else {
@@ -1824,7 +1837,8 @@ impl Simulation {
         let h = self.model.h;
         let down = &self.down[..];
         let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            advance_bodies::<false>(&down[first..first + cs.len()], cs, Plants::Held(ps), gs, h)
+            let down = &down[first..first + cs.len()];
+            advance_bodies::<false>(down, cs, Plants::Held(ps), gs, h, |_| {})
         };
         if runs <= 1 {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
