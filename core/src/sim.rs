@@ -716,6 +716,40 @@ struct Ahead<'r> {
     tracks: &'r [crate::metrics::EdgeTrack],
 }
 
+/// Pieces `next..end` of a block's prefetch ([`StepInput::prefetch_ahead`])
+/// issued evenly over `len` steps of its work: [`Self::before`] step `n`
+/// issues the pieces due by then, [`Self::rest`] any left (a block of one
+/// body reaches only its first).
+struct Spread<'s, 'a> {
+    input: &'s StepInput<'a>,
+    ahead: Option<&'s Ahead<'s>>,
+    first: usize,
+    next: usize,
+    end: usize,
+    len: usize,
+}
+
+impl Spread<'_, '_> {
+    #[inline(always)]
+    fn before(&mut self, n: usize) {
+        let Some(a) = self.ahead else { return };
+        let count = self.end - self.first;
+        while self.next < self.end && n * count >= (self.next - self.first) * self.len {
+            self.input.prefetch_ahead(a, self.next);
+            self.next += 1;
+        }
+    }
+
+    #[inline(always)]
+    fn rest(&mut self) {
+        let Some(a) = self.ahead else { return };
+        for p in self.next..self.end {
+            self.input.prefetch_ahead(a, p);
+        }
+        self.next = self.end;
+    }
+}
+
 /// `xs[r]`, or empty where `r` runs past the end.
 fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
     let end = r.end.min(xs.len());
@@ -955,10 +989,14 @@ impl StepInput<'_> {
         render_law: &mut RenderLawBatch<(usize, usize, usize)>,
         ahead: Option<&Ahead<'_>>,
     ) -> Health {
-        let prefetch_piece = |p| {
-            if let Some(a) = ahead {
-                self.prefetch_ahead(a, p);
-            }
+        let nb = chunk.controllers.len();
+        let spread = |pieces: std::ops::Range<usize>| Spread {
+            input: self,
+            ahead,
+            first: pieces.start,
+            next: pieces.start,
+            end: pieces.end,
+            len: nb.max(1),
         };
         let BodyChunk {
             first,
@@ -991,14 +1029,11 @@ impl StepInput<'_> {
         let mut rendered_finite = true;
         let mut others = false;
         let mut e = edge0;
-        // Pieces 0..3 spread over the bodies' pushes (which flush their lane
-        // groups as they fill), piece 3 before the advance.
-        let mut piece = if ahead.is_some() { 0 } else { AHEAD_IN_PUSHES };
+        // The first pieces of the prefetch over the bodies' pushes (which
+        // flush their lane groups as they fill), the others over the advance.
+        let mut in_pushes = spread(0..AHEAD_IN_PUSHES);
         for n in 0..controllers.len() {
-            while piece < AHEAD_IN_PUSHES && n * AHEAD_IN_PUSHES >= piece * controllers.len() {
-                prefetch_piece(piece);
-                piece += 1;
-            }
+            in_pushes.before(n);
             let i = first + n;
             let c = &controllers[n];
             let m = c.edges().len();
@@ -1094,10 +1129,7 @@ impl StepInput<'_> {
             }
             e += m;
         }
-        while piece < AHEAD_IN_PUSHES {
-            prefetch_piece(piece);
-            piece += 1;
-        }
+        in_pushes.rest();
         if let Some(render) = &mut render {
             self.flush_render(render, edge0, controllers, frames);
         }
@@ -1246,10 +1278,9 @@ impl StepInput<'_> {
                 health.min_distance = health.min_distance.min(err.distance);
             }
         }
-        if ahead.is_some() && self.fuse.is_none() {
-            for p in AHEAD_IN_PUSHES..AHEAD_PIECES {
-                prefetch_piece(p);
-            }
+        let mut in_advance = spread(AHEAD_IN_PUSHES..AHEAD_PIECES);
+        if self.fuse.is_none() {
+            in_advance.rest();
         }
         if let Some(h) = self.fuse {
             // Steps 3–4 of these bodies while their data is in this core's
@@ -1275,16 +1306,9 @@ impl StepInput<'_> {
             } else {
                 Plants::Held(plants)
             };
-            // The prefetch's last pieces spread over the bodies' advance.
-            let (rest, nb) = (AHEAD_PIECES - AHEAD_IN_PUSHES, controllers.len());
-            let mut piece = if ahead.is_some() { 0 } else { rest };
-            let spread = |n: usize| {
-                while piece < rest && n * rest >= piece * nb {
-                    prefetch_piece(AHEAD_IN_PUSHES + piece);
-                    piece += 1;
-                }
-            };
-            advance_bodies::<STREAM>(down, controllers, plants, next_poses, h, spread);
+            let before = |n| in_advance.before(n);
+            advance_bodies::<STREAM>(down, controllers, plants, next_poses, h, before);
+            in_advance.rest();
         }
         health
     }
