@@ -29,61 +29,41 @@ use std::ops::{Add, Div, Mul, Neg, Sub};
 /// in all three, and none enables fused multiply-add (Rust never
 /// contracts `a * b + c`), so the bits are the same (the `twins` tests).
 macro_rules! avx_twin {
-    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
-        $(#[$doc])*
-        fn $name(&self $(, $arg: $ty)?) -> $ret {
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx512vl") {
-                // SAFETY: the CPU supports AVX-512 F and VL (checked just above).
-                return unsafe { self.$avx512($($arg)?) };
-            }
-            #[cfg(target_arch = "x86_64")]
-            if std::is_x86_feature_detected!("avx") {
-                // SAFETY: the CPU supports AVX (checked just above).
-                return unsafe { self.$avx($($arg)?) };
-            }
-            self.$lanes($($arg)?)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx")]
-        unsafe fn $avx(&self $(, $arg: $ty)?) -> $ret {
-            self.$lanes($($arg)?)
-        }
-
-        #[cfg(target_arch = "x86_64")]
-        #[target_feature(enable = "avx512f,avx512vl")]
-        unsafe fn $avx512(&self $(, $arg: $ty)?) -> $ret {
-            self.$lanes($($arg)?)
-        }
+    // Both forms end in the one below; `self` is taken from the
+    // invocation (`$s`): a `self` the macro wrote would not name the
+    // receiver. First `&mut self`, a kernel that writes into its batch.
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&mut $s:ident $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+        avx_twin!(@ [&mut $s] $s $(#[$doc])* $name $avx $avx512 $lanes ($($arg: $ty)?) $ret);
     };
-    // A kernel that writes its results into the batch.
-    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&mut self $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+    ($(#[$doc:meta])* fn $name:ident / $avx:ident / $avx512:ident => $lanes:ident(&$s:ident $(, $arg:ident: $ty:ty)?) -> $ret:ty) => {
+        avx_twin!(@ [&$s] $s $(#[$doc])* $name $avx $avx512 $lanes ($($arg: $ty)?) $ret);
+    };
+    (@ [$($recv:tt)+] $s:ident $(#[$doc:meta])* $name:ident $avx:ident $avx512:ident $lanes:ident ($($arg:ident: $ty:ty)?) $ret:ty) => {
         $(#[$doc])*
-        fn $name(&mut self $(, $arg: $ty)?) -> $ret {
+        fn $name($($recv)+ $(, $arg: $ty)?) -> $ret {
             #[cfg(target_arch = "x86_64")]
             if std::is_x86_feature_detected!("avx512vl") {
                 // SAFETY: the CPU supports AVX-512 F and VL (checked just above).
-                return unsafe { self.$avx512($($arg)?) };
+                return unsafe { $s.$avx512($($arg)?) };
             }
             #[cfg(target_arch = "x86_64")]
             if std::is_x86_feature_detected!("avx") {
                 // SAFETY: the CPU supports AVX (checked just above).
-                return unsafe { self.$avx($($arg)?) };
+                return unsafe { $s.$avx($($arg)?) };
             }
-            self.$lanes($($arg)?)
+            $s.$lanes($($arg)?)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx")]
-        unsafe fn $avx(&mut self $(, $arg: $ty)?) -> $ret {
-            self.$lanes($($arg)?)
+        unsafe fn $avx($($recv)+ $(, $arg: $ty)?) -> $ret {
+            $s.$lanes($($arg)?)
         }
 
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx512f,avx512vl")]
-        unsafe fn $avx512(&mut self $(, $arg: $ty)?) -> $ret {
-            self.$lanes($($arg)?)
+        unsafe fn $avx512($($recv)+ $(, $arg: $ty)?) -> $ret {
+            $s.$lanes($($arg)?)
         }
     };
 }
@@ -970,15 +950,14 @@ impl<T: Copy> MotionBatch<T> {
 
     /// The scalar update of lane `l` (the inputs are exact copies).
     fn scalar(&self, left: Update, l: usize) -> Pose {
-        let lane = |x: &[L; 6]| Vec6::from_fn(|i, _| x[i].0[l]);
         let g = lane_pose(&self.g, l);
-        let right = exp_se3(&lane(&self.xr));
+        let right = exp_se3(&lane6(&self.xr, l));
         let xl = match left {
             Update::Plant => return g.compose(&right),
-            Update::Observer => lane(&self.xl),
+            Update::Observer => lane6(&self.xl, l),
             Update::ObserverOf => {
                 let sensor = lane_pose(&self.sensor, l);
-                ad_apply(&sensor.inverse(), &lane(&self.v)) * -self.h.0[l]
+                ad_apply(&sensor.inverse(), &lane6(&self.v, l)) * -self.h.0[l]
             }
         };
         exp_se3(&xl).compose(&g).compose(&right)
@@ -1199,7 +1178,6 @@ impl<T: Copy> ReconLawBatch<T> {
         let (finite, x2, estimates) = self.law();
         let estimates = estimates.finite();
         let r = &self.r;
-        let lane = lane6;
         // By reference: the array moved into an `IntoIter` kept the
         // iterator's state in memory.
         for (l, &finite) in finite.iter().enumerate().take(n) {
@@ -1207,14 +1185,14 @@ impl<T: Copy> ReconLawBatch<T> {
             let Some(tag) = self.tags[l].take() else {
                 continue;
             };
-            let e_e = lane(&self.e_e, l);
+            let e_e = lane6(&self.e_e, l);
             let (edge, x2) = if finite {
                 // Every input of the lane's sums finite (they are in
                 // `e_c` and `u`): the scalar sums' bits.
                 let edge = PoseLawEdge {
-                    e_c: lane(&r[0], l),
-                    u: lane(&r[1], l),
-                    term: lane(&r[2], l),
+                    e_c: lane6(&r[0], l),
+                    u: lane6(&r[1], l),
+                    term: lane6(&r[2], l),
                 };
                 (edge, x2.0[l])
             } else {
@@ -1429,14 +1407,25 @@ fn two(src: &[f64], k: usize) -> &[f64; 2] {
     src[k..k + 2].try_into().expect("two numbers")
 }
 
+/// Lane `l` of six lanes set to `v` by `pair`, two numbers at a time.
+#[inline(always)]
+fn set_lane6_by(
+    dst: &mut [L; 6],
+    l: usize,
+    v: &Vec6,
+    pair: impl Fn(&mut f64, &mut f64, &[f64; 2]),
+) {
+    let [a, b, c, d, e, f] = dst;
+    let v = v.as_slice();
+    pair(&mut a.0[l], &mut b.0[l], two(v, 0));
+    pair(&mut c.0[l], &mut d.0[l], two(v, 2));
+    pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+}
+
 /// Lane `l` of six lanes set to `v`, two numbers at a time ([`set_pair`]).
 #[inline(always)]
 fn set_lane6(dst: &mut [L; 6], l: usize, v: &Vec6) {
-    let [a, b, c, d, e, f] = dst;
-    let v = v.as_slice();
-    set_pair(&mut a.0[l], &mut b.0[l], two(v, 0));
-    set_pair(&mut c.0[l], &mut d.0[l], two(v, 2));
-    set_pair(&mut e.0[l], &mut f.0[l], two(v, 4));
+    set_lane6_by(dst, l, v, set_pair);
 }
 
 /// Lane `l` of six lanes set to `v * h` (nalgebra's `x * h` of each
@@ -1445,25 +1434,18 @@ fn set_lane6(dst: &mut [L; 6], l: usize, v: &Vec6) {
 #[inline(always)]
 fn set_lane6_scaled(dst: &mut [L; 6], l: usize, v: &Vec6, h: f64) {
     #[cfg(target_arch = "x86_64")]
-    {
-        let [a, b, c, d, e, f] = dst;
-        let v = v.as_slice();
-        let pair = |lo: &mut f64, hi: &mut f64, src: &[f64; 2]| {
-            // SAFETY: SSE2 is part of every x86_64 target; the pointers
-            // come from references to two `f64`s (`src` to an array of two).
-            unsafe {
-                use std::arch::x86_64::{
-                    _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeh_pd, _mm_storel_pd,
-                };
-                let x = _mm_mul_pd(_mm_loadu_pd(src.as_ptr()), _mm_set1_pd(h));
-                _mm_storel_pd(lo, x);
-                _mm_storeh_pd(hi, x);
-            }
-        };
-        pair(&mut a.0[l], &mut b.0[l], two(v, 0));
-        pair(&mut c.0[l], &mut d.0[l], two(v, 2));
-        pair(&mut e.0[l], &mut f.0[l], two(v, 4));
-    }
+    set_lane6_by(dst, l, v, |lo, hi, src| {
+        // SAFETY: SSE2 is part of every x86_64 target; the pointers come
+        // from references to two `f64`s (`src` to an array of two).
+        unsafe {
+            use std::arch::x86_64::{
+                _mm_loadu_pd, _mm_mul_pd, _mm_set1_pd, _mm_storeh_pd, _mm_storel_pd,
+            };
+            let x = _mm_mul_pd(_mm_loadu_pd(src.as_ptr()), _mm_set1_pd(h));
+            _mm_storel_pd(lo, x);
+            _mm_storeh_pd(hi, x);
+        }
+    });
     #[cfg(not(target_arch = "x86_64"))]
     set_lane6(dst, l, &(v * h));
 }
