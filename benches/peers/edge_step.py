@@ -290,7 +290,11 @@ def initial_state(n):
     return rot.copy(), pos.copy(), er, ep, parent, offset
 
 
-def bench_numba(n, seconds):
+def numba_stepper(n):
+    """The numba peer's closed loop on the n-body tree, compiled and at its
+    start: a function that steps it on for `seconds` (at least 100 steps)
+    and returns (seconds taken, steps); its state carries on from call to
+    call, as one long run."""
     step = make_numba()
     R, P, ER, EP, parent, d = initial_state(n)
     V = np.zeros((n, 6))
@@ -301,15 +305,24 @@ def bench_numba(n, seconds):
     out = np.zeros((n, 3))
     m33, v3 = np.zeros((3, 3, 3)), np.zeros((3, 3))
     first = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)  # compiles
-    steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(100):
-            x2 = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)
-        steps += 100
-    dt = time.perf_counter() - t0
-    assert x2 < first, "the peer's loop does not converge"
-    return dt / steps / (n - 1) * 1e9, (R, P, ER, EP)
+
+    def run(seconds):
+        steps = 0
+        t0 = time.perf_counter()
+        while steps == 0 or time.perf_counter() - t0 < seconds:
+            for _ in range(100):
+                x2 = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)
+            steps += 100
+        dt = time.perf_counter() - t0
+        assert x2 < first, "the peer's loop does not converge"
+        return dt, steps
+
+    return run
+
+
+def bench_numba(n, seconds):
+    dt, steps = numba_stepper(n)(seconds)
+    return dt / steps / (n - 1) * 1e9
 
 
 # ---------------------------------------------------------------- numpy --
@@ -410,19 +423,61 @@ def make_numpy_step(parent, d):
     return step
 
 
-def bench_numpy(n, seconds):
+def numpy_stepper(n):
+    """The numpy peer, as `numba_stepper` (at least 10 steps a call)."""
     R, P, ER, EP, parent, d = initial_state(n)
     step = make_numpy_step(parent, d)
     first = step(R, P, ER, EP)
-    steps = 0
-    t0 = time.perf_counter()
-    while time.perf_counter() - t0 < seconds:
-        for _ in range(10):
-            x2 = step(R, P, ER, EP)
-        steps += 10
-    dt = time.perf_counter() - t0
-    assert x2 < first, "the peer's loop does not converge"
-    return dt / steps / (n - 1) * 1e9, steps
+
+    def run(seconds):
+        steps = 0
+        t0 = time.perf_counter()
+        while steps == 0 or time.perf_counter() - t0 < seconds:
+            for _ in range(10):
+                x2 = step(R, P, ER, EP)
+            steps += 10
+        dt = time.perf_counter() - t0
+        assert x2 < first, "the peer's loop does not converge"
+        return dt, steps
+
+    return run
+
+
+def bench_numpy(n, seconds):
+    dt, steps = numpy_stepper(n)(seconds)
+    return dt / steps / (n - 1) * 1e9
+
+
+def versions():
+    import numba
+
+    return {"numba_version": numba.__version__, "numpy_version": np.__version__, "python": sys.version.split()[0]}
+
+
+def serve(n):
+    """--serve: both peers built and compiled, then one line on stdin per
+    slice, `PEER SECONDS` (PEER: numba or numpy), answered with one JSON
+    line {"seconds": …, "steps": …} once the slice has run; each peer's
+    state carries on from slice to slice. `visync bench --peers` times its
+    own edge-step in the same turns, so that the ratios are of the same
+    moments of the machine."""
+    peers = {"numba": numba_stepper(n), "numpy": numpy_stepper(n)}
+    print(json.dumps({"ready": True, "bodies": n, **versions()}), flush=True)
+    for line in sys.stdin:
+        if not line.strip():
+            continue
+        request = line.split()
+        try:
+            name, seconds = request
+            run, seconds = peers[name], float(seconds)
+            if not 0.0 <= seconds <= 3600.0:
+                raise ValueError
+        except (ValueError, KeyError):
+            print(f"edge_step.py --serve: bad request {line.strip()!r} (want: numba|numpy SECONDS, 0..3600)", file=sys.stderr)
+            return 2
+        dt, steps = run(seconds)
+        print(json.dumps({"seconds": dt, "steps": steps}), flush=True)
+    return 0
 
 
 def main():
@@ -430,7 +485,10 @@ def main():
     ap.add_argument("--bodies", type=int, default=101)
     ap.add_argument("--seconds", type=float, default=1.0)
     ap.add_argument("--check", action="store_true", help="numba and numpy agree after 200 steps")
+    ap.add_argument("--serve", action="store_true", help="time slices on request (see serve)")
     args = ap.parse_args()
+    if args.serve:
+        return serve(args.bodies)
     if args.check:
         step_nb = make_numba()
         n = args.bodies
@@ -446,13 +504,9 @@ def main():
         print(json.dumps({"max_difference": diff}))
         return 0 if diff < 1e-9 else 1
     res = {"bodies": args.bodies}
-    res["numba_ns_per_edge_step"], _ = bench_numba(args.bodies, args.seconds)
-    res["numpy_ns_per_edge_step"], _ = bench_numpy(args.bodies, args.seconds)
-    import numba
-
-    res["numba_version"] = numba.__version__
-    res["numpy_version"] = np.__version__
-    res["python"] = sys.version.split()[0]
+    res["numba_ns_per_edge_step"] = bench_numba(args.bodies, args.seconds)
+    res["numpy_ns_per_edge_step"] = bench_numpy(args.bodies, args.seconds)
+    res.update(versions())
     print(json.dumps(res))
     return 0
 

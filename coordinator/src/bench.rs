@@ -13,6 +13,9 @@ use visync_core::scenario::Reconstruction;
 use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};
 
+mod peers;
+mod scaling;
+
 #[derive(clap::Args)]
 pub struct BenchArgs {
     /// Largest tree in the scaling run (10^2 … this, by factors of 10).
@@ -71,44 +74,6 @@ fn time_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> f64 {
     t0.elapsed().as_nanos() as f64 / steps.max(1) as f64
 }
 
-/// Steps of the scaling run's window. Every tree is timed over the same
-/// steps 0..`SCALING_WINDOW` from its start, repeated from a copy of the
-/// start until `seconds` have passed: an edge-step's cost depends on the
-/// state (a tree near its goal takes the exponentials' small-angle branch;
-/// the 10²-body tree's steps from 3 000 on cost ≈ 11% fewer instructions
-/// than its first 30, BENCHMARKS.md session 12), so a 10²-body tree's long
-/// run against a 10⁵-body tree's first 30 steps would mix the trajectory
-/// into the scaling.
-const SCALING_WINDOW: u64 = 20;
-
-/// ns per step over the steps 0..`window` from `start` on `threads`
-/// threads, the window repeated (from `start` again, the workers kept)
-/// until `seconds` have passed; with `fixed`, one window of `fixed` steps.
-fn time_window(
-    start: &Simulation,
-    threads: usize,
-    window: u64,
-    seconds: f64,
-    fixed: Option<u64>,
-) -> f64 {
-    let window = fixed.unwrap_or(window).max(1);
-    let mut sim = start.clone();
-    sim.set_threads(threads);
-    let (mut ns, mut steps) = (0u128, 0u64);
-    loop {
-        let t0 = Instant::now();
-        for _ in 0..window {
-            let _ = black_box(sim.step());
-        }
-        ns += t0.elapsed().as_nanos();
-        steps += window;
-        if fixed.is_some() || ns as f64 >= seconds * 1e9 {
-            return ns as f64 / steps as f64;
-        }
-        sim.reset_to(start);
-    }
-}
-
 fn fresh(model: &Model, steps: u64) -> Simulation {
     let mut m = model.clone();
     m.steps = steps;
@@ -164,7 +129,6 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let machine = machine_line();
     let mut rows: Vec<(String, String)> = vec![];
     println!("visync bench — {machine}");
-    let mut pinhole_ns = f64::NAN;
     for camera in ["pinhole", "panoramic"] {
         let model = random_tree(101, camera, 1);
         let edges = model.edges.len() as f64;
@@ -179,9 +143,6 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             svd,
             svd / fast
         );
-        if camera == "pinhole" {
-            pinhole_ns = per_step / edges;
-        }
         println!("  {camera:<9} {line}");
         rows.push((
             format!("edge-step, {camera}, 4 features, image reconstruction"),
@@ -211,43 +172,44 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
         .max(1);
     println!(
-        "  scaling, random leader-following trees (pinhole), steps 0..{SCALING_WINDOW} of each, 1 and {threads} threads:"
+        "  scaling, random leader-following trees (pinhole), steps 0..{} of each, 1 and {threads} threads, every case in turns:",
+        scaling::WINDOW
     );
-    let mut n = 100;
+    let sizes: Vec<usize> = std::iter::successors(Some(100usize), |n| n.checked_mul(10))
+        .take_while(|&n| n <= args.max_bodies)
+        .collect();
+    let measured = scaling::run(&sizes, threads, args.seconds, args.steps, |n| {
+        fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2)
+    });
     let mut first: Option<f64> = None;
-    while n <= args.max_bodies {
-        let model = random_tree(n, "pinhole", 7);
-        let edges = (n - 1) as f64;
-        let start = fresh(&model, u64::MAX / 2);
-        // The simulation's arrays, counted exactly (`Simulation::footprint`):
-        // an RSS difference here undercounts (the allocator reuses what the
-        // smaller trees freed) and would count the model clone too.
-        let per_body = start.footprint().total() as f64 / n as f64;
-        let window =
-            |threads| time_window(&start, threads, SCALING_WINDOW, args.seconds, args.steps);
-        let per_step = window(1);
-        let per_edge = per_step / edges;
+    for r in measured {
+        let n = r.bodies;
+        let per_edge = r.one / (n - 1) as f64;
         let base = *first.get_or_insert(per_edge);
+        // The simulation's arrays, counted exactly (`Simulation::footprint`):
+        // an RSS difference would undercount (the allocator reuses what
+        // other trees freed) and count the model too.
         let mut line = format!(
             "{:>8} bodies: {:>10.3} ms per step, {:>6.0} ns per edge-step ({:.2}× the 10² tree), {:.2} kB of arrays per body",
             n,
-            per_step / 1e6,
+            r.one / 1e6,
             per_edge,
             per_edge / base,
-            per_body / 1e3
+            r.bytes as f64 / n as f64 / 1e3
         );
         if threads > 1 {
-            let par = window(threads);
+            let speedup = r.one / r.par;
             let _ = write!(
                 line,
-                "; {threads} threads: {:.3} ms per step ({:.2}× speedup)",
-                par / 1e6,
-                per_step / par
+                "; {threads} threads: {:.3} ms per step ({speedup:.2}× speedup); {threads} trees of {} bodies at once, one a thread: {:.2}× one alone (the machine's ceiling; the split reaches {:.0}% of it)",
+                r.par / 1e6,
+                r.part_bodies,
+                r.ceiling,
+                100.0 * speedup / r.ceiling
             );
         }
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
-        n *= 10;
     }
     if threads > 1 {
         // Where splitting a step starts to pay: the default of `visync run`.
@@ -271,15 +233,30 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         }
     }
     if args.peers {
-        match run_peers(args.python.as_deref(), args.seconds) {
+        let measured = peer_script(args.python.as_deref()).and_then(|(python, script)| {
+            let tree = random_tree(peers::BODIES, "pinhole", 7);
+            peers::run(
+                &python,
+                &script,
+                fresh(&tree, u64::MAX / 2),
+                args.seconds,
+                args.steps,
+            )
+        });
+        match measured {
             Ok(p) => {
-                for (name, ns) in p {
+                for m in p {
                     let line = format!(
-                        "{ns:.0} ns per edge-step; visync's pinhole edge-step of this run ({pinhole_ns:.0} ns) runs at {:.2}× its speed",
-                        ns / pinhole_ns
+                        "{:.0} ns per edge-step; visync's pinhole edge-step of the same tree in the same turns ({:.0} ns) runs at {:.2}× its speed",
+                        m.peer_ns,
+                        m.visync_ns,
+                        m.peer_ns / m.visync_ns
                     );
-                    println!("  peer {name:<6} {line}");
-                    rows.push((format!("peer: {name}, pinhole, 100 edges"), line));
+                    println!("  peer {:<6} {line}", m.peer);
+                    rows.push((
+                        format!("peer: {}, pinhole, {} edges", m.peer, peers::BODIES - 1),
+                        line,
+                    ));
                 }
             }
             Err(e) => {
@@ -297,9 +274,11 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     Ok(std::process::ExitCode::SUCCESS)
 }
 
-/// Run benches/peers/edge_step.py on the same 100-edge pinhole tree;
-/// `(peer, ns per edge-step)`.
-fn run_peers(python: Option<&std::path::Path>, seconds: f64) -> anyhow::Result<Vec<(String, f64)>> {
+/// benches/peers/edge_step.py and the interpreter to run it with
+/// (`--python`, else `.venv/bin/python` if it exists, else `python3`).
+fn peer_script(
+    python: Option<&std::path::Path>,
+) -> anyhow::Result<(std::path::PathBuf, std::path::PathBuf)> {
     use anyhow::Context as _;
     let script = [
         "benches/peers/edge_step.py",
@@ -317,34 +296,7 @@ fn run_peers(python: Option<&std::path::Path>, seconds: f64) -> anyhow::Result<V
             "python3".into()
         }
     });
-    let out = std::process::Command::new(&python)
-        .arg(&script)
-        .args(["--bodies", "101", "--seconds", &seconds.to_string()])
-        .output()
-        .with_context(|| format!("cannot start {}", python.display()))?;
-    anyhow::ensure!(
-        out.status.success(),
-        "{} {} failed: {}",
-        python.display(),
-        script.display(),
-        String::from_utf8_lossy(&out.stderr).trim()
-    );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout)
-        .with_context(|| format!("{}: output is not JSON", script.display()))?;
-    ["numba", "numpy"]
-        .into_iter()
-        .map(|k| {
-            let ns = v[format!("{k}_ns_per_edge_step")]
-                .as_f64()
-                .with_context(|| {
-                    format!(
-                        "{}: no `{k}_ns_per_edge_step` in its output",
-                        script.display()
-                    )
-                })?;
-            Ok((k.to_string(), ns))
-        })
-        .collect()
+    Ok((python, script))
 }
 
 fn machine_line() -> String {

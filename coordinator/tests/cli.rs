@@ -310,3 +310,72 @@ fn bench_refuses_a_tree_beyond_the_scenario_limit() {
         "{err}"
     );
 }
+
+#[test]
+fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
+    // One window of 2 steps per case: what callgrind runs (`--steps`).
+    let o = visync()
+        .args([
+            "bench",
+            "--steps",
+            "2",
+            "--max-bodies",
+            "1000",
+            "--threads",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for n in ["100", "1000"] {
+        let row = out
+            .lines()
+            .find(|l| {
+                l.trim_start().starts_with(&format!("{n} bodies:")) && l.contains("ms per step,")
+            })
+            .unwrap_or_else(|| panic!("no scaling row of {n} bodies:\n{out}"));
+        // The speedup and the ceiling: positive and finite.
+        for (before, after) in [("(", "× speedup)"), ("one a thread: ", "× one alone")] {
+            let v: f64 = row
+                .split(after)
+                .next()
+                .and_then(|s| s.rsplit(before).next())
+                .and_then(|s| s.parse().ok())
+                .unwrap_or_else(|| panic!("no `{before}…{after}` in {row}"));
+            assert!(v.is_finite() && v > 0.0, "{row}");
+        }
+        assert!(
+            row.contains(&format!(
+                "2 trees of {} bodies",
+                n.parse::<usize>().unwrap() / 2
+            )),
+            "{row}"
+        );
+    }
+}
+
+#[test]
+fn bench_peers_that_do_not_start_name_the_interpreter_and_fail() {
+    let o = visync()
+        .args([
+            "bench",
+            "--steps",
+            "1",
+            "--max-bodies",
+            "100",
+            "--threads",
+            "1",
+        ])
+        .args(["--peers", "--python", "/bin/false"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success());
+    assert!(
+        err.contains("the peers did not run: /bin/false")
+            && err.contains("stopped (exit status: 1)")
+            && !err.contains("panicked"),
+        "{err}"
+    );
+}
