@@ -167,8 +167,9 @@ impl Tree {
     /// The speedup the machine gives `threads` independent trees of
     /// `n / threads` bodies against one of them alone: their throughput at
     /// once (Σ 1 / ns per step) over one alone's. A split of the n-body
-    /// step among `threads` threads runs the same work on the same cores
-    /// and memory, plus its hand-overs.
+    /// step among `threads` threads does the same work on the same cores
+    /// and the same amount of memory, plus its hand-overs: it should not
+    /// beat this.
     fn ceiling(&self) -> f64 {
         let alone = self.t_part.per_step();
         alone * self.t_parts.iter().map(|t| 1.0 / t.per_step()).sum::<f64>()
