@@ -15,16 +15,118 @@
 //! bit: a piece's work is the same serial code on the same data.
 
 use std::any::Any;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
 use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
 
-/// How many times a worker polls for the next phase before it parks (and
-/// the caller for the workers' end before it waits): a few µs, which
-/// catches the next phase of a busy step without a futex wake-up. Longer
-/// spins (4096) cost ≈0.5 ms a step on a loaded machine, where the spinner
-/// holds the core that the thread it waits for needs (BENCHMARKS.md).
-const SPIN: u32 = 256;
+/// How long a thread polls for what it waits for (a worker: the next
+/// phase; the caller: the workers' end of a phase) before it parks, while
+/// its waits are short: a wait that ends within this costs no futex
+/// wake-up and no context switch. On the idle 2-core VM the 10³-body tree
+/// went from 1.3–1.4× to 1.6–1.8× on two threads (BENCHMARKS.md session
+/// 14); the waits there are a piece's work (≈ 60 µs at most) and the
+/// serial end of a step (a few µs).
+const SPIN_LONG: Duration = Duration::from_micros(100);
+
+/// Polls before a thread parks after a long wait ([`Spin`]): a few µs.
+/// A thread that polls for long holds a core that the thread it waits
+/// for may need when the machine is loaded: 4 096 polls a wait cost
+/// ≈ 0.6 ms a step of the 10-body tree at load 8–10 (BENCHMARKS.md).
+const SPIN_SHORT: u32 = 256;
+
+/// Waits a thread keeps to [`SPIN_SHORT`] after its first long poll that
+/// was not enough ([`Spin`]).
+const SHORT_AFTER_LONG: u8 = 8;
+
+/// The most waits a thread keeps to [`SPIN_SHORT`] after a long poll that
+/// was not enough ([`Spin`]).
+const SHORT_AT_MOST: u8 = 128;
+
+/// One thread's polling before it parks. Long ([`SPIN_LONG`]) while its
+/// waits end within that. After a long poll that was not enough, short
+/// ([`SPIN_SHORT`] polls) for a count of waits: 8, doubled (up to 128)
+/// each time a long poll again falls short, halved each time one is
+/// enough; a long wait while polling short starts the count again. So a
+/// loaded machine (the awaited thread queued behind another process,
+/// every wait long) polls short until the load is gone, an idle one long.
+/// Timing only: no bit of a step depends on it. (Atomics so that the
+/// caller's, in [`Pool`], needs no `&mut`; only the thread that owns one
+/// touches it.)
+#[derive(Default)]
+struct Spin {
+    /// Waits left to poll short.
+    short_for: AtomicU8,
+    /// The count the last long poll that was not enough started (0: none
+    /// since the last ones that were enough).
+    count: AtomicU8,
+}
+
+/// A wait as [`Spin::poll`] began it.
+struct Wait {
+    t0: Instant,
+    /// Polled long.
+    long: bool,
+}
+
+impl Spin {
+    /// Poll `ready` for this thread's budget; the wait, for
+    /// [`Spin::waited`] once it (polled or parked) is over.
+    fn poll(&self, ready: impl Fn() -> bool) -> Wait {
+        let t0 = Instant::now();
+        if self.short_for.load(Ordering::Relaxed) > 0 {
+            for _ in 0..SPIN_SHORT {
+                if ready() {
+                    break;
+                }
+                std::hint::spin_loop();
+            }
+            return Wait { t0, long: false };
+        }
+        let wait = Wait { t0, long: true };
+        loop {
+            // The clock every 64 polls: a read costs ≈ 20 ns.
+            for _ in 0..64 {
+                if ready() {
+                    return wait;
+                }
+                std::hint::spin_loop();
+            }
+            if t0.elapsed() >= SPIN_LONG {
+                return wait;
+            }
+        }
+    }
+
+    /// `w` is over: the next waits' budget.
+    fn waited(&self, w: Wait) {
+        let (left, count) = (
+            self.short_for.load(Ordering::Relaxed),
+            self.count.load(Ordering::Relaxed),
+        );
+        let (left, count) = match (w.t0.elapsed() > SPIN_LONG, w.long) {
+            (true, true) => {
+                let c = match count {
+                    0 => SHORT_AFTER_LONG,
+                    c => c.saturating_mul(2).min(SHORT_AT_MOST),
+                };
+                (c, c)
+            }
+            (true, false) => (count.max(SHORT_AFTER_LONG), count),
+            (false, true) => (
+                0,
+                if count > SHORT_AFTER_LONG {
+                    count / 2
+                } else {
+                    0
+                },
+            ),
+            (false, false) => (left.saturating_sub(1), count),
+        };
+        self.short_for.store(left, Ordering::Relaxed);
+        self.count.store(count, Ordering::Relaxed);
+    }
+}
 
 /// The name of the worker threads (seen in `/proc/self/task/*/comm`).
 pub const WORKER_NAME: &str = "visync-worker";
@@ -88,6 +190,8 @@ impl Shared {
 pub struct Pool {
     shared: Arc<Shared>,
     handles: Vec<JoinHandle<()>>,
+    /// The calling thread's polling for the workers' end of a phase.
+    spin: Spin,
 }
 
 impl std::fmt::Debug for Pool {
@@ -141,7 +245,11 @@ impl Pool {
             st = shared.done.wait(st).unwrap_or_else(PoisonError::into_inner);
         }
         drop(st);
-        Pool { shared, handles }
+        Pool {
+            shared,
+            handles,
+            spin: Spin::default(),
+        }
     }
 
     /// Threads running (the calling thread not counted).
@@ -198,11 +306,7 @@ impl Pool {
         } else {
             n
         };
-        let mut spins = 0;
-        while s.left.load(Ordering::SeqCst) != want && spins < SPIN {
-            std::hint::spin_loop();
-            spins += 1;
-        }
+        let wait = self.spin.poll(|| s.left.load(Ordering::SeqCst) == want);
         let panic = {
             let mut st = s.lock();
             while s.left.load(Ordering::SeqCst) != want {
@@ -213,6 +317,7 @@ impl Pool {
             st.job = None;
             st.panic.take()
         };
+        self.spin.waited(wait);
         if let Err(p) = own {
             std::panic::resume_unwind(p);
         }
@@ -282,12 +387,9 @@ fn work(s: &Shared, r: usize) {
     s.lock().started += 1;
     s.done.notify_all();
     let mut seen = 0;
+    let spin = Spin::default();
     loop {
-        let mut spins = 0;
-        while s.generation.load(Ordering::Acquire) == seen && spins < SPIN {
-            std::hint::spin_loop();
-            spins += 1;
-        }
+        let wait = spin.poll(|| s.generation.load(Ordering::Acquire) != seen);
         let job = {
             let mut st = s.lock();
             loop {
@@ -304,6 +406,7 @@ fn work(s: &Shared, r: usize) {
             seen = st.generation;
             st.job
         };
+        spin.waited(wait);
         let Some(Job { f, gated }) = job else {
             continue; // a gated phase over before this worker came
         };
@@ -395,5 +498,66 @@ impl Workers {
     /// Stop the workers (the simulation goes back to one thread).
     pub(crate) fn stop(&mut self) {
         self.0 = None;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A wait that began `us` µs ago, polled long or short.
+    fn wait(us: u64, long: bool) -> Wait {
+        let t0 = Instant::now()
+            .checked_sub(Duration::from_micros(us))
+            .expect("the clock is past its start");
+        Wait { t0, long }
+    }
+
+    fn polls_long(s: &Spin) -> bool {
+        s.short_for.load(Ordering::Relaxed) == 0
+    }
+
+    #[test]
+    fn a_thread_polls_long_while_its_waits_are_short_and_short_while_they_are_long() {
+        let s = Spin::default();
+        // Idle: every wait ends within the long poll.
+        for _ in 0..1000 {
+            assert!(polls_long(&s));
+            s.waited(wait(5, true));
+        }
+        // Short waits after each long poll that was not enough: 8, then
+        // doubled up to 128.
+        for want in [8, 16, 32, 64, 128, 128] {
+            assert!(polls_long(&s));
+            s.waited(wait(1000, true));
+            for _ in 0..want {
+                assert!(!polls_long(&s));
+                s.waited(wait(5, false));
+            }
+        }
+        // Loaded, every wait long: no long poll at all.
+        assert!(polls_long(&s));
+        s.waited(wait(1000, true));
+        for _ in 0..1000 {
+            assert!(!polls_long(&s));
+            s.waited(wait(1000, false));
+        }
+        // The load gone: long again after the count, which each long poll
+        // that is enough halves (128 → 64: the next shortfall doubles it
+        // back).
+        for _ in 0..SHORT_AT_MOST {
+            s.waited(wait(5, false));
+        }
+        assert!(polls_long(&s));
+        s.waited(wait(5, true));
+        assert_eq!(s.count.load(Ordering::Relaxed), 64);
+        for _ in 0..3 {
+            s.waited(wait(5, true));
+        }
+        // 64 → 32 → 16 → 8 → none: the next shortfall starts at 8.
+        s.waited(wait(5, true));
+        assert_eq!(s.count.load(Ordering::Relaxed), 0);
+        s.waited(wait(1000, true));
+        assert_eq!(s.short_for.load(Ordering::Relaxed), SHORT_AFTER_LONG);
     }
 }
