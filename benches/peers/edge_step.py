@@ -290,6 +290,26 @@ def initial_state(n):
     return rot.copy(), pos.copy(), er, ep, parent, offset
 
 
+def slices(step, args, batch, first):
+    """A function that runs `step(*args)` on for `seconds`, `batch` steps
+    at a time (at least one batch), and returns (seconds taken, steps);
+    `step` returns ‖x‖², which must have fallen below `first` (the
+    peer's loop converges)."""
+
+    def run(seconds):
+        steps = 0
+        t0 = time.perf_counter()
+        while steps == 0 or time.perf_counter() - t0 < seconds:
+            for _ in range(batch):
+                x2 = step(*args)
+            steps += batch
+        dt = time.perf_counter() - t0
+        assert x2 < first, "the peer's loop does not converge"
+        return dt, steps
+
+    return run
+
+
 def numba_stepper(n):
     """The numba peer's closed loop on the n-body tree, compiled and at its
     start: a function that steps it on for `seconds` (at least 100 steps)
@@ -304,20 +324,9 @@ def numba_stepper(n):
     scratch = np.zeros(64)
     out = np.zeros((n, 3))
     m33, v3 = np.zeros((3, 3, 3)), np.zeros((3, 3))
-    first = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)  # compiles
-
-    def run(seconds):
-        steps = 0
-        t0 = time.perf_counter()
-        while steps == 0 or time.perf_counter() - t0 < seconds:
-            for _ in range(100):
-                x2 = step(R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)
-            steps += 100
-        dt = time.perf_counter() - t0
-        assert x2 < first, "the peer's loop does not converge"
-        return dt, steps
-
-    return run
+    args = (R, P, ER, EP, parent, d, TETRA, V, U, ee, ec, scratch, out, m33, v3)
+    first = step(*args)  # compiles
+    return slices(step, args, 100, first)
 
 
 def bench_numba(n, seconds):
@@ -427,20 +436,9 @@ def numpy_stepper(n):
     """The numpy peer, as `numba_stepper` (at least 10 steps a call)."""
     R, P, ER, EP, parent, d = initial_state(n)
     step = make_numpy_step(parent, d)
-    first = step(R, P, ER, EP)
-
-    def run(seconds):
-        steps = 0
-        t0 = time.perf_counter()
-        while steps == 0 or time.perf_counter() - t0 < seconds:
-            for _ in range(10):
-                x2 = step(R, P, ER, EP)
-            steps += 10
-        dt = time.perf_counter() - t0
-        assert x2 < first, "the peer's loop does not converge"
-        return dt, steps
-
-    return run
+    args = (R, P, ER, EP)
+    first = step(*args)
+    return slices(step, args, 10, first)
 
 
 def bench_numpy(n, seconds):
