@@ -178,7 +178,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let sizes: Vec<usize> = std::iter::successors(Some(100usize), |n| n.checked_mul(10))
         .take_while(|&n| n <= args.max_bodies)
         .collect();
-    let measured = scaling::run(&sizes, threads, args.seconds, args.steps, |n| {
+    let measured = scaling::run(&sizes, threads, true, args.seconds, args.steps, |n| {
         fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2)
     });
     let mut first: Option<f64> = None;
@@ -213,14 +213,25 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     }
     if threads > 1 {
         // Where splitting a step starts to pay: the default of `visync run`.
-        println!("  small trees, 1 vs {threads} threads (the `--threads` default's threshold):");
-        for n in [10, 30, 100, 300, 1000] {
-            let model = random_tree(n, "pinhole", 7);
-            let mut sim = fresh(&model, u64::MAX / 2);
-            let one = time_steps(&mut sim, args.seconds / 4.0, args.steps);
-            let mut sim = fresh(&model, u64::MAX / 2);
-            sim.set_threads(threads);
-            let par = time_steps(&mut sim, args.seconds / 4.0, args.steps);
+        println!(
+            "  small trees, 1 vs {threads} threads, steps 0..{} in turns (the `--threads` default's threshold):",
+            scaling::WINDOW
+        );
+        let small = scaling::run(
+            &[10, 30, 100, 300, 1000],
+            threads,
+            false,
+            args.seconds / 4.0,
+            args.steps,
+            |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2),
+        );
+        for scaling::Row {
+            bodies: n,
+            one,
+            par,
+            ..
+        } in small
+        {
             let line = format!(
                 "{:>8} bodies: {:.1} µs per step on 1 thread, {:.1} µs on {threads} ({:.2}×)",
                 n,

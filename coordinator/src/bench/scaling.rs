@@ -71,7 +71,7 @@ pub struct Row {
     /// On `threads` threads (`NaN` for one thread).
     pub par: f64,
     /// The machine's ceiling for the split ([`Tree::ceiling`]; `NaN` for
-    /// one thread).
+    /// one thread or when not asked for).
     pub ceiling: f64,
     /// Bodies of each tree of the ceiling.
     pub part_bodies: usize,
@@ -105,11 +105,16 @@ fn slice(
 }
 
 impl Tree {
-    fn new(bodies: usize, threads: usize, build: &impl Fn(usize) -> Simulation) -> Tree {
+    fn new(
+        bodies: usize,
+        threads: usize,
+        ceiling: bool,
+        build: &impl Fn(usize) -> Simulation,
+    ) -> Tree {
         let start = build(bodies);
         let mut par = start.clone();
         par.set_threads(threads);
-        let (part_start, parts) = if threads > 1 {
+        let (part_start, parts) = if threads > 1 && ceiling {
             let p = build((bodies / threads).max(2));
             let parts = (0..threads).map(|_| p.clone()).collect();
             (p, parts)
@@ -131,14 +136,16 @@ impl Tree {
     }
 
     /// One turn: a slice of each case.
-    fn turn(&mut self, steps: u64, ns: f64, fixed: bool) {
+    fn turn(&mut self, threads: usize, steps: u64, ns: f64, fixed: bool) {
         let (t, w) = slice(&mut self.one, &self.start, steps, ns, fixed);
         self.t_one.add(t, w * steps);
+        if threads > 1 {
+            let (t, w) = slice(&mut self.par, &self.start, steps, ns, fixed);
+            self.t_par.add(t, w * steps);
+        }
         if self.parts.is_empty() {
             return;
         }
-        let (t, w) = slice(&mut self.par, &self.start, steps, ns, fixed);
-        self.t_par.add(t, w * steps);
         let (t, w) = slice(&mut self.parts[0], &self.part_start, steps, ns, fixed);
         self.t_part.add(t, w * steps);
         // As many windows at once as the first ran alone: all reset, then
@@ -177,25 +184,27 @@ impl Tree {
 }
 
 /// Measure the trees of `sizes` bodies (`build(n)`: the start of an
-/// n-body tree) on one and on `threads` threads, all in turns; with
-/// `fixed`, one window of `fixed` steps each.
+/// n-body tree) on one and on `threads` threads, and (`ceiling`) the
+/// machine's ceiling for each split, all in turns; with `fixed`, one
+/// window of `fixed` steps each.
 pub fn run(
     sizes: &[usize],
     threads: usize,
+    ceiling: bool,
     seconds: f64,
     fixed: Option<u64>,
     build: impl Fn(usize) -> Simulation,
 ) -> Vec<Row> {
     let mut trees: Vec<Tree> = sizes
         .iter()
-        .map(|&n| Tree::new(n, threads, &build))
+        .map(|&n| Tree::new(n, threads, ceiling, &build))
         .collect();
     let steps = fixed.unwrap_or(WINDOW).max(1);
     let turns = if fixed.is_some() { 1 } else { TURNS };
     let ns = seconds * 1e9 / TURNS as f64;
     for _ in 0..turns {
         for t in &mut trees {
-            t.turn(steps, ns, fixed.is_some());
+            t.turn(threads, steps, ns, fixed.is_some());
         }
     }
     trees
@@ -207,7 +216,11 @@ pub fn run(
                 bytes: t.start.footprint().total(),
                 one: t.t_one.per_step(),
                 par: if split { t.t_par.per_step() } else { f64::NAN },
-                ceiling: if split { t.ceiling() } else { f64::NAN },
+                ceiling: if t.parts.is_empty() {
+                    f64::NAN
+                } else {
+                    t.ceiling()
+                },
                 part_bodies: t.part_start.model().bodies.len(),
             }
         })
