@@ -50,12 +50,18 @@ pub use visync_core::tree::random_tree;
 /// Steps per measurement until `seconds` have passed (or exactly `fixed`
 /// steps); returns ns per step.
 fn time_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> f64 {
+    let (ns, steps) = timed_steps(sim, seconds, fixed);
+    ns as f64 / steps.max(1) as f64
+}
+
+/// [`time_steps`]' steps, going on from `sim`'s state: (ns, steps).
+fn timed_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> (u128, u64) {
     if let Some(n) = fixed {
         let t0 = Instant::now();
         for _ in 0..n {
             let _ = black_box(sim.step());
         }
-        return t0.elapsed().as_nanos() as f64 / n.max(1) as f64;
+        return (t0.elapsed().as_nanos(), n);
     }
     let mut steps = 0u64;
     let t0 = Instant::now();
@@ -71,7 +77,7 @@ fn time_steps(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> f64 {
             break;
         }
     }
-    t0.elapsed().as_nanos() as f64 / steps.max(1) as f64
+    (t0.elapsed().as_nanos(), steps)
 }
 
 fn fresh(model: &Model, steps: u64) -> Simulation {
@@ -197,15 +203,13 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             per_edge / base,
             r.bytes as f64 / n as f64 / 1e3
         );
-        if threads > 1 {
-            let speedup = r.one / r.par;
+        if let (Some(par), Some((ceiling, part_bodies))) = (r.par, r.ceiling) {
+            let speedup = r.one / par;
             let _ = write!(
                 line,
-                "; {threads} threads: {:.3} ms per step ({speedup:.2}× speedup); {threads} trees of {} bodies at once, one a thread: {:.2}× one alone (the machine's ceiling; the split reaches {:.0}% of it)",
-                r.par / 1e6,
-                r.part_bodies,
-                r.ceiling,
-                100.0 * speedup / r.ceiling
+                "; {threads} threads: {:.3} ms per step ({speedup:.2}× speedup); {threads} trees of {part_bodies} bodies at once, one a thread: {ceiling:.2}× one alone (the machine's ceiling; the split reaches {:.0}% of it)",
+                par / 1e6,
+                100.0 * speedup / ceiling
             );
         }
         println!("    {line}");
@@ -225,13 +229,8 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             args.steps,
             |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2),
         );
-        for scaling::Row {
-            bodies: n,
-            one,
-            par,
-            ..
-        } in small
-        {
+        // `threads > 1`: every row has its split.
+        for (n, one, par) in small.iter().filter_map(|r| Some((r.bodies, r.one, r.par?))) {
             let line = format!(
                 "{:>8} bodies: {:.1} µs per step on 1 thread, {:.1} µs on {threads} ({:.2}×)",
                 n,

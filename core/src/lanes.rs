@@ -1916,6 +1916,22 @@ mod twins {
         }
     }
 
+    /// `$b`'s kernel in compilation `$isa` (0 baseline, 1 AVX, 2 AVX-512
+    /// VL), named by its three methods.
+    macro_rules! twin {
+        ($isa:expr, $b:ident . $lanes:ident / $avx:ident / $avx512:ident ($($a:expr),*)) => {
+            // SAFETY: `same_on_every_twin` asks for a twin only where the
+            // CPU has its features.
+            unsafe {
+                match $isa {
+                    0 => $b.$lanes($($a),*),
+                    1 => $b.$avx($($a),*),
+                    _ => $b.$avx512($($a),*),
+                }
+            }
+        };
+    }
+
     const CASES: u64 = 300;
     const KINDS: [Kind; 2] = [Kind::Pinhole, Kind::Panoramic];
 
@@ -1943,14 +1959,7 @@ mod twins {
             (b.est, b.pts, b.img, b.cam) =
                 (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
             let kind = KINDS[seed as usize % 2];
-            // SAFETY: each twin is called only where the CPU has its features.
-            let out = unsafe {
-                match isa {
-                    0 => b.solve_lanes(kind),
-                    1 => b.solve_avx(kind),
-                    _ => b.solve_avx512(kind),
-                }
-            };
+            let out = twin!(isa, b.solve_lanes / solve_avx / solve_avx512(kind));
             format!("{out:?}")
         });
     }
@@ -1963,14 +1972,7 @@ mod twins {
             (b.xl, b.g, b.xr) = (n.ls(), n.pose(), n.ls());
             (b.sensor, b.v, b.h) = (n.pose(), n.ls(), n.l());
             let left = [Update::Plant, Update::Observer, Update::ObserverOf][seed as usize % 3];
-            // SAFETY: as above.
-            let ok = unsafe {
-                match isa {
-                    0 => b.motion_lanes(left),
-                    1 => b.motion_avx(left),
-                    _ => b.motion_avx512(left),
-                }
-            };
+            let ok = twin!(isa, b.motion_lanes / motion_avx / motion_avx512(left));
             format!("{ok:?} {:?}", b.out)
         });
     }
@@ -1984,14 +1986,10 @@ mod twins {
                 (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
             (b.sensor, b.d, b.e_e, b.k) = (n.pose(), n.ls(), n.ls(), n.ls());
             let kind = KINDS[seed as usize % 2];
-            // SAFETY: as above.
-            let (solved, ok) = unsafe {
-                match isa {
-                    0 => (b.solve_lanes(kind), b.law_lanes()),
-                    1 => (b.solve_avx(kind), b.law_avx()),
-                    _ => (b.solve_avx512(kind), b.law_avx512()),
-                }
-            };
+            let (solved, ok) = (
+                twin!(isa, b.solve_lanes / solve_avx / solve_avx512(kind)),
+                twin!(isa, b.law_lanes / law_avx / law_avx512()),
+            );
             format!("{solved:?} {ok:?} {:?}", b.r)
         });
     }
@@ -2004,14 +2002,7 @@ mod twins {
             (b.cam, b.rim, b.physical) = (n.ls(), n.l(), n.flags());
             (b.s, b.g, b.pts) = (n.pose(), n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()]);
             let kind = KINDS[seed as usize % 2];
-            // SAFETY: as above.
-            let out = unsafe {
-                match isa {
-                    0 => b.render_lanes(kind),
-                    1 => b.render_avx(kind),
-                    _ => b.render_avx512(kind),
-                }
-            };
+            let out = twin!(isa, b.render_lanes / render_avx / render_avx512(kind));
             format!("{out:?}")
         });
     }
@@ -2026,14 +2017,7 @@ mod twins {
             (law.sensor, law.pts, law.cam, law.d) =
                 (n.pose(), [n.ls(), n.ls(), n.ls(), n.ls()], n.ls(), n.ls());
             let kind = KINDS[seed as usize % 2];
-            // SAFETY: as above.
-            let ok = unsafe {
-                match isa {
-                    0 => b.render_lanes(kind),
-                    1 => b.render_avx(kind),
-                    _ => b.render_avx512(kind),
-                }
-            };
+            let ok = twin!(isa, b.render_lanes / render_avx / render_avx512(kind));
             format!("{ok:?} {:?} {:?} {:?}", b.g, b.errors, b.law.img)
         });
     }

@@ -9,7 +9,6 @@
 use anyhow::Context as _;
 use std::io::{BufRead as _, BufReader, Write as _};
 use std::process::{Child, ChildStdin, ChildStdout, Command, Stdio};
-use std::time::Instant;
 use visync_core::Simulation;
 
 /// Bodies of the peers' tree (seed 7, pinhole: the peers' generator is
@@ -123,8 +122,9 @@ pub fn run(
     let mut peers = [(0.0, 0u64); PEERS.len()];
     let mut ours = (0.0, 0u64);
     for _ in 0..turns {
-        let (ns, steps) = visync_slice(&mut sim, slice, fixed);
-        ours = (ours.0 + ns, ours.1 + steps);
+        // visync's run goes on from where its last slice stopped.
+        let (ns, steps) = super::timed_steps(&mut sim, slice, fixed);
+        ours = (ours.0 + ns as f64, ours.1 + steps);
         for (acc, peer) in peers.iter_mut().zip(PEERS) {
             let (ns, steps) = server.slice(peer, slice)?;
             *acc = (acc.0 + ns, acc.1 + steps);
@@ -140,19 +140,4 @@ pub fn run(
             visync_ns: per_edge(ours),
         })
         .collect())
-}
-
-/// visync's steps for `seconds` (at least 10; `fixed`: that many), going
-/// on from where the last slice stopped: (ns, steps).
-fn visync_slice(sim: &mut Simulation, seconds: f64, fixed: Option<u64>) -> (f64, u64) {
-    let mut steps = 0u64;
-    let t0 = Instant::now();
-    let want = fixed.unwrap_or(u64::MAX);
-    while steps < want && (steps == 0 || fixed.is_some() || t0.elapsed().as_secs_f64() < seconds) {
-        for _ in 0..want.min(10) {
-            let _ = std::hint::black_box(sim.step());
-        }
-        steps += want.min(10);
-    }
-    (t0.elapsed().as_nanos() as f64, steps)
 }

@@ -50,15 +50,21 @@ impl Timed {
 struct Tree {
     bodies: usize,
     start: Simulation,
-    one: Simulation,
-    par: Simulation,
-    part_start: Simulation,
-    /// `threads` copies of `part_start`; the first also runs alone.
-    parts: Vec<Simulation>,
-    t_one: Timed,
-    t_par: Timed,
-    t_part: Timed,
-    t_parts: Vec<Timed>,
+    one: Timed,
+    one_sim: Simulation,
+    /// The tree on `threads` threads (more than one).
+    par: Option<(Simulation, Timed)>,
+    ceiling: Option<Ceiling>,
+}
+
+/// The machine's ceiling for a tree's split ([`Ceiling::speedup`]):
+/// `threads` trees of `n / threads` bodies.
+struct Ceiling {
+    start: Simulation,
+    /// `threads` copies of `start`; the first also runs alone.
+    sims: Vec<Simulation>,
+    alone: Timed,
+    together: Vec<Timed>,
 }
 
 /// What the run measured of one tree, ns per step.
@@ -68,13 +74,11 @@ pub struct Row {
     pub bytes: usize,
     /// On one thread.
     pub one: f64,
-    /// On `threads` threads (`NaN` for one thread).
-    pub par: f64,
-    /// The machine's ceiling for the split ([`Tree::ceiling`]; `NaN` for
-    /// one thread or when not asked for).
-    pub ceiling: f64,
-    /// Bodies of each tree of the ceiling.
-    pub part_bodies: usize,
+    /// On `threads` threads (more than one).
+    pub par: Option<f64>,
+    /// The machine's ceiling for the split ([`Ceiling::speedup`]) and the
+    /// bodies of each of its trees, when asked for.
+    pub ceiling: Option<(f64, usize)>,
 }
 
 /// One window from a copy of `from` (`reset_to`: the workers kept, and the
@@ -112,60 +116,79 @@ impl Tree {
         build: &impl Fn(usize) -> Simulation,
     ) -> Tree {
         let start = build(bodies);
-        let mut par = start.clone();
-        par.set_threads(threads);
-        let (part_start, parts) = if threads > 1 && ceiling {
-            let p = build((bodies / threads).max(2));
-            let parts = (0..threads).map(|_| p.clone()).collect();
-            (p, parts)
-        } else {
-            (start.clone(), vec![])
-        };
+        let split = threads > 1;
+        let par = split.then(|| {
+            let mut par = start.clone();
+            par.set_threads(threads);
+            (par, Timed::default())
+        });
+        let ceiling = (split && ceiling).then(|| {
+            let start = build((bodies / threads).max(2));
+            Ceiling {
+                sims: vec![start.clone(); threads],
+                start,
+                alone: Timed::default(),
+                together: vec![Timed::default(); threads],
+            }
+        });
         Tree {
             bodies,
-            one: start.clone(),
+            one_sim: start.clone(),
             start,
+            one: Timed::default(),
             par,
-            part_start,
-            parts,
-            t_one: Timed::default(),
-            t_par: Timed::default(),
-            t_part: Timed::default(),
-            t_parts: vec![Timed::default(); threads],
+            ceiling,
         }
     }
 
     /// One turn: a slice of each case.
-    fn turn(&mut self, threads: usize, steps: u64, ns: f64, fixed: bool) {
-        let (t, w) = slice(&mut self.one, &self.start, steps, ns, fixed);
-        self.t_one.add(t, w * steps);
-        if threads > 1 {
-            let (t, w) = slice(&mut self.par, &self.start, steps, ns, fixed);
-            self.t_par.add(t, w * steps);
+    fn turn(&mut self, steps: u64, ns: f64, fixed: bool) {
+        let (t, w) = slice(&mut self.one_sim, &self.start, steps, ns, fixed);
+        self.one.add(t, w * steps);
+        if let Some((sim, timed)) = &mut self.par {
+            let (t, w) = slice(sim, &self.start, steps, ns, fixed);
+            timed.add(t, w * steps);
         }
-        if self.parts.is_empty() {
-            return;
+        if let Some(c) = &mut self.ceiling {
+            c.turn(steps, ns, fixed);
         }
-        let (t, w) = slice(&mut self.parts[0], &self.part_start, steps, ns, fixed);
-        self.t_part.add(t, w * steps);
-        // As many windows at once as the first ran alone: all reset, then
-        // all start at the barrier; each times its own.
-        let go = std::sync::Barrier::new(self.parts.len());
-        let from = &self.part_start;
+    }
+
+    fn row(&self) -> Row {
+        Row {
+            bodies: self.bodies,
+            bytes: self.start.footprint().total(),
+            one: self.one.per_step(),
+            par: self.par.as_ref().map(|(_, t)| t.per_step()),
+            ceiling: self
+                .ceiling
+                .as_ref()
+                .map(|c| (c.speedup(), c.start.model().bodies.len())),
+        }
+    }
+}
+
+impl Ceiling {
+    /// A slice of one tree alone, then as many windows of all at once as
+    /// it ran: all start at the barrier; each times its own.
+    fn turn(&mut self, steps: u64, ns: f64, fixed: bool) {
+        let (t, w) = slice(&mut self.sims[0], &self.start, steps, ns, fixed);
+        self.alone.add(t, w * steps);
+        let go = std::sync::Barrier::new(self.sims.len());
+        let from = &self.start;
         std::thread::scope(|s| {
             let running: Vec<_> = self
-                .parts
+                .sims
                 .iter_mut()
                 .map(|sim| {
                     let go = &go;
                     s.spawn(move || {
-                        sim.reset_to(from);
                         go.wait();
                         (0..w).map(|_| window(sim, from, steps)).sum::<u128>()
                     })
                 })
                 .collect();
-            for (acc, h) in self.t_parts.iter_mut().zip(running) {
+            for (acc, h) in self.together.iter_mut().zip(running) {
                 acc.add(h.join().expect("a timing thread panicked"), w * steps);
             }
         });
@@ -177,9 +200,14 @@ impl Tree {
     /// step among `threads` threads does the same work on the same cores
     /// and the same amount of memory, plus its hand-overs: it should not
     /// beat this.
-    fn ceiling(&self) -> f64 {
-        let alone = self.t_part.per_step();
-        alone * self.t_parts.iter().map(|t| 1.0 / t.per_step()).sum::<f64>()
+    fn speedup(&self) -> f64 {
+        let alone = self.alone.per_step();
+        alone
+            * self
+                .together
+                .iter()
+                .map(|t| 1.0 / t.per_step())
+                .sum::<f64>()
     }
 }
 
@@ -204,25 +232,8 @@ pub fn run(
     let ns = seconds * 1e9 / TURNS as f64;
     for _ in 0..turns {
         for t in &mut trees {
-            t.turn(threads, steps, ns, fixed.is_some());
+            t.turn(steps, ns, fixed.is_some());
         }
     }
-    trees
-        .iter()
-        .map(|t| {
-            let split = threads > 1;
-            Row {
-                bodies: t.bodies,
-                bytes: t.start.footprint().total(),
-                one: t.t_one.per_step(),
-                par: if split { t.t_par.per_step() } else { f64::NAN },
-                ceiling: if t.parts.is_empty() {
-                    f64::NAN
-                } else {
-                    t.ceiling()
-                },
-                part_bodies: t.part_start.model().bodies.len(),
-            }
-        })
-        .collect()
+    trees.iter().map(Tree::row).collect()
 }
