@@ -106,6 +106,15 @@ pub const HEAVY_EVERY: u64 = 10;
 /// records.
 pub const FIXED_EVERY: u64 = 10;
 
+/// The MCAP chunk size: after each chunk the writer puts one message
+/// index record for every channel the chunk holds, and each edge is a
+/// channel. With the SDK's 1 MiB, a network of 10⁴ edges (≈ 4.7 MB a
+/// record) wrote ≈ 5 chunks a record, each with the index records of
+/// ≈ 2 000 channels; 32 MiB chunks hold several records, and a 200-step
+/// run of 10⁴ bodies records in ≈ 0.6 of the time (BENCHMARKS.md,
+/// session 15). A small network's recording is one chunk either way.
+const CHUNK_BYTES: u64 = 32 << 20;
+
 /// How a recording is served besides the file.
 #[derive(Debug, Clone, Default)]
 pub struct RecordOptions {
@@ -250,7 +259,8 @@ impl Writer {
         let options = McapWriteOptions::default()
             .compression(None)
             .calculate_chunk_crcs(false)
-            .calculate_data_section_crc(false);
+            .calculate_data_section_crc(false)
+            .chunk_size(Some(CHUNK_BYTES));
         let mcap = ctx
             .mcap_writer_with_options(options)
             .create(BufWriter::with_capacity(1 << 20, file))
