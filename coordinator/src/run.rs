@@ -228,11 +228,40 @@ pub fn summary_table(s: &Summary) -> String {
     t
 }
 
+/// Bytes of `run.mcap` per edge and recorded step, about: 470 for the
+/// pinhole trees of `visync bench` (a 200-step run of 10⁴ bodies, every
+/// step recorded: 892 MB).
+const RECORDED_BYTES_PER_EDGE: f64 = 470.0;
+
+/// Recordings above this many bytes (about) get a warning first.
+const LARGE_RECORDING_BYTES: f64 = 1e9;
+
+/// The warning for a recording of about a gigabyte or more: for a large
+/// network the recording, not the step, sets the pace (recording a step of
+/// 10⁴ bodies costs 5–10 steps; BENCHMARKS.md, session 15), so `--samples`
+/// is the knob, and `--threads` shows only with few samples.
+pub fn large_recording(model: &Model, samples: usize) -> Option<String> {
+    let stride = (model.steps / samples.max(1) as u64).max(1);
+    let recorded = model.steps / stride + 1;
+    let bytes = recorded as f64 * model.edges.len() as f64 * RECORDED_BYTES_PER_EDGE;
+    (bytes >= LARGE_RECORDING_BYTES).then(|| {
+        format!(
+            "warning: recording {recorded} steps of {} edges: run.mcap of about {:.1} GB, \
+             and recording them takes longer than the steps; `--samples N` records fewer",
+            model.edges.len(),
+            bytes / 1e9
+        )
+    })
+}
+
 pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
     let model = load_model(&args.scenario)?;
     let out = args
         .out
         .unwrap_or_else(|| PathBuf::from("out").join(&model.name));
+    if let Some(w) = large_recording(&model, args.samples) {
+        eprintln!("{w}");
+    }
     let stop = crate::cancel::on_ctrl_c();
     let opts = RunOptions {
         progress: true,
@@ -255,4 +284,28 @@ pub fn main(args: RunArgs) -> anyhow::Result<ExitCode> {
     } else {
         ExitCode::SUCCESS
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_recording_of_a_gigabyte_or_more_is_announced_with_its_size_and_knob() {
+        // 3 000 bodies, 1 000 steps: every step recorded is ≈ 1.4 GB.
+        let tree = visync_core::tree::random_tree(3000, "pinhole", 7);
+        let w = large_recording(&tree, 1000).expect("a warning");
+        assert!(
+            w.contains("1001 steps of 2999 edges")
+                && w.contains("1.4 GB")
+                && w.contains("--samples"),
+            "{w}"
+        );
+        // A tenth of the samples: ≈ 0.14 GB.
+        assert_eq!(large_recording(&tree, 100), None);
+        let text = std::fs::read_to_string("../models/ch4_pose.toml").unwrap();
+        let ch4 = Model::from_toml(&text, "ch4_pose.toml").unwrap();
+        assert_eq!(large_recording(&ch4, 1000), None);
+        assert_eq!(large_recording(&ch4, usize::MAX), None);
+    }
 }
