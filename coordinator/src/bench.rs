@@ -14,7 +14,11 @@ use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};
 
 mod peers;
+mod round_trip;
 mod scaling;
+
+/// Each of the round trip's five slices (the median is printed).
+const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
 
 #[derive(clap::Args)]
 pub struct BenchArgs {
@@ -184,9 +188,17 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     let sizes: Vec<usize> = std::iter::successors(Some(100usize), |n| n.checked_mul(10))
         .take_while(|&n| n <= args.max_bodies)
         .collect();
+    // Where the host runs the threads' cores, before and after the rows.
+    let trip = || {
+        (threads > 1)
+            .then(|| round_trip::nanos(5, ROUND_TRIP_SLICE))
+            .flatten()
+    };
+    let before = trip();
     let measured = scaling::run(&sizes, threads, true, args.seconds, args.steps, |n| {
         fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2)
     });
+    let after = trip();
     let mut first: Option<f64> = None;
     for r in measured {
         let n = r.bodies;
@@ -216,6 +228,9 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         rows.push((format!("tree of {n} bodies"), line));
     }
     if threads > 1 {
+        let line = round_trip::line(before, after);
+        println!("  core-to-core round trip of two threads: {line}");
+        rows.push(("core-to-core round trip".into(), line));
         // Where splitting a step starts to pay: the default of `visync run`.
         println!(
             "  small trees, 1 vs {threads} threads, steps 0..{} in turns (the `--threads` default's threshold):",

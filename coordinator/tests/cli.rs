@@ -353,6 +353,27 @@ fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
             "{row}"
         );
     }
+    // Where the host ran the two threads: two readings and their placement
+    // (this machine has two CPUs or more: CI's has two).
+    let trip = out
+        .lines()
+        .find(|l| l.contains("core-to-core round trip of two threads:"))
+        .unwrap_or_else(|| panic!("no round trip line:\n{out}"));
+    let readings = trip.split('(').next().unwrap_or_default();
+    let ns: Vec<f64> = readings
+        .split(" ns ")
+        .filter_map(|s| s.rsplit(' ').next()?.parse().ok())
+        .collect();
+    assert!(
+        ns.len() == 2 && ns.iter().all(|&v| v.is_finite() && v > 1.0),
+        "{trip}"
+    );
+    assert!(
+        ["(near:", "(distant:", "(moved:"]
+            .iter()
+            .any(|p| trip.contains(p)),
+        "{trip}"
+    );
 }
 
 #[test]
