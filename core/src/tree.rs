@@ -19,9 +19,10 @@ pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
 /// poses and edges (the same random draws), body ids in the tree's
 /// preorder, so that every subtree is a contiguous run of bodies. A step's
 /// threads each take a contiguous run ([`crate::Simulation::set_threads`]),
-/// so with this numbering they share almost no pose: what the 2-thread rows
-/// of `visync bench` compare against the random numbering (BENCHMARKS.md,
-/// session 15).
+/// so with this numbering they share almost no pose, where the random
+/// numbering has ≈ 69% of the second run's targets in the first: the
+/// comparison of BENCHMARKS.md session 15 (`step_tree` with
+/// `STEP_TREE_DEPTH_FIRST`).
 pub fn random_tree_depth_first(n: usize, camera: &str, seed: u64) -> Model {
     Model::from_toml(&tree_toml(n, camera, seed, 1.0, true), "<random tree>")
         .expect("generated tree is valid")
