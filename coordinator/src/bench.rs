@@ -49,7 +49,7 @@ pub struct BenchArgs {
     pub python: Option<std::path::PathBuf>,
 }
 
-pub use visync_core::tree::random_tree;
+pub use visync_core::tree::{random_tree, random_tree_depth_first};
 
 /// Steps per measurement until `seconds` have passed (or exactly `fixed`
 /// steps); returns ns per step.
@@ -195,10 +195,31 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             .flatten()
     };
     let before = trip();
-    let measured = scaling::run(&sizes, threads, true, args.seconds, args.steps, |n| {
-        fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2)
-    });
+    let random = |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2);
+    let depth_first = |n| fresh(&random_tree_depth_first(n, "pinhole", 7), u64::MAX / 2);
+    let mut cases: Vec<scaling::Case> = sizes
+        .iter()
+        .map(|&bodies| scaling::Case {
+            bodies,
+            ceiling: true,
+            build: &random,
+        })
+        .collect();
+    // The largest tree again, numbered depth-first: on distant cores the
+    // split's loss is mostly the poses its threads share, which the
+    // random numbering makes many (design.md §5.1, "Numbering and the
+    // split").
+    let renumbered = (threads > 1).then(|| sizes.last().copied()).flatten();
+    if let Some(bodies) = renumbered {
+        cases.push(scaling::Case {
+            bodies,
+            ceiling: false,
+            build: &depth_first,
+        });
+    }
+    let mut measured = scaling::run(&cases, threads, args.seconds, args.steps);
     let after = trip();
+    let renumbered = renumbered.and_then(|_| measured.pop());
     let mut first: Option<f64> = None;
     for r in measured {
         let n = r.bodies;
@@ -227,6 +248,21 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
     }
+    // `threads > 1`: the row has its split.
+    if let Some((r, par)) = renumbered.and_then(|r| {
+        let par = r.par?;
+        Some((r, par))
+    }) {
+        let line = format!(
+            "{:>8} bodies numbered depth-first (every subtree a contiguous run): {:.3} ms per step, {threads} threads: {:.3} ms per step ({:.2}× speedup)",
+            r.bodies,
+            r.one / 1e6,
+            par / 1e6,
+            r.one / par
+        );
+        println!("    {line}");
+        rows.push((format!("tree of {} bodies, depth-first", r.bodies), line));
+    }
     if threads > 1 {
         let line = round_trip::line(before, after);
         println!("  core-to-core round trip of two threads: {line}");
@@ -236,14 +272,15 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             "  small trees, 1 vs {threads} threads, steps 0..{} in turns (the `--threads` default's threshold):",
             scaling::WINDOW
         );
-        let small = scaling::run(
-            &[10, 30, 100, 300, 1000],
-            threads,
-            false,
-            args.seconds / 4.0,
-            args.steps,
-            |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2),
-        );
+        let small: Vec<scaling::Case> = [10, 30, 100, 300, 1000]
+            .into_iter()
+            .map(|bodies| scaling::Case {
+                bodies,
+                ceiling: false,
+                build: &random,
+            })
+            .collect();
+        let small = scaling::run(&small, threads, args.seconds / 4.0, args.steps);
         // `threads > 1`: every row has its split.
         for (n, one, par) in small.iter().filter_map(|r| Some((r.bodies, r.one, r.par?))) {
             let line = format!(
