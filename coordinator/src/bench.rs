@@ -17,6 +17,10 @@ mod peers;
 mod round_trip;
 mod scaling;
 
+/// The tree the bench measures again numbered depth-first (if as large a
+/// tree is measured; else the largest): the 2-thread target's.
+const RENUMBERED_BODIES: usize = 10_000;
+
 /// Each of the round trip's five slices (the median is printed).
 const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
 
@@ -205,11 +209,14 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             build: &random,
         })
         .collect();
-    // The largest tree again, numbered depth-first: on distant cores the
-    // split's loss is mostly the poses its threads share, which the
-    // random numbering makes many (design.md §5.1, "Numbering and the
-    // split").
-    let renumbered = (threads > 1).then(|| sizes.last().copied()).flatten();
+    // The 10⁴-body tree (item 3's; else the largest below) again,
+    // numbered depth-first: on distant cores the split's loss is mostly
+    // the poses its threads share, which the random numbering makes many
+    // (design.md §5.1, "Numbering and the split").
+    let renumbered = sizes
+        .iter()
+        .copied()
+        .rfind(|&n| threads > 1 && n <= RENUMBERED_BODIES);
     if let Some(bodies) = renumbered {
         cases.push(scaling::Case {
             bodies,
