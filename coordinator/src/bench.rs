@@ -53,7 +53,7 @@ pub struct BenchArgs {
     pub python: Option<std::path::PathBuf>,
 }
 
-pub use visync_core::tree::{random_tree, random_tree_depth_first};
+use visync_core::tree::{random_tree, random_tree_depth_first};
 
 /// Steps per measurement until `seconds` have passed (or exactly `fixed`
 /// steps); returns ns per step.
@@ -226,7 +226,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     }
     let mut measured = scaling::run(&cases, threads, args.seconds, args.steps);
     let after = trip();
-    let renumbered = renumbered.and_then(|_| measured.pop());
+    let renumbered_row = renumbered.and_then(|_| measured.pop());
     let mut first: Option<f64> = None;
     for r in measured {
         let n = r.bodies;
@@ -256,10 +256,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         rows.push((format!("tree of {n} bodies"), line));
     }
     // `threads > 1`: the row has its split.
-    if let Some((r, par)) = renumbered.and_then(|r| {
-        let par = r.par?;
-        Some((r, par))
-    }) {
+    if let Some(r @ scaling::Row { par: Some(par), .. }) = renumbered_row {
         let line = format!(
             "{:>8} bodies numbered depth-first (every subtree a contiguous run): {:.3} ms per step, {threads} threads: {:.3} ms per step ({:.2}× speedup)",
             r.bodies,

@@ -7,45 +7,11 @@ use anyhow::{bail, Context};
 use std::collections::HashSet;
 use visync_core::Model;
 
-/// Bodies in depth-first order over the visibility graph (edges taken
-/// both ways, neighbours in scenario order, components one after the
-/// other), with the body each was reached from (its parent in the
-/// depth-first spanning forest; `None` for a component's first body).
+/// Bodies in depth-first order over the visibility graph, with the body
+/// each was reached from ([`visync_core::visibility::depth_first`]).
 fn visibility_order(model: &Model) -> (Vec<usize>, Vec<Option<usize>>) {
-    let n = model.bodies.len();
-    let mut adj = vec![vec![]; n];
-    for e in &model.edges {
-        adj[e.observer].push(e.target);
-        adj[e.target].push(e.observer);
-    }
-    for a in &mut adj {
-        a.sort_unstable();
-        a.dedup();
-    }
-    let mut seen = vec![false; n];
-    let mut parent = vec![None; n];
-    let mut order = Vec::with_capacity(n);
-    for root in 0..n {
-        if seen[root] {
-            continue;
-        }
-        let mut stack = vec![(root, None)];
-        while let Some((i, from)) = stack.pop() {
-            if std::mem::replace(&mut seen[i], true) {
-                continue;
-            }
-            parent[i] = from;
-            order.push(i);
-            stack.extend(
-                adj[i]
-                    .iter()
-                    .rev()
-                    .filter(|&&j| !seen[j])
-                    .map(|&j| (j, Some(i))),
-            );
-        }
-    }
-    (order, parent)
+    let edges = model.edges.iter().map(|e| (e.observer, e.target));
+    visync_core::visibility::depth_first(model.bodies.len(), edges)
 }
 
 /// Edges whose observer and target are in different blocks (`block` of a

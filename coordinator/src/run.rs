@@ -89,7 +89,7 @@ pub fn simulate(
     let mut recorder = Recorder::create(&out.join("run.mcap"), sim.model(), &opts.record)?;
     let mut series = Series::new(sim.model());
     let steps = sim.model().steps;
-    let stride = (steps / opts.samples.max(1) as u64).max(1);
+    let stride = sample_stride(steps, opts.samples);
     let bar = progress_bar(
         steps,
         opts.progress,
@@ -147,6 +147,13 @@ pub fn simulate(
         }
     }
     Ok(summary)
+}
+
+/// Steps between two recorded samples of a `steps`-step run that keeps
+/// about `samples` (every front records steps 0, each multiple of it, and
+/// the last).
+pub fn sample_stride(steps: u64, samples: usize) -> u64 {
+    (steps / samples.max(1) as u64).max(1)
 }
 
 fn sample(sim: &Simulation, recorder: &mut Recorder, series: &mut Series) -> anyhow::Result<()> {
@@ -241,8 +248,9 @@ const LARGE_RECORDING_BYTES: f64 = 1e9;
 /// 10⁴ bodies costs 5–10 steps; BENCHMARKS.md, session 15), so `--samples`
 /// is the knob, and `--threads` shows only with few samples.
 pub fn large_recording(model: &Model, samples: usize) -> Option<String> {
-    let stride = (model.steps / samples.max(1) as u64).max(1);
-    let recorded = model.steps / stride + 1;
+    let stride = sample_stride(model.steps, samples);
+    // Step 0, each multiple of the stride, and the last.
+    let recorded = model.steps / stride + 1 + u64::from(!model.steps.is_multiple_of(stride));
     let bytes = recorded as f64 * model.edges.len() as f64 * RECORDED_BYTES_PER_EDGE;
     (bytes >= LARGE_RECORDING_BYTES).then(|| {
         format!(

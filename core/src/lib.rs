@@ -30,6 +30,7 @@ pub mod strict;
 pub mod summary;
 pub mod tree;
 pub mod velocity_observer;
+pub mod visibility;
 
 pub use scenario::{Model, ScenarioError};
 pub use sim::{SimError, Simulation};

@@ -73,7 +73,8 @@ fn tree_toml(n: usize, camera: &str, seed: u64, duration: f64, depth_first: bool
     }
     // `order[r]`: the body written r-th; `rank[i]`: where body i is written.
     let order = if depth_first {
-        preorder(&parent)
+        // A tree whose every body sees an earlier one: its preorder.
+        crate::visibility::depth_first(n, (1..n).map(|i| (i, parent[i]))).0
     } else {
         (0..n).collect()
     };
@@ -109,23 +110,6 @@ fn tree_toml(n: usize, camera: &str, seed: u64, duration: f64, depth_first: bool
     }
     t.push_str(&edges);
     t
-}
-
-/// Preorder of the tree `parent` (root 0, `parent[i] < i`), children in
-/// the order of their index.
-fn preorder(parent: &[usize]) -> Vec<usize> {
-    let n = parent.len();
-    let mut children = vec![vec![]; n];
-    for i in 1..n {
-        children[parent[i]].push(i);
-    }
-    let mut order = Vec::with_capacity(n);
-    let mut stack = if n > 0 { vec![0] } else { vec![] };
-    while let Some(i) = stack.pop() {
-        order.push(i);
-        stack.extend(children[i].iter().rev());
-    }
-    order
 }
 
 #[cfg(test)]

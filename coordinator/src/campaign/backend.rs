@@ -129,7 +129,7 @@ impl Backend for Agents {
         let log_file = std::fs::File::create(&log)
             .with_context(|| format!("cannot create {}", log.display()))?;
         let me = std::env::current_exe().context("cannot locate the visync executable")?;
-        let stride = (case.model.steps / case.samples.max(1) as u64).max(1);
+        let stride = run::sample_stride(case.model.steps, case.samples);
         let mut cmd = Command::new(&me);
         cmd.arg("spawn")
             .arg(&scenario)

@@ -31,7 +31,7 @@ impl Fold {
         Ok(Fold {
             recorder: Recorder::create(&out.join("run.mcap"), model, &RecordOptions::default())?,
             series: Series::new(model),
-            stride: (model.steps / case.samples.max(1) as u64).max(1),
+            stride: crate::run::sample_stride(model.steps, case.samples),
             agg: Aggregator::new(model.clone(), front),
             feed: TelemetryFeed::default(),
             t0: Instant::now(),
