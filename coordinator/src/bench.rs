@@ -17,10 +17,6 @@ mod peers;
 mod round_trip;
 mod scaling;
 
-/// The tree the bench measures again numbered depth-first (if as large a
-/// tree is measured; else the largest): the 2-thread target's.
-const RENUMBERED_BODIES: usize = 10_000;
-
 /// Each of the round trip's five slices (the median is printed).
 const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
 
@@ -53,7 +49,7 @@ pub struct BenchArgs {
     pub python: Option<std::path::PathBuf>,
 }
 
-use visync_core::tree::{random_tree, random_tree_depth_first};
+use visync_core::tree::random_tree;
 
 /// Steps per measurement until `seconds` have passed (or exactly `fixed`
 /// steps); returns ns per step.
@@ -200,8 +196,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     };
     let before = trip();
     let random = |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2);
-    let depth_first = |n| fresh(&random_tree_depth_first(n, "pinhole", 7), u64::MAX / 2);
-    let mut cases: Vec<scaling::Case> = sizes
+    let cases: Vec<scaling::Case> = sizes
         .iter()
         .map(|&bodies| scaling::Case {
             bodies,
@@ -209,24 +204,8 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             build: &random,
         })
         .collect();
-    // The 10⁴-body tree (item 3's; else the largest below) again,
-    // numbered depth-first: on distant cores the split's loss is mostly
-    // the poses its threads share, which the random numbering makes many
-    // (design.md §5.1, "Numbering and the split").
-    let renumbered = sizes
-        .iter()
-        .copied()
-        .rfind(|&n| threads > 1 && n <= RENUMBERED_BODIES);
-    if let Some(bodies) = renumbered {
-        cases.push(scaling::Case {
-            bodies,
-            ceiling: false,
-            build: &depth_first,
-        });
-    }
-    let mut measured = scaling::run(&cases, threads, args.seconds, args.steps);
+    let measured = scaling::run(&cases, threads, args.seconds, args.steps);
     let after = trip();
-    let renumbered_row = renumbered.and_then(|_| measured.pop());
     let mut first: Option<f64> = None;
     for r in measured {
         let n = r.bodies;
@@ -254,18 +233,6 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         }
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
-    }
-    // `threads > 1`: the row has its split.
-    if let Some(r @ scaling::Row { par: Some(par), .. }) = renumbered_row {
-        let line = format!(
-            "{:>8} bodies numbered depth-first (every subtree a contiguous run): {:.3} ms per step, {threads} threads: {:.3} ms per step ({:.2}× speedup)",
-            r.bodies,
-            r.one / 1e6,
-            par / 1e6,
-            r.one / par
-        );
-        println!("    {line}");
-        rows.push((format!("tree of {} bodies, depth-first", r.bodies), line));
     }
     if threads > 1 {
         let line = round_trip::line(before, after);

@@ -353,18 +353,9 @@ fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
             "{row}"
         );
     }
-    // The largest tree again, numbered depth-first: its own speedup.
-    let renumbered = out
-        .lines()
-        .find(|l| l.contains("1000 bodies numbered depth-first"))
-        .unwrap_or_else(|| panic!("no depth-first row:\n{out}"));
-    let speedup: f64 = renumbered
-        .split("× speedup)")
-        .next()
-        .and_then(|s| s.rsplit('(').next())
-        .and_then(|s| s.parse().ok())
-        .unwrap_or_else(|| panic!("no speedup in {renumbered}"));
-    assert!(speedup.is_finite() && speedup > 0.0, "{renumbered}");
+    // No row of a renumbered tree: the simulator numbers every network
+    // depth-first itself (design.md §5.1, "Numbering and the split").
+    assert!(!out.contains("numbered depth-first"), "{out}");
     // Where the host ran the two threads: two readings and their placement
     // (this machine has two CPUs or more: CI's has two).
     let trip = out

@@ -8,9 +8,6 @@
 //! `visync run`'s file limit) and no recorder. Its second line, the wall
 //! clock per edge-step of the steps, is an indication only.
 //!
-//! With `STEP_TREE_DEPTH_FIRST` set, the same tree numbered depth-first
-//! (`visync_core::tree::random_tree_depth_first`).
-//!
 //! With `STEP_TREE_PIN` set (Linux, `taskset` and `renice` installed), a
 //! first, untimed step starts the workers, then the calling thread is
 //! pinned to CPU 0 and worker `r` to CPU `r` (modulo the CPUs), and with
@@ -27,11 +24,7 @@ fn main() {
         args.first().copied().unwrap_or(100),
         args.get(1).copied().unwrap_or(10),
     );
-    let model = if std::env::var_os("STEP_TREE_DEPTH_FIRST").is_some() {
-        visync_core::tree::random_tree_depth_first(n.max(2), "pinhole", 7)
-    } else {
-        visync_core::tree::random_tree(n.max(2), "pinhole", 7)
-    };
+    let model = visync_core::tree::random_tree(n.max(2), "pinhole", 7);
     let mut sim = visync_core::sim::Simulation::new(model).expect("the tree builds");
     sim.set_threads(args.get(2).copied().unwrap_or(1));
     if std::env::var_os("STEP_TREE_WAIT").is_some() {

@@ -631,7 +631,7 @@ pub fn initial_storage(model: &Model, net: &Network) -> Result<Vec<f64>, GainErr
             .edges_of(i)
             .next()
             .ok_or_else(|| GainError(format!("body {} sees no body", model.bodies[i].id)))?;
-        let ctl = &sim.controllers()[i];
+        let ctl = sim.controller(i);
         let est = ctl.estimates()[0];
         let truth = crate::features::relative_sensor_pose(
             &model.bodies[i].camera,

@@ -666,6 +666,15 @@ impl Controller {
         &self.obs.edges
     }
 
+    /// Renumber the observed bodies ([`ObserverEdge::target`]) by `slot`:
+    /// a simulator that steps its bodies in an order of its own
+    /// ([`crate::numbering::Numbering`]) reads each target's pose there.
+    pub(crate) fn renumber_targets(&mut self, slot: impl Fn(usize) -> usize) {
+        for e in self.obs.edges.iter_mut() {
+            e.target = slot(e.target);
+        }
+    }
+
     pub fn estimates(&self) -> &[Pose] {
         &self.obs.estimates
     }

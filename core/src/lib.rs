@@ -19,6 +19,7 @@ pub mod linearised;
 pub mod metrics;
 pub mod motion;
 pub mod noise;
+pub mod numbering;
 pub mod plant;
 pub mod pool;
 pub mod potentials;

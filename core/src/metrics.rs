@@ -143,9 +143,11 @@ impl Default for EdgeTrack {
     }
 }
 
-/// Accumulates the metrics along a run, step by step.
+/// Accumulates the metrics along a run, step by step. Two are equal when
+/// they record the same of every edge of the model, whatever order each
+/// keeps its records in.
 #[derive(serde::Serialize, serde::Deserialize)] // FMU state serialisation (visync-fmu)
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Metrics {
     h: f64,
     steps: u64,
@@ -158,6 +160,11 @@ pub struct Metrics {
     /// Whether a step was recorded: every edge's `last` is then valid.
     #[serde(default)]
     recorded: bool,
+    /// `slots[e]`: where the model's edge `e` is in `edges` (a simulator
+    /// records in its own numbering, [`crate::numbering::Numbering`]);
+    /// empty: the model's order.
+    #[serde(default)]
+    slots: Vec<u32>,
 }
 
 /// ‖x(k)‖² from the edge signals in global edge order (body order, then
@@ -220,6 +227,28 @@ impl EdgeRule {
     }
 }
 
+impl PartialEq for Metrics {
+    fn eq(&self, o: &Self) -> bool {
+        let scalars = |m: &Self| {
+            let bits = [
+                m.h,
+                m.rot_thr,
+                m.pos_thr,
+                m.l2_sq,
+                m.final_x,
+                m.min_distance,
+            ];
+            (m.steps, m.recorded, bits, m.edges.len())
+        };
+        // The floats as `==` compares them (the derive's), NaN unequal.
+        let (a, b) = (scalars(self), scalars(o));
+        let floats = a.2.iter().zip(&b.2).all(|(x, y)| x == y);
+        (a.0, a.1, a.3) == (b.0, b.1, b.3)
+            && floats
+            && (0..self.edges.len()).all(|e| self.track(e) == o.track(e))
+    }
+}
+
 impl Metrics {
     pub fn new(model: &Model) -> Self {
         Metrics {
@@ -232,7 +261,22 @@ impl Metrics {
             min_distance: f64::INFINITY,
             edges: vec![EdgeTrack::default(); model.edges.len()],
             recorded: false,
+            slots: Vec::new(),
         }
+    }
+
+    /// The per-edge records kept in a simulator's edge slots: `slots[e]`
+    /// is the model's edge `e`'s ([`crate::numbering::Numbering`]).
+    pub(crate) fn in_slots(mut self, slots: Vec<u32>) -> Self {
+        debug_assert_eq!(slots.len(), self.edges.len());
+        self.slots = slots;
+        self
+    }
+
+    /// The record of the model's edge `e`.
+    fn track(&self, e: usize) -> &EdgeTrack {
+        let s = self.slots.get(e).map_or(e, |&s| s as usize);
+        &self.edges[s]
     }
 
     /// Record step k (0..=K) from the edge signals in global edge order;
@@ -274,15 +318,16 @@ impl Metrics {
         }
     }
 
-    /// The per-edge records, in global edge order (a simulator's workers
-    /// each take their run of edges, [`EdgeRule::record`]).
+    /// The per-edge records, in global edge order, or a simulator's edge
+    /// slots (its workers each take their run of edges,
+    /// [`EdgeRule::record`]).
     pub(crate) fn edge_tracks_mut(&mut self) -> &mut [EdgeTrack] {
         &mut self.edges
     }
 
     /// Bytes of the per-edge records (capacity × size).
     pub(crate) fn edge_bytes(&self) -> usize {
-        self.edges.capacity() * std::mem::size_of::<EdgeTrack>()
+        self.edges.capacity() * std::mem::size_of::<EdgeTrack>() + 4 * self.slots.capacity()
     }
 
     /// The serial end of step k's record once every edge went through
@@ -318,26 +363,26 @@ impl Metrics {
 
     /// Latest true error of edge `e`.
     pub fn edge_final(&self, e: usize) -> Option<EdgeError> {
-        self.recorded.then(|| self.edges[e].last.error())
+        self.recorded.then(|| self.track(e).last.error())
     }
 
     /// Last time (s) the rotation error of edge `e` was at or above its threshold; 0 if never.
     pub fn rotation_settle(&self, e: usize) -> f64 {
-        self.settle(self.edges[e].last_rot_above)
+        self.settle(self.track(e).last_rot_above)
     }
 
     /// Steps at which edge `e`'s observer had no valid measurement (it coasted).
     pub fn unmeasured_steps(&self, e: usize) -> u64 {
-        self.edges[e].unmeasured
+        self.track(e).unmeasured
     }
 
     /// Steps at which edge `e`'s pose fit failed and the first-order `e_e` was used.
     pub fn fit_fallbacks(&self, e: usize) -> u64 {
-        self.edges[e].fit_fallbacks
+        self.track(e).fit_fallbacks
     }
 
     pub fn position_settle(&self, e: usize) -> f64 {
-        self.settle(self.edges[e].last_pos_above)
+        self.settle(self.track(e).last_pos_above)
     }
 
     /// The time of step `last_above` (0 if [`NEVER`]).

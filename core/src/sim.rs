@@ -10,6 +10,7 @@ use crate::lanes::{
 use crate::law::{Controller, EdgeSignals, LawKind, ObserverEdge, PoseLawEdge, Role};
 use crate::metrics::{EdgeError, EdgeErrorTerms, EdgeTerm, Metrics};
 use crate::noise::gaussian;
+use crate::numbering::Numbering;
 use crate::plant::Plant;
 use crate::reconstruction::{pose_fit, reconstruct};
 use crate::scenario::{Model, ObserverStart, Reconstruction};
@@ -244,6 +245,19 @@ pub fn build_controller(model: &Model, i: usize, estimates: Vec<Pose>) -> Contro
     c
 }
 
+/// [`build_controller`] for a simulator that keeps its bodies in `num`'s
+/// slots: its edges' targets are slots.
+fn build_controller_in_slots(
+    model: &Model,
+    num: &Numbering,
+    i: usize,
+    estimates: Vec<Pose>,
+) -> Controller {
+    let mut c = build_controller(model, i, estimates);
+    c.renumber_targets(|t| num.slot(t));
+    c
+}
+
 /// Body `i`'s plant: Newton–Euler (at rest) for dynamic-law followers,
 /// kinematic otherwise.
 pub fn build_plant(model: &Model, i: usize) -> Plant {
@@ -378,6 +392,11 @@ pub fn divergence_reason<'a>(
 #[derive(Debug, Clone)]
 pub struct Simulation {
     model: Model,
+    /// The order the simulator keeps its bodies and edges in (design.md
+    /// §5.1, "Numbering and the split"): every per-body and per-edge array
+    /// below is in its slots, each controller's targets are slots; every
+    /// output is in the model's order.
+    numbering: Numbering,
     plants: Vec<Plant>,
     controllers: Vec<Controller>,
     /// Scratch for the frames of one block of bodies, a run of
@@ -441,8 +460,8 @@ pub struct Simulation {
     /// body's update reads only the state at k, so the split changes no bit.
     #[serde(skip)]
     threads: usize,
-    /// `edge_start[i]`: index of body `i`'s first edge (edges are stored by
-    /// observer); `edge_start[n]` = the number of edges.
+    /// `edge_start[s]`: the edge slot of slot `s`'s first edge (edges are
+    /// stored by observer); `edge_start[n]` = the number of edges.
     #[serde(skip)]
     edge_start: Vec<usize>,
     /// The step's workers beside the calling thread (design.md §5.1):
@@ -456,6 +475,7 @@ pub struct Simulation {
 #[derive(Clone, Copy)]
 struct StepInput<'a> {
     model: &'a Model,
+    numbering: &'a Numbering,
     poses: &'a [Pose],
     lenses: &'a [Optics],
     down: &'a [bool],
@@ -920,19 +940,25 @@ impl StepInput<'_> {
         uv: Option<&[f64; 2 * crate::lanes::POINTS]>,
         frames: &mut [Frame],
     ) {
-        let model = self.model;
+        let (model, num) = (self.model, self.numbering);
         let f = &mut frames[le];
+        // The pixel noise is keyed by the model's edge (its bodies' indices).
+        let edge = num.edge(edge0 + le);
         match uv {
             Some(uv) => {
                 set_image(f, uv);
-                add_pixel_noise(model, edge0 + le, self.k, f);
+                add_pixel_noise(model, edge, self.k, f);
             }
             None => {
                 let c = &controllers[n];
-                let ed = &model.edges[edge0 + le];
-                let g_ij = self.poses[ed.observer].inv_compose(&self.poses[ed.target]);
+                let ed = &model.edges[edge];
+                let (gi, gj) = (
+                    &self.poses[num.slot(ed.observer)],
+                    &self.poses[num.slot(ed.target)],
+                );
+                let g_ij = gi.inv_compose(gj);
                 let pts = &c.edges()[x].points;
-                capture_points_into(model, edge0 + le, pts, c.sensor_pose(), &g_ij, self.k, f);
+                capture_points_into(model, edge, pts, c.sensor_pose(), &g_ij, self.k, f);
             }
         }
     }
@@ -1043,7 +1069,7 @@ impl StepInput<'_> {
                 fov_half_angle: o.fov_half_angle,
                 mirror: o.mirror,
             };
-            debug_assert_eq!(*cam, model.bodies[i].camera.lens());
+            debug_assert_eq!(*cam, model.bodies[self.numbering.body(i)].camera.lens());
             let gains = c.pose_law_gains().copied().filter(|_| {
                 lanes
                     && m > 0
@@ -1090,8 +1116,9 @@ impl StepInput<'_> {
                 // points (`observer_edges`: the model's values), in the
                 // lines the render reads anyway: not `model.edges`.
                 let ed = &c.edges()[x];
-                debug_assert_eq!(model.edges[e + x].observer, i);
-                debug_assert_eq!(model.edges[e + x].target, ed.target);
+                let edge = self.numbering.edge(e + x);
+                debug_assert_eq!(model.edges[edge].observer, self.numbering.body(i));
+                debug_assert_eq!(model.edges[edge].target, self.numbering.body(ed.target));
                 let (gi, gj) = (&self.poses[i], &self.poses[ed.target]);
                 let g_ij = gi.inv_compose(gj);
                 // Every pass captures (the frames are the block's scratch;
@@ -1110,7 +1137,7 @@ impl StepInput<'_> {
                     let pushed = render.push((n, x, e - edge0 + x), cam, &g_is, &g_ij, pts);
                     debug_assert!(pushed, "a group that fits takes the edge");
                 } else {
-                    capture_points_into(model, e + x, pts, &g_is, &g_ij, self.k, f);
+                    capture_points_into(model, edge, pts, &g_is, &g_ij, self.k, f);
                 }
                 errors[e - edge0 + x] = EdgeErrorTerms::of_relative(&g_ij, &ed.bias);
             }
@@ -1122,8 +1149,9 @@ impl StepInput<'_> {
                 }
                 let fr = &frames[e - edge0..e - edge0 + m];
                 let c = &mut controllers[n];
-                let est = restart_estimates(model, i, fr);
-                let mut fresh = build_controller(model, i, est);
+                let body = self.numbering.body(i);
+                let est = restart_estimates(model, body, fr);
+                let mut fresh = build_controller_in_slots(model, self.numbering, body, est);
                 fresh.set_velocity_override(c.velocity_override());
                 *c = fresh;
             }
@@ -1429,9 +1457,10 @@ const MAX_PIECES: usize = MAX_THREADS;
 
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
+        let numbering = Numbering::depth_first(&model);
         let initial: Vec<Pose> = model.bodies.iter().map(|b| b.initial).collect();
         let plants = (0..model.bodies.len())
-            .map(|i| build_plant(&model, i))
+            .map(|s| build_plant(&model, numbering.body(s)))
             .collect();
         let frames: Vec<Frame> = (0..model.edges.len())
             .map(|e| {
@@ -1439,13 +1468,20 @@ impl Simulation {
                 capture(&model, e, &initial[ed.observer], &initial[ed.target], 0)
             })
             .collect();
+        // Built in the model's order (the first body whose start fails is
+        // the one named), then put in their slots.
         let mut controllers = Vec::with_capacity(model.bodies.len());
         for i in 0..model.bodies.len() {
             let first: Vec<Frame> = model.edges_of(i).map(|(e, _)| frames[e]).collect();
             let est = initial_estimates(&model, i, &initial, &first)?;
-            controllers.push(build_controller(&model, i, est));
+            let c = build_controller_in_slots(&model, &numbering, i, est);
+            controllers.push((numbering.slot(i), c));
         }
-        let metrics = Metrics::new(&model);
+        controllers.sort_unstable_by_key(|(s, _)| *s);
+        let mut controllers: Vec<Controller> = controllers.into_iter().map(|(_, c)| c).collect();
+        // The pairs' block, reused by the collect, holds 8 bytes a body more.
+        controllers.shrink_to_fit();
+        let metrics = Metrics::new(&model).in_slots(numbering.edge_slot_table());
         let dropped = vec![false; model.edges.len()];
         let n = model.bodies.len();
         let edges = model.edges.len();
@@ -1466,6 +1502,7 @@ impl Simulation {
             edge_start: Vec::new(),
             workers: Default::default(),
             model,
+            numbering,
             plants,
             controllers,
             frames: Vec::new(),
@@ -1511,19 +1548,28 @@ impl Simulation {
         self.k >= self.model.steps || self.diverged.is_some()
     }
 
+    /// The true poses, in the model's body order.
     pub fn poses(&self) -> impl Iterator<Item = &Pose> {
-        (0..self.plants.len()).map(|i| self.true_pose(i))
+        self.numbering.body_slots().map(|s| self.true_pose(s))
     }
 
-    /// Body `i`'s true pose now: `poses` once built (the plants' poses in
-    /// step with it, or behind it under [`Self::poses_only`]), the plant's
-    /// before (a state just restored).
-    fn true_pose(&self, i: usize) -> &Pose {
+    /// The true pose of the body in slot `s` now: `poses` once built (the
+    /// plants' poses in step with it, or behind it under
+    /// [`Self::poses_only`]), the plant's before (a state just restored).
+    fn true_pose(&self, s: usize) -> &Pose {
         if self.poses.len() == self.plants.len() {
-            &self.poses[i]
+            &self.poses[s]
         } else {
-            self.plants[i].pose()
+            self.plants[s].pose()
         }
+    }
+
+    /// The controllers in their slots, put in the model's body order.
+    fn in_model_order<'a>(
+        &'a self,
+        controllers: &'a [Controller],
+    ) -> impl ExactSizeIterator<Item = &'a Controller> + Clone + 'a {
+        self.numbering.body_slots().map(move |s| &controllers[s])
     }
 
     /// The plants' poses set from `poses` (behind it after fused steps of
@@ -1536,13 +1582,25 @@ impl Simulation {
         }
     }
 
-    pub fn controllers(&self) -> &[Controller] {
-        &self.controllers
+    /// The controllers, in the model's body order. Their edges' targets
+    /// ([`crate::law::ObserverEdge::target`]) are the simulator's own slots
+    /// ([`Numbering`]), not the model's indices: `model().edges_of(i)`
+    /// names body `i`'s targets, in the same order as its controller's edges.
+    pub fn controllers(&self) -> impl ExactSizeIterator<Item = &Controller> + Clone {
+        self.in_model_order(&self.controllers)
     }
 
-    /// Body velocities of the Newton–Euler plants (`None` for kinematic ones).
+    /// The controller of the model's body `i` (see [`Self::controllers`]);
+    /// panics past the last body, like indexing.
+    pub fn controller(&self, i: usize) -> &Controller {
+        &self.controllers[self.numbering.slot(i)]
+    }
+
+    /// Body velocities of the Newton–Euler plants (`None` for kinematic
+    /// ones), in the model's body order.
     pub fn plant_velocities(&self) -> Vec<Option<crate::se3::Vec6>> {
-        self.plants.iter().map(|p| p.velocity()).collect()
+        let slots = self.numbering.body_slots();
+        slots.map(|s| self.plants[s].velocity()).collect()
     }
 
     pub fn metrics(&self) -> &Metrics {
@@ -1589,13 +1647,15 @@ impl Simulation {
     ///
     /// Replace the leader's velocity profile (`None` restores it).
     pub fn set_leader_velocity(&mut self, v: Option<crate::se3::Vec6>) {
-        self.controllers[0].set_velocity_override(v);
+        if let Some(s) = self.numbering.body_slot(0) {
+            self.controllers[s].set_velocity_override(v);
+        }
     }
 
     /// Drop (`true`) or restore the frames of edge `e` (index into `model.edges`).
     pub fn set_edge_dropped(&mut self, e: usize, dropped: bool) {
-        if let Some(d) = self.dropped.get_mut(e) {
-            *d = dropped;
+        if let Some(s) = self.numbering.edge_slot(e) {
+            self.dropped[s] = dropped;
         }
     }
 
@@ -1621,9 +1681,9 @@ impl Simulation {
     /// truth); the leader keeps its velocity override (a campaign command,
     /// not controller memory). Unknown bodies are ignored.
     pub fn set_body_down(&mut self, i: usize, down: bool, cold_restart: bool) {
-        if let (Some(d), Some(c)) = (self.down.get_mut(i), self.cold.get_mut(i)) {
-            *d = down;
-            *c = !down && cold_restart;
+        if let Some(s) = self.numbering.body_slot(i) {
+            self.down[s] = down;
+            self.cold[s] = !down && cold_restart;
         }
     }
 
@@ -1637,7 +1697,7 @@ impl Simulation {
         };
         let i = ed.observer;
         let n = self.model.edges_of(i).position(|(k, _)| k == e);
-        let c = &mut self.controllers[i];
+        let c = &mut self.controllers[self.numbering.slot(i)];
         if let Some(n) = n {
             let mut est = c.estimates().to_vec();
             est[n] = est[n].compose(offset);
@@ -1648,9 +1708,8 @@ impl Simulation {
     /// The edge signals of the current step in global edge order, as the
     /// metrics see them: zero and unmeasured for the edges of a down body.
     pub fn edge_signals(&self) -> Vec<EdgeSignals> {
-        step_signals(&self.controllers, &self.down)
-            .copied()
-            .collect()
+        let slots: Vec<&EdgeSignals> = step_signals(&self.controllers, &self.down).collect();
+        self.numbering.edge_slots().map(|s| *slots[s]).collect()
     }
 
     /// True per-edge errors at the current state.
@@ -1666,8 +1725,8 @@ impl Simulation {
             .iter()
             .map(|e| {
                 EdgeErrorTerms::of(
-                    self.true_pose(e.observer),
-                    self.true_pose(e.target),
+                    self.true_pose(self.numbering.slot(e.observer)),
+                    self.true_pose(self.numbering.slot(e.target)),
                     &e.bias,
                 )
             })
@@ -1695,11 +1754,9 @@ impl Simulation {
             self.poses = self.plants.iter().map(|p| *p.pose()).collect();
         }
         if self.lenses.len() != self.model.bodies.len() {
-            self.lenses = self
-                .model
-                .bodies
-                .iter()
-                .map(|b| Optics::of(&b.camera))
+            let (bodies, num) = (&self.model.bodies, &self.numbering);
+            self.lenses = (0..bodies.len())
+                .map(|s| Optics::of(&bodies[num.body(s)].camera))
                 .collect();
         }
         if self.fusable() && self.next_poses.len() != self.plants.len() {
@@ -1768,6 +1825,7 @@ impl Simulation {
         let (runs, pieces) = self.partition(&mut bounds);
         let input = StepInput {
             model: &self.model,
+            numbering: &self.numbering,
             poses: &self.poses,
             lenses: &self.lenses,
             down: &self.down,
@@ -1948,7 +2006,7 @@ impl Simulation {
     fn observe(&mut self, health: Health, fused: bool) -> Result<f64, SimError> {
         // `sense` recorded each edge's metrics at k; left here: ‖x(k)‖²
         // summed in edge order, as `Metrics::record_terms` sums it.
-        let x2: f64 = self.terms.iter().map(|t| t.x2).sum();
+        let x2: f64 = self.numbering.edge_slots().map(|s| self.terms[s].x2).sum();
         let x = self.metrics.record_sums(self.k, x2, health.min_distance);
         let bound = self.model.metrics.divergence_bound;
         // `sense` ran the per-body part of `divergence_reason`; the test
@@ -1961,7 +2019,7 @@ impl Simulation {
             .then(|| {
                 divergence_reason(
                     x,
-                    self.controllers.iter().flat_map(|c| c.estimates().iter()),
+                    self.controllers().flat_map(|c| c.estimates().iter()),
                     self.poses(),
                     bound,
                 )
@@ -1994,15 +2052,17 @@ impl Simulation {
     /// with its body (id) and edge: what the divergence is reported as.
     fn non_finite_quantity(&self) -> Option<String> {
         let id = |i: usize| self.model.bodies[i].id;
-        let bodies = self
-            .controllers
-            .iter()
-            .enumerate()
-            .filter(|(i, _)| !self.down[*i])
-            .map(|(i, c)| {
+        // The model's order; a controller's targets are slots.
+        let num = &self.numbering;
+        let bodies = (0..self.controllers.len())
+            .map(|i| (i, num.slot(i)))
+            .filter(|&(_, s)| !self.down[s])
+            .map(|(i, s)| {
+                let c = &self.controllers[s];
                 let edges = c.edges().iter().zip(c.signals()).zip(c.estimates());
-                let edges =
-                    edges.map(move |((edge, s), est)| EdgeQuantities::of(id(edge.target), s, est));
+                let edges = edges.map(move |((edge, s), est)| {
+                    EdgeQuantities::of(id(num.body(edge.target)), s, est)
+                });
                 let command_finite = c.command().iter().all(|x| x.is_finite());
                 (id(i), edges, command_finite)
             });
@@ -2019,11 +2079,11 @@ impl Simulation {
     /// the end, or after a divergence, the last evaluation is already held.
     pub fn evaluate_current_step(&self) -> Vec<Controller> {
         if self.is_done() {
-            return self.controllers.clone();
+            return self.controllers().cloned().collect();
         }
         let mut s = self.clone();
         s.sense(Pass::Evaluate, false);
-        s.controllers
+        self.in_model_order(&s.controllers).cloned().collect()
     }
 
     /// Run every remaining step; stops at the first divergence.
@@ -2037,7 +2097,7 @@ impl Simulation {
     pub fn fingerprint(&self) -> String {
         state_fingerprint(
             self.poses(),
-            self.controllers.iter().flat_map(|c| c.estimates().iter()),
+            self.controllers().flat_map(|c| c.estimates().iter()),
         )
     }
 
@@ -2094,6 +2154,7 @@ impl Simulation {
         let mut arrays = vec![
             ("model.bodies", vec(&m.bodies)),
             ("model.edges", vec(&m.edges)),
+            ("numbering", self.numbering.heap_bytes()),
             ("plants", vec(&self.plants)),
             ("poses", vec(&self.poses)),
             ("next_poses", vec(&self.next_poses)),
@@ -2126,6 +2187,7 @@ impl Simulation {
 #[serde(rename = "Simulation")]
 struct SimulationView<'a> {
     model: &'a Model,
+    numbering: &'a Numbering,
     plants: PlantsView<'a>,
     controllers: &'a [Controller],
     k: u64,
@@ -2157,6 +2219,7 @@ impl serde::Serialize for Simulation {
     fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
         SimulationView {
             model: &self.model,
+            numbering: &self.numbering,
             plants: PlantsView(self),
             controllers: &self.controllers,
             k: self.k,
@@ -2218,6 +2281,54 @@ mod pieces {
                 );
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod slots {
+    use super::*;
+
+    /// What the depth-first slots buy a split step (design.md §5.1,
+    /// "Numbering and the split"): in a tree, a piece's bodies read no
+    /// pose of a later piece, and each pose they read of an earlier one
+    /// is an ancestor's of the piece's first body (a preorder's contiguous
+    /// run enters the tree through that body's branch). Pinned on the
+    /// 3 000-body random tree against the model's order: the edges whose
+    /// target another piece steps.
+    #[test]
+    fn a_piece_reads_the_poses_of_its_own_bodies_and_its_first_body_s_ancestors() {
+        let tree = crate::tree::random_tree(3000, "pinhole", 3);
+        let mut sim = Simulation::new(tree).unwrap();
+        sim.set_threads(2);
+        let mut out = [0usize; MAX_PIECES + 1];
+        let (_, pieces) = sim.partition(&mut out);
+        // Each slot's target slot (a tree: one edge a follower).
+        let parent: Vec<Option<usize>> = sim
+            .controllers
+            .iter()
+            .map(|c| c.edges().first().map(|e| e.target))
+            .collect();
+        let ancestors = |s: usize| std::iter::successors(parent[s], |&a| parent[a]);
+        let mut crossing = 0;
+        for w in out[..=pieces].windows(2) {
+            let (a, b) = (w[0], w[1]);
+            for t in (a..b).filter_map(|s| parent[s]) {
+                assert!(t < b, "a pose of a later piece");
+                if t < a {
+                    crossing += 1;
+                    assert!(ancestors(a).any(|x| x == t), "slot {t}, piece {a}..{b}");
+                }
+            }
+        }
+        // The same pieces' sizes over the model's order.
+        let model = sim.model();
+        let piece_of = |i: usize| out[..=pieces].partition_point(|&b| b <= i);
+        let in_model_order = model
+            .edges
+            .iter()
+            .filter(|e| piece_of(e.observer) != piece_of(e.target))
+            .count();
+        assert_eq!((pieces, crossing, in_model_order), (12, 189, 2452));
     }
 }
 
@@ -2289,8 +2400,11 @@ mod footprint {
         // (432 → 352 bytes: session 10, second round), − 24 for the
         // metric record without `Option`s (88 → 64), − 32 for the
         // controller's boxed slices (352 → 320, five lines): 1 975; − 32
-        // for the lenses' models read from the controllers (session 11).
-        assert!(total <= 1980.0, "{total:.0} bytes per body");
+        // for the lenses' models read from the controllers (session 11);
+        // + 20 for the simulator's numbering (its four tables and the
+        // metrics' edge slots, session 16): 1 963.
+        assert!(total <= 1965.0, "{total:.0} bytes per body");
+        assert_eq!(get("numbering"), 4 * (2 * n + 2 * (n - 1)));
         let controller = size_of::<Controller>();
         assert!(controller <= 320, "{controller} bytes");
         // The metric record, one line an edge (88 bytes before).

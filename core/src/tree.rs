@@ -17,12 +17,9 @@ pub fn random_tree(n: usize, camera: &str, seed: u64) -> Model {
 
 /// [`random_tree`]'s network, numbered depth-first: the same bodies,
 /// poses and edges (the same random draws), body ids in the tree's
-/// preorder, so that every subtree is a contiguous run of bodies. A step's
-/// threads each take a contiguous run ([`crate::Simulation::set_threads`]),
-/// so with this numbering they share almost no pose, where the random
-/// numbering has ≈ 69% of the second run's targets in the first: the
-/// comparison of BENCHMARKS.md session 15 (`step_tree` with
-/// `STEP_TREE_DEPTH_FIRST`).
+/// preorder, so that every subtree is a contiguous run of bodies: the
+/// order the simulator keeps any network in ([`crate::numbering`]), written
+/// out as a scenario (the numbering's test checks the two agree).
 pub fn random_tree_depth_first(n: usize, camera: &str, seed: u64) -> Model {
     Model::from_toml(&tree_toml(n, camera, seed, 1.0, true), "<random tree>")
         .expect("generated tree is valid")

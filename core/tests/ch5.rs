@@ -22,7 +22,7 @@ fn ch5_2_velocity_estimates_converge_to_the_leaders_and_attitudes_synchronise() 
     let sim = run(m);
     // Leader v(t) = (0.5 cos 2t, 0, 1).
     let v1 = Vec3::new(0.5 * (2.0 * t_end).cos(), 0.0, 1.0);
-    for c in &sim.controllers()[1..] {
+    for c in sim.controllers().skip(1) {
         let vbar = c.velocity_estimate().expect("followers run the observer");
         assert!((vbar - v1).norm() < 1e-2, "v̄ = {vbar:?}, leader {v1:?}");
     }
@@ -50,7 +50,7 @@ fn ring_synchronises_under_theorem_8s_conditions() {
         }
         let poses: Vec<Pose> = sim.poses().copied().collect();
         for (e, ed) in sim.model().edges.iter().enumerate() {
-            let c = &sim.controllers()[ed.observer];
+            let c = sim.controller(ed.observer);
             let k = sim
                 .model()
                 .edges_of(ed.observer)
@@ -84,7 +84,6 @@ fn ring_synchronises_under_theorem_8s_conditions() {
     // Leaderless: every body (body 1 too) runs the law.
     assert!(sim
         .controllers()
-        .iter()
         .all(|c| matches!(c.role(), visync_core::law::Role::Follower { .. })));
 }
 
@@ -95,7 +94,7 @@ fn dynamic_law_reaches_pose_synchronisation_and_r_vanishes() {
         let f = sim.metrics().edge_final(e).unwrap();
         assert!(f.position < 1e-2 && f.rotation < 1e-2, "edge {e}: {f:?}");
     }
-    for c in &sim.controllers()[1..] {
+    for c in sim.controllers().skip(1) {
         let r = c.velocity_error().expect("dynamic followers report r_i");
         assert!(r.norm() < 1e-3, "r = {r:?}");
     }
@@ -131,7 +130,7 @@ fn fov_limited_camera_loses_and_regains_the_target() {
         m.unmeasured_steps(0) > 100,
         "the target never left the view"
     );
-    let c = &sim.controllers()[1];
+    let c = sim.controller(1);
     assert!(c.signals()[0].measured, "target not re-acquired by the end");
     let f = m.edge_final(0).unwrap();
     assert!(f.position < 0.05 && f.rotation < 1e-2, "{f:?}");
@@ -147,7 +146,7 @@ fn visibility_potential_keeps_the_target_in_view_and_is_needed() {
     let mut max_chi = 0.0f64;
     while !sim.is_done() {
         let poses: Vec<Pose> = sim.poses().copied().collect();
-        let c = &sim.controllers()[1];
+        let c = sim.controller(1);
         let truth = c
             .sensor_pose()
             .inv_compose(&poses[1].inv_compose(&poses[0]));

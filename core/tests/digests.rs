@@ -235,7 +235,6 @@ fn a_diverged_step_leaves_the_state_it_started_from() {
     let state = |sim: &Simulation| {
         let est: Vec<_> = sim
             .controllers()
-            .iter()
             .flat_map(|c| c.estimates().iter().map(bits))
             .collect();
         let poses: Vec<_> = sim.poses().map(bits).collect();

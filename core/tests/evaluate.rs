@@ -7,10 +7,15 @@ use visync_core::law::EdgeSignals;
 use visync_core::se3::Vec6;
 use visync_core::Simulation;
 
-fn signals(cs: &[visync_core::law::Controller]) -> (Vec<EdgeSignals>, Vec<Vec6>) {
+fn signals<'a>(
+    cs: impl IntoIterator<Item = &'a visync_core::law::Controller> + Clone,
+) -> (Vec<EdgeSignals>, Vec<Vec6>) {
     (
-        cs.iter().flat_map(|c| c.signals().to_vec()).collect(),
-        cs.iter().map(|c| c.command()).collect(),
+        cs.clone()
+            .into_iter()
+            .flat_map(|c| c.signals().to_vec())
+            .collect(),
+        cs.into_iter().map(|c| c.command()).collect(),
     )
 }
 
@@ -84,7 +89,6 @@ fn the_initial_signals_are_those_of_step_0() {
         let sim = Simulation::new(model).unwrap();
         let initial: Vec<EdgeSignals> = sim
             .controllers()
-            .iter()
             .flat_map(|c| c.signals().to_vec())
             .collect();
         let (preview, _) = signals(&sim.evaluate_current_step());

@@ -36,16 +36,12 @@ fn a_down_body_is_motionless_invisible_and_frozen_then_resumes_warm() {
     }
     // Body 3 (index 2): edge 1 (3 sees 2) is its own, edge 3 (5 sees 3) looks at it.
     sim.set_body_down(2, true, false);
-    let (p0, est0) = (pose(&sim, 2), sim.controllers()[2].estimates().to_vec());
+    let (p0, est0) = (pose(&sim, 2), sim.controller(2).estimates().to_vec());
     let others0: Vec<[f64; 12]> = [0, 1, 3, 4].iter().map(|&i| pose(&sim, i)).collect();
     for _ in 0..50 {
         sim.step().unwrap();
         assert_eq!(pose(&sim, 2), p0, "a down kinematic body does not move");
-        assert_eq!(
-            sim.controllers()[2].estimates(),
-            &est0[..],
-            "frozen observers"
-        );
+        assert_eq!(sim.controller(2).estimates(), &est0[..], "frozen observers");
         let s = sim.edge_signals();
         assert!(!s[1].measured && s[1].e_c == Vec6::zeros() && s[1].u == Vec6::zeros());
         assert!(!s[3].measured, "5 cannot see the down body 3");
@@ -57,7 +53,7 @@ fn a_down_body_is_motionless_invisible_and_frozen_then_resumes_warm() {
     sim.set_body_down(2, false, false);
     sim.step().unwrap();
     assert_ne!(pose(&sim, 2), p0, "up again, it moves");
-    assert_ne!(sim.controllers()[2].estimates(), &est0[..]);
+    assert_ne!(sim.controller(2).estimates(), &est0[..]);
     sim.run().unwrap();
     assert_eq!(unmeasured(&sim), [0, 50, 0, 50]);
 }
@@ -89,7 +85,7 @@ fn a_cold_restart_without_a_valid_frame_starts_from_the_desired_pose_not_the_tru
         vec![desired]
     );
     sim.step().unwrap();
-    let s = sim.controllers()[2].signals()[0];
+    let s = sim.controller(2).signals()[0];
     assert!(!s.measured);
     // g_c = g_d⁻¹ g_is ḡ = I at the desired pose: no control error.
     assert!(s.e_c.norm() < 1e-12, "e_c = {:?}", s.e_c);
@@ -116,7 +112,7 @@ fn a_cold_restart_fits_the_pose_on_the_rejoin_frame() {
     let truth = relative_sensor_pose(&model.bodies[2].camera, &g[2], &g[1]);
     assert!((fitted.p - truth.p).norm() < 1e-6, "the fit converged");
     sim.step().unwrap();
-    let s = sim.controllers()[2].signals()[0];
+    let s = sim.controller(2).signals()[0];
     assert!(s.measured);
     let sensor = model.bodies[2].camera.sensor_pose();
     let e_c =
@@ -133,6 +129,6 @@ fn a_cold_restart_fits_the_pose_on_the_rejoin_frame() {
     }
     warm.set_body_down(2, false, false);
     warm.step().unwrap();
-    assert!((warm.controllers()[2].signals()[0].e_c - s.e_c).norm() > 1e-6);
+    assert!((warm.controller(2).signals()[0].e_c - s.e_c).norm() > 1e-6);
     assert_ne!(warm.fingerprint(), sim.fingerprint());
 }

@@ -128,10 +128,13 @@ fn the_agents_coordinator_names_the_same_non_finite_quantity_as_visync_run() {
         let poses: Vec<_> = sim.poses().copied().collect();
         let mut agg = Aggregator::new(m.clone(), "agents");
         let mut done = vec![];
-        for (i, c) in sim.controllers().iter().enumerate() {
-            let edges = c.edges().iter().zip(c.estimates()).zip(c.signals());
+        for (i, c) in sim.controllers().enumerate() {
+            // The model names the targets (a controller's are the
+            // simulator's slots).
+            let targets = m.edges_of(i).map(|(_, e)| m.bodies[e.target].id);
+            let edges = targets.zip(c.estimates()).zip(c.signals());
             let edges = edges
-                .map(|((e, est), s)| EdgeTelemetry::new(m.bodies[e.target].id, est, s))
+                .map(|((t, est), s)| EdgeTelemetry::new(t, est, s))
                 .collect();
             let t = Telemetry::new(m.bodies[i].id, &poses[i], &c.command(), edges);
             done.extend(agg.push(0, t));

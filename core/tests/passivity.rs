@@ -102,7 +102,7 @@ fn closed_loop_storage_decreases_for_a_static_leader() {
     let mut sim = visync_core::Simulation::new(m).unwrap();
     let storage = |sim: &visync_core::Simulation| {
         let poses: Vec<Pose> = sim.poses().copied().collect();
-        let c = &sim.controllers()[1];
+        let c = sim.controller(1);
         let e = &sim.model().edges[0];
         let g_ij = poses[1].inv_compose(&poses[0]);
         let est = c.estimates()[0];

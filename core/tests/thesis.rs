@@ -239,7 +239,7 @@ fn pose_fit_start_matches_truth_start_on_noise_free_images() {
     m.observer_start = visync_core::scenario::ObserverStart::PoseFit;
     let sim = visync_core::Simulation::new(m).unwrap();
     let truth = visync_core::Simulation::new(load("ch4_pose.toml")).unwrap();
-    for (a, b) in sim.controllers().iter().zip(truth.controllers()) {
+    for (a, b) in sim.controllers().zip(truth.controllers()) {
         for (ga, gb) in a.estimates().iter().zip(b.estimates()) {
             assert!((ga.p - gb.p).norm() < 1e-7 && (ga.r - gb.r).norm() < 1e-7);
         }
