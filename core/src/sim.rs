@@ -1468,19 +1468,23 @@ impl Simulation {
                 capture(&model, e, &initial[ed.observer], &initial[ed.target], 0)
             })
             .collect();
-        // Built in the model's order (the first body whose start fails is
-        // the one named), then put in their slots.
-        let mut controllers = Vec::with_capacity(model.bodies.len());
+        // The estimates in the model's order (the first body whose start
+        // fails is the one named), the controllers built in slot order, so
+        // that each one's own arrays follow the previous slot's in memory
+        // (the estimates copied: built in the model's order, their blocks
+        // would be scattered over the slots).
+        let mut estimates = Vec::with_capacity(model.bodies.len());
         for i in 0..model.bodies.len() {
             let first: Vec<Frame> = model.edges_of(i).map(|(e, _)| frames[e]).collect();
-            let est = initial_estimates(&model, i, &initial, &first)?;
-            let c = build_controller_in_slots(&model, &numbering, i, est);
-            controllers.push((numbering.slot(i), c));
+            estimates.push(initial_estimates(&model, i, &initial, &first)?);
         }
-        controllers.sort_unstable_by_key(|(s, _)| *s);
-        let mut controllers: Vec<Controller> = controllers.into_iter().map(|(_, c)| c).collect();
-        // The pairs' block, reused by the collect, holds 8 bytes a body more.
-        controllers.shrink_to_fit();
+        let controllers = (0..model.bodies.len())
+            .map(|s| {
+                let i = numbering.body(s);
+                build_controller_in_slots(&model, &numbering, i, estimates[i].clone())
+            })
+            .collect();
+        drop(estimates);
         let metrics = Metrics::new(&model).in_slots(numbering.edge_slot_table());
         let dropped = vec![false; model.edges.len()];
         let n = model.bodies.len();
