@@ -196,15 +196,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
     };
     let before = trip();
     let random = |n| fresh(&random_tree(n, "pinhole", 7), u64::MAX / 2);
-    let cases: Vec<scaling::Case> = sizes
-        .iter()
-        .map(|&bodies| scaling::Case {
-            bodies,
-            ceiling: true,
-            build: &random,
-        })
-        .collect();
-    let measured = scaling::run(&cases, threads, args.seconds, args.steps);
+    let measured = scaling::run(&sizes, threads, true, args.seconds, args.steps, random);
     let after = trip();
     let mut first: Option<f64> = None;
     for r in measured {
@@ -243,15 +235,15 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             "  small trees, 1 vs {threads} threads, steps 0..{} in turns (the `--threads` default's threshold):",
             scaling::WINDOW
         );
-        let small: Vec<scaling::Case> = [10, 30, 100, 300, 1000]
-            .into_iter()
-            .map(|bodies| scaling::Case {
-                bodies,
-                ceiling: false,
-                build: &random,
-            })
-            .collect();
-        let small = scaling::run(&small, threads, args.seconds / 4.0, args.steps);
+        let small = [10, 30, 100, 300, 1000];
+        let small = scaling::run(
+            &small,
+            threads,
+            false,
+            args.seconds / 4.0,
+            args.steps,
+            random,
+        );
         // `threads > 1`: every row has its split.
         for (n, one, par) in small.iter().filter_map(|r| Some((r.bodies, r.one, r.par?))) {
             let line = format!(

@@ -229,22 +229,12 @@ impl EdgeRule {
 
 impl PartialEq for Metrics {
     fn eq(&self, o: &Self) -> bool {
-        let scalars = |m: &Self| {
-            let bits = [
-                m.h,
-                m.rot_thr,
-                m.pos_thr,
-                m.l2_sq,
-                m.final_x,
-                m.min_distance,
-            ];
-            (m.steps, m.recorded, bits, m.edges.len())
-        };
-        // The floats as `==` compares them (the derive's), NaN unequal.
-        let (a, b) = (scalars(self), scalars(o));
-        let floats = a.2.iter().zip(&b.2).all(|(x, y)| x == y);
-        (a.0, a.1, a.3) == (b.0, b.1, b.3)
-            && floats
+        // The fields as the derive compared them (floats by `==`), the
+        // records edge by edge in the model's order.
+        (self.h, self.steps, self.rot_thr, self.pos_thr) == (o.h, o.steps, o.rot_thr, o.pos_thr)
+            && (self.l2_sq, self.final_x, self.min_distance) == (o.l2_sq, o.final_x, o.min_distance)
+            && self.recorded == o.recorded
+            && self.edges.len() == o.edges.len()
             && (0..self.edges.len()).all(|e| self.track(e) == o.track(e))
     }
 }
@@ -298,6 +288,8 @@ impl Metrics {
         terms: impl Iterator<Item = EdgeTerm> + Clone,
         errors: &[EdgeErrorTerms],
     ) -> f64 {
+        // The model's order (a simulator's record in slots sums itself).
+        debug_assert!(self.slots.is_empty());
         let x2: f64 = terms.clone().map(|t| t.x2).sum();
         let rule = self.edge_rule(k);
         let mut min_distance = f64::INFINITY;

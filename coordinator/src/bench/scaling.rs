@@ -113,7 +113,7 @@ impl Tree {
         bodies: usize,
         threads: usize,
         ceiling: bool,
-        build: &dyn Fn(usize) -> Simulation,
+        build: &impl Fn(usize) -> Simulation,
     ) -> Tree {
         let start = build(bodies);
         let split = threads > 1;
@@ -211,22 +211,21 @@ impl Ceiling {
     }
 }
 
-/// One tree of a run: `build(bodies)` is its start (and, with
-/// `ceiling`, `build(bodies / threads)` the start of each of the
-/// ceiling's trees).
-pub struct Case<'a> {
-    pub bodies: usize,
-    pub ceiling: bool,
-    pub build: &'a dyn Fn(usize) -> Simulation,
-}
-
-/// Measure every case's tree on one and on `threads` threads, and (its
-/// `ceiling`) the machine's ceiling for its split, all in turns; with
-/// `fixed`, one window of `fixed` steps each. The rows are the cases'.
-pub fn run(cases: &[Case<'_>], threads: usize, seconds: f64, fixed: Option<u64>) -> Vec<Row> {
-    let mut trees: Vec<Tree> = cases
+/// Measure the trees of `sizes` bodies (`build(n)`: the start of an
+/// n-body tree) on one and on `threads` threads, and (`ceiling`) the
+/// machine's ceiling for each split, all in turns; with `fixed`, one
+/// window of `fixed` steps each.
+pub fn run(
+    sizes: &[usize],
+    threads: usize,
+    ceiling: bool,
+    seconds: f64,
+    fixed: Option<u64>,
+    build: impl Fn(usize) -> Simulation,
+) -> Vec<Row> {
+    let mut trees: Vec<Tree> = sizes
         .iter()
-        .map(|c| Tree::new(c.bodies, threads, c.ceiling, c.build))
+        .map(|&n| Tree::new(n, threads, ceiling, &build))
         .collect();
     let steps = fixed.unwrap_or(WINDOW).max(1);
     let turns = if fixed.is_some() { 1 } else { TURNS };
