@@ -96,12 +96,42 @@ pub enum Role {
 #[derive(Clone, Copy, Debug, PartialEq)]
 #[repr(C)] // what a step reads first, the unused point capacity last
 pub struct ObserverEdge {
-    /// Index (0-based) of the observed body j.
-    pub target: usize,
+    /// Index (0-based) of the observed body j, as the controller was built
+    /// ([`ObserverEdge::new`]). A [`crate::Simulation`] renumbers it to its
+    /// own slots ([`crate::numbering::Numbering`]), so it is not readable
+    /// outside the core: the model's `edges_of(i)` names body `i`'s targets,
+    /// in the order of its controller's edges.
+    pub(crate) target: usize,
     /// Desired bias `d_ij` of the pose law.
     pub bias: Vec3,
     /// Its feature points `p_jk` (known to the observer).
     pub points: FeaturePoints,
+}
+
+impl ObserverEdge {
+    /// The edge to body `target` (its index in the model). Outside the
+    /// core an edge is built and its bias and points read, its target not:
+    ///
+    /// ```
+    /// use visync_core::{features::FeaturePoints, law::ObserverEdge, se3::Vec3};
+    /// let points = FeaturePoints::new(&[Vec3::x(), Vec3::y(), Vec3::z()]).unwrap();
+    /// let e = ObserverEdge::new(1, Vec3::zeros(), points);
+    /// assert_eq!((e.bias, e.points.len()), (Vec3::zeros(), 3));
+    /// ```
+    ///
+    /// ```compile_fail
+    /// use visync_core::{features::FeaturePoints, law::ObserverEdge, se3::Vec3};
+    /// let points = FeaturePoints::new(&[Vec3::x(), Vec3::y(), Vec3::z()]).unwrap();
+    /// let e = ObserverEdge::new(1, Vec3::zeros(), points);
+    /// assert_eq!(e.target, 1);
+    /// ```
+    pub fn new(target: usize, bias: Vec3, points: FeaturePoints) -> Self {
+        ObserverEdge {
+            target,
+            bias,
+            points,
+        }
+    }
 }
 
 /// Signals of one edge at one step, for the metrics and the telemetry.

@@ -1586,10 +1586,11 @@ impl Simulation {
         }
     }
 
-    /// The controllers, in the model's body order. Their edges' targets
-    /// ([`crate::law::ObserverEdge::target`]) are the simulator's own slots
-    /// ([`Numbering`]), not the model's indices: `model().edges_of(i)`
-    /// names body `i`'s targets, in the same order as its controller's edges.
+    /// The controllers, in the model's body order. Their edges name their
+    /// targets by the simulator's own slots ([`Numbering`]), which is why
+    /// [`crate::law::ObserverEdge`] keeps the target to the core:
+    /// `model().edges_of(i)` names body `i`'s targets, in the same order as
+    /// its controller's edges.
     pub fn controllers(&self) -> impl ExactSizeIterator<Item = &Controller> + Clone {
         self.in_model_order(&self.controllers)
     }

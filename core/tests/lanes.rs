@@ -561,11 +561,7 @@ fn law_controller(b: &LawBody) -> (Controller, Vec<Frame>) {
         .edges
         .iter()
         .enumerate()
-        .map(|(j, (d, _, _))| ObserverEdge {
-            target: j,
-            bias: *d,
-            points,
-        })
+        .map(|(j, (d, _, _))| ObserverEdge::new(j, *d, points))
         .collect();
     let law = LawKind::Pose {
         v_d: b.v_d,
@@ -711,11 +707,7 @@ fn fused_controller(b: &FusedBody) -> (Controller, Vec<Frame>) {
         .edges
         .iter()
         .enumerate()
-        .map(|(j, (d, e, _))| ObserverEdge {
-            target: j,
-            bias: *d,
-            points: e.points,
-        })
+        .map(|(j, (d, e, _))| ObserverEdge::new(j, *d, e.points))
         .collect();
     let law = LawKind::Pose {
         v_d: b.v_d,
@@ -934,11 +926,7 @@ fn rendered_controller(b: &RenderedBody, noise: bool) -> (Controller, Vec<Frame>
         .edges
         .iter()
         .enumerate()
-        .map(|(j, (d, r, _, _))| ObserverEdge {
-            target: j,
-            bias: *d,
-            points: r.points,
-        })
+        .map(|(j, (d, r, _, _))| ObserverEdge::new(j, *d, r.points))
         .collect();
     let law = LawKind::Pose {
         v_d: b.v_d,
