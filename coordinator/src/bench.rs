@@ -18,6 +18,8 @@ mod round_trip;
 mod scaling;
 
 /// Each of the round trip's five slices (the median is printed).
+/// The longest `--seconds` (an hour a case).
+const MAX_SECONDS: f64 = 3600.0;
 const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
 
 #[derive(clap::Args)]
@@ -136,6 +138,12 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         "--max-bodies {}: at most {limit} (the scenario limit, README \"Scenario files\")",
         args.max_bodies
     );
+    // Each case runs for `--seconds`: not for ever, nor for nothing.
+    anyhow::ensure!(
+        args.seconds > 0.0 && args.seconds <= MAX_SECONDS,
+        "--seconds {}: more than 0 and at most {MAX_SECONDS} (each case's measuring time)",
+        args.seconds
+    );
     let machine = machine_line();
     let mut rows: Vec<(String, String)> = vec![];
     println!("visync bench — {machine}");
@@ -222,6 +230,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
                 par / 1e6,
                 100.0 * speedup / ceiling
             );
+            line.push_str(&by_placement(&r));
         }
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
@@ -337,4 +346,31 @@ fn machine_line() -> String {
         .map(|n| n.get())
         .unwrap_or(1);
     format!("{cpu}, {cores} cores")
+}
+
+/// A split row's ratios in the turns of each placement: "; by the
+/// core-to-core reading around each turn: near: the split 1.84× in 6
+/// turns, the ceiling 1.95× in 7 turns; distant: the split in no turn, …".
+fn by_placement(r: &scaling::Row) -> String {
+    let part = |x: Option<(u32, f64)>| {
+        x.map_or(" in no turn".into(), |(n, v)| {
+            format!(" {v:.2}× in {n} turn{}", if n == 1 { "" } else { "s" })
+        })
+    };
+    let each: Vec<String> = round_trip::Placement::ALL
+        .iter()
+        .map(|p| {
+            let i = p.index();
+            format!(
+                "{}: the split{}, the ceiling{}",
+                p.name(),
+                part(r.split_by[i]),
+                part(r.ceiling_by[i])
+            )
+        })
+        .collect();
+    format!(
+        "; by the core-to-core reading around each turn: {}",
+        each.join("; ")
+    )
 }

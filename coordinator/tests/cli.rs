@@ -312,6 +312,22 @@ fn bench_refuses_a_tree_beyond_the_scenario_limit() {
 }
 
 #[test]
+fn bench_refuses_a_measuring_time_that_is_not_a_positive_hour_or_less() {
+    for bad in ["0", "-1", "NaN", "inf", "3601"] {
+        let o = visync()
+            .args(["bench", "--max-bodies", "100", &format!("--seconds={bad}")])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "--seconds {bad} ran");
+        assert!(
+            err.contains("--seconds") && err.contains("at most 3600"),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
     // One window of 2 steps per case: what callgrind runs (`--steps`).
     let o = visync()
@@ -352,6 +368,27 @@ fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
             )),
             "{row}"
         );
+        // The same ratios in the turns of each placement: `--steps` runs
+        // one turn, so at most one of each case, none where the readings
+        // around it disagreed.
+        let (_, tally) = row
+            .split_once("; by the core-to-core reading around each turn: ")
+            .unwrap_or_else(|| panic!("no tally by placement in {row}"));
+        let parts: Vec<&str> = tally.split("; ").collect();
+        assert!(
+            parts.len() == 2
+                && parts[0].starts_with("near: the split")
+                && parts[1].starts_with("distant: the split"),
+            "{tally}"
+        );
+        let counted: Vec<u32> = tally
+            .split(" turn")
+            .filter_map(|s| s.rsplit(" in ").next()?.parse().ok())
+            .collect();
+        let none = tally.matches(" in no turn").count();
+        assert_eq!(counted.len() + none, 4, "{tally}");
+        assert!(counted.iter().all(|&t| t == 1), "{tally}");
+        assert!(counted.len() <= 2, "one turn, one placement: {tally}");
     }
     // No row of a renumbered tree: the simulator numbers every network
     // depth-first itself (design.md §5.1, "Numbering and the split").

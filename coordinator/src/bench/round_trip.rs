@@ -75,18 +75,55 @@ fn one_slice(slice: Duration) -> f64 {
     })
 }
 
+/// A reading around one slice of a split (`visync bench` tallies each turn
+/// by it): the median of three 1 ms slices, a few milliseconds in all.
+pub fn quick() -> Option<f64> {
+    nanos(3, Duration::from_millis(1))
+}
+
+/// Where the host ran the two threads' cores, by the readings before and
+/// after something: both near, or both distant.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Placement {
+    Near,
+    Distant,
+}
+
+impl Placement {
+    /// Both placements, in the order of [`Placement::index`].
+    pub const ALL: [Placement; 2] = [Placement::Near, Placement::Distant];
+
+    /// `None` when the readings disagree (the host moved a vCPU between
+    /// them) or there are none (one CPU).
+    pub fn of(before: Option<f64>, after: Option<f64>) -> Option<Placement> {
+        let (b, a) = (before?, after?);
+        if b.max(a) < NEAR_AT_MOST {
+            Some(Placement::Near)
+        } else if b.min(a) >= NEAR_AT_MOST {
+            Some(Placement::Distant)
+        } else {
+            None
+        }
+    }
+
+    pub fn index(self) -> usize {
+        self as usize
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Placement::Near => "near",
+            Placement::Distant => "distant",
+        }
+    }
+}
+
 /// The bench's line for two readings.
 pub fn line(before: Option<f64>, after: Option<f64>) -> String {
     match (before, after) {
         (Some(b), Some(a)) => format!(
             "{b:.0} ns before the thread rows, {a:.0} ns after ({}: {})",
-            if b.max(a) < NEAR_AT_MOST {
-                "near"
-            } else if b.min(a) >= NEAR_AT_MOST {
-                "distant"
-            } else {
-                "moved"
-            },
+            Placement::of(before, after).map_or("moved", Placement::name),
             "≈ 100 ns on cores that share a last-level cache, ≈ 350 ns on distant ones, where the split loses more; BENCHMARKS.md session 14"
         ),
         _ => "one CPU: no round trip".into(),
@@ -117,5 +154,18 @@ mod tests {
         assert!(line(Some(350.0), Some(400.0)).contains("(distant:"));
         assert!(line(Some(90.0), Some(400.0)).contains("(moved:"));
         assert_eq!(line(None, None), "one CPU: no round trip");
+        assert_eq!(
+            Placement::of(Some(90.0), Some(249.0)),
+            Some(Placement::Near)
+        );
+        assert_eq!(
+            Placement::of(Some(250.0), Some(400.0)),
+            Some(Placement::Distant)
+        );
+        assert_eq!(Placement::of(Some(90.0), Some(400.0)), None);
+        assert_eq!(Placement::of(None, Some(90.0)), None);
+        for p in Placement::ALL {
+            assert_eq!(Placement::ALL[p.index()], p);
+        }
     }
 }

@@ -10,7 +10,16 @@
 //! cases that shared the same moments of the machine. A VM's speed moves by
 //! ±15% from second to second (BENCHMARKS.md, session 13); measured one
 //! after the other, the cases of a ratio would carry that into it.
+//!
+//! The host also moves the vCPUs between cores that share a last-level
+//! cache and distant ones, at times within a second, and a split loses
+//! more on distant cores. So each split's slice, and each slice of the
+//! ceiling's trees at once, sits between two core-to-core readings
+//! ([`round_trip::quick`]), and its turn is also tallied by the placement
+//! both readings agree on ([`Placement`]): each placement's ratios are of
+//! its own turns.
 
+use super::round_trip::{self, Placement};
 use std::hint::black_box;
 use std::time::Instant;
 use visync_core::Simulation;
@@ -24,9 +33,16 @@ use visync_core::Simulation;
 /// trajectory into the scaling.
 pub const WINDOW: u64 = 20;
 
-/// Turns of a run: each case gets `seconds / TURNS` (at least one window)
-/// a turn, so `seconds` in all.
+/// Turns of a run a second (at least [`TURNS`] in all): each case gets
+/// `seconds / turns` (at least one window) a turn, so `seconds` in all,
+/// in slices of at most 1/8 s, short against the host's moves.
 const TURNS: u32 = 8;
+
+/// The turns of a run of `seconds` a case.
+fn turns(seconds: f64) -> u32 {
+    // `--seconds` is at most an hour (bench's limits); `as` saturates.
+    (TURNS as f64 * seconds.ceil().max(1.0)) as u32
+}
 
 /// Nanoseconds over steps.
 #[derive(Clone, Copy, Default)]
@@ -46,6 +62,43 @@ impl Timed {
     }
 }
 
+/// The turns of one placement: the baseline case of those turns (one
+/// thread, or one tree alone) and the case measured against it (the
+/// split, or each of the ceiling's trees at once).
+#[derive(Clone, Default)]
+struct Tally {
+    turns: u32,
+    base: Timed,
+    par: Vec<Timed>,
+}
+
+impl Tally {
+    fn add(&mut self, base: (u128, u64), par: impl ExactSizeIterator<Item = (u128, u64)>) {
+        self.turns += 1;
+        self.base.add(base.0, base.1);
+        self.par.resize(par.len(), Timed::default());
+        for (acc, (ns, steps)) in self.par.iter_mut().zip(par) {
+            acc.add(ns, steps);
+        }
+    }
+
+    /// (turns, speedup): the throughput of the measured case (Σ 1 / ns per
+    /// step of its threads) over the baseline's; `None` without a turn.
+    fn speedup(&self) -> Option<(u32, f64)> {
+        (self.turns > 0).then(|| {
+            let par: f64 = self.par.iter().map(|t| 1.0 / t.per_step()).sum();
+            (self.turns, self.base.per_step() * par)
+        })
+    }
+}
+
+/// Speedups by placement ([`Placement::index`]).
+pub type ByPlacement = [Option<(u32, f64)>; 2];
+
+fn by_placement(tallies: &[Tally; 2]) -> ByPlacement {
+    std::array::from_fn(|p| tallies[p].speedup())
+}
+
 /// One tree's cases.
 struct Tree {
     bodies: usize,
@@ -54,6 +107,8 @@ struct Tree {
     one_sim: Simulation,
     /// The tree on `threads` threads (more than one).
     par: Option<(Simulation, Timed)>,
+    /// The split's turns by placement.
+    split_by: [Tally; 2],
     ceiling: Option<Ceiling>,
 }
 
@@ -63,8 +118,10 @@ struct Ceiling {
     start: Simulation,
     /// `threads` copies of `start`; the first also runs alone.
     sims: Vec<Simulation>,
-    alone: Timed,
-    together: Vec<Timed>,
+    /// Every turn: one tree alone (the base), all at once (`par`).
+    all: Tally,
+    /// The turns by the placement around the trees at once.
+    by: [Tally; 2],
 }
 
 /// What the run measured of one tree, ns per step.
@@ -79,6 +136,10 @@ pub struct Row {
     /// The machine's ceiling for the split ([`Ceiling::speedup`]) and the
     /// bodies of each of its trees, when asked for.
     pub ceiling: Option<(f64, usize)>,
+    /// The split's (turns, speedup) in the turns of each placement.
+    pub split_by: ByPlacement,
+    /// The ceiling's likewise.
+    pub ceiling_by: ByPlacement,
 }
 
 /// One window from a copy of `from` (`reset_to`: the workers kept, and the
@@ -127,8 +188,8 @@ impl Tree {
             Ceiling {
                 sims: vec![start.clone(); threads],
                 start,
-                alone: Timed::default(),
-                together: vec![Timed::default(); threads],
+                all: Tally::default(),
+                by: Default::default(),
             }
         });
         Tree {
@@ -137,6 +198,7 @@ impl Tree {
             start,
             one: Timed::default(),
             par,
+            split_by: Default::default(),
             ceiling,
         }
     }
@@ -146,8 +208,14 @@ impl Tree {
         let (t, w) = slice(&mut self.one_sim, &self.start, steps, ns, fixed);
         self.one.add(t, w * steps);
         if let Some((sim, timed)) = &mut self.par {
-            let (t, w) = slice(sim, &self.start, steps, ns, fixed);
-            timed.add(t, w * steps);
+            let before = round_trip::quick();
+            let (tp, wp) = slice(sim, &self.start, steps, ns, fixed);
+            let after = round_trip::quick();
+            timed.add(tp, wp * steps);
+            if let Some(p) = Placement::of(before, after) {
+                let par = std::iter::once((tp, wp * steps));
+                self.split_by[p.index()].add((t, w * steps), par);
+            }
         }
         if let Some(c) = &mut self.ceiling {
             c.turn(steps, ns, fixed);
@@ -164,6 +232,11 @@ impl Tree {
                 .ceiling
                 .as_ref()
                 .map(|c| (c.speedup(), c.start.model().bodies.len())),
+            split_by: by_placement(&self.split_by),
+            ceiling_by: self
+                .ceiling
+                .as_ref()
+                .map_or([None; 2], |c| by_placement(&c.by)),
         }
     }
 }
@@ -173,10 +246,10 @@ impl Ceiling {
     /// it ran: all start at the barrier; each times its own.
     fn turn(&mut self, steps: u64, ns: f64, fixed: bool) {
         let (t, w) = slice(&mut self.sims[0], &self.start, steps, ns, fixed);
-        self.alone.add(t, w * steps);
         let go = std::sync::Barrier::new(self.sims.len());
         let from = &self.start;
-        std::thread::scope(|s| {
+        let before = round_trip::quick();
+        let at_once: Vec<u128> = std::thread::scope(|s| {
             let running: Vec<_> = self
                 .sims
                 .iter_mut()
@@ -188,10 +261,17 @@ impl Ceiling {
                     })
                 })
                 .collect();
-            for (acc, h) in self.together.iter_mut().zip(running) {
-                acc.add(h.join().expect("a timing thread panicked"), w * steps);
-            }
+            let joined = running.into_iter();
+            joined
+                .map(|h| h.join().expect("a timing thread panicked"))
+                .collect()
         });
+        let after = round_trip::quick();
+        let par = || at_once.iter().map(|&ns| (ns, w * steps));
+        self.all.add((t, w * steps), par());
+        if let Some(p) = Placement::of(before, after) {
+            self.by[p.index()].add((t, w * steps), par());
+        }
     }
 
     /// The speedup the machine gives `threads` independent trees of
@@ -201,13 +281,7 @@ impl Ceiling {
     /// and the same amount of memory, plus its hand-overs: it should not
     /// beat this.
     fn speedup(&self) -> f64 {
-        let alone = self.alone.per_step();
-        alone
-            * self
-                .together
-                .iter()
-                .map(|t| 1.0 / t.per_step())
-                .sum::<f64>()
+        self.all.speedup().map_or(f64::NAN, |(_, x)| x)
     }
 }
 
@@ -228,8 +302,8 @@ pub fn run(
         .map(|&n| Tree::new(n, threads, ceiling, &build))
         .collect();
     let steps = fixed.unwrap_or(WINDOW).max(1);
-    let turns = if fixed.is_some() { 1 } else { TURNS };
-    let ns = seconds * 1e9 / TURNS as f64;
+    let turns = if fixed.is_some() { 1 } else { turns(seconds) };
+    let ns = seconds * 1e9 / turns as f64;
     for _ in 0..turns {
         for t in &mut trees {
             t.turn(steps, ns, fixed.is_some());
