@@ -770,6 +770,17 @@ impl Spread<'_, '_> {
     }
 }
 
+/// The first block of a run's `controllers`: (bodies, edges), whole
+/// bodies up to [`BLOCK_EDGES`] edges, at least one body.
+fn block_len(controllers: &[Controller]) -> (usize, usize) {
+    let (mut nb, mut ne) = (0, 0);
+    while nb < controllers.len() && (ne < BLOCK_EDGES || nb == 0) {
+        ne += controllers[nb].edges().len();
+        nb += 1;
+    }
+    (nb, ne)
+}
+
 /// `xs[r]`, or empty where `r` runs past the end.
 fn part<T>(xs: &[T], r: std::ops::Range<usize>) -> &[T] {
     let end = r.end.min(xs.len());
@@ -817,12 +828,20 @@ impl StepInput<'_> {
         // One for the run (each block leaves it empty): not built per block.
         let mut render_law = RenderLawBatch::default();
         let (mut b, mut e) = (first, edge0);
+        if self.prefetch && !controllers.is_empty() {
+            let (nb, ne) = block_len(controllers);
+            self.prefetch_first(&Ahead {
+                b,
+                nb,
+                ne,
+                controllers: &controllers[..],
+                plants: &plants[..],
+                terms: &terms[..],
+                tracks: &tracks[..],
+            });
+        }
         while !controllers.is_empty() {
-            let (mut nb, mut ne) = (0, 0);
-            while nb < controllers.len() && (ne < BLOCK_EDGES || nb == 0) {
-                ne += controllers[nb].edges().len();
-                nb += 1;
-            }
+            let (nb, ne) = block_len(controllers);
             let block = BodyChunk {
                 first: b,
                 edge0: e,
@@ -859,6 +878,34 @@ impl StepInput<'_> {
             fence_streams();
         }
         health
+    }
+
+    /// A run's first block has no block before it to prefetch its data
+    /// while it works: its own data at once (the controllers' arrays, the
+    /// per-body and per-edge arrays, its targets' poses), then what its
+    /// work would have spread for the next blocks ([`Self::prefetch_ahead`]
+    /// from `a`, the run from the first block on). Without it each of a
+    /// split step's pieces began with ≈ 5 µs of misses, 6–8% of the work of
+    /// 40 pieces (BENCHMARKS.md session 17); hints only, no bit depends on
+    /// them.
+    fn prefetch_first(&self, a: &Ahead<'_>) {
+        let (b, nb, ne) = (a.b, a.nb, a.ne);
+        for c in &a.controllers[..nb] {
+            prefetch(c.edges());
+            prefetch(c.estimates());
+            prefetch(c.signals());
+            for oe in c.edges() {
+                prefetch(std::slice::from_ref(&self.poses[oe.target]));
+            }
+        }
+        prefetch(part(a.plants, 0..nb));
+        prefetch(part(a.terms, 0..ne));
+        prefetch(part(a.tracks, 0..ne));
+        prefetch(part(self.poses, b..b + nb));
+        prefetch(part(self.lenses, b..b + nb));
+        for p in 0..AHEAD_PIECES {
+            self.prefetch_ahead(a, p);
+        }
     }
 
     /// Piece `p` of [`AHEAD_PIECES`] of what the next blocks of a run
