@@ -736,6 +736,27 @@ struct Ahead<'r> {
     tracks: &'r [crate::metrics::EdgeTrack],
 }
 
+impl<'r> Ahead<'r> {
+    fn new(
+        b: usize,
+        (nb, ne): (usize, usize),
+        controllers: &'r [Controller],
+        plants: &'r [Plant],
+        terms: &'r [EdgeTerm],
+        tracks: &'r [crate::metrics::EdgeTrack],
+    ) -> Self {
+        Ahead {
+            b,
+            nb,
+            ne,
+            controllers,
+            plants,
+            terms,
+            tracks,
+        }
+    }
+}
+
 /// Pieces `next..end` of a block's prefetch ([`StepInput::prefetch_ahead`])
 /// issued evenly over `len` steps of its work: [`Self::before`] step `n`
 /// issues the pieces due by then, [`Self::rest`] any left (a block of one
@@ -830,15 +851,7 @@ impl StepInput<'_> {
         let (mut b, mut e) = (first, edge0);
         if self.prefetch && !controllers.is_empty() {
             let (nb, ne) = block_len(controllers);
-            self.prefetch_first(&Ahead {
-                b,
-                nb,
-                ne,
-                controllers: &controllers[..],
-                plants: &plants[..],
-                terms: &terms[..],
-                tracks: &tracks[..],
-            });
+            self.prefetch_first(&Ahead::new(b, (nb, ne), controllers, plants, terms, tracks));
         }
         while !controllers.is_empty() {
             let (nb, ne) = block_len(controllers);
@@ -859,15 +872,9 @@ impl StepInput<'_> {
             };
             // The run after this block, for the prefetches this block
             // spreads over its phases.
-            let ahead = self.prefetch.then(|| Ahead {
-                b: b + nb,
-                nb,
-                ne,
-                controllers: &controllers[..],
-                plants: &plants[..],
-                terms: &terms[..],
-                tracks: &tracks[..],
-            });
+            let ahead = self
+                .prefetch
+                .then(|| Ahead::new(b + nb, (nb, ne), controllers, plants, terms, tracks));
             health = health.and(self.sense_block::<STREAM>(block, &mut render_law, ahead.as_ref()));
             b += nb;
             e += ne;
