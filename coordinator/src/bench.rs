@@ -17,9 +17,10 @@ mod peers;
 mod round_trip;
 mod scaling;
 
-/// Each of the round trip's five slices (the median is printed).
 /// The longest `--seconds` (an hour a case).
 const MAX_SECONDS: f64 = 3600.0;
+
+/// Each of the round trip's five slices (the median is printed).
 const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
 
 #[derive(clap::Args)]
@@ -230,7 +231,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
                 par / 1e6,
                 100.0 * speedup / ceiling
             );
-            line.push_str(&by_placement(&r));
+            line.push_str(&placement_tally(&r));
         }
         println!("    {line}");
         rows.push((format!("tree of {n} bodies"), line));
@@ -351,7 +352,7 @@ fn machine_line() -> String {
 /// A split row's ratios in the turns of each placement: "; by the
 /// core-to-core reading around each turn: near: the split 1.84× in 6
 /// turns, the ceiling 1.95× in 7 turns; distant: the split in no turn, …".
-fn by_placement(r: &scaling::Row) -> String {
+fn placement_tally(r: &scaling::Row) -> String {
     let part = |x: Option<(u32, f64)>| {
         x.map_or(" in no turn".into(), |(n, v)| {
             format!(" {v:.2}× in {n} turn{}", if n == 1 { "" } else { "s" })

@@ -888,10 +888,11 @@ impl StepInput<'_> {
     }
 
     /// A run's first block has no block before it to prefetch its data
-    /// while it works: its own data at once (the controllers' arrays, the
-    /// per-body and per-edge arrays, its targets' poses), then what its
-    /// work would have spread for the next blocks ([`Self::prefetch_ahead`]
-    /// from `a`, the run from the first block on). Without it each of a
+    /// while it works: its own arrays at once (the controllers' arrays, the
+    /// per-body and per-edge arrays), then what a block before it would
+    /// have spread ([`Self::prefetch_ahead`] from `a`, the run from the
+    /// first block on: the first block's targets' poses, the second's
+    /// arrays, the third's controllers). Without it each of a
     /// split step's pieces began with ≈ 5 µs of misses, 6–8% of the work of
     /// 40 pieces (BENCHMARKS.md session 17); hints only, no bit depends on
     /// them.
@@ -901,9 +902,6 @@ impl StepInput<'_> {
             prefetch(c.edges());
             prefetch(c.estimates());
             prefetch(c.signals());
-            for oe in c.edges() {
-                prefetch(std::slice::from_ref(&self.poses[oe.target]));
-            }
         }
         prefetch(part(a.plants, 0..nb));
         prefetch(part(a.terms, 0..ne));
