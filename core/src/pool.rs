@@ -3,16 +3,17 @@
 //!
 //! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
 //! allocated; waking parked workers costs a few µs and allocates nothing.
-//! A phase's work is cut into more pieces than threads ([`Pool::claim`]):
-//! thread `r` works through run `r` of them, so on an even machine each
-//! run's data stays in one core's cache from phase to phase and step to
-//! step, then claims the pieces the others have not begun, so a thread
-//! slowed holds up the phase by the piece it holds, not by its run, and
-//! one not scheduled yet not at all: the caller, once it has claimed the
-//! last piece, closes the phase to workers that have not entered it
-//! (rayon's pool would move every piece between threads, and its
-//! broadcast allocates per call). Which thread computes a piece changes no
-//! bit: a piece's work is the same serial code on the same data.
+//! A phase's work is cut into more pieces than threads ([`Pool::spans`]):
+//! thread `r` works through run `r` of them in a few spans (each the front
+//! half of what is left), so on an even machine each run's data stays in
+//! one core's cache from phase to phase and step to step, then claims the
+//! pieces the others have not begun, one at a time, so a thread slowed
+//! holds up the phase by the span it holds, not by its run, and one not
+//! scheduled yet not at all: the caller, once it has claimed the last
+//! piece, closes the phase to workers that have not entered it (rayon's
+//! pool would move every piece between threads, and its broadcast
+//! allocates per call). Which thread computes a piece changes no bit: a
+//! piece's work is the same serial code on the same data.
 
 use std::any::Any;
 use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
@@ -138,7 +139,7 @@ pub const WORKER_NAME: &str = "visync-worker";
 struct Job {
     f: *const (dyn Fn(usize) + Sync),
     /// A worker runs `f` only if it enters the phase's gate before the
-    /// caller closes it (see [`Pool::claim`]); otherwise every worker runs it.
+    /// caller closes it (see [`Pool::spans`]); otherwise every worker runs it.
     gated: bool,
 }
 
@@ -204,7 +205,7 @@ impl std::fmt::Debug for Pool {
 
 impl Pool {
     /// Start up to `workers` threads. A thread the system refuses is not an
-    /// error: its runs are claimed by the other threads ([`Pool::claim`]),
+    /// error: its runs are claimed by the other threads ([`Pool::spans`]),
     /// same bits.
     pub fn new(workers: usize) -> Pool {
         let shared = Arc::new(Shared {
@@ -327,60 +328,138 @@ impl Pool {
         }
     }
 
-    /// `f(r, item)` for every `Some` item, each once, on the calling
-    /// thread (`r = 0`) and the workers (`r = 1..=workers()`) at once; the
-    /// results at the items' places. The items (up to the last `Some`) are
-    /// cut into `runs` runs of equal counts: thread `r` takes run `r` item
-    /// by item, then claims what is left of the others' runs (`r + 1`,
-    /// `r + 2`, … wrapping), one item at a time from a shared counter per
-    /// run. A thread slowed for a while (its core shared with another
-    /// process) thus holds up the phase by the item it holds, not by its
-    /// whole run, and a worker that comes to the phase after the calling
-    /// thread has claimed the last item not at all (it skips the phase),
-    /// while on an even machine each thread keeps to its own run (its data
-    /// stays in its core's cache). Each item's result is what `f` computes
-    /// of it alone, whichever thread runs it (`r` only picks that thread's
-    /// scratch).
-    pub fn claim<T: Send, R: Send, const N: usize>(
+    /// `f(r, span)` for spans of `whole`, the phase's work, cut at its
+    /// pieces' boundaries (`split(t, p)`: cut `t` before piece `p`, `t`
+    /// keeping the pieces before, the rest returned, as `Vec::split_off`
+    /// does), on the calling thread (`r = 0`) and the workers at once; the
+    /// results folded (`fold`, which must be commutative and associative
+    /// for the result not to depend on which thread ran which span; `None`:
+    /// no pieces). The `pieces` pieces are cut into `runs` runs of equal
+    /// counts; thread `r` claims the front half of
+    /// what is left of run `r` (rounded up) at a time, then single pieces
+    /// from the back of the others' runs (`r + 1`, `r + 2`, … wrapping). So
+    /// a thread on an even machine works through its run in a few spans
+    /// that each continue where the last ended (one prefetch pipeline and
+    /// one claim a span: 20 pieces a run in 5 spans), a thread slowed for a
+    /// while holds the phase up by the rest of its current span (at most
+    /// half its run) while the others take the rest, and a worker that
+    /// comes to the phase after the others have claimed every piece not at
+    /// all.
+    pub fn spans<T: Send, R: Send>(
         &self,
         runs: usize,
-        items: [Option<T>; N],
+        pieces: usize,
+        whole: T,
+        split: impl Fn(&mut T, usize) -> T + Sync,
         f: impl Fn(usize, T) -> R + Sync,
-    ) -> [Option<R>; N] {
-        let last = items.iter().rposition(Option::is_some).map_or(0, |i| i + 1);
-        let runs = runs.clamp(1, last.max(1));
-        let bound = |q: usize| last * q / runs;
-        // `next[q]`: run q's next unclaimed item (past its end: none left).
-        let next: [AtomicUsize; N] = std::array::from_fn(|q| AtomicUsize::new(bound(q.min(runs))));
-        let slots: [Mutex<(Option<T>, Option<R>)>; N] = items.map(|t| Mutex::new((t, None)));
-        let lock = |i: usize| slots[i].lock().unwrap_or_else(PoisonError::into_inner);
-        // Claim and run one item of run `q` on thread `r`; false once
-        // the run has none left. The counter makes each index one
-        // thread's (the slot's lock only hands the item over).
-        let take = |q: usize, r: usize| {
-            let i = next[q].fetch_add(1, Ordering::Relaxed);
-            if i >= bound(q + 1) {
-                return false;
-            }
-            let item = lock(i).0.take();
-            if let Some(t) = item {
-                let out = f(r, t);
-                lock(i).1 = Some(out);
-            }
-            true
+        fold: impl Fn(R, R) -> R + Sync,
+    ) -> Option<R> {
+        if pieces == 0 {
+            return None;
+        }
+        let runs = runs.clamp(1, pieces.min(MAX_RUNS));
+        let bound = |q: usize| pieces * q / runs;
+        // Run q's pieces lo..hi not claimed yet, and their work (cut here,
+        // on the calling thread: each run's state is its own lines).
+        let mut rest = Some(whole);
+        let mut cut = |q: usize| {
+            let (lo, hi) = (bound(q), bound(q + 1));
+            let t = rest.take().map(|mut t| {
+                if hi < pieces {
+                    rest = Some(split(&mut t, hi));
+                }
+                t
+            });
+            Padded(Mutex::new(Left { lo, hi, work: t }))
         };
-        // Gated: once the caller has claimed the last item, a worker that
+        let state: [Padded<Mutex<Left<T>>>; MAX_RUNS] = std::array::from_fn(|q| {
+            if q < runs {
+                cut(q)
+            } else {
+                Padded(Mutex::new(Left {
+                    lo: 0,
+                    hi: 0,
+                    work: None,
+                }))
+            }
+        });
+        let lock = |q: usize| state[q].0.lock().unwrap_or_else(PoisonError::into_inner);
+        // The next span of run q for thread r: its front half (r's own
+        // run) or its last piece (another's).
+        let take = |q: usize, own: bool| {
+            let mut guard = lock(q);
+            let Left { lo, hi, work } = &mut *guard;
+            if *lo >= *hi {
+                return None;
+            }
+            if own {
+                let at = *lo + (*hi - *lo).div_ceil(2);
+                *lo = at;
+                if at == *hi {
+                    return work.take();
+                }
+                let t = work.as_mut()?;
+                let back = split(t, at);
+                Some(std::mem::replace(t, back))
+            } else {
+                let at = *hi - 1;
+                *hi = at;
+                if at == *lo {
+                    return work.take();
+                }
+                Some(split(work.as_mut()?, at))
+            }
+        };
+        let out: [Padded<Mutex<Option<R>>>; MAX_RUNS] =
+            std::array::from_fn(|_| Padded(Mutex::new(None)));
+        // Gated: once the others have claimed every piece, a worker that
         // has not come yet would find nothing, and is not waited for.
         let work = |r: usize| {
+            let mut acc = None;
             for d in 0..runs {
-                let q = (r + d) % runs;
-                while take(q, r) {}
+                while let Some(t) = take((r + d) % runs, d == 0) {
+                    let y = f(r, t);
+                    acc = Some(match acc {
+                        Some(a) => fold(a, y),
+                        None => y,
+                    });
+                }
+            }
+            if let Some(a) = acc {
+                // Thread r's slot (shared only by threads past MAX_RUNS).
+                let mut o = out[r % MAX_RUNS]
+                    .0
+                    .lock()
+                    .unwrap_or_else(PoisonError::into_inner);
+                *o = Some(match o.take() {
+                    Some(b) => fold(b, a),
+                    None => a,
+                });
             }
         };
         self.phase(&work, true);
-        slots.map(|m| m.into_inner().unwrap_or_else(PoisonError::into_inner).1)
+        out.into_iter()
+            .filter_map(|m| m.0.into_inner().unwrap_or_else(PoisonError::into_inner))
+            .reduce(fold)
     }
 }
+
+/// The most runs of a phase of [`Pool::spans`] (its arrays, on the stack,
+/// have this length).
+pub const MAX_RUNS: usize = 64;
+
+/// What is left of one run of [`Pool::spans`]: pieces `lo..hi`, `work`.
+struct Left<T> {
+    lo: usize,
+    hi: usize,
+    work: Option<T>,
+}
+
+/// A value on cache lines of its own (two: the adjacent-line prefetcher
+/// fetches lines in pairs), so that threads writing neighbouring values
+/// do not take each other's lines: a run's claims, a thread's scratch.
+#[repr(align(128))]
+pub(crate) struct Padded<T>(pub(crate) T);
 
 /// Worker `r`: run each phase's `f(r)` until the pool is dropped.
 fn work(s: &Shared, r: usize) {

@@ -585,6 +585,51 @@ struct BodyChunk<'a> {
     tracks: &'a mut [crate::metrics::EdgeTrack],
 }
 
+impl<'a> BodyChunk<'a> {
+    /// The bodies from `b` on and their edges (from `e` on), `self`
+    /// keeping those before: a run cut at a piece's boundary
+    /// ([`crate::pool::Pool::spans`]). An array left empty (not used by
+    /// this step) stays empty in both; the scratch is the thread's.
+    fn split_off(&mut self, b: usize, e: usize) -> BodyChunk<'a> {
+        let (nb, ne) = (b - self.first, e - self.edge0);
+        BodyChunk {
+            first: b,
+            edge0: e,
+            controllers: take_back(&mut self.controllers, nb),
+            plants: take_back(&mut self.plants, nb),
+            next_poses: take_back(&mut self.next_poses, nb),
+            saved: take_back(&mut self.saved, ne),
+            cold: take_back(&mut self.cold, nb),
+            frames: &mut [],
+            errors: &mut [],
+            terms: take_back(&mut self.terms, ne),
+            tracks: take_back(&mut self.tracks, ne),
+        }
+    }
+}
+
+/// The bodies `first..first + controllers.len()` of a step's advance
+/// ([`Simulation::advance`]).
+struct Bodies<'a> {
+    first: usize,
+    controllers: &'a mut [Controller],
+    plants: &'a mut [Plant],
+    poses: &'a mut [Pose],
+}
+
+impl<'a> Bodies<'a> {
+    /// The bodies from `b` on, `self` keeping those before.
+    fn split_off(&mut self, b: usize) -> Bodies<'a> {
+        let n = b - self.first;
+        Bodies {
+            first: b,
+            controllers: take_back(&mut self.controllers, n),
+            plants: take_back(&mut self.plants, n),
+            poses: take_back(&mut self.poses, n),
+        }
+    }
+}
+
 /// The most controllers of a block that [`StepInput::sense_block`] may
 /// render, reconstruct and update in one pass (`RenderLawBatch`); a block
 /// has [`BLOCK_EDGES`] edges or so, the others take the passes apart.
@@ -1496,16 +1541,23 @@ fn advance_bodies<const STREAM: bool>(
 pub const MAX_THREADS: usize = 64;
 
 /// Edges of a piece of a split step ([`Simulation::partition`]): a few
-/// dozen blocks, so that a piece's start (its first blocks are not
-/// prefetched) and its claim cost little, while a thread slowed for a
-/// while holds the step up by a piece of this size at most (≈ 60 µs of
-/// computation at ≈ 230 ns an edge-step), not by its whole run.
+/// dozen blocks. A piece is what a thread done with its own run takes
+/// from another's, so a thread slowed for a while holds the step up by
+/// its current span, whose last pieces are single ones of this size
+/// (≈ 60 µs of computation at ≈ 230 ns an edge-step), not by its whole
+/// run; a thread steps its own run in spans of several pieces
+/// ([`crate::pool::Pool::spans`]), so their count costs few claims and
+/// few starts of the prefetch.
 const PIECE_EDGES: usize = 256;
 
-/// The most pieces of a split step: the pool's arrays of a phase
-/// ([`crate::pool::Pool::claim`]) have this length (on the stack, written
-/// every phase). At least [`MAX_THREADS`], a piece for every run.
+/// The most pieces of a split step (the piece boundaries are an array on
+/// the stack, written every phase). At least [`MAX_THREADS`], a piece for
+/// every run.
 const MAX_PIECES: usize = MAX_THREADS;
+
+// A step's runs are the pool's ([`crate::pool::Pool::spans`] takes up to
+// its `MAX_RUNS`).
+const _: () = assert!(MAX_THREADS <= crate::pool::MAX_RUNS);
 
 impl Simulation {
     pub fn new(model: Model) -> Result<Self, SimError> {
@@ -1834,7 +1886,7 @@ impl Simulation {
     /// bodies `out[p]..out[p + 1]`), of about equal edge counts; returns
     /// how many runs (threads at work) and pieces. One thread: one piece,
     /// the whole network. Several: pieces of about [`PIECE_EDGES`] edges,
-    /// at least two a run ([`crate::pool::Pool::claim`] cuts them into
+    /// at least two a run ([`crate::pool::Pool::spans`] cuts them into
     /// `runs` runs), at most [`MAX_PIECES`].
     fn partition(&mut self, out: &mut [usize; MAX_PIECES + 1]) -> (usize, usize) {
         let threads = self.threads();
@@ -1870,7 +1922,7 @@ impl Simulation {
 
     /// design.md §5 steps 1–2 for every body (see [`StepInput::sense`]),
     /// the bodies cut into the pieces of [`Self::partition`], which the
-    /// step's threads claim ([`crate::pool::Pool::claim`]): thread `r`
+    /// step's threads claim ([`crate::pool::Pool::spans`]): thread `r`
     /// begins with run `r` here and in [`Self::advance`] (its data stays in
     /// its core's cache), a thread done with its own run takes pieces of
     /// the others'. Each thread senses its pieces with its own scratch
@@ -1903,67 +1955,69 @@ impl Simulation {
             self.errors = vec![EdgeErrorTerms::default(); runs * cap];
         }
         let starts = &self.edge_start;
-        let mut controllers = &mut self.controllers[..];
         // Empty under `poses_only` (a fused step), like these two unless
-        // fused: each piece takes what there is.
+        // fused: each span takes what there is.
         let held = if fuse && self.poses_only {
             0
         } else {
             self.plants.len()
         };
-        let mut plants = &mut self.plants[..held];
-        let mut next_poses = &mut self.next_poses[..];
-        let mut saved = &mut self.saved_estimates[..];
-        let mut cold = &mut self.cold[..];
-        let mut terms = &mut self.terms[..];
-        let mut tracks = self.metrics.edge_tracks_mut();
-        // The pieces, their scratch left to the thread that claims them.
-        let mut chunks = (0..pieces).map(|p| {
-            let (b0, b1) = (bounds[p], bounds[p + 1]);
-            let (e0, e1) = (starts[b0], starts[b1]);
-            BodyChunk {
-                first: b0,
-                edge0: e0,
-                controllers: take_front(&mut controllers, b1 - b0),
-                plants: take_front(&mut plants, if held > 0 { b1 - b0 } else { 0 }),
-                next_poses: take_front(&mut next_poses, if fuse { b1 - b0 } else { 0 }),
-                saved: take_front(&mut saved, if fuse { e1 - e0 } else { 0 }),
-                cold: take_front(&mut cold, b1 - b0),
-                frames: &mut [],
-                errors: &mut [],
-                terms: take_front(&mut terms, e1 - e0),
-                tracks: take_front(&mut tracks, e1 - e0),
-            }
-        });
+        let whole = BodyChunk {
+            first: 0,
+            edge0: 0,
+            controllers: &mut self.controllers[..],
+            plants: &mut self.plants[..held],
+            next_poses: if fuse {
+                &mut self.next_poses[..]
+            } else {
+                &mut []
+            },
+            saved: if fuse {
+                &mut self.saved_estimates[..]
+            } else {
+                &mut []
+            },
+            cold: &mut self.cold[..],
+            frames: &mut [],
+            errors: &mut [],
+            terms: &mut self.terms[..],
+            tracks: self.metrics.edge_tracks_mut(),
+        };
         let (mut frames, mut errors) = (&mut self.frames[..], &mut self.errors[..]);
         if runs <= 1 {
-            return chunks.fold(Health::OK, |h, c| {
-                let (frames, errors) = (&mut *frames, &mut *errors);
-                h.and(input.sense(BodyChunk {
-                    frames,
-                    errors,
-                    ..c
-                }))
+            return input.sense(BodyChunk {
+                frames,
+                errors,
+                ..whole
             });
         }
         // Thread r's scratch: `cap` frames and errors (threads beyond the
         // runs, none).
         let scratch: [_; MAX_THREADS] = std::array::from_fn(|_| {
             let n = cap.min(frames.len());
-            Mutex::new((take_front(&mut frames, n), take_front(&mut errors, n)))
+            crate::pool::Padded(Mutex::new((
+                take_front(&mut frames, n),
+                take_front(&mut errors, n),
+            )))
         });
-        let items: [_; MAX_PIECES] = std::array::from_fn(|_| chunks.next());
-        let health = self.workers.get(runs).claim(runs, items, |r, c| {
-            // Only thread r locks slot r: never contended.
-            let mut s = scratch[r].lock().unwrap_or_else(PoisonError::into_inner);
-            let (frames, errors) = &mut *s;
-            input.sense(BodyChunk {
-                frames,
-                errors,
-                ..c
-            })
-        });
-        health.into_iter().flatten().fold(Health::OK, Health::and)
+        let health = self.workers.get(runs).spans(
+            runs,
+            pieces,
+            whole,
+            |c, p| c.split_off(bounds[p], starts[bounds[p]]),
+            |r, c| {
+                // Only thread r locks slot r: never contended.
+                let mut s = scratch[r].0.lock().unwrap_or_else(PoisonError::into_inner);
+                let (frames, errors) = &mut *s;
+                input.sense(BodyChunk {
+                    frames,
+                    errors,
+                    ..c
+                })
+            },
+            Health::and,
+        );
+        health.unwrap_or(Health::OK)
     }
 
     /// design.md §5 steps 3–4 for every body, cut and claimed like
@@ -1983,21 +2037,20 @@ impl Simulation {
             work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
             return;
         }
-        let mut controllers = &mut self.controllers[..];
-        let mut plants = &mut self.plants[..];
-        let mut poses = &mut self.poses[..];
-        let items: [_; MAX_PIECES] = std::array::from_fn(|p| {
-            (p < pieces).then(|| {
-                let (b0, b1) = (bounds[p], bounds[p + 1]);
-                let c = take_front(&mut controllers, b1 - b0);
-                let pl = take_front(&mut plants, b1 - b0);
-                let g = take_front(&mut poses, b1 - b0);
-                (b0, c, pl, g)
-            })
-        });
-        self.workers
-            .get(runs)
-            .claim(runs, items, |_, (b0, c, p, g)| work(b0, c, p, g));
+        let whole = Bodies {
+            first: 0,
+            controllers: &mut self.controllers[..],
+            plants: &mut self.plants[..],
+            poses: &mut self.poses[..],
+        };
+        self.workers.get(runs).spans(
+            runs,
+            pieces,
+            whole,
+            |c, p| c.split_off(bounds[p]),
+            |_, c| work(c.first, c.controllers, c.plants, c.poses),
+            |(), ()| (),
+        );
     }
 
     /// One sampled-data step k → k+1 (design.md §5): capture every frame from
@@ -2296,6 +2349,17 @@ fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
     front
+}
+
+/// The elements of `*s` from `n` on, leaving the first `n` in `s`; an
+/// empty `*s` (an array the step does not use) gives an empty one.
+fn take_back<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
+    if s.is_empty() {
+        return &mut [];
+    }
+    let (front, back) = std::mem::take(s).split_at_mut(n);
+    *s = front;
+    back
 }
 
 #[cfg(test)]

@@ -5,6 +5,7 @@
 
 use std::cell::Cell;
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Mutex;
 use visync_core::pool::{Pool, WORKER_NAME};
 use visync_core::Simulation;
 
@@ -59,61 +60,135 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
         });
     }
     assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1000));
-    // Each item once, the results in place, on the thread that claimed it;
-    // `claim` never hands an item to two threads nor drops one.
-    let runs = AtomicUsize::new(0);
+    // Spans: every piece once, in contiguous spans cut where the pieces
+    // end, the results folded; never a piece to two threads nor dropped.
+    let cut = |t: &mut std::ops::Range<usize>, at: usize| {
+        assert!(
+            t.start < at && at < t.end,
+            "a cut inside the span: {t:?} at {at}"
+        );
+        let back = at..t.end;
+        t.end = at;
+        back
+    };
+    let caller = std::thread::current().id();
     for _ in 0..1000 {
-        let items: [_; 16] = std::array::from_fn(Some);
-        let ids = pool.claim(4, items, |r, x| {
-            runs.fetch_add(1, Ordering::SeqCst);
-            (x, r, std::thread::current().id())
-        });
-        for (i, id) in ids.iter().enumerate() {
-            assert_eq!(id.map(|(x, _, _)| x), Some(i));
-        }
-        // `r` names the thread: 0 is the caller.
-        for (_, r, id) in ids.iter().flatten() {
-            assert!(*r <= 3);
-            assert_eq!(*r == 0, *id == std::thread::current().id());
-        }
+        let hits: [AtomicUsize; 16] = Default::default();
+        let total = pool.spans(
+            4,
+            16,
+            0..16,
+            cut,
+            |r, t| {
+                // `r` names the thread: 0 is the caller.
+                assert!(r <= 3);
+                assert_eq!(r == 0, std::thread::current().id() == caller);
+                for p in t.clone() {
+                    hits[p].fetch_add(1, Ordering::SeqCst);
+                }
+                t.len()
+            },
+            |a, b| a + b,
+        );
+        assert_eq!(total, Some(16));
+        assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1));
     }
-    assert_eq!(runs.load(Ordering::SeqCst), 16_000);
-    // Fewer items than runs, and holes: the results in place.
-    let squares = pool.claim(4, std::array::from_fn::<_, 3, _>(Some), |_, x: usize| x * x);
-    assert_eq!(squares, [Some(0), Some(1), Some(4)]);
-    let holes = pool.claim(2, [Some(2), None, Some(5)], |_, x: i32| x + 1);
-    assert_eq!(holes, [Some(3), None, Some(6)]);
-    // A held-up thread holds the phase up by its current item only: worker
-    // 1 keeps the first item it claims until every other item is done, so
-    // the rest of its run must be claimed by the others (a static split
-    // would wait forever; 10 s stands for that).
-    let two = Pool::new(1);
+    assert_eq!(
+        pool.spans(4, 0, 0..0, cut, |_, t| t.len(), |a, b| a + b),
+        None
+    );
+    // More runs than pieces: a run a piece.
+    let spans = Mutex::new(Vec::new());
+    let n = pool.spans(
+        8,
+        3,
+        0..3,
+        cut,
+        |_, t| spans.lock().unwrap().push(t),
+        |(), ()| (),
+    );
+    assert_eq!(n, Some(()));
+    let mut spans = spans.into_inner().unwrap();
+    spans.sort_by_key(|t| t.start);
+    assert_eq!(spans, [0..1, 1..2, 2..3]);
+    // The claiming order, on the calling thread alone: the front half of
+    // what is left of its own run at a time (rounded up), then the others'
+    // runs a piece at a time from their backs.
+    let lone = Pool::new(0);
+    let order = Mutex::new(Vec::new());
+    lone.spans(
+        4,
+        36,
+        0..36,
+        cut,
+        |r, t| order.lock().unwrap().push((r, t)),
+        |(), ()| (),
+    );
+    let order: Vec<_> = order.into_inner().unwrap();
+    assert!(order.iter().all(|(r, _)| *r == 0));
+    let order: Vec<_> = order.into_iter().map(|(_, t)| t).collect();
+    // Runs 0..9, 9..18, 18..27, 27..36: run 0 in spans of 5, 2, 1 and 1,
+    // then the others' pieces one at a time from the back.
+    let mut want = vec![0..5, 5..7, 7..8, 8..9];
+    for q in 1..4 {
+        want.extend((9 * q..9 * (q + 1)).rev().map(|p| p..p + 1));
+    }
+    assert_eq!(order, want);
+    // A held-up thread holds the phase up by its current span only: worker
+    // 1 keeps its first span (the front half of its run, 8..12) until every
+    // other piece is done, so the rest of its run must be claimed by the
+    // caller (10 s stands for waiting forever).
+    let pair = Pool::new(1);
     for _ in 0..100 {
         let done = AtomicUsize::new(0);
-        let items: [_; 8] = std::array::from_fn(Some);
-        let out = two.claim(2, items, |r, x: usize| {
-            if r == 1 && done.load(Ordering::SeqCst) < 7 {
-                let t0 = std::time::Instant::now();
-                while done.load(Ordering::SeqCst) < 7 {
-                    assert!(
-                        t0.elapsed().as_secs() < 10,
-                        "the held-up worker's run was not taken over"
-                    );
-                    std::thread::yield_now();
+        let first_of_worker = AtomicUsize::new(usize::MAX);
+        let total = pair.spans(
+            2,
+            16,
+            0..16,
+            cut,
+            |r, t| {
+                if r == 1
+                    && first_of_worker
+                        .compare_exchange(usize::MAX, t.start, Ordering::SeqCst, Ordering::SeqCst)
+                        .is_ok()
+                {
+                    let others = 16 - t.len();
+                    let t0 = std::time::Instant::now();
+                    while done.load(Ordering::SeqCst) < others {
+                        assert!(
+                            t0.elapsed().as_secs() < 10,
+                            "the held-up worker's run was not taken over"
+                        );
+                        std::thread::yield_now();
+                    }
                 }
-            }
-            done.fetch_add(1, Ordering::SeqCst);
-            (x, r)
-        });
-        assert_eq!(out.map(|o| o.map(|(x, _)| x)), std::array::from_fn(Some));
+                done.fetch_add(t.len(), Ordering::SeqCst);
+                t.len()
+            },
+            |a, b| a + b,
+        );
+        assert_eq!(total, Some(16));
     }
-    // With no workers, the calling thread runs every run.
+    drop((pair, lone));
+    // With no workers, the calling thread runs every span.
     let alone = Pool::new(0);
-    let out = alone.claim(4, std::array::from_fn::<_, 8, _>(Some), |r, x: usize| {
-        (x, r)
-    });
-    assert_eq!(out, std::array::from_fn(|x| Some((x, 0))));
-    drop((two, alone));
+    let out = alone.spans(
+        4,
+        8,
+        0..8,
+        cut,
+        |r, t| vec![(t, r)],
+        |mut a, b| {
+            a.extend(b);
+            a
+        },
+    );
+    let mut out = out.expect("eight pieces");
+    out.sort_by_key(|(t, _)| t.start);
+    assert!(out.iter().all(|(_, r)| *r == 0));
+    assert_eq!(out.iter().map(|(t, _)| t.len()).sum::<usize>(), 8);
+    drop(alone);
 
     // A worker's panic reaches the caller after the phase, and the pool goes on.
     let after = AtomicUsize::new(0);
@@ -133,8 +208,8 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
     }));
     assert!(caught.is_err());
     assert_eq!(
-        pool.claim(4, [Some(1), Some(2)], |_, x: i32| -x),
-        [Some(-1), Some(-2)]
+        pool.spans(4, 2, 0..2, cut, |_, t| t.len(), |a, b| a + b),
+        Some(2)
     );
 
     // Dropping joins: every worker has exited when drop returns.
