@@ -3,12 +3,12 @@
 //!
 //! Spawning scoped threads twice per step cost a fixed ≈100 µs a step and
 //! allocated; waking parked workers costs a few µs and allocates nothing.
-//! A phase's work is cut into more pieces than threads ([`Pool::spans`]):
-//! thread `r` works through run `r` of them in a few spans (each the front
-//! half of what is left), so on an even machine each run's data stays in
-//! one core's cache from phase to phase and step to step, then claims the
-//! pieces the others have not begun, one at a time, so a thread slowed
-//! holds up the phase by the span it holds, not by its run, and one not
+//! A phase's work is cut into more pieces than threads ([`Pool::claim`]):
+//! thread `r` works through run `r` of them, so on an even machine each
+//! run's data stays in one core's cache from phase to phase and step to
+//! step, then claims the pieces the others have not begun, from the backs
+//! of their runs, so a thread slowed holds up the phase by the piece it
+//! holds, not by its run, and one not
 //! scheduled yet not at all: the caller, once it has claimed the last
 //! piece, closes the phase to workers that have not entered it (rayon's
 //! pool would move every piece between threads, and its broadcast
@@ -139,7 +139,7 @@ pub const WORKER_NAME: &str = "visync-worker";
 struct Job {
     f: *const (dyn Fn(usize) + Sync),
     /// A worker runs `f` only if it enters the phase's gate before the
-    /// caller closes it (see [`Pool::spans`]); otherwise every worker runs it.
+    /// caller closes it (see [`Pool::claim`]); otherwise every worker runs it.
     gated: bool,
 }
 
@@ -205,7 +205,7 @@ impl std::fmt::Debug for Pool {
 
 impl Pool {
     /// Start up to `workers` threads. A thread the system refuses is not an
-    /// error: its runs are claimed by the other threads ([`Pool::spans`]),
+    /// error: its runs are claimed by the other threads ([`Pool::claim`]),
     /// same bits.
     pub fn new(workers: usize) -> Pool {
         let shared = Arc::new(Shared {
@@ -328,24 +328,29 @@ impl Pool {
         }
     }
 
-    /// `f(r, span)` for spans of `whole`, the phase's work, cut at its
-    /// pieces' boundaries (`split(t, p)`: cut `t` before piece `p`, `t`
-    /// keeping the pieces before, the rest returned, as `Vec::split_off`
+    /// `f(r, piece)` for every piece of `whole`, the phase's work, cut at
+    /// its pieces' boundaries (`split(t, p)`: cut `t` before piece `p`,
+    /// `t` keeping the pieces before, the rest returned, as `Vec::split_off`
     /// does), on the calling thread (`r = 0`) and the workers at once; the
     /// results folded (`fold`, which must be commutative and associative
-    /// for the result not to depend on which thread ran which span; `None`:
-    /// no pieces). The `pieces` pieces are cut into `runs` runs of equal
-    /// counts; thread `r` claims the front half of
-    /// what is left of run `r` (rounded up) at a time, then single pieces
-    /// from the back of the others' runs (`r + 1`, `r + 2`, … wrapping). So
-    /// a thread on an even machine works through its run in a few spans
-    /// that each continue where the last ended (one prefetch pipeline and
-    /// one claim a span: 20 pieces a run in 5 spans), a thread slowed for a
-    /// while holds the phase up by the rest of its current span (at most
-    /// half its run) while the others take the rest, and a worker that
-    /// comes to the phase after the others have claimed every piece not at
-    /// all.
-    pub fn spans<T: Send, R: Send>(
+    /// for the result not to depend on which thread ran which piece;
+    /// `None`: no pieces). The `pieces` pieces are cut into `runs` runs of
+    /// equal counts: thread `r` claims run `r`'s pieces one at a time from
+    /// its front, then the others' remaining pieces one at a time from
+    /// their backs (`r + 1`, `r + 2`, … wrapping; from the front while a
+    /// run's owner has not begun it), so that on an even machine each
+    /// thread keeps to its own run (its data stays in its core's cache),
+    /// an owner's next piece still follows its last, and a run stepped by
+    /// another thread alone goes in order as its owner's would; a
+    /// thread slowed for a while holds the phase up by the piece it holds,
+    /// not by its run, and a worker that comes to the phase after the
+    /// others have claimed every piece not at all. A claim cuts the work
+    /// under its run's lock, on the run's own cache lines ([`Padded`]).
+    /// (Claiming the front half of what is left at a time, stepped as one
+    /// span, was ≤ 1% faster on the idle machine and 5–8% slower with the
+    /// worker's core held by another process, where a preempted worker
+    /// held a span: BENCHMARKS.md session 18.)
+    pub fn claim<T: Send, R: Send>(
         &self,
         runs: usize,
         pieces: usize,
@@ -370,7 +375,12 @@ impl Pool {
                 }
                 t
             });
-            Padded(Mutex::new(Left { lo, hi, work: t }))
+            Padded(Mutex::new(Left {
+                lo,
+                hi,
+                begun: false,
+                work: t,
+            }))
         };
         let state: [Padded<Mutex<Left<T>>>; MAX_RUNS] = std::array::from_fn(|q| {
             if q < runs {
@@ -379,21 +389,30 @@ impl Pool {
                 Padded(Mutex::new(Left {
                     lo: 0,
                     hi: 0,
+                    begun: false,
                     work: None,
                 }))
             }
         });
         let lock = |q: usize| state[q].0.lock().unwrap_or_else(PoisonError::into_inner);
-        // The next span of run q for thread r: its front half (r's own
-        // run) or its last piece (another's).
+        // The next piece of run q for thread r: its first (r's own run) or
+        // its last (another's, once its owner has begun it).
         let take = |q: usize, own: bool| {
             let mut guard = lock(q);
-            let Left { lo, hi, work } = &mut *guard;
+            let Left {
+                lo,
+                hi,
+                begun,
+                work,
+            } = &mut *guard;
             if *lo >= *hi {
                 return None;
             }
-            if own {
-                let at = *lo + (*hi - *lo).div_ceil(2);
+            *begun |= own;
+            // Another's run whose owner has not begun it is taken from the
+            // front too, each piece after the last, as the owner would.
+            if own || !*begun {
+                let at = *lo + 1;
                 *lo = at;
                 if at == *hi {
                     return work.take();
@@ -444,14 +463,16 @@ impl Pool {
     }
 }
 
-/// The most runs of a phase of [`Pool::spans`] (its arrays, on the stack,
+/// The most runs of a phase of [`Pool::claim`] (its arrays, on the stack,
 /// have this length).
 pub const MAX_RUNS: usize = 64;
 
-/// What is left of one run of [`Pool::spans`]: pieces `lo..hi`, `work`.
+/// What is left of one run of [`Pool::claim`]: pieces `lo..hi`, `work`.
 struct Left<T> {
     lo: usize,
     hi: usize,
+    /// Its owner has claimed a piece of it.
+    begun: bool,
     work: Option<T>,
 }
 

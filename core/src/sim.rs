@@ -588,7 +588,7 @@ struct BodyChunk<'a> {
 impl<'a> BodyChunk<'a> {
     /// The bodies from `b` on and their edges (from `e` on), `self`
     /// keeping those before: a run cut at a piece's boundary
-    /// ([`crate::pool::Pool::spans`]). An array left empty (not used by
+    /// ([`crate::pool::Pool::claim`]). An array left empty (not used by
     /// this step) stays empty in both; the scratch is the thread's.
     fn split_off(&mut self, b: usize, e: usize) -> BodyChunk<'a> {
         let (nb, ne) = (b - self.first, e - self.edge0);
@@ -1541,13 +1541,10 @@ fn advance_bodies<const STREAM: bool>(
 pub const MAX_THREADS: usize = 64;
 
 /// Edges of a piece of a split step ([`Simulation::partition`]): a few
-/// dozen blocks. A piece is what a thread done with its own run takes
-/// from another's, so a thread slowed for a while holds the step up by
-/// its current span, whose last pieces are single ones of this size
-/// (≈ 60 µs of computation at ≈ 230 ns an edge-step), not by its whole
-/// run; a thread steps its own run in spans of several pieces
-/// ([`crate::pool::Pool::spans`]), so their count costs few claims and
-/// few starts of the prefetch.
+/// dozen blocks, so that a piece's start (its burst of prefetches) and its
+/// claim cost little, while a thread slowed for a while holds the step up
+/// by a piece of this size at most (≈ 60 µs of computation at ≈ 230 ns
+/// an edge-step), not by its whole run ([`crate::pool::Pool::claim`]).
 const PIECE_EDGES: usize = 256;
 
 /// The most pieces of a split step (the piece boundaries are an array on
@@ -1555,7 +1552,7 @@ const PIECE_EDGES: usize = 256;
 /// every run.
 const MAX_PIECES: usize = MAX_THREADS;
 
-// A step's runs are the pool's ([`crate::pool::Pool::spans`] takes up to
+// A step's runs are the pool's ([`crate::pool::Pool::claim`] takes up to
 // its `MAX_RUNS`).
 const _: () = assert!(MAX_THREADS <= crate::pool::MAX_RUNS);
 
@@ -1886,7 +1883,7 @@ impl Simulation {
     /// bodies `out[p]..out[p + 1]`), of about equal edge counts; returns
     /// how many runs (threads at work) and pieces. One thread: one piece,
     /// the whole network. Several: pieces of about [`PIECE_EDGES`] edges,
-    /// at least two a run ([`crate::pool::Pool::spans`] cuts them into
+    /// at least two a run ([`crate::pool::Pool::claim`] cuts them into
     /// `runs` runs), at most [`MAX_PIECES`].
     fn partition(&mut self, out: &mut [usize; MAX_PIECES + 1]) -> (usize, usize) {
         let threads = self.threads();
@@ -1922,7 +1919,7 @@ impl Simulation {
 
     /// design.md §5 steps 1–2 for every body (see [`StepInput::sense`]),
     /// the bodies cut into the pieces of [`Self::partition`], which the
-    /// step's threads claim ([`crate::pool::Pool::spans`]): thread `r`
+    /// step's threads claim ([`crate::pool::Pool::claim`]): thread `r`
     /// begins with run `r` here and in [`Self::advance`] (its data stays in
     /// its core's cache), a thread done with its own run takes pieces of
     /// the others'. Each thread senses its pieces with its own scratch
@@ -1956,7 +1953,7 @@ impl Simulation {
         }
         let starts = &self.edge_start;
         // Empty under `poses_only` (a fused step), like these two unless
-        // fused: each span takes what there is.
+        // fused: each piece takes what there is.
         let held = if fuse && self.poses_only {
             0
         } else {
@@ -2000,7 +1997,7 @@ impl Simulation {
                 take_front(&mut errors, n),
             )))
         });
-        let health = self.workers.get(runs).spans(
+        let health = self.workers.get(runs).claim(
             runs,
             pieces,
             whole,
@@ -2043,7 +2040,7 @@ impl Simulation {
             plants: &mut self.plants[..],
             poses: &mut self.poses[..],
         };
-        self.workers.get(runs).spans(
+        self.workers.get(runs).claim(
             runs,
             pieces,
             whole,

@@ -60,12 +60,12 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
         });
     }
     assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1000));
-    // Spans: every piece once, in contiguous spans cut where the pieces
-    // end, the results folded; never a piece to two threads nor dropped.
+    // Every piece once, cut where the pieces end, the results folded;
+    // never a piece to two threads nor dropped.
     let cut = |t: &mut std::ops::Range<usize>, at: usize| {
         assert!(
             t.start < at && at < t.end,
-            "a cut inside the span: {t:?} at {at}"
+            "a cut inside the work: {t:?} at {at}"
         );
         let back = at..t.end;
         t.end = at;
@@ -74,7 +74,7 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
     let caller = std::thread::current().id();
     for _ in 0..1000 {
         let hits: [AtomicUsize; 16] = Default::default();
-        let total = pool.spans(
+        let total = pool.claim(
             4,
             16,
             0..16,
@@ -94,29 +94,28 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
         assert!(hits.iter().all(|h| h.load(Ordering::SeqCst) == 1));
     }
     assert_eq!(
-        pool.spans(4, 0, 0..0, cut, |_, t| t.len(), |a, b| a + b),
+        pool.claim(4, 0, 0..0, cut, |_, t| t.len(), |a, b| a + b),
         None
     );
     // More runs than pieces: a run a piece.
-    let spans = Mutex::new(Vec::new());
-    let n = pool.spans(
+    let got = Mutex::new(Vec::new());
+    let n = pool.claim(
         8,
         3,
         0..3,
         cut,
-        |_, t| spans.lock().unwrap().push(t),
+        |_, t| got.lock().unwrap().push(t),
         |(), ()| (),
     );
     assert_eq!(n, Some(()));
-    let mut spans = spans.into_inner().unwrap();
-    spans.sort_by_key(|t| t.start);
-    assert_eq!(spans, [0..1, 1..2, 2..3]);
-    // The claiming order, on the calling thread alone: the front half of
-    // what is left of its own run at a time (rounded up), then the others'
-    // runs a piece at a time from their backs.
+    let mut got = got.into_inner().unwrap();
+    got.sort_by_key(|t| t.start);
+    assert_eq!(got, [0..1, 1..2, 2..3]);
+    // The claiming order, on the calling thread alone: its own run, then
+    // the others' (whose owners did not come) from their fronts.
     let lone = Pool::new(0);
     let order = Mutex::new(Vec::new());
-    lone.spans(
+    lone.claim(
         4,
         36,
         0..36,
@@ -127,22 +126,21 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
     let order: Vec<_> = order.into_inner().unwrap();
     assert!(order.iter().all(|(r, _)| *r == 0));
     let order: Vec<_> = order.into_iter().map(|(_, t)| t).collect();
-    // Runs 0..9, 9..18, 18..27, 27..36: run 0 in spans of 5, 2, 1 and 1,
-    // then the others' pieces one at a time from the back.
-    let mut want = vec![0..5, 5..7, 7..8, 8..9];
-    for q in 1..4 {
-        want.extend((9 * q..9 * (q + 1)).rev().map(|p| p..p + 1));
-    }
+    // Runs 0..9, 9..18, 18..27, 27..36, a piece at a time: no owner but
+    // the caller's came, so every run from its front, in order.
+    let want: Vec<_> = (0..36).map(|p| p..p + 1).collect();
     assert_eq!(order, want);
-    // A held-up thread holds the phase up by its current span only: worker
-    // 1 keeps its first span (the front half of its run, 8..12) until every
-    // other piece is done, so the rest of its run must be claimed by the
-    // caller (10 s stands for waiting forever).
+    // A held-up thread holds the phase up by its current piece only:
+    // worker 1 keeps its first piece until every other piece is done, so
+    // the rest of its run must be claimed by the caller (10 s stands for
+    // waiting forever).
     let pair = Pool::new(1);
+    let mut behind = 0;
     for _ in 0..100 {
         let done = AtomicUsize::new(0);
         let first_of_worker = AtomicUsize::new(usize::MAX);
-        let total = pair.spans(
+        let taken = Mutex::new(Vec::new());
+        let total = pair.claim(
             2,
             16,
             0..16,
@@ -163,17 +161,42 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
                         std::thread::yield_now();
                     }
                 }
+                if r == 0 && t.start == 0 {
+                    // The caller's first piece waits (up to 1 s) for the
+                    // worker to begin its run.
+                    let t0 = std::time::Instant::now();
+                    while first_of_worker.load(Ordering::SeqCst) == usize::MAX
+                        && t0.elapsed().as_secs() < 1
+                    {
+                        std::thread::yield_now();
+                    }
+                }
+                if r == 0 && t.start >= 8 {
+                    taken.lock().unwrap().push(t.start);
+                }
                 done.fetch_add(t.len(), Ordering::SeqCst);
                 t.len()
             },
             |a, b| a + b,
         );
         assert_eq!(total, Some(16));
+        // Once the worker has begun its run (8..16) with its first piece,
+        // the caller takes the rest from the back: 15, 14, …, 9.
+        if first_of_worker.load(Ordering::SeqCst) == 8 {
+            assert_eq!(
+                taken.into_inner().unwrap(),
+                (9..16).rev().collect::<Vec<_>>()
+            );
+            behind += 1;
+        }
     }
+    // The worker begins its run within the caller's wait on all but a
+    // starved machine's phases.
+    assert!(behind > 50, "the worker began its run in {behind} of 100");
     drop((pair, lone));
-    // With no workers, the calling thread runs every span.
+    // With no workers, the calling thread runs every piece.
     let alone = Pool::new(0);
-    let out = alone.spans(
+    let out = alone.claim(
         4,
         8,
         0..8,
@@ -208,7 +231,7 @@ fn workers_run_each_run_once_pass_panics_on_and_are_joined_on_drop() {
     }));
     assert!(caught.is_err());
     assert_eq!(
-        pool.spans(4, 2, 0..2, cut, |_, t| t.len(), |a, b| a + b),
+        pool.claim(4, 2, 0..2, cut, |_, t| t.len(), |a, b| a + b),
         Some(2)
     );
 
