@@ -8,11 +8,10 @@
 //! run's data stays in one core's cache from phase to phase and step to
 //! step, then claims the pieces the others have not begun, from the backs
 //! of their runs, so a thread slowed holds up the phase by the piece it
-//! holds, not by its run, and one not
-//! scheduled yet not at all: the caller, once it has claimed the last
-//! piece, closes the phase to workers that have not entered it (rayon's
-//! pool would move every piece between threads, and its broadcast
-//! allocates per call). Which thread computes a piece changes no bit: a
+//! holds, not by its run, and one not scheduled yet not at all: the
+//! caller, once it has claimed the last piece, closes the phase to workers
+//! that have not entered it (rayon's pool would move every piece between
+//! threads, and its broadcast allocates per call). Which thread computes a piece changes no bit: a
 //! piece's work is the same serial code on the same data.
 
 use std::any::Any;
@@ -375,24 +374,14 @@ impl Pool {
                 }
                 t
             });
-            Padded(Mutex::new(Left {
-                lo,
-                hi,
-                begun: false,
-                work: t,
-            }))
+            Left::new(lo..hi, t)
         };
         let state: [Padded<Mutex<Left<T>>>; MAX_RUNS] = std::array::from_fn(|q| {
-            if q < runs {
+            Padded(Mutex::new(if q < runs {
                 cut(q)
             } else {
-                Padded(Mutex::new(Left {
-                    lo: 0,
-                    hi: 0,
-                    begun: false,
-                    work: None,
-                }))
-            }
+                Left::new(0..0, None)
+            }))
         });
         let lock = |q: usize| state[q].0.lock().unwrap_or_else(PoisonError::into_inner);
         // The next piece of run q for thread r: its first (r's own run) or
@@ -409,24 +398,20 @@ impl Pool {
                 return None;
             }
             *begun |= own;
+            if *hi - *lo == 1 {
+                *lo = *hi;
+                return work.take();
+            }
+            let t = work.as_mut()?;
             // Another's run whose owner has not begun it is taken from the
             // front too, each piece after the last, as the owner would.
             if own || !*begun {
-                let at = *lo + 1;
-                *lo = at;
-                if at == *hi {
-                    return work.take();
-                }
-                let t = work.as_mut()?;
-                let back = split(t, at);
+                *lo += 1;
+                let back = split(t, *lo);
                 Some(std::mem::replace(t, back))
             } else {
-                let at = *hi - 1;
-                *hi = at;
-                if at == *lo {
-                    return work.take();
-                }
-                Some(split(work.as_mut()?, at))
+                *hi -= 1;
+                Some(split(t, *hi))
             }
         };
         let out: [Padded<Mutex<Option<R>>>; MAX_RUNS] =
@@ -474,6 +459,18 @@ struct Left<T> {
     /// Its owner has claimed a piece of it.
     begun: bool,
     work: Option<T>,
+}
+
+impl<T> Left<T> {
+    /// Pieces `p`, not begun, and their work.
+    fn new(p: std::ops::Range<usize>, work: Option<T>) -> Self {
+        Left {
+            lo: p.start,
+            hi: p.end,
+            begun: false,
+            work,
+        }
+    }
 }
 
 /// A value on cache lines of its own (two: the adjacent-line prefetcher

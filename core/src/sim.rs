@@ -2026,26 +2026,32 @@ impl Simulation {
         let (runs, pieces) = self.partition(&mut bounds);
         let h = self.model.h;
         let down = &self.down[..];
-        let work = |first: usize, cs: &mut [Controller], ps: &mut [Plant], gs: &mut [Pose]| {
-            let down = &down[first..first + cs.len()];
-            advance_bodies::<false>(down, cs, Plants::Held(ps), gs, h, |_| {})
+        let work = |c: Bodies<'_>| {
+            let down = &down[c.first..c.first + c.controllers.len()];
+            advance_bodies::<false>(
+                down,
+                c.controllers,
+                Plants::Held(c.plants),
+                c.poses,
+                h,
+                |_| {},
+            )
         };
-        if runs <= 1 {
-            work(0, &mut self.controllers, &mut self.plants, &mut self.poses);
-            return;
-        }
         let whole = Bodies {
             first: 0,
             controllers: &mut self.controllers[..],
             plants: &mut self.plants[..],
             poses: &mut self.poses[..],
         };
+        if runs <= 1 {
+            return work(whole);
+        }
         self.workers.get(runs).claim(
             runs,
             pieces,
             whole,
             |c, p| c.split_off(bounds[p]),
-            |_, c| work(c.first, c.controllers, c.plants, c.poses),
+            |_, c| work(c),
             |(), ()| (),
         );
     }
