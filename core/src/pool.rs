@@ -35,21 +35,30 @@ const SPIN_LONG: Duration = Duration::from_micros(100);
 /// ≈ 0.6 ms a step of the 10-body tree at load 8–10 (BENCHMARKS.md).
 const SPIN_SHORT: u32 = 256;
 
-/// Waits a thread keeps to [`SPIN_SHORT`] after its first long poll that
-/// was not enough ([`Spin`]).
+/// Waits a thread keeps to [`SPIN_SHORT`] after its first long polls that
+/// were not enough ([`Spin`]).
 const SHORT_AFTER_LONG: u8 = 8;
+
+/// Long polls in a row that are not enough before a thread polls short
+/// ([`Spin`]). One alone is a gap of the caller's (the bench's reset of a
+/// copy, a recorded step), not a load: after it the next waits are short
+/// again, and parking through them cost a futex wake-up each, 25–65 µs a
+/// phase of the 10⁴-body tree on 2 threads, 2.8% of its step
+/// (BENCHMARKS.md session 19).
+const SHORT_AFTER_FAILS: u8 = 2;
 
 /// The most waits a thread keeps to [`SPIN_SHORT`] after a long poll that
 /// was not enough ([`Spin`]).
 const SHORT_AT_MOST: u8 = 128;
 
 /// One thread's polling before it parks. Long ([`SPIN_LONG`]) while its
-/// waits end within that. After a long poll that was not enough, short
-/// ([`SPIN_SHORT`] polls) for a count of waits: 8, doubled (up to 128)
-/// each time a long poll again falls short, halved each time one is
-/// enough; a long wait while polling short starts the count again. So a
-/// loaded machine (the awaited thread queued behind another process,
-/// every wait long) polls short until the load is gone, an idle one long.
+/// waits end within that. After [`SHORT_AFTER_FAILS`] long polls in a row
+/// that were not enough, short ([`SPIN_SHORT`] polls) for a count of
+/// waits: 8, doubled (up to 128) each time long polls again fall short,
+/// halved each time one is enough; a long wait while polling short starts
+/// the count again. So a loaded machine (the awaited thread queued behind
+/// another process, every wait long) polls short until the load is gone,
+/// an idle one long, also when its caller now and then pauses for long.
 /// Timing only: no bit of a step depends on it. (Atomics so that the
 /// caller's, in [`Pool`], needs no `&mut`; only the thread that owns one
 /// touches it.)
@@ -57,9 +66,11 @@ const SHORT_AT_MOST: u8 = 128;
 struct Spin {
     /// Waits left to poll short.
     short_for: AtomicU8,
-    /// The count the last long poll that was not enough started (0: none
-    /// since the last ones that were enough).
+    /// The count the last long polls that were not enough started (0:
+    /// none since the last ones that were enough).
     count: AtomicU8,
+    /// Long polls in a row that were not enough.
+    fails: AtomicU8,
 }
 
 /// A wait as [`Spin::poll`] began it.
@@ -100,19 +111,21 @@ impl Spin {
 
     /// `w` is over: the next waits' budget.
     fn waited(&self, w: Wait) {
-        let (left, count) = (
+        let (left, count, fails) = (
             self.short_for.load(Ordering::Relaxed),
             self.count.load(Ordering::Relaxed),
+            self.fails.load(Ordering::Relaxed),
         );
-        let (left, count) = match (w.t0.elapsed() > SPIN_LONG, w.long) {
+        let (left, count, fails) = match (w.t0.elapsed() > SPIN_LONG, w.long) {
+            (true, true) if fails + 1 < SHORT_AFTER_FAILS => (0, count, fails + 1),
             (true, true) => {
                 let c = match count {
                     0 => SHORT_AFTER_LONG,
                     c => c.saturating_mul(2).min(SHORT_AT_MOST),
                 };
-                (c, c)
+                (c, c, SHORT_AFTER_FAILS)
             }
-            (true, false) => (count.max(SHORT_AFTER_LONG), count),
+            (true, false) => (count.max(SHORT_AFTER_LONG), count, fails),
             (false, true) => (
                 0,
                 if count > SHORT_AFTER_LONG {
@@ -120,11 +133,14 @@ impl Spin {
                 } else {
                     0
                 },
+                0,
             ),
-            (false, false) => (left.saturating_sub(1), count),
+            // A short wait that a long poll would have ended: not loaded.
+            (false, false) => (left.saturating_sub(1), count, 0),
         };
         self.short_for.store(left, Ordering::Relaxed);
         self.count.store(count, Ordering::Relaxed);
+        self.fails.store(fails, Ordering::Relaxed);
     }
 }
 
@@ -622,9 +638,19 @@ mod tests {
             assert!(polls_long(&s));
             s.waited(wait(5, true));
         }
-        // Short waits after each long poll that was not enough: 8, then
-        // doubled up to 128.
+        // A long wait now and then (the caller's pause between steps)
+        // between short ones: still long polls.
+        for _ in 0..100 {
+            s.waited(wait(1000, true));
+            for _ in 0..3 {
+                assert!(polls_long(&s));
+                s.waited(wait(5, true));
+            }
+        }
+        // Short waits after two long polls in a row that were not enough:
+        // 8, then doubled up to 128.
         for want in [8, 16, 32, 64, 128, 128] {
+            s.waited(wait(1000, true));
             assert!(polls_long(&s));
             s.waited(wait(1000, true));
             for _ in 0..want {
@@ -634,6 +660,7 @@ mod tests {
         }
         // Loaded, every wait long: no long poll at all.
         assert!(polls_long(&s));
+        s.waited(wait(1000, true));
         s.waited(wait(1000, true));
         for _ in 0..1000 {
             assert!(!polls_long(&s));
@@ -651,9 +678,12 @@ mod tests {
         for _ in 0..3 {
             s.waited(wait(5, true));
         }
-        // 64 → 32 → 16 → 8 → none: the next shortfall starts at 8.
+        // 64 → 32 → 16 → 8 → none: the next shortfall (two in a row)
+        // starts at 8.
         s.waited(wait(5, true));
         assert_eq!(s.count.load(Ordering::Relaxed), 0);
+        s.waited(wait(1000, true));
+        assert!(polls_long(&s));
         s.waited(wait(1000, true));
         assert_eq!(s.short_for.load(Ordering::Relaxed), SHORT_AFTER_LONG);
     }
