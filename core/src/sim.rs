@@ -1945,11 +1945,13 @@ impl Simulation {
             prefetch: self.plants.len() >= PREFETCH_BODIES,
             stream: self.plants.len() >= STREAM_BODIES,
         };
-        // Each thread's scratch (allocated when the thread count changes).
+        // Each thread's scratch (allocated when the thread count changes),
+        // `cap` of each and a gap (below).
         let cap = self.block_cap;
-        if self.frames.len() != runs * cap {
-            self.frames = vec![Frame::Invalid; runs * cap];
-            self.errors = vec![EdgeErrorTerms::default(); runs * cap];
+        let (gap_f, gap_e) = (gap::<Frame>(), gap::<EdgeErrorTerms>());
+        if self.frames.len() != runs * (cap + gap_f) {
+            self.frames = vec![Frame::Invalid; runs * (cap + gap_f)];
+            self.errors = vec![EdgeErrorTerms::default(); runs * (cap + gap_e)];
         }
         let starts = &self.edge_start;
         // Empty under `poses_only` (a fused step), like these two unless
@@ -1980,7 +1982,7 @@ impl Simulation {
             terms: &mut self.terms[..],
             tracks: self.metrics.edge_tracks_mut(),
         };
-        let (mut frames, mut errors) = (&mut self.frames[..], &mut self.errors[..]);
+        let (frames, errors) = (&mut self.frames[..], &mut self.errors[..]);
         if runs <= 1 {
             return input.sense(BodyChunk {
                 frames,
@@ -1988,14 +1990,11 @@ impl Simulation {
                 ..whole
             });
         }
-        // Thread r's scratch: `cap` frames and errors (threads beyond the
-        // runs, none).
+        // Thread r's scratch (threads beyond the runs, none).
+        let (frames, errors) = (shares(frames, cap), shares(errors, cap));
+        let mut each = frames.into_iter().zip(errors);
         let scratch: [_; MAX_THREADS] = std::array::from_fn(|_| {
-            let n = cap.min(frames.len());
-            crate::pool::Padded(Mutex::new((
-                take_front(&mut frames, n),
-                take_front(&mut errors, n),
-            )))
+            crate::pool::Padded(Mutex::new(each.next().expect("MAX_THREADS shares")))
         });
         let health = self.workers.get(runs).claim(
             runs,
@@ -2348,6 +2347,30 @@ impl serde::Serialize for Simulation {
 
 /// The first `n` elements of `*s`, leaving the rest in `s`: hands each
 /// thread its contiguous run of a per-body or per-edge array.
+/// Slots of `T` that span at least 128 bytes: the gap between two
+/// threads' scratch ([`shares`]).
+fn gap<T>() -> usize {
+    128usize.div_ceil(std::mem::size_of::<T>().max(1))
+}
+
+/// Each thread's share of a scratch array of `runs × (cap + gap::<T>())`
+/// slots: `cap` slots (fewer past its end), then a gap of at least 128
+/// bytes, so that no cache line, nor the pair of lines the adjacent-line
+/// prefetcher fetches, is written by two threads. Every block writes the
+/// front of its thread's scratch: without the gap, the line that held one
+/// thread's last slot and the next thread's first went from core to core
+/// every block, 7% of the 10⁴-body split on distant cores (BENCHMARKS.md
+/// session 19).
+fn shares<T>(mut all: &mut [T], cap: usize) -> [&mut [T]; MAX_THREADS] {
+    std::array::from_fn(|_| {
+        let n = cap.min(all.len());
+        let mine = take_front(&mut all, n);
+        let skip = gap::<T>().min(all.len());
+        take_front(&mut all, skip);
+        mine
+    })
+}
+
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
@@ -2363,6 +2386,49 @@ fn take_back<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, back) = std::mem::take(s).split_at_mut(n);
     *s = front;
     back
+}
+
+#[cfg(test)]
+mod scratch {
+    use super::*;
+
+    /// Byte addresses of a share's first slot and one past its last.
+    fn span<T>(s: &[T]) -> (usize, usize) {
+        let a = s.as_ptr() as usize;
+        (a, a + std::mem::size_of_val(s))
+    }
+
+    fn check<T: Clone>(fill: T) {
+        let cap = BLOCK_EDGES;
+        for runs in 2..=MAX_THREADS.min(8) {
+            let mut all = vec![fill.clone(); runs * (cap + gap::<T>())];
+            let s = shares(&mut all, cap);
+            for (r, share) in s.iter().enumerate() {
+                let want = if r < runs { cap } else { 0 };
+                assert_eq!(share.len(), want, "thread {r} of {runs}");
+            }
+            for (r, pair) in s[..runs].windows(2).enumerate() {
+                let (_, end) = span(pair[0]);
+                let (next, _) = span(pair[1]);
+                // No 128-byte pair of lines holds bytes of both.
+                assert!(
+                    (end - 1) / 128 < next / 128,
+                    "threads {r} and {} share a pair of lines",
+                    r + 1
+                );
+            }
+        }
+    }
+
+    /// Two threads' scratch never share a cache line, whatever the
+    /// allocation's alignment and the slot's size (sense's frames and
+    /// errors).
+    #[test]
+    fn threads_write_no_common_line() {
+        check(Frame::Invalid);
+        check(EdgeErrorTerms::default());
+        check(0u8);
+    }
 }
 
 #[cfg(test)]
