@@ -1946,9 +1946,13 @@ impl Simulation {
             stream: self.plants.len() >= STREAM_BODIES,
         };
         // Each thread's scratch (allocated when the thread count changes),
-        // `cap` of each and a gap (below).
+        // `cap` of each and, split, a gap ([`shares`]).
         let cap = self.block_cap;
-        let (gap_f, gap_e) = (gap::<Frame>(), gap::<EdgeErrorTerms>());
+        let (gap_f, gap_e) = if runs > 1 {
+            (gap::<Frame>(), gap::<EdgeErrorTerms>())
+        } else {
+            (0, 0)
+        };
         if self.frames.len() != runs * (cap + gap_f) {
             self.frames = vec![Frame::Invalid; runs * (cap + gap_f)];
             self.errors = vec![EdgeErrorTerms::default(); runs * (cap + gap_e)];
