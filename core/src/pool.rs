@@ -11,8 +11,9 @@
 //! holds, not by its run, and one not scheduled yet not at all: the
 //! caller, once it has claimed the last piece, closes the phase to workers
 //! that have not entered it (rayon's pool would move every piece between
-//! threads, and its broadcast allocates per call). Which thread computes a piece changes no bit: a
-//! piece's work is the same serial code on the same data.
+//! threads, and its broadcast allocates per call). Which thread computes
+//! a piece changes no bit: a piece's work is the same serial code on the
+//! same data.
 
 use std::any::Any;
 use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
@@ -35,7 +36,7 @@ const SPIN_LONG: Duration = Duration::from_micros(100);
 /// ≈ 0.6 ms a step of the 10-body tree at load 8–10 (BENCHMARKS.md).
 const SPIN_SHORT: u32 = 256;
 
-/// Waits a thread keeps to [`SPIN_SHORT`] after its first long polls that
+/// Waits a thread keeps to [`SPIN_SHORT`] the first time its long polls
 /// were not enough ([`Spin`]).
 const SHORT_AFTER_LONG: u8 = 8;
 
@@ -47,8 +48,8 @@ const SHORT_AFTER_LONG: u8 = 8;
 /// (BENCHMARKS.md session 19).
 const SHORT_AFTER_FAILS: u8 = 2;
 
-/// The most waits a thread keeps to [`SPIN_SHORT`] after a long poll that
-/// was not enough ([`Spin`]).
+/// The most waits a thread keeps to [`SPIN_SHORT`] after long polls that
+/// were not enough ([`Spin`]).
 const SHORT_AT_MOST: u8 = 128;
 
 /// One thread's polling before it parks. Long ([`SPIN_LONG`]) while its
@@ -491,7 +492,8 @@ impl<T> Left<T> {
 
 /// A value on cache lines of its own (two: the adjacent-line prefetcher
 /// fetches lines in pairs), so that threads writing neighbouring values
-/// do not take each other's lines: a run's claims, a thread's scratch.
+/// do not take each other's lines: a run's claims, a thread's lock on its
+/// scratch (the scratch itself: `sim::shares`).
 #[repr(align(128))]
 pub(crate) struct Padded<T>(pub(crate) T);
 

@@ -1945,17 +1945,12 @@ impl Simulation {
             prefetch: self.plants.len() >= PREFETCH_BODIES,
             stream: self.plants.len() >= STREAM_BODIES,
         };
-        // Each thread's scratch (allocated when the thread count changes),
-        // `cap` of each and, split, a gap ([`shares`]).
+        // Each thread's scratch (allocated when the thread count changes).
         let cap = self.block_cap;
-        let (gap_f, gap_e) = if runs > 1 {
-            (gap::<Frame>(), gap::<EdgeErrorTerms>())
-        } else {
-            (0, 0)
-        };
-        if self.frames.len() != runs * (cap + gap_f) {
-            self.frames = vec![Frame::Invalid; runs * (cap + gap_f)];
-            self.errors = vec![EdgeErrorTerms::default(); runs * (cap + gap_e)];
+        let len = scratch_len::<Frame>(runs, cap);
+        if self.frames.len() != len {
+            self.frames = vec![Frame::Invalid; len];
+            self.errors = vec![EdgeErrorTerms::default(); scratch_len::<EdgeErrorTerms>(runs, cap)];
         }
         let starts = &self.edge_start;
         // Empty under `poses_only` (a fused step), like these two unless
@@ -2349,16 +2344,25 @@ impl serde::Serialize for Simulation {
     }
 }
 
-/// The first `n` elements of `*s`, leaving the rest in `s`: hands each
-/// thread its contiguous run of a per-body or per-edge array.
 /// Slots of `T` that span at least 128 bytes: the gap between two
 /// threads' scratch ([`shares`]).
 fn gap<T>() -> usize {
     128usize.div_ceil(std::mem::size_of::<T>().max(1))
 }
 
-/// Each thread's share of a scratch array of `runs × (cap + gap::<T>())`
-/// slots: `cap` slots (fewer past its end), then a gap of at least 128
+/// Slots of a block scratch array for `runs` threads of `cap` slots each:
+/// one thread's `cap`, or on a split each thread's share and its gap
+/// ([`shares`]).
+fn scratch_len<T>(runs: usize, cap: usize) -> usize {
+    if runs > 1 {
+        runs * (cap + gap::<T>())
+    } else {
+        runs * cap
+    }
+}
+
+/// Each thread's share of a scratch array of [`scratch_len`] slots (a
+/// split's): `cap` slots (fewer past its end), then a gap of at least 128
 /// bytes, so that no cache line, nor the pair of lines the adjacent-line
 /// prefetcher fetches, is written by two threads. Every block writes the
 /// front of its thread's scratch: without the gap, the line that held one
@@ -2375,6 +2379,8 @@ fn shares<T>(mut all: &mut [T], cap: usize) -> [&mut [T]; MAX_THREADS] {
     })
 }
 
+/// The first `n` elements of `*s`, leaving the rest in `s`: hands each
+/// thread its contiguous run of a per-body or per-edge array.
 fn take_front<'a, T>(s: &mut &'a mut [T], n: usize) -> &'a mut [T] {
     let (front, rest) = std::mem::take(s).split_at_mut(n);
     *s = rest;
@@ -2405,7 +2411,7 @@ mod scratch {
     fn check<T: Clone>(fill: T) {
         let cap = BLOCK_EDGES;
         for runs in 2..=MAX_THREADS.min(8) {
-            let mut all = vec![fill.clone(); runs * (cap + gap::<T>())];
+            let mut all = vec![fill.clone(); scratch_len::<T>(runs, cap)];
             let s = shares(&mut all, cap);
             for (r, share) in s.iter().enumerate() {
                 let want = if r < runs { cap } else { 0 };
