@@ -10,6 +10,7 @@ pub mod aggregate;
 pub mod camera;
 pub mod dynamics;
 pub mod events;
+pub mod exact_sum;
 pub mod features;
 pub mod gains;
 pub mod ids;

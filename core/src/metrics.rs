@@ -1,5 +1,6 @@
 //! Metrics of design.md §6: ‖x‖_L2, per-edge true errors, settle times.
 
+use crate::exact_sum::ExactSum;
 use crate::law::EdgeSignals;
 use crate::scenario::Model;
 use crate::se3::{rotation_sin_cos, Pose, Vec3};
@@ -167,18 +168,22 @@ pub struct Metrics {
     slots: Vec<u32>,
 }
 
-/// ‖x(k)‖² from the edge signals in global edge order (body order, then
-/// each body's edges): the same sum, in the same order, for every front.
-/// `x_a` stacks `[sk(R̄_ij)∨; e_e]`, `x_p` stacks `[e_c; e_e]`; both are
-/// `[e_c; e_e]` in the signals (design.md §6).
+/// ‖x(k)‖² from the edge signals: the edges' terms summed exactly and
+/// rounded once ([`ExactSum`]), so that every front, adding them in any
+/// order or grouping, gets the same bits. `x_a` stacks `[sk(R̄_ij)∨;
+/// e_e]`, `x_p` stacks `[e_c; e_e]`; both are `[e_c; e_e]` in the signals
+/// (design.md §6).
 pub fn x_norm_squared_of<'a>(signals: impl Iterator<Item = &'a EdgeSignals>) -> f64 {
-    signals.map(|s| EdgeTerm::of(s).x2).sum()
+    signals
+        .map(|s| EdgeTerm::of(s).x2)
+        .collect::<ExactSum>()
+        .sum()
 }
 
 /// What the metrics read of one edge's signals: its term of ‖x(k)‖²
 /// and its flags. Computed where the signals are (a step's workers, in
-/// parallel), summed serially in edge order by [`Metrics::record_terms`]:
-/// the same terms and the same sum as from the signals, bit for bit.
+/// parallel) and summed there exactly ([`Metrics::record_terms`]): the
+/// same terms and the same sum as from the signals, bit for bit.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct EdgeTerm {
     pub x2: f64,
@@ -275,7 +280,7 @@ impl Metrics {
     pub fn record_signals<'a>(
         &mut self,
         k: u64,
-        signals: impl Iterator<Item = &'a EdgeSignals> + Clone,
+        signals: impl Iterator<Item = &'a EdgeSignals>,
         errors: &[EdgeErrorTerms],
     ) -> f64 {
         self.record_terms(k, signals.map(EdgeTerm::of), errors)
@@ -285,19 +290,20 @@ impl Metrics {
     pub fn record_terms(
         &mut self,
         k: u64,
-        terms: impl Iterator<Item = EdgeTerm> + Clone,
+        terms: impl Iterator<Item = EdgeTerm>,
         errors: &[EdgeErrorTerms],
     ) -> f64 {
         // The model's order (a simulator's record in slots sums itself).
         debug_assert!(self.slots.is_empty());
-        let x2: f64 = terms.clone().map(|t| t.x2).sum();
         let rule = self.edge_rule(k);
         let mut min_distance = f64::INFINITY;
+        let mut x2 = ExactSum::ZERO;
         for ((t, e), s) in self.edges.iter_mut().zip(errors).zip(terms) {
             rule.record(t, &s, e);
             min_distance = min_distance.min(e.distance);
+            x2.add(s.x2);
         }
-        self.record_sums(k, x2, min_distance)
+        self.record_sums(k, x2.sum(), min_distance)
     }
 
     /// What [`EdgeRule::record`] needs to record step k.
@@ -323,7 +329,7 @@ impl Metrics {
     }
 
     /// The serial end of step k's record once every edge went through
-    /// [`EdgeRule::record`]: `x2 = ‖x(k)‖²` summed in global edge order and
+    /// [`EdgeRule::record`]: `x2 = ‖x(k)‖²` ([`ExactSum`]) and
     /// the step's smallest edge distance (a minimum: the same in any
     /// grouping). Returns ‖x(k)‖.
     pub(crate) fn record_sums(&mut self, k: u64, x2: f64, min_distance: f64) -> f64 {

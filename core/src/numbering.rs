@@ -81,8 +81,7 @@ impl Numbering {
         self.edge_slot.get(e).map(|&s| s as usize)
     }
 
-    /// The edge slots in the model's edge order: what the serial sums
-    /// read, so that they add in the model's order.
+    /// The edge slots in the model's edge order.
     pub fn edge_slots(&self) -> impl ExactSizeIterator<Item = usize> + Clone + '_ {
         self.edge_slot.iter().map(|&s| s as usize)
     }

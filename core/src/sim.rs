@@ -3,6 +3,7 @@
 
 use crate::camera::{Lens, Mirror};
 use crate::events::Action;
+use crate::exact_sum::ExactSum;
 use crate::features::{relative_sensor_pose, render_into, set_image, Frame};
 use crate::lanes::{
     renders_in_lanes, Batch, MotionBatch, ReconLawBatch, RenderBatch, RenderLawBatch,
@@ -414,6 +415,11 @@ pub struct Simulation {
     /// Scratch for the true edge errors of one block, like `frames`.
     #[serde(skip)]
     errors: Vec<EdgeErrorTerms>,
+    /// Each thread's exact sum of its edges' terms of ‖x(k)‖² (a recorded
+    /// step's `sense` adds them, `observe` drains them into the step's):
+    /// one a thread, each on lines of its own.
+    #[serde(skip)]
+    sums: Vec<ExactSum>,
     /// The most edges a block of [`StepInput::sense`] can have
     /// (`BLOCK_EDGES − 1` + the most edges of a body): each worker's share
     /// of `frames` and `errors`.
@@ -445,8 +451,8 @@ pub struct Simulation {
     /// diverged fused step restores, so that it leaves the state at k.
     #[serde(skip)]
     saved_estimates: Vec<Pose>,
-    /// Scratch for the per-step metric terms of every edge, filled by the
-    /// step's workers (the serial part only sums them).
+    /// Scratch for the per-step metric terms of every edge, filled and
+    /// summed by the step's workers.
     #[serde(skip)]
     terms: Vec<EdgeTerm>,
     /// Bodies that are down (their agent process killed or paused):
@@ -861,21 +867,23 @@ impl StepInput<'_> {
     /// phase. Every body's result depends on its own data and the poses at
     /// k only (a lane group is bit-identical to the scalar path on each of
     /// its edges, `crate::lanes`), so the block boundaries change no bit.
-    fn sense(&self, chunk: BodyChunk<'_>) -> Health {
+    /// `x2`: the thread's exact sum of ‖x(k)‖², to which a recorded step
+    /// adds its edges' terms.
+    fn sense(&self, chunk: BodyChunk<'_>, x2: &mut ExactSum) -> Health {
         // Two compilations, so that a network that does not stream (below
         // [`STREAM_BODIES`] bodies, or not fused) runs the code it ran
         // before the streams, with no branch for them.
         if self.fuse.is_some() && self.stream {
-            self.sense_run::<true>(chunk)
+            self.sense_run::<true>(chunk, x2)
         } else {
-            self.sense_run::<false>(chunk)
+            self.sense_run::<false>(chunk, x2)
         }
     }
 
     /// [`Self::sense`]; `STREAM`: a fused step's write-only arrays (the
     /// log of the estimates, the poses at k+1) written with non-temporal
     /// stores ([`stream_poses`]).
-    fn sense_run<const STREAM: bool>(&self, chunk: BodyChunk<'_>) -> Health {
+    fn sense_run<const STREAM: bool>(&self, chunk: BodyChunk<'_>, x2: &mut ExactSum) -> Health {
         let BodyChunk {
             first,
             edge0,
@@ -920,7 +928,8 @@ impl StepInput<'_> {
             let ahead = self
                 .prefetch
                 .then(|| Ahead::new(b + nb, (nb, ne), controllers, plants, terms, tracks));
-            health = health.and(self.sense_block::<STREAM>(block, &mut render_law, ahead.as_ref()));
+            let tally = (&mut health, &mut *x2);
+            self.sense_block::<STREAM>(block, &mut render_law, ahead.as_ref(), tally);
             b += nb;
             e += ne;
         }
@@ -1105,13 +1114,15 @@ impl StepInput<'_> {
     /// errors of their edges at k. Body by body, in the serial order.
     /// Then the per-edge metric terms and the divergence test of these
     /// bodies (while their data is in this core's cache).
-    /// Under a fused step, then steps 3–4 of these bodies.
+    /// Under a fused step, then steps 3–4 of these bodies. The block's
+    /// health and terms of ‖x(k)‖² go into its run's (`health`, `x2`).
     fn sense_block<const STREAM: bool>(
         &self,
         chunk: BodyChunk<'_>,
         render_law: &mut RenderLawBatch<(usize, usize, usize)>,
         ahead: Option<&Ahead<'_>>,
-    ) -> Health {
+        (health, x2): (&mut Health, &mut ExactSum),
+    ) {
         let nb = chunk.controllers.len();
         let spread = |pieces: std::ops::Range<usize>| Spread {
             input: self,
@@ -1370,7 +1381,6 @@ impl StepInput<'_> {
             }
             law.flush(|(n, x), e_e, r| set_law_edge(&mut controllers[n], x, e_e, r));
         }
-        let mut health = Health::OK;
         health.estimates_finite &= rendered_finite;
         let mut out = terms.iter_mut();
         for (n, c) in controllers.iter().enumerate() {
@@ -1396,11 +1406,12 @@ impl StepInput<'_> {
             health.poses_ok &= p.is_finite() && p.p.norm() <= self.bound;
         }
         if let Some(rule) = self.record {
-            // The per-edge part of `Metrics::record_terms`, here in
-            // parallel; the serial part only sums ‖x‖² (edge order).
+            // `Metrics::record_terms`, here in parallel: each edge's
+            // record, and ‖x(k)‖²'s exact sum (any grouping, any thread).
             for ((t, s), err) in tracks.iter_mut().zip(terms.iter()).zip(errors.iter()) {
                 rule.record(t, s, err);
                 health.min_distance = health.min_distance.min(err.distance);
+                x2.add(s.x2);
             }
         }
         let mut in_advance = spread(AHEAD_IN_PUSHES..AHEAD_PIECES);
@@ -1435,7 +1446,6 @@ impl StepInput<'_> {
             advance_bodies::<STREAM>(down, controllers, plants, next_poses, h, before);
             in_advance.rest();
         }
-        health
     }
 }
 
@@ -1596,6 +1606,7 @@ impl Simulation {
             down: vec![false; n],
             cold: vec![false; n],
             errors: Vec::new(),
+            sums: Vec::new(),
             block_cap: 0,
             terms: vec![EdgeTerm::default(); edges],
             poses: Vec::new(),
@@ -1624,7 +1635,7 @@ impl Simulation {
     /// [`MAX_THREADS`]; 0 and 1 mean the calling thread only). The result
     /// is bit-identical for every `n`: a body's update reads only the state
     /// at k and writes only its own controller, frames, plant and edge
-    /// records; the sum of ‖x‖² over edges stays serial, in edge order.
+    /// records; the sum of ‖x‖² over edges is exact (any grouping).
     pub fn set_threads(&mut self, n: usize) {
         self.threads = n.clamp(1, MAX_THREADS);
         if self.threads == 1 {
@@ -1952,6 +1963,9 @@ impl Simulation {
             self.frames = vec![Frame::Invalid; len];
             self.errors = vec![EdgeErrorTerms::default(); scratch_len::<EdgeErrorTerms>(runs, cap)];
         }
+        if self.sums.len() != runs.max(1) {
+            self.sums = vec![ExactSum::ZERO; runs.max(1)];
+        }
         let starts = &self.edge_start;
         // Empty under `poses_only` (a fused step), like these two unless
         // fused: each piece takes what there is.
@@ -1982,18 +1996,22 @@ impl Simulation {
             tracks: self.metrics.edge_tracks_mut(),
         };
         let (frames, errors) = (&mut self.frames[..], &mut self.errors[..]);
+        let sums = &mut self.sums[..];
         if runs <= 1 {
-            return input.sense(BodyChunk {
+            let chunk = BodyChunk {
                 frames,
                 errors,
                 ..whole
-            });
+            };
+            return input.sense(chunk, &mut sums[0]);
         }
-        // Thread r's scratch (threads beyond the runs, none).
+        // Thread r's scratch and sum (threads beyond the runs, none).
         let (frames, errors) = (shares(frames, cap), shares(errors, cap));
         let mut each = frames.into_iter().zip(errors);
+        let mut sums = sums.iter_mut();
         let scratch: [_; MAX_THREADS] = std::array::from_fn(|_| {
-            crate::pool::Padded(Mutex::new(each.next().expect("MAX_THREADS shares")))
+            let (frames, errors) = each.next().expect("MAX_THREADS shares");
+            crate::pool::Padded(Mutex::new((frames, errors, sums.next())))
         });
         let health = self.workers.get(runs).claim(
             runs,
@@ -2003,12 +2021,16 @@ impl Simulation {
             |r, c| {
                 // Only thread r locks slot r: never contended.
                 let mut s = scratch[r].0.lock().unwrap_or_else(PoisonError::into_inner);
-                let (frames, errors) = &mut *s;
-                input.sense(BodyChunk {
-                    frames,
-                    errors,
-                    ..c
-                })
+                let (frames, errors, x2) = &mut *s;
+                let x2 = x2.as_deref_mut().expect("a sum for each run");
+                input.sense(
+                    BodyChunk {
+                        frames,
+                        errors,
+                        ..c
+                    },
+                    x2,
+                )
             },
             Health::and,
         );
@@ -2115,10 +2137,15 @@ impl Simulation {
     /// a failure puts them back to k first (and a failed test without a
     /// reason, which cannot happen, advances them again).
     fn observe(&mut self, health: Health, fused: bool) -> Result<f64, SimError> {
-        // `sense` recorded each edge's metrics at k; left here: ‖x(k)‖²
-        // summed in edge order, as `Metrics::record_terms` sums it.
-        let x2: f64 = self.numbering.edge_slots().map(|s| self.terms[s].x2).sum();
-        let x = self.metrics.record_sums(self.k, x2, health.min_distance);
+        // `sense` recorded each edge's metrics at k and summed ‖x(k)‖²
+        // exactly, as `Metrics::record_terms` sums it; left: its rounding.
+        let mut x2 = ExactSum::ZERO;
+        for s in &mut self.sums {
+            s.drain_into(&mut x2);
+        }
+        let x = self
+            .metrics
+            .record_sums(self.k, x2.sum(), health.min_distance);
         let bound = self.model.metrics.divergence_bound;
         // `sense` ran the per-body part of `divergence_reason`; the test
         // below is the same, and only a failure pays for the message.
@@ -2274,6 +2301,7 @@ impl Simulation {
             ("controllers", vec(&self.controllers)),
             ("frames", vec(&self.frames)),
             ("errors", vec(&self.errors)),
+            ("sums", vec(&self.sums)),
             ("terms", vec(&self.terms)),
             ("metrics (edge tracks)", self.metrics.edge_bytes()),
             ("dropped", vec(&self.dropped)),
