@@ -3,7 +3,7 @@
 //!
 //! An exact sum is the same in any order and any grouping, so each thread
 //! of a step sums the terms of the edges it stepped, and the step merges
-//! the threads' sums (design.md §5.1, "The step's sums"). A sum defined by
+//! the threads' sums (design.md §5, "Threads"). A sum defined by
 //! an order (the model's edge order, as until session 20) left a serial
 //! pass over every edge's term at the end of each step: a read of the
 //! lines the other threads had just written, in an order unrelated to the
@@ -148,7 +148,8 @@ impl ExactSum {
     /// Every digit below 2³² again (the same value).
     fn carry(&mut self) {
         let (mut c, mut used) = (0, 0);
-        // Past the last digit in use (a term's top one is i + 2).
+        // Past the last digit in use: the highest bit i is 63 − lz, and
+        // its term's top digit i + 2.
         let top = 66 - self.used.leading_zeros() as usize;
         let mut d = self.used.trailing_zeros() as usize;
         while d < DIGITS && (d < top || c != 0) {
@@ -376,7 +377,10 @@ mod tests {
         /// Integer terms below 2⁴⁰: their sum is exact in a u64, and the
         /// conversion to f64 rounds to nearest even.
         #[test]
-        fn integers_sum_as_integers(xs in prop::collection::vec(0u64..1 << 40, 0..200), scale in -1000i32..900) {
+        fn integers_sum_as_integers(
+            xs in prop::collection::vec(0u64..1 << 40, 0..200),
+            scale in -1000i32..900,
+        ) {
             let want = xs.iter().sum::<u64>() as f64;
             let fs: Vec<f64> = xs.iter().map(|&x| x as f64).collect();
             prop_assert_eq!(exact(&fs).to_bits(), want.to_bits());
