@@ -47,12 +47,6 @@ pub struct ExactSum {
     digits: [u64; DIGITS],
 }
 
-impl Default for ExactSum {
-    fn default() -> Self {
-        Self::ZERO
-    }
-}
-
 impl ExactSum {
     pub const ZERO: ExactSum = ExactSum {
         adds: 0,
@@ -85,7 +79,7 @@ impl ExactSum {
         self.digits[i + 1] += (v >> 32) as u64 & DIGIT_MASK;
         self.digits[i + 2] += (v >> 64) as u64;
         self.used |= 1 << i;
-        self.counted(1);
+        self.counted();
     }
 
     /// Zero (nothing to add: a step's zero terms leave its digits
@@ -136,10 +130,10 @@ impl ExactSum {
         self.inf |= o.inf;
     }
 
-    /// `n` more additions to every digit; carries before the bound.
+    /// One more addition to the digits; carries before the bound.
     #[inline(always)]
-    fn counted(&mut self, n: u32) {
-        self.adds += n;
+    fn counted(&mut self) {
+        self.adds += 1;
         if self.adds >= CARRY_EVERY {
             self.carry();
         }
