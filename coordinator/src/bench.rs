@@ -4,6 +4,7 @@
 //! `pose_fit` reconstruction, and the scaling of one step with the number
 //! of bodies on random leader-following trees.
 
+use anyhow::Context as _;
 use std::fmt::Write as _;
 use std::hint::black_box;
 use std::time::Instant;
@@ -19,6 +20,9 @@ mod scaling;
 
 /// The longest `--seconds` (an hour a case).
 const MAX_SECONDS: f64 = 3600.0;
+
+/// The most `--rounds`.
+const MAX_ROUNDS: u32 = 1000;
 
 /// Each of the round trip's five slices (the median is printed).
 const ROUND_TRIP_SLICE: std::time::Duration = std::time::Duration::from_millis(20);
@@ -50,6 +54,29 @@ pub struct BenchArgs {
     /// exists, else `python3`).
     #[arg(long)]
     pub python: Option<std::path::PathBuf>,
+    /// Run the whole measurement this many times and end with each
+    /// figure's median and range over the rounds (on a shared machine a
+    /// ratio can move by a quarter from one minute to the next).
+    #[arg(long, default_value_t = 1)]
+    pub rounds: u32,
+}
+
+/// One round of the bench: the rows it printed (`--markdown`) and the
+/// figures its summary over rounds takes, in the order printed.
+#[derive(Default)]
+struct Round {
+    rows: Vec<(String, String)>,
+    figures: Vec<(String, f64)>,
+}
+
+impl Round {
+    fn row(&mut self, case: String, line: String) {
+        self.rows.push((case, line));
+    }
+
+    fn figure(&mut self, what: String, value: f64) {
+        self.figures.push((what, value));
+    }
 }
 
 use visync_core::tree::random_tree;
@@ -145,9 +172,84 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         "--seconds {}: more than 0 and at most {MAX_SECONDS} (each case's measuring time)",
         args.seconds
     );
-    let machine = machine_line();
-    let mut rows: Vec<(String, String)> = vec![];
-    println!("visync bench — {machine}");
+    anyhow::ensure!(
+        (1..=MAX_ROUNDS).contains(&args.rounds),
+        "--rounds {}: at least 1 and at most {MAX_ROUNDS}",
+        args.rounds
+    );
+    println!("visync bench — {}", machine_line());
+    let mut rounds = Vec::new();
+    for i in 1..=args.rounds {
+        if args.rounds > 1 {
+            println!("  round {i} of {}:", args.rounds);
+        }
+        rounds.push(round(&args)?);
+    }
+    let rows = match rounds.as_slice() {
+        [one] => one.rows.clone(),
+        all => summary(all),
+    };
+    if args.markdown {
+        println!("\n| case | result |\n|---|---|");
+        for (k, v) in rows {
+            println!("| {k} | {v} |");
+        }
+    }
+    Ok(std::process::ExitCode::SUCCESS)
+}
+
+/// Each figure of the rounds: its median and range, printed and as rows.
+fn summary(rounds: &[Round]) -> Vec<(String, String)> {
+    // The figures in the first round's order (every round has the same).
+    let mut names: Vec<&str> = vec![];
+    for (what, _) in rounds.iter().flat_map(|r| &r.figures) {
+        if !names.contains(&what.as_str()) {
+            names.push(what);
+        }
+    }
+    println!(
+        "  over {} rounds, each figure's median [least – most]:",
+        rounds.len()
+    );
+    let mut rows = vec![];
+    for name in names {
+        let mut v: Vec<f64> = rounds
+            .iter()
+            .flat_map(|r| &r.figures)
+            .filter(|(w, _)| w == name)
+            .map(|&(_, x)| x)
+            .collect();
+        v.sort_by(f64::total_cmp);
+        let n = v.len();
+        let median = if n % 2 == 1 {
+            v[n / 2]
+        } else {
+            (v[n / 2 - 1] + v[n / 2]) / 2.0
+        };
+        let line = format!(
+            "{} [{} – {}] ({n} rounds)",
+            fmt_figure(median),
+            fmt_figure(v[0]),
+            fmt_figure(v[n - 1])
+        );
+        println!("    {name}: {line}");
+        rows.push((name.to_string(), line));
+    }
+    rows
+}
+
+/// A figure as the rounds print it: ns whole, ratios to two places.
+fn fmt_figure(x: f64) -> String {
+    if x.abs() >= 100.0 {
+        format!("{x:.0}")
+    } else {
+        format!("{x:.2}")
+    }
+}
+
+/// The bench once: every case, printed as measured.
+fn round(args: &BenchArgs) -> anyhow::Result<Round> {
+    let mut out = Round::default();
     for camera in ["pinhole", "panoramic"] {
         let model = random_tree(101, camera, 1);
         let edges = model.edges.len() as f64;
@@ -163,10 +265,11 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             svd / fast
         );
         println!("  {camera:<9} {line}");
-        rows.push((
+        out.row(
             format!("edge-step, {camera}, 4 features, image reconstruction"),
             line,
-        ));
+        );
+        out.figure(format!("{camera} edge-step (ns)"), per_step / edges);
         // The same tree with the pose-fit reconstruction (warm-started
         // Gauss–Newton per edge-step), against the image row just measured.
         let mut fit_model = model.clone();
@@ -181,10 +284,10 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             fit / fast
         );
         println!("  {camera:<9} pose_fit: {line}");
-        rows.push((
+        out.row(
             format!("edge-step, {camera}, 4 features, pose_fit reconstruction"),
             line,
-        ));
+        );
     }
     let threads = args
         .threads
@@ -223,8 +326,19 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             per_edge / base,
             r.bytes as f64 / n as f64 / 1e3
         );
+        if n != sizes[0] {
+            out.figure(
+                format!("{n} bodies, per edge-step (× the 10² tree)"),
+                per_edge / base,
+            );
+        }
         if let (Some(par), Some((ceiling, part_bodies))) = (r.par, r.ceiling) {
             let speedup = r.one / par;
+            out.figure(format!("{n} bodies, {threads} threads (speedup)"), speedup);
+            out.figure(
+                format!("{n} bodies, {threads} trees at once (ceiling)"),
+                ceiling,
+            );
             let _ = write!(
                 line,
                 "; {threads} threads: {:.3} ms per step ({speedup:.2}× speedup); {threads} trees of {part_bodies} bodies at once, one a thread: {ceiling:.2}× one alone (the machine's ceiling; the split reaches {:.0}% of it)",
@@ -234,12 +348,12 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
             line.push_str(&placement_tally(&r));
         }
         println!("    {line}");
-        rows.push((format!("tree of {n} bodies"), line));
+        out.row(format!("tree of {n} bodies"), line);
     }
     if threads > 1 {
         let line = round_trip::line(before, after);
         println!("  core-to-core round trip of two threads: {line}");
-        rows.push(("core-to-core round trip".into(), line));
+        out.row("core-to-core round trip".into(), line);
         // Where splitting a step starts to pay: the default of `visync run`.
         println!(
             "  small trees, 1 vs {threads} threads, steps 0..{} in turns (the `--threads` default's threshold):",
@@ -264,7 +378,7 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
                 one / par
             );
             println!("    {line}");
-            rows.push((format!("tree of {n} bodies, {threads} threads"), line));
+            out.row(format!("tree of {n} bodies, {threads} threads"), line);
         }
     }
     if args.peers {
@@ -278,35 +392,26 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
                 args.steps,
             )
         });
-        match measured {
-            Ok(p) => {
-                for m in p {
-                    let line = format!(
-                        "{:.0} ns per edge-step; visync's pinhole edge-step of the same tree in the same turns ({:.0} ns) runs at {:.2}× its speed",
-                        m.peer_ns,
-                        m.visync_ns,
-                        m.peer_ns / m.visync_ns
-                    );
-                    println!("  peer {:<6} {line}", m.peer);
-                    rows.push((
-                        format!("peer: {}, pinhole, {} edges", m.peer, peers::BODIES - 1),
-                        line,
-                    ));
-                }
-            }
-            Err(e) => {
-                eprintln!("error: the peers did not run: {e:#}");
-                return Ok(std::process::ExitCode::FAILURE);
-            }
+        for m in measured.context("the peers did not run")? {
+            let line = format!(
+                "{:.0} ns per edge-step; visync's pinhole edge-step of the same tree in the same turns ({:.0} ns) runs at {:.2}× its speed",
+                m.peer_ns,
+                m.visync_ns,
+                m.peer_ns / m.visync_ns
+            );
+            println!("  peer {:<6} {line}", m.peer);
+            out.row(
+                format!("peer: {}, pinhole, {} edges", m.peer, peers::BODIES - 1),
+                line,
+            );
+            out.figure(format!("peer {} (ns)", m.peer), m.peer_ns);
+            out.figure(
+                format!("visync against peer {} (× its speed)", m.peer),
+                m.peer_ns / m.visync_ns,
+            );
         }
     }
-    if args.markdown {
-        println!("\n| case | result |\n|---|---|");
-        for (k, v) in rows {
-            println!("| {k} | {v} |");
-        }
-    }
-    Ok(std::process::ExitCode::SUCCESS)
+    Ok(out)
 }
 
 /// benches/peers/edge_step.py and the interpreter to run it with
@@ -334,19 +439,52 @@ fn peer_script(
     Ok((python, script))
 }
 
+/// The CPU as Linux names it, with its family and model and the first
+/// core's caches (a VM's name alone, "AMD EPYC", does not tell one host
+/// generation from the next), and the cores.
 fn machine_line() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+    let info = std::fs::read_to_string("/proc/cpuinfo").unwrap_or_default();
+    let field = |name: &str| {
+        info.lines()
+            .find(|l| l.split(':').next().map(str::trim) == Some(name))
+            .and_then(|l| l.split(':').nth(1))
+            .map(|v| v.trim().to_string())
+    };
+    let mut cpu = field("model name").unwrap_or_else(|| "unknown CPU".into());
+    if let (Some(family), Some(model)) = (field("cpu family"), field("model")) {
+        let _ = write!(cpu, " (family {family}, model {model})");
+    }
+    let caches: Vec<String> = (0..8)
+        .map_while(|i| {
+            let dir = format!("/sys/devices/system/cpu/cpu0/cache/index{i}");
+            let read = |f: &str| {
+                Some(
+                    std::fs::read_to_string(format!("{dir}/{f}"))
+                        .ok()?
+                        .trim()
+                        .to_string(),
+                )
+            };
+            let (level, kind, size) = (read("level")?, read("type")?, read("size")?);
+            let kind = match kind.as_str() {
+                "Data" => "d",
+                "Instruction" => "i",
+                _ => "",
+            };
+            Some(format!("L{level}{kind} {size}"))
         })
-        .unwrap_or_else(|| "unknown CPU".into());
+        .collect();
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
         .unwrap_or(1);
-    format!("{cpu}, {cores} cores")
+    if caches.is_empty() {
+        format!("{cpu}, {cores} cores")
+    } else {
+        format!(
+            "{cpu}, {cores} cores (core 0's caches: {})",
+            caches.join(", ")
+        )
+    }
 }
 
 /// A split row's ratios in the turns of each placement: "; by the

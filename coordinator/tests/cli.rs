@@ -417,6 +417,91 @@ fn bench_reports_every_tree_on_one_and_two_threads_with_the_machines_ceiling() {
 }
 
 #[test]
+fn bench_rounds_end_with_each_figures_median_and_range() {
+    let o = visync()
+        .args(["bench", "--steps", "1", "--max-bodies", "1000"])
+        .args(["--threads", "2", "--rounds", "3"])
+        .output()
+        .unwrap();
+    let out = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    for i in 1..=3 {
+        assert_eq!(
+            out.matches(&format!("  round {i} of 3:")).count(),
+            1,
+            "{out}"
+        );
+    }
+    let (_, summary) = out
+        .split_once("over 3 rounds, each figure's median [least – most]:")
+        .unwrap_or_else(|| panic!("no summary:\n{out}"));
+    let figures: Vec<&str> = summary.lines().filter(|l| !l.trim().is_empty()).collect();
+    // Both edge-steps; each tree's speedup and ceiling, the 10³ tree
+    // against the 10² one (its own base: no figure).
+    assert_eq!(figures.len(), 7, "{summary}");
+    for (line, name) in figures.iter().zip([
+        "pinhole edge-step (ns)",
+        "panoramic edge-step (ns)",
+        "100 bodies, 2 threads (speedup)",
+        "100 bodies, 2 trees at once (ceiling)",
+        "1000 bodies, per edge-step (× the 10² tree)",
+        "1000 bodies, 2 threads (speedup)",
+        "1000 bodies, 2 trees at once (ceiling)",
+    ]) {
+        let rest = line
+            .trim()
+            .strip_prefix(&format!("{name}: "))
+            .unwrap_or_else(|| panic!("not {name}: {line}"));
+        let v: Vec<f64> = rest
+            .split(['[', ']', '–', ' ', '('])
+            .filter_map(|s| s.parse().ok())
+            .collect();
+        // median, least, most, rounds.
+        assert_eq!(v.len(), 4, "{line}");
+        assert!(v[1] <= v[0] && v[0] <= v[2] && v[1] > 0.0, "{line}");
+        assert_eq!(v[3], 3.0, "{line}");
+    }
+    // The pinhole edge-step of each round's first line: the summary's
+    // median (the middle of three) and range are theirs.
+    let mut each: Vec<u64> = out
+        .lines()
+        .filter_map(|l| l.trim().strip_prefix("pinhole")?.split(" ns per").next())
+        .filter_map(|s| s.trim().parse().ok())
+        .collect();
+    each.sort_unstable();
+    assert_eq!(each.len(), 3, "{out}");
+    let want = format!(
+        "pinhole edge-step (ns): {} [{} – {}] (3 rounds)",
+        each[1], each[0], each[2]
+    );
+    assert_eq!(figures[0].trim(), want, "{out}");
+    // The summary does not replace a round's lines.
+    let rows = out.matches("1000 bodies:").count();
+    assert_eq!(
+        rows,
+        3 * 2,
+        "a scaling row and a small-tree row a round:\n{out}"
+    );
+}
+
+#[test]
+fn bench_refuses_no_rounds_and_too_many() {
+    for bad in ["0", "1001"] {
+        let o = visync()
+            .args(["bench", "--steps", "1", "--max-bodies", "100"])
+            .args(["--rounds", bad])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success(), "--rounds {bad} ran");
+        assert!(
+            err.contains(&format!("--rounds {bad}: at least 1 and at most 1000")),
+            "{bad}: {err}"
+        );
+    }
+}
+
+#[test]
 fn bench_peers_that_do_not_start_name_the_interpreter_and_fail() {
     let o = visync()
         .args([
