@@ -14,6 +14,7 @@ use visync_core::scenario::Reconstruction;
 use visync_core::se3::{Pose, Vec3};
 use visync_core::{Model, Simulation};
 
+mod one_core;
 mod peers;
 mod round_trip;
 mod scaling;
@@ -384,17 +385,16 @@ fn round(args: &BenchArgs) -> anyhow::Result<Round> {
     if args.peers {
         let measured = peer_script(args.python.as_deref()).and_then(|(python, script)| {
             let tree = random_tree(peers::BODIES, "pinhole", 7);
-            peers::run(
-                &python,
-                &script,
-                fresh(&tree, u64::MAX / 2),
-                args.seconds,
-                args.steps,
-            )
+            // Both on one core: the ratio of one core's speed, not two.
+            let core = one_core::OneCore::pin();
+            let sim = fresh(&tree, u64::MAX / 2);
+            let m = peers::run(&python, &script, sim, args.seconds, args.steps);
+            m.map(|m| (m, core.describe()))
         });
-        for m in measured.context("the peers did not run")? {
+        let (measured, core) = measured.context("the peers did not run")?;
+        for m in measured {
             let line = format!(
-                "{:.0} ns per edge-step; visync's pinhole edge-step of the same tree in the same turns ({:.0} ns) runs at {:.2}× its speed",
+                "{:.0} ns per edge-step; visync's pinhole edge-step of the same tree in the same turns ({:.0} ns) runs at {:.2}× its speed ({core})",
                 m.peer_ns,
                 m.visync_ns,
                 m.peer_ns / m.visync_ns
