@@ -819,17 +819,29 @@ fn hand_run_via(
     }
 }
 
-/// `visync router FILE` as its own process.
+/// `visync router FILE` as its own process, its stderr appended to
+/// [`router_log`] (a run that fails shows it: a router that could not
+/// listen, or started late).
 fn start_router(conf: &Path) -> KillOnDrop {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(router_log(conf))
+        .unwrap();
     KillOnDrop(
         Command::new(VISYNC)
             .arg("router")
             .arg(conf)
             .stdout(Stdio::null())
-            .stderr(Stdio::null())
+            .stderr(log)
             .spawn()
             .unwrap(),
     )
+}
+
+/// Where [`start_router`] keeps the router's stderr.
+fn router_log(conf: &Path) -> PathBuf {
+    conf.with_extension("stderr")
 }
 
 impl HandRun {
@@ -841,13 +853,21 @@ impl HandRun {
             .into_iter()
             .map(|a| common::wait_bounded(a, Duration::from_secs(20)))
             .collect();
+        // The router's own words, for a failure below.
+        let router = || std::fs::read_to_string(router_log(&self.router_conf)).unwrap_or_default();
         assert!(
             out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
+            "{}\nthe router's stderr:\n{}",
+            String::from_utf8_lossy(&out.stderr),
+            router()
         );
         for o in agents {
-            assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+            assert!(
+                o.status.success(),
+                "{}\nthe router's stderr:\n{}",
+                String::from_utf8_lossy(&o.stderr),
+                router()
+            );
         }
         drop(self.router);
         (
