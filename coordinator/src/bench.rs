@@ -186,9 +186,10 @@ pub fn main(args: BenchArgs) -> anyhow::Result<std::process::ExitCode> {
         }
         rounds.push(round(&args)?);
     }
-    let rows = match rounds.as_slice() {
-        [one] => one.rows.clone(),
-        all => summary(all),
+    let rows = if rounds.len() == 1 {
+        rounds.swap_remove(0).rows
+    } else {
+        summary(&rounds)
     };
     if args.markdown {
         println!("\n| case | result |\n|---|---|");
@@ -220,13 +221,8 @@ fn summary(rounds: &[Round]) -> Vec<(String, String)> {
             .filter(|(w, _)| w == name)
             .map(|&(_, x)| x)
             .collect();
-        v.sort_by(f64::total_cmp);
+        let median = median(&mut v);
         let n = v.len();
-        let median = if n % 2 == 1 {
-            v[n / 2]
-        } else {
-            (v[n / 2 - 1] + v[n / 2]) / 2.0
-        };
         let line = format!(
             "{} [{} – {}] ({n} rounds)",
             fmt_figure(median),
@@ -237,6 +233,17 @@ fn summary(rounds: &[Round]) -> Vec<(String, String)> {
         rows.push((name.to_string(), line));
     }
     rows
+}
+
+/// The median of `v` (the mean of the middle two of an even count; NaN
+/// if empty), leaving `v` sorted.
+fn median(v: &mut [f64]) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 /// A figure as the rounds print it: ns whole, ratios to two places.
@@ -385,11 +392,8 @@ fn round(args: &BenchArgs) -> anyhow::Result<Round> {
     if args.peers {
         let measured = peer_script(args.python.as_deref()).and_then(|(python, script)| {
             let tree = random_tree(peers::BODIES, "pinhole", 7);
-            // Both on one core: the ratio of one core's speed, not two.
-            let core = one_core::OneCore::pin();
             let sim = fresh(&tree, u64::MAX / 2);
-            let m = peers::run(&python, &script, sim, args.seconds, args.steps);
-            m.map(|m| (m, core.describe()))
+            peers::run(&python, &script, sim, args.seconds, args.steps)
         });
         let (measured, core) = measured.context("the peers did not run")?;
         for m in measured {

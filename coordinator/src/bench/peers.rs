@@ -104,15 +104,19 @@ impl Drop for Server {
 }
 
 /// Run the peers and visync's edge-step (`sim`: the peers' tree at its
-/// start) in turns; with `fixed`, one turn of `fixed` steps of visync and
-/// the peers' shortest slices.
+/// start) in turns, both on the CPU the calling thread is on
+/// ([`super::one_core`]: the ratio of one core's speed, not two); with
+/// `fixed`, one turn of `fixed` steps of visync and the peers' shortest
+/// slices. Also returns where the turns ran, for the report.
 pub fn run(
     python: &std::path::Path,
     script: &std::path::Path,
     mut sim: Simulation,
     seconds: f64,
     fixed: Option<u64>,
-) -> anyhow::Result<Vec<Measured>> {
+) -> anyhow::Result<(Vec<Measured>, String)> {
+    // Before the server starts: it inherits the one CPU.
+    let core = super::one_core::OneCore::pin();
     let mut server = Server::start(python, script)?;
     let edges = (sim.model().edges.len()).max(1) as f64;
     let (turns, slice) = match fixed {
@@ -131,7 +135,7 @@ pub fn run(
         }
     }
     let per_edge = |(ns, steps): (f64, u64)| ns / steps.max(1) as f64 / edges;
-    Ok(PEERS
+    let measured = PEERS
         .into_iter()
         .zip(peers)
         .map(|(peer, t)| Measured {
@@ -139,5 +143,6 @@ pub fn run(
             peer_ns: per_edge(t),
             visync_ns: per_edge(ours),
         })
-        .collect())
+        .collect();
+    Ok((measured, core.describe()))
 }

@@ -25,8 +25,7 @@ pub fn nanos(slices: usize, slice: Duration) -> Option<f64> {
         return None;
     }
     let mut ns: Vec<f64> = (0..slices).map(|_| one_slice(slice)).collect();
-    ns.sort_by(f64::total_cmp);
-    Some(ns[ns.len() / 2])
+    Some(super::median(&mut ns))
 }
 
 /// One slice: the calling thread serves odd numbers, its partner answers
